@@ -1,0 +1,518 @@
+"""Numba CPU kernels behind :mod:`meteornet.ops` (the ``"numba"`` backend).
+
+All kernels work on NumPy views of contiguous CPU tensors (no copy), one cloud at a
+time, and parallelise over query blocks (``prange``) or over the batch. They are
+compiled on first use and cached on disk (``cache=True``), so the JIT cost is paid
+once per machine, not once per process.
+
+Floating-point contract: every squared distance is computed as
+``dx*dx + dy*dy + dz*dz`` in the input precision, in this order and without FMA
+contraction (no ``fastmath``), which is exactly what the pure-PyTorch references
+compute. Kernel and reference therefore agree bit for bit, including on ties.
+
+Kernels:
+
+* ``fps_batch``: exact farthest point sampling, accelerated by spatial blocks
+  (Morton-ordered chunks with bounding boxes; a block is skipped when no point in it
+  can be closer to the new sample than its current distance). The selected sequence is
+  identical to the naive O(N * npoint) loop.
+* ``ball_query_cloud``: uniform-grid radius search with a per-pair radius
+  ``r[|t_j - t_i|]`` and optional per-frame query positions; keeps the ``nsample``
+  nearest (ties by index) or the ``nsample`` first (smallest indices).
+* ``knn_cloud``: uniform-grid k-nearest-neighbour search by rings of cells.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+_JIT = dict(cache=True, nogil=True)
+_JIT_PAR = dict(cache=True, nogil=True, parallel=True)
+
+#: points per FPS block (measured: 64 is the fastest of 32/64/128 at 16384 points).
+FPS_BLOCK = 64
+#: queries per parallel task in the grid searches.
+QUERY_BLOCK = 64
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+@nb.njit(**_JIT)
+def _part1by2(v):
+    v &= 0x3FF
+    v = (v | (v << 16)) & 0x030000FF
+    v = (v | (v << 8)) & 0x0300F00F
+    v = (v | (v << 4)) & 0x030C30C3
+    v = (v | (v << 2)) & 0x09249249
+    return v
+
+
+@nb.njit(**_JIT)
+def _morton_order(xyz, n):
+    """Indices of the first ``n`` points sorted by 30-bit Morton code."""
+    lo = np.empty(3, dtype=np.float64)
+    hi = np.empty(3, dtype=np.float64)
+    for a in range(3):
+        lo[a] = np.inf
+        hi[a] = -np.inf
+    for i in range(n):
+        for a in range(3):
+            v = xyz[i, a]
+            if v < lo[a]:
+                lo[a] = v
+            if v > hi[a]:
+                hi[a] = v
+    scale = np.empty(3, dtype=np.float64)
+    for a in range(3):
+        ext = hi[a] - lo[a]
+        scale[a] = 1023.0 / ext if ext > 0 else 0.0
+    codes = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = 0
+        for a in range(3):
+            q = int((xyz[i, a] - lo[a]) * scale[a])
+            if q > 1023:
+                q = 1023
+            c |= _part1by2(q) << a
+        codes[i] = c
+    return np.argsort(codes)
+
+
+@nb.njit(inline="always")
+def _before(xyz, i, j, lex):
+    """Tie-break order of original indices ``i`` and ``j``: index order, or
+    lexicographic (x, y, z) order then index when ``lex``."""
+    if j < 0:
+        return True
+    if lex:
+        for a in range(3):
+            u = xyz[i, a]
+            v = xyz[j, a]
+            if u < v:
+                return True
+            if u > v:
+                return False
+    return i < j
+
+
+@nb.njit(**_JIT)
+def lexmin_index(xyz, n):
+    """Index of the lexicographically smallest of the first ``n`` points."""
+    best = 0
+    for i in range(1, n):
+        if _before(xyz, i, best, True):
+            best = i
+    return best
+
+
+# --------------------------------------------------------------------------- FPS
+
+
+@nb.njit(**_JIT)
+def _fps_cloud(xyz, n, npoint, start, lex, out):
+    bs = FPS_BLOCK
+    nblk = (n + bs - 1) // bs
+    order = _morton_order(xyz, n)
+    dt = xyz.dtype
+    sx = np.empty(n, dtype=dt)
+    sy = np.empty(n, dtype=dt)
+    sz = np.empty(n, dtype=dt)
+    for k in range(n):
+        i = order[k]
+        sx[k] = xyz[i, 0]
+        sy[k] = xyz[i, 1]
+        sz[k] = xyz[i, 2]
+    mind = np.full(n, np.inf, dtype=dt)
+    bmin = np.empty((nblk, 3), dtype=dt)
+    bmax = np.empty((nblk, 3), dtype=dt)
+    bval = np.full(nblk, np.inf, dtype=dt)
+    barg = np.zeros(nblk, dtype=np.int64)
+    for b in range(nblk):
+        s = b * bs
+        e = min(s + bs, n)
+        x0 = x1 = sx[s]
+        y0 = y1 = sy[s]
+        z0 = z1 = sz[s]
+        for k in range(s + 1, e):
+            x0 = min(x0, sx[k])
+            x1 = max(x1, sx[k])
+            y0 = min(y0, sy[k])
+            y1 = max(y1, sy[k])
+            z0 = min(z0, sz[k])
+            z1 = max(z1, sz[k])
+        bmin[b, 0] = x0
+        bmin[b, 1] = y0
+        bmin[b, 2] = z0
+        bmax[b, 0] = x1
+        bmax[b, 1] = y1
+        bmax[b, 2] = z1
+    zero = xyz[start, 0] - xyz[start, 0]
+    cur = start
+    out[0] = cur
+    cx = xyz[cur, 0]
+    cy = xyz[cur, 1]
+    cz = xyz[cur, 2]
+    for it in range(1, npoint):
+        for b in range(nblk):
+            # squared distance from the new sample to the block's box: a lower bound
+            # of the (identically rounded) distance to every point of the block
+            dx = zero
+            if cx < bmin[b, 0]:
+                dx = bmin[b, 0] - cx
+            elif cx > bmax[b, 0]:
+                dx = cx - bmax[b, 0]
+            dy = zero
+            if cy < bmin[b, 1]:
+                dy = bmin[b, 1] - cy
+            elif cy > bmax[b, 1]:
+                dy = cy - bmax[b, 1]
+            dz = zero
+            if cz < bmin[b, 2]:
+                dz = bmin[b, 2] - cz
+            elif cz > bmax[b, 2]:
+                dz = cz - bmax[b, 2]
+            if dx * dx + dy * dy + dz * dz >= bval[b]:
+                continue
+            s = b * bs
+            e = min(s + bs, n)
+            for k in range(s, e):
+                ex = sx[k] - cx
+                ey = sy[k] - cy
+                ez = sz[k] - cz
+                d = ex * ex + ey * ey + ez * ez
+                if d < mind[k]:
+                    mind[k] = d
+            best = mind[s]
+            bk = s
+            for k in range(s + 1, e):
+                m = mind[k]
+                if m > best or (m == best and _before(xyz, order[k], order[bk], lex)):
+                    best = m
+                    bk = k
+            bval[b] = best
+            barg[b] = bk
+        best = bval[0]
+        bk = barg[0]
+        for b in range(1, nblk):
+            v = bval[b]
+            if v > best or (v == best and _before(xyz, order[barg[b]], order[bk], lex)):
+                best = v
+                bk = barg[b]
+        cur = order[bk]
+        out[it] = cur
+        cx = sx[bk]
+        cy = sy[bk]
+        cz = sz[bk]
+
+
+@nb.njit(**_JIT_PAR)
+def fps_batch(xyz, lengths, npoints, starts, lex, out):
+    """xyz (B, N, 3); lengths, npoints, starts (B,) int64; out (B, npoint) int64.
+
+    Cloud ``b`` samples ``npoints[b] <= lengths[b]`` points into ``out[b, :npoints[b]]``;
+    ``starts[b] < 0`` means "lexicographically smallest point"."""
+    for b in nb.prange(xyz.shape[0]):
+        n = lengths[b]
+        s = starts[b]
+        if s < 0:
+            s = lexmin_index(xyz[b], n)
+        _fps_cloud(xyz[b], n, npoints[b], s, lex, out[b])
+
+
+# --------------------------------------------------------------------------- uniform grid
+
+
+@nb.njit(**_JIT)
+def _grid_dims(lo, hi, cell, max_cells, nframes):
+    """Cell size (>= ``cell``) and per-axis cell counts so that the grid has at most
+    ``max_cells`` cells over ``nframes`` frames."""
+    s = cell
+    dims = np.empty(3, dtype=np.int64)
+    for _ in range(200):
+        total = nframes
+        for a in range(3):
+            d = int(math.floor((hi[a] - lo[a]) / s)) + 1
+            if d < 1:
+                d = 1
+            dims[a] = d
+            total *= d
+        if total <= max_cells:
+            break
+        s *= 1.25
+    return s, dims
+
+
+@nb.njit(**_JIT)
+def _build_grid(xyz, ptime, n, nframes, s, lo, dims):
+    """Counting sort of the first ``n`` points by cell (frame-major, z fastest).
+
+    Returns ``start`` (ncell + 1), and the points' ids and coordinates in cell order;
+    within a cell ids ascend."""
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    ncell = nframes * nx * ny * nz
+    cid = np.empty(n, dtype=np.int64)
+    count = np.zeros(ncell + 1, dtype=np.int64)
+    inv = 1.0 / s
+    for i in range(n):
+        ix = min(int((xyz[i, 0] - lo[0]) * inv), nx - 1)
+        iy = min(int((xyz[i, 1] - lo[1]) * inv), ny - 1)
+        iz = min(int((xyz[i, 2] - lo[2]) * inv), nz - 1)
+        c = ((ptime[i] * nx + ix) * ny + iy) * nz + iz
+        cid[i] = c
+        count[c + 1] += 1
+    for c in range(ncell):
+        count[c + 1] += count[c]
+    start = count.copy()
+    fill = count[:ncell].copy()
+    ids = np.empty(n, dtype=np.int64)
+    dt = xyz.dtype
+    sx = np.empty(n, dtype=dt)
+    sy = np.empty(n, dtype=dt)
+    sz = np.empty(n, dtype=dt)
+    for i in range(n):
+        k = fill[cid[i]]
+        fill[cid[i]] = k + 1
+        ids[k] = i
+        sx[k] = xyz[i, 0]
+        sy[k] = xyz[i, 1]
+        sz[k] = xyz[i, 2]
+    return start, ids, sx, sy, sz
+
+
+@nb.njit(**_JIT)
+def _bbox(xyz, n):
+    lo = np.empty(3, dtype=np.float64)
+    hi = np.empty(3, dtype=np.float64)
+    for a in range(3):
+        lo[a] = np.inf
+        hi[a] = -np.inf
+    for i in range(n):
+        for a in range(3):
+            v = xyz[i, a]
+            lo[a] = min(lo[a], v)
+            hi[a] = max(hi[a], v)
+    if n == 0:
+        for a in range(3):
+            lo[a] = 0.0
+            hi[a] = 0.0
+    return lo, hi
+
+
+@nb.njit(inline="always")
+def _cell_range(q, lo, inv, d):
+    """Cells [c0, c1] within one cell of coordinate ``q`` (empty when c0 > c1)."""
+    f = (q - lo) * inv
+    if f < -2.0:
+        return 0, -1
+    if f > d + 1.0:
+        return 0, -1
+    c = int(math.floor(f))
+    return max(c - 1, 0), min(c + 1, d - 1)
+
+
+@nb.njit(inline="always")
+def _insert(bd, bi, cnt, k, d, i, by_dist):
+    """Insert (d, i) into the ascending buffer (bd, bi) of capacity k; returns the count."""
+    if cnt == k:
+        if by_dist:
+            if d > bd[k - 1] or (d == bd[k - 1] and i > bi[k - 1]):
+                return cnt
+        elif i > bi[k - 1]:
+            return cnt
+        pos = k - 1
+    else:
+        pos = cnt
+        cnt += 1
+    while pos > 0:
+        if by_dist:
+            if bd[pos - 1] < d or (bd[pos - 1] == d and bi[pos - 1] < i):
+                break
+        elif bi[pos - 1] < i:
+            break
+        bd[pos] = bd[pos - 1]
+        bi[pos] = bi[pos - 1]
+        pos -= 1
+    bd[pos] = d
+    bi[pos] = i
+    return cnt
+
+
+# --------------------------------------------------------------------------- ball query
+
+
+@nb.njit(**_JIT_PAR)
+def ball_query_cloud(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, max_cells, out_idx, out_cnt):
+    """Spatiotemporal ball query for one cloud.
+
+    points (N, 3), ptime (N,) int64 frame of each point (all 0 for a plain query);
+    queries (M, Q, 3): Q == 1 one position, Q == T one position per frame (chained);
+    qtime (M,) int64; r2 (R,) squared radius per |dt| (|dt| >= R: never a neighbour);
+    out_idx (M, nsample) int64, out_cnt (M,) int64. Only the first n points and m
+    queries are used; rows >= m get count 0 and index 0.
+    """
+    nframes = 1
+    for i in range(n):
+        nframes = max(nframes, ptime[i] + 1)
+    rmax2 = r2[0]
+    for a in range(r2.shape[0]):
+        rmax2 = max(rmax2, r2[a])
+    lo, hi = _bbox(points, n)
+    # margin: a pair at distance ~r must never be two cells apart after rounding
+    cell = math.sqrt(rmax2) * (1.0 + 1e-5) if rmax2 > 0 else 1.0
+    # never fewer than ~1 point per cell on average: a finer grid only adds empty cells
+    ext = max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
+    cell = max(cell, ext * 1e-6, 1e-30)
+    s, dims = _grid_dims(lo, hi, cell, max_cells, nframes)
+    start, ids, sx, sy, sz = _build_grid(points, ptime, n, nframes, s, lo, dims)
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    inv = 1.0 / s
+    nr = r2.shape[0]
+    multi = queries.shape[1] > 1
+    nblk = (out_idx.shape[0] + QUERY_BLOCK - 1) // QUERY_BLOCK
+    for blk in nb.prange(nblk):
+        bd = np.empty(nsample, dtype=points.dtype)
+        bi = np.empty(nsample, dtype=np.int64)
+        for qi in range(blk * QUERY_BLOCK, min((blk + 1) * QUERY_BLOCK, out_idx.shape[0])):
+            cnt = 0
+            if qi < m and n > 0:
+                t = qtime[qi]
+                f0 = max(t - nr + 1, 0)
+                f1 = min(t + nr - 1, nframes - 1)
+                for f in range(f0, f1 + 1):
+                    rr = r2[abs(f - t)]
+                    qrow = f if multi else 0
+                    qx = queries[qi, qrow, 0]
+                    qy = queries[qi, qrow, 1]
+                    qz = queries[qi, qrow, 2]
+                    x0, x1 = _cell_range(qx, lo[0], inv, nx)
+                    y0, y1 = _cell_range(qy, lo[1], inv, ny)
+                    z0, z1 = _cell_range(qz, lo[2], inv, nz)
+                    if x0 > x1 or y0 > y1 or z0 > z1:
+                        continue
+                    for ix in range(x0, x1 + 1):
+                        for iy in range(y0, y1 + 1):
+                            base = ((f * nx + ix) * ny + iy) * nz
+                            for k in range(start[base + z0], start[base + z1 + 1]):
+                                ex = sx[k] - qx
+                                ey = sy[k] - qy
+                                ez = sz[k] - qz
+                                d = ex * ex + ey * ey + ez * ez
+                                if d < rr:
+                                    cnt = _insert(bd, bi, cnt, nsample, d, ids[k], by_dist)
+            out_cnt[qi] = cnt
+            for j in range(cnt):
+                out_idx[qi, j] = bi[j]
+            pad = bi[0] if cnt > 0 else 0
+            for j in range(cnt, nsample):
+                out_idx[qi, j] = pad
+
+
+# --------------------------------------------------------------------------- kNN
+
+
+@nb.njit(inline="always")
+def _clamp_cell(q, lo, inv, d):
+    f = min(max((q - lo) * inv, -1.0), d + 0.0)
+    return min(max(int(math.floor(f)), 0), d - 1)
+
+
+@nb.njit(**_JIT_PAR)
+def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx):
+    """k nearest of the first ``n`` points for the first ``m`` queries, ascending by
+    (squared distance, index). points (N, 3), queries (M, 3), out_idx (M, k); requires
+    k <= n. Rows >= m are filled with index 0."""
+    lo, hi = _bbox(points, n)
+    ext = np.empty(3, dtype=np.float64)
+    vol = 1.0
+    emax = 0.0
+    for a in range(3):
+        ext[a] = hi[a] - lo[a]
+        emax = max(emax, ext[a])
+    # target ~per_cell points per cell; bisection on the cell size copes with flat or
+    # degenerate clouds where the box volume says nothing
+    target = max(n / per_cell, 1.0)
+    if emax <= 0:
+        s = 1.0
+    else:
+        slo = emax * 1e-7
+        shi = emax * 2.0
+        for _ in range(60):
+            mid = math.sqrt(slo * shi)
+            tot = 1.0
+            for a in range(3):
+                tot *= math.floor(ext[a] / mid) + 1
+            if tot > target:
+                slo = mid
+            else:
+                shi = mid
+        s = shi
+    s, dims = _grid_dims(lo, hi, s, max_cells, 1)
+    ptime = np.zeros(n, dtype=np.int64)
+    start, ids, sx, sy, sz = _build_grid(points, ptime, n, 1, s, lo, dims)
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    inv = 1.0 / s
+    lmax = max(nx, ny, nz)
+    nblk = (out_idx.shape[0] + QUERY_BLOCK - 1) // QUERY_BLOCK
+    for blk in nb.prange(nblk):
+        bd = np.empty(k, dtype=points.dtype)
+        bi = np.empty(k, dtype=np.int64)
+        for qi in range(blk * QUERY_BLOCK, min((blk + 1) * QUERY_BLOCK, out_idx.shape[0])):
+            if qi >= m:
+                for j in range(k):
+                    out_idx[qi, j] = 0
+                continue
+            qx = queries[qi, 0]
+            qy = queries[qi, 1]
+            qz = queries[qi, 2]
+            q = (qx, qy, qz)
+            c = (_clamp_cell(qx, lo[0], inv, nx), _clamp_cell(qy, lo[1], inv, ny), _clamp_cell(qz, lo[2], inv, nz))
+            cnt = 0
+            for L in range(lmax + 1):
+                x0 = max(c[0] - L, 0)
+                x1 = min(c[0] + L, nx - 1)
+                y0 = max(c[1] - L, 0)
+                y1 = min(c[1] + L, ny - 1)
+                for ix in range(x0, x1 + 1):
+                    xedge = abs(ix - c[0]) == L
+                    for iy in range(y0, y1 + 1):
+                        base = (ix * ny + iy) * nz
+                        if xedge or abs(iy - c[1]) == L:
+                            za = max(c[2] - L, 0)
+                            zb = min(c[2] + L, nz - 1)
+                            for kk in range(start[base + za], start[base + zb + 1]):
+                                ex = sx[kk] - qx
+                                ey = sy[kk] - qy
+                                ez = sz[kk] - qz
+                                cnt = _insert(bd, bi, cnt, k, ex * ex + ey * ey + ez * ez, ids[kk], True)
+                        else:
+                            for iz in (c[2] - L, c[2] + L):
+                                if iz < 0 or iz >= nz:
+                                    continue
+                                for kk in range(start[base + iz], start[base + iz + 1]):
+                                    ex = sx[kk] - qx
+                                    ey = sy[kk] - qy
+                                    ez = sz[kk] - qz
+                                    cnt = _insert(bd, bi, cnt, k, ex * ex + ey * ey + ez * ez, ids[kk], True)
+                if cnt < k:
+                    continue
+                # every unvisited point lies outside the box of cells c-L .. c+L; its
+                # distance to the query is at least the gap to the nearest open face
+                gap = np.inf
+                for a in range(3):
+                    if c[a] - L > 0:
+                        g = q[a] - (lo[a] + (c[a] - L) * s)
+                        gap = min(gap, max(g, 0.0))
+                    if c[a] + L < dims[a] - 1:
+                        g = (lo[a] + (c[a] + L + 1) * s) - q[a]
+                        gap = min(gap, max(g, 0.0))
+                if gap == np.inf:
+                    break
+                gap *= 1.0 - 1e-5  # margin for rounding of the computed distances
+                if bd[k - 1] < gap * gap:
+                    break
+            for j in range(k):
+                out_idx[qi, j] = bi[j]

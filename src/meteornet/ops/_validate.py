@@ -1,0 +1,100 @@
+"""Argument checks shared by the public ops. Every error names the offending argument."""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+
+def check_float(name: str, x: object, *, shape: Sequence[int | None], finite: bool = True) -> Tensor:
+    """``x`` must be a floating tensor whose shape matches ``shape`` (None = any size)."""
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if not x.is_floating_point():
+        raise TypeError(f"{name} must have a floating dtype, got {x.dtype}")
+    if x.dim() != len(shape):
+        want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {want} ({len(shape)} dims), got {tuple(x.shape)}")
+    for axis, (got, want) in enumerate(zip(x.shape, shape)):
+        if want is not None and got != want:
+            raise ValueError(f"{name} must have size {want} in dim {axis}, got shape {tuple(x.shape)}")
+    if finite and x.numel() and not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name} contains NaN or inf")
+    return x
+
+
+def check_int_tensor(name: str, x: object, *, shape: Sequence[int], low: int = 0, high: int | None = None) -> Tensor:
+    """Integer tensor of exactly ``shape`` with values in ``[low, high]``; returned as int64."""
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.is_floating_point() or x.is_complex() or x.dtype == torch.bool:
+        raise TypeError(f"{name} must have an integer dtype, got {x.dtype}")
+    if tuple(x.shape) != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
+    if x.numel():
+        lo, hi = int(x.min()), int(x.max())
+        if lo < low:
+            raise ValueError(f"{name} must be >= {low}, got a value of {lo}")
+        if high is not None and hi > high:
+            raise ValueError(f"{name} must be <= {high}, got a value of {hi}")
+    return x.long()
+
+
+def check_lengths(name: str, lengths: object, batch: int, size: int, device: torch.device) -> Tensor | None:
+    if lengths is None:
+        return None
+    if isinstance(lengths, (list, tuple)):
+        lengths = torch.as_tensor(lengths)
+    out = check_int_tensor(name, lengths, shape=(batch,), low=0, high=size)
+    return out.to(device)
+
+
+def check_positive_int(name: str, v: object) -> int:
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+        raise TypeError(f"{name} must be an int, got {type(v).__name__}")
+    if v < 1:
+        raise ValueError(f"{name} must be >= 1, got {v}")
+    return int(v)
+
+
+def check_radii(name: str, radius: object) -> list[float]:
+    """A positive finite radius, or a non-empty sequence / 1-D tensor of them."""
+    if isinstance(radius, Tensor):
+        if radius.dim() > 1:
+            raise ValueError(f"{name} must be a scalar or 1-D, got shape {tuple(radius.shape)}")
+        values = [float(v) for v in radius.reshape(-1).tolist()]
+    elif isinstance(radius, numbers.Real) and not isinstance(radius, bool):
+        values = [float(radius)]
+    elif isinstance(radius, Sequence) and not isinstance(radius, (str, bytes)):
+        values = []
+        for v in radius:
+            if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                raise TypeError(f"{name} must hold real numbers, got {type(v).__name__}")
+            values.append(float(v))
+    else:
+        raise TypeError(f"{name} must be a float or a sequence of floats, got {type(radius).__name__}")
+    if not values:
+        raise ValueError(f"{name} must not be empty")
+    for v in values:
+        if not (v > 0 and v < float("inf")):
+            raise ValueError(f"{name} must be positive and finite, got {v}")
+    return values
+
+
+def check_same_device(**tensors: Tensor | None) -> torch.device:
+    devices = {k: t.device for k, t in tensors.items() if t is not None}
+    first = next(iter(devices.values()))
+    for k, d in devices.items():
+        if d != first:
+            names = ", ".join(f"{n} on {v}" for n, v in devices.items())
+            raise ValueError(f"all tensors must be on one device, got {names}")
+    return first
+
+
+def check_choice(name: str, value: object, choices: Sequence[str]) -> str:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+    return value  # type: ignore[return-value]
