@@ -32,8 +32,10 @@ import numpy as np
 _JIT = dict(cache=True, nogil=True)
 _JIT_PAR = dict(cache=True, nogil=True, parallel=True)
 
-#: points per FPS block (measured: 64 is the fastest of 32/64/128 at 16384 points).
-FPS_BLOCK = 64
+#: points per FPS block and blocks per group (fastest of 16/32/64 x 8/16/32 measured
+#: at 16384 -> 2048, slab and cube clouds).
+FPS_BLOCK = 32
+FPS_GROUP = 16
 #: queries per parallel task in the grid searches.
 QUERY_BLOCK = 64
 
@@ -79,7 +81,23 @@ def _morton_order(xyz, n):
                 q = 1023
             c |= _part1by2(q) << a
         codes[i] = c
-    return np.argsort(codes)
+    # LSD radix sort of the 30-bit codes, 3 passes of 10 bits (stable, O(n))
+    perm = np.arange(n)
+    tmp = np.empty(n, dtype=np.int64)
+    count = np.empty(1025, dtype=np.int64)
+    for shift in (0, 10, 20):
+        count[:] = 0
+        for i in range(n):
+            count[((codes[perm[i]] >> shift) & 1023) + 1] += 1
+        for r in range(1024):
+            count[r + 1] += count[r]
+        for i in range(n):
+            j = perm[i]
+            r = (codes[j] >> shift) & 1023
+            tmp[count[r]] = j
+            count[r] += 1
+        perm, tmp = tmp, perm
+    return perm
 
 
 @nb.njit(inline="always")
@@ -111,11 +129,56 @@ def lexmin_index(xyz, n):
 
 # --------------------------------------------------------------------------- FPS
 
+# max() is associative and exact, so reassociating it (to vectorise) cannot change a
+# result; these flags are confined to the reductions below, never to distance sums.
+_FM_MAX = {"nnan", "ninf", "reassoc", "nsz"}
+
+
+@nb.njit(fastmath=_FM_MAX, **_JIT)
+def _max_range(a, s, e):
+    m = a[s]
+    for k in range(s + 1, e):
+        m = max(m, a[k])
+    return m
+
+
+@nb.njit(inline="always")
+def _argbest(vals, args, s, e, best, xyz, order, lex, direct):
+    """Among k in [s, e) with vals[k] == best, the winner of the tie-break order;
+    returns k itself (``direct``) or args[k]."""
+    bk = -1
+    for k in range(s, e):
+        if vals[k] == best:
+            j = k if direct else args[k]
+            if bk < 0 or _before(xyz, order[j], order[bk], lex):
+                bk = j
+    return bk
+
+
+@nb.njit(inline="always")
+def _box_lb(box, b, cx, cy, cz, zero):
+    """Squared distance from (cx, cy, cz) to box b: never more than the identically
+    rounded squared distance to any point inside the box."""
+    dx = max(max(box[0, b] - cx, cx - box[1, b]), zero)
+    dy = max(max(box[2, b] - cy, cy - box[3, b]), zero)
+    dz = max(max(box[4, b] - cz, cz - box[5, b]), zero)
+    return dx * dx + dy * dy + dz * dz
+
 
 @nb.njit(**_JIT)
 def _fps_cloud(xyz, n, npoint, start, lex, out):
+    """Exact FPS of the first n points of xyz (N, 3) into out[:npoint].
+
+    Points are put in Morton order and cut into blocks of FPS_BLOCK, blocks into
+    groups of FPS_GROUP; each block and group keeps its bounding box and the largest
+    current distance in it (and where). A new sample only updates the blocks whose box
+    is closer to it than their largest distance: all others cannot change. The
+    arg-max follows the same tie-break as the naive loop, so the result is identical.
+    """
     bs = FPS_BLOCK
+    gs = FPS_GROUP
     nblk = (n + bs - 1) // bs
+    ngrp = (nblk + gs - 1) // gs
     order = _morton_order(xyz, n)
     dt = xyz.dtype
     sx = np.empty(n, dtype=dt)
@@ -127,29 +190,34 @@ def _fps_cloud(xyz, n, npoint, start, lex, out):
         sy[k] = xyz[i, 1]
         sz[k] = xyz[i, 2]
     mind = np.full(n, np.inf, dtype=dt)
-    bmin = np.empty((nblk, 3), dtype=dt)
-    bmax = np.empty((nblk, 3), dtype=dt)
+    box = np.empty((6, nblk), dtype=dt)  # x0, x1, y0, y1, z0, z1
+    gbox = np.empty((6, ngrp), dtype=dt)
     bval = np.full(nblk, np.inf, dtype=dt)
     barg = np.zeros(nblk, dtype=np.int64)
+    gval = np.full(ngrp, np.inf, dtype=dt)
+    garg = np.zeros(ngrp, dtype=np.int64)
     for b in range(nblk):
         s = b * bs
         e = min(s + bs, n)
-        x0 = x1 = sx[s]
-        y0 = y1 = sy[s]
-        z0 = z1 = sz[s]
+        box[0, b] = box[1, b] = sx[s]
+        box[2, b] = box[3, b] = sy[s]
+        box[4, b] = box[5, b] = sz[s]
         for k in range(s + 1, e):
-            x0 = min(x0, sx[k])
-            x1 = max(x1, sx[k])
-            y0 = min(y0, sy[k])
-            y1 = max(y1, sy[k])
-            z0 = min(z0, sz[k])
-            z1 = max(z1, sz[k])
-        bmin[b, 0] = x0
-        bmin[b, 1] = y0
-        bmin[b, 2] = z0
-        bmax[b, 0] = x1
-        bmax[b, 1] = y1
-        bmax[b, 2] = z1
+            box[0, b] = min(box[0, b], sx[k])
+            box[1, b] = max(box[1, b], sx[k])
+            box[2, b] = min(box[2, b], sy[k])
+            box[3, b] = max(box[3, b], sy[k])
+            box[4, b] = min(box[4, b], sz[k])
+            box[5, b] = max(box[5, b], sz[k])
+    for g in range(ngrp):
+        b0 = g * gs
+        b1 = min(b0 + gs, nblk)
+        for a in range(0, 6, 2):
+            gbox[a, g] = box[a, b0]
+            gbox[a + 1, g] = box[a + 1, b0]
+            for b in range(b0 + 1, b1):
+                gbox[a, g] = min(gbox[a, g], box[a, b])
+                gbox[a + 1, g] = max(gbox[a + 1, g], box[a + 1, b])
     zero = xyz[start, 0] - xyz[start, 0]
     cur = start
     out[0] = cur
@@ -157,56 +225,42 @@ def _fps_cloud(xyz, n, npoint, start, lex, out):
     cy = xyz[cur, 1]
     cz = xyz[cur, 2]
     for it in range(1, npoint):
-        for b in range(nblk):
-            # squared distance from the new sample to the block's box: a lower bound
-            # of the (identically rounded) distance to every point of the block
-            dx = zero
-            if cx < bmin[b, 0]:
-                dx = bmin[b, 0] - cx
-            elif cx > bmax[b, 0]:
-                dx = cx - bmax[b, 0]
-            dy = zero
-            if cy < bmin[b, 1]:
-                dy = bmin[b, 1] - cy
-            elif cy > bmax[b, 1]:
-                dy = cy - bmax[b, 1]
-            dz = zero
-            if cz < bmin[b, 2]:
-                dz = bmin[b, 2] - cz
-            elif cz > bmax[b, 2]:
-                dz = cz - bmax[b, 2]
-            if dx * dx + dy * dy + dz * dz >= bval[b]:
+        for g in range(ngrp):
+            if _box_lb(gbox, g, cx, cy, cz, zero) >= gval[g]:
                 continue
-            s = b * bs
-            e = min(s + bs, n)
-            for k in range(s, e):
-                ex = sx[k] - cx
-                ey = sy[k] - cy
-                ez = sz[k] - cz
-                d = ex * ex + ey * ey + ez * ez
-                if d < mind[k]:
-                    mind[k] = d
-            best = mind[s]
-            bk = s
-            for k in range(s + 1, e):
-                m = mind[k]
-                if m > best or (m == best and _before(xyz, order[k], order[bk], lex)):
-                    best = m
-                    bk = k
-            bval[b] = best
-            barg[b] = bk
-        best = bval[0]
-        bk = barg[0]
-        for b in range(1, nblk):
-            v = bval[b]
-            if v > best or (v == best and _before(xyz, order[barg[b]], order[bk], lex)):
-                best = v
-                bk = barg[b]
+            b0 = g * gs
+            b1 = min(b0 + gs, nblk)
+            for b in range(b0, b1):
+                if _box_lb(box, b, cx, cy, cz, zero) >= bval[b]:
+                    continue
+                s = b * bs
+                e = min(s + bs, n)
+                for k in range(s, e):
+                    ex = sx[k] - cx
+                    ey = sy[k] - cy
+                    ez = sz[k] - cz
+                    mind[k] = min(mind[k], ex * ex + ey * ey + ez * ez)
+                best = _max_range(mind, s, e)
+                bval[b] = best
+                barg[b] = _argbest(mind, barg, s, e, best, xyz, order, lex, True)
+            best = _max_range(bval, b0, b1)
+            gval[g] = best
+            garg[g] = _argbest(bval, barg, b0, b1, best, xyz, order, lex, False)
+        best = _max_range(gval, 0, ngrp)
+        bk = _argbest(gval, garg, 0, ngrp, best, xyz, order, lex, False)
         cur = order[bk]
         out[it] = cur
         cx = sx[bk]
         cy = sy[bk]
         cz = sz[bk]
+
+
+@nb.njit(**_JIT)
+def fps_one(xyz, n, npoint, start, lex, out):
+    """One cloud, no thread pool (cheaper to launch than ``fps_batch`` for B == 1)."""
+    if start < 0:
+        start = lexmin_index(xyz, n)
+    _fps_cloud(xyz, n, npoint, start, lex, out)
 
 
 @nb.njit(**_JIT_PAR)
@@ -345,14 +399,15 @@ def _insert(bd, bi, cnt, k, d, i, by_dist):
 
 
 @nb.njit(**_JIT_PAR)
-def ball_query_cloud(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, max_cells, out_idx, out_cnt):
+def ball_query_cloud(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, max_cells, out_idx, out_d2, out_cnt):
     """Spatiotemporal ball query for one cloud.
 
     points (N, 3), ptime (N,) int64 frame of each point (all 0 for a plain query);
     queries (M, Q, 3): Q == 1 one position, Q == T one position per frame (chained);
     qtime (M,) int64; r2 (R,) squared radius per |dt| (|dt| >= R: never a neighbour);
-    out_idx (M, nsample) int64, out_cnt (M,) int64. Only the first n points and m
-    queries are used; rows >= m get count 0 and index 0.
+    out_idx (M, nsample) int64, out_d2 (M, nsample) squared distances of out_idx,
+    out_cnt (M,) int64. Only the first n points and m queries are used; rows >= m get
+    count 0 and index 0.
     """
     nframes = 1
     for i in range(n):
@@ -406,9 +461,20 @@ def ball_query_cloud(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, 
             out_cnt[qi] = cnt
             for j in range(cnt):
                 out_idx[qi, j] = bi[j]
-            pad = bi[0] if cnt > 0 else 0
+                out_d2[qi, j] = bd[j]
+            if cnt > 0:
+                pad = bi[0]
+                pd = bd[0]
+            else:  # no neighbour: index 0, and its true distance
+                pad = 0
+                qrow = ptime[0] if multi else 0
+                ex = points[0, 0] - queries[qi, qrow, 0]
+                ey = points[0, 1] - queries[qi, qrow, 1]
+                ez = points[0, 2] - queries[qi, qrow, 2]
+                pd = ex * ex + ey * ey + ez * ez
             for j in range(cnt, nsample):
                 out_idx[qi, j] = pad
+                out_d2[qi, j] = pd
 
 
 # --------------------------------------------------------------------------- kNN
@@ -421,10 +487,10 @@ def _clamp_cell(q, lo, inv, d):
 
 
 @nb.njit(**_JIT_PAR)
-def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx):
+def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx, out_d2):
     """k nearest of the first ``n`` points for the first ``m`` queries, ascending by
-    (squared distance, index). points (N, 3), queries (M, 3), out_idx (M, k); requires
-    k <= n. Rows >= m are filled with index 0."""
+    (squared distance, index). points (N, 3), queries (M, 3), out_idx (M, k) and their
+    squared distances out_d2 (M, k); requires k <= n. Rows >= m get index 0."""
     lo, hi = _bbox(points, n)
     ext = np.empty(3, dtype=np.float64)
     vol = 1.0
@@ -462,8 +528,12 @@ def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx):
         bi = np.empty(k, dtype=np.int64)
         for qi in range(blk * QUERY_BLOCK, min((blk + 1) * QUERY_BLOCK, out_idx.shape[0])):
             if qi >= m:
+                ex = points[0, 0] - queries[qi, 0]
+                ey = points[0, 1] - queries[qi, 1]
+                ez = points[0, 2] - queries[qi, 2]
                 for j in range(k):
                     out_idx[qi, j] = 0
+                    out_d2[qi, j] = ex * ex + ey * ey + ez * ez
                 continue
             qx = queries[qi, 0]
             qy = queries[qi, 1]
@@ -516,3 +586,4 @@ def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx):
                     break
             for j in range(k):
                 out_idx[qi, j] = bi[j]
+                out_d2[qi, j] = bd[j]

@@ -28,10 +28,11 @@ def gather(values: Tensor, idx: Tensor) -> Tensor:
         )
     if idx.is_floating_point() or idx.dtype == torch.bool:
         raise TypeError(f"idx must have an integer dtype, got {idx.dtype}")
-    B = values.shape[0]
+    B, N = values.shape[:2]
+    # one index_select over the flattened batch: a row copy per index, several times
+    # faster than torch.gather with an expanded index on CPU (benchmarks/bench_ops.py)
     flat = idx.reshape(B, -1).long()
-    if values.dim() == 2:
-        return torch.gather(values, 1, flat).reshape(idx.shape)
-    C = values.shape[2]
-    out = torch.gather(values, 1, flat.unsqueeze(-1).expand(-1, -1, C))
-    return out.reshape(*idx.shape, C)
+    if B > 1:
+        flat = flat + torch.arange(B, device=idx.device).unsqueeze(1) * N
+    rows = values.reshape(B * N, *values.shape[2:]).index_select(0, flat.reshape(-1))
+    return rows.reshape(*idx.shape, *values.shape[2:])

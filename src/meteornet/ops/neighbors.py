@@ -118,11 +118,19 @@ def _sqdist(a: Tensor, b: Tensor) -> Tensor:
     return d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]
 
 
-def _finish(q: _Query, idx: Tensor, count: Tensor) -> Neighbors:
-    """Distances of the returned indices, computed differentiably in the input dtype."""
-    nbr = gather(q.points, idx)  # (B, M, K, 3)
-    at = _query_at_points(q.query, gather(q.ptime, idx))  # (B, M, K, 3)
-    return Neighbors(_sqdist(nbr, at), idx, count)
+def _needs_grad(*tensors: Tensor) -> bool:
+    return torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+
+
+def _finish(q: _Query, idx: Tensor, d2: Tensor, count: Tensor) -> Neighbors:
+    """Wrap a search result. The search's own distances are returned as they are (they
+    are computed by the same formula) unless a gradient is needed or the input is of a
+    lower precision than the search; then they are recomputed from the coordinates."""
+    if _needs_grad(q.query, q.points) or d2.dtype != q.points.dtype:
+        nbr = gather(q.points, idx)  # (B, M, K, 3)
+        at = _query_at_points(q.query, gather(q.ptime, idx))  # (B, M, K, 3)
+        d2 = _sqdist(nbr, at)
+    return Neighbors(d2, idx, count)
 
 
 def _squared_radii(q: _Query, dtype: torch.dtype, device) -> Tensor:
@@ -133,7 +141,7 @@ def _squared_radii(q: _Query, dtype: torch.dtype, device) -> Tensor:
 # --------------------------------------------------------------------------- dense (torch) core
 
 
-def _dense_block(q: _Query, m0: int, m1: int) -> tuple[Tensor, Tensor]:
+def _dense_block(q: _Query, m0: int, m1: int) -> tuple[Tensor, Tensor, Tensor]:
     """Exact neighbours of queries m0:m1 by a dense (B, m, N) comparison."""
     B, N = q.points.shape[:2]
     x = q.points.detach()
@@ -168,18 +176,18 @@ def _dense_block(q: _Query, m0: int, m1: int) -> tuple[Tensor, Tensor]:
     slot = torch.arange(K, device=x.device)
     pad = torch.where(count > 0, take[..., 0], torch.zeros_like(count)).unsqueeze(-1)
     idx = torch.where(slot < count.unsqueeze(-1), take, pad)
-    return idx, count
+    return idx, d2.gather(2, idx), count
 
 
-def _dense(q: _Query, chunk: int | None) -> tuple[Tensor, Tensor]:
+def _dense(q: _Query, chunk: int | None) -> tuple[Tensor, Tensor, Tensor]:
     B, M = q.query.shape[:2]
     if M == 0 or chunk is None or chunk >= M:
         return _dense_block(q, 0, M)
     parts = [_dense_block(q, m0, min(m0 + chunk, M)) for m0 in range(0, M, chunk)]
-    return torch.cat([p[0] for p in parts], dim=1), torch.cat([p[1] for p in parts], dim=1)
+    return tuple(torch.cat([p[i] for p in parts], dim=1) for i in range(3))  # type: ignore[return-value]
 
 
-def _numba(q: _Query) -> tuple[Tensor, Tensor]:
+def _numba(q: _Query) -> tuple[Tensor, Tensor, Tensor]:
     from . import _numba_kernels as K
 
     B, M = q.query.shape[:2]
@@ -191,24 +199,26 @@ def _numba(q: _Query) -> tuple[Tensor, Tensor]:
     ptime = _backend.to_numpy(q.ptime)
     qtime = _backend.to_numpy(q.qtime)
     idx = torch.empty((B, M, q.nsample), dtype=torch.long)
+    d2 = torch.empty((B, M, q.nsample), dtype=kd)
     count = torch.empty((B, M), dtype=torch.long)
-    idx_np, cnt_np = idx.numpy(), count.numpy()
+    idx_np, d2_np, cnt_np = idx.numpy(), d2.numpy(), count.numpy()
     max_cells = max(1 << 15, 8 * N)
+    plen, qlen = q.plen.tolist(), q.qlen.tolist()
     for b in range(B):
         K.ball_query_cloud(
-            pts[b], ptime[b], int(q.plen[b]), qry[b], qtime[b], int(q.qlen[b]),
-            r2, q.nsample, q.by_dist, max_cells, idx_np[b], cnt_np[b],
+            pts[b], ptime[b], plen[b], qry[b], qtime[b], qlen[b],
+            r2, q.nsample, q.by_dist, max_cells, idx_np[b], d2_np[b], cnt_np[b],
         )
-    return idx, count
+    return idx, d2, count
 
 
 def _run(q: _Query, backend: str) -> Neighbors:
+    if q.points.shape[1] == 0:
+        raise ValueError("points must hold at least one point (got N = 0)")
     which = _backend.resolve(backend, q.points.device)
     if which == "numba":
-        idx, count = _numba(q)
-    else:
-        idx, count = _dense(q, _backend.query_chunk(q.points.shape[0], q.points.shape[1], 3))
-    return _finish(q, idx, count)
+        return _finish(q, *_numba(q))
+    return _finish(q, *_dense(q, _backend.query_chunk(q.points.shape[0], q.points.shape[1], 3)))
 
 
 # --------------------------------------------------------------------------- public API
@@ -347,7 +357,7 @@ def _parse_knn(query, points, k, query_lengths, point_lengths):
     return k, qlen, plen
 
 
-def _knn_dense(query, points, k, qlen, plen, chunk):
+def _knn_dense(query, points, k, qlen, plen, chunk) -> tuple[Tensor, Tensor]:
     B, M = query.shape[:2]
     N = points.shape[1]
     x = points.detach()
@@ -363,11 +373,15 @@ def _knn_dense(query, points, k, qlen, plen, chunk):
         parts.append(torch.sort(d2, dim=2, stable=True).indices[..., :k])
     idx = torch.cat(parts, dim=1)[:, :M]
     rows = torch.arange(M, device=x.device).view(1, M, 1) < qlen.view(B, 1, 1)
-    return torch.where(rows, idx, torch.zeros_like(idx))
+    idx = torch.where(rows, idx, torch.zeros_like(idx))
+    return idx, _sqdist(gather(x, idx), qq.unsqueeze(2))
 
 
-def _knn_result(query, points, idx):
-    return KNN(_sqdist(gather(points, idx), query.unsqueeze(2)), idx)
+def _knn_result(query, points, idx, d2):
+    """As :func:`_finish`: recompute distances only for a gradient or a lower precision."""
+    if _needs_grad(query, points) or d2.dtype != points.dtype:
+        d2 = _sqdist(gather(points, idx), query.unsqueeze(2))
+    return KNN(d2, idx)
 
 
 def knn(
@@ -397,7 +411,7 @@ def knn(
     which = _backend.resolve(backend, points.device)
     if which == "torch":
         chunk = _backend.query_chunk(points.shape[0], points.shape[1], 3)
-        return _knn_result(query, points, _knn_dense(query, points, k, qlen, plen, chunk))
+        return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, chunk))
     from . import _numba_kernels as K
 
     B, M = query.shape[:2]
@@ -405,11 +419,13 @@ def knn(
     pts = _backend.to_numpy(points, kd)
     qry = _backend.to_numpy(query, kd)
     idx = torch.empty((B, M, k), dtype=torch.long)
-    idx_np = idx.numpy()
+    d2 = torch.empty((B, M, k), dtype=kd)
+    idx_np, d2_np = idx.numpy(), d2.numpy()
     max_cells = max(1 << 12, 4 * points.shape[1])
+    plen_l, qlen_l = plen.tolist(), qlen.tolist()
     for b in range(B):
-        K.knn_cloud(pts[b], int(plen[b]), qry[b], int(qlen[b]), k, KNN_POINTS_PER_CELL, max_cells, idx_np[b])
-    return _knn_result(query, points, idx)
+        K.knn_cloud(pts[b], plen_l[b], qry[b], qlen_l[b], k, KNN_POINTS_PER_CELL, max_cells, idx_np[b], d2_np[b])
+    return _knn_result(query, points, idx, d2)
 
 
 #: target mean occupancy of the kNN grid (measured best of 1/2/4/8 in bench_ops.py).
@@ -427,4 +443,4 @@ def knn_naive(
 ) -> KNN:
     """Reference for :func:`knn`: a dense distance matrix and a stable sort."""
     k, qlen, plen = _parse_knn(query, points, k, query_lengths, point_lengths)
-    return _knn_result(query, points, _knn_dense(query, points, k, qlen, plen, None))
+    return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, None))
