@@ -1,0 +1,30 @@
+"""The numba kernels are compiled once per machine: a new process loads them from the
+on-disk cache instead of compiling again."""
+
+import subprocess
+import sys
+
+SCRIPT = """
+import torch
+from meteornet import ops
+from meteornet.ops import _numba_kernels as K
+p = torch.rand(1, 500, 3)
+ops.farthest_point_sample(p, 10)
+ops.farthest_point_sample(torch.rand(2, 500, 3), 10)
+ops.ball_query(p[:, :20], p, 0.1, 8)
+ops.knn(p[:, :20], p, 3)
+for f in (K.fps_one, K.fps_batch, K.ball_query_cloud, K.knn_cloud):
+    print(f.__name__, sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values()))
+"""
+
+
+def run() -> dict[str, tuple[int, int]]:
+    out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, check=True).stdout
+    return {name: (int(h), int(m)) for name, h, m in (line.split() for line in out.strip().splitlines())}
+
+
+def test_second_process_loads_compiled_kernels_from_cache():
+    run()  # compiles (or loads) and writes the cache
+    stats = run()
+    for name, (hits, misses) in stats.items():
+        assert misses == 0 and hits >= 1, (name, hits, misses)
