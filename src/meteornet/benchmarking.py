@@ -31,6 +31,7 @@ class Row:
     fn: Callable[[], object]
     peer: bool = False
     check: Callable[[object], str] | None = None
+    slow: bool = False  # timed on its own after the others (its memory traffic disturbs them)
     times: list[float] = field(default_factory=list)
     status: str = ""
 
@@ -46,16 +47,23 @@ def run_group(rows: list[Row], repeats: int, min_seconds: float) -> None:
     for r in rows:  # warm-up (JIT, caches) and correctness
         out = r.fn()
         r.status = r.check(out) if r.check else ""
+    fast = [r for r in rows if not r.slow]
     t_end = time.perf_counter() + min_seconds
     i = 0
     while i < repeats or time.perf_counter() < t_end:
-        for r in rows:
+        for r in fast:
             t0 = time.perf_counter()
             r.fn()
             r.times.append(time.perf_counter() - t0)
         i += 1
         if i >= 200:
             break
+    for r in rows:
+        if r.slow:
+            for _ in range(3):
+                t0 = time.perf_counter()
+                r.fn()
+                r.times.append(time.perf_counter() - t0)
 
 
 def render(title: str, rows: list[Row]) -> str:
@@ -64,8 +72,9 @@ def render(title: str, rows: list[Row]) -> str:
     lines = [f"**{title}**", "", "| implementation | semantics | median ms | ratio to fastest peer | result |", "|---|---|---:|---:|---|"]
     for r in rows:
         med = statistics.median(r.times) * 1e3
+        name = r.name + (" (timed apart, 3 calls)" if r.slow else "")
         ratio = f"{med / (best_peer * 1e3):.2f}" if best_peer else "-"
-        lines.append(f"| {r.name} | {r.semantics} | {med:.2f} | {ratio} | {r.status} |")
+        lines.append(f"| {name} | {r.semantics} | {med:.2f} | {ratio} | {r.status} |")
     return "\n".join(lines)
 
 
@@ -154,7 +163,7 @@ def _fps_group(gen, peers: _Peers, B: int, quick: bool) -> tuple[str, list[Row]]
     ]
     if not quick:
         rows.append(Row("meteornet torch (CUDA path, on CPU)", "exact, start 0",
-                        lambda: ops.farthest_point_sample(xyz, S, start="first", backend="torch"), check=_exact_idx(ref)))
+                        lambda: ops.farthest_point_sample(xyz, S, start="first", backend="torch"), check=_exact_idx(ref), slow=True))
     if peers.fpsample is not None:
         arrs = [xyz[b].numpy() for b in range(B)]
         fps = peers.fpsample
@@ -192,7 +201,7 @@ def _ball_group(gen, peers: _Peers, quick: bool) -> tuple[str, list[Row]]:
     ]
     if not quick:
         rows.append(Row("meteornet torch (CUDA path, on CPU)", "32 nearest in r",
-                        lambda: ops.ball_query(centres, pts, R, K, backend="torch"), check=_exact_idx(ref.idx)))
+                        lambda: ops.ball_query(centres, pts, R, K, backend="torch"), check=_exact_idx(ref.idx), slow=True))
     if peers.pykdtree is not None:
         rows.append(Row("pykdtree query(k=32, upper bound r)", "32 nearest in r",
                         lambda: _kd_ball(peers.pykdtree.KDTree, pn, cn, R, K, N), peer=True, check=same))
@@ -226,7 +235,7 @@ def _st_group(gen, peers: _Peers, T: int, radii: list[float], quick: bool) -> tu
     ]
     if not quick:
         rows.append(Row("meteornet torch (CUDA path, on CPU), direct", "32 nearest, r(|dt|)",
-                        lambda: ops.spatiotemporal_ball_query(centres, pts, radii, K, backend="torch", **kw), check=_exact_idx(ref_d.idx)))
+                        lambda: ops.spatiotemporal_ball_query(centres, pts, radii, K, backend="torch", **kw), check=_exact_idx(ref_d.idx), slow=True))
     if peers.pykdtree is not None:
         rows.append(Row("pykdtree per frame + merge, direct", "32 nearest, r(|dt|)",
                         lambda: _kd_spatiotemporal(pn, tn, cn, ctn, radii, K), peer=True, check=_same_sets(ref_d.idx[0], ref_d.count[0])))
@@ -250,7 +259,7 @@ def _knn_group(gen, peers: _Peers, quick: bool) -> tuple[str, list[Row]]:
     rows = [Row("meteornet numba", "exact 3-NN", lambda: ops.knn(query, coarse, 3))]
     if not quick:
         rows.append(Row("meteornet torch (CUDA path, on CPU)", "exact 3-NN", lambda: ops.knn(query, coarse, 3, backend="torch"),
-                        check=_exact_idx(ref.idx)))
+                        check=_exact_idx(ref.idx), slow=True))
     if peers.pykdtree is not None:
         rows.append(Row("pykdtree query(k=3)", "exact 3-NN", lambda: peers.pykdtree.KDTree(cn).query(qn, k=3), peer=True, check=rows_equal))
     if peers.scipy_spatial is not None:
