@@ -267,3 +267,41 @@ def test_bad_inputs():
     for fn, exc, msg in cases:
         with pytest.raises(exc, match=msg):
             fn()
+
+
+def test_frame_index_bound():
+    p, q = torch.rand(1, 10, 3), torch.rand(1, 2, 3)
+    t = torch.zeros(1, 10, dtype=torch.long)
+    with pytest.raises(ValueError, match="point_time must be <= 65535"):
+        spatiotemporal_ball_query(q, p, [0.1], 4, query_time=t[:, :2], point_time=t + 70000)
+    with pytest.raises(ValueError, match="query_time must be <= 65535"):
+        spatiotemporal_ball_query(q, p, [0.1], 4, query_time=t[:, :2] + 70000, point_time=t)
+
+
+def test_half_precision_searches_in_float32(gen):
+    points = random_cloud(gen, 2, 300, "uniform")
+    query = random_cloud(gen, 2, 40, "uniform")
+    for dtype in (torch.bfloat16, torch.float16):
+        ph, qh = points.to(dtype), query.to(dtype)
+        want = ref.ball_query(qh.float(), ph.float(), [0.2], 8)
+        for backend in ("numba", "torch"):
+            res = ball_query(qh, ph, 0.2, 8, backend=backend)
+            assert torch.equal(res.idx, torch.from_numpy(want[0])) and torch.equal(res.count, torch.from_numpy(want[1]))
+            assert res.dists2.dtype == dtype
+
+
+def test_torch_backend_chunks_agree(gen, monkeypatch):
+    """The torch (CUDA) path splits queries into chunks; the seams must not show."""
+    from meteornet.ops import _backend
+
+    points = random_cloud(gen, 2, 200, "clustered")
+    ptime = torch.randint(0, 3, (2, 200), generator=gen)
+    query, qtime = points[:, :50] + 0.01, ptime[:, :50]
+    kw = dict(query_time=qtime, point_time=ptime)
+    want = spatiotemporal_ball_query_naive(query, points, [0.1, 0.15], 8, **kw)
+    monkeypatch.setattr(_backend, "query_chunk", lambda *a, **k: 7)
+    got = spatiotemporal_ball_query(query, points, [0.1, 0.15], 8, backend="torch", **kw)
+    assert all(torch.equal(a, b) for a, b in zip(got, want))
+    from meteornet.ops import knn, knn_naive
+
+    assert torch.equal(knn(query, points, 5, backend="torch").idx, knn_naive(query, points, 5).idx)

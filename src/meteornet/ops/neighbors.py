@@ -20,6 +20,8 @@ from ._validate import (
 from .gather import gather
 
 BALL_MODES = ("nearest", "first")
+#: largest frame index accepted (the CPU grid keeps one slab of cells per frame).
+MAX_FRAME = 65535
 
 
 class Neighbors(NamedTuple):
@@ -91,7 +93,9 @@ def _parse(query, points, radius, nsample, query_time, point_time, query_lengths
             raise ValueError("spatiotemporal_ball_query needs query_time (B, M) and point_time (B, N)")
         high = query.shape[2] - 1 if query.dim() == 4 else None  # chained: frames < T
         qtime = check_int_tensor("query_time", query_time, shape=(B, M), high=high)
-        ptime = check_int_tensor("point_time", point_time, shape=(B, N), high=high)
+        ptime = check_int_tensor("point_time", point_time, shape=(B, N), high=MAX_FRAME if high is None else high)
+        if high is None:
+            qtime = check_int_tensor("query_time", qtime, shape=(B, M), high=MAX_FRAME)
         if query.dim() == 3:
             query = query.unsqueeze(2)
         if _is_scalar(radius):  # one radius for every offset that can occur
