@@ -54,8 +54,7 @@ def _part1by2(v):
 
 
 @nb.njit(**_JIT)
-def _morton_order(xyz, n):
-    """Indices of the first ``n`` points sorted by 30-bit Morton code."""
+def _bbox(xyz, n):
     lo = np.empty(3, dtype=np.float64)
     hi = np.empty(3, dtype=np.float64)
     for a in range(3):
@@ -64,10 +63,19 @@ def _morton_order(xyz, n):
     for i in range(n):
         for a in range(3):
             v = xyz[i, a]
-            if v < lo[a]:
-                lo[a] = v
-            if v > hi[a]:
-                hi[a] = v
+            lo[a] = min(lo[a], v)
+            hi[a] = max(hi[a], v)
+    if n == 0:
+        for a in range(3):
+            lo[a] = 0.0
+            hi[a] = 0.0
+    return lo, hi
+
+
+@nb.njit(**_JIT)
+def _morton_order(xyz, n):
+    """Indices of the first ``n`` points sorted by 30-bit Morton code."""
+    lo, hi = _bbox(xyz, n)
     scale = np.empty(3, dtype=np.float64)
     for a in range(3):
         ext = hi[a] - lo[a]
@@ -335,25 +343,6 @@ def _build_grid(xyz, ptime, n, nframes, s, lo, dims):
         sy[k] = xyz[i, 1]
         sz[k] = xyz[i, 2]
     return start, ids, sx, sy, sz
-
-
-@nb.njit(**_JIT)
-def _bbox(xyz, n):
-    lo = np.empty(3, dtype=np.float64)
-    hi = np.empty(3, dtype=np.float64)
-    for a in range(3):
-        lo[a] = np.inf
-        hi[a] = -np.inf
-    for i in range(n):
-        for a in range(3):
-            v = xyz[i, a]
-            lo[a] = min(lo[a], v)
-            hi[a] = max(hi[a], v)
-    if n == 0:
-        for a in range(3):
-            lo[a] = 0.0
-            hi[a] = 0.0
-    return lo, hi
 
 
 @nb.njit(inline="always")
