@@ -91,11 +91,9 @@ def _parse(query, points, radius, nsample, query_time, point_time, query_lengths
     if temporal:
         if query_time is None or point_time is None:
             raise ValueError("spatiotemporal_ball_query needs query_time (B, M) and point_time (B, N)")
-        high = query.shape[2] - 1 if query.dim() == 4 else None  # chained: frames < T
+        high = query.shape[2] - 1 if query.dim() == 4 else MAX_FRAME  # chained: frames < T
         qtime = check_int_tensor("query_time", query_time, shape=(B, M), high=high)
-        ptime = check_int_tensor("point_time", point_time, shape=(B, N), high=MAX_FRAME if high is None else high)
-        if high is None:
-            qtime = check_int_tensor("query_time", qtime, shape=(B, M), high=MAX_FRAME)
+        ptime = check_int_tensor("point_time", point_time, shape=(B, N), high=high)
         if query.dim() == 3:
             query = query.unsqueeze(2)
         if _is_scalar(radius):  # one radius for every offset that can occur
