@@ -13,7 +13,11 @@ ops.farthest_point_sample(p, 10)
 ops.farthest_point_sample(torch.rand(2, 500, 3), 10)
 ops.ball_query(p[:, :20], p, 0.1, 8)
 ops.knn(p[:, :20], p, 3)
-for f in (K.fps_one, K.fps_batch, K.ball_query_cloud, K.knn_cloud):
+torch.set_num_threads(1)
+ops.farthest_point_sample(torch.rand(2, 500, 3), 10)
+ops.ball_query(p[:, :20], p, 0.1, 8)
+ops.knn(p[:, :20], p, 3)
+for f in (K.fps_one, K.fps_batch, K.fps_batch_serial, K.ball_query_cloud, K.ball_query_cloud_serial, K.knn_cloud, K.knn_cloud_serial):
     print(f.__name__, sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values()))
 """
 

@@ -6,10 +6,21 @@
 * ``"torch"``: pure PyTorch, chunked over queries so memory stays bounded. It runs on
   any device and is the CUDA path (no compile step at install). It computes exactly
   what the naive references compute.
-* ``"auto"`` (default): ``"numba"`` for CPU tensors, ``"torch"`` otherwise.
+* ``"auto"`` (default): ``"numba"`` for CPU tensors, ``"torch"`` otherwise. Numba was
+  measured faster on CPU at every size, down to 32 points (README), so there is no size
+  switch.
+
+Threads: the parallel Numba kernels use as many threads as ``torch.get_num_threads()``
+(so ``torch.set_num_threads`` governs both). Numba's OpenMP pool, like GNU OpenMP itself,
+is not fork-safe: a forked child of a process that has run a parallel kernel is aborted
+by Numba if it runs one too. The dispatch therefore switches to the serial twin of every
+kernel in such a child (e.g. ``DataLoader`` workers on Linux), and when torch is set to
+one thread.
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import torch
@@ -27,6 +38,28 @@ def resolve(backend: str, device: torch.device) -> str:
     if backend == "numba" and device.type != "cpu":
         raise ValueError(f"backend='numba' runs on CPU tensors only, got tensors on {device}")
     return backend
+
+
+_parallel_pid: int | None = None  # the process that started Numba's thread pool
+
+
+def use_parallel() -> bool:
+    """Whether to run the parallel Numba kernels in this process now (see module doc)."""
+    global _parallel_pid
+    pid = os.getpid()
+    if _parallel_pid is not None and _parallel_pid != pid:
+        return False  # forked after the pool started: parallel kernels would abort
+    want = torch.get_num_threads()
+    if want <= 1:
+        return False
+    import numba
+
+    want = min(want, numba.config.NUMBA_NUM_THREADS)
+    if _parallel_pid is None:
+        _parallel_pid = pid
+    if numba.get_num_threads() != want:
+        numba.set_num_threads(want)
+    return True
 
 
 def kernel_dtype(dtype: torch.dtype) -> torch.dtype:

@@ -285,6 +285,13 @@ def fps_batch(xyz, lengths, npoints, starts, lex, out):
         _fps_cloud(xyz[b], n, npoints[b], s, lex, out[b])
 
 
+@nb.njit(**_JIT)
+def fps_batch_serial(xyz, lengths, npoints, starts, lex, out):
+    """``fps_batch`` on the calling thread only (see ``_backend.use_parallel``)."""
+    for b in range(xyz.shape[0]):
+        fps_one(xyz[b], lengths[b], npoints[b], starts[b], lex, out[b])
+
+
 # --------------------------------------------------------------------------- uniform grid
 
 
@@ -387,17 +394,8 @@ def _insert(bd, bi, cnt, k, d, i, by_dist):
 # --------------------------------------------------------------------------- ball query
 
 
-@nb.njit(**_JIT_PAR)
-def ball_query_cloud(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, max_cells, out_idx, out_d2, out_cnt):
-    """Spatiotemporal ball query for one cloud.
-
-    points (N, 3), ptime (N,) int64 frame of each point (all 0 for a plain query);
-    queries (M, Q, 3): Q == 1 one position, Q == T one position per frame (chained);
-    qtime (M,) int64; r2 (R,) squared radius per |dt| (|dt| >= R: never a neighbour);
-    out_idx (M, nsample) int64, out_d2 (M, nsample) squared distances of out_idx,
-    out_cnt (M,) int64. Only the first n points and m queries are used; rows >= m get
-    count 0 and index 0.
-    """
+@nb.njit(**_JIT)
+def _ball_grid(points, ptime, n, r2, max_cells):
     nframes = 1
     for i in range(n):
         nframes = max(nframes, ptime[i] + 1)
@@ -412,58 +410,89 @@ def ball_query_cloud(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, 
     cell = max(cell, ext * 1e-6, 1e-30)
     s, dims = _grid_dims(lo, hi, cell, max_cells, nframes)
     start, ids, sx, sy, sz = _build_grid(points, ptime, n, nframes, s, lo, dims)
+    return nframes, lo, s, dims, start, ids, sx, sy, sz
+
+
+@nb.njit(**_JIT)
+def _ball_block(blk, points, ptime, n, queries, qtime, m, r2, nsample, by_dist, grid, out_idx, out_d2, out_cnt):
+    """Queries of block ``blk`` (QUERY_BLOCK of them) against the grid."""
+    nframes, lo, s, dims, start, ids, sx, sy, sz = grid
     nx, ny, nz = dims[0], dims[1], dims[2]
     inv = 1.0 / s
     nr = r2.shape[0]
     multi = queries.shape[1] > 1
-    nblk = (out_idx.shape[0] + QUERY_BLOCK - 1) // QUERY_BLOCK
-    for blk in nb.prange(nblk):
-        bd = np.empty(nsample, dtype=points.dtype)
-        bi = np.empty(nsample, dtype=np.int64)
-        for qi in range(blk * QUERY_BLOCK, min((blk + 1) * QUERY_BLOCK, out_idx.shape[0])):
-            cnt = 0
-            if qi < m and n > 0:
-                t = qtime[qi]
-                f0 = max(t - nr + 1, 0)
-                f1 = min(t + nr - 1, nframes - 1)
-                for f in range(f0, f1 + 1):
-                    rr = r2[abs(f - t)]
-                    qrow = f if multi else 0
-                    qx = queries[qi, qrow, 0]
-                    qy = queries[qi, qrow, 1]
-                    qz = queries[qi, qrow, 2]
-                    x0, x1 = _cell_range(qx, lo[0], inv, nx)
-                    y0, y1 = _cell_range(qy, lo[1], inv, ny)
-                    z0, z1 = _cell_range(qz, lo[2], inv, nz)
-                    if x0 > x1 or y0 > y1 or z0 > z1:
-                        continue
-                    for ix in range(x0, x1 + 1):
-                        for iy in range(y0, y1 + 1):
-                            base = ((f * nx + ix) * ny + iy) * nz
-                            for k in range(start[base + z0], start[base + z1 + 1]):
-                                ex = sx[k] - qx
-                                ey = sy[k] - qy
-                                ez = sz[k] - qz
-                                d = ex * ex + ey * ey + ez * ez
-                                if d < rr:
-                                    cnt = _insert(bd, bi, cnt, nsample, d, ids[k], by_dist)
-            out_cnt[qi] = cnt
-            for j in range(cnt):
-                out_idx[qi, j] = bi[j]
-                out_d2[qi, j] = bd[j]
-            if cnt > 0:
-                pad = bi[0]
-                pd = bd[0]
-            else:  # no neighbour: index 0, and its true distance
-                pad = 0
-                qrow = ptime[0] if multi else 0
-                ex = points[0, 0] - queries[qi, qrow, 0]
-                ey = points[0, 1] - queries[qi, qrow, 1]
-                ez = points[0, 2] - queries[qi, qrow, 2]
-                pd = ex * ex + ey * ey + ez * ez
-            for j in range(cnt, nsample):
-                out_idx[qi, j] = pad
-                out_d2[qi, j] = pd
+    bd = np.empty(nsample, dtype=points.dtype)
+    bi = np.empty(nsample, dtype=np.int64)
+    for qi in range(blk * QUERY_BLOCK, min((blk + 1) * QUERY_BLOCK, out_idx.shape[0])):
+        cnt = 0
+        if qi < m and n > 0:
+            t = qtime[qi]
+            f0 = max(t - nr + 1, 0)
+            f1 = min(t + nr - 1, nframes - 1)
+            for f in range(f0, f1 + 1):
+                rr = r2[abs(f - t)]
+                qrow = f if multi else 0
+                qx = queries[qi, qrow, 0]
+                qy = queries[qi, qrow, 1]
+                qz = queries[qi, qrow, 2]
+                x0, x1 = _cell_range(qx, lo[0], inv, nx)
+                y0, y1 = _cell_range(qy, lo[1], inv, ny)
+                z0, z1 = _cell_range(qz, lo[2], inv, nz)
+                if x0 > x1 or y0 > y1 or z0 > z1:
+                    continue
+                for ix in range(x0, x1 + 1):
+                    for iy in range(y0, y1 + 1):
+                        base = ((f * nx + ix) * ny + iy) * nz
+                        for k in range(start[base + z0], start[base + z1 + 1]):
+                            ex = sx[k] - qx
+                            ey = sy[k] - qy
+                            ez = sz[k] - qz
+                            d = ex * ex + ey * ey + ez * ez
+                            if d < rr:
+                                cnt = _insert(bd, bi, cnt, nsample, d, ids[k], by_dist)
+        out_cnt[qi] = cnt
+        for j in range(cnt):
+            out_idx[qi, j] = bi[j]
+            out_d2[qi, j] = bd[j]
+        if cnt > 0:
+            pad = bi[0]
+            pd = bd[0]
+        else:  # no neighbour: index 0, and its true distance
+            pad = 0
+            qrow = ptime[0] if multi else 0
+            ex = points[0, 0] - queries[qi, qrow, 0]
+            ey = points[0, 1] - queries[qi, qrow, 1]
+            ez = points[0, 2] - queries[qi, qrow, 2]
+            pd = ex * ex + ey * ey + ez * ez
+        for j in range(cnt, nsample):
+            out_idx[qi, j] = pad
+            out_d2[qi, j] = pd
+
+
+
+
+@nb.njit(**_JIT_PAR)
+def ball_query_cloud(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, max_cells, out_idx, out_d2, out_cnt):
+    """Spatiotemporal ball query for one cloud.
+
+    points (N, 3), ptime (N,) int64 frame of each point (all 0 for a plain query);
+    queries (M, Q, 3): Q == 1 one position, Q == T one position per frame (chained);
+    qtime (M,) int64; r2 (R,) squared radius per |dt| (|dt| >= R: never a neighbour);
+    out_idx (M, nsample) int64, out_d2 (M, nsample) squared distances of out_idx,
+    out_cnt (M,) int64. Only the first n points and m queries are used; rows >= m get
+    count 0 and index 0.
+    """
+    grid = _ball_grid(points, ptime, n, r2, max_cells)
+    for blk in nb.prange((out_idx.shape[0] + QUERY_BLOCK - 1) // QUERY_BLOCK):
+        _ball_block(blk, points, ptime, n, queries, qtime, m, r2, nsample, by_dist, grid, out_idx, out_d2, out_cnt)
+
+
+@nb.njit(**_JIT)
+def ball_query_cloud_serial(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, max_cells, out_idx, out_d2, out_cnt):
+    """``ball_query_cloud`` on the calling thread only (see ``_backend.use_parallel``)."""
+    grid = _ball_grid(points, ptime, n, r2, max_cells)
+    for blk in range((out_idx.shape[0] + QUERY_BLOCK - 1) // QUERY_BLOCK):
+        _ball_block(blk, points, ptime, n, queries, qtime, m, r2, nsample, by_dist, grid, out_idx, out_d2, out_cnt)
 
 
 # --------------------------------------------------------------------------- kNN
@@ -475,14 +504,10 @@ def _clamp_cell(q, lo, inv, d):
     return min(max(int(math.floor(f)), 0), d - 1)
 
 
-@nb.njit(**_JIT_PAR)
-def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx, out_d2):
-    """k nearest of the first ``n`` points for the first ``m`` queries, ascending by
-    (squared distance, index). points (N, 3), queries (M, 3), out_idx (M, k) and their
-    squared distances out_d2 (M, k); requires k <= n. Rows >= m get index 0."""
+@nb.njit(**_JIT)
+def _knn_grid(points, n, per_cell, max_cells):
     lo, hi = _bbox(points, n)
     ext = np.empty(3, dtype=np.float64)
-    vol = 1.0
     emax = 0.0
     for a in range(3):
         ext[a] = hi[a] - lo[a]
@@ -508,71 +533,93 @@ def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx, out_d2):
     s, dims = _grid_dims(lo, hi, s, max_cells, 1)
     ptime = np.zeros(n, dtype=np.int64)
     start, ids, sx, sy, sz = _build_grid(points, ptime, n, 1, s, lo, dims)
+    return lo, s, dims, start, ids, sx, sy, sz
+
+
+@nb.njit(**_JIT)
+def _knn_block(blk, points, queries, m, k, grid, out_idx, out_d2):
+    lo, s, dims, start, ids, sx, sy, sz = grid
     nx, ny, nz = dims[0], dims[1], dims[2]
     inv = 1.0 / s
     lmax = max(nx, ny, nz)
-    nblk = (out_idx.shape[0] + QUERY_BLOCK - 1) // QUERY_BLOCK
-    for blk in nb.prange(nblk):
-        bd = np.empty(k, dtype=points.dtype)
-        bi = np.empty(k, dtype=np.int64)
-        for qi in range(blk * QUERY_BLOCK, min((blk + 1) * QUERY_BLOCK, out_idx.shape[0])):
-            if qi >= m:
-                ex = points[0, 0] - queries[qi, 0]
-                ey = points[0, 1] - queries[qi, 1]
-                ez = points[0, 2] - queries[qi, 2]
-                for j in range(k):
-                    out_idx[qi, j] = 0
-                    out_d2[qi, j] = ex * ex + ey * ey + ez * ez
-                continue
-            qx = queries[qi, 0]
-            qy = queries[qi, 1]
-            qz = queries[qi, 2]
-            q = (qx, qy, qz)
-            c = (_clamp_cell(qx, lo[0], inv, nx), _clamp_cell(qy, lo[1], inv, ny), _clamp_cell(qz, lo[2], inv, nz))
-            cnt = 0
-            for L in range(lmax + 1):
-                x0 = max(c[0] - L, 0)
-                x1 = min(c[0] + L, nx - 1)
-                y0 = max(c[1] - L, 0)
-                y1 = min(c[1] + L, ny - 1)
-                for ix in range(x0, x1 + 1):
-                    xedge = abs(ix - c[0]) == L
-                    for iy in range(y0, y1 + 1):
-                        base = (ix * ny + iy) * nz
-                        if xedge or abs(iy - c[1]) == L:
-                            za = max(c[2] - L, 0)
-                            zb = min(c[2] + L, nz - 1)
-                            for kk in range(start[base + za], start[base + zb + 1]):
+    bd = np.empty(k, dtype=points.dtype)
+    bi = np.empty(k, dtype=np.int64)
+    for qi in range(blk * QUERY_BLOCK, min((blk + 1) * QUERY_BLOCK, out_idx.shape[0])):
+        if qi >= m:
+            ex = points[0, 0] - queries[qi, 0]
+            ey = points[0, 1] - queries[qi, 1]
+            ez = points[0, 2] - queries[qi, 2]
+            for j in range(k):
+                out_idx[qi, j] = 0
+                out_d2[qi, j] = ex * ex + ey * ey + ez * ez
+            continue
+        qx = queries[qi, 0]
+        qy = queries[qi, 1]
+        qz = queries[qi, 2]
+        q = (qx, qy, qz)
+        c = (_clamp_cell(qx, lo[0], inv, nx), _clamp_cell(qy, lo[1], inv, ny), _clamp_cell(qz, lo[2], inv, nz))
+        cnt = 0
+        for L in range(lmax + 1):
+            x0 = max(c[0] - L, 0)
+            x1 = min(c[0] + L, nx - 1)
+            y0 = max(c[1] - L, 0)
+            y1 = min(c[1] + L, ny - 1)
+            for ix in range(x0, x1 + 1):
+                xedge = abs(ix - c[0]) == L
+                for iy in range(y0, y1 + 1):
+                    base = (ix * ny + iy) * nz
+                    if xedge or abs(iy - c[1]) == L:
+                        za = max(c[2] - L, 0)
+                        zb = min(c[2] + L, nz - 1)
+                        for kk in range(start[base + za], start[base + zb + 1]):
+                            ex = sx[kk] - qx
+                            ey = sy[kk] - qy
+                            ez = sz[kk] - qz
+                            cnt = _insert(bd, bi, cnt, k, ex * ex + ey * ey + ez * ez, ids[kk], True)
+                    else:
+                        for iz in (c[2] - L, c[2] + L):
+                            if iz < 0 or iz >= nz:
+                                continue
+                            for kk in range(start[base + iz], start[base + iz + 1]):
                                 ex = sx[kk] - qx
                                 ey = sy[kk] - qy
                                 ez = sz[kk] - qz
                                 cnt = _insert(bd, bi, cnt, k, ex * ex + ey * ey + ez * ez, ids[kk], True)
-                        else:
-                            for iz in (c[2] - L, c[2] + L):
-                                if iz < 0 or iz >= nz:
-                                    continue
-                                for kk in range(start[base + iz], start[base + iz + 1]):
-                                    ex = sx[kk] - qx
-                                    ey = sy[kk] - qy
-                                    ez = sz[kk] - qz
-                                    cnt = _insert(bd, bi, cnt, k, ex * ex + ey * ey + ez * ez, ids[kk], True)
-                if cnt < k:
-                    continue
-                # every unvisited point lies outside the box of cells c-L .. c+L; its
-                # distance to the query is at least the gap to the nearest open face
-                gap = np.inf
-                for a in range(3):
-                    if c[a] - L > 0:
-                        g = q[a] - (lo[a] + (c[a] - L) * s)
-                        gap = min(gap, max(g, 0.0))
-                    if c[a] + L < dims[a] - 1:
-                        g = (lo[a] + (c[a] + L + 1) * s) - q[a]
-                        gap = min(gap, max(g, 0.0))
-                if gap == np.inf:
-                    break
-                gap *= 1.0 - 1e-5  # margin for rounding of the computed distances
-                if bd[k - 1] < gap * gap:
-                    break
-            for j in range(k):
-                out_idx[qi, j] = bi[j]
-                out_d2[qi, j] = bd[j]
+            if cnt < k:
+                continue
+            # every unvisited point lies outside the box of cells c-L .. c+L; its
+            # distance to the query is at least the gap to the nearest open face
+            gap = np.inf
+            for a in range(3):
+                if c[a] - L > 0:
+                    g = q[a] - (lo[a] + (c[a] - L) * s)
+                    gap = min(gap, max(g, 0.0))
+                if c[a] + L < dims[a] - 1:
+                    g = (lo[a] + (c[a] + L + 1) * s) - q[a]
+                    gap = min(gap, max(g, 0.0))
+            if gap == np.inf:
+                break
+            gap *= 1.0 - 1e-5  # margin for rounding of the computed distances
+            if bd[k - 1] < gap * gap:
+                break
+        for j in range(k):
+            out_idx[qi, j] = bi[j]
+            out_d2[qi, j] = bd[j]
+
+
+@nb.njit(**_JIT_PAR)
+def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx, out_d2):
+    """k nearest of the first ``n`` points for the first ``m`` queries, ascending by
+    (squared distance, index). points (N, 3), queries (M, 3), out_idx (M, k) and their
+    squared distances out_d2 (M, k); requires k <= n. Rows >= m get index 0."""
+    grid = _knn_grid(points, n, per_cell, max_cells)
+    for blk in nb.prange((out_idx.shape[0] + QUERY_BLOCK - 1) // QUERY_BLOCK):
+        _knn_block(blk, points, queries, m, k, grid, out_idx, out_d2)
+
+
+@nb.njit(**_JIT)
+def knn_cloud_serial(points, n, queries, m, k, per_cell, max_cells, out_idx, out_d2):
+    """``knn_cloud`` on the calling thread only (see ``_backend.use_parallel``)."""
+    grid = _knn_grid(points, n, per_cell, max_cells)
+    for blk in range((out_idx.shape[0] + QUERY_BLOCK - 1) // QUERY_BLOCK):
+        _knn_block(blk, points, queries, m, k, grid, out_idx, out_d2)
