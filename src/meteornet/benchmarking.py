@@ -151,6 +151,7 @@ class _Peers:
         self.fpsample = _optional("fpsample")
         self.torch_cluster = _optional("torch_cluster")
         self.o3d_ml = _optional("open3d.ml.torch")
+        self.o3d_core = _optional("open3d.core") if self.o3d_ml is not None else None
         self.p3d = _optional("pytorch3d.ops")
 
 
@@ -210,6 +211,16 @@ def _ball_group(gen, peers: _Peers, quick: bool) -> tuple[str, list[Row]]:
                         lambda: _kd_ball(peers.scipy_spatial.cKDTree, pn, cn, R, K, N, workers=-1), peer=True, check=same))
     if peers.o3d_ml is not None:
         rows.append(Row("open3d.ml ball_query", "32 first in r", lambda: peers.o3d_ml.ops.ball_query(pts, centres, R, K), peer=True))
+    if peers.o3d_core is not None:
+        o3c = peers.o3d_core
+
+        def o3d_hybrid():
+            nns = o3c.nns.NearestNeighborSearch(o3c.Tensor.from_numpy(pn))
+            nns.hybrid_index(R)
+            idx, _, cnt = nns.hybrid_search(o3c.Tensor.from_numpy(cn), R, K)
+            return torch.from_numpy(idx.numpy().astype(np.int64)), torch.from_numpy(cnt.numpy().astype(np.int64))
+
+        rows.append(Row("open3d core.nns hybrid_index + hybrid_search", "32 nearest in r", o3d_hybrid, peer=True, check=same))
     if peers.torch_cluster is not None:
         rows.append(Row("torch-cluster radius", "any 32 in r",
                         lambda: peers.torch_cluster.radius(pts[0], centres[0], R, max_num_neighbors=K), peer=True))
@@ -267,6 +278,9 @@ def _knn_group(gen, peers: _Peers, quick: bool) -> tuple[str, list[Row]]:
                         lambda: peers.scipy_spatial.cKDTree(cn).query(qn, k=3, workers=-1), peer=True, check=rows_equal))
     if peers.torch_cluster is not None:
         rows.append(Row("torch-cluster knn", "exact 3-NN", lambda: peers.torch_cluster.knn(coarse[0], query[0], 3), peer=True))
+    if peers.o3d_ml is not None:
+        knn_layer = peers.o3d_ml.layers.KNNSearch(return_distances=True)
+        rows.append(Row("open3d.ml KNNSearch", "exact 3-NN", lambda: knn_layer(coarse[0], query[0], 3), peer=True))
     return f"kNN: {N} queries, {S} points, k=3", rows
 
 

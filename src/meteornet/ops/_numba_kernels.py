@@ -25,11 +25,20 @@ Kernels:
 from __future__ import annotations
 
 import math
+import warnings
 
 import numba as nb
+from numba.core.errors import NumbaPerformanceWarning
 import numpy as np
 
 _JIT = dict(cache=True, nogil=True)
+# "parallel=True but nothing to parallelise" is intended for the serial twins below (the
+# message names the file; the same warning about any other code still shows)
+warnings.filterwarnings(
+    "ignore",
+    message=r"(?s).*no transformation for parallel execution was possible.*_numba_kernels\.py",
+    category=NumbaPerformanceWarning,
+)
 _JIT_PAR = dict(cache=True, nogil=True, parallel=True)
 
 #: points per FPS block and blocks per group (fastest of 16/32/64 x 8/16/32 measured
@@ -413,7 +422,7 @@ def _ball_grid(points, ptime, n, r2, max_cells):
     return nframes, lo, s, dims, start, ids, sx, sy, sz
 
 
-@nb.njit(**_JIT)
+@nb.njit(inline="always")
 def _ball_block(blk, points, ptime, n, queries, qtime, m, r2, nsample, by_dist, grid, out_idx, out_d2, out_cnt):
     """Queries of block ``blk`` (QUERY_BLOCK of them) against the grid."""
     nframes, lo, s, dims, start, ids, sx, sy, sz = grid
@@ -487,7 +496,7 @@ def ball_query_cloud(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, 
         _ball_block(blk, points, ptime, n, queries, qtime, m, r2, nsample, by_dist, grid, out_idx, out_d2, out_cnt)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_PAR)  # no prange: serial, but the parallel pipeline compiles it 3x faster
 def ball_query_cloud_serial(points, ptime, n, queries, qtime, m, r2, nsample, by_dist, max_cells, out_idx, out_d2, out_cnt):
     """``ball_query_cloud`` on the calling thread only (see ``_backend.use_parallel``)."""
     grid = _ball_grid(points, ptime, n, r2, max_cells)
@@ -536,7 +545,7 @@ def _knn_grid(points, n, per_cell, max_cells):
     return lo, s, dims, start, ids, sx, sy, sz
 
 
-@nb.njit(**_JIT)
+@nb.njit(inline="always")
 def _knn_block(blk, points, queries, m, k, grid, out_idx, out_d2):
     lo, s, dims, start, ids, sx, sy, sz = grid
     nx, ny, nz = dims[0], dims[1], dims[2]
@@ -617,7 +626,7 @@ def knn_cloud(points, n, queries, m, k, per_cell, max_cells, out_idx, out_d2):
         _knn_block(blk, points, queries, m, k, grid, out_idx, out_d2)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_JIT_PAR)  # no prange: serial, but the parallel pipeline compiles it 3x faster
 def knn_cloud_serial(points, n, queries, m, k, per_cell, max_cells, out_idx, out_d2):
     """``knn_cloud`` on the calling thread only (see ``_backend.use_parallel``)."""
     grid = _knn_grid(points, n, per_cell, max_cells)
