@@ -1,0 +1,118 @@
+"""Feature propagation (PointNet++) and the FlowNet3D blocks (flow embedding, set upconv)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from .. import ops
+from ..ops._validate import check_float, check_positive_int, check_radii
+from .mlp import SharedMLP
+
+
+class FeaturePropagation(nn.Module):
+    """PointNet++ feature propagation: interpolate coarse features at the fine points by
+    inverse-distance weighting of the ``k`` nearest (k=3, p=2: weights 1/d^2), concatenate
+    the fine points' own (skip) features and apply a shared MLP.
+
+    Shapes:
+        xyz ``(B, N, 3)`` fine points, xyz_coarse ``(B, M, 3)``, features ``(B, N, C_skip)``
+        or None, features_coarse ``(B, M, C)`` -> ``(B, N, mlp[-1])``. ``in_channels`` is
+        ``C + C_skip``. A single coarse point (after global pooling) is broadcast.
+    """
+
+    def __init__(self, in_channels: int, mlp: Sequence[int], *, k: int = 3, p: float = 2.0) -> None:
+        super().__init__()
+        self.k, self.p = check_positive_int("k", k), p
+        self.in_channels = in_channels
+        self.mlp = SharedMLP(in_channels, mlp)
+        self.out_channels = self.mlp.out_channels
+
+    def forward(
+        self,
+        xyz: Tensor,
+        xyz_coarse: Tensor,
+        features: Tensor | None,
+        features_coarse: Tensor,
+        *,
+        coarse_lengths: Tensor | None = None,
+    ) -> Tensor:
+        B, N = xyz.shape[:2]
+        M = xyz_coarse.shape[1]
+        check_float("features_coarse", features_coarse, shape=(B, M, None))
+        if M == 1:
+            interp = features_coarse.expand(B, N, -1)
+        else:
+            k = min(self.k, M) if coarse_lengths is None else min(self.k, int(coarse_lengths.min()))
+            interp = ops.idw_interpolate(xyz, xyz_coarse, features_coarse, k, self.p, point_lengths=coarse_lengths)
+        x = interp if features is None else torch.cat([interp, features], dim=-1)
+        return self.mlp(x)
+
+
+class FlowEmbedding(nn.Module):
+    """FlowNet3D flow embedding: for every point of frame 1, group ``nsample`` points of
+    frame 2 (nearest, or within ``radius`` when ``knn=False``) and pool
+    ``mlp(x2_j - x1_i, f2_j, f1_i)``.
+
+    Shapes: xyz1 ``(B, N1, 3)``, xyz2 ``(B, N2, 3)``, f1 ``(B, N1, C)``, f2 ``(B, N2, C)``
+    -> ``(B, N1, mlp[-1])``.
+    """
+
+    def __init__(self, radius: float, nsample: int, in_channels: int, mlp: Sequence[int], *, knn: bool = True) -> None:
+        super().__init__()
+        self.radius = check_radii("radius", radius)[0]
+        self.nsample = check_positive_int("nsample", nsample)
+        self.knn = knn
+        self.in_channels = in_channels
+        self.mlp = SharedMLP(3 + 2 * in_channels, mlp)
+        self.out_channels = self.mlp.out_channels
+
+    def forward(self, xyz1: Tensor, xyz2: Tensor, f1: Tensor, f2: Tensor) -> Tensor:
+        if self.knn:
+            idx = ops.knn(xyz1, xyz2, min(self.nsample, xyz2.shape[1])).idx
+        else:
+            idx = ops.ball_query(xyz1, xyz2, self.radius, self.nsample).idx
+        K = idx.shape[2]
+        x = torch.cat(
+            [ops.gather(xyz2, idx) - xyz1.unsqueeze(2), ops.gather(f2, idx), f1.unsqueeze(2).expand(-1, -1, K, -1)], dim=-1
+        )
+        return self.mlp(x).max(dim=2).values
+
+
+class SetUpConv(nn.Module):
+    """FlowNet3D set upconv: every fine point groups the coarse points within ``radius``
+    (the ``nsample`` nearest), pools ``mlp(f2_j, x2_j - x1_i)``, concatenates its own skip
+    features and applies ``mlp2``.
+
+    Shapes: xyz1 ``(B, N1, 3)`` fine, xyz2 ``(B, N2, 3)`` coarse, f1 ``(B, N1, C1)`` or
+    None, f2 ``(B, N2, C2)`` -> ``(B, N1, out_channels)``.
+    """
+
+    def __init__(
+        self,
+        radius: float,
+        nsample: int,
+        in_channels: int,
+        skip_channels: int,
+        mlp: Sequence[int],
+        mlp2: Sequence[int],
+    ) -> None:
+        super().__init__()
+        self.radius = check_radii("radius", radius)[0]
+        self.nsample = check_positive_int("nsample", nsample)
+        self.mlp = SharedMLP(3 + in_channels, mlp) if mlp else None
+        c = mlp[-1] if mlp else 3 + in_channels
+        self.mlp2 = SharedMLP(c + skip_channels, mlp2) if mlp2 else None
+        self.out_channels = mlp2[-1] if mlp2 else c + skip_channels
+
+    def forward(self, xyz1: Tensor, xyz2: Tensor, f1: Tensor | None, f2: Tensor) -> Tensor:
+        nb = ops.ball_query(xyz1, xyz2, self.radius, self.nsample)
+        x = torch.cat([ops.gather(f2, nb.idx), ops.gather(xyz2, nb.idx) - xyz1.unsqueeze(2)], dim=-1)
+        if self.mlp is not None:
+            x = self.mlp(x)
+        x = x.max(dim=2).values
+        if f1 is not None:
+            x = torch.cat([x, f1], dim=-1)
+        return self.mlp2(x) if self.mlp2 is not None else x

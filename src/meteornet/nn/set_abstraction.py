@@ -1,0 +1,223 @@
+"""PointNet++ set abstraction and the Meteor module."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from .. import ops
+from ..ops._validate import check_float, check_int_tensor, check_positive_int, check_radii
+from .mlp import SharedMLP, masked_max
+
+
+class SampledSet(NamedTuple):
+    """Output of a set-abstraction layer.
+
+    Attributes:
+        xyz: ``(B, M, 3)`` centre coordinates (zeros for a global pooling layer).
+        time: ``(B, M)`` int64 frame of every centre (Meteor modules; zeros otherwise).
+        features: ``(B, M, C)`` learned features.
+        idx: ``(B, M)`` indices of the centres in the input (``None`` after global pooling).
+        positions: ``(B, M, T, 3)`` the centres' estimated positions in every frame
+            (chained grouping only, else ``None``), to be passed to the next layer.
+    """
+
+    xyz: Tensor
+    time: Tensor
+    features: Tensor
+    idx: Tensor | None
+    positions: Tensor | None = None
+
+
+def _check_inputs(xyz: Tensor, features: Tensor | None, in_channels: int, lengths: Tensor | None):
+    check_float("xyz", xyz, shape=(None, None, 3))
+    B, N, _ = xyz.shape
+    if N == 0:
+        raise ValueError("xyz holds no points")
+    got = 0 if features is None else features.shape[-1]
+    if got != in_channels:
+        raise ValueError(f"this layer was built for {in_channels} feature channels, got {got}")
+    if features is not None:
+        check_float("features", features, shape=(B, N, in_channels))
+    if lengths is not None:
+        lengths = check_int_tensor("lengths", lengths, shape=(B,), low=1, high=N)
+    return B, N, lengths
+
+
+def _valid_mask(lengths: Tensor | None, B: int, N: int, device) -> Tensor | None:
+    if lengths is None:
+        return None
+    return torch.arange(N, device=device).unsqueeze(0) < lengths.unsqueeze(1)
+
+
+class SetAbstraction(nn.Module):
+    """PointNet++ single-scale set abstraction.
+
+    Sample ``npoint`` centres by FPS, group the ``nsample`` nearest points within
+    ``radius`` of each, apply a shared MLP to ``[x_j - x_i, f_j]`` and max-pool:
+    ``h(x_i) = MAX_{j in N(i)} mlp(x_j - x_i, f_j)``. With ``npoint=None`` the layer pools
+    all points into one (``[x_j, f_j]``, absolute coordinates, as PointNet++).
+
+    Shapes:
+        xyz ``(B, N, 3)``, features ``(B, N, C)`` or None, lengths ``(B,)`` ->
+        :class:`SampledSet` with ``M = npoint`` (or 1) centres and ``mlp[-1]`` channels.
+    """
+
+    def __init__(
+        self,
+        npoint: int | None,
+        radius: float | None,
+        nsample: int | None,
+        in_channels: int,
+        mlp: Sequence[int],
+        *,
+        mode: str = "nearest",
+        fps_start: str = "lexmin",
+    ) -> None:
+        super().__init__()
+        self.npoint = None if npoint is None else check_positive_int("npoint", npoint)
+        if self.npoint is not None:
+            self.radius = check_radii("radius", radius)[0]
+            self.nsample = check_positive_int("nsample", nsample)
+        self.in_channels = in_channels
+        self.mode = mode
+        self.fps_start = fps_start
+        self.mlp = SharedMLP(3 + in_channels, mlp)
+        self.out_channels = self.mlp.out_channels
+
+    def forward(
+        self, xyz: Tensor, features: Tensor | None = None, *, lengths: Tensor | None = None, centres: Tensor | None = None
+    ) -> SampledSet:
+        B, N, lengths = _check_inputs(xyz, features, self.in_channels, lengths)
+        zeros_t = torch.zeros((B, 1), dtype=torch.long, device=xyz.device)
+        if self.npoint is None:
+            x = xyz if features is None else torch.cat([xyz, features], dim=-1)  # (B, N, 3 + C)
+            pooled = masked_max(self.mlp(x).unsqueeze(1), _valid_mask(lengths, B, N, xyz.device), dim=2)
+            return SampledSet(xyz.new_zeros((B, 1, 3)), zeros_t, pooled, None)
+        if centres is None:
+            centres = ops.farthest_point_sample(xyz, self.npoint, lengths=lengths, start=self.fps_start)
+        new_xyz = ops.gather(xyz, centres)  # (B, M, 3)
+        nb = ops.ball_query(new_xyz, xyz, self.radius, self.nsample, point_lengths=lengths, mode=self.mode)
+        grouped = ops.gather(xyz, nb.idx) - new_xyz.unsqueeze(2)  # (B, M, K, 3)
+        if features is not None:
+            grouped = torch.cat([grouped, ops.gather(features, nb.idx)], dim=-1)  # (B, M, K, 3 + C)
+        new_features = self.mlp(grouped).max(dim=2).values  # (B, M, C')
+        return SampledSet(new_xyz, zeros_t.expand(B, new_xyz.shape[1]), new_features, centres)
+
+
+class MeteorModule(nn.Module):
+    """The Meteor module (paper Sec. 3.2): a shared MLP over spatiotemporal neighbourhoods.
+
+    For every centre ``p_i`` (frame ``t``), sampled by FPS over the points of all frames
+    (or given), and every neighbour ``p_j`` (frame ``t'``):
+
+    * ``variant="ind"`` (Meteor-ind): ``h_i = MAX_j zeta(f_j, x_j - x_i, t' - t)``;
+    * ``variant="rel"`` (Meteor-rel): ``h_i = MAX_j zeta(f_j, f_i, x_j - x_i, t' - t)``.
+
+    Neighbourhoods:
+
+    * ``grouping="direct"``: ``N_d = {j : ||x_j - x_i|| < r(|t' - t|)}`` with ``radius`` a
+      list indexed by ``|t' - t|`` (non-decreasing, ``r(0) > 0``; offsets past the list
+      are never neighbours) or one float for every offset;
+    * ``grouping="chained"``: ``N_c = {j : ||x_j - x'_i(t')|| < r}`` where ``positions``
+      ``(B, N, T, 3)`` holds every point's estimated position in every frame (from
+      :func:`meteornet.ops.chain_flow`); ``radius`` a float (the paper's default) or a list.
+
+    The MLP input is ``[x_j - x_i, t' - t, f_j (, f_i)]``; ``time_encoding="absolute"``
+    feeds ``t'`` instead of ``t' - t``, as the original code did. ``npoint=None`` pools
+    all points into one (``[x_j, t', f_j]``), for the end of a classifier.
+
+    Shapes:
+        xyz ``(B, N, 3)``, time ``(B, N)`` int frame indices, features ``(B, N, C)`` or
+        None, positions ``(B, N, T, 3)`` (chained), lengths ``(B,)``, centres ``(B, M)``
+        optional indices of the centres (skips FPS) -> :class:`SampledSet`.
+    """
+
+    def __init__(
+        self,
+        npoint: int | None,
+        radius: float | Sequence[float] | None,
+        nsample: int | None,
+        in_channels: int,
+        mlp: Sequence[int],
+        *,
+        variant: str = "ind",
+        grouping: str = "direct",
+        time_encoding: str = "relative",
+        mode: str = "nearest",
+        fps_start: str = "lexmin",
+    ) -> None:
+        super().__init__()
+        if variant not in ("ind", "rel"):
+            raise ValueError(f"variant must be 'ind' or 'rel', got {variant!r}")
+        if grouping not in ("direct", "chained"):
+            raise ValueError(f"grouping must be 'direct' or 'chained', got {grouping!r}")
+        if time_encoding not in ("relative", "absolute"):
+            raise ValueError(f"time_encoding must be 'relative' or 'absolute', got {time_encoding!r}")
+        self.npoint = None if npoint is None else check_positive_int("npoint", npoint)
+        self.variant, self.grouping, self.time_encoding = variant, grouping, time_encoding
+        self.radius: float | list[float] | None = None
+        if self.npoint is not None:
+            radii = check_radii("radius", radius)
+            if any(b < a for a, b in zip(radii, radii[1:])):
+                raise ValueError(f"radius must be non-decreasing in |t' - t| (paper Sec. 3.2), got {radii}")
+            scalar = not isinstance(radius, (list, tuple)) and not (isinstance(radius, Tensor) and radius.dim() == 1)
+            self.radius = radii[0] if scalar else radii
+            self.nsample = check_positive_int("nsample", nsample)
+        self.in_channels = in_channels
+        self.mode, self.fps_start = mode, fps_start
+        width = 3 + 1 + in_channels + (in_channels if variant == "rel" else 0)
+        self.mlp = SharedMLP(width, mlp)
+        self.out_channels = self.mlp.out_channels
+
+    def _time_feature(self, t_nbr: Tensor, t_centre: Tensor | None, dtype) -> Tensor:
+        if self.time_encoding == "absolute" or t_centre is None:
+            return t_nbr.to(dtype).unsqueeze(-1)
+        return (t_nbr - t_centre.unsqueeze(-1)).to(dtype).unsqueeze(-1)
+
+    def forward(
+        self,
+        xyz: Tensor,
+        time: Tensor,
+        features: Tensor | None = None,
+        *,
+        positions: Tensor | None = None,
+        lengths: Tensor | None = None,
+        centres: Tensor | None = None,
+    ) -> SampledSet:
+        B, N, lengths = _check_inputs(xyz, features, self.in_channels, lengths)
+        time = check_int_tensor("time", time, shape=(B, N))
+        if self.grouping == "chained":
+            if positions is None:
+                raise ValueError("grouping='chained' needs positions (B, N, T, 3), e.g. from ops.chain_flow")
+            check_float("positions", positions, shape=(B, N, None, 3))
+        if self.npoint is None:
+            parts = [xyz, self._time_feature(time, None, xyz.dtype)]
+            if features is not None:
+                parts.append(features)
+                if self.variant == "rel":  # no centre: the global max of the features stands in
+                    parts.append(masked_max(features.unsqueeze(1), _valid_mask(lengths, B, N, xyz.device), 2).expand(B, N, -1))
+            pooled = masked_max(self.mlp(torch.cat(parts, -1)).unsqueeze(1), _valid_mask(lengths, B, N, xyz.device), dim=2)
+            return SampledSet(xyz.new_zeros((B, 1, 3)), torch.zeros((B, 1), dtype=torch.long, device=xyz.device), pooled, None)
+        if centres is None:
+            centres = ops.farthest_point_sample(xyz, self.npoint, lengths=lengths, start=self.fps_start)
+        new_xyz = ops.gather(xyz, centres)  # (B, M, 3)
+        new_time = ops.gather(time, centres)  # (B, M)
+        new_pos = ops.gather(positions.flatten(2), centres).unflatten(2, positions.shape[2:]) if positions is not None else None
+        query = new_pos if self.grouping == "chained" else new_xyz  # (B, M, T, 3) or (B, M, 3)
+        nb = ops.spatiotemporal_ball_query(
+            query, xyz, self.radius, self.nsample, query_time=new_time, point_time=time, point_lengths=lengths, mode=self.mode
+        )
+        parts = [
+            ops.gather(xyz, nb.idx) - new_xyz.unsqueeze(2),  # (B, M, K, 3)
+            self._time_feature(ops.gather(time, nb.idx), new_time, xyz.dtype),  # (B, M, K, 1)
+        ]
+        if features is not None:
+            parts.append(ops.gather(features, nb.idx))  # (B, M, K, C)
+            if self.variant == "rel":
+                parts.append(ops.gather(features, centres).unsqueeze(2).expand(-1, -1, nb.idx.shape[2], -1))
+        new_features = self.mlp(torch.cat(parts, dim=-1)).max(dim=2).values  # (B, M, C')
+        return SampledSet(new_xyz, new_time, new_features, centres, new_pos)
