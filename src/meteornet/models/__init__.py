@@ -1,0 +1,29 @@
+"""Whole networks, registered by name.
+
+>>> from meteornet.models import create_model, list_models
+>>> model = create_model("meteornet_seg_m", num_frames=2)
+
+Registered: MeteorNet-cls / -seg-{s,m,l} / -flow and the paper's baselines PointNet++
+(cls, seg; one frame) and FlowNet3D (two frames). Every model takes points
+``(B, T, N, 3)`` (+ features ``(B, T, N, C)``) and stores its resolved configuration as a
+plain dict in ``model.config``.
+"""
+
+from . import classification, scene_flow, segmentation  # noqa: F401  (registers the models)
+from .classification import MeteorNetCls, PointNet2Cls
+from .registry import count_parameters, create_model, list_models, model_defaults, register_model
+from .scene_flow import SceneFlowNet
+from .segmentation import MeteorNetSeg, PointNet2Seg
+
+__all__ = [
+    "MeteorNetCls",
+    "MeteorNetSeg",
+    "PointNet2Cls",
+    "PointNet2Seg",
+    "SceneFlowNet",
+    "count_parameters",
+    "create_model",
+    "list_models",
+    "model_defaults",
+    "register_model",
+]

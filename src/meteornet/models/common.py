@@ -1,0 +1,61 @@
+"""Input checks and heads shared by the networks."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from torch import Tensor, nn
+
+from ..ops._validate import check_float
+
+
+def check_sequence(
+    name: str, points: Tensor, features: Tensor | None, in_channels: int, num_frames: int | None
+) -> tuple[int, int, int]:
+    """points ``(B, T, N, 3)``; features ``(B, T, N, in_channels)`` or None. Returns B, T, N."""
+    if not hasattr(points, "dim") or points.dim() != 4:
+        shape = tuple(points.shape) if hasattr(points, "shape") else type(points).__name__
+        raise ValueError(f"{name} takes points of shape (B, T, N, 3), got {shape}")
+    check_float("points", points, shape=(None, None, None, 3))
+    B, T, N, _ = points.shape
+    if num_frames is not None and T != num_frames:
+        raise ValueError(f"{name} was built for {num_frames} frame(s), got points with T={T}")
+    if N == 0:
+        raise ValueError(f"{name}: frames hold no points (N=0)")
+    got = 0 if features is None else features.shape[-1]
+    if got != in_channels:
+        raise ValueError(f"{name} was built for {in_channels} feature channels, got {got}")
+    if features is not None:
+        if features.dim() != 4 or tuple(features.shape[:3]) != (B, T, N):
+            raise ValueError(f"features must have shape ({B}, {T}, {N}, {in_channels}), got {tuple(features.shape)}")
+        check_float("features", features, shape=(B, T, N, in_channels))
+    return B, T, N
+
+
+def radius_list(radius: Sequence[float], num_frames: int, name: str = "radius") -> list[float]:
+    """A radius per |dt| < num_frames, from a list that must cover them all."""
+    radii = [float(r) for r in radius]
+    if len(radii) < num_frames:
+        raise ValueError(
+            f"{name} has {len(radii)} entries but {num_frames} frames need one per time offset 0..{num_frames - 1}"
+        )
+    if any(r <= 0 for r in radii) or any(b < a for a, b in zip(radii, radii[1:])):
+        raise ValueError(f"{name} must be positive and non-decreasing, got {radii}")
+    return radii[:num_frames]
+
+
+class ClassifierHead(nn.Module):
+    """``FC(512) -> BN -> ReLU -> Dropout -> FC(num_classes)`` (PointNet++ / MeteorNet-cls)."""
+
+    def __init__(self, in_channels: int, num_classes: int, hidden: int = 512, dropout: float = 0.5) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(in_channels, hidden, bias=False),
+            nn.BatchNorm1d(hidden),
+            nn.ReLU(inplace=True),
+            nn.Dropout(dropout),
+            nn.Linear(hidden, num_classes),
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)

@@ -1,0 +1,235 @@
+"""Per-point segmentation of every frame: MeteorNet-seg s/m/l and the one-frame PointNet++."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from .. import ops
+from ..nn import FeaturePropagation, MeteorModule, SetAbstraction, flatten_frames, unflatten_frames
+from ..ops._validate import check_float
+from .common import check_sequence, radius_list
+from .registry import register_model
+
+
+class _Decoder(nn.Module):
+    """Feature propagation from the coarsest level back to the input points, with skips,
+    then dropout and a per-point linear classifier."""
+
+    def __init__(self, level_channels: Sequence[int], in_skip: int, fp_mlps: Sequence[Sequence[int]], num_classes: int, dropout: float):
+        super().__init__()
+        # level_channels: channels of levels 1..L; fp i goes from level L-i to level L-i-1
+        L = len(level_channels)
+        fps, c = [], level_channels[-1]
+        for i, mlp in enumerate(fp_mlps):
+            skip = level_channels[L - 2 - i] if i < L - 1 else in_skip
+            fps.append(FeaturePropagation(c + skip, mlp))
+            c = fps[-1].out_channels
+        self.fps = nn.ModuleList(fps)
+        self.dropout = nn.Dropout(dropout)
+        self.classifier = nn.Linear(c, num_classes)
+
+    def forward(self, xyz0: Tensor, skip0: Tensor | None, levels: list, lengths0: Tensor | None) -> Tensor:
+        feats = levels[-1].features
+        for i, fp in enumerate(self.fps):
+            coarse = levels[-1 - i]
+            if i < len(levels) - 1:
+                fine = levels[-2 - i]
+                feats = fp(fine.xyz, coarse.xyz, fine.features, feats)
+            else:
+                feats = fp(xyz0, coarse.xyz, skip0, feats)
+        return self.classifier(self.dropout(feats))
+
+
+class MeteorNetSeg(nn.Module):
+    """MeteorNet-seg (paper Sec. 5.2 and supplementary): four Meteor-ind modules on the
+    points of all frames (early fusion), four feature-propagation layers with skips, and
+    per-point logits for every point of every frame.
+
+    ``grouping="chained"`` uses chained-flow grouping in the first layer (with
+    ``chained_nsample``, default ``32 * T`` as the original code) and direct grouping
+    after; it needs every point's position in every frame: pass ``positions (B, T, N, T,
+    3)`` or ``backward_flow (B, T, N, 3)`` (chained on the fly by
+    :func:`meteornet.ops.chain_flow`). The last skip carries the input features and the
+    frame index (``t - (T - 1)``: 0 for the newest frame), as the original's ``l0_points``.
+
+    Shapes: points ``(B, T, N, 3)``, features ``(B, T, N, C)``, lengths ``(B, T)`` ->
+    logits ``(B, T, N, num_classes)`` (zeros at padded points).
+    """
+
+    def __init__(
+        self,
+        num_classes: int,
+        num_frames: int,
+        in_channels: int,
+        npoints: Sequence[int],
+        nsample: int,
+        radius: Sequence[float],
+        radius_scale: Sequence[float],
+        mlps: Sequence[Sequence[int]],
+        fp_mlps: Sequence[Sequence[int]],
+        dropout: float,
+        grouping: str,
+        chained_nsample: int | None,
+        time_encoding: str,
+        mode: str,
+        fps_start: str,
+    ) -> None:
+        super().__init__()
+        if not (len(npoints) == len(radius_scale) == len(mlps) == len(fp_mlps)):
+            raise ValueError("MeteorNetSeg needs as many npoints, radius_scale, mlps and fp_mlps entries")
+        if grouping not in ("direct", "chained"):
+            raise ValueError(f"grouping must be 'direct' or 'chained', got {grouping!r}")
+        self.num_frames, self.in_channels, self.grouping = num_frames, in_channels, grouping
+        radii = radius_list(radius, num_frames)
+        layers, c = [], in_channels
+        for i, (npoint, scale, mlp) in enumerate(zip(npoints, radius_scale, mlps)):
+            chained = grouping == "chained" and i == 0
+            ns = (chained_nsample or nsample * num_frames) if chained else nsample
+            layers.append(
+                MeteorModule(npoint, [r * scale for r in radii], ns, c, mlp, grouping="chained" if chained else "direct",
+                             time_encoding=time_encoding, mode=mode, fps_start=fps_start)
+            )
+            c = layers[-1].out_channels
+        self.layers = nn.ModuleList(layers)
+        self.decoder = _Decoder([m.out_channels for m in layers], in_channels + 1, fp_mlps, num_classes, dropout)
+
+    def forward(
+        self,
+        points: Tensor,
+        features: Tensor | None = None,
+        lengths: Tensor | None = None,
+        *,
+        positions: Tensor | None = None,
+        backward_flow: Tensor | None = None,
+    ) -> Tensor:
+        B, T, N = check_sequence("MeteorNetSeg", points, features, self.in_channels, self.num_frames)
+        flat = flatten_frames(points, features, lengths)
+        pos = None
+        if self.grouping == "chained":
+            if positions is None:
+                if backward_flow is None:
+                    raise ValueError("grouping='chained' needs positions (B, T, N, T, 3) or backward_flow (B, T, N, 3)")
+                positions = ops.chain_flow(points, backward_flow, lengths=lengths)
+            check_float("positions", positions, shape=(B, T, N, T, 3))
+            pos = positions.reshape(B, T * N, T, 3)
+            if flat.order is not None:
+                pos = torch.gather(pos, 1, flat.order.view(B, -1, 1, 1).expand(-1, -1, T, 3))
+        xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
+        levels = []
+        for layer in self.layers:
+            out = layer(xyz, time, feats, positions=pos, lengths=n)
+            levels.append(out)
+            xyz, time, feats, n, pos = out.xyz, out.time, out.features, None, None
+        tfeat = (flat.time - (T - 1)).to(points.dtype).unsqueeze(-1)
+        skip0 = tfeat if flat.features is None else torch.cat([flat.features, tfeat], dim=-1)
+        logits = self.decoder(flat.xyz, skip0, levels, flat.lengths)
+        return unflatten_frames(logits, flat, T, N)
+
+
+class PointNet2Seg(nn.Module):
+    """PointNet++ segmentation of one frame with MeteorNet-seg's layout (the paper's
+    one-frame baseline). Shapes: points ``(B, 1, N, 3)`` -> ``(B, 1, N, num_classes)``."""
+
+    def __init__(
+        self,
+        num_classes: int,
+        in_channels: int,
+        npoints: Sequence[int],
+        nsample: int,
+        radius: Sequence[float],
+        mlps: Sequence[Sequence[int]],
+        fp_mlps: Sequence[Sequence[int]],
+        dropout: float,
+        mode: str,
+        fps_start: str,
+    ) -> None:
+        super().__init__()
+        self.in_channels = in_channels
+        layers, c = [], in_channels
+        for npoint, r, mlp in zip(npoints, radius, mlps):
+            layers.append(SetAbstraction(npoint, r, nsample, c, mlp, mode=mode, fps_start=fps_start))
+            c = layers[-1].out_channels
+        self.layers = nn.ModuleList(layers)
+        self.decoder = _Decoder([m.out_channels for m in layers], in_channels, fp_mlps, num_classes, dropout)
+
+    def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
+        B, T, N = check_sequence("PointNet2Seg", points, features, self.in_channels, 1)
+        xyz0 = points[:, 0]
+        skip0 = None if features is None else features[:, 0]
+        n = None if lengths is None else torch.as_tensor(lengths).reshape(-1)
+        xyz, feats, levels = xyz0, skip0, []
+        for layer in self.layers:
+            out = layer(xyz, feats, lengths=n)
+            levels.append(out)
+            xyz, feats, n = out.xyz, out.features, None
+        return self.decoder(xyz0, skip0, levels, None).unsqueeze(1)
+
+
+_SEG_MLPS = {
+    "s": ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 256, 512)),
+    "m": ((32, 32, 128), (64, 64, 256), (128, 128, 512), (256, 256, 1024)),
+    "l": ((32, 64, 128), (64, 128, 256), (128, 256, 512), (256, 512, 1024)),
+}
+_FP_MLPS = ((256, 256), (256, 256), (256, 128), (128, 128))
+
+
+def _seg(size: str, **kw) -> MeteorNetSeg:
+    mlps = kw.pop("mlps") or _SEG_MLPS[size]
+    return MeteorNetSeg(mlps=mlps, **kw)
+
+
+def _seg_builder(size: str):
+    def build(
+        num_classes: int = 12,
+        num_frames: int = 3,
+        in_channels: int = 3,
+        npoints: tuple = (2048, 512, 128, 64),
+        nsample: int = 32,
+        radius: tuple = (0.98, 0.99, 1.0),
+        radius_scale: tuple = (1.0, 2.0, 4.0, 8.0),
+        mlps: tuple | None = None,
+        fp_mlps: tuple = _FP_MLPS,
+        dropout: float = 0.5,
+        grouping: str = "direct",
+        chained_nsample: int | None = None,
+        time_encoding: str = "relative",
+        mode: str = "nearest",
+        fps_start: str = "lexmin",
+    ) -> MeteorNetSeg:
+        return _seg(size, num_classes=num_classes, num_frames=num_frames, in_channels=in_channels, npoints=npoints,
+                    nsample=nsample, radius=radius, radius_scale=radius_scale, mlps=mlps, fp_mlps=fp_mlps,
+                    dropout=dropout, grouping=grouping, chained_nsample=chained_nsample,
+                    time_encoding=time_encoding, mode=mode, fps_start=fps_start)
+
+    build.__name__ = f"meteornet_seg_{size}"
+    build.__qualname__ = build.__name__
+    build.__doc__ = (
+        f"MeteorNet-seg-{size} for Synthia 4D (12 classes, RGB input): npoint 2048/512/128/64, nsample 32, radius "
+        f"[0.98, 0.99, 1.0] m per |dt|, x2/x4/x8 after; mlps {list(map(list, _SEG_MLPS[size]))}; FP {list(map(list, _FP_MLPS))}."
+    )
+    return register_model(build)
+
+
+meteornet_seg_s = _seg_builder("s")
+meteornet_seg_m = _seg_builder("m")
+meteornet_seg_l = _seg_builder("l")
+
+
+@register_model
+def pointnet2_seg(
+    num_classes: int = 12,
+    in_channels: int = 3,
+    npoints: tuple = (2048, 512, 128, 64),
+    nsample: int = 32,
+    radius: tuple = (0.98, 1.96, 3.92, 7.84),
+    mlps: tuple = _SEG_MLPS["s"],
+    fp_mlps: tuple = _FP_MLPS,
+    dropout: float = 0.5,
+    mode: str = "nearest",
+    fps_start: str = "lexmin",
+) -> PointNet2Seg:
+    """One-frame PointNet++ with MeteorNet-seg-s's widths (the paper compares both at 0.88M)."""
+    return PointNet2Seg(num_classes, in_channels, npoints, nsample, radius, mlps, fp_mlps, dropout, mode, fps_start)
