@@ -47,10 +47,12 @@ def _check_inputs(xyz: Tensor, features: Tensor | None, in_channels: int, length
     return B, N, lengths
 
 
-def _valid_mask(lengths: Tensor | None, B: int, N: int, device) -> Tensor | None:
+def _pool_all(h: Tensor, lengths: Tensor | None) -> Tensor:
+    """Max over all (valid) points: ``(B, N, C) -> (B, 1, C)``."""
     if lengths is None:
-        return None
-    return torch.arange(N, device=device).unsqueeze(0) < lengths.unsqueeze(1)
+        return h.max(dim=1, keepdim=True).values
+    valid = torch.arange(h.shape[1], device=h.device).unsqueeze(0) < lengths.unsqueeze(1)  # (B, N)
+    return masked_max(h.unsqueeze(1), valid.unsqueeze(1), dim=2)
 
 
 class SetAbstraction(nn.Module):
@@ -95,8 +97,7 @@ class SetAbstraction(nn.Module):
         zeros_t = torch.zeros((B, 1), dtype=torch.long, device=xyz.device)
         if self.npoint is None:
             x = xyz if features is None else torch.cat([xyz, features], dim=-1)  # (B, N, 3 + C)
-            pooled = masked_max(self.mlp(x).unsqueeze(1), _valid_mask(lengths, B, N, xyz.device), dim=2)
-            return SampledSet(xyz.new_zeros((B, 1, 3)), zeros_t, pooled, None)
+            return SampledSet(xyz.new_zeros((B, 1, 3)), zeros_t, _pool_all(self.mlp(x), lengths), None)
         if centres is None:
             centres = ops.farthest_point_sample(xyz, self.npoint, lengths=lengths, start=self.fps_start)
         new_xyz = ops.gather(xyz, centres)  # (B, M, 3)
@@ -199,8 +200,8 @@ class MeteorModule(nn.Module):
             if features is not None:
                 parts.append(features)
                 if self.variant == "rel":  # no centre: the global max of the features stands in
-                    parts.append(masked_max(features.unsqueeze(1), _valid_mask(lengths, B, N, xyz.device), 2).expand(B, N, -1))
-            pooled = masked_max(self.mlp(torch.cat(parts, -1)).unsqueeze(1), _valid_mask(lengths, B, N, xyz.device), dim=2)
+                    parts.append(_pool_all(features, lengths).expand(B, N, -1))
+            pooled = _pool_all(self.mlp(torch.cat(parts, -1)), lengths)
             return SampledSet(xyz.new_zeros((B, 1, 3)), torch.zeros((B, 1), dtype=torch.long, device=xyz.device), pooled, None)
         if centres is None:
             centres = ops.farthest_point_sample(xyz, self.npoint, lengths=lengths, start=self.fps_start)

@@ -1,0 +1,208 @@
+import pytest
+import torch
+
+from meteornet.models import count_parameters, create_model, list_models, model_defaults
+
+# small versions of every network (same code paths, fewer points)
+TINY = {
+    "meteornet_cls": dict(npoints=(64, 32, 16), num_frames=3),
+    "pointnet2_cls": dict(npoints=(64, 32, 16)),
+    "meteornet_seg_s": dict(npoints=(64, 32, 16, 8), num_frames=2),
+    "meteornet_seg_m": dict(npoints=(64, 32, 16, 8), num_frames=2),
+    "meteornet_seg_l": dict(npoints=(64, 32, 16, 8), num_frames=2),
+    "pointnet2_seg": dict(npoints=(64, 32, 16, 8)),
+    "meteornet_flow": dict(npoints=(64, 32, 16, 8), num_frames=3),
+    "flownet3d": dict(npoints=(64, 32, 16, 8)),
+}
+
+
+def tiny(name, **kw):
+    torch.manual_seed(0)
+    return create_model(name, **{**TINY[name], **kw})
+
+
+def frames_of(model):
+    return model.config.get("num_frames", 1 if "pointnet2" in model.config["name"] else 2)
+
+
+def inputs(model, gen, N=200, B=2, scale=3.0):
+    T = frames_of(model)
+    pts = torch.rand(B, T, N, 3, generator=gen) * scale
+    C = model.config["in_channels"]
+    feats = torch.rand(B, T, N, C, generator=gen) if C else None
+    return pts, feats
+
+
+def test_registry():
+    assert list_models() == sorted(TINY)
+    assert list_models("meteornet_seg_*") == ["meteornet_seg_l", "meteornet_seg_m", "meteornet_seg_s"]
+    m = create_model("meteornet_seg_m", num_frames=2)
+    assert m.config["name"] == "meteornet_seg_m" and m.config["num_frames"] == 2
+    assert model_defaults("meteornet_cls")["npoints"] == (1024, 512, 128)
+    with pytest.raises(ValueError, match="unknown model 'meteornet_xl'; available: flownet3d"):
+        create_model("meteornet_xl")
+    with pytest.raises(ValueError, match="meteornet_cls has no option"):
+        create_model("meteornet_cls", widht=3)
+
+
+@pytest.mark.parametrize("name", sorted(TINY))
+def test_forward_shapes_and_gradients(name, gen):
+    model = tiny(name).train()
+    pts, feats = inputs(model, gen)
+    out = model(pts, feats)
+    B, T, N = pts.shape[:3]
+    if "cls" in name:
+        assert out.shape == (B, model.config["num_classes"])
+    elif "seg" in name:
+        assert out.shape == (B, T, N, model.config["num_classes"])
+    else:
+        assert out.shape == (B, N, 3)
+    assert torch.isfinite(out).all()
+    out.square().mean().backward()
+    for pname, p in model.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), pname
+        assert p.grad.abs().sum() > 0, f"{pname} received no gradient"
+
+
+@pytest.mark.parametrize("name", ["meteornet_cls", "pointnet2_cls", "meteornet_seg_s", "pointnet2_seg", "meteornet_flow"])
+def test_permutation_within_frames(name, gen):
+    """Paper property 1. With the order-independent FPS start and nearest-neighbour
+    grouping, the classifier's output is bit-identical; per-point outputs permute with
+    the points (up to 1e-5: the last matrix products see the rows in another order)."""
+    model = tiny(name).eval()
+    pts, feats = inputs(model, gen)
+    B, T, N = pts.shape[:3]
+    perm = torch.stack([torch.randperm(N, generator=gen) for _ in range(T)])  # one per frame
+    ppts = torch.stack([pts[:, t, perm[t]] for t in range(T)], 1)
+    pfeats = None if feats is None else torch.stack([feats[:, t, perm[t]] for t in range(T)], 1)
+    with torch.no_grad():
+        a, b = model(pts, feats), model(ppts, pfeats)
+    if "cls" in name:
+        assert torch.equal(a, b)
+    elif "seg" in name:
+        want = torch.stack([a[:, t, perm[t]] for t in range(T)], 1)
+        assert torch.allclose(b, want, atol=1e-5)
+    else:  # flow of the reference frame T-2
+        assert torch.allclose(b, a[:, perm[T - 2]], atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["meteornet_cls", "meteornet_seg_s"])
+def test_time_stamps_matter(name, gen):
+    """Paper property 2: moving a point to another frame, or reordering frames, changes the output."""
+    model = tiny(name).eval()
+    pts, feats = inputs(model, gen)
+    with torch.no_grad():
+        base = model(pts, feats)
+        swapped = pts.clone()
+        swapped[:, 0, :20], swapped[:, 1, :20] = pts[:, 1, :20], pts[:, 0, :20]  # 20 points change frame
+        moved = model(swapped, feats)
+        reordered = model(pts.flip(1), None if feats is None else feats.flip(1))
+    if "seg" in name:
+        reordered = reordered.flip(1)
+    assert not torch.allclose(base, moved, atol=1e-4)
+    assert not torch.allclose(base, reordered, atol=1e-4)
+
+
+def test_chained_seg_with_zero_flow_equals_direct(gen):
+    direct = tiny("meteornet_seg_s").eval()
+    chained = tiny("meteornet_seg_s", grouping="chained", chained_nsample=32).eval()
+    chained.load_state_dict(direct.state_dict())
+    pts, feats = inputs(direct, gen)
+    with torch.no_grad():
+        a = direct(pts, feats)
+        b = chained(pts, feats, backward_flow=torch.zeros_like(pts))
+    assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="needs positions"):
+        chained(pts, feats)
+
+
+def test_chained_flow_model_runs_with_flows(gen):
+    model = tiny("meteornet_flow", grouping="chained").eval()
+    pts, feats = inputs(model, gen)
+    flow = 0.05 * torch.randn_like(pts)
+    with torch.no_grad():
+        a = model(pts, feats, backward_flow=flow)
+        b = model(pts, feats, backward_flow=torch.zeros_like(pts))
+    assert a.shape == (2, 200, 3) and not torch.allclose(a, b)
+
+
+def test_ragged_frames(gen):
+    """Padded points change nothing: a sample with 120 valid points per frame gives what
+    the same sample cut to 120 points gives, beside another sample of other lengths."""
+    model = tiny("meteornet_seg_s").eval()
+    pts, feats = inputs(model, gen)
+    lengths = torch.tensor([[120, 120], [90, 200]])
+    pts[0, :, 120:] = 1e3  # garbage in the padding must not matter
+    with torch.no_grad():
+        out = model(pts, feats, lengths)
+        alone = model(pts[:1, :, :120].contiguous(), feats[:1, :, :120].contiguous())
+    assert torch.allclose(out[0, :, :120], alone[0], atol=1e-5)
+    assert (out[0, :, 120:] == 0).all() and (out[1, 0, 90:] == 0).all()
+    assert torch.isfinite(out).all()
+
+
+def seg_weight_count(mlps, fp_mlps, in_channels, num_classes):
+    """Linear weights of MeteorNet-seg from its layer table (no BN, no bias)."""
+    total, c, levels = 0, in_channels, []
+    for mlp in mlps:
+        width = 3 + 1 + c
+        for w in mlp:
+            total += width * w
+            width = w
+        c = mlp[-1]
+        levels.append(c)
+    c = levels[-1]
+    skips = levels[-2::-1] + [in_channels + 1]
+    for mlp, skip in zip(fp_mlps, skips):
+        width = c + skip
+        for w in mlp:
+            total += width * w
+            width = w
+        c = mlp[-1]
+    return total + c * num_classes
+
+
+@pytest.mark.parametrize("size,paper", [("s", 0.88e6), ("m", 1.36e6), ("l", 1.78e6)])
+def test_seg_parameter_counts(size, paper):
+    from meteornet.models.segmentation import _FP_MLPS, _SEG_MLPS
+
+    model = create_model(f"meteornet_seg_{size}")
+    weights = sum(p.numel() for n, p in model.named_parameters() if p.dim() == 2)
+    assert weights == seg_weight_count(_SEG_MLPS[size], _FP_MLPS, 3, 12)
+    # BN (scale + shift per channel) and the classifier bias are the rest
+    bn = sum(p.numel() for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d) for p in m.parameters())
+    assert count_parameters(model) == weights + bn + 12
+    assert abs(count_parameters(model) - paper) / paper < 0.07  # README explains the 5% gap
+
+
+def test_pointnet2_seg_matches_seg_s_widths():
+    a = create_model("pointnet2_seg")
+    b = create_model("meteornet_seg_s")
+    # one frame: no time input in the encoder (4 fewer inputs x width) and no frame skip
+    assert count_parameters(b) - count_parameters(a) == 32 + 64 + 128 + 256 + 128
+
+
+def test_bad_inputs(gen):
+    model = tiny("meteornet_seg_s")
+    pts = torch.rand(1, 2, 100, 3, generator=gen)
+    feats = torch.rand(1, 2, 100, 3, generator=gen)
+    with pytest.raises(ValueError, match=r"takes points of shape \(B, T, N, 3\)"):
+        model(pts[0], feats)
+    with pytest.raises(ValueError, match="built for 2 frame"):
+        model(pts[:, :1], feats[:, :1])
+    with pytest.raises(ValueError, match=r"features must have shape \(1, 2, 100, 3\)"):
+        model(pts, feats[:, :1].expand(1, 1, 100, 3))
+    with pytest.raises(ValueError, match="built for 3 feature channels, got 0"):
+        model(pts)
+    with pytest.raises(ValueError, match="frames hold no points"):
+        model(pts[:, :, :0], feats[:, :, :0])
+    with pytest.raises(ValueError, match="npoint=64 exceeds"):
+        model(pts[:, :, :20], feats[:, :, :20])
+    with pytest.raises(ValueError, match="radius has 3 entries but 4 frames need one"):
+        create_model("meteornet_seg_s", num_frames=4)
+    with pytest.raises(ValueError, match="radius must be positive and non-decreasing"):
+        create_model("meteornet_seg_s", radius=(1.0, 0.5, 0.7))
+    with pytest.raises(ValueError, match="lengths must be >= 1"):
+        model(pts, feats, torch.tensor([[100, 0]]))
+    with pytest.raises(ValueError, match="scene flow needs at least 2 frames"):
+        create_model("meteornet_flow", num_frames=1)
