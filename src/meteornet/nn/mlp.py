@@ -44,7 +44,38 @@ class SharedMLP(nn.Module):
         if x.shape[-1] != self.in_channels:
             raise ValueError(f"SharedMLP expects {self.in_channels} input channels, got shape {tuple(x.shape)}")
         lead = x.shape[:-1]
-        return self.layers(x.reshape(-1, self.in_channels)).reshape(*lead, self.out_channels)
+        x = x.reshape(-1, self.in_channels)
+        if self.training:
+            x = self.layers(x)
+        else:
+            for weight, bias, act in self._folded():
+                x = torch.nn.functional.linear(x, weight, bias)
+                if act:
+                    x = torch.relu_(x)
+        return x.reshape(*lead, self.out_channels)
+
+    def _folded(self) -> list[tuple[Tensor, Tensor | None, bool]]:
+        """Inference weights with every BatchNorm folded into its linear layer:
+        ``W' = W * g / sqrt(v + eps)``, ``b' = beta - m * g / sqrt(v + eps)`` (exact in
+        eval mode, where BN is affine). Saves the BN pass over every activation."""
+        out: list[tuple[Tensor, Tensor | None, bool]] = []
+        mods = list(self.layers)
+        i = 0
+        while i < len(mods):
+            lin = mods[i]
+            weight, bias = lin.weight, lin.bias
+            i += 1
+            if i < len(mods) and isinstance(mods[i], nn.BatchNorm1d):
+                bn = mods[i]
+                scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+                weight = weight * scale.unsqueeze(1)
+                shift = bn.bias - bn.running_mean * scale
+                bias = shift if bias is None else shift + bias * scale
+                i += 1
+            act = i < len(mods) and isinstance(mods[i], nn.ReLU)
+            i += act
+            out.append((weight, bias, act))
+        return out
 
 
 def masked_max(x: Tensor, mask: Tensor | None, dim: int) -> Tensor:

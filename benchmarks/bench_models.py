@@ -1,0 +1,134 @@
+"""MeteorNet-seg inference speed: the paper's runtime analysis (supplementary, "Model Run
+Time Analysis") on this machine, beside the time the MLP arithmetic alone would take.
+
+    python benchmarks/bench_models.py [--quick] [--model meteornet_seg_m] [--gflops 360]
+
+A grid over batch size {1, 2, 4} and frames {1, 2, 3, 4}, direct and chained-flow
+grouping, 8192 points per frame, in sequences per second (median of the timed calls).
+Beside each cell: the floor, i.e. the FLOPs of every linear layer (counted with forward
+hooks) divided by the machine's measured GEMM rate (``--gflops``; 360 GFLOP/s fp32 on
+this machine per shared/research/cpu_kernels.md), and the ratio time / floor. Chained
+grouping includes ``ops.chain_flow`` of the input flows on the fly.
+
+The scene: per frame, 8192 points of a 40 m x 40 m lidar-like slab (ground with noise,
+plus 20 boxes of random size) that moves 0.3 m per frame, RGB features; backward flows
+are the true motion plus noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import torch
+
+from meteornet.models import create_model
+from meteornet.utils import tune_malloc
+
+
+def scene(gen: torch.Generator, B: int, T: int, N: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    n_ground = N // 2
+    frames = []
+    for _ in range(B):
+        centres = torch.rand(20, 3, generator=gen) * torch.tensor([40.0, 40.0, 0.0])
+        sizes = 0.5 + 3 * torch.rand(20, 3, generator=gen)
+        seq = []
+        for t in range(T):
+            ground = torch.rand(n_ground, 3, generator=gen) * torch.tensor([40.0, 40.0, 0.1])
+            which = torch.randint(0, 20, (N - n_ground,), generator=gen)
+            boxes = centres[which] + (torch.rand(N - n_ground, 3, generator=gen) - 0.5) * sizes[which]
+            boxes[:, 2] = boxes[:, 2].abs()
+            seq.append(torch.cat([ground, boxes]) + torch.tensor([0.3 * t, 0.0, 0.0]))
+        frames.append(torch.stack(seq))
+    pts = torch.stack(frames)  # (B, T, N, 3)
+    rgb = torch.rand(B, T, N, 3, generator=gen)
+    flow = torch.tensor([-0.3, 0.0, 0.0]) + 0.02 * torch.randn(B, T, N, 3, generator=gen)
+    return pts, rgb, flow
+
+
+def count_flops(model: torch.nn.Module, *args, **kwargs) -> float:
+    total = 0.0
+
+    def hook(mod, inp, _out):
+        nonlocal total
+        total += 2.0 * inp[0].numel() * mod.out_features  # rows x in x out multiply-adds
+
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, torch.nn.Linear)]
+    was_training = model.training
+    model.train()  # the eval path calls the folded weights directly, past the module hooks
+    with torch.no_grad():
+        model(*args, **kwargs)
+    model.train(was_training)
+    for h in handles:
+        h.remove()
+    return total
+
+
+def time_calls(fn, repeats: int, min_seconds: float) -> float:
+    fn()
+    ts: list[float] = []
+    t_end = time.perf_counter() + min_seconds
+    while len(ts) < repeats or time.perf_counter() < t_end:
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+        if len(ts) >= 50:
+            break
+    return statistics.median(ts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", default="meteornet_seg_m")
+    ap.add_argument("--points", type=int, default=8192, help="points per frame")
+    ap.add_argument("--batches", default="1,2,4")
+    ap.add_argument("--frames", default="1,2,3,4")
+    ap.add_argument("--gflops", type=float, default=360.0, help="measured fp32 GEMM rate of this machine")
+    ap.add_argument("--bf16", action="store_true", help="also time autocast bfloat16 and report its output change")
+    ap.add_argument("--quick", action="store_true", help="batch 1, frames 1 and 2 only")
+    ap.add_argument("--default-malloc", action="store_true", help="do not call meteornet.utils.tune_malloc()")
+    args = ap.parse_args(argv)
+    tuned = False if args.default_malloc else tune_malloc()
+    batches = [1] if args.quick else [int(b) for b in args.batches.split(",")]
+    frames = [1, 2] if args.quick else [int(t) for t in args.frames.split(",")]
+    gen = torch.Generator().manual_seed(0)
+    print(f"{args.model}, {args.points} points per frame, torch {torch.__version__}, {torch.get_num_threads()} threads, "
+          f"malloc tuned: {tuned}")
+    head = "| grouping | B | T | seq/s | ms / batch | MLP GFLOP | fp32 floor ms | time / floor |"
+    if args.bf16:
+        head += " bf16 seq/s | bf16 speed-up | bf16 max abs logit change |"
+    print(head)
+    print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
+    for grouping in ("direct", "chained"):
+        for T in frames:
+            radius = tuple(0.98 + 0.01 * i for i in range(max(T, 3)))
+            model = create_model(args.model, num_frames=T, radius=radius, grouping=grouping).eval()
+            for B in batches:
+                pts, rgb, flow = scene(gen, B, T, args.points)
+                kw = {"backward_flow": flow} if grouping == "chained" else {}
+
+                def run(model=model, pts=pts, rgb=rgb, kw=kw):
+                    with torch.no_grad():
+                        return model(pts, rgb, **kw)
+
+                sec = time_calls(run, 3, 1.0)
+                flops = count_flops(model, pts, rgb, **kw)
+                floor = flops / (args.gflops * 1e9)
+                row = f"| {grouping} | {B} | {T} | {B / sec:.2f} | {sec * 1e3:.0f} | {flops / 1e9:.2f} | {floor * 1e3:.1f} | {sec / floor:.1f} |"
+                if args.bf16:
+
+                    def run16(run=run):
+                        with torch.autocast("cpu", dtype=torch.bfloat16):
+                            return run()
+
+                    sec16 = time_calls(run16, 3, 1.0)
+                    change = (run16().float() - run()).abs().max().item()
+                    row += f" {B / sec16:.2f} | {sec / sec16:.2f} | {change:.3f} |"
+                print(row, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
