@@ -82,7 +82,7 @@ def masked_max(x: Tensor, mask: Tensor | None, dim: int) -> Tensor:
     """Max over ``dim`` of ``x (..., K, C)`` ignoring entries where ``mask (..., K)`` is
     False; an all-False row gives zeros."""
     if mask is None:
-        return x.max(dim=dim).values
+        return x.amax(dim=dim)
     m = mask.unsqueeze(-1)
-    out = x.masked_fill(~m, float("-inf")).max(dim=dim).values
+    out = x.masked_fill(~m, float("-inf")).amax(dim=dim)
     return torch.where(m.any(dim=dim), out, torch.zeros_like(out))

@@ -78,7 +78,7 @@ class FlowEmbedding(nn.Module):
         x = torch.cat(
             [ops.gather(xyz2, idx) - xyz1.unsqueeze(2), ops.gather(f2, idx), f1.unsqueeze(2).expand(-1, -1, K, -1)], dim=-1
         )
-        return self.mlp(x).max(dim=2).values
+        return self.mlp(x).amax(dim=2)
 
 
 class SetUpConv(nn.Module):
@@ -112,7 +112,7 @@ class SetUpConv(nn.Module):
         x = torch.cat([ops.gather(f2, nb.idx), ops.gather(xyz2, nb.idx) - xyz1.unsqueeze(2)], dim=-1)
         if self.mlp is not None:
             x = self.mlp(x)
-        x = x.max(dim=2).values
+        x = x.amax(dim=2)
         if f1 is not None:
             x = torch.cat([x, f1], dim=-1)
         return self.mlp2(x) if self.mlp2 is not None else x

@@ -50,7 +50,7 @@ def _check_inputs(xyz: Tensor, features: Tensor | None, in_channels: int, length
 def _pool_all(h: Tensor, lengths: Tensor | None) -> Tensor:
     """Max over all (valid) points: ``(B, N, C) -> (B, 1, C)``."""
     if lengths is None:
-        return h.max(dim=1, keepdim=True).values
+        return h.amax(dim=1, keepdim=True)
     valid = torch.arange(h.shape[1], device=h.device).unsqueeze(0) < lengths.unsqueeze(1)  # (B, N)
     return masked_max(h.unsqueeze(1), valid.unsqueeze(1), dim=2)
 
@@ -105,7 +105,7 @@ class SetAbstraction(nn.Module):
         grouped = ops.gather(xyz, nb.idx) - new_xyz.unsqueeze(2)  # (B, M, K, 3)
         if features is not None:
             grouped = torch.cat([grouped, ops.gather(features, nb.idx)], dim=-1)  # (B, M, K, 3 + C)
-        new_features = self.mlp(grouped).max(dim=2).values  # (B, M, C')
+        new_features = self.mlp(grouped).amax(dim=2)  # (B, M, C')
         return SampledSet(new_xyz, zeros_t.expand(B, new_xyz.shape[1]), new_features, centres)
 
 
@@ -220,5 +220,5 @@ class MeteorModule(nn.Module):
             parts.append(ops.gather(features, nb.idx))  # (B, M, K, C)
             if self.variant == "rel":
                 parts.append(ops.gather(features, centres).unsqueeze(2).expand(-1, -1, nb.idx.shape[2], -1))
-        new_features = self.mlp(torch.cat(parts, dim=-1)).max(dim=2).values  # (B, M, C')
+        new_features = self.mlp(torch.cat(parts, dim=-1)).amax(dim=2)  # (B, M, C')
         return SampledSet(new_xyz, new_time, new_features, centres, new_pos)
