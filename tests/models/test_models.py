@@ -206,3 +206,20 @@ def test_bad_inputs(gen):
         model(pts, feats, torch.tensor([[100, 0]]))
     with pytest.raises(ValueError, match="scene flow needs at least 2 frames"):
         create_model("meteornet_flow", num_frames=1)
+
+
+def test_nan_inputs_are_refused(gen):
+    model = tiny("meteornet_seg_s", grouping="chained")
+    pts, feats = inputs(model, gen)
+    bad = pts.clone()
+    bad[0, 1, 5, 2] = float("nan")
+    with pytest.raises(ValueError, match="points contains NaN or inf"):
+        model(bad, feats, backward_flow=torch.zeros_like(pts))
+    flow = torch.zeros_like(pts)
+    flow[0, 0, 0, 0] = float("inf")
+    with pytest.raises(ValueError, match="backward_flow contains NaN or inf"):
+        model(pts, feats, backward_flow=flow)
+    f = feats.clone()
+    f[1, 0, 3] = float("nan")
+    with pytest.raises(ValueError, match="features contains NaN or inf"):
+        model(pts, f, backward_flow=torch.zeros_like(pts))

@@ -9,6 +9,7 @@ import torch
 from torch import Tensor, nn
 
 from ..nn import MeteorModule, SetAbstraction, flatten_frames
+from ..ops._validate import trusted_inputs
 from .common import ClassifierHead, check_sequence, radius_list
 from .registry import register_model
 
@@ -66,14 +67,15 @@ class MeteorNetCls(nn.Module):
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         check_sequence("MeteorNetCls", points, features, self.in_channels, self.num_frames)
-        flat = flatten_frames(points, features, lengths)
-        xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
-        for layer in self.layers:
-            out = layer(xyz, time, feats, lengths=n)
-            xyz, time, feats, n = out.xyz, out.time, out.features, None
-        if self.pool is not None:
-            feats = self.pool(xyz, time, feats).features  # (B, 1, C)
-        return self.head(feats.flatten(1))
+        with trusted_inputs():  # validated above: the layers skip their NaN scans
+            flat = flatten_frames(points, features, lengths)
+            xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
+            for layer in self.layers:
+                out = layer(xyz, time, feats, lengths=n)
+                xyz, time, feats, n = out.xyz, out.time, out.features, None
+            if self.pool is not None:
+                feats = self.pool(xyz, time, feats).features  # (B, 1, C)
+            return self.head(feats.flatten(1))
 
 
 class PointNet2Cls(nn.Module):
@@ -104,13 +106,14 @@ class PointNet2Cls(nn.Module):
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         check_sequence("PointNet2Cls", points, features, self.in_channels, 1)
-        xyz = points[:, 0]
-        feats = None if features is None else features[:, 0]
-        n = None if lengths is None else torch.as_tensor(lengths).reshape(-1)
-        for layer in self.layers:
-            out = layer(xyz, feats, lengths=n)
-            xyz, feats, n = out.xyz, out.features, None
-        return self.head(self.pool(xyz, feats).features.flatten(1))
+        with trusted_inputs():  # validated above: the layers skip their NaN scans
+            xyz = points[:, 0]
+            feats = None if features is None else features[:, 0]
+            n = None if lengths is None else torch.as_tensor(lengths).reshape(-1)
+            for layer in self.layers:
+                out = layer(xyz, feats, lengths=n)
+                xyz, feats, n = out.xyz, out.features, None
+            return self.head(self.pool(xyz, feats).features.flatten(1))
 
 
 _CLS_MLPS = ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 512, 1024))

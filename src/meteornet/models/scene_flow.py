@@ -33,7 +33,7 @@ from torch import Tensor, nn
 
 from .. import ops
 from ..nn import FeaturePropagation, FlowEmbedding, MeteorModule, SetAbstraction, SetUpConv, SharedMLP
-from ..ops._validate import check_float
+from ..ops._validate import check_float, trusted_inputs
 from .common import check_sequence, radius_list
 from .registry import register_model
 
@@ -94,33 +94,38 @@ class SceneFlowNet(nn.Module):
         backward_flow: Tensor | None = None,
     ) -> Tensor:
         B, T, N = check_sequence(type(self).__name__, points, features, self.in_channels, self.num_frames)
-        ref = T - 2
-        xyz = points.reshape(B * T, N, 3)
-        f0 = None if features is None else features.reshape(B * T, N, -1)
-        l1 = self.sa1(xyz, f0)  # per frame, shared weights: (B*T, 1024, ...)
-        l2 = self.sa2(l1.xyz, l1.features)  # (B*T, 256, ...)
-        M = l2.xyz.shape[1]
-        x2 = l2.xyz.view(B, T, M, 3)
-        f2 = l2.features.view(B, T, M, -1)
-        if self.fusion == "flow_embedding":
-            emb = self.embed(x2[:, 0], x2[:, 1], f2[:, 0], f2[:, 1])  # (B, M, e)
-        else:
-            time = torch.arange(T, device=points.device).repeat_interleave(M).expand(B, T * M)
-            pos = None
-            if self.grouping == "chained":
-                pos = self._level2_positions(points, positions, backward_flow, l1.idx, l2.idx, B, T, N, M)
-            centres = (torch.arange(M, device=points.device) + ref * M).expand(B, M)
-            emb = self.embed(x2.reshape(B, T * M, 3), time, f2.reshape(B, T * M, -1), positions=pos, centres=centres).features
-        x1_ref = l1.xyz.view(B, T, -1, 3)[:, ref]
-        f1_ref = l1.features.view(B, T, l1.xyz.shape[1], -1)[:, ref]
-        l3 = self.sa3(x2[:, ref], emb)
-        l4 = self.sa4(l3.xyz, l3.features)
-        u3 = self.up3(l3.xyz, l4.xyz, l3.features, l4.features)
-        u2 = self.up2(x2[:, ref], l3.xyz, torch.cat([f2[:, ref], emb], dim=-1), u3)
-        u1 = self.up1(x1_ref, x2[:, ref], f1_ref, u2)
-        skip0 = None if features is None else features[:, ref]
-        u0 = self.fp0(points[:, ref], x1_ref, skip0, u1)
-        return self.head(u0)
+        if positions is not None:
+            check_float("positions", positions, shape=(B, T, N, T, 3))
+        if backward_flow is not None:
+            check_float("backward_flow", backward_flow, shape=(B, T, N, 3))
+        with trusted_inputs():  # validated above: the layers skip their NaN scans
+            ref = T - 2
+            xyz = points.reshape(B * T, N, 3)
+            f0 = None if features is None else features.reshape(B * T, N, -1)
+            l1 = self.sa1(xyz, f0)  # per frame, shared weights: (B*T, 1024, ...)
+            l2 = self.sa2(l1.xyz, l1.features)  # (B*T, 256, ...)
+            M = l2.xyz.shape[1]
+            x2 = l2.xyz.view(B, T, M, 3)
+            f2 = l2.features.view(B, T, M, -1)
+            if self.fusion == "flow_embedding":
+                emb = self.embed(x2[:, 0], x2[:, 1], f2[:, 0], f2[:, 1])  # (B, M, e)
+            else:
+                time = torch.arange(T, device=points.device).repeat_interleave(M).expand(B, T * M)
+                pos = None
+                if self.grouping == "chained":
+                    pos = self._level2_positions(points, positions, backward_flow, l1.idx, l2.idx, B, T, N, M)
+                centres = (torch.arange(M, device=points.device) + ref * M).expand(B, M)
+                emb = self.embed(x2.reshape(B, T * M, 3), time, f2.reshape(B, T * M, -1), positions=pos, centres=centres).features
+            x1_ref = l1.xyz.view(B, T, -1, 3)[:, ref]
+            f1_ref = l1.features.view(B, T, l1.xyz.shape[1], -1)[:, ref]
+            l3 = self.sa3(x2[:, ref], emb)
+            l4 = self.sa4(l3.xyz, l3.features)
+            u3 = self.up3(l3.xyz, l4.xyz, l3.features, l4.features)
+            u2 = self.up2(x2[:, ref], l3.xyz, torch.cat([f2[:, ref], emb], dim=-1), u3)
+            u1 = self.up1(x1_ref, x2[:, ref], f1_ref, u2)
+            skip0 = None if features is None else features[:, ref]
+            u0 = self.fp0(points[:, ref], x1_ref, skip0, u1)
+            return self.head(u0)
 
     @staticmethod
     def _level2_positions(points, positions, backward_flow, idx1, idx2, B, T, N, M):

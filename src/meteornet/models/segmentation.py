@@ -9,7 +9,7 @@ from torch import Tensor, nn
 
 from .. import ops
 from ..nn import FeaturePropagation, MeteorModule, SetAbstraction, flatten_frames, unflatten_frames
-from ..ops._validate import check_float
+from ..ops._validate import check_float, trusted_inputs
 from .common import check_sequence, radius_list
 from .registry import register_model
 
@@ -106,27 +106,32 @@ class MeteorNetSeg(nn.Module):
         backward_flow: Tensor | None = None,
     ) -> Tensor:
         B, T, N = check_sequence("MeteorNetSeg", points, features, self.in_channels, self.num_frames)
-        flat = flatten_frames(points, features, lengths)
-        pos = None
-        if self.grouping == "chained":
-            if positions is None:
-                if backward_flow is None:
-                    raise ValueError("grouping='chained' needs positions (B, T, N, T, 3) or backward_flow (B, T, N, 3)")
-                positions = ops.chain_flow(points, backward_flow, lengths=lengths)
+        if positions is not None:
             check_float("positions", positions, shape=(B, T, N, T, 3))
-            pos = positions.reshape(B, T * N, T, 3)
-            if flat.order is not None:
-                pos = torch.gather(pos, 1, flat.order.view(B, -1, 1, 1).expand(-1, -1, T, 3))
-        xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
-        levels = []
-        for layer in self.layers:
-            out = layer(xyz, time, feats, positions=pos, lengths=n)
-            levels.append(out)
-            xyz, time, feats, n, pos = out.xyz, out.time, out.features, None, None
-        tfeat = (flat.time - (T - 1)).to(points.dtype).unsqueeze(-1)
-        skip0 = tfeat if flat.features is None else torch.cat([flat.features, tfeat], dim=-1)
-        logits = self.decoder(flat.xyz, skip0, levels, flat.lengths)
-        return unflatten_frames(logits, flat, T, N)
+        if backward_flow is not None:
+            check_float("backward_flow", backward_flow, shape=(B, T, N, 3))
+        with trusted_inputs():  # validated above: the layers skip their NaN scans
+            flat = flatten_frames(points, features, lengths)
+            pos = None
+            if self.grouping == "chained":
+                if positions is None:
+                    if backward_flow is None:
+                        raise ValueError("grouping='chained' needs positions (B, T, N, T, 3) or backward_flow (B, T, N, 3)")
+                    positions = ops.chain_flow(points, backward_flow, lengths=lengths)
+                check_float("positions", positions, shape=(B, T, N, T, 3))
+                pos = positions.reshape(B, T * N, T, 3)
+                if flat.order is not None:
+                    pos = torch.gather(pos, 1, flat.order.view(B, -1, 1, 1).expand(-1, -1, T, 3))
+            xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
+            levels = []
+            for layer in self.layers:
+                out = layer(xyz, time, feats, positions=pos, lengths=n)
+                levels.append(out)
+                xyz, time, feats, n, pos = out.xyz, out.time, out.features, None, None
+            tfeat = (flat.time - (T - 1)).to(points.dtype).unsqueeze(-1)
+            skip0 = tfeat if flat.features is None else torch.cat([flat.features, tfeat], dim=-1)
+            logits = self.decoder(flat.xyz, skip0, levels, flat.lengths)
+            return unflatten_frames(logits, flat, T, N)
 
 
 class PointNet2Seg(nn.Module):
@@ -157,15 +162,16 @@ class PointNet2Seg(nn.Module):
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         B, T, N = check_sequence("PointNet2Seg", points, features, self.in_channels, 1)
-        xyz0 = points[:, 0]
-        skip0 = None if features is None else features[:, 0]
-        n = None if lengths is None else torch.as_tensor(lengths).reshape(-1)
-        xyz, feats, levels = xyz0, skip0, []
-        for layer in self.layers:
-            out = layer(xyz, feats, lengths=n)
-            levels.append(out)
-            xyz, feats, n = out.xyz, out.features, None
-        return self.decoder(xyz0, skip0, levels, None).unsqueeze(1)
+        with trusted_inputs():  # validated above: the layers skip their NaN scans
+            xyz0 = points[:, 0]
+            skip0 = None if features is None else features[:, 0]
+            n = None if lengths is None else torch.as_tensor(lengths).reshape(-1)
+            xyz, feats, levels = xyz0, skip0, []
+            for layer in self.layers:
+                out = layer(xyz, feats, lengths=n)
+                levels.append(out)
+                xyz, feats, n = out.xyz, out.features, None
+            return self.decoder(xyz0, skip0, levels, None).unsqueeze(1)
 
 
 _SEG_MLPS = {

@@ -3,10 +3,26 @@
 from __future__ import annotations
 
 import numbers
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import torch
 from torch import Tensor
+
+_TRUSTED: ContextVar[bool] = ContextVar("meteornet_trusted_inputs", default=False)
+
+
+@contextmanager
+def trusted_inputs() -> Iterator[None]:
+    """Inside, ops skip their NaN/inf scans (one pass over every input tensor). A
+    network uses it after validating its own input, so that its layers do not scan the
+    same data again; shapes, dtypes and ranges are still checked."""
+    token = _TRUSTED.set(True)
+    try:
+        yield
+    finally:
+        _TRUSTED.reset(token)
 
 
 def check_float(name: str, x: object, *, shape: Sequence[int | None], finite: bool = True) -> Tensor:
@@ -21,7 +37,7 @@ def check_float(name: str, x: object, *, shape: Sequence[int | None], finite: bo
     for axis, (got, want) in enumerate(zip(x.shape, shape)):
         if want is not None and got != want:
             raise ValueError(f"{name} must have size {want} in dim {axis}, got shape {tuple(x.shape)}")
-    if finite and x.numel() and not bool(torch.isfinite(x).all()):
+    if finite and x.numel() and not _TRUSTED.get() and not bool(torch.isfinite(x).all()):
         raise ValueError(f"{name} contains NaN or inf")
     return x
 
