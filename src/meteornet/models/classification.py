@@ -5,12 +5,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-import torch
 from torch import Tensor, nn
 
 from ..nn import MeteorModule, SetAbstraction, flatten_frames
 from ..ops._validate import trusted_inputs
-from .common import ClassifierHead, check_sequence, radius_list
+from .common import ClassifierHead, SetAbstractionStack, check_sequence, radius_list
 from .registry import register_model
 
 
@@ -96,24 +95,15 @@ class PointNet2Cls(nn.Module):
     ) -> None:
         super().__init__()
         self.in_channels = in_channels
-        layers, c = [], in_channels
-        for npoint, r, mlp in zip(npoints, radius, mlps):
-            layers.append(SetAbstraction(npoint, r, nsample, c, mlp, mode=mode, fps_start=fps_start))
-            c = layers[-1].out_channels
-        self.layers = nn.ModuleList(layers)
-        self.pool = SetAbstraction(None, None, None, c, mlps[-1])
+        self.encoder = SetAbstractionStack(in_channels, npoints, nsample, radius, mlps, mode, fps_start)
+        self.pool = SetAbstraction(None, None, None, self.encoder.out_channels[-1], mlps[-1])
         self.head = ClassifierHead(self.pool.out_channels, num_classes, dropout=dropout)
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         check_sequence("PointNet2Cls", points, features, self.in_channels, 1)
         with trusted_inputs():  # validated above: the layers skip their NaN scans
-            xyz = points[:, 0]
-            feats = None if features is None else features[:, 0]
-            n = None if lengths is None else torch.as_tensor(lengths).reshape(-1)
-            for layer in self.layers:
-                out = layer(xyz, feats, lengths=n)
-                xyz, feats, n = out.xyz, out.features, None
-            return self.head(self.pool(xyz, feats).features.flatten(1))
+            last = self.encoder(points[:, 0], None if features is None else features[:, 0], lengths)[-1]
+            return self.head(self.pool(last.xyz, last.features).features.flatten(1))
 
 
 _CLS_MLPS = ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 512, 1024))

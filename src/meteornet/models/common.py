@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import torch
 from torch import Tensor, nn
 
+from ..nn import SampledSet, SetAbstraction
 from ..ops._validate import check_float
 
 
@@ -59,3 +61,28 @@ class ClassifierHead(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return self.net(x)
+
+
+class SetAbstractionStack(nn.Module):
+    """PointNet++ encoder: set-abstraction layers applied in turn to one frame.
+    ``forward(xyz (B, N, 3), features, lengths (B,) or (B, 1))`` -> every level's
+    :class:`~meteornet.nn.SampledSet`."""
+
+    def __init__(self, in_channels: int, npoints: Sequence[int], nsample: int, radius: Sequence[float],
+                 mlps: Sequence[Sequence[int]], mode: str, fps_start: str) -> None:
+        super().__init__()
+        layers, c = [], in_channels
+        for npoint, r, mlp in zip(npoints, radius, mlps):
+            layers.append(SetAbstraction(npoint, r, nsample, c, mlp, mode=mode, fps_start=fps_start))
+            c = layers[-1].out_channels
+        self.layers = nn.ModuleList(layers)
+        self.out_channels = [m.out_channels for m in layers]
+
+    def forward(self, xyz: Tensor, features: Tensor | None, lengths: Tensor | None = None) -> list[SampledSet]:
+        n = None if lengths is None else torch.as_tensor(lengths).reshape(-1)
+        levels = []
+        for layer in self.layers:
+            out = layer(xyz, features, lengths=n)
+            levels.append(out)
+            xyz, features, n = out.xyz, out.features, None
+        return levels

@@ -8,9 +8,9 @@ import torch
 from torch import Tensor, nn
 
 from .. import ops
-from ..nn import FeaturePropagation, MeteorModule, SetAbstraction, flatten_frames, unflatten_frames
+from ..nn import FeaturePropagation, MeteorModule, flatten_frames, unflatten_frames
 from ..ops._validate import check_float, trusted_inputs
-from .common import check_sequence, radius_list
+from .common import SetAbstractionStack, check_sequence, radius_list
 from .registry import register_model
 
 
@@ -153,25 +153,15 @@ class PointNet2Seg(nn.Module):
     ) -> None:
         super().__init__()
         self.in_channels = in_channels
-        layers, c = [], in_channels
-        for npoint, r, mlp in zip(npoints, radius, mlps):
-            layers.append(SetAbstraction(npoint, r, nsample, c, mlp, mode=mode, fps_start=fps_start))
-            c = layers[-1].out_channels
-        self.layers = nn.ModuleList(layers)
-        self.decoder = _Decoder([m.out_channels for m in layers], in_channels, fp_mlps, num_classes, dropout)
+        self.encoder = SetAbstractionStack(in_channels, npoints, nsample, radius, mlps, mode, fps_start)
+        self.decoder = _Decoder(self.encoder.out_channels, in_channels, fp_mlps, num_classes, dropout)
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         B, T, N = check_sequence("PointNet2Seg", points, features, self.in_channels, 1)
         with trusted_inputs():  # validated above: the layers skip their NaN scans
-            xyz0 = points[:, 0]
             skip0 = None if features is None else features[:, 0]
-            n = None if lengths is None else torch.as_tensor(lengths).reshape(-1)
-            xyz, feats, levels = xyz0, skip0, []
-            for layer in self.layers:
-                out = layer(xyz, feats, lengths=n)
-                levels.append(out)
-                xyz, feats, n = out.xyz, out.features, None
-            return self.decoder(xyz0, skip0, levels, None).unsqueeze(1)
+            levels = self.encoder(points[:, 0], skip0, lengths)
+            return self.decoder(points[:, 0], skip0, levels, None).unsqueeze(1)
 
 
 _SEG_MLPS = {
