@@ -5,8 +5,9 @@ Time Analysis") on this machine, beside the time the MLP arithmetic alone would 
 
 A grid over batch size {1, 2, 4} and frames {1, 2, 3, 4}, direct and chained-flow
 grouping, 8192 points per frame, in sequences per second (median of the timed calls).
-Beside each cell: the floor, i.e. the FLOPs of every linear layer (counted with forward
-hooks) divided by the machine's measured GEMM rate (``--gflops``; 360 GFLOP/s fp32 on
+Beside each cell: the floor, i.e. the nominal FLOPs of every linear layer (counted with
+forward hooks, every MLP row computed as the layer table writes it; the network itself
+evaluates some first layers by parts, with fewer FLOPs) divided by the machine's GEMM rate (``--gflops``; 360 GFLOP/s fp32 on
 this machine per shared/research/cpu_kernels.md), and the ratio time / floor. Chained
 grouping includes ``ops.chain_flow`` of the input flows on the fly.
 
@@ -58,8 +59,13 @@ def count_flops(model: torch.nn.Module, *args, **kwargs) -> float:
     handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, torch.nn.Linear)]
     was_training = model.training
     model.train()  # the eval path calls the folded weights directly, past the module hooks
+    split = [m for m in model.modules() if getattr(m, "split_first", False)]
+    for m in split:  # nominal FLOPs of the architecture: every MLP row computed as written
+        m.split_first = False
     with torch.no_grad():
         model(*args, **kwargs)
+    for m in split:
+        m.split_first = True
     model.train(was_training)
     for h in handles:
         h.remove()

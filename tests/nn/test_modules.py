@@ -164,3 +164,43 @@ def test_bad_inputs(gen):
         MeteorModule(4, [0.3], 8, 0, (8,), grouping="chained")(xyz, t)
     with pytest.raises(ValueError, match="SharedMLP expects 3 input channels"):
         SharedMLP(3, (4,))(torch.rand(2, 5))
+
+
+@pytest.mark.parametrize("variant", ["ind", "rel"])
+@pytest.mark.parametrize("train", [False, True])
+def test_first_layer_by_parts_equals_the_concatenated_mlp(variant, train, gen):
+    """grouped_mlp projects per-point features before gathering them: same function."""
+    xyz = cloud(gen, 2, 300, torch.float64)
+    time = torch.randint(0, 3, (2, 300), generator=gen)
+    feats = torch.randn(2, 300, 6, generator=gen, dtype=torch.float64)
+    m = MeteorModule(40, [0.2, 0.3, 0.4], 16, 6, (16, 32), variant=variant).double().train(train)
+    outs, grads = [], []
+    for split in (True, False):
+        m.split_first = split
+        f = feats.clone().requires_grad_()
+        out = m(xyz, time, f).features
+        out.square().sum().backward()
+        outs.append(out.detach())
+        grads.append([f.grad] + [p.grad.clone() for p in m.parameters()])
+        m.zero_grad()
+    assert torch.allclose(outs[0], outs[1], atol=1e-10)
+    assert all(torch.allclose(a, b, atol=1e-9) for a, b in zip(*grads))
+    sa = SetAbstraction(40, 0.3, 16, 6, (16, 32)).double().train(train)
+    with torch.no_grad():
+        a = sa(xyz, feats).features
+        sa.split_first = False
+        b = sa(xyz, feats).features
+    assert torch.allclose(a, b, atol=1e-10)
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_feature_propagation_by_parts(train, gen):
+    fine, coarse = cloud(gen, 2, 200, torch.float64), cloud(gen, 2, 30, torch.float64)
+    fc = torch.randn(2, 30, 16, generator=gen, dtype=torch.float64)
+    skip = torch.randn(2, 200, 5, generator=gen, dtype=torch.float64)
+    fp = FeaturePropagation(21, (16, 8)).double().train(train)
+    with torch.no_grad():
+        a = fp(fine, coarse, skip, fc)
+        fp.split_first = False
+        b = fp(fine, coarse, skip, fc)
+    assert torch.allclose(a, b, atol=1e-10)

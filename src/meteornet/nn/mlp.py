@@ -89,16 +89,45 @@ class SharedMLP(nn.Module):
                 x = linear_act(x, weight, bias, act)
         return x.reshape(*lead, self.out_channels)
 
+    def first_linear(self) -> tuple[Tensor, Tensor | None]:
+        """Weight ``(C1, C_in)`` and bias of the first linear layer as :meth:`rest`
+        expects them: raw in training, with the first BatchNorm folded in at inference.
+
+        Lets a caller evaluate the first layer by parts, ``x @ W.T = sum_k x_k @ W_k.T``
+        over groups of input channels, e.g. projecting per-point features once per point
+        before gathering them per neighbour (far fewer rows)."""
+        if self.training:
+            lin = self.layers[0]
+            return lin.weight, lin.bias
+        weight, bias, _ = self._folded()[0]
+        return weight, bias
+
+    def rest(self, h: Tensor) -> Tensor:
+        """The MLP after its first linear layer: ``h (..., C1)`` is ``x @ W.T + b`` with
+        ``(W, b) = first_linear()``; returns what ``forward(x)`` returns."""
+        lead = h.shape[:-1]
+        h = h.reshape(-1, h.shape[-1])
+        if self.training:
+            h = self.layers[1:](h)
+        else:
+            folded = self._folded()
+            if folded[0][2]:
+                h = torch.relu_(h) if not torch.is_grad_enabled() else torch.relu(h)
+            for weight, bias, act in folded[1:]:
+                h = linear_act(h, weight, bias, act)
+        return h.reshape(*lead, self.out_channels)
+
     def _folded(self) -> list[tuple[Tensor, Tensor | None, bool]]:
         """Inference weights with every BatchNorm folded into its linear layer:
         ``W' = W * g / sqrt(v + eps)``, ``b' = beta - m * g / sqrt(v + eps)`` (exact in
         eval mode, where BN is affine). Saves the BN pass over every activation. Cached
         until a parameter or buffer changes (their version counters)."""
-        state = [*self.parameters(), *self.buffers()]
-        key = (torch.is_grad_enabled(), *((id(t), t._version) for t in state))
-        cache = self.__dict__.get("_fold_cache")
-        if cache is not None and cache[0] == key:
-            return cache[1]
+        cacheable = not torch.is_grad_enabled()  # folded weights with autograd history are rebuilt per call
+        if cacheable:
+            key = tuple((id(t), t._version) for t in (*self.parameters(), *self.buffers()))
+            cache = self.__dict__.get("_fold_cache")
+            if cache is not None and cache[0] == key:
+                return cache[1]
         out: list[tuple[Tensor, Tensor | None, bool]] = []
         mods = list(self.layers)
         i = 0
@@ -116,7 +145,8 @@ class SharedMLP(nn.Module):
             act = i < len(mods) and isinstance(mods[i], nn.ReLU)
             i += act
             out.append((weight, bias, act))
-        self.__dict__["_fold_cache"] = (key, out)
+        if cacheable:
+            self.__dict__["_fold_cache"] = (key, out)
         return out
 
 

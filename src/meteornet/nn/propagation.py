@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import ops
@@ -29,6 +30,7 @@ class FeaturePropagation(nn.Module):
         self.in_channels = in_channels
         self.mlp = SharedMLP(in_channels, mlp)
         self.out_channels = self.mlp.out_channels
+        self.split_first = True  # project coarse features before interpolating them
 
     def forward(
         self,
@@ -42,11 +44,25 @@ class FeaturePropagation(nn.Module):
         B, N = xyz.shape[:2]
         M = xyz_coarse.shape[1]
         check_float("features_coarse", features_coarse, shape=(B, M, None))
-        if M == 1:
-            interp = features_coarse.expand(B, N, -1)
-        else:
-            k = min(self.k, M) if coarse_lengths is None else min(self.k, int(coarse_lengths.min()))
-            interp = ops.idw_interpolate(xyz, xyz_coarse, features_coarse, k, self.p, point_lengths=coarse_lengths)
+        k = min(self.k, M) if coarse_lengths is None else min(self.k, int(coarse_lengths.min()))
+
+        def interpolate(values: Tensor) -> Tensor:
+            if M == 1:
+                return values.expand(B, N, -1)
+            return ops.idw_interpolate(xyz, xyz_coarse, values, k, self.p, point_lengths=coarse_lengths)
+
+        Cc, C1 = features_coarse.shape[-1], self.mlp.layers[0].out_features
+        if self.split_first and M < N and Cc >= C1:
+            # the first layer is linear and IDW weights sum to 1: project the M coarse
+            # points, then interpolate the projections (N rows fewer to multiply)
+            weight, bias = self.mlp.first_linear()
+            h = interpolate(F.linear(features_coarse, weight[:, :Cc]))
+            if features is not None:
+                h = h + F.linear(features, weight[:, Cc:])
+            if bias is not None:
+                h = h + bias
+            return self.mlp.rest(h)
+        interp = interpolate(features_coarse)
         x = interp if features is None else torch.cat([interp, features], dim=-1)
         return self.mlp(x)
 

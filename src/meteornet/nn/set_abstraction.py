@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import ops
@@ -30,6 +31,43 @@ class SampledSet(NamedTuple):
     features: Tensor
     idx: Tensor | None
     positions: Tensor | None = None
+
+
+def grouped_mlp(
+    mlp: SharedMLP, geo: Tensor, idx: Tensor, point_feats: Tensor | None, centre_feats: Tensor | None, split: bool = True
+) -> Tensor:
+    """``MAX_k mlp([geo_k, point_feats[idx_k], centre_feats])`` over the neighbours ``k``.
+
+    geo ``(B, M, K, G)`` per-neighbour inputs (offsets, time), idx ``(B, M, K)``,
+    point_feats ``(B, N, C)``, centre_feats ``(B, M, C)`` -> ``(B, M, C_out)``.
+
+    With ``split`` the first linear layer is evaluated by parts: the point features are
+    projected once per point (N rows) and the projections gathered, instead of gathering
+    raw features and multiplying M*K rows (4-16x more in MeteorNet-seg); the centre
+    features are projected once per centre. Same arithmetic up to rounding order. It is
+    used only where the features are at least as wide as the first layer (otherwise
+    gathering the projections moves more memory than it saves).
+    """
+    C1 = mlp.layers[0].out_features
+    if not split or point_feats is None or point_feats.shape[-1] < C1:
+        parts = [geo]
+        if point_feats is not None:
+            parts.append(ops.gather(point_feats, idx))
+            if centre_feats is not None:
+                parts.append(centre_feats.unsqueeze(2).expand(-1, -1, idx.shape[2], -1))
+        return mlp(torch.cat(parts, dim=-1)).amax(dim=2)
+    weight, bias = mlp.first_linear()
+    G = geo.shape[-1]
+    h = F.linear(geo, weight[:, :G], bias)  # (B, M, K, C1)
+    inplace = not torch.is_grad_enabled()
+    if point_feats is not None:
+        C = point_feats.shape[-1]
+        proj = ops.gather(F.linear(point_feats, weight[:, G : G + C]), idx)  # (B, M, K, C1)
+        h = h.add_(proj) if inplace else h + proj
+        if centre_feats is not None:
+            own = F.linear(centre_feats, weight[:, G + C :]).unsqueeze(2)  # (B, M, 1, C1)
+            h = h.add_(own) if inplace else h + own
+    return mlp.rest(h).amax(dim=2)
 
 
 def _check_inputs(xyz: Tensor, features: Tensor | None, in_channels: int, lengths: Tensor | None):
@@ -89,6 +127,7 @@ class SetAbstraction(nn.Module):
         self.fps_start = fps_start
         self.mlp = SharedMLP(3 + in_channels, mlp)
         self.out_channels = self.mlp.out_channels
+        self.split_first = True  # evaluate the first layer by parts (see grouped_mlp)
 
     def forward(
         self, xyz: Tensor, features: Tensor | None = None, *, lengths: Tensor | None = None, centres: Tensor | None = None
@@ -102,10 +141,8 @@ class SetAbstraction(nn.Module):
             centres = ops.farthest_point_sample(xyz, self.npoint, lengths=lengths, start=self.fps_start)
         new_xyz = ops.gather(xyz, centres)  # (B, M, 3)
         nb = ops.ball_query(new_xyz, xyz, self.radius, self.nsample, point_lengths=lengths, mode=self.mode)
-        grouped = ops.gather(xyz, nb.idx) - new_xyz.unsqueeze(2)  # (B, M, K, 3)
-        if features is not None:
-            grouped = torch.cat([grouped, ops.gather(features, nb.idx)], dim=-1)  # (B, M, K, 3 + C)
-        new_features = self.mlp(grouped).amax(dim=2)  # (B, M, C')
+        offsets = ops.gather(xyz, nb.idx) - new_xyz.unsqueeze(2)  # (B, M, K, 3)
+        new_features = grouped_mlp(self.mlp, offsets, nb.idx, features, None, self.split_first)  # (B, M, C')
         return SampledSet(new_xyz, zeros_t.expand(B, new_xyz.shape[1]), new_features, centres)
 
 
@@ -173,6 +210,7 @@ class MeteorModule(nn.Module):
         width = 3 + 1 + in_channels + (in_channels if variant == "rel" else 0)
         self.mlp = SharedMLP(width, mlp)
         self.out_channels = self.mlp.out_channels
+        self.split_first = True  # evaluate the first layer by parts (see grouped_mlp)
 
     def _time_feature(self, t_nbr: Tensor, t_centre: Tensor | None, dtype) -> Tensor:
         if self.time_encoding == "absolute" or t_centre is None:
@@ -212,13 +250,13 @@ class MeteorModule(nn.Module):
         nb = ops.spatiotemporal_ball_query(
             query, xyz, self.radius, self.nsample, query_time=new_time, point_time=time, point_lengths=lengths, mode=self.mode
         )
-        parts = [
-            ops.gather(xyz, nb.idx) - new_xyz.unsqueeze(2),  # (B, M, K, 3)
-            self._time_feature(ops.gather(time, nb.idx), new_time, xyz.dtype),  # (B, M, K, 1)
-        ]
-        if features is not None:
-            parts.append(ops.gather(features, nb.idx))  # (B, M, K, C)
-            if self.variant == "rel":
-                parts.append(ops.gather(features, centres).unsqueeze(2).expand(-1, -1, nb.idx.shape[2], -1))
-        new_features = self.mlp(torch.cat(parts, dim=-1)).amax(dim=2)  # (B, M, C')
+        geo = torch.cat(
+            [
+                ops.gather(xyz, nb.idx) - new_xyz.unsqueeze(2),  # (B, M, K, 3)
+                self._time_feature(ops.gather(time, nb.idx), new_time, xyz.dtype),  # (B, M, K, 1)
+            ],
+            dim=-1,
+        )
+        own = ops.gather(features, centres) if (features is not None and self.variant == "rel") else None
+        new_features = grouped_mlp(self.mlp, geo, nb.idx, features, own, self.split_first)  # (B, M, C')
         return SampledSet(new_xyz, new_time, new_features, centres, new_pos)
