@@ -30,12 +30,23 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("bench", help="side-by-side benchmarks (ops: geometric ops vs peer libraries)")
     b.add_argument("target", choices=["ops"])
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see `meteornet bench ops --help`)")
+    r = sub.add_parser("reproduce", help="reproduce a table of the paper (toy: grids versus point clouds)")
+    r.add_argument("target", choices=["toy"])
+    r.add_argument("rest", nargs=argparse.REMAINDER, help="options (see `meteornet reproduce toy --help`)")
     sub.add_parser("info", help="versions, threads and backends")
     args = ap.parse_args(argv)
+    if args.verb in ("bench", "reproduce"):
+        from .utils import tune_malloc
+
+        tune_malloc()
     if args.verb == "bench":
         from . import benchmarking
 
         return benchmarking.main(args.rest)
+    if args.verb == "reproduce":
+        from .reproduce import toy
+
+        return toy.main(args.rest)
     return _info(args)
 
 

@@ -34,12 +34,12 @@ def inputs(model, gen, N=200, B=2, scale=3.0):
 
 
 def test_registry():
-    assert list_models() == sorted(TINY)
+    assert list_models() == sorted([*TINY, "faf_toy", "minknet_toy", "meteornet_toy"])
     assert list_models("meteornet_seg_*") == ["meteornet_seg_l", "meteornet_seg_m", "meteornet_seg_s"]
     m = create_model("meteornet_seg_m", num_frames=2)
     assert m.config["name"] == "meteornet_seg_m" and m.config["num_frames"] == 2
     assert model_defaults("meteornet_cls")["npoints"] == (1024, 512, 128)
-    with pytest.raises(ValueError, match="unknown model 'meteornet_xl'; available: flownet3d"):
+    with pytest.raises(ValueError, match="unknown model 'meteornet_xl'; available: faf_toy, flownet3d"):
         create_model("meteornet_xl")
     with pytest.raises(ValueError, match="meteornet_cls has no option"):
         create_model("meteornet_cls", widht=3)

@@ -1,0 +1,173 @@
+"""``meteornet reproduce toy``: the paper's "grids versus point clouds" table (Sec. 4).
+
+For every seed: generate the toy particle splits (2000 / 200, balanced), train
+MeteorNet-toy once and FaF-toy and MinkNet-toy at every grid size with the same protocol
+(Adam, cross-entropy, batch 32, no augmentation), then report the final training and
+validation accuracy (%, evaluated in eval mode on the whole split). Prints our table
+beside the paper's and writes ``toy_results.csv`` (one row per run), ``toy_table.md``
+(means over seeds) and ``toy_config.json`` to the output folder, atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import statistics
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from ..data.toy import ToyParticles, toy_splits
+from ..models import create_model
+
+GRIDS = (0.05, 0.1, 0.5, 1.0, 5.0, 10.0)
+#: the paper's Table (train %, val %); None = "N/A" (resources not enough)
+PAPER = {
+    "meteornet_toy": {None: (100.0, 100.0)},
+    "faf_toy": {0.05: None, 0.1: None, 0.5: (91.05, 79.00), 1.0: (84.20, 78.50), 5.0: (61.15, 63.50), 10.0: (59.65, 60.00)},
+    "minknet_toy": {0.05: (76.41, 75.00), 0.1: (76.16, 75.50), 0.5: (89.31, 87.50), 1.0: (79.73, 82.00), 5.0: (59.87, 61.00), 10.0: (51.41, 53.00)},
+}
+LR = {"meteornet_toy": 1e-2, "minknet_toy": 1e-2, "faf_toy": 1e-3}
+
+
+@dataclass
+class ToyConfig:
+    seeds: tuple[int, ...] = (0,)
+    epochs: int = 20
+    batch_size: int = 32
+    grids: tuple[float, ...] = GRIDS
+    num_train: int = 2000
+    num_val: int = 200
+
+
+def accuracy(model: torch.nn.Module, data: ToyParticles, batch: int = 500) -> float:
+    model.eval()
+    hits = 0
+    with torch.no_grad():
+        for i in range(0, len(data), batch):
+            hits += int((model(data.points[i : i + batch]).argmax(1) == data.labels[i : i + batch]).sum())
+    return 100.0 * hits / len(data)
+
+
+def train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParticles, cfg: ToyConfig, seed: int) -> dict:
+    torch.manual_seed(seed)
+    model = create_model(name, **({} if grid is None else {"grid": grid}))
+    opt = torch.optim.Adam(model.parameters(), lr=LR[name])
+    gen = torch.Generator().manual_seed(seed)
+    t0 = time.perf_counter()
+    for _ in range(cfg.epochs):
+        model.train()
+        order = torch.randperm(len(train), generator=gen)
+        for i in range(0, len(train), cfg.batch_size):
+            idx = order[i : i + cfg.batch_size]
+            loss = F.cross_entropy(model(train.points[idx]), train.labels[idx])
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"{name} (grid {grid}, seed {seed}): loss became {loss.item()}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+    seconds = time.perf_counter() - t0
+    return {
+        "model": name,
+        "grid": "" if grid is None else grid,
+        "seed": seed,
+        "train_acc": round(accuracy(model, train), 2),
+        "val_acc": round(accuracy(model, val), 2),
+        "seconds": round(seconds, 1),
+        "parameters": sum(p.numel() for p in model.parameters()),
+    }
+
+
+def run(cfg: ToyConfig, log=print) -> list[dict]:
+    rows = []
+    for seed in cfg.seeds:
+        train, val = toy_splits(seed, cfg.num_train, cfg.num_val)
+        jobs = [("meteornet_toy", None)] + [(n, g) for n in ("faf_toy", "minknet_toy") for g in cfg.grids]
+        for name, grid in jobs:
+            row = train_one(name, grid, train, val, cfg, seed)
+            rows.append(row)
+            log(f"seed {seed} {name:14s} grid {str(grid or '-'):5s} train {row['train_acc']:6.2f} "
+                f"val {row['val_acc']:6.2f} ({row['seconds']:.1f} s)")
+    return rows
+
+
+def _fmt(pair) -> str:
+    return "N/A" if pair is None else f"{pair[0]:.2f}, {pair[1]:.2f}"
+
+
+def table(rows: list[dict], grids: tuple[float, ...]) -> str:
+    """Markdown: ours (mean over seeds, train, val) beside the paper's, per grid size."""
+
+    def ours(name: str, grid) -> str:
+        sel = [r for r in rows if r["model"] == name and (grid is None or r["grid"] == grid)]
+        if not sel:
+            return "-"
+        tr = statistics.mean(r["train_acc"] for r in sel)
+        va = statistics.mean(r["val_acc"] for r in sel)
+        spread = ""
+        if len(sel) > 1:
+            spread = f" (val {min(r['val_acc'] for r in sel):.1f}-{max(r['val_acc'] for r in sel):.1f})"
+        return f"{tr:.2f}, {va:.2f}{spread}"
+
+    seeds = sorted({r["seed"] for r in rows})
+    lines = [
+        f"Accuracy % as \"train, val\"; ours are means over seeds {seeds}.",
+        "",
+        "| grid size | FaF-toy (ours) | FaF-toy (paper) | MinkNet-toy (ours) | MinkNet-toy (paper) | MeteorNet-toy (ours) | MeteorNet-toy (paper) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    met = ours("meteornet_toy", None)
+    for g in grids:
+        lines.append(
+            f"| {g:g} | {ours('faf_toy', g)} | {_fmt(PAPER['faf_toy'].get(g))} | {ours('minknet_toy', g)} | "
+            f"{_fmt(PAPER['minknet_toy'].get(g))} | {met} | 100.00, 100.00 |"
+        )
+    return "\n".join(lines)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def save(rows: list[dict], cfg: ToyConfig, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    _write_atomic(out / "toy_results.csv", buf.getvalue())
+    _write_atomic(out / "toy_table.md", table(rows, cfg.grids) + "\n")
+    _write_atomic(out / "toy_config.json", json.dumps(asdict(cfg), indent=2) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="meteornet reproduce toy", description=__doc__.split("\n\n")[0])
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="1 seed, 20 epochs (default; about 3 minutes on 2 cores)")
+    mode.add_argument("--full", action="store_true", help="3 seeds, 40 epochs (about 15 minutes on 2 cores)")
+    ap.add_argument("--seeds", default=None, help="comma-separated seeds (overrides the mode)")
+    ap.add_argument("--epochs", type=int, default=None, help="epochs per model (overrides the mode)")
+    ap.add_argument("--grids", default=None, help="comma-separated grid sizes (default: the paper's six)")
+    ap.add_argument("--out", default="runs/toy", help="output folder (default: runs/toy)")
+    args = ap.parse_args(argv)
+    cfg = ToyConfig(seeds=(0, 1, 2), epochs=40) if args.full else ToyConfig()
+    if args.seeds:
+        cfg.seeds = tuple(int(s) for s in args.seeds.split(","))
+    if args.epochs:
+        cfg.epochs = args.epochs
+    if args.grids:
+        cfg.grids = tuple(float(g) for g in args.grids.split(","))
+    t0 = time.perf_counter()
+    rows = run(cfg)
+    print()
+    print(table(rows, cfg.grids))
+    save(rows, cfg, Path(args.out))
+    print(f"\n{len(rows)} runs in {time.perf_counter() - t0:.0f} s; wrote {args.out}/toy_table.md, toy_results.csv, toy_config.json")
+    return 0

@@ -1,0 +1,24 @@
+import csv
+
+from meteornet.cli import main
+from meteornet.data.toy import toy_splits
+from meteornet.reproduce.toy import ToyConfig, train_one
+
+
+def test_meteornet_toy_learns_the_task():
+    """A short training run: MeteorNet-toy separates all four speeds (paper: 100 / 100)."""
+    train, val = toy_splits(0)
+    row = train_one("meteornet_toy", None, train, val, ToyConfig(epochs=20), seed=0)
+    assert row["train_acc"] >= 99.0 and row["val_acc"] >= 99.0, row
+
+
+def test_cli_writes_the_table(tmp_path, capsys):
+    out = tmp_path / "toy"
+    assert main(["reproduce", "toy", "--grids", "10", "--epochs", "1", "--seeds", "0", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| grid size | FaF-toy (ours) | FaF-toy (paper)" in text and "| 10 |" in text
+    rows = list(csv.DictReader(open(out / "toy_results.csv")))
+    assert [r["model"] for r in rows] == ["meteornet_toy", "faf_toy", "minknet_toy"]
+    assert all(0 <= float(r["val_acc"]) <= 100 for r in rows)
+    assert (out / "toy_table.md").read_text().startswith("Accuracy %")
+    assert not list(out.glob("*.tmp"))
