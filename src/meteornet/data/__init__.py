@@ -1,5 +1,10 @@
-"""Datasets. Embedded and generated: :mod:`meteornet.data.toy` (the paper's particle set)."""
+"""Datasets, embedded and generated from a seed (no download):
 
+* :mod:`meteornet.data.toy`: the paper's particle set (Sec. 4);
+* :mod:`meteornet.data.synthetic_flow`: rigid objects over a ground plane, scene flow.
+"""
+
+from .synthetic_flow import FlowSceneConfig, SyntheticFlow, make_flow_sequence
 from .toy import ToyParticles, make_toy_particles, toy_splits
 
-__all__ = ["ToyParticles", "make_toy_particles", "toy_splits"]
+__all__ = ["FlowSceneConfig", "SyntheticFlow", "ToyParticles", "make_flow_sequence", "make_toy_particles", "toy_splits"]

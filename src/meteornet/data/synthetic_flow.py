@@ -1,0 +1,209 @@
+"""Embedded scene-flow data: rigid objects moving over a ground plane, sampled anew in
+every frame (no point recurs, as with a real sensor).
+
+Every sequence is generated from ``(seed, split, index)`` alone, so any item can be made
+on demand, in any order, by any worker. A scene has:
+
+* a static ground plane (``z = 0``) over the view, ``extent x extent`` metres;
+* ``num_objects`` rigid primitives (box, cylinder, sphere, cone, random sizes 0.5-3 m),
+  each with a smooth motion: a start pose, a velocity (up to ``max_speed`` m per frame)
+  and an acceleration, a yaw rate (up to ``max_yaw`` rad per frame) and a yaw
+  acceleration;
+* ``num_points`` points per frame, drawn from the visible surfaces (area-weighted, the
+  ground taking ``ground_share`` of them), with Gaussian noise ``noise`` (m) added to the
+  observed positions; surfaces outside the view contribute nothing.
+
+Frames are in time order ``0..T-1``. The ground truth is the flow of the points of the
+reference frame ``T-2`` to frame ``T-1``: ``flow = pose_{T-1}(b) - pose_{T-2}(b)`` for the
+body point ``b`` that was sampled (the motion of the surface itself, not of the noise);
+``mask`` is False for points whose next position leaves the view. This matches
+:class:`meteornet.models.SceneFlowNet`'s convention (T = 2 is FlowNet3D's frame 1 -> 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+SHAPES = ("box", "cylinder", "sphere", "cone")
+
+
+@dataclass(frozen=True)
+class FlowSceneConfig:
+    num_frames: int = 4
+    num_points: int = 2048
+    num_objects: tuple[int, int] = (3, 6)
+    extent: float = 20.0
+    max_speed: float = 1.0
+    max_accel: float = 0.1
+    max_yaw: float = 0.15
+    ground: bool = True
+    ground_share: float = 0.3
+    noise: float = 0.01
+
+
+def _rotz(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    z, o = np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def _surface(rng: np.random.Generator, shape: str, size: np.ndarray, n: int) -> np.ndarray:
+    """``n`` points uniformly on the surface of a primitive centred at the origin (body frame)."""
+    if shape == "box":
+        hx, hy, hz = size / 2
+        areas = np.array([hy * hz, hy * hz, hx * hz, hx * hz, hx * hy, hx * hy])
+        face = rng.choice(6, size=n, p=areas / areas.sum())
+        u, v = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
+        p = np.zeros((n, 3))
+        axis, sign = face // 2, np.where(face % 2 == 0, 1.0, -1.0)
+        half = np.array([hx, hy, hz])
+        for a in range(3):
+            sel = axis == a
+            others = [b for b in range(3) if b != a]
+            p[sel, a] = sign[sel] * half[a]
+            p[sel, others[0]] = u[sel] * half[others[0]]
+            p[sel, others[1]] = v[sel] * half[others[1]]
+        return p
+    if shape == "sphere":
+        d = rng.normal(size=(n, 3))
+        return d / np.linalg.norm(d, axis=1, keepdims=True) * size[0] / 2
+    r, h = size[0] / 2, size[2]
+    if shape == "cylinder":
+        side, cap = 2 * np.pi * r * h, np.pi * r * r
+        part = rng.choice(3, size=n, p=np.array([side, cap, cap]) / (side + 2 * cap))
+        ang = rng.uniform(0, 2 * np.pi, n)
+        rad = np.where(part == 0, r, r * np.sqrt(rng.uniform(0, 1, n)))
+        z = np.where(part == 0, rng.uniform(-h / 2, h / 2, n), np.where(part == 1, h / 2, -h / 2))
+        return np.stack([rad * np.cos(ang), rad * np.sin(ang), z], 1)
+    # cone: apex up, base disc at -h/2
+    slant = np.sqrt(r * r + h * h)
+    side, base = np.pi * r * slant, np.pi * r * r
+    part = rng.choice(2, size=n, p=np.array([side, base]) / (side + base))
+    ang = rng.uniform(0, 2 * np.pi, n)
+    s = np.sqrt(rng.uniform(0, 1, n))  # area-uniform along the slant
+    rad = np.where(part == 0, r * s, r * np.sqrt(rng.uniform(0, 1, n)))
+    z = np.where(part == 0, h / 2 - h * s, -h / 2)
+    return np.stack([rad * np.cos(ang), rad * np.sin(ang), z], 1)
+
+
+def _area(shape: str, size: np.ndarray) -> float:
+    if shape == "box":
+        x, y, z = size
+        return 2 * (x * y + y * z + x * z)
+    if shape == "sphere":
+        return np.pi * size[0] ** 2
+    r, h = size[0] / 2, size[2]
+    if shape == "cylinder":
+        return 2 * np.pi * r * h + 2 * np.pi * r * r
+    return np.pi * r * np.sqrt(r * r + h * h) + np.pi * r * r
+
+
+def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> dict[str, torch.Tensor]:
+    """One sequence: ``points (T, N, 3)`` float32, ``flow (N, 3)`` and ``mask (N,)`` for
+    frame ``T-2``, ``object_id (T, N)`` int64 (-1 = ground), ``body (T, N, 3)`` the sampled
+    body-frame points (float64, for tests)."""
+    rng = np.random.Generator(np.random.PCG64(seed))
+    T, N, half = cfg.num_frames, cfg.num_points, cfg.extent / 2
+    K = int(rng.integers(cfg.num_objects[0], cfg.num_objects[1] + 1))
+    shapes = [SHAPES[i] for i in rng.integers(0, len(SHAPES), K)]
+    sizes = rng.uniform(0.5, 3.0, (K, 3))
+    for k, s in enumerate(shapes):
+        if s in ("sphere", "cylinder", "cone"):
+            sizes[k, 1] = sizes[k, 0]
+        if s == "sphere":
+            sizes[k, 2] = sizes[k, 0]
+    centre0 = np.concatenate([rng.uniform(-half * 0.8, half * 0.8, (K, 2)), sizes[:, 2:3] / 2], 1)
+    speed = rng.uniform(0, cfg.max_speed, K)
+    heading = rng.uniform(0, 2 * np.pi, K)
+    vel = np.stack([speed * np.cos(heading), speed * np.sin(heading), np.zeros(K)], 1)
+    acc = np.concatenate([rng.uniform(-cfg.max_accel, cfg.max_accel, (K, 2)), np.zeros((K, 1))], 1)
+    yaw0 = rng.uniform(0, 2 * np.pi, K)
+    yaw_rate = rng.uniform(-cfg.max_yaw, cfg.max_yaw, K)
+    yaw_acc = rng.uniform(-cfg.max_yaw / 10, cfg.max_yaw / 10, K)
+    t = np.arange(T, dtype=np.float64)
+    centres = centre0[:, None] + vel[:, None] * t[None, :, None] + 0.5 * acc[:, None] * t[None, :, None] ** 2  # (K, T, 3)
+    rots = _rotz(yaw0[:, None] + yaw_rate[:, None] * t + 0.5 * yaw_acc[:, None] * t**2)  # (K, T, 3, 3)
+    areas = np.array([_area(s, z) for s, z in zip(shapes, sizes)])
+
+    def pose(k: int, f: int, b: np.ndarray) -> np.ndarray:
+        return b @ rots[k, f].T + centres[k, f]
+
+    points = np.zeros((T, N, 3))
+    body = np.zeros((T, N, 3))
+    obj = np.full((T, N), -1, dtype=np.int64)
+    for f in range(T):
+        visible = np.abs(centres[:, f, :2]).max(1) < half  # an object outside the view is not seen
+        n_ground = int(round(N * cfg.ground_share)) if cfg.ground else 0
+        if not visible.any():
+            n_ground = N
+        w = areas * visible
+        counts = rng.multinomial(N - n_ground, w / w.sum()) if w.sum() > 0 else np.zeros(K, dtype=np.int64)
+        start = 0
+        if n_ground:
+            g = np.concatenate([rng.uniform(-half, half, (n_ground, 2)), np.zeros((n_ground, 1))], 1)
+            points[f, :n_ground], body[f, :n_ground] = g, g
+            start = n_ground
+        for k in range(K):
+            c = int(counts[k])
+            if not c:
+                continue
+            b = _surface(rng, shapes[k], sizes[k], c)
+            body[f, start : start + c] = b
+            points[f, start : start + c] = pose(k, f, b)
+            obj[f, start : start + c] = k
+            start += c
+        perm = rng.permutation(N)  # no meaning in the point order
+        points[f], body[f], obj[f] = points[f, perm], body[f, perm], obj[f, perm]
+    ref = T - 2
+    nxt = points[ref].copy()
+    for k in range(K):
+        sel = obj[ref] == k
+        nxt[sel] = pose(k, ref + 1, body[ref, sel])
+    flow = nxt - points[ref]
+    mask = np.abs(nxt[:, :2]).max(1) < half
+    observed = points + rng.normal(0, cfg.noise, points.shape) if cfg.noise > 0 else points
+    return {
+        "points": torch.from_numpy(observed.astype(np.float32)),
+        "flow": torch.from_numpy(flow.astype(np.float32)),
+        "mask": torch.from_numpy(mask),
+        "object_id": torch.from_numpy(obj),
+        "body": torch.from_numpy(body),
+    }
+
+
+class SyntheticFlow(torch.utils.data.Dataset):
+    """``split`` in {"train", "val", "test"}; item ``i`` is ``make_flow_sequence`` of a
+    seed derived from ``(seed, split, i)``, with a ``sequence_id``. Items are made on
+    demand (a few ms each) and never cached."""
+
+    SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
+
+    def __init__(self, split: str, num_sequences: int, seed: int = 0, config: FlowSceneConfig = FlowSceneConfig()):
+        if split not in self.SPLIT_CODES:
+            raise ValueError(f"split must be one of {', '.join(self.SPLIT_CODES)}, got {split!r}")
+        if num_sequences < 1:
+            raise ValueError(f"num_sequences must be >= 1, got {num_sequences}")
+        if config.num_frames < 2:
+            raise ValueError(f"scene flow needs num_frames >= 2, got {config.num_frames}")
+        self.split, self.num_sequences, self.seed, self.config = split, num_sequences, seed, config
+
+    def __len__(self) -> int:
+        return self.num_sequences
+
+    def item_seed(self, index: int) -> int:
+        ss = np.random.SeedSequence([self.seed, self.SPLIT_CODES[self.split], index])
+        return int(ss.generate_state(1, dtype=np.uint64)[0])
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        if not 0 <= index < self.num_sequences:
+            raise IndexError(f"index {index} out of range for {self.num_sequences} sequences")
+        item = make_flow_sequence(self.item_seed(index), self.config)
+        item.pop("body")
+        item["sequence_id"] = torch.tensor(index)
+        return item
+
+    def describe(self) -> dict:
+        return {"split": self.split, "num_sequences": self.num_sequences, "seed": self.seed, **asdict(self.config)}
