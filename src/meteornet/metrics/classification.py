@@ -12,16 +12,22 @@ def _labels(name: str, x: Tensor) -> Tensor:
     return x.reshape(-1).long().cpu()
 
 
-def confusion_matrix(pred: Tensor, target: Tensor, num_classes: int, ignore_index: int | None = None) -> Tensor:
-    """``(num_classes, num_classes)`` int64 counts, rows = true class, columns = predicted.
-    Entries whose target equals ``ignore_index`` are left out; other labels must lie in
-    ``[0, num_classes)``."""
+def _pairs(pred: Tensor, target: Tensor, ignore_index: int | None) -> tuple[Tensor, Tensor]:
+    """Flattened (pred, target) label pairs, without the ``ignore_index`` targets."""
     p, t = _labels("pred", pred), _labels("target", target)
     if p.shape != t.shape:
         raise ValueError(f"pred and target must have the same number of elements, got {p.numel()} and {t.numel()}")
     if ignore_index is not None:
         keep = t != ignore_index
         p, t = p[keep], t[keep]
+    return p, t
+
+
+def confusion_matrix(pred: Tensor, target: Tensor, num_classes: int, ignore_index: int | None = None) -> Tensor:
+    """``(num_classes, num_classes)`` int64 counts, rows = true class, columns = predicted.
+    Entries whose target equals ``ignore_index`` are left out; other labels must lie in
+    ``[0, num_classes)``."""
+    p, t = _pairs(pred, target, ignore_index)
     for name, x in (("pred", p), ("target", t)):
         if x.numel() and (int(x.min()) < 0 or int(x.max()) >= num_classes):
             raise ValueError(f"{name} holds labels outside [0, {num_classes}): min {int(x.min())}, max {int(x.max())}")
@@ -30,12 +36,7 @@ def confusion_matrix(pred: Tensor, target: Tensor, num_classes: int, ignore_inde
 
 def accuracy(pred: Tensor, target: Tensor, ignore_index: int | None = None) -> float:
     """Fraction of correct predictions (``ignore_index`` targets left out); NaN when empty."""
-    p, t = _labels("pred", pred), _labels("target", target)
-    if p.shape != t.shape:
-        raise ValueError(f"pred and target must have the same number of elements, got {p.numel()} and {t.numel()}")
-    if ignore_index is not None:
-        keep = t != ignore_index
-        p, t = p[keep], t[keep]
+    p, t = _pairs(pred, target, ignore_index)
     return float((p == t).double().mean()) if t.numel() else float("nan")
 
 
