@@ -1,0 +1,171 @@
+"""Checkpoints: atomic, resumable, loadable with ``torch.load(weights_only=True)``.
+
+A checkpoint is a plain dict of tensors and Python scalars / lists / dicts (no pickled
+objects): the model, optimizer and scheduler states, epoch and step, the run's
+configuration as a plain dict, the RNG states (torch, NumPy, Python ``random``) and the
+library version. It is written to a temporary file in the same folder, flushed to disk
+and renamed over the target, so a killed process leaves either the old or the new file,
+never a half-written one.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .. import __version__
+
+FORMAT = 1
+
+
+def _plain(x: Any) -> Any:
+    """NumPy / tuples -> tensors / lists, so that ``weights_only`` loading accepts them."""
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(x.copy())
+    if isinstance(x, (np.integer, np.floating)):
+        return x.item()
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def rng_state() -> dict[str, Any]:
+    np_state = np.random.get_state(legacy=False)
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": _plain(np_state),
+        "python": _plain(random.getstate()),
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np_state = dict(state["numpy"])
+    np_state["state"] = {k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in np_state["state"].items()}
+    np.random.set_state(np_state)
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save`` to a temporary file beside ``path``, fsync, then rename over it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    try:  # make the rename itself durable
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+    return path
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    *,
+    model: torch.nn.Module,
+    config: dict[str, Any],
+    epoch: int,
+    step: int,
+    optimizer: torch.optim.Optimizer | None = None,
+    scheduler: Any | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write a checkpoint atomically; ``config`` must be plain data (it is stored as is)."""
+    state = {
+        "format": FORMAT,
+        "meteornet_version": __version__,
+        "config": _plain(config),
+        "epoch": int(epoch),
+        "step": int(step),
+        "model": model.state_dict(),
+        "optimizer": None if optimizer is None else optimizer.state_dict(),
+        "scheduler": None if scheduler is None else scheduler.state_dict(),
+        "rng": rng_state(),
+        "extra": _plain(extra or {}),
+    }
+    return atomic_torch_save(state, path)
+
+
+def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b), key=str):
+            if k not in a:
+                out.append(f"{prefix}{k}: missing in the checkpoint")
+            elif k not in b:
+                out.append(f"{prefix}{k}: {a[k]!r} in the checkpoint, missing here")
+            else:
+                out.extend(_diff(a[k], b[k], f"{prefix}{k}."))
+        return out
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        a, b = list(a), list(b)
+    return [] if a == b else [f"{prefix[:-1]}: {a!r} in the checkpoint, {b!r} here"]
+
+
+def load_checkpoint(
+    path: str | os.PathLike,
+    *,
+    model: torch.nn.Module | None = None,
+    config: dict[str, Any] | None = None,
+    compare: tuple[str, ...] | None = ("model",),
+    map_location: str | torch.device = "cpu",
+) -> dict[str, Any]:
+    """Read a checkpoint (``weights_only=True``) and, if given, load it into ``model``.
+
+    Raises ``FileNotFoundError`` / ``ValueError`` naming the file when it is missing,
+    unreadable or not a meteornet checkpoint, and ``ValueError`` listing the differences
+    when ``config`` disagrees with the stored one on the ``compare`` sections (default:
+    the model's configuration; ``None`` compares everything) or the weights do not fit.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - torch raises many kinds on a damaged file
+        raise ValueError(f"checkpoint {path} is unreadable (truncated or corrupt?): {e}") from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT or "model" not in state:
+        raise ValueError(f"{path} is not a meteornet checkpoint (format {FORMAT})")
+    if config is not None:
+        stored = state["config"]
+        keys = sorted(set(stored) | set(config)) if compare is None else list(compare)
+        diffs = [d for k in keys for d in _diff(stored.get(k), _plain(config.get(k)), f"{k}.")]
+        if diffs:
+            raise ValueError(f"checkpoint {path} was written for another configuration:\n  " + "\n  ".join(diffs))
+    if model is not None:
+        missing, unexpected = [], []
+        own = model.state_dict()
+        for k, v in state["model"].items():
+            if k not in own:
+                unexpected.append(k)
+            elif own[k].shape != v.shape:
+                unexpected.append(f"{k} (shape {tuple(v.shape)} in the checkpoint, {tuple(own[k].shape)} here)")
+        missing = [k for k in own if k not in state["model"]]
+        if missing or unexpected:
+            raise ValueError(
+                f"checkpoint {path} does not fit this model: missing {missing[:5]}, unexpected {unexpected[:5]}"
+            )
+        model.load_state_dict(state["model"])
+    return state
