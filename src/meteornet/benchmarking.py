@@ -97,13 +97,6 @@ def _same_sets(ref_idx: torch.Tensor, ref_cnt: torch.Tensor):
     return check
 
 
-def _exact(ref: tuple[torch.Tensor, ...]):
-    def check(res) -> str:
-        return "identical" if all(torch.equal(a, b) for a, b in zip(ref, res)) else "DIFFERS"
-
-    return check
-
-
 def _kd_ball(tree_cls, pts: np.ndarray, centres: np.ndarray, r: float, k: int, n: int, **kw):
     d, i = tree_cls(pts).query(centres, k=k, distance_upper_bound=r, **kw)
     i = np.asarray(i, dtype=np.int64)
