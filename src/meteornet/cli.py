@@ -1,8 +1,14 @@
-"""Command-line interface: ``meteornet <verb> ...``."""
+"""Command-line interface: ``meteornet <verb> ...``.
+
+``train`` / ``eval`` / ``predict`` / ``presets`` run the engine; ``reproduce`` the paper's
+tables; ``bench`` the side-by-side benchmarks; ``info`` versions and backends. Under
+``torchrun --nproc_per_node=N -m meteornet train ...`` training uses DDP.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 
@@ -23,27 +29,142 @@ def _info(_: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from .config import resolve_config, to_yaml
+    from .engine.trainer import fit, plain
+
+    if args.config is None and args.preset is None:
+        print("meteornet train: give --config FILE or --preset NAME (see `meteornet presets`)", file=sys.stderr)
+        return 2
+    overrides = list(args.overrides)
+    if args.out:
+        overrides.append(f"out_dir={args.out}")
+    cfg = resolve_config(args.config, preset=args.preset, overrides=overrides)
+    import os
+
+    if int(os.environ.get("RANK", "0")) == 0:
+        print("# resolved configuration\n" + to_yaml(plain(cfg)), flush=True)
+    fit(cfg, resume=args.resume)
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from .data.registry import build_dataset
+    from .engine.checkpoint import load_checkpoint
+    from .engine.trainer import (
+        _loader,
+        atomic_write_text,
+        build_model,
+        evaluate,
+        plain,
+        resolve_device,
+        scalar_metrics,
+    )
+    from .tasks import build_task
+
+    state = load_checkpoint(args.checkpoint)
+    cfg = state["config"]
+    if args.data_root:
+        cfg["data"]["root"] = args.data_root
+    model = build_model(cfg)
+    load_checkpoint(args.checkpoint, model=model)
+    dev = resolve_device(args.device)
+    model.to(dev)
+    task = build_task(cfg)
+    task.load_state(state["extra"].get("task", {}))
+    split = args.split or cfg["eval"]["split"]
+    ds = build_dataset(cfg["data"], split, cfg["num_frames"])
+    metrics = evaluate(model, task, _loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev)
+    print(f"{args.checkpoint} on {cfg['data']['name']} {split} ({len(ds)} samples):")
+    for k, v in scalar_metrics(metrics).items():
+        print(f"  {k:>14}: {v:.4f}" if isinstance(v, float) else f"  {k:>14}: {v}")
+    if args.output:
+        from pathlib import Path
+
+        atomic_write_text(Path(args.output), json.dumps(plain({"checkpoint": str(args.checkpoint), "split": split, "metrics": metrics}), indent=2))
+    return 0
+
+
+def _predict(args: argparse.Namespace) -> int:
+    from .engine.predict import predict
+
+    out = predict(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device)
+    print(f"wrote {args.output}: " + ", ".join(f"{k} {tuple(v.shape)}" for k, v in out.items()))
+    return 0
+
+
+def _presets(_: argparse.Namespace) -> int:
+    from .config import list_presets, read_preset
+
+    for name in list_presets():
+        p = read_preset(name)
+        print(f"{name:32s} task={p.get('task')}, model={p.get('model', {}).get('name')}, data={p.get('data', {}).get('name')}, "
+              f"frames={p.get('num_frames')}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(prog="meteornet", description="MeteorNet for dynamic 3D point cloud sequences.")
     sub = ap.add_subparsers(dest="verb", required=True)
+    t = sub.add_parser("train", help="train a model from a YAML config or a shipped preset")
+    t.add_argument("--config", help="YAML file (sections: task, model, data, train, eval, log)")
+    t.add_argument("--preset", help="a shipped preset (see `meteornet presets`)")
+    t.add_argument("--out", help="the run folder (default: runs/<name>)")
+    t.add_argument("--resume", action="store_true", help="continue the run in the folder from its last.pt")
+    t.add_argument("overrides", nargs="*", help="dotted overrides, e.g. train.epochs=20 model.npoints=[512,128,32,8]")
+    e = sub.add_parser("eval", help="evaluate a checkpoint on a split of its dataset")
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--split", choices=["train", "val", "test"])
+    e.add_argument("--batch-size", type=int)
+    e.add_argument("--data-root", help="a prepared real dataset folder, in place of the checkpoint's")
+    e.add_argument("--device", default="auto")
+    e.add_argument("--output", help="also write the metrics to this JSON file")
+    p = sub.add_parser("predict", help="run a checkpoint on point files (one per frame, oldest first)")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt files, one per frame (or one sequence file)")
+    p.add_argument("--output", required=True, help="an .npz file for the predictions")
+    p.add_argument("--num-points", type=int, help="points per frame fed to the model (default: as in training)")
+    p.add_argument("--device", default="auto")
+    sub.add_parser("presets", help="list the shipped training presets")
     b = sub.add_parser("bench", help="side-by-side benchmarks (ops: geometric ops vs peer libraries)")
     b.add_argument("target", choices=["ops"])
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see `meteornet bench ops --help`)")
-    r = sub.add_parser("reproduce", help="reproduce a table of the paper (toy: grids versus point clouds)")
-    r.add_argument("target", choices=["toy"])
+    r = sub.add_parser("reproduce", help="reproduce a table (toy: grids versus point clouds; synthetic: the three tasks)")
+    r.add_argument("target", choices=["toy", "synthetic"])
     r.add_argument("rest", nargs=argparse.REMAINDER, help="options (see `meteornet reproduce toy --help`)")
     sub.add_parser("info", help="versions, threads and backends")
     args = ap.parse_args(argv)
-    if args.verb in ("bench", "reproduce"):
+    if args.verb in ("bench", "reproduce", "train", "eval", "predict"):
         from .utils import tune_malloc
 
         tune_malloc()
+    try:
+        if args.verb == "train":
+            return _train(args)
+        if args.verb == "eval":
+            return _eval(args)
+        if args.verb == "predict":
+            return _predict(args)
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as err:
+        from .config import ConfigError
+        from .engine.trainer import NonFiniteLossError
+
+        if isinstance(err, (ConfigError, NonFiniteLossError, FileNotFoundError, FileExistsError)) or type(err) is ValueError:
+            print(f"meteornet {args.verb}: error: {err}", file=sys.stderr)
+            return 1
+        raise
+    if args.verb == "presets":
+        return _presets(args)
     if args.verb == "bench":
         from . import benchmarking
 
         return benchmarking.main(args.rest)
     if args.verb == "reproduce":
+        if args.target == "synthetic":
+            from .reproduce import synthetic
+
+            return synthetic.main(args.rest)
         from .reproduce import toy
 
         return toy.main(args.rest)

@@ -5,8 +5,13 @@
 * :mod:`meteornet.data.synthetic_action`: an articulated figure performing 14 actions.
 """
 
-from .synthetic_action import ACTIONS, ActionConfig, SyntheticAction, make_action_sequence
+from .synthetic_action import (
+    ACTIONS,
+    ActionConfig,
+    SyntheticAction,
+    make_action_sequence,
+)
 from .synthetic_flow import FlowSceneConfig, SyntheticFlow, make_flow_sequence
 from .toy import ToyParticles, make_toy_particles, toy_splits
 
-__all__ = ["ACTIONS", "ActionConfig", "SyntheticAction", "make_action_sequence", "FlowSceneConfig", "SyntheticFlow", "ToyParticles", "make_flow_sequence", "make_toy_particles", "toy_splits"]
+__all__ = ["ACTIONS", "ActionConfig", "FlowSceneConfig", "SyntheticAction", "SyntheticFlow", "ToyParticles", "make_action_sequence", "make_flow_sequence", "make_toy_particles", "toy_splits"]

@@ -103,8 +103,11 @@ def _area(shape: str, size: np.ndarray) -> float:
 
 def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> dict[str, torch.Tensor]:
     """One sequence: ``points (T, N, 3)`` float32, ``flow (N, 3)`` and ``mask (N,)`` for
-    frame ``T-2``, ``object_id (T, N)`` int64 (-1 = ground), ``body (T, N, 3)`` the sampled
-    body-frame points (float64, for tests)."""
+    frame ``T-2``, ``backward_flow (T, N, 3)`` every point's exact motion back to the
+    previous frame (for chained-flow grouping; frame ``T-1``'s is the inverse of the
+    target, so the scene-flow task zeroes it before the model sees it), ``object_id (T,
+    N)`` int64 (-1 = ground), ``body (T, N, 3)`` the sampled body-frame points (float64,
+    for tests)."""
     rng = np.random.Generator(np.random.PCG64(seed))
     T, N, half = cfg.num_frames, cfg.num_points, cfg.extent / 2
     K = int(rng.integers(cfg.num_objects[0], cfg.num_objects[1] + 1))
@@ -163,12 +166,18 @@ def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> d
         sel = obj[ref] == k
         nxt[sel] = pose(k, ref + 1, body[ref, sel])
     flow = nxt - points[ref]
+    bflow = np.zeros((T, N, 3))  # every point's surface motion back to the previous frame
+    for f in range(T):
+        for k in range(K):
+            sel = obj[f] == k
+            bflow[f, sel] = pose(k, f - 1, body[f, sel]) - points[f, sel]
     mask = np.abs(nxt[:, :2]).max(1) < half
     observed = points + rng.normal(0, cfg.noise, points.shape) if cfg.noise > 0 else points
     return {
         "points": torch.from_numpy(observed.astype(np.float32)),
         "flow": torch.from_numpy(flow.astype(np.float32)),
         "mask": torch.from_numpy(mask),
+        "backward_flow": torch.from_numpy(bflow.astype(np.float32)),
         "object_id": torch.from_numpy(obj),
         "body": torch.from_numpy(body),
     }

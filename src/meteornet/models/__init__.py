@@ -11,20 +11,26 @@ plain dict in ``model.config``.
 
 from . import classification, scene_flow, segmentation, toy  # noqa: F401  (registers the models)
 from .classification import MeteorNetCls, PointNet2Cls
-from .registry import count_parameters, create_model, list_models, model_defaults, register_model
+from .registry import (
+    count_parameters,
+    create_model,
+    list_models,
+    model_defaults,
+    register_model,
+)
 from .scene_flow import SceneFlowNet
 from .segmentation import MeteorNetSeg, PointNet2Seg
 from .toy import FaFToy, MeteorNetToy, MinkNetToy
 
 __all__ = [
+    "FaFToy",
     "MeteorNetCls",
     "MeteorNetSeg",
+    "MeteorNetToy",
+    "MinkNetToy",
     "PointNet2Cls",
     "PointNet2Seg",
     "SceneFlowNet",
-    "FaFToy",
-    "MeteorNetToy",
-    "MinkNetToy",
     "count_parameters",
     "create_model",
     "list_models",

@@ -32,7 +32,14 @@ import torch
 from torch import Tensor, nn
 
 from .. import ops
-from ..nn import FeaturePropagation, FlowEmbedding, MeteorModule, SetAbstraction, SetUpConv, SharedMLP
+from ..nn import (
+    FeaturePropagation,
+    FlowEmbedding,
+    MeteorModule,
+    SetAbstraction,
+    SetUpConv,
+    SharedMLP,
+)
 from ..ops._validate import check_float, trusted_inputs
 from .common import check_sequence, radius_list
 from .registry import register_model

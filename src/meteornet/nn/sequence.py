@@ -46,7 +46,7 @@ def flatten_frames(points: Tensor, features: Tensor | None = None, lengths: Tens
     lengths = check_int_tensor("lengths", lengths, shape=(B, T), low=1, high=N).to(points.device)
     valid = (torch.arange(N, device=points.device).view(1, 1, N) < lengths.unsqueeze(-1)).reshape(B, T * N)
     order = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices  # valid first, order kept
-    pick = lambda x: torch.gather(x, 1, order.view(B, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))  # noqa: E731
+    pick = lambda x: torch.gather(x, 1, order.view(B, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))
     return FlatSequence(
         pick(xyz), torch.gather(time, 1, order), None if feats is None else pick(feats), lengths.sum(1), order
     )

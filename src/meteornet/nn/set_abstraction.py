@@ -10,7 +10,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import ops
-from ..ops._validate import check_float, check_int_tensor, check_positive_int, check_radii
+from ..ops._validate import (
+    check_float,
+    check_int_tensor,
+    check_positive_int,
+    check_radii,
+)
 from .mlp import SharedMLP, masked_max
 
 

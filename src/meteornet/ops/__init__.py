@@ -10,7 +10,12 @@ interpolated values are, with respect to coordinates and values.
 """
 
 from .gather import gather
-from .interpolate import chain_flow, chain_flow_naive, idw_interpolate, idw_interpolate_naive
+from .interpolate import (
+    chain_flow,
+    chain_flow_naive,
+    idw_interpolate,
+    idw_interpolate_naive,
+)
 from .neighbors import (
     KNN,
     Neighbors,

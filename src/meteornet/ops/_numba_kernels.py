@@ -28,8 +28,8 @@ import math
 import warnings
 
 import numba as nb
-from numba.core.errors import NumbaPerformanceWarning
 import numpy as np
+from numba.core.errors import NumbaPerformanceWarning
 
 _JIT = dict(cache=True, nogil=True)
 # "parallel=True but nothing to parallelise" is intended for the serial twins below (the
@@ -94,8 +94,7 @@ def _morton_order(xyz, n):
         c = 0
         for a in range(3):
             q = int((xyz[i, a] - lo[a]) * scale[a])
-            if q > 1023:
-                q = 1023
+            q = min(q, 1023)
             c |= _part1by2(q) << a
         codes[i] = c
     # LSD radix sort of the 30-bit codes, 3 passes of 10 bits (stable, O(n))
@@ -314,8 +313,7 @@ def _grid_dims(lo, hi, cell, max_cells, nframes):
         total = nframes
         for a in range(3):
             d = int(math.floor((hi[a] - lo[a]) / s)) + 1
-            if d < 1:
-                d = 1
+            d = max(d, 1)
             dims[a] = d
             total *= d
         if total <= max_cells:

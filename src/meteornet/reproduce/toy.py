@@ -91,7 +91,7 @@ def run(cfg: ToyConfig, log=print) -> list[dict]:
         for name, grid in jobs:
             row = train_one(name, grid, train, val, cfg, seed)
             rows.append(row)
-            log(f"seed {seed} {name:14s} grid {str(grid or '-'):5s} train {row['train_acc']:6.2f} "
+            log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} train {row['train_acc']:6.2f} "
                 f"val {row['val_acc']:6.2f} ({row['seconds']:.1f} s)")
     return rows
 

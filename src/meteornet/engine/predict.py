@@ -1,0 +1,119 @@
+"""``meteornet predict``: run a trained checkpoint on point files a user brings.
+
+Input: one file per frame, oldest first (``.npy`` ``(N, 3+)``, ``.npz`` with ``points``,
+KITTI ``.bin`` float32 x4, ``.ply`` / ``.pcd`` / ``.las`` through :mod:`meteornet.data.io`
+when available), or a single ``.npy`` / ``.npz`` holding a whole sequence ``(T, N, 3)``.
+Each frame is resampled to the checkpoint's points per frame (without replacement, or all
+points plus a random remainder when it has fewer, as the MSRAction3D loader), the model
+runs once, and the predictions are carried back to *every* input point: segmentation
+labels from the nearest sampled point, flow by inverse-distance interpolation of the 3
+nearest. Output: one ``.npz`` (written atomically) with the task's arrays.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .. import ops
+from ..tasks import build_task
+from .checkpoint import load_checkpoint
+from .trainer import build_model, resolve_device
+
+
+def read_frames(paths: list[str | os.PathLike]) -> list[np.ndarray]:
+    """Frames ``(N_t, 3)`` float32 in the given order (see the module docstring)."""
+    from ..data.io import read_points
+
+    frames: list[tuple[str, np.ndarray]] = []
+    for p in paths:
+        arr = read_points(p)
+        if arr.ndim == 3:
+            if len(paths) != 1:
+                raise ValueError(f"{p} holds a whole sequence {arr.shape}; give it alone, not with other files")
+            frames.extend((f"{p}[{t}]", a) for t, a in enumerate(arr))
+        else:
+            frames.append((str(p), arr))
+    for src, f in frames:
+        if f.shape[0] == 0:
+            raise ValueError(f"{src}: the frame holds no points")
+        if not np.isfinite(f).all():
+            raise ValueError(f"{src}: points contain NaN or inf")
+    return [f for _, f in frames]
+
+
+def resample(n_in: int, n: int, rng: np.random.Generator) -> np.ndarray:
+    if n_in >= n:
+        return np.sort(rng.choice(n_in, n, replace=False))
+    extra = rng.choice(n_in, n - n_in, replace=True)
+    return np.concatenate([np.arange(n_in), extra])
+
+
+def _points_per_frame(config: dict) -> int:
+    params = config["data"].get("params", {})
+    if "num_points" in params:
+        return int(params["num_points"])
+    from ..data import registry
+
+    ds = registry.build_dataset({**config["data"], "cache": "none", "train_size": 1, "val_size": 1, "test_size": 1},
+                                "test", config["num_frames"])
+    return int(ds[0]["points"].shape[1])
+
+
+def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.PathLike, *, num_points: int | None = None,
+            device: str = "auto", seed: int = 0) -> dict[str, Any]:
+    state = load_checkpoint(checkpoint)
+    config = state["config"]
+    model = build_model(config)
+    load_checkpoint(checkpoint, model=model)
+    dev = resolve_device(device)
+    model.to(dev).eval()
+    task = build_task(config)
+    T = config["num_frames"]
+    frames = read_frames(inputs)
+    if len(frames) != T:
+        raise ValueError(f"{checkpoint} was trained on {T} frame(s); got {len(frames)} frame(s) from {len(inputs)} file(s)")
+    if task.name == "seg" and getattr(model, "grouping", "direct") == "chained":
+        raise ValueError("predict does not take backward flow files yet: use a direct-grouping checkpoint")
+    if task.name == "flow" and getattr(model, "grouping", "direct") == "chained":
+        raise ValueError("predict does not take backward flow files yet: use a direct-grouping checkpoint")
+    n = num_points or _points_per_frame(config)
+    rng = np.random.Generator(np.random.PCG64(seed))
+    picks = [resample(len(f), n, rng) for f in frames]
+    pts = torch.from_numpy(np.stack([f[i] for f, i in zip(frames, picks)])).float().unsqueeze(0).to(dev)  # (1, T, n, 3)
+    with torch.no_grad():
+        out = task.forward(model, {"points": pts})
+    result: dict[str, np.ndarray] = {}
+    if task.name == "cls":
+        prob = out.softmax(-1)[0]
+        result = {"probabilities": prob.cpu().numpy(), "label": np.asarray(int(prob.argmax()))}
+    elif task.name == "seg":
+        prob = out.softmax(-1)[0]  # (T, n, K)
+        for t, f in enumerate(frames):
+            q = torch.from_numpy(f).float().unsqueeze(0).to(dev)
+            nn1 = ops.knn(q, pts[:, t], 1).idx[0, :, 0]
+            result[f"labels_{t}"] = prob[t].argmax(-1)[nn1].cpu().numpy()
+            result[f"points_{t}"] = f
+        result["labels"] = result[f"labels_{T - 1}"]
+    else:
+        ref = T - 2
+        q = torch.from_numpy(frames[ref]).float().unsqueeze(0).to(dev)
+        flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
+        result = {"flow": flow.cpu().numpy(), "points": frames[ref]}
+    out_path = Path(output)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out_path.name}.", suffix=".tmp", dir=out_path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **result)
+        os.replace(tmp, out_path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return result

@@ -1,0 +1,415 @@
+"""fit / evaluate: the training loop, task-agnostic (a :class:`meteornet.tasks.Task` says
+what goes into the model, the loss and the metrics).
+
+A run folder holds ``config.yaml`` (the resolved configuration), ``last.pt`` (written at
+every epoch end and every ``train.checkpoint_every`` steps), ``best.pt`` (best validation
+``task.main_metric``), ``history.csv`` (one row per epoch), ``results.json`` (test metrics
+at the end), and ``tb/`` (TensorBoard) when available. Every file is written atomically.
+
+Exact resume: the shuffling of epoch ``e`` is a function of ``(seed, e)``, augmentation a
+function of ``(seed, e, index)``, and the checkpoint holds the model, optimizer, scheduler,
+RNG states and the position within the epoch; ``fit(resume=True)`` skips the batches
+already done, so a killed run ends with the weights of an uninterrupted one (CPU,
+``train.deterministic``). Several processes: under ``torchrun`` the loop uses DDP (gloo on
+CPU, NCCL on CUDA) and a :class:`torch.utils.data.DistributedSampler`; BatchNorm
+statistics are per process (SyncBatchNorm has no CPU kernel).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, DistributedSampler
+
+from ..config import run_dir, to_yaml
+from ..data.registry import EpochItems, build_dataset
+from ..data.transforms import Augment
+from ..models import count_parameters, create_model, model_defaults
+from ..tasks import Task, build_task
+from .checkpoint import load_checkpoint, save_checkpoint, set_rng_state
+
+#: configuration sections a resumed run must share with its checkpoint
+RESUME_KEYS = ("task", "seed", "num_frames", "model", "data")
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or infinite; the run stopped without writing a checkpoint."""
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def plain(x: Any) -> Any:
+    """Tuples -> lists, tensors -> lists/numbers, recursively (for YAML / JSON / checkpoints)."""
+    if isinstance(x, dict):
+        return {k: plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [plain(v) for v in x]
+    if isinstance(x, torch.Tensor):
+        return x.tolist()
+    return x
+
+
+# ----------------------------------------------------------------------------- building
+
+
+def build_model(config: dict) -> nn.Module:
+    """``create_model(model.name, **rest)``, with the run's ``num_frames`` given to models
+    that take it (and checked against those that take a fixed number)."""
+    m = dict(config["model"])
+    name = m.pop("name")
+    defaults = model_defaults(name)
+    T = config["num_frames"]
+    if "num_frames" in defaults:
+        if m.setdefault("num_frames", T) != T:
+            raise ValueError(f"model.num_frames={m['num_frames']} disagrees with num_frames={T}")
+    model = create_model(name, **m)
+    fixed = getattr(model, "num_frames", None)
+    if fixed is None and name.startswith("pointnet2"):
+        fixed = 1
+    if fixed is not None and fixed != T:
+        raise ValueError(f"{name} takes {fixed} frame(s); set num_frames={fixed} (got {T})")
+    return model
+
+
+class EpochSampler(DistributedSampler):
+    """A :class:`DistributedSampler` (one process: ``num_replicas=1``) that yields
+    ``(index, epoch)`` keys for :class:`meteornet.data.registry.EpochItems` and can skip
+    the first ``start`` samples of its epoch (resuming mid-epoch)."""
+
+    def __init__(self, dataset, num_replicas: int, rank: int, shuffle: bool, seed: int, drop_last: bool):
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last)
+        self.start = 0
+
+    def __iter__(self):
+        keys = [(int(i), self.epoch) for i in super().__iter__()]
+        return iter(keys[self.start :])
+
+    def __len__(self) -> int:
+        return self.num_samples - self.start
+
+
+def _collate(items: list[dict]) -> dict:
+    return torch.utils.data.default_collate(items)
+
+
+def _loader(dataset, batch_size: int, sampler=None, num_workers: int = 0, drop_last: bool = False) -> DataLoader:
+    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=num_workers,
+                      collate_fn=_collate, drop_last=drop_last, persistent_workers=num_workers > 0,
+                      generator=torch.Generator().manual_seed(0))  # never draws from the global RNG
+
+
+def _to(batch: dict, device: torch.device) -> dict:
+    return {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"train.device={name} but CUDA is not available")
+    return dev
+
+
+def lr_factor(step: int, config: dict, world_size: int = 1) -> float:
+    """The original schedule: lr x ``lr_decay`` every ``decay_samples`` training samples,
+    never below ``lr_min``."""
+    t = config["train"]
+    samples = step * t["batch_size"] * world_size
+    return max(t["lr_decay"] ** (samples // t["decay_samples"]), t["lr_min"] / t["lr"])
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+@torch.no_grad()
+def evaluate(model: nn.Module, task: Task, loader, device: torch.device, progress: bool = False) -> dict[str, Any]:
+    """The task's metrics of ``model`` (in eval mode) on every batch of ``loader``."""
+    was = model.training
+    model.eval()
+    meter = task.meter()
+    it = loader
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(loader, desc="eval", leave=False, dynamic_ncols=True)
+    for batch in it:
+        batch = _to(batch, device)
+        meter.update(task.forward(model, batch), batch)
+    model.train(was)
+    return meter.compute()
+
+
+def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float]:
+    return {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
+# ----------------------------------------------------------------------------- logging
+
+
+class _Logger:
+    def __init__(self, folder: Path, config: dict, rank: int):
+        self.folder, self.rank = folder, rank
+        self.tb = None
+        if rank == 0 and config["log"]["tensorboard"] in ("auto", True):
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.tb = SummaryWriter(str(folder / "tb"))
+            except ImportError:
+                if config["log"]["tensorboard"] is True:
+                    raise ImportError("log.tensorboard=true needs the tensorboard package: pip install 'meteornet[log]'") from None
+        self.csv = bool(config["log"]["csv"])
+
+    def scalars(self, prefix: str, values: dict[str, float], step: int) -> None:
+        if self.tb is not None:
+            for k, v in values.items():
+                self.tb.add_scalar(f"{prefix}/{k}", v, step)
+
+    def history(self, rows: list[dict]) -> None:
+        if self.rank != 0 or not self.csv or not rows:
+            return
+        keys: list[str] = []
+        for r in rows:
+            keys += [k for k in r if k not in keys]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+        atomic_write_text(self.folder / "history.csv", buf.getvalue())
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _show_progress(config: dict, rank: int) -> bool:
+    p = config["log"]["progress"]
+    if rank != 0 or p in (False, "never"):
+        return False
+    return p in (True, "always") or sys.stderr.isatty()
+
+
+def _print(rank: int, *args) -> None:
+    if rank == 0:
+        print(*args, flush=True)
+
+
+# ----------------------------------------------------------------------------- fit
+
+
+def _dist() -> tuple[int, int, bool]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size(), True
+    return 0, 1, False
+
+
+def _better(task: Task, new: float, old: float | None) -> bool:
+    if old is None or (isinstance(old, float) and math.isnan(old)):
+        return not math.isnan(new)
+    return new > old if task.higher_is_better else new < old
+
+
+def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Train as ``config`` says (see :mod:`meteornet.config`); return the final results
+    (also written to ``results.json``). ``resume=True`` continues from ``last.pt`` of the
+    run folder, which must have been written for the same task, model and data."""
+    rank, world, distributed = _dist()
+    folder = Path(out_dir) if out_dir is not None else run_dir(config)
+    t = config["train"]
+    if t["threads"]:
+        torch.set_num_threads(int(t["threads"]))
+    if t["deterministic"]:
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    device = resolve_device(t["device"])
+    if distributed and device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        torch.cuda.set_device(device)
+    seed = int(config["seed"])
+    torch.manual_seed(seed)
+    last, best_path = folder / "last.pt", folder / "best.pt"
+    if rank == 0:
+        if not resume and last.exists():
+            raise FileExistsError(f"{folder} already holds a run (last.pt); pass --resume to continue it or choose another out_dir")
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
+
+    T = config["num_frames"]
+    task = build_task(config)
+    model = build_model(config).to(device)
+    train_raw = build_dataset(config["data"], "train", T)
+    train_set = EpochItems(train_raw, Augment.from_config(config["data"]["augment"]), seed)
+    val_set = build_dataset(config["data"], "val", T) if _has_split(config, "val") else None
+    optimizer = torch.optim.Adam(model.parameters(), lr=t["lr"], weight_decay=t["weight_decay"])
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, config, world))
+
+    start_epoch, start_step, global_step = 0, 0, 0
+    history: list[dict] = []
+    best: float | None = None
+    running = [0.0, 0]
+    if resume:
+        if not last.exists():
+            raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
+        state = load_checkpoint(last, model=model, config=config, compare=RESUME_KEYS, map_location=device)
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        ex = state["extra"]
+        start_epoch, start_step, global_step = state["epoch"], ex["step_in_epoch"], state["step"]
+        history, best, running = ex["history"], ex["best"], ex["running"]
+        task.load_state(ex["task"])
+        if ex.get("world_size", 1) != world:
+            raise ValueError(f"{last} was written by {ex.get('world_size', 1)} process(es); resume it with as many (now {world})")
+        set_rng_state(state["rng"])
+        _print(rank, f"resuming {folder} at epoch {start_epoch}, step {start_step} of the epoch")
+    else:
+        task.setup(model, train_raw, config)
+        torch.manual_seed(seed + rank)  # dropout etc. differ per process; the weights are broadcast by DDP
+
+    net: nn.Module = model
+    if distributed:
+        net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    sampler = EpochSampler(train_set, world, rank, shuffle=True, seed=seed, drop_last=True)
+    bs = t["batch_size"]
+    loader = _loader(train_set, bs, sampler, t["num_workers"], drop_last=True)
+    if len(sampler) < bs:
+        raise ValueError(f"train.batch_size={bs} exceeds the {len(sampler)} training samples per process")
+    steps_per_epoch = len(sampler) // bs
+    eval_bs = config["eval"]["batch_size"] or bs
+    val_loader = _loader(val_set, eval_bs) if val_set is not None else None
+    logger = _Logger(folder, config, rank)
+    progress = _show_progress(config, rank)
+    _print(rank, f"{config['model']['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
+                 f"{steps_per_epoch} steps per epoch x {t['epochs']} epochs; device {device}, {world} process(es)")
+
+    def checkpoint(path: Path, epoch: int, step_in_epoch: int) -> None:
+        if rank == 0:
+            save_checkpoint(path, model=model, config=plain(config), epoch=epoch, step=global_step, optimizer=optimizer,
+                            scheduler=scheduler, extra={"step_in_epoch": step_in_epoch, "history": history, "best": best,
+                                                        "running": running, "task": task.state(), "world_size": world})
+
+    max_steps = t["max_steps"]
+    stopped = False
+    for epoch in range(start_epoch, t["epochs"]):
+        sampler.set_epoch(epoch)
+        skip = start_step if epoch == start_epoch else 0
+        sampler.start = skip * bs
+        if skip == 0:
+            running = [0.0, 0]
+        net.train()
+        t0 = time.perf_counter()
+        it = iter(loader)
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
+        for k in range(skip, steps_per_epoch):
+            batch = _to(next(it), device)
+            out = task.forward(net, batch)
+            loss = task.loss(out, batch)
+            bad = torch.tensor(0.0 if torch.isfinite(loss.detach()) else 1.0)
+            if distributed:
+                torch.distributed.all_reduce(bad)
+            if bad.item():
+                logger.close()
+                kept = f"the last good checkpoint {last} is kept" if last.exists() else "no checkpoint was written yet"
+                raise NonFiniteLossError(
+                    f"loss is {loss.item()} at epoch {epoch + 1}, step {k + 1} (global step {global_step + 1}); "
+                    f"stopped without saving: {kept}. Lower train.lr or set train.grad_clip."
+                )
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if t["grad_clip"]:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), float(t["grad_clip"]))
+            optimizer.step()
+            scheduler.step()
+            global_step += 1
+            running[0] += float(loss.detach())
+            running[1] += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{running[0] / running[1]:.4f}", lr=f"{optimizer.param_groups[0]['lr']:.2e}")
+            if global_step % 50 == 0:
+                logger.scalars("train", {"loss": float(loss.detach()), "lr": optimizer.param_groups[0]["lr"]}, global_step)
+            if max_steps is not None and global_step >= max_steps:
+                stopped = True
+            if t["checkpoint_every"] and global_step % t["checkpoint_every"] == 0 and k + 1 < steps_per_epoch:
+                checkpoint(last, epoch, k + 1)
+            if stopped:
+                break
+        if bar is not None:
+            bar.close()
+        if stopped and k + 1 < steps_per_epoch:
+            checkpoint(last, epoch, k + 1)
+            break
+        seconds = time.perf_counter() - t0
+        row: dict[str, Any] = {"epoch": epoch + 1, "step": global_step, "train_loss": running[0] / max(running[1], 1),
+                               "lr": optimizer.param_groups[0]["lr"], "seconds": round(seconds, 3)}
+        is_best = False
+        if val_loader is not None and ((epoch + 1) % t["eval_every"] == 0 or epoch + 1 == t["epochs"]):
+            metrics = scalar_metrics(evaluate(model, task, val_loader, device))
+            row.update({f"val_{k}": v for k, v in metrics.items()})
+            logger.scalars("val", metrics, global_step)
+            if _better(task, metrics[task.main_metric], best):
+                best, is_best = metrics[task.main_metric], True
+        logger.scalars("epoch", {"train_loss": row["train_loss"], "seconds": seconds}, global_step)
+        history.append(row)
+        checkpoint(last, epoch + 1, 0)
+        if is_best or (val_loader is None and rank == 0):
+            checkpoint(best_path, epoch + 1, 0)
+        logger.history(history)
+        msg = f"epoch {epoch + 1}/{t['epochs']}: loss {row['train_loss']:.4f}, {seconds:.1f} s"
+        if val_loader is not None and f"val_{task.main_metric}" in row:
+            msg += f", val {task.main_metric} {row[f'val_{task.main_metric}']:.4f}" + (" (best)" if is_best else "")
+        _print(rank, msg)
+        if stopped:
+            break
+    logger.close()
+
+    results: dict[str, Any] = {"run": str(folder), "epochs_done": len(history), "steps": global_step,
+                               "parameters": count_parameters(model),
+                               "train_seconds": round(sum(r["seconds"] for r in history), 3),
+                               "seconds_per_epoch": round(sum(r["seconds"] for r in history) / max(len(history), 1), 3)}
+    if _has_split(config, config["eval"]["split"]) and rank == 0:
+        split = config["eval"]["split"]
+        ck = best_path if best_path.exists() else last
+        final = build_model(config).to(device)
+        load_checkpoint(ck, model=final, map_location=device)
+        ds = build_dataset(config["data"], split, T)
+        metrics = evaluate(final, task, _loader(ds, eval_bs), device, progress=progress)
+        results.update({"checkpoint": ck.name, "split": split, "metrics": plain(metrics)})
+        atomic_write_text(folder / "results.json", json.dumps(plain(results), indent=2, allow_nan=True))
+        _print(rank, f"{split}: " + ", ".join(f"{k} {v:.4f}" for k, v in scalar_metrics(metrics).items() if k != "count"))
+    if distributed:
+        torch.distributed.barrier()
+    return results
+
+
+def _has_split(config: dict, split: str) -> bool:
+    d = config["data"]
+    if d.get("root"):
+        return True
+    return bool(d.get(f"{split}_size"))
+

@@ -1,0 +1,160 @@
+"""``meteornet reproduce synthetic``: the paper's comparisons on the embedded datasets.
+
+For each task, the runs below start from the task's preset (``<task>-synthetic-quick``
+with ``--quick``, the default, or ``<task>-synthetic`` with ``--full``) and change only
+the model and the number of frames; every run trains from scratch with the same data,
+seed and schedule and is evaluated on the test split with its best-validation checkpoint:
+
+* action: PointNet++ (1 frame) and MeteorNet-cls at 1 / 4 / 8 / 12 frames, clip and
+  sequence accuracy (sequence = summed softmax of all its clips);
+* seg: PointNet++ (1 frame) and MeteorNet-seg at 1 / 2 / 3 frames with direct grouping
+  and at 2 / 3 frames with chained-flow grouping (ground-truth backward flow), mIoU and
+  per-class IoU on the newest frame;
+* flow: zero flow, FlowNet3D (2 frames), MeteorNet-flow at 3 / 4 frames with direct and
+  with chained-flow grouping, EPE / accuracy / outliers on the reference frame.
+
+The generated sequences have the preset's ``data.params.num_frames`` frames and a run of T
+frames sees their last T, so all runs of a task are scored on the same frames. Runs are
+kept in ``OUT/<task>/<run>/``: a finished run is read back, an interrupted one resumed.
+Writes ``OUT/<task>_table.md`` and ``OUT/<task>_results.csv`` (atomically).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from ..config import resolve_config
+from ..data.registry import build_dataset
+from ..engine.trainer import _loader, atomic_write_text, evaluate, fit, plain
+from ..tasks import build_task
+
+GRIDS: dict[str, list[tuple[str, list[str]]]] = {
+    "action": [
+        ("pointnet2_1f", ["model.name=pointnet2_cls", "num_frames=1"]),
+        ("meteornet_1f", ["num_frames=1"]),
+        ("meteornet_4f", ["num_frames=4"]),
+        ("meteornet_8f", ["num_frames=8"]),
+        ("meteornet_12f", ["num_frames=12"]),
+    ],
+    "seg": [
+        ("pointnet2_1f", ["model.name=pointnet2_seg", "num_frames=1"]),
+        ("meteornet_direct_1f", ["num_frames=1"]),
+        ("meteornet_direct_2f", ["num_frames=2"]),
+        ("meteornet_direct_3f", ["num_frames=3"]),
+        ("meteornet_chained_2f", ["num_frames=2", "model.grouping=chained"]),
+        ("meteornet_chained_3f", ["num_frames=3", "model.grouping=chained"]),
+    ],
+    "flow": [
+        ("zero_flow", ["num_frames=2"]),
+        ("flownet3d_2f", ["model.name=flownet3d", "num_frames=2"]),
+        ("meteornet_direct_3f", ["num_frames=3"]),
+        ("meteornet_direct_4f", ["num_frames=4"]),
+        ("meteornet_chained_3f", ["num_frames=3", "model.grouping=chained"]),
+        ("meteornet_chained_4f", ["num_frames=4", "model.grouping=chained"]),
+    ],
+}
+PRESET = {"action": "action-synthetic", "seg": "seg-synthetic", "flow": "flow-synthetic"}
+
+
+class ZeroFlow(nn.Module):
+    """The zero-motion baseline: flow 0 for every point of the reference frame."""
+
+    def forward(self, points, features=None):
+        return points.new_zeros(points.shape[0], points.shape[2], 3)
+
+
+def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, extra: list[str]) -> dict:
+    folder = out / task / label
+    cfg = resolve_config(preset=preset, overrides=[*overrides, *extra, f"name={label}", f"out_dir={folder}"])
+    done = folder / "results.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    if label == "zero_flow":
+        ds = build_dataset(cfg["data"], cfg["eval"]["split"], cfg["num_frames"])
+        metrics = evaluate(ZeroFlow(), build_task(cfg), _loader(ds, 8), torch.device("cpu"))
+        res = {"run": str(folder), "parameters": 0, "train_seconds": 0.0, "seconds_per_epoch": 0.0, "epochs_done": 0,
+               "split": cfg["eval"]["split"], "metrics": plain(metrics)}
+        atomic_write_text(done, json.dumps(res, indent=2))
+        return res
+    return fit(cfg, resume=(folder / "last.pt").exists())
+
+
+def _fmt(v, pct: bool = False) -> str:
+    if v is None or (isinstance(v, float) and v != v):
+        return "-"
+    return f"{100 * v:.1f}" if pct else f"{v:.3f}"
+
+
+def _table(task: str, rows: list[tuple[str, dict]], preset: str) -> str:
+    out = io.StringIO()
+    out.write(f"Test split of `{preset}` (commands: `meteornet reproduce synthetic --task {task}`).\n\n")
+    if task == "action":
+        out.write("| run | frames | params | clip acc % | sequence acc % | train s | s / epoch |\n|---|---|---|---|---|---|---|\n")
+        for label, r in rows:
+            m = r["metrics"]
+            out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['clip_acc'], True)} | {_fmt(m['seq_acc'], True)} | "
+                      f"{r['train_seconds']:.0f} | {r['seconds_per_epoch']:.1f} |\n")
+    elif task == "seg":
+        from ..data.synthetic_seg import CLASSES
+
+        out.write("| run | frames | params | mIoU % | mAcc % | " + " | ".join(CLASSES) + " | train s | s / epoch |\n")
+        out.write("|---" * (7 + len(CLASSES)) + "|\n")
+        for label, r in rows:
+            m = r["metrics"]
+            ious = " | ".join(_fmt(v, True) for v in m["iou"])
+            out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['miou'], True)} | {_fmt(m['macc'], True)} | "
+                      f"{ious} | {r['train_seconds']:.0f} | {r['seconds_per_epoch']:.1f} |\n")
+    else:
+        out.write("| run | frames | params | EPE m | EPE std | Acc(0.05/5%) % | Acc(0.1/10%) % | outliers >0.3 m % | "
+                  "outliers >1 m % | train s | s / epoch |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+        for label, r in rows:
+            m = r["metrics"]
+            out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['epe'])} | {_fmt(m['epe_std'])} | "
+                      f"{_fmt(m['acc_strict'], True)} | {_fmt(m['acc_relaxed'], True)} | {_fmt(m['outlier@0.3'], True)} | "
+                      f"{_fmt(m['outlier_1m'], True)} | {r['train_seconds']:.0f} | {r['seconds_per_epoch']:.1f} |\n")
+    return out.getvalue()
+
+
+def _frames(label: str) -> str:
+    return label.rsplit("_", 1)[-1].rstrip("f") if label[-1] == "f" else "-"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="meteornet reproduce synthetic", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", choices=[*GRIDS, "all"], default="all")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="the quick presets (default)")
+    g.add_argument("--full", action="store_true", help="the longer presets")
+    ap.add_argument("--runs", nargs="+", help="only these runs of the grid (by label)")
+    ap.add_argument("--out", default="runs/synthetic", help="output folder (default: runs/synthetic)")
+    ap.add_argument("overrides", nargs="*", help="dotted overrides applied to every run, e.g. train.epochs=2")
+    args = ap.parse_args(argv)
+    out = Path(args.out) / ("full" if args.full else "quick")
+    tasks = list(GRIDS) if args.task == "all" else [args.task]
+    for task in tasks:
+        preset = PRESET[task] + ("" if args.full else "-quick")
+        rows = []
+        t0 = time.perf_counter()
+        for label, overrides in GRIDS[task]:
+            if args.runs and label not in args.runs:
+                continue
+            print(f"== {task}: {label}", flush=True)
+            rows.append((label, _run(task, label, overrides, preset, out, args.overrides)))
+        table = _table(task, rows, preset)
+        atomic_write_text(out / f"{task}_table.md", table)
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(["run", "parameters", "train_seconds", "seconds_per_epoch", "metrics"])
+        for label, r in rows:
+            w.writerow([label, r["parameters"], r["train_seconds"], r["seconds_per_epoch"], json.dumps(r["metrics"])])
+        atomic_write_text(out / f"{task}_results.csv", buf.getvalue())
+        print(f"\n{table}\n({time.perf_counter() - t0:.0f} s for the {task} grid; written to {out})", flush=True)
+    return 0

@@ -1,0 +1,236 @@
+"""What each task feeds the model, its loss and its metrics (the engine knows none of this).
+
+* ``cls`` (action recognition): cross-entropy on every clip; evaluation reports clip
+  accuracy and sequence accuracy, the sequence prediction summing the softmax of all its
+  clips (the supplementary's protocol), and the per-class accuracy of sequences.
+* ``seg`` (semantic segmentation): cross-entropy over every point of every frame, each
+  point weighted by ``1 / log(1.2 + freq)`` of its class (frequencies of the training
+  labels) and averaged over the points with non-zero weight, as the original code
+  (``tf.losses`` "sum by non-zero weights"); evaluation on the newest frame ``T-1`` (the
+  frame a sample stands for): IoU per class, mIoU, mAcc, overall accuracy.
+* ``flow`` (scene flow): masked squared-L2 loss on the reference frame's points (mean of
+  ``||pred - gt||^2`` over valid points); evaluation with
+  :func:`meteornet.metrics.scene_flow_metrics` (both conventions). A model with
+  chained-flow grouping gets the batch's ``backward_flow`` with the last frame's zeroed:
+  it is the inverse of the target.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .metrics import (
+    clip_to_sequence,
+    confusion_matrix,
+    per_class_accuracy,
+    scene_flow_metrics,
+)
+from .metrics.segmentation import scores_from_confusion
+
+
+def _features(batch: dict) -> Tensor | None:
+    return batch.get("features")
+
+
+def _grouping(model: nn.Module) -> str:
+    return getattr(getattr(model, "module", model), "grouping", "direct")  # through a DDP wrapper
+
+
+class Task:
+    name = ""
+    main_metric = ""
+    higher_is_better = True
+
+    def setup(self, model: nn.Module, train_set: Any | None, config: dict) -> None:
+        """Called once before training (e.g. class weights from the training labels)."""
+
+    def state(self) -> dict:
+        return {}
+
+    def load_state(self, state: dict) -> None:
+        pass
+
+    def forward(self, model: nn.Module, batch: dict) -> Tensor:
+        raise NotImplementedError
+
+    def loss(self, out: Tensor, batch: dict) -> Tensor:
+        raise NotImplementedError
+
+    def meter(self) -> Meter:
+        raise NotImplementedError
+
+    def predictions(self, out: Tensor) -> dict[str, Tensor]:
+        raise NotImplementedError
+
+
+class Meter:
+    def update(self, out: Tensor, batch: dict) -> None:
+        raise NotImplementedError
+
+    def compute(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+
+class Classification(Task):
+    name, main_metric = "cls", "seq_acc"
+
+    def forward(self, model, batch):
+        return model(batch["points"], _features(batch))  # (B, K)
+
+    def loss(self, out, batch):
+        return F.cross_entropy(out, batch["label"])
+
+    def meter(self):
+        return _ClsMeter()
+
+    def predictions(self, out):
+        return {"probabilities": out.softmax(-1), "label": out.argmax(-1)}
+
+
+class _ClsMeter(Meter):
+    def __init__(self):
+        self.logits, self.labels, self.seq = [], [], []
+
+    def update(self, out, batch):
+        self.logits.append(out.detach().float().cpu())
+        self.labels.append(batch["label"].cpu())
+        self.seq.append(batch["sequence_id"].cpu())
+
+    def compute(self):
+        logits, labels, seq = torch.cat(self.logits), torch.cat(self.labels), torch.cat(self.seq)
+        K = logits.shape[1]
+        clip_acc = float((logits.argmax(1) == labels).double().mean())
+        ids, summed = clip_to_sequence(logits, seq)
+        seq_pred = summed.argmax(1)
+        seq_label = torch.zeros(int(seq.max()) + 1, dtype=torch.long)
+        seq_label[seq] = labels  # every clip of a sequence has its label
+        seq_label = seq_label[ids]
+        conf = confusion_matrix(seq_pred, seq_label, K)
+        return {
+            "clip_acc": clip_acc,
+            "seq_acc": float((seq_pred == seq_label).double().mean()),
+            "num_clips": int(labels.numel()),
+            "num_sequences": int(ids.numel()),
+            "per_class_acc": per_class_accuracy(conf).tolist(),
+        }
+
+
+class Segmentation(Task):
+    name, main_metric = "seg", "miou"
+
+    def __init__(self, num_classes: int, ignore_index: int = -1):
+        self.num_classes, self.ignore_index = num_classes, ignore_index
+        self.class_weights: Tensor | None = None
+
+    def setup(self, model, train_set, config):
+        if config["train"]["class_weights"] == "none" or train_set is None:
+            self.class_weights = None
+            return
+        counts = torch.zeros(self.num_classes, dtype=torch.float64)
+        for i in range(len(train_set)):
+            lab = train_set[i]["labels"].reshape(-1)
+            lab = lab[lab != self.ignore_index]
+            if lab.numel() and (int(lab.min()) < 0 or int(lab.max()) >= self.num_classes):
+                raise ValueError(f"training sample {i} has labels outside [0, {self.num_classes})")
+            counts += torch.bincount(lab, minlength=self.num_classes).double()
+        freq = counts / counts.sum()
+        self.class_weights = (1.0 / torch.log(1.2 + freq)).float()
+
+    def state(self):
+        return {"class_weights": self.class_weights}
+
+    def load_state(self, state):
+        self.class_weights = state.get("class_weights")
+
+    def forward(self, model, batch):
+        kw = {}
+        if _grouping(model) == "chained":
+            kw["backward_flow"] = batch["backward_flow"]
+        return model(batch["points"], _features(batch), **kw)  # (B, T, N, K)
+
+    def loss(self, out, batch):
+        labels = batch["labels"].reshape(-1)
+        logits = out.reshape(-1, out.shape[-1])
+        valid = labels != self.ignore_index
+        per = F.cross_entropy(logits, labels.clamp_min(0), reduction="none")
+        w = valid.to(per.dtype)
+        if self.class_weights is not None:
+            w = w * self.class_weights.to(per.device)[labels.clamp_min(0)]
+        return (per * w).sum() / (w > 0).sum().clamp_min(1)
+
+    def meter(self):
+        return _SegMeter(self.num_classes, self.ignore_index)
+
+    def predictions(self, out):
+        return {"labels": out.argmax(-1), "probabilities": out.softmax(-1)}
+
+
+class _SegMeter(Meter):
+    def __init__(self, num_classes, ignore_index):
+        self.K, self.ignore = num_classes, ignore_index
+        self.conf = torch.zeros(num_classes, num_classes, dtype=torch.long)
+
+    def update(self, out, batch):
+        pred = out[:, -1].argmax(-1)  # the newest frame
+        self.conf += confusion_matrix(pred, batch["labels"][:, -1], self.K, self.ignore)
+
+    def compute(self):
+        s = scores_from_confusion(self.conf)
+        return {"miou": s.miou, "macc": s.macc, "overall_acc": s.overall, "iou": s.iou.tolist(), "acc": s.acc.tolist()}
+
+
+class SceneFlow(Task):
+    name, main_metric, higher_is_better = "flow", "epe", False
+
+    def forward(self, model, batch):
+        kw = {}
+        if _grouping(model) == "chained":
+            bf = batch["backward_flow"].clone()
+            bf[:, -1] = 0  # frame T-1 -> T-2 is the inverse of the target: never shown
+            kw["backward_flow"] = bf
+        return model(batch["points"], _features(batch), **kw)  # (B, N, 3)
+
+    def loss(self, out, batch):
+        err = (out - batch["flow"]).square().sum(-1)
+        m = batch["mask"].to(err.dtype)
+        return (err * m).sum() / m.sum().clamp_min(1)
+
+    def meter(self):
+        return _FlowMeter()
+
+    def predictions(self, out):
+        return {"flow": out}
+
+
+class _FlowMeter(Meter):
+    def __init__(self):
+        self.pred, self.gt = [], []
+
+    def update(self, out, batch):
+        m = batch["mask"].bool()
+        self.pred.append(out.detach()[m].double().cpu())
+        self.gt.append(batch["flow"][m].double().cpu())
+
+    def compute(self):
+        return scene_flow_metrics(torch.cat(self.pred), torch.cat(self.gt))
+
+
+def build_task(config: dict) -> Task:
+    task = config["task"]
+    if task == "cls":
+        return Classification()
+    if task == "seg":
+        num_classes = config["model"].get("num_classes")
+        if num_classes is None:
+            from .models import model_defaults
+
+            num_classes = model_defaults(config["model"]["name"]).get("num_classes")
+        return Segmentation(int(num_classes), int(config["data"].get("ignore_index", -1)))
+    if task == "flow":
+        return SceneFlow()
+    raise ValueError(f"unknown task {task!r}")
+
