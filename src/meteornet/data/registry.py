@@ -78,7 +78,7 @@ class LastFrames(torch.utils.data.Dataset):
     ``data.params.num_frames`` fixed, runs at 1, 2, 3 ... frames see the same scenes and
     the same newest / reference frames, with more or less past (a fair comparison)."""
 
-    FRAME_KEYS = ("points", "features", "labels", "backward_flow")
+    FRAME_KEYS = ("points", "features", "labels", "backward_flow", "instance", "object_id")
 
     def __init__(self, dataset: torch.utils.data.Dataset, num_frames: int):
         total = dataset.config.num_frames

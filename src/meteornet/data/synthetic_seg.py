@@ -27,7 +27,8 @@ distance to the sensor (as a LiDAR's density falls off), the kept set being topp
 Items: ``points (T, N, 3)`` in time order (frame ``T-1`` is the newest), ``labels (T, N)``
 int64 class ids (``CLASSES``), ``backward_flow (T, N, 3)`` the exact motion of every
 point's surface point back to the previous frame (zero for static stuff; for chained-flow
-grouping), ``sequence_id``.
+grouping), ``instance (T, N)`` the object each point belongs to (-1 for the ground),
+``sequence_id``.
 """
 
 from __future__ import annotations
@@ -179,6 +180,7 @@ def make_seg_sequence(seed: int, cfg: SegSceneConfig = SegSceneConfig()) -> dict
     shares = np.asarray(cfg.shares, dtype=np.float64) / sum(cfg.shares)
     points = np.zeros((T, N, 3))
     labels = np.zeros((T, N), dtype=np.int64)
+    inst = np.full((T, N), -1, dtype=np.int64)
     bflow = np.zeros((T, N, 3))
 
     def draw(f: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -187,11 +189,12 @@ def make_seg_sequence(seed: int, cfg: SegSceneConfig = SegSceneConfig()) -> dict
         groups = {g: [o for o in visible if _GROUP[o.label] == g] for g in range(1, 6)}
         w = np.array([shares[0]] + [shares[g] if groups[g] else 0.0 for g in range(1, 6)])
         counts = rng.multinomial(n, w / w.sum())
-        P, Lb, F = [], [], []
+        P, Lb, F, I = [], [], [], []
         g0 = int(counts[0])
         P.append(np.concatenate([rng.uniform(-half, half, (g0, 2)), np.zeros((g0, 1))], 1))
         Lb.append(np.zeros(g0, dtype=np.int64))
         F.append(np.zeros((g0, 3)))
+        I.append(np.full(g0, -1, dtype=np.int64))
         for g in range(1, 6):
             if not counts[g]:
                 continue
@@ -205,32 +208,34 @@ def make_seg_sequence(seed: int, cfg: SegSceneConfig = SegSceneConfig()) -> dict
                 P.append(now)
                 Lb.append(np.full(len(b), o.label, dtype=np.int64))
                 F.append(o.place(b, f - 1) - now)
-        return np.concatenate(P), np.concatenate(Lb), np.concatenate(F)
+                I.append(np.full(len(b), objs.index(o), dtype=np.int64))
+        return np.concatenate(P), np.concatenate(Lb), np.concatenate(F), np.concatenate(I)
 
     for f in range(T):
         if cfg.sampling == "uniform":
-            p, lb, fl = draw(f, N)
+            p, lb, fl, ins = draw(f, N)
         else:
             sensor = np.array([0.0, 0.0, 1.8])
-            keep_p, keep_l, keep_f, have = [], [], [], 0
+            keep_p, keep_l, keep_f, keep_i, have = [], [], [], [], 0
             for _ in range(64):
-                p, lb, fl = draw(f, 2 * N)
+                p, lb, fl, ins = draw(f, 2 * N)
                 rr = np.linalg.norm(p - sensor, axis=1)
                 keep = rng.uniform(0, 1, len(p)) < np.minimum(1.0, (cfg.sensor_r0 / np.maximum(rr, 1e-6)) ** 2)
-                keep_p.append(p[keep]), keep_l.append(lb[keep]), keep_f.append(fl[keep])
+                keep_p.append(p[keep]), keep_l.append(lb[keep]), keep_f.append(fl[keep]), keep_i.append(ins[keep])
                 have += int(keep.sum())
                 if have >= N:
                     break
-            p, lb, fl = (np.concatenate(x)[:N] for x in (keep_p, keep_l, keep_f))
+            p, lb, fl, ins = (np.concatenate(x)[:N] for x in (keep_p, keep_l, keep_f, keep_i))
             if len(p) < N:
                 raise RuntimeError("sensor sampling could not draw enough points; raise sensor_r0")
         perm = rng.permutation(N)
-        points[f], labels[f], bflow[f] = p[perm], lb[perm], fl[perm]
+        points[f], labels[f], bflow[f], inst[f] = p[perm], lb[perm], fl[perm], ins[perm]
     observed = points + rng.normal(0, cfg.noise, points.shape) if cfg.noise > 0 else points
     return {
         "points": torch.from_numpy(observed.astype(np.float32)),
         "labels": torch.from_numpy(labels),
         "backward_flow": torch.from_numpy(bflow.astype(np.float32)),
+        "instance": torch.from_numpy(inst),
     }
 
 

@@ -11,8 +11,10 @@ function of ``(seed, e, index)``, and the checkpoint holds the model, optimizer,
 RNG states and the position within the epoch; ``fit(resume=True)`` skips the batches
 already done, so a killed run ends with the weights of an uninterrupted one (CPU,
 ``train.deterministic``). Several processes: under ``torchrun`` the loop uses DDP (gloo on
-CPU, NCCL on CUDA) and a :class:`torch.utils.data.DistributedSampler`; BatchNorm
-statistics are per process (SyncBatchNorm has no CPU kernel).
+CPU, NCCL on CUDA) and a :class:`torch.utils.data.DistributedSampler`; with
+``train.sync_bn`` (default: on) BatchNorm statistics are taken over all processes
+(:mod:`meteornet.nn.sync_bn`, which also runs on CPU), so N processes with batch b train
+as one process with batch N * b.
 """
 
 from __future__ import annotations
@@ -259,6 +261,10 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
     T = config["num_frames"]
     task = build_task(config)
     model = build_model(config).to(device)
+    if distributed and t["sync_bn"]:  # before the optimizer takes the parameters
+        from ..nn.sync_bn import convert_batchnorm
+
+        convert_batchnorm(model)
     train_raw = build_dataset(config["data"], "train", T)
     train_set = EpochItems(train_raw, Augment.from_config(config["data"]["augment"]), seed)
     val_set = build_dataset(config["data"], "val", T) if _has_split(config, "val") else None

@@ -1,0 +1,35 @@
+"""Tiny runs for the engine tests: a few steps of small models on a few generated samples."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from meteornet.config import resolve_config
+
+TINY = {
+    "flow": ("flow-synthetic-quick", ["data.params.num_points=64", "model.npoints=[32,16,8,4]", "model.nsample=8",
+                                      "model.embed_mlp=[16,16]"]),
+    "seg": ("seg-synthetic-quick", ["data.params.num_points=64", "model.npoints=[32,16,8,4]",
+                                    "model.mlps=[[8,8],[8,16],[16,16],[16,16]]", "model.fp_mlps=[[16],[16],[16],[16]]"]),
+    "cls": ("action-synthetic-quick", ["data.params.num_points=32", "data.params.num_frames=5", "model.npoints=[32,16,8]",
+                                       "model.mlps=[[8,8],[8,16],[16,16],[16,32]]", "data.clip_stride=1"]),
+}
+
+
+def tiny_config(task: str, out: Path, *more: str) -> dict:
+    preset, over = TINY[task]
+    sizes = ["data.train_size=14", "data.val_size=14", "data.test_size=14"] if task == "cls" else \
+        ["data.train_size=8", "data.val_size=4", "data.test_size=4"]
+    return resolve_config(preset=preset, overrides=[*over, *sizes, "train.epochs=2", "train.batch_size=4",
+                                                    "log.progress=never", "log.tensorboard=false", f"out_dir={out}",
+                                                    *more])
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path, weights_only=True)["model"]
+
+
+def same_weights(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

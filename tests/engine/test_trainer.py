@@ -1,0 +1,203 @@
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from meteornet.engine import load_checkpoint
+from meteornet.engine.trainer import EpochSampler, NonFiniteLossError, build_model, fit, lr_factor
+from meteornet.tasks import SceneFlow
+
+from .helpers import same_weights, tiny_config, weights
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("task", ["flow", "seg", "cls"])
+def test_fit_writes_a_complete_run(tmp_path, task):
+    out = tmp_path / "run"
+    res = fit(tiny_config(task, out))
+    for name in ("config.yaml", "last.pt", "best.pt", "history.csv", "results.json"):
+        assert (out / name).is_file(), name
+    assert yaml.safe_load((out / "config.yaml").read_text())["task"] == task
+    rows = list(csv.DictReader((out / "history.csv").open()))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    assert all(math.isfinite(float(r["train_loss"])) for r in rows)
+    saved = json.loads((out / "results.json").read_text())
+    assert json.dumps(saved["metrics"]) == json.dumps(res["metrics"])
+    main = {"flow": "epe", "seg": "miou", "cls": "seq_acc"}[task]
+    assert math.isfinite(saved["metrics"][main])
+    raw = torch.load(out / "last.pt", weights_only=True)  # plain data only
+    assert raw["epoch"] == 2 and raw["extra"]["step_in_epoch"] == 0 and len(raw["extra"]["history"]) == 2
+    assert raw["config"]["model"]["name"] == tiny_config(task, out)["model"]["name"]
+
+
+def test_a_folder_holding_a_run_is_not_overwritten(tmp_path):
+    cfg = tiny_config("seg", tmp_path / "run", "train.epochs=1")
+    fit(cfg)
+    before = (tmp_path / "run" / "last.pt").read_bytes()
+    with pytest.raises(FileExistsError, match="already holds a run"):
+        fit(cfg)
+    assert (tmp_path / "run" / "last.pt").read_bytes() == before
+
+
+def test_resume_mid_epoch_ends_with_the_uninterrupted_weights(tmp_path):
+    more = ("train.deterministic=true", "train.checkpoint_every=1", "data.augment={rotate_z: 30, scale: [0.9, 1.1]}")
+    fit(tiny_config("seg", tmp_path / "a", *more))
+    fit(tiny_config("seg", tmp_path / "b", *more, "train.max_steps=3"))  # stops in epoch 2, step 1 of 2
+    state = torch.load(tmp_path / "b" / "last.pt", weights_only=True)
+    assert (state["epoch"], state["extra"]["step_in_epoch"], state["step"]) == (1, 1, 3)
+    assert not same_weights(weights(tmp_path / "a" / "last.pt"), state["model"])
+    fit(tiny_config("seg", tmp_path / "b", *more), resume=True)
+    assert same_weights(weights(tmp_path / "a" / "last.pt"), weights(tmp_path / "b" / "last.pt"))
+    ha = list(csv.DictReader((tmp_path / "a" / "history.csv").open()))
+    hb = list(csv.DictReader((tmp_path / "b" / "history.csv").open()))
+    assert [r["train_loss"] for r in ha] == [r["train_loss"] for r in hb]
+
+
+def test_resume_refuses_another_model(tmp_path):
+    fit(tiny_config("seg", tmp_path / "run", "train.epochs=1"))
+    other = tiny_config("seg", tmp_path / "run", "model.npoints=[32,16,8,2]")
+    with pytest.raises(ValueError, match=r"model\.npoints"):
+        fit(other, resume=True)
+    with pytest.raises(FileNotFoundError, match="nothing to resume"):
+        fit(tiny_config("seg", tmp_path / "none"), resume=True)
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    cfg = tiny_config("flow", tmp_path / "run", "train.checkpoint_every=1")
+    calls = {"n": 0}
+    real = SceneFlow.loss
+
+    def loss(self, out, batch):
+        calls["n"] += 1
+        value = real(self, out, batch)
+        return value * float("nan") if calls["n"] == 3 else value
+
+    monkeypatch.setattr(SceneFlow, "loss", loss)
+    with pytest.raises(NonFiniteLossError, match=r"loss is nan at epoch 2, step 1 .*last good checkpoint .*last\.pt is kept"):
+        fit(cfg)
+    state = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert state["step"] == 2  # the checkpoint of step 2 survived, nothing was written after
+    assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+
+
+def test_lr_schedule_is_the_originals():
+    cfg = {"train": {"batch_size": 8, "lr": 1e-3, "lr_decay": 0.7, "decay_samples": 200_000, "lr_min": 1e-5}}
+    assert lr_factor(0, cfg) == 1.0
+    assert lr_factor(24_999, cfg) == 1.0  # 199,992 samples
+    assert lr_factor(25_000, cfg) == pytest.approx(0.7)
+    assert lr_factor(75_000, cfg) == pytest.approx(0.7**3)
+    assert lr_factor(10**7, cfg) == pytest.approx(1e-2)  # clipped at lr_min / lr
+    assert lr_factor(12_500, cfg, world_size=2) == pytest.approx(0.7)  # samples count over all processes
+
+
+def test_epoch_sampler_is_a_function_of_seed_and_epoch_and_skips():
+    data = list(range(23))
+    s = EpochSampler(data, 1, 0, shuffle=True, seed=5, drop_last=True)
+    s.set_epoch(3)
+    a = list(s)
+    assert len(a) == 23 and sorted(i for i, _ in a) == data and all(e == 3 for _, e in a)
+    assert list(s) == a
+    s.set_epoch(4)
+    assert [i for i, _ in s] != [i for i, _ in a]
+    s.set_epoch(3)
+    s.start = 8
+    assert list(s) == a[8:] and len(s) == 15
+    shards = [list(EpochSampler(data, 2, r, shuffle=True, seed=5, drop_last=True)) for r in range(2)]
+    assert not {i for i, _ in shards[0]} & {i for i, _ in shards[1]} and len(shards[0]) == len(shards[1]) == 11
+
+
+def test_build_model_checks_frames():
+    cfg = tiny_config("flow", Path("unused"), "model.name=flownet3d")
+    with pytest.raises(ValueError, match="flownet3d takes 2 frame"):
+        build_model(cfg)
+    cfg = tiny_config("seg", Path("unused"), "model.num_frames=2")
+    with pytest.raises(ValueError, match="model.num_frames=2 disagrees with num_frames=3"):
+        build_model(cfg)
+
+
+def _train_cmd(out: Path, *more: str) -> list[str]:
+    from .helpers import TINY
+
+    preset, over = TINY["seg"]
+    return [sys.executable, "-m", "meteornet", "train", "--preset", preset, "--out", str(out), *over,
+            "data.train_size=16", "data.val_size=4", "data.test_size=4", "train.epochs=2", "train.batch_size=2",
+            "log.progress=never", "log.tensorboard=false", "train.deterministic=true", "train.threads=1",
+            "train.checkpoint_every=1", *more]
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
+
+
+def test_sigkill_mid_epoch_then_resume_matches_an_uninterrupted_run(tmp_path):
+    subprocess.run(_train_cmd(tmp_path / "full"), check=True, env=_env(), capture_output=True, timeout=600)
+    proc = subprocess.Popen(_train_cmd(tmp_path / "killed"), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    last = tmp_path / "killed" / "last.pt"
+    deadline = time.time() + 300
+    try:
+        while time.time() < deadline:  # kill it once it has checkpointed mid-way through epoch 1
+            if last.exists():
+                try:
+                    st = torch.load(last, weights_only=True)
+                except Exception:  # noqa: BLE001 - never happens with atomic writes; retry anyway
+                    st = None
+                if st is not None and st["step"] >= 3:
+                    break
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    st = torch.load(last, weights_only=True)
+    assert proc.returncode == -signal.SIGKILL
+    assert st["step"] < 16, "the run finished before it was killed; the test did not test anything"
+    subprocess.run([*_train_cmd(tmp_path / "killed"), "--resume"], check=True, env=_env(), capture_output=True, timeout=600)
+    assert same_weights(weights(tmp_path / "full" / "last.pt"), weights(last))
+
+
+def test_torchrun_two_processes_match_one_process(tmp_path):
+    """DDP (gloo, 2 CPU processes, batch 2 each, BatchNorm statistics over both) against one
+    process with batch 4 on the same samples per step. They compute the same gradients up
+    to the order of float sums; Adam's first steps are +-lr wherever a gradient is far from
+    its eps, so a near-zero gradient whose sign flips with that order moves its weight the
+    other way (measured: 5.6 % of the update norm after 4 steps). A process that saw only
+    half of each batch differs by more than the update itself (107 %)."""
+    def cmd(out, nproc, batch, *more):
+        base = _train_cmd(out, f"train.batch_size={batch}", "train.epochs=1", "train.checkpoint_every=0",
+                          "model.dropout=0", *more)  # dropout masks would differ between any two runs
+        if nproc == 1:
+            return base
+        return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
+                "-m", "meteornet", *base[3:]]
+
+    runs = {"ddp": (2, 2), "single": (1, 4), "half": (1, 2)}
+    for name, (nproc, batch) in runs.items():
+        extra = ("train.max_steps=4",) if name == "half" else ()
+        r = subprocess.run(cmd(tmp_path / name, nproc, batch, *extra), env=_env(), capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert torch.load(tmp_path / name / "last.pt", weights_only=True)["step"] == 4
+    w = {n: weights(tmp_path / n / "last.pt") for n in runs}
+    state = torch.load(tmp_path / "single" / "last.pt", weights_only=True)
+    torch.manual_seed(state["config"]["seed"])  # the initial weights, as fit builds them
+    w0 = build_model(state["config"]).state_dict()
+
+    def delta(a, b):
+        keys = [k for k in a if a[k].is_floating_point() and "running" not in k]
+        return torch.cat([(a[k] - b[k]).flatten() for k in keys])
+
+    step = delta(w["single"], w0).norm()
+    gap_ddp = delta(w["ddp"], w["single"]).norm() / step
+    gap_half = delta(w["half"], w["single"]).norm() / step
+    print(f"update norm {float(step):.4g}, DDP gap {float(gap_ddp):.4f}, half-batch gap {float(gap_half):.4f}")
+    assert step > 0
+    assert gap_ddp < 0.15, gap_ddp
+    assert gap_ddp < 0.15 * gap_half, (gap_ddp, gap_half)
