@@ -201,3 +201,14 @@ def test_torchrun_two_processes_match_one_process(tmp_path):
     assert step > 0
     assert gap_ddp < 0.15, gap_ddp
     assert gap_ddp < 0.15 * gap_half, (gap_ddp, gap_half)
+
+
+def test_tensorboard_events_are_written(tmp_path):
+    pytest.importorskip("tensorboard")  # in the [test] extra
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    fit(tiny_config("seg", tmp_path / "run", "log.tensorboard=true", "train.epochs=1"))
+    acc = EventAccumulator(str(tmp_path / "run" / "tb"))
+    acc.Reload()
+    tags = acc.Tags()["scalars"]
+    assert "val/miou" in tags and "epoch/train_loss" in tags

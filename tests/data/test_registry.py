@@ -1,0 +1,83 @@
+import numpy as np
+import pytest
+import torch
+
+from meteornet.data.registry import Clips, DiskCache, EpochItems, LastFrames, build_dataset, list_datasets
+from meteornet.data.synthetic_flow import FlowSceneConfig, SyntheticFlow
+from meteornet.data.transforms import Augment, sample_rng
+
+
+def test_every_dataset_is_registered():
+    assert {"synthetic_action", "synthetic_flow", "synthetic_seg"} <= set(list_datasets())
+    with pytest.raises(ValueError, match="unknown dataset 'kitti_odometry'"):
+        build_dataset({"name": "kitti_odometry"}, "train", 2)
+    with pytest.raises(ValueError, match="data.train_size must be a positive integer"):
+        build_dataset({"name": "synthetic_flow", "params": {}}, "train", 2)
+    with pytest.raises(ValueError, match="data.params of synthetic_flow has no option"):
+        build_dataset({"name": "synthetic_flow", "train_size": 2, "params": {"num_point": 3}}, "train", 2)
+
+
+def test_last_frames_keep_the_same_reference_frame():
+    cfg = {"name": "synthetic_flow", "train_size": 2, "params": {"num_frames": 4, "num_points": 64}, "cache": "none"}
+    four, two = build_dataset(cfg, "train", 4)[1], build_dataset(cfg, "train", 2)[1]
+    assert torch.equal(four["points"][2:], two["points"]) and torch.equal(four["flow"], two["flow"])
+    assert torch.equal(four["backward_flow"][2:], two["backward_flow"]) and two["points"].shape[0] == 2
+    with pytest.raises(ValueError, match="exceeds the generated sequences"):
+        build_dataset(cfg, "train", 5)
+
+
+def test_clips_cover_every_window():
+    seqs = [{"points": torch.arange(6 * 2 * 3).float().view(6, 2, 3) + 100 * s, "label": torch.tensor(s),
+             "sequence_id": torch.tensor(s)} for s in range(3)]
+    c = Clips(seqs, 4, stride=1)
+    assert len(c) == 3 * 3 and c.index_map[:3] == [(0, 0), (0, 1), (0, 2)]
+    item = c[4]
+    assert torch.equal(item["points"], seqs[1]["points"][1:5]) and int(item["clip_start"]) == 1 and int(item["label"]) == 1
+    assert len(Clips(seqs, 4, stride=2)) == 3 * 2
+    short = Clips(seqs, 8, stride=1)  # shorter than the clip: one clip, last frame repeated
+    assert len(short) == 3 and torch.equal(short[0]["points"][6:], seqs[0]["points"][5:].expand(2, -1, -1))
+    with pytest.raises(IndexError):
+        c[9]
+
+
+def test_augment_carries_flow_exactly():
+    ds = SyntheticFlow("train", 2, config=FlowSceneConfig(num_frames=3, num_points=200, noise=0.0))
+    item = ds[0]
+    aug = Augment(rotate_z=180, scale=(0.8, 1.2), flip_x=True)
+    out = aug(item, sample_rng(0, 3, 0))
+    A = torch.from_numpy(aug.matrix(sample_rng(0, 3, 0))).float()
+    assert torch.allclose(out["points"], item["points"] @ A.T, atol=1e-5)
+    # the next position of every reference point, augmented, is the augmented point plus the augmented flow
+    nxt = item["points"][-2] + item["flow"]
+    assert torch.allclose(out["points"][-2] + out["flow"], nxt @ A.T, atol=1e-4)
+    assert torch.allclose(out["backward_flow"], item["backward_flow"] @ A.T, atol=1e-5)
+    assert not torch.allclose(out["points"], item["points"])
+    assert torch.equal(aug(item, sample_rng(0, 3, 0))["points"], out["points"])  # a function of (seed, epoch, index)
+    assert not torch.equal(aug(item, sample_rng(0, 4, 0))["points"], out["points"])
+    with pytest.raises(ValueError, match="augment.scale"):
+        Augment(scale=(1.2, 0.8))
+    with pytest.raises(ValueError, match="data.augment has no option"):
+        Augment.from_config({"rotate": 3})
+
+
+def test_epoch_items_augment_only_training_keys():
+    ds = SyntheticFlow("train", 2, config=FlowSceneConfig(num_frames=2, num_points=50))
+    e = EpochItems(ds, Augment(rotate_z=90), seed=1)
+    assert torch.equal(e[0]["points"], ds[0]["points"])
+    assert not torch.equal(e[(0, 0)]["points"], ds[0]["points"])
+    assert torch.equal(e[(0, 2)]["points"], e[(0, 2)]["points"])
+
+
+def test_disk_cache_writes_once_and_names_a_damaged_file(tmp_path):
+    ds = SyntheticFlow("val", 3, config=FlowSceneConfig(num_frames=2, num_points=50))
+    c = DiskCache(ds, tmp_path)
+    first = c[1]
+    files = sorted(c.folder.glob("*.npz"))
+    assert [f.name for f in files] == ["0000001.npz"]
+    again = DiskCache(ds, tmp_path)[1]
+    assert all(torch.equal(first[k], again[k]) for k in first)
+    other = DiskCache(SyntheticFlow("val", 3, seed=9, config=FlowSceneConfig(num_frames=2, num_points=50)), tmp_path)
+    assert other.folder != c.folder
+    files[0].write_bytes(b"PK\x03\x04 damaged")
+    with pytest.raises(ValueError, match=r"cached sample .*0000001\.npz is damaged"):
+        DiskCache(ds, tmp_path)[1]

@@ -1,0 +1,88 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from meteornet.cli import main
+
+from .engine.helpers import TINY
+
+
+def _train(tmp_path, task, *more):
+    preset, over = TINY[task]
+    sizes = ["data.train_size=14", "data.val_size=14", "data.test_size=14"] if task == "cls" else \
+        ["data.train_size=8", "data.val_size=4", "data.test_size=4"]
+    out = tmp_path / task
+    rc = main(["train", "--preset", preset, "--out", str(out), *over, *sizes, "train.epochs=1", "train.batch_size=4",
+               "log.progress=never", "log.tensorboard=false", *more])
+    assert rc == 0
+    return out
+
+
+def test_presets_are_listed(capsys):
+    assert main(["presets"]) == 0
+    out = capsys.readouterr().out
+    assert "flow-synthetic-quick" in out and "task=seg" in out
+
+
+def test_train_eval_predict_flow(tmp_path, capsys):
+    out = _train(tmp_path, "flow")
+    printed = capsys.readouterr().out
+    assert "# resolved configuration" in printed and "name: meteornet_flow" in printed
+    assert main(["eval", "--checkpoint", str(out / "best.pt"), "--split", "val", "--output", str(tmp_path / "m.json")]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["split"] == "val" and np.isfinite(m["metrics"]["epe"])
+    rng = np.random.default_rng(0)
+    files = []
+    for t, n in enumerate((80, 50, 64)):  # frames of other sizes than the training's 64 points
+        f = tmp_path / f"frame{t}.npy"
+        np.save(f, rng.uniform(-5, 5, (n, 4)).astype(np.float32))
+        files.append(str(f))
+    assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", *files, "--output", str(tmp_path / "p.npz")]) == 0
+    with np.load(tmp_path / "p.npz") as z:
+        assert z["flow"].shape == (50, 3) and np.isfinite(z["flow"]).all()  # every point of the reference frame
+        assert np.array_equal(z["points"], np.load(files[1])[:, :3])
+
+
+def test_predict_segmentation_labels_every_point(tmp_path):
+    out = _train(tmp_path, "seg")
+    seq = np.random.default_rng(1).uniform(-8, 8, (3, 100, 3)).astype(np.float32)
+    np.savez(tmp_path / "seq.npz", points=seq)
+    assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", str(tmp_path / "seq.npz"),
+                 "--output", str(tmp_path / "labels.npz")]) == 0
+    with np.load(tmp_path / "labels.npz") as z:
+        assert z["labels"].shape == (100,) and z["labels_0"].shape == (100,) and z["labels"].max() < 8
+
+
+def test_cli_errors_name_the_problem(tmp_path, capsys):
+    assert main(["train", "--preset", "seg-synthetic-quick", "train.epoch=2"]) == 1
+    assert "unknown config key 'train.epoch'" in capsys.readouterr().err
+    assert main(["train"]) == 2
+    assert main(["eval", "--checkpoint", str(tmp_path / "none.pt")]) == 1
+    assert "does not exist" in capsys.readouterr().err
+    out = _train(tmp_path, "cls")
+    f = tmp_path / "frame.npy"
+    np.save(f, np.zeros((10, 3), np.float32))
+    assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", str(f), "--output", str(tmp_path / "x.npz")]) == 1
+    assert "trained on 4 frame(s); got 1 frame(s)" in capsys.readouterr().err
+    bad = tmp_path / "bad.bin"
+    bad.write_bytes(np.zeros(7, np.float32).tobytes())
+    assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", *[str(bad)] * 4, "--output", str(tmp_path / "y.npz")]) == 1
+    assert "not a multiple of 4" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists() and not (tmp_path / "y.npz").exists()
+
+
+def test_predict_classification(tmp_path):
+    out = _train(tmp_path, "cls")
+    frames = []
+    for t in range(4):
+        f = tmp_path / f"f{t}.bin"
+        np.random.default_rng(t).uniform(0, 3, (40, 4)).astype("<f4").tofile(f)
+        frames.append(str(f))
+    assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", *frames, "--output", str(tmp_path / "c.npz")]) == 0
+    with np.load(tmp_path / "c.npz") as z:
+        assert z["probabilities"].shape == (14,) and abs(z["probabilities"].sum() - 1) < 1e-5
+        assert int(z["label"]) == int(np.argmax(z["probabilities"]))
+    state = torch.load(out / "last.pt", weights_only=True)
+    assert state["config"]["task"] == "cls"
