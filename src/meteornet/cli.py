@@ -93,6 +93,20 @@ def _predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _data(args: argparse.Namespace) -> int:
+    from .data.prepare import CHECKERS, PREPARERS
+
+    if args.action == "prepare":
+        s = PREPARERS[args.dataset](args.raw, args.out, workers=args.workers)
+        print(s.report())
+        return 1 if s.failed else 0
+    problems = CHECKERS[args.dataset](args.folder)
+    for p in problems:
+        print(p)
+    print(f"{args.folder}: {'OK' if not problems else f'{len(problems)} problem(s)'}")
+    return 1 if problems else 0
+
+
 def _presets(_: argparse.Namespace) -> int:
     from .config import list_presets, read_preset
 
@@ -127,6 +141,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-points", type=int, help="points per frame fed to the model (default: as in training)")
     p.add_argument("--device", default="auto")
     sub.add_parser("presets", help="list the shipped training presets")
+    d = sub.add_parser("data", help="prepare a real dataset from its raw files, or check a prepared folder")
+    dsub = d.add_subparsers(dest="action", required=True)
+    dp = dsub.add_parser("prepare", help="raw files -> prepared folder (parallel, resumable, atomic)")
+    dp.add_argument("dataset", choices=["msr_action"])
+    dp.add_argument("--raw", required=True, help="the folder of the raw download")
+    dp.add_argument("--out", required=True, help="the prepared folder (existing outputs are kept)")
+    dp.add_argument("--workers", type=int, help="processes (default: one per CPU)")
+    dc = dsub.add_parser("check", help="report every problem of a prepared folder, with its file")
+    dc.add_argument("dataset", choices=["msr_action"])
+    dc.add_argument("folder")
     b = sub.add_parser("bench", help="side-by-side benchmarks (ops: geometric ops vs peer libraries)")
     b.add_argument("target", choices=["ops"])
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see `meteornet bench ops --help`)")
@@ -146,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
             return _eval(args)
         if args.verb == "predict":
             return _predict(args)
+        if args.verb == "data":
+            return _data(args)
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as err:
         from .config import ConfigError
         from .engine.trainer import NonFiniteLossError

@@ -23,6 +23,8 @@ from .transforms import Augment, sample_rng
 _BUILDERS: dict[str, Callable[..., torch.utils.data.Dataset]] = {}
 #: the task each dataset serves
 DATASET_TASKS: dict[str, str] = {}
+#: the splits of real datasets that do not have all three (no validation split: best.pt = last.pt)
+DATASET_SPLITS: dict[str, tuple[str, ...]] = {"msr_action": ("train", "test")}
 
 
 def register_dataset(name: str, task: str):
@@ -115,6 +117,22 @@ def _synthetic_action(cfg: dict, split: str, num_frames: int):
     base = SyntheticAction(split, _size(cfg, split), cfg.get("data_seed", 0), seq)
     stride = cfg.get("clip_stride", 1) if split == "train" else 1  # evaluation: every clip, as the protocol
     return Clips(MemoryCache(base), num_frames, stride)
+
+
+@register_dataset("msr_action", "cls")
+def _msr_action(cfg: dict, split: str, num_frames: int):
+    from .msr_action import MSRAction3D
+
+    if not cfg.get("root"):
+        raise ValueError("msr_action needs data.root: a folder made by `meteornet data prepare msr_action`")
+    params = dict(cfg.get("params", {}))
+    known = {"num_points", "allow_pickle"}
+    unknown = sorted(set(params) - known)
+    if unknown:
+        raise ValueError(f"data.params of msr_action has no option(s) {', '.join(unknown)}; options: {', '.join(sorted(known))}")
+    if split not in DATASET_SPLITS["msr_action"]:
+        raise ValueError("msr_action has no validation split (subjects 1-5 train, 6-10 test)")
+    return MSRAction3D(cfg["root"], split, num_frames, seed=cfg.get("data_seed", 0), **params)
 
 
 class Clips(torch.utils.data.Dataset):
@@ -239,7 +257,7 @@ def build_dataset(cfg: dict, split: str, num_frames: int) -> torch.utils.data.Da
         raise ValueError(f"unknown dataset {name!r}; available: {', '.join(list_datasets())}")
     ds = _BUILDERS[name](cfg, split, num_frames)
     cache = cfg.get("cache", "memory")
-    if isinstance(ds, Clips) or cache in (None, "none"):
+    if isinstance(ds, Clips) or not hasattr(ds, "describe") or cache in (None, "none") or cfg.get("root"):
         return ds
     if cache == "memory":
         return MemoryCache(ds)

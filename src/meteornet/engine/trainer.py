@@ -414,8 +414,10 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
 
 
 def _has_split(config: dict, split: str) -> bool:
+    from ..data.registry import DATASET_SPLITS
+
     d = config["data"]
     if d.get("root"):
-        return True
+        return split in DATASET_SPLITS.get(d["name"], ("train", "val", "test"))
     return bool(d.get(f"{split}_size"))
 

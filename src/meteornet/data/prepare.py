@@ -1,0 +1,179 @@
+"""``meteornet data prepare | check``: raw datasets -> prepared folders, and their validation.
+
+``prepare`` runs one job per output file in a process pool, with a progress bar; an output
+that exists is skipped (so an interrupted run resumes), every output is written atomically
+(a temporary file renamed into place: a kill never leaves a half-written file), and a
+summary lists what was written, skipped and why, and what failed and why. ``check`` reports
+every problem of a prepared folder with its file.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+def atomic_savez(path: str | os.PathLike, **arrays: np.ndarray) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+@dataclass
+class Summary:
+    written: list[str] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+    failed: list[tuple[str, str]] = field(default_factory=list)
+
+    def report(self) -> str:
+        lines = [f"{len(self.written)} written, {len(self.skipped)} skipped, {len(self.failed)} failed"]
+        for name, why in self.skipped[:20]:
+            lines.append(f"  skipped {name}: {why}")
+        if len(self.skipped) > 20:
+            lines.append(f"  ... and {len(self.skipped) - 20} more skipped")
+        for name, why in self.failed:
+            lines.append(f"  FAILED {name}: {why}")
+        return "\n".join(lines)
+
+
+def _run_job(job: tuple[Callable, tuple]) -> str | None:
+    fn, args = job
+    try:
+        fn(*args)
+        return None
+    except Exception as e:  # noqa: BLE001 - reported per file in the summary
+        return f"{type(e).__name__}: {e}"
+
+
+def run_jobs(jobs: list[tuple[str, Path, Callable, tuple]], workers: int | None = None, progress: bool | None = None) -> Summary:
+    """jobs: ``(name, output path, function, args)``; an existing output is skipped."""
+    summary = Summary()
+    todo = []
+    for name, out, fn, args in jobs:
+        if out.exists():
+            summary.skipped.append((name, f"{out.name} exists"))
+        else:
+            todo.append((name, out, fn, args))
+    if progress is None:
+        progress = sys.stderr.isatty()
+    workers = workers if workers is not None else min(len(todo), os.cpu_count() or 1)
+    bar = None
+    if progress and todo:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(todo), desc="prepare", dynamic_ncols=True)
+    if workers <= 1 or len(todo) <= 1:
+        results = map(_run_job, [(fn, args) for _, _, fn, args in todo])
+        pairs = zip(todo, results)
+        for (name, _, _, _), err in pairs:
+            (summary.failed.append((name, err)) if err else summary.written.append(name))
+            if bar is not None:
+                bar.update(1)
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            for (name, _, _, _), err in zip(todo, pool.map(_run_job, [(fn, args) for _, _, fn, args in todo])):
+                (summary.failed.append((name, err)) if err else summary.written.append(name))
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    return summary
+
+
+# ----------------------------------------------------------------------------- MSRAction3D
+
+
+def _msr_job(src: Path, dst: Path) -> None:
+    from .msr_action import video_to_points, write_video
+
+    frames = video_to_points(src)
+    if not any(len(f) for f in frames):
+        raise ValueError("every frame is empty (no pixel with depth > 0)")
+    write_video(dst, frames)
+
+
+def prepare_msr_action(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                       progress: bool | None = None) -> Summary:
+    from .msr_action import NAME
+
+    raw, out = Path(raw), Path(out)
+    if not raw.is_dir():
+        raise FileNotFoundError(f"raw folder {raw} does not exist")
+    files = sorted(raw.iterdir())
+    jobs, summary_skips = [], []
+    for f in files:
+        if f.suffix == ".bin" and NAME.match(f.name):
+            jobs.append((f.name, out / (f.stem + ".npz"), _msr_job, (f, out / (f.stem + ".npz"))))
+        elif f.is_file():
+            summary_skips.append((f.name, "not an MSRAction3D depth video (aXX_sYY_eZZ_sdepth.bin)"))
+    if not jobs:
+        raise ValueError(f"{raw} holds no MSRAction3D depth videos (aXX_sYY_eZZ_sdepth.bin)")
+    out.mkdir(parents=True, exist_ok=True)
+    s = run_jobs(jobs, workers, progress)
+    s.skipped = summary_skips + s.skipped
+    return s
+
+
+def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> list[str]:
+    """Problems of a prepared MSRAction3D folder, each naming its file (empty: all good)."""
+    from .msr_action import NAME, NUM_CLASSES, TEST_SUBJECTS, TRAIN_SUBJECTS, parse_name, read_video
+
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: folder does not exist"]
+    problems = []
+    seen: dict[str, set[int]] = {"train": set(), "test": set()}
+    files = sorted(f for f in root.iterdir() if f.suffix == ".npz" and not f.name.startswith("."))
+    if not files:
+        return [f"{root}: no prepared videos (aXX_sYY_eZZ_sdepth.npz)"]
+    for f in files:
+        if not NAME.match(f.name):
+            problems.append(f"{f.name}: not an MSRAction3D name (aXX_sYY_eZZ_sdepth.npz)")
+            continue
+        action, subject, _ = parse_name(f.name)
+        if not 1 <= action <= NUM_CLASSES:
+            problems.append(f"{f.name}: action {action} outside 1..{NUM_CLASSES}")
+        if subject not in TRAIN_SUBJECTS + TEST_SUBJECTS:
+            problems.append(f"{f.name}: subject {subject} outside 1..10")
+        try:
+            frames = read_video(f, allow_pickle)
+        except ValueError as e:
+            problems.append(f"{f.name}: {e}")
+            continue
+        if not frames:
+            problems.append(f"{f.name}: no frames")
+            continue
+        empty = [t for t, fr in enumerate(frames) if len(fr) == 0]
+        if empty:
+            problems.append(f"{f.name}: empty frame(s) {empty[:5]}")
+        if not all(np.isfinite(fr).all() for fr in frames):
+            problems.append(f"{f.name}: NaN or inf coordinates")
+        elif any(len(fr) and (fr[:, 2] <= 0).any() for fr in frames):
+            problems.append(f"{f.name}: points with depth <= 0")
+        seen["train" if subject in TRAIN_SUBJECTS else "test"].add(action)
+    for split, actions in seen.items():
+        missing = sorted(set(range(1, NUM_CLASSES + 1)) - actions)
+        if missing:
+            problems.append(f"{root}: the {split} split (subjects {'1-5' if split == 'train' else '6-10'}) has no video of action(s) {missing}")
+    return problems
+
+
+PREPARERS = {"msr_action": prepare_msr_action}
+CHECKERS = {"msr_action": check_msr_action}

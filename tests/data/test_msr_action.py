@@ -1,0 +1,126 @@
+import numpy as np
+import pytest
+import torch
+
+from meteornet.cli import main
+from meteornet.data.msr_action import MSRAction3D, backproject, read_depth_bin, read_video, resample_indices
+from meteornet.data.prepare import check_msr_action, prepare_msr_action
+
+
+def write_bin(path, depth):
+    """depth (frames, H, W) -> the raw MSRAction3D .bin layout."""
+    f, h, w = depth.shape
+    path.write_bytes(np.array([f, w, h], "<u4").tobytes() + depth.astype("<u4").tobytes())
+
+
+def make_raw(folder, subjects=(1, 6), frames=3, seed=0):
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    for a in range(1, 21):
+        for s in subjects:
+            d = rng.integers(1500, 3000, (frames, 6, 8)) * (rng.uniform(size=(frames, 6, 8)) < 0.6)
+            d[:, 0, 0] = 0
+            d[:, 2, 3] = 2000 + a  # at least one known pixel per frame
+            write_bin(folder / f"a{a:02d}_s{s:02d}_e01_sdepth.bin", d)
+    return folder
+
+
+def test_backprojection_of_a_known_pixel(tmp_path):
+    depth = np.zeros((1, 4, 6), np.uint32)
+    depth[0, 1, 5] = 2800  # row v=1, column u=5, in a 6 x 4 image
+    write_bin(tmp_path / "a01_s01_e01_sdepth.bin", depth)
+    d = read_depth_bin(tmp_path / "a01_s01_e01_sdepth.bin")
+    assert d.shape == (1, 4, 6) and d[0, 1, 5] == 2800
+    pts = backproject(d[0])
+    assert pts.shape == (1, 3)
+    np.testing.assert_allclose(pts[0], [(5 - 3) / 280 * 2800, (1 - 2) / 280 * 2800, 2800], rtol=1e-6)  # [20, -10, 2800]
+
+
+def test_truncated_bin_names_the_file(tmp_path):
+    p = tmp_path / "a01_s01_e01_sdepth.bin"
+    p.write_bytes(np.array([2, 4, 4], "<u4").tobytes() + b"\x00" * 10)
+    with pytest.raises(ValueError, match=r"a01_s01_e01_sdepth\.bin: header says 2 frames of 4 x 4"):
+        read_depth_bin(p)
+
+
+def test_prepare_check_load_and_train(tmp_path):
+    raw = make_raw(tmp_path / "raw")
+    (raw / "a03_s02_e01_sdepth.bin").write_bytes(b"\x01\x00")  # a damaged video
+    (raw / "readme.txt").write_text("not a video")
+    out = tmp_path / "prepared"
+    s = prepare_msr_action(raw, out, workers=2, progress=False)
+    assert len(s.written) == 40 and [n for n, _ in s.failed] == ["a03_s02_e01_sdepth.bin"]
+    assert "too short for the 12-byte header" in s.failed[0][1]
+    assert ("readme.txt", "not an MSRAction3D depth video (aXX_sYY_eZZ_sdepth.bin)") in s.skipped
+    again = prepare_msr_action(raw, out, workers=1, progress=False)  # resumable: finished outputs are kept
+    assert not again.written and len([x for x in again.skipped if x[1].endswith("exists")]) == 40
+    assert not list(out.glob(".*.tmp"))
+    frames = read_video(out / "a05_s06_e01_sdepth.npz")
+    assert len(frames) == 3 and all(f.shape[1] == 3 for f in frames)
+    depth = read_depth_bin(raw / "a05_s06_e01_sdepth.bin")
+    np.testing.assert_array_equal(frames[1], backproject(depth[1]))
+    assert check_msr_action(out) == []
+
+    train = MSRAction3D(out, "train", num_frames=2, num_points=64)
+    test = MSRAction3D(out, "test", num_frames=2, num_points=64)
+    assert len(train.files) == 20 and len(test.files) == 20
+    assert len(train) == 20 * 2  # 3 frames, clips of 2 at stride 1: 2 per video
+    item = test[2 * 4 + 1]  # video a05_s06 (index 4), clip starting at frame 1
+    assert int(item["label"]) == 4 and int(item["clip_start"]) == 1 and item["points"].shape == (2, 64, 3)
+    video = read_video(test.files[4])
+    first = {tuple(np.round(p, 4)) for p in (video[1] / 300).tolist()}
+    assert {tuple(np.round(p, 4)) for p in item["points"][0].double().tolist()} <= first  # frame 1's points / 300
+    assert torch.equal(test[9]["points"], test[9]["points"])  # the same points every time
+
+    run = tmp_path / "run"
+    rc = main(["train", "--preset", "msr-action-4f", "--out", str(run), f"data.root={out}", "num_frames=2",
+               "data.params.num_points=32", "model.npoints=[32,16,8]", "model.mlps=[[8,8],[8,16],[16,16],[16,32]]",
+               "train.epochs=1", "train.batch_size=8", "log.progress=never", "log.tensorboard=false"])
+    assert rc == 0
+    res = __import__("json").loads((run / "results.json").read_text())
+    assert res["split"] == "test" and res["metrics"]["num_sequences"] == 20 and res["metrics"]["num_clips"] == 40
+
+
+def test_resampling_rules():
+    rng = np.random.default_rng(0)
+    idx = resample_indices(10, 4, rng)
+    assert len(set(idx.tolist())) == 4  # without replacement
+    idx = resample_indices(3, 8, rng)
+    counts = np.bincount(idx, minlength=3)
+    assert len(idx) == 8 and counts.min() >= 2 and counts.max() <= 3  # every point twice, 2 of them thrice
+    with pytest.raises(ValueError, match="empty frame"):
+        resample_indices(0, 4, rng)
+
+
+def test_check_finds_each_kind_of_damage(tmp_path, capsys):
+    raw = make_raw(tmp_path / "raw")
+    out = tmp_path / "prepared"
+    prepare_msr_action(raw, out, workers=1, progress=False)
+    (out / "a01_s01_e01_sdepth.npz").write_bytes(b"PK\x03\x04garbage")
+    np.savez(out / "a02_s01_e01_sdepth.npz", wrong=np.zeros(3))
+    np.savez(out / "a04_s01_e01_sdepth.npz", points=np.full((4, 3), np.nan, np.float32), frame_sizes=np.array([4]))
+    np.savez(out / "a06_s01_e01_sdepth.npz", points=np.ones((4, 3), np.float32), frame_sizes=np.array([2, 0, 2]))
+    np.savez(out / "a07_s01_e01_sdepth.npz", points=np.ones((4, 3), np.float32), frame_sizes=np.array([3]))
+    np.savez(out / "a08_s01_e01_sdepth.npz", point_clouds=np.array([np.ones((2, 3)), np.ones((3, 3))], dtype=object))
+    np.savez(out / "a21_s01_e01_sdepth.npz", points=np.ones((1, 3), np.float32), frame_sizes=np.array([1]))
+    (out / "a09_s06_e01_sdepth.npz").unlink()
+    problems = "\n".join(check_msr_action(out))
+    assert "a01_s01_e01_sdepth.npz: " in problems and "unreadable" in problems
+    assert "a02_s01_e01_sdepth.npz: " in problems and "neither points/frame_sizes nor point_clouds" in problems
+    assert "a04_s01_e01_sdepth.npz: NaN or inf" in problems
+    assert "a06_s01_e01_sdepth.npz: empty frame(s) [1]" in problems
+    assert "a07_s01_e01_sdepth.npz: " in problems and "do not match frame_sizes" in problems
+    assert "a08_s01_e01_sdepth.npz: " in problems and "allow_pickle=True" in problems
+    assert "a21_s01_e01_sdepth.npz: action 21 outside 1..20" in problems
+    assert "the test split (subjects 6-10) has no video of action(s) [9]" in problems
+    assert main(["data", "check", "msr_action", str(out)]) == 1
+    assert "problem(s)" in capsys.readouterr().out
+    # the original code's pickled form loads when allowed
+    frames = read_video(out / "a08_s01_e01_sdepth.npz", allow_pickle=True)
+    assert [f.shape for f in frames] == [(2, 3), (3, 3)]
+
+
+def test_cli_prepare(tmp_path, capsys):
+    raw = make_raw(tmp_path / "raw", subjects=(2,))
+    assert main(["data", "prepare", "msr_action", "--raw", str(raw), "--out", str(tmp_path / "p"), "--workers", "1"]) == 0
+    assert "20 written, 0 skipped, 0 failed" in capsys.readouterr().out
