@@ -3,8 +3,9 @@
 ``read_points(path)`` returns float32 xyz: ``(N, 3)`` for a frame, or ``(T, N, 3)`` when
 an ``.npy`` / ``.npz`` holds a whole sequence. Formats: ``.npy`` (``(N, >=3)`` or ``(T, N,
 >=3)``, the first three columns are xyz), ``.npz`` (key ``points``, else ``pc``, ``pos1``
-or ``points1``), KITTI Velodyne ``.bin`` (float32 x, y, z, reflectance), and whitespace
-or comma separated ``.txt`` / ``.xyz`` / ``.csv``.
+or ``points1``), KITTI Velodyne ``.bin`` (float32 x, y, z, reflectance), whitespace or
+comma separated ``.txt`` / ``.xyz`` / ``.csv``, and with the ``[io]`` extra ``.ply``
+(plyfile), ``.pcd`` (pypcd4) and ``.las`` (laspy, scaled coordinates).
 """
 
 from __future__ import annotations
@@ -15,6 +16,15 @@ from pathlib import Path
 import numpy as np
 
 NPZ_KEYS = ("points", "pc", "pos1", "points1")
+
+
+def _optional(name: str):
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        raise ImportError(f"reading this file type needs {name}: pip install 'meteornet[io]'") from None
 
 
 def read_points(path: str | os.PathLike) -> np.ndarray:
@@ -38,10 +48,25 @@ def read_points(path: str | os.PathLike) -> np.ndarray:
             arr = raw.reshape(-1, 4)
         elif ext in (".txt", ".xyz", ".csv"):
             arr = np.loadtxt(p, delimiter="," if ext == ".csv" else None, ndmin=2)
+        elif ext == ".ply":
+            plyfile = _optional("plyfile")
+            v = plyfile.PlyData.read(str(p))["vertex"]
+            arr = np.stack([np.asarray(v[k], dtype=np.float64) for k in ("x", "y", "z")], 1)
+        elif ext == ".pcd":
+            pypcd4 = _optional("pypcd4")
+            arr = pypcd4.PointCloud.from_path(p).numpy(("x", "y", "z"))
+        elif ext == ".las":
+            laspy = _optional("laspy")
+            las = laspy.read(str(p))
+            arr = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], 1)
         else:
-            raise ValueError(f"{p}: unsupported point file type {ext!r} (supported: .npy .npz .bin .txt .xyz .csv)")
-    except ValueError:
+            raise ValueError(f"{p}: unsupported point file type {ext!r} (supported: .npy .npz .bin .txt .xyz .csv .ply .pcd .las)")
+    except ImportError:
         raise
+    except ValueError as e:
+        if str(p) in str(e):
+            raise
+        raise ValueError(f"{p} is unreadable ({e})") from None
     except Exception as e:  # noqa: BLE001 - numpy raises many kinds on damaged files
         raise ValueError(f"{p} is unreadable ({type(e).__name__}: {e})") from None
     arr = np.asarray(arr)
