@@ -24,7 +24,13 @@ _BUILDERS: dict[str, Callable[..., torch.utils.data.Dataset]] = {}
 #: the task each dataset serves
 DATASET_TASKS: dict[str, str] = {}
 #: the splits of real datasets that do not have all three (no validation split: best.pt = last.pt)
-DATASET_SPLITS: dict[str, tuple[str, ...]] = {"msr_action": ("train", "test")}
+DATASET_SPLITS: dict[str, tuple[str, ...]] = {
+    "msr_action": ("train", "test"),
+    "kitti_meteornet": ("train", "test"),
+    "kitti_flownet3d": ("test",),
+    "flyingthings3d_flownet3d": ("train", "test"),
+    "hplflownet": ("train", "test"),
+}
 
 
 def register_dataset(name: str, task: str):
@@ -133,6 +139,58 @@ def _msr_action(cfg: dict, split: str, num_frames: int):
     if split not in DATASET_SPLITS["msr_action"]:
         raise ValueError("msr_action has no validation split (subjects 1-5 train, 6-10 test)")
     return MSRAction3D(cfg["root"], split, num_frames, seed=cfg.get("data_seed", 0), **params)
+
+
+def _root(cfg: dict) -> str:
+    if not cfg.get("root"):
+        raise ValueError(f"{cfg['name']} needs data.root: the folder of the released files")
+    return cfg["root"]
+
+
+def _params(cfg: dict, known: set[str]) -> dict:
+    params = dict(cfg.get("params", {}))
+    unknown = sorted(set(params) - known)
+    if unknown:
+        raise ValueError(f"data.params of {cfg['name']} has no option(s) {', '.join(unknown)}; options: {', '.join(sorted(known))}")
+    return params
+
+
+@register_dataset("flyingthings3d_flownet3d", "flow")
+def _ft3d(cfg: dict, split: str, num_frames: int):
+    from .scene_flow_files import FlyingThings3DFlowNet3D
+
+    if num_frames != 2:
+        raise ValueError("FlowNet3D's FlyingThings3D files hold 2 frames: num_frames must be 2")
+    return FlyingThings3DFlowNet3D(_root(cfg), split, seed=cfg.get("data_seed", 0), **_params(cfg, {"num_points"}))
+
+
+@register_dataset("kitti_flownet3d", "flow")
+def _kitti_fn3d(cfg: dict, split: str, num_frames: int):
+    from .scene_flow_files import KITTIFlowNet3D
+
+    if num_frames != 2:
+        raise ValueError("FlowNet3D's KITTI files hold 2 frames: num_frames must be 2")
+    return KITTIFlowNet3D(_root(cfg), split, seed=cfg.get("data_seed", 0), **_params(cfg, {"num_points", "names"}))
+
+
+@register_dataset("kitti_meteornet", "flow")
+def _kitti_mn(cfg: dict, split: str, num_frames: int):
+    from .scene_flow_files import KITTIMultiFrame
+
+    return KITTIMultiFrame(_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0),
+                           **_params(cfg, {"num_points", "names", "num_train"}))
+
+
+@register_dataset("hplflownet", "flow")
+def _hpl(cfg: dict, split: str, num_frames: int):
+    from .scene_flow_files import HPLFlowNetFolders
+
+    if num_frames != 2:
+        raise ValueError("HPLFlowNet-style folders hold 2 frames: num_frames must be 2")
+    root = Path(_root(cfg))
+    sub = {"train": "train", "val": "val", "test": "val"}[split] if (root / "train").is_dir() else None
+    return HPLFlowNetFolders(root / sub if sub else root, seed=cfg.get("data_seed", 0),
+                             **_params(cfg, {"num_points", "depth_cut", "remove_ground"}))
 
 
 class Clips(torch.utils.data.Dataset):

@@ -1,0 +1,198 @@
+"""Scene-flow datasets in their released on-disk formats, as flow samples for the engine.
+
+Two evaluation protocols are in use and are easy to confuse; every dataset here names its
+own in ``protocol``, and ``meteornet eval`` prints it:
+
+* **FlowNet3D-style** (FlowNet3D, MeteorNet): FlyingThings3D ``.npz`` with ``points1,
+  points2, color1, color2, flow, valid_mask1`` (frame 2 sampled independently: no exact
+  correspondences; occluded points masked); KITTI ``.npz`` with ``pos1, pos2, gt`` (ground
+  kept); MeteorNet's multi-frame KITTI ``.npz`` with ``points1..points4``, ``flow`` (frame
+  1 -> 2) and ``mask``.
+* **HPLFlowNet-style** (HPLFlowNet, PointPWC-Net, ...): one folder per sample with
+  ``pc1.npy`` and ``pc2.npy`` where ``pc2`` holds the *corresponding* points moved by the
+  flow (``flow = pc2 - pc1``), no occlusion; points farther than ``depth_cut`` (35 m) in
+  either frame are dropped, and for KITTI the ground (``y < -1.4``, camera coordinates) is
+  removed by its preprocessing.
+
+Frame order of the samples: time order, the flow is that of frame ``T-2`` to frame ``T-1``
+(:class:`meteornet.models.SceneFlowNet`'s convention). For MeteorNet's KITTI files,
+``points1`` is the reference frame t and ``points2`` frame t+1; ``points3`` and ``points4``
+are read as frames t-1 and t-2 (the released loader never documented it; check
+``frame_keys`` against your copy). Each frame is resampled to ``num_points`` (without
+replacement, or with repeats when it has fewer), as a function of (seed, sample, frame).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .msr_action import resample_indices
+
+
+def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in keys if k not in z.files]
+            if missing:
+                raise ValueError(f"{path} lacks key(s) {', '.join(missing)} (it has {', '.join(z.files)})")
+            return {k: np.asarray(z[k]) for k in keys}
+    except ValueError as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"{path} is unreadable ({e})") from None
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"{path} is unreadable ({type(e).__name__}: {e})") from None
+
+
+def _check_points(path: Path, name: str, a: np.ndarray) -> np.ndarray:
+    if a.ndim != 2 or a.shape[1] != 3 or len(a) == 0:
+        raise ValueError(f"{path}: {name} must be (N, 3) with N > 0, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{path}: {name} holds NaN or inf")
+    return a.astype(np.float32)
+
+
+class _FlowFiles(torch.utils.data.Dataset):
+    protocol = ""
+
+    def __init__(self, files: list[Path], num_points: int, seed: int, num_frames: int):
+        if not files:
+            raise ValueError(f"{type(self).__name__}: no sample files found")
+        self.files, self.num_points, self.seed, self.num_frames = files, num_points, seed, num_frames
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def read(self, i: int) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+        """frames in time order [(N_t, 3)], flow (N_ref, 3), mask (N_ref,) of the reference frame."""
+        raise NotImplementedError
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        if not 0 <= i < len(self.files):
+            raise IndexError(f"sample {i} out of range for {len(self.files)} samples")
+        frames, flow, mask = self.read(i)
+        frames = frames[len(frames) - self.num_frames :]
+        ref = self.num_frames - 2
+        pts, out_flow, out_mask = [], None, None
+        for t, f in enumerate(frames):
+            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, i, t])))
+            idx = resample_indices(len(f), self.num_points, rng)
+            pts.append(f[idx])
+            if t == ref:
+                out_flow, out_mask = flow[idx], mask[idx]
+        return {"points": torch.from_numpy(np.stack(pts)), "flow": torch.from_numpy(out_flow.astype(np.float32)),
+                "mask": torch.from_numpy(out_mask.astype(bool)), "sequence_id": torch.tensor(i)}
+
+    def describe(self) -> dict:
+        return {"class": type(self).__name__, "files": len(self.files), "protocol": self.protocol}
+
+
+class FlyingThings3DFlowNet3D(_FlowFiles):
+    """FlowNet3D's FlyingThings3D ``.npz`` files (``root/TRAIN*.npz``, ``root/TEST*.npz``)."""
+
+    protocol = "FlowNet3D-style (independent samples, occlusion mask)"
+
+    def __init__(self, root: str | os.PathLike, split: str, num_points: int = 2048, seed: int = 0):
+        root = Path(root)
+        prefix = "TRAIN" if split == "train" else "TEST"
+        super().__init__(sorted(root.glob(f"{prefix}*.npz")), num_points, seed, 2)
+
+    def read(self, i):
+        p = self.files[i]
+        z = _load_npz(p, ("points1", "points2", "flow", "valid_mask1"))
+        p1, p2 = _check_points(p, "points1", z["points1"]), _check_points(p, "points2", z["points2"])
+        flow = _check_points(p, "flow", z["flow"])
+        if len(flow) != len(p1) or len(z["valid_mask1"]) != len(p1):
+            raise ValueError(f"{p}: flow {flow.shape} / valid_mask1 {z['valid_mask1'].shape} do not match points1 {p1.shape}")
+        return [p1, p2], flow, z["valid_mask1"].astype(bool)
+
+
+class KITTIFlowNet3D(_FlowFiles):
+    """FlowNet3D's KITTI scene flow ``.npz`` files (``pos1, pos2, gt``); samples sorted by
+    name, ``split`` "test" = all (FlowNet3D evaluates on all 150), or a list of names."""
+
+    protocol = "FlowNet3D-style (KITTI, ground kept)"
+
+    def __init__(self, root: str | os.PathLike, split: str = "test", num_points: int = 16384, seed: int = 0,
+                 names: list[str] | None = None):
+        files = sorted(Path(root).glob("*.npz"))
+        if names is not None:
+            files = [f for f in files if f.stem in set(names)]
+        super().__init__(files, num_points, seed, 2)
+
+    def read(self, i):
+        p = self.files[i]
+        z = _load_npz(p, ("pos1", "pos2", "gt"))
+        p1, p2, gt = (_check_points(p, k, z[k]) for k in ("pos1", "pos2", "gt"))
+        if len(gt) != len(p1):
+            raise ValueError(f"{p}: gt {gt.shape} does not match pos1 {p1.shape}")
+        return [p1, p2], gt, np.ones(len(p1), bool)
+
+
+class KITTIMultiFrame(_FlowFiles):
+    """MeteorNet's multi-frame KITTI scene flow ``<id>.npz`` (``points1..points4``, ``flow``,
+    ``mask``): 150 samples; the paper trains on the first 100 (by name) and tests on the last
+    50 (``split``), or pass ``names``."""
+
+    protocol = "FlowNet3D-style (MeteorNet multi-frame KITTI)"
+    frame_keys = ("points4", "points3", "points1", "points2")  # t-2, t-1, t (reference), t+1
+
+    def __init__(self, root: str | os.PathLike, split: str, num_frames: int = 3, num_points: int = 16384, seed: int = 0,
+                 names: list[str] | None = None, num_train: int = 100):
+        if not 2 <= num_frames <= 4:
+            raise ValueError(f"MeteorNet's KITTI files hold 4 frames: num_frames must be 2..4, got {num_frames}")
+        files = sorted(Path(root).glob("*.npz"))
+        if names is not None:
+            files = [f for f in files if f.stem in set(names)]
+        elif split == "train":
+            files = files[:num_train]
+        else:
+            files = files[num_train:]
+        super().__init__(files, num_points, seed, num_frames)
+
+    def read(self, i):
+        p = self.files[i]
+        z = _load_npz(p, (*self.frame_keys, "flow", "mask"))
+        frames = [_check_points(p, k, z[k]) for k in self.frame_keys]
+        flow = _check_points(p, "flow", z["flow"])
+        if len(flow) != len(frames[2]) or len(z["mask"]) != len(frames[2]):
+            raise ValueError(f"{p}: flow {flow.shape} / mask {z['mask'].shape} do not match points1 {frames[2].shape}")
+        return frames, flow, z["mask"].astype(bool)
+
+
+class HPLFlowNetFolders(_FlowFiles):
+    """HPLFlowNet-style folders ``root/<sample>/pc1.npy, pc2.npy`` (FlyingThings3D_subset or
+    KITTI): ``flow = pc2 - pc1`` (corresponding points), points beyond ``depth_cut`` in either
+    frame dropped; ``remove_ground`` drops ``y < -1.4`` (only for raw KITTI folders that
+    still hold the ground)."""
+
+    protocol = "HPLFlowNet-style (corresponding points, depth < 35 m, no occlusion)"
+
+    def __init__(self, root: str | os.PathLike, num_points: int = 8192, seed: int = 0, depth_cut: float = 35.0,
+                 remove_ground: bool = False):
+        folders = sorted(d for d in Path(root).iterdir() if d.is_dir() and (d / "pc1.npy").exists())
+        self.depth_cut, self.remove_ground = depth_cut, remove_ground
+        super().__init__(folders, num_points, seed, 2)
+
+    def read(self, i):
+        d = self.files[i]
+        try:
+            p1, p2 = np.load(d / "pc1.npy", allow_pickle=False), np.load(d / "pc2.npy", allow_pickle=False)
+        except FileNotFoundError as e:
+            raise ValueError(f"{d}: {e.filename} is missing") from None
+        except Exception as e:  # noqa: BLE001
+            raise ValueError(f"{d}: unreadable pc1.npy / pc2.npy ({type(e).__name__}: {e})") from None
+        p1, p2 = _check_points(d, "pc1.npy", p1), _check_points(d, "pc2.npy", p2)
+        if p1.shape != p2.shape:
+            raise ValueError(f"{d}: pc1 {p1.shape} and pc2 {p2.shape} must correspond point by point")
+        keep = (p1[:, 2] < self.depth_cut) & (p2[:, 2] < self.depth_cut)
+        if self.remove_ground:
+            keep &= (p1[:, 1] > -1.4) & (p2[:, 1] > -1.4)
+        if not keep.any():
+            raise ValueError(f"{d}: no point is left after the depth cut {self.depth_cut}")
+        p1, p2 = p1[keep], p2[keep]
+        return [p1, p2], p2 - p1, np.ones(len(p1), bool)

@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+import torch
+
+from meteornet.data.registry import build_dataset
+from meteornet.data.scene_flow_files import FlyingThings3DFlowNet3D, HPLFlowNetFolders, KITTIFlowNet3D, KITTIMultiFrame
+
+rng = np.random.default_rng(0)
+
+
+def pts(n, z=10.0):
+    a = rng.uniform(-5, 5, (n, 3)).astype(np.float32)
+    a[:, 2] += z
+    return a
+
+
+def test_flyingthings_flownet3d_flow_follows_its_points(tmp_path):
+    for name in ("TRAIN_C_0000_left_0006-0", "TEST_A_0000_left_0006-0"):
+        p1 = pts(300)
+        np.savez(tmp_path / f"{name}.npz", points1=p1, points2=pts(280), color1=np.zeros_like(p1), color2=np.zeros((280, 3)),
+                 flow=p1 * 0.01 + 1, valid_mask1=p1[:, 0] > 0)
+    train = FlyingThings3DFlowNet3D(tmp_path, "train", num_points=128)
+    assert len(train) == 1 and "FlowNet3D-style" in train.protocol
+    item = train[0]
+    assert item["points"].shape == (2, 128, 3) and item["flow"].shape == (128, 3)
+    # the flow and mask of every sampled reference point are those of that point
+    assert torch.allclose(item["flow"], item["points"][0] * 0.01 + 1, atol=1e-6)
+    assert torch.equal(item["mask"], item["points"][0, :, 0] > 0)
+    assert torch.equal(train[0]["points"], item["points"])  # deterministic
+
+
+def test_kitti_multi_frame_order_and_split(tmp_path):
+    for i in range(5):
+        frames = {f"points{k}": pts(200 + 10 * k) + 100 * k for k in range(1, 5)}
+        p1 = frames["points1"]
+        np.savez(tmp_path / f"{i:06d}.npz", **frames, flow=np.tile([0.5, 0, 0], (len(p1), 1)).astype(np.float32),
+                 mask=np.ones(len(p1), bool))
+    train = KITTIMultiFrame(tmp_path, "train", num_frames=4, num_points=64, num_train=3)
+    test = KITTIMultiFrame(tmp_path, "test", num_frames=3, num_points=64, num_train=3)
+    assert len(train) == 3 and len(test) == 2 and test.files[0].name == "000003.npz"
+    it = train[1]
+    # time order t-2, t-1, t, t+1 = points4, points3, points1, points2 (offsets 400, 300, 100, 200)
+    assert [round(float(it["points"][t, :, 0].mean()), -2) for t in range(4)] == [400.0, 300.0, 100.0, 200.0]
+    three = test[0]["points"]
+    assert three.shape == (3, 64, 3) and round(float(three[1, :, 0].mean()), -2) == 100.0  # the reference is T-2
+    with pytest.raises(ValueError, match="num_frames must be 2..4"):
+        KITTIMultiFrame(tmp_path, "train", num_frames=5)
+
+
+def test_kitti_flownet3d_and_damage(tmp_path):
+    p1 = pts(100)
+    np.savez(tmp_path / "000000.npz", pos1=p1, pos2=pts(90), gt=np.zeros_like(p1))
+    np.savez(tmp_path / "000001.npz", pos1=p1, pos2=pts(90), gt=np.zeros((5, 3), np.float32))
+    np.savez(tmp_path / "000002.npz", pos1=p1, pos2=pts(90))
+    ds = KITTIFlowNet3D(tmp_path, num_points=64)
+    assert ds[0]["mask"].all()
+    with pytest.raises(ValueError, match=r"000001\.npz: gt \(5, 3\) does not match pos1"):
+        ds[1]
+    with pytest.raises(ValueError, match=r"000002\.npz lacks key\(s\) gt"):
+        ds[2]
+    p = pts(10)
+    p[3, 1] = np.nan
+    np.savez(tmp_path / "000003.npz", pos1=p, pos2=pts(9), gt=np.zeros_like(p))
+    with pytest.raises(ValueError, match=r"000003\.npz: pos1 holds NaN or inf"):
+        KITTIFlowNet3D(tmp_path, num_points=64)[3]
+
+
+def test_hplflownet_folders_depth_cut_and_flow(tmp_path):
+    d = tmp_path / "train" / "0000001"
+    d.mkdir(parents=True)
+    p1 = pts(400, z=20.0)  # depth 15 .. 25 ... some points pushed beyond 35
+    p1[:50, 2] = 40.0
+    p2 = p1 + np.array([0.1, -0.2, 0.3], np.float32)
+    np.save(d / "pc1.npy", p1)
+    np.save(d / "pc2.npy", p2)
+    (tmp_path / "val").mkdir()
+    ds = HPLFlowNetFolders(tmp_path / "train", num_points=256)
+    frames, flow, _ = ds.read(0)
+    assert len(frames[0]) == 350 and np.allclose(flow, [0.1, -0.2, 0.3], atol=1e-5)
+    assert "HPLFlowNet-style" in ds.protocol
+    cfg = {"name": "hplflownet", "root": str(tmp_path), "params": {"num_points": 128}}
+    assert len(build_dataset(cfg, "train", 2)) == 1
+    with pytest.raises(ValueError, match="num_frames must be 2"):
+        build_dataset(cfg, "train", 3)
+    np.save(d / "pc2.npy", p2[:10])
+    with pytest.raises(ValueError, match="must correspond point by point"):
+        ds.read(0)
