@@ -75,13 +75,14 @@ def _eval(args: argparse.Namespace) -> int:
     split = args.split or cfg["eval"]["split"]
     ds = build_dataset(cfg["data"], split, cfg["num_frames"])
     metrics = evaluate(model, task, _loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev)
-    print(f"{args.checkpoint} on {cfg['data']['name']} {split} ({len(ds)} samples):")
+    protocol = getattr(ds, "protocol", None)
+    print(f"{args.checkpoint} on {cfg['data']['name']} {split} ({len(ds)} samples)" + (f", protocol: {protocol}" if protocol else "") + ":")
     for k, v in scalar_metrics(metrics).items():
         print(f"  {k:>14}: {v:.4f}" if isinstance(v, float) else f"  {k:>14}: {v}")
     if args.output:
         from pathlib import Path
 
-        atomic_write_text(Path(args.output), json.dumps(plain({"checkpoint": str(args.checkpoint), "split": split, "metrics": metrics}), indent=2))
+        atomic_write_text(Path(args.output), json.dumps(plain({"checkpoint": str(args.checkpoint), "split": split, "protocol": protocol, "metrics": metrics}), indent=2))
     return 0
 
 

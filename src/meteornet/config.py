@@ -66,6 +66,7 @@ DEFAULTS: dict[str, Any] = {
         "threads": None,  # torch threads (None: leave as is)
         "device": "auto",  # auto | cpu | cuda | cuda:N
         "class_weights": "auto",  # seg: 1/log(1.2 + freq) from the training labels; or none
+        "init_from": None,  # a checkpoint whose model weights start this run (fine-tuning)
         "sync_bn": True,  # under torchrun: BatchNorm statistics over all processes
         "max_steps": None,  # stop after this many optimizer steps (tests, smoke runs)
     },

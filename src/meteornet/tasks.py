@@ -40,6 +40,13 @@ def _grouping(model: nn.Module) -> str:
     return getattr(getattr(model, "module", model), "grouping", "direct")  # through a DDP wrapper
 
 
+def _backward_flow(batch: dict) -> Tensor:
+    if "backward_flow" not in batch:
+        raise ValueError("chained-flow grouping needs the backward flow of every frame (batch key 'backward_flow'), "
+                         "which this dataset does not provide; use model.grouping=direct")
+    return batch["backward_flow"]
+
+
 class Task:
     name = ""
     main_metric = ""
@@ -149,7 +156,7 @@ class Segmentation(Task):
     def forward(self, model, batch):
         kw = {}
         if _grouping(model) == "chained":
-            kw["backward_flow"] = batch["backward_flow"]
+            kw["backward_flow"] = _backward_flow(batch)
         return model(batch["points"], _features(batch), **kw)  # (B, T, N, K)
 
     def loss(self, out, batch):
@@ -189,7 +196,7 @@ class SceneFlow(Task):
     def forward(self, model, batch):
         kw = {}
         if _grouping(model) == "chained":
-            bf = batch["backward_flow"].clone()
+            bf = _backward_flow(batch).clone()
             bf[:, -1] = 0  # frame T-1 -> T-2 is the inverse of the target: never shown
             kw["backward_flow"] = bf
         return model(batch["points"], _features(batch), **kw)  # (B, N, 3)

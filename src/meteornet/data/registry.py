@@ -106,6 +106,10 @@ class LastFrames(torch.utils.data.Dataset):
     def describe(self) -> dict:
         return {**self.dataset.describe(), "last_frames": self.num_frames}
 
+    @property
+    def protocol(self) -> str | None:
+        return getattr(self.dataset, "protocol", None)
+
     def __getattr__(self, name: str) -> Any:
         if name in ("dataset", "num_frames", "total"):
             raise AttributeError(name)

@@ -189,6 +189,7 @@ class SyntheticFlow(torch.utils.data.Dataset):
     demand (a few ms each) and never cached."""
 
     SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
+    protocol = "synthetic (every frame sampled anew, exact surface motion, mask = stays in view)"
 
     def __init__(self, split: str, num_sequences: int, seed: int = 0, config: FlowSceneConfig = FlowSceneConfig()):
         if split not in self.SPLIT_CODES:

@@ -290,6 +290,9 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
         set_rng_state(state["rng"])
         _print(rank, f"resuming {folder} at epoch {start_epoch}, step {start_step} of the epoch")
     else:
+        if t["init_from"]:
+            load_checkpoint(t["init_from"], model=model, map_location=device)  # weights only; shapes must fit
+            _print(rank, f"initialised from {t['init_from']}")
         task.setup(model, train_raw, config)
         torch.manual_seed(seed + rank)  # dropout etc. differ per process; the weights are broadcast by DDP
 
@@ -406,6 +409,8 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
         ds = build_dataset(config["data"], split, T)
         metrics = evaluate(final, task, _loader(ds, eval_bs), device, progress=progress)
         results.update({"checkpoint": ck.name, "split": split, "metrics": plain(metrics)})
+        if getattr(ds, "protocol", None):
+            results["protocol"] = ds.protocol
         atomic_write_text(folder / "results.json", json.dumps(plain(results), indent=2, allow_nan=True))
         _print(rank, f"{split}: " + ", ".join(f"{k} {v:.4f}" for k, v in scalar_metrics(metrics).items() if k != "count"))
     if distributed:

@@ -1,0 +1,22 @@
+# MeteorNet-flow (direct grouping, 4 frames) fine-tuned on MeteorNet's multi-frame KITTI
+# scene flow (first 100 samples train, last 50 test), as the paper's Table 4. Start from a
+# model pretrained on FlyingThings3D: train.init_from=<checkpoint>. data.root=<folder of
+# <id>.npz with points1..points4, flow, mask>.
+name: flow-kitti-meteornet-4f-direct
+task: flow
+seed: 0
+num_frames: 4
+model:
+  name: meteornet_flow
+  in_channels: 0
+  grouping: direct
+data:
+  name: kitti_meteornet
+  root: null
+  params: {num_points: 16384}
+  augment: {}
+train:
+  epochs: 100
+  batch_size: 4
+  lr: 1.0e-4
+eval: {split: test}
