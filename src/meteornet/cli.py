@@ -97,6 +97,23 @@ def _predict(args: argparse.Namespace) -> int:
 def _data(args: argparse.Namespace) -> int:
     from .data.prepare import CHECKERS, PREPARERS
 
+    if args.action == "export":
+        from .data import export
+        from .data.registry import build_dataset
+
+        params = {"num_points": args.points}
+        if args.dataset == "synthetic_action":
+            params["num_frames"] = args.frames
+        cfg = {"name": args.dataset, f"{args.split}_size": args.size, "params": params, "cache": "none", "data_seed": args.seed}
+        if args.dataset == "synthetic_action":
+            from .data.synthetic_action import ActionConfig, SyntheticAction
+
+            ds = SyntheticAction(args.split, args.size, args.seed, ActionConfig(num_frames=args.frames, num_points=args.points))
+            files = export.export_action_to_msr(ds, args.out, args.split)
+        else:
+            files = export.export_flow(build_dataset(cfg, args.split, args.frames), args.out, args.split)
+        print(f"wrote {len(files)} files to {args.out}")
+        return 0
     if args.action == "prepare":
         s = PREPARERS[args.dataset](args.raw, args.out, workers=args.workers)
         print(s.report())
@@ -149,6 +166,14 @@ def main(argv: list[str] | None = None) -> int:
     dp.add_argument("--raw", required=True, help="the folder of the raw download")
     dp.add_argument("--out", required=True, help="the prepared folder (existing outputs are kept)")
     dp.add_argument("--workers", type=int, help="processes (default: one per CPU)")
+    dx = dsub.add_parser("export", help="write a generated dataset in a real dataset's format (MSRAction3D / KITTI / FlyingThings3D)")
+    dx.add_argument("dataset", choices=["synthetic_action", "synthetic_flow"])
+    dx.add_argument("--out", required=True)
+    dx.add_argument("--split", default="train", choices=["train", "val", "test"])
+    dx.add_argument("--size", type=int, default=140, help="sequences (synthetic_action: a multiple of 14)")
+    dx.add_argument("--frames", type=int, default=12, help="frames per sequence (synthetic_flow: 2 -> FlyingThings3D, 4 -> KITTI)")
+    dx.add_argument("--points", type=int, default=512)
+    dx.add_argument("--seed", type=int, default=0)
     dc = dsub.add_parser("check", help="report every problem of a prepared folder, with its file")
     dc.add_argument("dataset", choices=["msr_action"])
     dc.add_argument("folder")

@@ -1,0 +1,60 @@
+import numpy as np
+import torch
+
+from meteornet.data.export import export_action_to_msr, export_flow
+from meteornet.data.msr_action import MSRAction3D
+from meteornet.data.prepare import check_msr_action
+from meteornet.data.scene_flow_files import FlyingThings3DFlowNet3D, KITTIMultiFrame
+from meteornet.data.synthetic_action import ActionConfig, SyntheticAction
+from meteornet.data.synthetic_flow import FlowSceneConfig, SyntheticFlow
+
+
+def test_synthetic_action_through_the_msr_loader(tmp_path):
+    cfg = ActionConfig(num_frames=5, num_points=40)
+    train, test = SyntheticAction("train", 28, config=cfg), SyntheticAction("test", 28, config=cfg)
+    export_action_to_msr(train, tmp_path, "train")
+    export_action_to_msr(test, tmp_path, "test")
+    problems = check_msr_action(tmp_path)
+    assert len(problems) == 2 and all("has no video of action(s) [15, 16, 17, 18, 19, 20]" in p for p in problems)  # 14 actions
+    ds = MSRAction3D(tmp_path, "test", num_frames=5, num_points=40)
+    assert len(ds) == 28
+    src = next(i for i in range(28) if int(test[i]["label"]) == 0)  # the first test sequence of action 1
+    k = next(i for i, f in enumerate(ds.files) if f.name == f"a01_s{6 + src % 5:02d}_e01_sdepth.npz")
+    got = ds[k]["points"].reshape(-1, 3)
+    p = test[src]["points"].reshape(-1, 3)
+    want = torch.stack([p[:, 0], -p[:, 2], p[:, 1]], 1)  # in the depth camera's axes
+    # the same points (the loader draws all 40 without replacement: a permutation per frame)
+    assert torch.allclose(torch.sort(got, 0).values, torch.sort(want, 0).values, atol=1e-5)
+    assert int(ds[k]["label"]) == 0
+
+
+def test_synthetic_flow_through_the_real_flow_loaders(tmp_path):
+    four = SyntheticFlow("train", 3, config=FlowSceneConfig(num_frames=4, num_points=64))
+    export_flow(four, tmp_path / "kitti", "train")
+    ds = KITTIMultiFrame(tmp_path / "kitti", "train", num_frames=4, num_points=64, num_train=3)
+    item, src = ds[1], four[1]
+    assert torch.allclose(torch.sort(item["points"], 1).values, torch.sort(src["points"], 1).values)
+    # flow and mask follow their points through the loader's resampling
+    order_src = {tuple(p): (tuple(f), bool(m)) for p, f, m in zip(src["points"][2].tolist(), src["flow"].tolist(), src["mask"].tolist())}
+    for p, f, m in zip(item["points"][2].tolist(), item["flow"].tolist(), item["mask"].tolist()):
+        assert order_src[tuple(p)] == (tuple(f), bool(m))
+    two = SyntheticFlow("test", 2, config=FlowSceneConfig(num_frames=2, num_points=64))
+    export_flow(two, tmp_path / "ft3d", "test")
+    ft = FlyingThings3DFlowNet3D(tmp_path / "ft3d", "test", num_points=64)
+    assert len(ft) == 2 and np.isfinite(ft[0]["flow"].numpy()).all()
+
+
+def test_cli_export_then_train_on_the_msr_loader(tmp_path):
+    from meteornet.cli import main
+
+    for split in ("train", "test"):
+        assert main(["data", "export", "synthetic_action", "--out", str(tmp_path / "msr"), "--split", split, "--size", "14",
+                     "--frames", "3", "--points", "32"]) == 0
+    assert main(["data", "export", "synthetic_flow", "--out", str(tmp_path / "kitti"), "--size", "2", "--frames", "4",
+                 "--points", "32"]) == 0
+    assert len(list((tmp_path / "kitti").glob("*.npz"))) == 2
+    rc = main(["train", "--preset", "msr-action-4f", "--out", str(tmp_path / "run"), f"data.root={tmp_path / 'msr'}",
+               "num_frames=2", "data.params.num_points=32", "model.num_classes=20", "model.npoints=[32,16,8]",
+               "model.mlps=[[8,8],[8,16],[16,16],[16,32]]", "train.epochs=1", "train.batch_size=4",
+               "log.progress=never", "log.tensorboard=false"])
+    assert rc == 0
