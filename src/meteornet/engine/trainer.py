@@ -10,7 +10,8 @@ Exact resume: the shuffling of epoch ``e`` is a function of ``(seed, e)``, augme
 function of ``(seed, e, index)``, and the checkpoint holds the model, optimizer, scheduler,
 RNG states and the position within the epoch; ``fit(resume=True)`` skips the batches
 already done, so a killed run ends with the weights of an uninterrupted one (CPU,
-``train.deterministic``). Several processes: under ``torchrun`` the loop uses DDP (gloo on
+``train.deterministic``; under DDP a resumed run continues with rank 0's RNG state on every
+rank, which only changes dropout masks). Several processes: under ``torchrun`` the loop uses DDP (gloo on
 CPU, NCCL on CUDA) and a :class:`torch.utils.data.DistributedSampler`; with
 ``train.sync_bn`` (default: on) BatchNorm statistics are taken over all processes
 (:mod:`meteornet.nn.sync_bn`, which also runs on CPU), so N processes with batch b train
@@ -338,7 +339,7 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
             batch = _to(next(it), device)
             out = task.forward(net, batch)
             loss = task.loss(out, batch)
-            bad = torch.tensor(0.0 if torch.isfinite(loss.detach()) else 1.0)
+            bad = (~torch.isfinite(loss.detach())).float().reshape(1)  # on the loss's device (NCCL needs CUDA tensors)
             if distributed:
                 torch.distributed.all_reduce(bad)
             if bad.item():
