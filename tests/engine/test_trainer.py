@@ -160,8 +160,9 @@ def test_sigkill_mid_epoch_then_resume_matches_an_uninterrupted_run(tmp_path):
     st = torch.load(last, weights_only=True)
     assert proc.returncode == -signal.SIGKILL
     assert st["step"] < 16, "the run finished before it was killed; the test did not test anything"
+    where = (st["epoch"], st["extra"]["step_in_epoch"], st["step"])
     subprocess.run([*_train_cmd(tmp_path / "killed"), "--resume"], check=True, env=_env(), capture_output=True, timeout=600)
-    assert same_weights(weights(tmp_path / "full" / "last.pt"), weights(last))
+    assert same_weights(weights(tmp_path / "full" / "last.pt"), weights(last)), f"resumed at (epoch, step in epoch, step) {where}"
 
 
 def test_torchrun_two_processes_match_one_process(tmp_path):

@@ -20,6 +20,7 @@ one thread.
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import numpy as np
@@ -60,6 +61,24 @@ def use_parallel() -> bool:
     if numba.get_num_threads() != want:
         numba.set_num_threads(want)
     return True
+
+
+@contextlib.contextmanager
+def keep_torch_threads():
+    """Run Numba kernels without changing torch's thread count.
+
+    Numba's OpenMP threading layer and torch share GNU OpenMP: when Numba launches that layer
+    (the first call of a kernel loaded from the on-disk cache, even a serial one) it sets
+    OpenMP's thread count to ``NUMBA_NUM_THREADS``, which silently changes
+    ``torch.get_num_threads()`` (measured: 1 -> 2 on a 2-core machine), so a process that asked
+    for one thread went on with two, and its float results depended on whether the kernels
+    were compiled in this process or loaded from the cache. Restores the count if it moved."""
+    want = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != want:
+            torch.set_num_threads(want)
 
 
 def kernel_dtype(dtype: torch.dtype) -> torch.dtype:

@@ -213,12 +213,13 @@ def _numba(q: _Query) -> tuple[Tensor, Tensor, Tensor]:
     idx_np, d2_np, cnt_np = idx.numpy(), d2.numpy(), count.numpy()
     max_cells = max(1 << 15, 8 * N)
     plen, qlen = q.plen.tolist(), q.qlen.tolist()
-    kernel = K.ball_query_cloud if _backend.use_parallel() else K.ball_query_cloud_serial
-    for b in range(B):
-        kernel(
-            pts[b], ptime[b], plen[b], qry[b], qtime[b], qlen[b],
-            r2, q.nsample, q.by_dist, max_cells, idx_np[b], d2_np[b], cnt_np[b],
-        )
+    with _backend.keep_torch_threads():
+        kernel = K.ball_query_cloud if _backend.use_parallel() else K.ball_query_cloud_serial
+        for b in range(B):
+            kernel(
+                pts[b], ptime[b], plen[b], qry[b], qtime[b], qlen[b],
+                r2, q.nsample, q.by_dist, max_cells, idx_np[b], d2_np[b], cnt_np[b],
+            )
     return idx, d2, count
 
 
@@ -433,9 +434,10 @@ def knn(
     idx_np, d2_np = idx.numpy(), d2.numpy()
     max_cells = max(1 << 12, 4 * points.shape[1])
     plen_l, qlen_l = plen.tolist(), qlen.tolist()
-    kernel = K.knn_cloud if _backend.use_parallel() else K.knn_cloud_serial
-    for b in range(B):
-        kernel(pts[b], plen_l[b], qry[b], qlen_l[b], k, KNN_POINTS_PER_CELL, max_cells, idx_np[b], d2_np[b])
+    with _backend.keep_torch_threads():
+        kernel = K.knn_cloud if _backend.use_parallel() else K.knn_cloud_serial
+        for b in range(B):
+            kernel(pts[b], plen_l[b], qry[b], qlen_l[b], k, KNN_POINTS_PER_CELL, max_cells, idx_np[b], d2_np[b])
     return _knn_result(query, points, idx, d2)
 
 
