@@ -1,4 +1,4 @@
-# Action recognition on synthetic_action, the longer run (about 40 minutes on 2 CPU cores).
+# Action recognition on synthetic_action, the longer run (20 epochs; not yet timed end to end).
 name: action-synthetic
 task: cls
 seed: 0

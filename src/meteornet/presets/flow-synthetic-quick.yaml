@@ -1,5 +1,5 @@
 # Scene flow on the embedded synthetic_flow scenes, small enough for a laptop CPU
-# (about 2 minutes on 2 cores). MeteorNet-flow, direct grouping, 3 frames.
+# (8 epochs of 32 steps, 11 s each on 2 cores). MeteorNet-flow, direct grouping, 3 frames.
 name: flow-synthetic-quick
 task: flow
 seed: 0

@@ -1,4 +1,4 @@
-# Scene flow on synthetic_flow, the longer run (about 40 minutes on 2 CPU cores):
+# Scene flow on synthetic_flow, the longer run (20 epochs x 128 steps; not yet timed end to end):
 # MeteorNet-flow, direct grouping, 3 frames, 1024 points per frame.
 name: flow-synthetic
 task: flow

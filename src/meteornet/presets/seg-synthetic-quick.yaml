@@ -1,5 +1,5 @@
 # Semantic segmentation on the embedded synthetic_seg street scenes (parked vs moving cars,
-# standing vs walking persons), small enough for a laptop CPU (about 2 minutes on 2 cores):
+# standing vs walking persons), small enough for a laptop CPU (8 epochs, 8 s each on 2 cores):
 # MeteorNet-seg-s, direct grouping, 3 frames, 1024 points per frame, 8 classes.
 name: seg-synthetic-quick
 task: seg

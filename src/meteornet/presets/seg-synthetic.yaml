@@ -1,4 +1,4 @@
-# Semantic segmentation on synthetic_seg, the longer run (about 45 minutes on 2 CPU cores).
+# Semantic segmentation on synthetic_seg, the longer run (20 epochs x 80 steps; not yet timed end to end).
 name: seg-synthetic
 task: seg
 seed: 0
