@@ -115,7 +115,8 @@ def _data(args: argparse.Namespace) -> int:
         print(f"wrote {len(files)} files to {args.out}")
         return 0
     if args.action == "prepare":
-        s = PREPARERS[args.dataset](args.raw, args.out, workers=args.workers)
+        extra = {"num_frames": args.frames} if args.dataset == "kitti_seg" else {}
+        s = PREPARERS[args.dataset](args.raw, args.out, workers=args.workers, **extra)
         print(s.report())
         return 1 if s.failed else 0
     problems = CHECKERS[args.dataset](args.folder)
@@ -162,10 +163,11 @@ def main(argv: list[str] | None = None) -> int:
     d = sub.add_parser("data", help="prepare a real dataset from its raw files, or check a prepared folder")
     dsub = d.add_subparsers(dest="action", required=True)
     dp = dsub.add_parser("prepare", help="raw files -> prepared folder (parallel, resumable, atomic)")
-    dp.add_argument("dataset", choices=["msr_action"])
+    dp.add_argument("dataset", choices=["msr_action", "kitti_seg"])
     dp.add_argument("--raw", required=True, help="the folder of the raw download")
     dp.add_argument("--out", required=True, help="the prepared folder (existing outputs are kept)")
     dp.add_argument("--workers", type=int, help="processes (default: one per CPU)")
+    dp.add_argument("--frames", type=int, default=1, help="kitti_seg: frames per sample (past frames from the raw drives)")
     dx = dsub.add_parser("export", help="write a generated dataset in a real dataset's format (MSRAction3D / KITTI / FlyingThings3D)")
     dx.add_argument("dataset", choices=["synthetic_action", "synthetic_flow"])
     dx.add_argument("--out", required=True)

@@ -78,3 +78,56 @@ def test_oxts_poses_and_ego_motion():
     np.testing.assert_allclose(to_frame(in_velo1[None], poses[1], poses[0], imu_to_velo)[0], in_velo0, atol=1e-9)
     with pytest.raises(ValueError, match=r"OXTS rows must be \(T, >= 6\)"):
         oxts_poses(np.zeros((3, 4)))
+
+
+def _kitti_fixture(root):
+    from pathlib import Path
+
+    root = Path(root)
+    obj = root / "object" / "training"
+    for sub in ("velodyne", "calib", "label_2"):
+        (obj / sub).mkdir(parents=True)
+    (root / "devkit" / "mapping").mkdir(parents=True)
+    drive = root / "raw" / "2011_09_26" / "2011_09_26_drive_0001_sync"
+    (drive / "velodyne_points" / "data").mkdir(parents=True)
+    (drive / "oxts" / "data").mkdir(parents=True)
+    lat0, lon0 = 49.0, 8.4
+    dlon = 1.0 / (np.cos(np.deg2rad(lat0)) * np.pi * 6378137.0 / 180.0)  # 1 m east per frame
+    t = np.array([-0.8, 0.3, -0.8])
+    world = np.array([[20.0, 3.0, 0.0], [12.0, -2.0, 0.5]])  # static points in frame 0's IMU frame
+    for f in range(4):
+        oxts = [lat0, lon0 + f * dlon, 110.0, 0.0, 0.0, 0.0] + [0.0] * 24
+        (drive / "oxts" / "data" / f"{f:010d}.txt").write_text(" ".join(map(str, oxts)))
+        velo = world - np.array([f, 0.0, 0.0]) + t
+        np.concatenate([velo, np.zeros((2, 1))], 1).astype("<f4").tofile(drive / "velodyne_points" / "data" / f"{f:010d}.bin")
+    (root / "devkit" / "mapping" / "train_mapping.txt").write_text(
+        "2011_09_26 2011_09_26_drive_0001_sync 0000000003\n2011_09_26 2011_09_26_drive_0001_sync 0000000001\n")
+    (root / "devkit" / "mapping" / "train_rand.txt").write_text("1,2\n")
+    for i, f in enumerate((3, 1)):  # object frame i is raw frame f
+        velo = np.concatenate([world - np.array([f, 0.0, 0.0]) + t, [[10.0, -2.0, -1.0]]])  # + a point on a car
+        np.concatenate([velo, np.zeros((3, 1))], 1).astype("<f4").tofile(obj / "velodyne" / f"{i:06d}.bin")
+        (obj / "calib" / f"{i:06d}.txt").write_text(CALIB)
+        # the car in camera coordinates: Velodyne (10, -2, -1) -> camera (2, 1, 10); box bottom at y = 1.7
+        (obj / "label_2" / f"{i:06d}.txt").write_text("Car 0.00 0 0 0 0 1 1 1.5 1.6 4.0 2.0 1.7 10.0 0.0\n")
+    return root, world, t
+
+
+def test_prepare_kitti_seg_with_past_frames(tmp_path):
+    from meteornet.data.prepare import prepare_kitti_seg
+
+    root, world, t = _kitti_fixture(tmp_path / "kitti")
+    s = prepare_kitti_seg(root, tmp_path / "out", workers=1, progress=False, num_frames=3)
+    assert sorted(s.written) == ["000000.bin", "000001.bin"] and not s.failed
+    with np.load(tmp_path / "out" / "000000.npz") as z:
+        sizes, pts, labels = z["frame_sizes"], z["points"], z["labels"]
+    assert sizes.tolist() == [2, 2, 3]  # raw frames 1, 2 (2 points each), then the labelled frame 3
+    np.testing.assert_array_equal(labels, [0, 0, 1])
+    here = world - np.array([3.0, 0.0, 0.0]) + t  # the static points as the labelled frame sees them
+    np.testing.assert_allclose(pts[:2], here, atol=1e-4)  # ego motion removed from the past frames
+    np.testing.assert_allclose(pts[2:4], here, atol=1e-4)
+    with np.load(tmp_path / "out" / "000001.npz") as z:  # raw frame 1: frames 0, 0 (the drive start repeats), 1
+        assert z["frame_sizes"].tolist() == [2, 2, 3]
+    one = prepare_kitti_seg(root, tmp_path / "single", workers=1, progress=False)
+    assert len(one.written) == 2
+    with np.load(tmp_path / "single" / "000001.npz") as z:
+        assert z["frame_sizes"].tolist() == [3]

@@ -141,3 +141,57 @@ def to_frame(points_velo: np.ndarray, pose_src: np.ndarray, pose_dst: np.ndarray
     M = T @ np.linalg.inv(pose_dst) @ pose_src @ np.linalg.inv(T)
     xyz1 = np.concatenate([points_velo[:, :3], np.ones((len(points_velo), 1))], 1)
     return (M @ xyz1.T).T[:, :3]
+
+
+# ----------------------------------------------------------------------------- prepare
+
+
+def read_mapping(devkit: Path) -> list[tuple[str, str, int]]:
+    """(date, drive, raw frame) of every object-benchmark training frame, in its index order,
+    from the devkit's ``mapping/train_mapping.txt`` and ``mapping/train_rand.txt``."""
+    mapping = [line.split() for line in (devkit / "train_mapping.txt").read_text().splitlines() if line.strip()]
+    rand = [int(v) for v in (devkit / "train_rand.txt").read_text().replace("\n", "").split(",") if v.strip()]
+    out = []
+    for i, r in enumerate(rand):
+        if not 1 <= r <= len(mapping):
+            raise ValueError(f"{devkit / 'train_rand.txt'}: entry {i} = {r} is outside 1..{len(mapping)}")
+        date, drive, frame = mapping[r - 1]
+        out.append((date, drive, int(frame)))
+    return out
+
+
+def read_oxts(path: Path) -> np.ndarray:
+    vals = np.array([float(v) for v in path.read_text().split()])
+    if vals.size < 6:
+        raise ValueError(f"{path}: an OXTS line has 30 values, got {vals.size}")
+    return vals
+
+
+def prepare_frame(root: Path, index: int, out: Path, num_frames: int, mapping: list | None) -> None:
+    """One object-benchmark frame -> ``out``: ``points (sum N_t, 3)`` + ``frame_sizes (T,)``
+    (oldest first, the last is the labelled frame; earlier frames from the raw drive, moved
+    into the labelled frame's Velodyne coordinates with the OXTS poses), ``labels (N_T,)``."""
+    from .prepare import atomic_savez
+
+    obj = root / "object" / "training"
+    name = f"{index:06d}"
+    calib = read_calib(obj / "calib" / f"{name}.txt")
+    pts = read_velodyne(obj / "velodyne" / f"{name}.bin")[:, :3].astype(np.float64)
+    labels = point_labels(velo_to_rect(pts, calib), read_labels(obj / "label_2" / f"{name}.txt"))
+    frames = [pts]
+    if num_frames > 1:
+        if mapping is None:
+            raise ValueError("previous frames need devkit/mapping/train_mapping.txt and train_rand.txt")
+        if "Tr_imu_to_velo" not in calib:
+            raise ValueError(f"{obj / 'calib' / (name + '.txt')} lacks Tr_imu_to_velo")
+        date, drive, f0 = mapping[index]
+        drive_dir = root / "raw" / date / drive
+        ids = [max(f0 - k, 0) for k in range(num_frames - 1, -1, -1)]  # a drive's start repeats its first frame
+        poses = oxts_poses(np.stack([read_oxts(drive_dir / "oxts" / "data" / f"{i:010d}.txt") for i in ids]))
+        frames = []
+        for k, i in enumerate(ids[:-1]):
+            velo = read_velodyne(drive_dir / "velodyne_points" / "data" / f"{i:010d}.bin")[:, :3].astype(np.float64)
+            frames.append(to_frame(velo, poses[k], poses[-1], calib["Tr_imu_to_velo"]))
+        frames.append(pts)
+    sizes = np.array([len(f) for f in frames], dtype=np.int64)
+    atomic_savez(out, points=np.concatenate(frames).astype(np.float32), frame_sizes=sizes, labels=labels)

@@ -175,5 +175,31 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
     return problems
 
 
-PREPARERS = {"msr_action": prepare_msr_action}
+# ----------------------------------------------------------------------------- KITTI segmentation
+
+
+def prepare_kitti_seg(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                      progress: bool | None = None, num_frames: int = 1) -> Summary:
+    """``raw``: ``object/training/{velodyne,calib,label_2}``, and for ``num_frames > 1`` also
+    ``devkit/mapping/{train_mapping,train_rand}.txt`` and the raw drives ``raw/<date>/<drive>/
+    {velodyne_points,oxts}/data``. Writes ``<index>.npz`` per labelled frame (see
+    :func:`meteornet.data.kitti.prepare_frame`)."""
+    from .kitti import prepare_frame, read_mapping
+
+    raw, out = Path(raw), Path(out)
+    velo = raw / "object" / "training" / "velodyne"
+    if not velo.is_dir():
+        raise FileNotFoundError(f"{velo} does not exist (expected the KITTI object benchmark under {raw})")
+    mapping = read_mapping(raw / "devkit" / "mapping") if num_frames > 1 else None
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for f in sorted(velo.glob("*.bin")):
+        i = int(f.stem)
+        jobs.append((f.name, out / f"{f.stem}.npz", prepare_frame, (raw, i, out / f"{f.stem}.npz", num_frames, mapping)))
+    if not jobs:
+        raise ValueError(f"{velo} holds no .bin files")
+    return run_jobs(jobs, workers, progress)
+
+
+PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg}
 CHECKERS = {"msr_action": check_msr_action}
