@@ -73,7 +73,7 @@ def test_flow_meter_matches_the_metric_on_all_points():
 
     torch.manual_seed(1)
     m = SceneFlow().meter()
-    preds, gts, masks = [], [], []
+    preds, gts = [], []
     for _ in range(3):
         p, g, k = torch.randn(2, 5, 3), torch.randn(2, 5, 3), torch.rand(2, 5) > 0.3
         m.update(p, {"flow": g, "mask": k})

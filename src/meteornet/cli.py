@@ -53,7 +53,6 @@ def _eval(args: argparse.Namespace) -> int:
     from .engine.checkpoint import load_checkpoint
     from .engine.trainer import (
         _loader,
-        atomic_write_text,
         build_model,
         evaluate,
         plain,
@@ -61,6 +60,7 @@ def _eval(args: argparse.Namespace) -> int:
         scalar_metrics,
     )
     from .tasks import build_task
+    from .utils.atomic import atomic_write_text
 
     state = load_checkpoint(args.checkpoint)
     cfg = state["config"]

@@ -1,8 +1,7 @@
-import numpy as np
 import pytest
 import torch
 
-from meteornet.data.registry import Clips, DiskCache, EpochItems, LastFrames, build_dataset, list_datasets
+from meteornet.data.registry import Clips, DiskCache, EpochItems, build_dataset, list_datasets
 from meteornet.data.synthetic_flow import FlowSceneConfig, SyntheticFlow
 from meteornet.data.transforms import Augment, sample_rng
 

@@ -171,7 +171,7 @@ def prepare_frame(root: Path, index: int, out: Path, num_frames: int, mapping: l
     """One object-benchmark frame -> ``out``: ``points (sum N_t, 3)`` + ``frame_sizes (T,)``
     (oldest first, the last is the labelled frame; earlier frames from the raw drive, moved
     into the labelled frame's Velodyne coordinates with the OXTS poses), ``labels (N_T,)``."""
-    from .prepare import atomic_savez
+    from ..utils.atomic import atomic_savez
 
     obj = root / "object" / "training"
     name = f"{index:06d}"

@@ -73,7 +73,7 @@ def video_to_points(path: str | os.PathLike) -> list[np.ndarray]:
 
 
 def write_video(path: Path, frames: list[np.ndarray]) -> None:
-    from .prepare import atomic_savez
+    from ..utils.atomic import atomic_savez
 
     sizes = np.array([len(f) for f in frames], dtype=np.int64)
     pts = np.concatenate(frames).astype(np.float32) if frames else np.zeros((0, 3), np.float32)

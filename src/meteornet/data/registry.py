@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..utils.atomic import atomic_savez
 from .transforms import Augment, sample_rng
 
 _BUILDERS: dict[str, Callable[..., torch.utils.data.Dataset]] = {}
@@ -275,15 +275,7 @@ class DiskCache(torch.utils.data.Dataset):
             except Exception as e:  # noqa: BLE001 - zipfile / numpy raise many kinds
                 raise ValueError(f"cached sample {path} is damaged ({type(e).__name__}: {e}); delete it to regenerate") from None
         item = self.dataset[i]
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=self.folder)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **{k: v.numpy() for k, v in item.items()})
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        atomic_savez(path, durable=False, **{k: v.numpy() for k, v in item.items()})  # a cache: regenerated if lost
         return item
 
     def __getattr__(self, name: str) -> Any:

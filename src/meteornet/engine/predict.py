@@ -13,8 +13,6 @@ nearest. Output: one ``.npz`` (written atomically) with the task's arrays.
 from __future__ import annotations
 
 import os
-import tempfile
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +20,7 @@ import torch
 
 from .. import ops
 from ..tasks import build_task
+from ..utils.atomic import atomic_savez
 from .checkpoint import load_checkpoint
 from .trainer import build_model, resolve_device
 
@@ -105,15 +104,5 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         q = torch.from_numpy(frames[ref]).float().unsqueeze(0).to(dev)
         flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
         result = {"flow": flow.cpu().numpy(), "points": frames[ref]}
-    out_path = Path(output)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out_path.name}.", suffix=".tmp", dir=out_path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **result)
-        os.replace(tmp, out_path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_savez(output, **result)
     return result

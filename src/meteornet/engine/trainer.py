@@ -39,6 +39,7 @@ from ..data.registry import EpochItems, build_dataset
 from ..data.transforms import Augment
 from ..models import count_parameters, create_model, model_defaults
 from ..tasks import Task, build_task
+from ..utils.atomic import atomic_write_text
 from .checkpoint import load_checkpoint, save_checkpoint, set_rng_state
 
 #: configuration sections a resumed run must share with its checkpoint
@@ -47,16 +48,6 @@ RESUME_KEYS = ("task", "seed", "num_frames", "model", "data")
 
 class NonFiniteLossError(RuntimeError):
     """The loss became NaN or infinite; the run stopped without writing a checkpoint."""
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def plain(x: Any) -> Any:

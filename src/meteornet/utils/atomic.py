@@ -1,0 +1,53 @@
+"""Atomic file writes: a temporary file beside the target, flushed and fsynced, renamed
+over it, then the folder fsynced, so a killed process leaves either the old file or the
+new one, never a half-written one."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any], durable: bool = True) -> Path:
+    """Call ``write(f)`` on a binary temporary file beside ``path``, then rename it over
+    ``path``. ``durable=False`` skips the fsyncs (still atomic; for caches that can be
+    regenerated)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    if not durable:
+        return path
+    try:  # make the rename itself durable
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    return atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def atomic_savez(path: str | os.PathLike, durable: bool = True, **arrays: np.ndarray) -> Path:
+    """``np.savez`` (uncompressed, no pickled objects needed to read it back) atomically."""
+    return atomic_write(path, lambda f: np.savez(f, **arrays), durable)
