@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .generated import GeneratedSequences
+
 ACTIONS = (
     "raise_right_arm", "lower_right_arm", "raise_left_arm", "lower_left_arm",
     "squat_down", "stand_up", "bend_forward", "straighten_up",
@@ -171,28 +173,20 @@ def make_action_sequence(seed: int, action: int, cfg: ActionConfig = ActionConfi
     return torch.from_numpy((np.stack(frames) * UNITS).astype(np.float32))
 
 
-class SyntheticAction(torch.utils.data.Dataset):
+class SyntheticAction(GeneratedSequences):
     """Balanced classes (``num_sequences`` a multiple of the 14 actions); item ``i`` is
     made on demand from ``(seed, split, i)``: ``{"points": (T, N, 3), "label", "sequence_id"}``."""
 
-    SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
-
     def __init__(self, split: str, num_sequences: int, seed: int = 0, config: ActionConfig = ActionConfig()):
-        if split not in self.SPLIT_CODES:
-            raise ValueError(f"split must be one of {', '.join(self.SPLIT_CODES)}, got {split!r}")
-        if num_sequences < len(ACTIONS) or num_sequences % len(ACTIONS):
-            raise ValueError(f"num_sequences must be a positive multiple of {len(ACTIONS)} (balanced), got {num_sequences}")
-        self.split, self.num_sequences, self.seed, self.config = split, num_sequences, seed, config
+        super().__init__(split, num_sequences, seed, config)
         order = np.random.Generator(np.random.PCG64([seed, self.SPLIT_CODES[split]]))
         self.labels = torch.from_numpy(order.permutation(np.arange(num_sequences) % len(ACTIONS)))
 
-    def __len__(self) -> int:
-        return self.num_sequences
+    def check(self, num_sequences: int, config: ActionConfig) -> None:
+        if num_sequences < len(ACTIONS) or num_sequences % len(ACTIONS):
+            raise ValueError(f"num_sequences must be a positive multiple of {len(ACTIONS)} (balanced), got {num_sequences}")
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        if not 0 <= index < self.num_sequences:
-            raise IndexError(f"index {index} out of range for {self.num_sequences} sequences")
-        ss = np.random.SeedSequence([self.seed, self.SPLIT_CODES[self.split], index])
+    def make(self, index: int) -> dict[str, torch.Tensor]:
         label = int(self.labels[index])
-        points = make_action_sequence(int(ss.generate_state(1, dtype=np.uint64)[0]), label, self.config)
-        return {"points": points, "label": torch.tensor(label), "sequence_id": torch.tensor(index)}
+        points = make_action_sequence(self.item_seed(index), label, self.config)
+        return {"points": points, "label": torch.tensor(label)}

@@ -22,10 +22,12 @@ body point ``b`` that was sampled (the motion of the surface itself, not of the 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+from .generated import GeneratedSequences
 
 SHAPES = ("box", "cylinder", "sphere", "cone")
 
@@ -183,37 +185,22 @@ def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> d
     }
 
 
-class SyntheticFlow(torch.utils.data.Dataset):
+class SyntheticFlow(GeneratedSequences):
     """``split`` in {"train", "val", "test"}; item ``i`` is ``make_flow_sequence`` of a
     seed derived from ``(seed, split, i)``, with a ``sequence_id``. Items are made on
     demand (a few ms each) and never cached."""
 
-    SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
     protocol = "synthetic (every frame sampled anew, exact surface motion, mask = stays in view)"
 
     def __init__(self, split: str, num_sequences: int, seed: int = 0, config: FlowSceneConfig = FlowSceneConfig()):
-        if split not in self.SPLIT_CODES:
-            raise ValueError(f"split must be one of {', '.join(self.SPLIT_CODES)}, got {split!r}")
-        if num_sequences < 1:
-            raise ValueError(f"num_sequences must be >= 1, got {num_sequences}")
+        super().__init__(split, num_sequences, seed, config)
+
+    def check(self, num_sequences: int, config: FlowSceneConfig) -> None:
+        super().check(num_sequences, config)
         if config.num_frames < 2:
             raise ValueError(f"scene flow needs num_frames >= 2, got {config.num_frames}")
-        self.split, self.num_sequences, self.seed, self.config = split, num_sequences, seed, config
 
-    def __len__(self) -> int:
-        return self.num_sequences
-
-    def item_seed(self, index: int) -> int:
-        ss = np.random.SeedSequence([self.seed, self.SPLIT_CODES[self.split], index])
-        return int(ss.generate_state(1, dtype=np.uint64)[0])
-
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        if not 0 <= index < self.num_sequences:
-            raise IndexError(f"index {index} out of range for {self.num_sequences} sequences")
+    def make(self, index: int) -> dict[str, torch.Tensor]:
         item = make_flow_sequence(self.item_seed(index), self.config)
         item.pop("body")
-        item["sequence_id"] = torch.tensor(index)
         return item
-
-    def describe(self) -> dict:
-        return {"split": self.split, "num_sequences": self.num_sequences, "seed": self.seed, **asdict(self.config)}

@@ -33,11 +33,12 @@ grouping), ``instance (T, N)`` the object each point belongs to (-1 for the grou
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from .generated import GeneratedSequences
 from .synthetic_flow import _rotz, _surface
 
 CLASSES = (
@@ -239,35 +240,19 @@ def make_seg_sequence(seed: int, cfg: SegSceneConfig = SegSceneConfig()) -> dict
     }
 
 
-class SyntheticSeg(torch.utils.data.Dataset):
+class SyntheticSeg(GeneratedSequences):
     """``split`` in {"train", "val", "test"}; item ``i`` is ``make_seg_sequence`` of a seed
     derived from ``(seed, split, i)``, with a ``sequence_id``; made on demand."""
 
-    SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
     classes = CLASSES
 
     def __init__(self, split: str, num_sequences: int, seed: int = 0, config: SegSceneConfig = SegSceneConfig()):
-        if split not in self.SPLIT_CODES:
-            raise ValueError(f"split must be one of {', '.join(self.SPLIT_CODES)}, got {split!r}")
-        if num_sequences < 1:
-            raise ValueError(f"num_sequences must be >= 1, got {num_sequences}")
+        super().__init__(split, num_sequences, seed, config)
+
+    def check(self, num_sequences: int, config: SegSceneConfig) -> None:
+        super().check(num_sequences, config)
         if config.num_frames < 1:
             raise ValueError(f"num_frames must be >= 1, got {config.num_frames}")
-        self.split, self.num_sequences, self.seed, self.config = split, num_sequences, seed, config
 
-    def __len__(self) -> int:
-        return self.num_sequences
-
-    def item_seed(self, index: int) -> int:
-        ss = np.random.SeedSequence([self.seed, self.SPLIT_CODES[self.split], index])
-        return int(ss.generate_state(1, dtype=np.uint64)[0])
-
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        if not 0 <= index < self.num_sequences:
-            raise IndexError(f"index {index} out of range for {self.num_sequences} sequences")
-        item = make_seg_sequence(self.item_seed(index), self.config)
-        item["sequence_id"] = torch.tensor(index)
-        return item
-
-    def describe(self) -> dict:
-        return {"split": self.split, "num_sequences": self.num_sequences, "seed": self.seed, **asdict(self.config)}
+    def make(self, index: int) -> dict[str, torch.Tensor]:
+        return make_seg_sequence(self.item_seed(index), self.config)
