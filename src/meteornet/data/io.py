@@ -10,6 +10,7 @@ comma separated ``.txt`` / ``.xyz`` / ``.csv``, and with the ``[io]`` extra ``.p
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -27,12 +28,30 @@ def _optional(name: str):
         raise ImportError(f"reading this file type needs {name}: pip install 'meteornet[io]'") from None
 
 
+@contextlib.contextmanager
+def naming_file(path: str | os.PathLike):
+    """Make every error raised while reading ``path`` name it: a ``ValueError`` that does
+    not mention the file yet, and any other library error (numpy, zipfile, ... raise many
+    kinds on a damaged file), becomes ``ValueError("<path> is unreadable (...)")``; an
+    ``ImportError`` (a missing optional reader) passes unchanged."""
+    try:
+        yield
+    except ImportError:
+        raise
+    except ValueError as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"{path} is unreadable ({e})") from None
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"{path} is unreadable ({type(e).__name__}: {e})") from None
+
+
 def read_points(path: str | os.PathLike) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"point file {p} does not exist")
     ext = p.suffix.lower()
-    try:
+    with naming_file(p):
         if ext == ".npy":
             arr = np.load(p, allow_pickle=False)
         elif ext == ".npz":
@@ -61,14 +80,6 @@ def read_points(path: str | os.PathLike) -> np.ndarray:
             arr = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], 1)
         else:
             raise ValueError(f"{p}: unsupported point file type {ext!r} (supported: .npy .npz .bin .txt .xyz .csv .ply .pcd .las)")
-    except ImportError:
-        raise
-    except ValueError as e:
-        if str(p) in str(e):
-            raise
-        raise ValueError(f"{p} is unreadable ({e})") from None
-    except Exception as e:  # noqa: BLE001 - numpy raises many kinds on damaged files
-        raise ValueError(f"{p} is unreadable ({type(e).__name__}: {e})") from None
     arr = np.asarray(arr)
     if arr.ndim not in (2, 3) or arr.shape[-1] < 3:
         raise ValueError(f"{p}: expected points (N, 3+) or a sequence (T, N, 3+), got shape {arr.shape}")

@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .io import naming_file
+
 FOCAL = 280.0
 SCALE = 300.0
 NAME = re.compile(r"^a(\d{2})_s(\d{2})_e(\d{2})_sdepth\.(bin|npz)$")
@@ -84,23 +86,22 @@ def read_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.n
     """Frames ``[(N_t, 3)]`` of a prepared video: ours (``points`` + ``frame_sizes``) or the
     original's (``point_clouds`` object array; needs ``allow_pickle=True``)."""
     p = Path(path)
-    try:
-        with np.load(p, allow_pickle=allow_pickle) as z:
-            if "points" in z.files and "frame_sizes" in z.files:
-                pts, sizes = z["points"], z["frame_sizes"]
-                if pts.ndim != 2 or pts.shape[1] != 3 or sizes.ndim != 1 or int(sizes.sum()) != len(pts) or (sizes < 0).any():
-                    raise ValueError(f"{p}: points {pts.shape} do not match frame_sizes (sum {int(sizes.sum())})")
-                return np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1])
-            if "point_clouds" in z.files:
-                frames = list(z["point_clouds"])
-                return [np.asarray(f, dtype=np.float32).reshape(-1, 3) for f in frames]
-            raise ValueError(f"{p} has neither points/frame_sizes nor point_clouds (keys: {', '.join(z.files)})")
-    except ValueError as e:
-        if "allow_pickle" in str(e):
-            raise ValueError(f"{p} holds pickled frames (the original code's format): pass allow_pickle=True if you trust it") from None
-        raise
-    except Exception as e:  # noqa: BLE001 - zipfile / numpy raise many kinds
-        raise ValueError(f"{p} is unreadable ({type(e).__name__}: {e})") from None
+    with naming_file(p):
+        try:
+            with np.load(p, allow_pickle=allow_pickle) as z:
+                if "points" in z.files and "frame_sizes" in z.files:
+                    pts, sizes = z["points"], z["frame_sizes"]
+                    if pts.ndim != 2 or pts.shape[1] != 3 or sizes.ndim != 1 or int(sizes.sum()) != len(pts) or (sizes < 0).any():
+                        raise ValueError(f"{p}: points {pts.shape} do not match frame_sizes (sum {int(sizes.sum())})")
+                    return np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1])
+                if "point_clouds" in z.files:
+                    frames = list(z["point_clouds"])
+                    return [np.asarray(f, dtype=np.float32).reshape(-1, 3) for f in frames]
+                raise ValueError(f"{p} has neither points/frame_sizes nor point_clouds (keys: {', '.join(z.files)})")
+        except ValueError as e:
+            if "allow_pickle" in str(e):
+                raise ValueError(f"{p} holds pickled frames (the original code's format): pass allow_pickle=True if you trust it") from None
+            raise
 
 
 def resample_indices(n: int, k: int, rng: np.random.Generator) -> np.ndarray:

@@ -30,22 +30,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .io import naming_file
 from .msr_action import resample_indices
 
 
 def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in keys if k not in z.files]
-            if missing:
-                raise ValueError(f"{path} lacks key(s) {', '.join(missing)} (it has {', '.join(z.files)})")
-            return {k: np.asarray(z[k]) for k in keys}
-    except ValueError as e:
-        if str(path) in str(e):
-            raise
-        raise ValueError(f"{path} is unreadable ({e})") from None
-    except Exception as e:  # noqa: BLE001
-        raise ValueError(f"{path} is unreadable ({type(e).__name__}: {e})") from None
+    with naming_file(path), np.load(path, allow_pickle=False) as z:
+        missing = [k for k in keys if k not in z.files]
+        if missing:
+            raise ValueError(f"{path} lacks key(s) {', '.join(missing)} (it has {', '.join(z.files)})")
+        return {k: np.asarray(z[k]) for k in keys}
 
 
 def _check_points(path: Path, name: str, a: np.ndarray) -> np.ndarray:
