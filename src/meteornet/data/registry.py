@@ -135,11 +135,7 @@ def _msr_action(cfg: dict, split: str, num_frames: int):
 
     if not cfg.get("root"):
         raise ValueError("msr_action needs data.root: a folder made by `meteornet data prepare msr_action`")
-    params = dict(cfg.get("params", {}))
-    known = {"num_points", "allow_pickle"}
-    unknown = sorted(set(params) - known)
-    if unknown:
-        raise ValueError(f"data.params of msr_action has no option(s) {', '.join(unknown)}; options: {', '.join(sorted(known))}")
+    params = _params(cfg, {"num_points", "allow_pickle"})
     if split not in DATASET_SPLITS["msr_action"]:
         raise ValueError("msr_action has no validation split (subjects 1-5 train, 6-10 test)")
     return MSRAction3D(cfg["root"], split, num_frames, seed=cfg.get("data_seed", 0), **params)

@@ -77,9 +77,7 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     frames = read_frames(inputs)
     if len(frames) != T:
         raise ValueError(f"{checkpoint} was trained on {T} frame(s); got {len(frames)} frame(s) from {len(inputs)} file(s)")
-    if task.name == "seg" and getattr(model, "grouping", "direct") == "chained":
-        raise ValueError("predict does not take backward flow files yet: use a direct-grouping checkpoint")
-    if task.name == "flow" and getattr(model, "grouping", "direct") == "chained":
+    if getattr(model, "grouping", "direct") == "chained":
         raise ValueError("predict does not take backward flow files yet: use a direct-grouping checkpoint")
     n = num_points or _points_per_frame(config)
     rng = np.random.Generator(np.random.PCG64(seed))
