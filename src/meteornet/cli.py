@@ -115,7 +115,9 @@ def _data(args: argparse.Namespace) -> int:
         print(f"wrote {len(files)} files to {args.out}")
         return 0
     if args.action == "prepare":
-        extra = {"num_frames": args.frames} if args.dataset == "kitti_seg" else {}
+        extra = {}
+        if args.dataset == "kitti_seg":
+            extra = {"num_frames": args.frames, "fov": not args.all_points}
         s = PREPARERS[args.dataset](args.raw, args.out, workers=args.workers, **extra)
         print(s.report())
         return 1 if s.failed else 0
@@ -163,11 +165,14 @@ def main(argv: list[str] | None = None) -> int:
     d = sub.add_parser("data", help="prepare a real dataset from its raw files, or check a prepared folder")
     dsub = d.add_subparsers(dest="action", required=True)
     dp = dsub.add_parser("prepare", help="raw files -> prepared folder (parallel, resumable, atomic)")
-    dp.add_argument("dataset", choices=["msr_action", "kitti_seg"])
+    from .data.prepare import CHECKERS, PREPARERS
+
+    dp.add_argument("dataset", choices=sorted(PREPARERS))
     dp.add_argument("--raw", required=True, help="the folder of the raw download")
     dp.add_argument("--out", required=True, help="the prepared folder (existing outputs are kept)")
     dp.add_argument("--workers", type=int, help="processes (default: one per CPU)")
     dp.add_argument("--frames", type=int, default=1, help="kitti_seg: frames per sample (past frames from the raw drives)")
+    dp.add_argument("--all-points", action="store_true", help="kitti_seg: keep the points outside camera 2's view (they are unlabelled)")
     dx = dsub.add_parser("export", help="write a generated dataset in a real dataset's format (MSRAction3D / KITTI / FlyingThings3D)")
     dx.add_argument("dataset", choices=["synthetic_action", "synthetic_flow"])
     dx.add_argument("--out", required=True)
@@ -177,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     dx.add_argument("--points", type=int, default=512)
     dx.add_argument("--seed", type=int, default=0)
     dc = dsub.add_parser("check", help="report every problem of a prepared folder, with its file")
-    dc.add_argument("dataset", choices=["msr_action"])
+    dc.add_argument("dataset", choices=sorted(CHECKERS))
     dc.add_argument("folder")
     b = sub.add_parser("bench", help="side-by-side benchmarks (ops: geometric ops vs peer libraries)")
     b.add_argument("target", choices=["ops"])

@@ -131,3 +131,97 @@ def test_prepare_kitti_seg_with_past_frames(tmp_path):
     assert len(one.written) == 2
     with np.load(tmp_path / "single" / "000001.npz") as z:
         assert z["frame_sizes"].tolist() == [3]
+
+
+def _with_splits(root):
+    (root / "ImageSets").mkdir()
+    (root / "ImageSets" / "train.txt").write_text("0\n")
+    (root / "ImageSets" / "val.txt").write_text("000001\n")
+
+
+def test_camera_view_keeps_only_points_the_labels_cover(tmp_path):
+    from meteornet.data.kitti import in_camera_view, png_size, read_calib
+
+    (tmp_path / "c.txt").write_text(CALIB)
+    calib = read_calib(tmp_path / "c.txt")
+    velo = np.array([[10.0, 0.0, 0.0],     # straight ahead: u = 609.6 + 44.86/10
+                     [-10.0, 0.0, 0.0],    # behind the car
+                     [10.0, -20.0, 0.0],   # far right: u = 721.5 * 20 / 10 + 609.6 > 1242
+                     [10.0, 0.0, 3.0]])    # above: v = 172.9 - 721.5 * 0.3 < 0
+    np.testing.assert_array_equal(in_camera_view(velo, calib, (1242, 375)), [True, False, False, False])
+    png = b"\x89PNG\r\n\x1a\n" + b"\x00\x00\x00\rIHDR" + (1224).to_bytes(4, "big") + (370).to_bytes(4, "big") + b"\x08\x02"
+    (tmp_path / "i.png").write_bytes(png)
+    assert png_size(tmp_path / "i.png") == (1224, 370)
+    (tmp_path / "bad.png").write_bytes(b"GIF89a" + b"\x00" * 30)
+    with pytest.raises(ValueError, match="bad.png is not a PNG"):
+        png_size(tmp_path / "bad.png")
+
+
+def test_prepare_drops_points_out_of_view_in_every_frame(tmp_path):
+    from meteornet.data.prepare import prepare_kitti_seg
+
+    root, world, t = _kitti_fixture(tmp_path / "kitti")
+    velo_dir = root / "object" / "training" / "velodyne"
+    pts = np.fromfile(velo_dir / "000000.bin", "<f4").reshape(-1, 4)
+    np.concatenate([pts, [[-15.0, 0.0, 0.0, 0.0]]]).astype("<f4").tofile(velo_dir / "000000.bin")  # behind the car
+    kept = prepare_kitti_seg(root, tmp_path / "fov", workers=1, progress=False, num_frames=2)
+    allp = prepare_kitti_seg(root, tmp_path / "all", workers=1, progress=False, num_frames=2, fov=False)
+    assert not kept.failed and not allp.failed
+    with np.load(tmp_path / "fov" / "000000.npz") as a, np.load(tmp_path / "all" / "000000.npz") as b:
+        assert a["frame_sizes"].tolist() == [2, 3] and b["frame_sizes"].tolist() == [2, 4]
+        np.testing.assert_array_equal(a["labels"], [0, 0, 1])
+
+
+def test_kitti_seg_loader_check_and_train_through_the_cli(tmp_path, capsys):
+    import json
+
+    import torch
+
+    from meteornet.cli import main
+    from meteornet.data.kitti import KITTISeg
+    from meteornet.data.prepare import check_kitti_seg
+
+    root, world, t = _kitti_fixture(tmp_path / "kitti")
+    _with_splits(root)
+    out = tmp_path / "prepared"
+    assert main(["data", "prepare", "kitti_seg", "--raw", str(root), "--out", str(out), "--frames", "3", "--workers", "1"]) == 0
+    assert (out / "ImageSets" / "val.txt").read_text() == "000001\n"
+    assert check_kitti_seg(out) == []
+    ds = KITTISeg(out, "train", num_frames=2, num_points=8)
+    item = ds[0]
+    assert item["points"].shape == (2, 8, 3) and item["labels"].shape == (2, 8)
+    assert (item["labels"][0] == -1).all()  # past frames carry no labels
+    last = {tuple(np.round(p, 4)) for p in item["points"][1].tolist()}
+    car = (10.0, -2.0, -1.0)  # the car point of the labelled frame (Velodyne coordinates)
+    for p, lab in zip(item["points"][1].tolist(), item["labels"][1].tolist()):
+        assert lab == (1 if np.allclose(p, car, atol=1e-4) else 0)
+    assert any(np.allclose(p, car, atol=1e-4) for p in last)
+    assert torch.equal(ds[0]["points"], item["points"])  # deterministic resampling
+    with pytest.raises(ValueError, match="holds 3 frame"):
+        KITTISeg(out, "train", num_frames=4, num_points=8)[0]
+
+    run = tmp_path / "run"
+    rc = main(["train", "--preset", "kitti-seg-2f-direct", "--out", str(run), f"data.root={out}",
+               "data.params.num_points=32", "model.npoints=[16,8,4,2]", "train.epochs=1", "train.batch_size=1",
+               "log.progress=never", "log.tensorboard=false"])
+    assert rc == 0
+    res = json.loads((run / "results.json").read_text())
+    assert res["split"] == "val" and len(res["metrics"]["iou"]) == 3 and 0 <= res["metrics"]["miou"] <= 1
+
+    # damage: a missing list entry, wrong keys, labels out of range, NaN
+    (out / "ImageSets" / "train.txt").write_text("0\n7\n")
+    np.savez(out / "000002.npz", pts=np.zeros((3, 3)))
+    with np.load(out / "000001.npz") as z:
+        d = dict(z)
+    np.savez(out / "000003.npz", **{**d, "labels": d["labels"] + 5})
+    d["points"] = d["points"].copy()
+    d["points"][0, 0] = np.nan
+    np.savez(out / "000004.npz", **d)
+    problems = check_kitti_seg(out)
+    text = "\n".join(problems)
+    assert "train.txt: 1 listed frame(s) are not prepared: 000007" in text
+    assert "000002.npz lacks key(s) points, frame_sizes, labels" in text
+    assert "000003.npz: labels outside 0..2" in text
+    assert "000004.npz: points hold NaN or inf" in text
+    assert main(["data", "check", "kitti_seg", str(out)]) == 1
+    assert "4 problem(s)" in capsys.readouterr().out

@@ -21,6 +21,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+import torch
 
 EARTH_RADIUS = 6378137.0  # the devkit's value (m)
 CLASS_IDS = {"Car": 1, "Pedestrian": 2, "Cyclist": 2}
@@ -167,10 +168,38 @@ def read_oxts(path: Path) -> np.ndarray:
     return vals
 
 
-def prepare_frame(root: Path, index: int, out: Path, num_frames: int, mapping: list | None) -> None:
+IMAGE_SIZE = (1242, 375)  # the usual KITTI image (width, height), used when image_2 is absent
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) of a PNG from its IHDR chunk (no image library needed)."""
+    head = Path(path).read_bytes()[:24]
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise ValueError(f"{path} is not a PNG file")
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def in_camera_view(points_velo: np.ndarray, calib: dict[str, np.ndarray], size: tuple[int, int]) -> np.ndarray:
+    """Mask of Velodyne points in front of camera 2 that project inside its image: the
+    labels (``label_2``) only cover objects seen in that image, so points outside its view
+    would be labelled background whatever they are."""
+    rect = velo_to_rect(points_velo, calib)
+    P = calib.get("P2")
+    if P is None:
+        raise ValueError("the calibration lacks P2 (camera 2's projection), needed to keep the points in view")
+    uvw = np.concatenate([rect, np.ones((len(rect), 1))], 1) @ P.T
+    z = uvw[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = uvw[:, 0] / z, uvw[:, 1] / z
+    return (z > 0.1) & (u >= 0) & (u < size[0]) & (v >= 0) & (v < size[1])
+
+
+def prepare_frame(root: Path, index: int, out: Path, num_frames: int, mapping: list | None, fov: bool = True) -> None:
     """One object-benchmark frame -> ``out``: ``points (sum N_t, 3)`` + ``frame_sizes (T,)``
     (oldest first, the last is the labelled frame; earlier frames from the raw drive, moved
-    into the labelled frame's Velodyne coordinates with the OXTS poses), ``labels (N_T,)``."""
+    into the labelled frame's Velodyne coordinates with the OXTS poses), ``labels (N_T,)``.
+    ``fov``: keep only the points in camera 2's view (:func:`in_camera_view`), in every frame
+    (the past frames are already in the labelled frame's coordinates)."""
     from ..utils.atomic import atomic_savez
 
     obj = root / "object" / "training"
@@ -193,5 +222,109 @@ def prepare_frame(root: Path, index: int, out: Path, num_frames: int, mapping: l
             velo = read_velodyne(drive_dir / "velodyne_points" / "data" / f"{i:010d}.bin")[:, :3].astype(np.float64)
             frames.append(to_frame(velo, poses[k], poses[-1], calib["Tr_imu_to_velo"]))
         frames.append(pts)
+    if fov:
+        img = obj / "image_2" / f"{name}.png"
+        size = png_size(img) if img.exists() else IMAGE_SIZE
+        keep = in_camera_view(pts, calib, size)
+        labels = labels[keep]
+        frames = [f[in_camera_view(f, calib, size)] for f in frames[:-1]] + [pts[keep]]
+        if not keep.any():
+            raise ValueError(f"no point of {name}.bin is in camera 2's view")
     sizes = np.array([len(f) for f in frames], dtype=np.int64)
     atomic_savez(out, points=np.concatenate(frames).astype(np.float32), frame_sizes=sizes, labels=labels)
+
+
+# ----------------------------------------------------------------------------- loader
+
+
+def read_prepared(path: Path) -> tuple[list[np.ndarray], np.ndarray]:
+    """Frames ``[(N_t, 3)]`` (oldest first) and the labels of the last frame of a prepared
+    ``<index>.npz``; every inconsistency names the file."""
+    from .io import naming_file
+
+    with naming_file(path), np.load(path, allow_pickle=False) as z:
+        missing = [k for k in ("points", "frame_sizes", "labels") if k not in z.files]
+        if missing:
+            raise ValueError(f"{path} lacks key(s) {', '.join(missing)} (it has {', '.join(z.files)})")
+        pts, sizes, labels = z["points"], z["frame_sizes"], z["labels"]
+    if pts.ndim != 2 or pts.shape[1] != 3 or sizes.ndim != 1 or len(sizes) == 0 or (sizes < 0).any() or int(sizes.sum()) != len(pts):
+        raise ValueError(f"{path}: points {pts.shape} do not match frame_sizes {sizes.tolist()[:8]}")
+    if labels.shape != (int(sizes[-1]),):
+        raise ValueError(f"{path}: labels {labels.shape} do not match the labelled (last) frame's {int(sizes[-1])} points")
+    if not np.isfinite(pts).all():
+        raise ValueError(f"{path}: points hold NaN or inf")
+    if len(labels) and (labels.min() < 0 or labels.max() >= len(CLASSES)):
+        raise ValueError(f"{path}: labels outside 0..{len(CLASSES) - 1} ({', '.join(CLASSES)})")
+    return np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1]), labels.astype(np.int64)
+
+
+def read_split(path: Path) -> list[str]:
+    """Frame names (``000123``) of an ImageSets list (one index per line)."""
+    names = []
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        v = line.strip()
+        if not v:
+            continue
+        if not v.isdigit():
+            raise ValueError(f"{path}:{n}: a split list holds one frame index per line, got {v[:30]!r}")
+        names.append(f"{int(v):06d}")
+    return names
+
+
+class KITTISeg(torch.utils.data.Dataset):
+    """Prepared KITTI segmentation frames (``meteornet data prepare kitti_seg``) of one split.
+
+    Split lists: ``root/ImageSets/<split>.txt`` (the train / val lists of Frustum PointNet and
+    3DOP, 3,712 / 3,769 frames; ``prepare`` copies ``<raw>/ImageSets`` when present), or
+    ``split_file``. Items: ``points (T, num_points, 3)`` float32 in the labelled frame's
+    Velodyne coordinates (oldest first, the last is the labelled frame), ``labels (T,
+    num_points)`` int64 with 0 background, 1 car, 2 pedestrian / cyclist on the last frame and
+    ``ignore_index`` on the earlier ones (they carry no labels), ``sequence_id``. Each frame is
+    resampled to ``num_points`` as a function of (seed, sample, frame)."""
+
+    def __init__(self, root: str | os.PathLike, split: str, num_frames: int, num_points: int = 16384, seed: int = 0,
+                 split_file: str | os.PathLike | None = None, ignore_index: int = -1):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"KITTI segmentation folder {self.root} does not exist")
+        if split_file is None:
+            split_file = self.root / "ImageSets" / f"{'val' if split == 'test' else split}.txt"
+            if not Path(split_file).exists():
+                raise FileNotFoundError(f"{split_file} does not exist: put the KITTI train/val lists (ImageSets/train.txt, "
+                                        "val.txt, e.g. from Frustum PointNet's kitti/image_sets) there or pass data.params.split_file")
+        names = read_split(Path(split_file))
+        self.files = [self.root / f"{n}.npz" for n in names]
+        missing = [f.name for f in self.files if not f.exists()]
+        if missing:
+            raise FileNotFoundError(f"{len(missing)} frame(s) of {split_file} are not prepared in {self.root}: {', '.join(missing[:5])}")
+        if not self.files:
+            raise ValueError(f"{split_file} lists no frames")
+        self.num_frames, self.num_points, self.seed, self.ignore_index = num_frames, num_points, seed, ignore_index
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        from .msr_action import resample_indices
+
+        if not 0 <= i < len(self.files):
+            raise IndexError(f"sample {i} out of range for {len(self.files)} samples")
+        frames, labels = read_prepared(self.files[i])
+        if len(frames) < self.num_frames:
+            raise ValueError(f"{self.files[i]} holds {len(frames)} frame(s); num_frames={self.num_frames} needs "
+                             f"`meteornet data prepare kitti_seg --frames {self.num_frames}`")
+        frames = frames[len(frames) - self.num_frames :]
+        pts, labs = [], []
+        for t, f in enumerate(frames):
+            if len(f) == 0:
+                raise ValueError(f"{self.files[i]}: frame {t} holds no points")
+            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, i, t])))
+            idx = resample_indices(len(f), self.num_points, rng)
+            pts.append(f[idx])
+            last = t == self.num_frames - 1
+            labs.append(labels[idx] if last else np.full(self.num_points, self.ignore_index, np.int64))
+        return {"points": torch.from_numpy(np.stack(pts)), "labels": torch.from_numpy(np.stack(labs)),
+                "sequence_id": torch.tensor(i)}
+
+    def describe(self) -> dict:
+        return {"class": "KITTISeg", "root": str(self.root), "files": len(self.files), "num_points": self.num_points}

@@ -163,11 +163,15 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
 
 
 def prepare_kitti_seg(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
-                      progress: bool | None = None, num_frames: int = 1) -> Summary:
-    """``raw``: ``object/training/{velodyne,calib,label_2}``, and for ``num_frames > 1`` also
-    ``devkit/mapping/{train_mapping,train_rand}.txt`` and the raw drives ``raw/<date>/<drive>/
-    {velodyne_points,oxts}/data``. Writes ``<index>.npz`` per labelled frame (see
+                      progress: bool | None = None, num_frames: int = 1, fov: bool = True) -> Summary:
+    """``raw``: ``object/training/{velodyne,calib,label_2}`` (``image_2`` optional: its image
+    sizes bound the camera view), for ``num_frames > 1`` also ``devkit/mapping/
+    {train_mapping,train_rand}.txt`` and the raw drives ``raw/<date>/<drive>/
+    {velodyne_points,oxts}/data``, and optionally ``ImageSets/{train,val}.txt`` (copied to the
+    output). Writes ``<index>.npz`` per labelled frame (see
     :func:`meteornet.data.kitti.prepare_frame`)."""
+    import shutil
+
     from .kitti import prepare_frame, read_mapping
 
     raw, out = Path(raw), Path(out)
@@ -179,11 +183,59 @@ def prepare_kitti_seg(raw: str | os.PathLike, out: str | os.PathLike, workers: i
     jobs = []
     for f in sorted(velo.glob("*.bin")):
         i = int(f.stem)
-        jobs.append((f.name, out / f"{f.stem}.npz", prepare_frame, (raw, i, out / f"{f.stem}.npz", num_frames, mapping)))
+        jobs.append((f.name, out / f"{f.stem}.npz", prepare_frame, (raw, i, out / f"{f.stem}.npz", num_frames, mapping, fov)))
     if not jobs:
         raise ValueError(f"{velo} holds no .bin files")
-    return run_jobs(jobs, workers, progress)
+    s = run_jobs(jobs, workers, progress)
+    for name in ("train.txt", "val.txt"):
+        src, dst = raw / "ImageSets" / name, out / "ImageSets" / name
+        if src.exists() and not dst.exists():
+            dst.parent.mkdir(exist_ok=True)
+            tmp = dst.with_name(f".{name}.tmp")
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, dst)
+    return s
+
+
+def check_kitti_seg(root: str | os.PathLike) -> list[str]:
+    """Problems of a prepared KITTI segmentation folder, each naming its file."""
+    from .kitti import read_prepared, read_split
+
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: folder does not exist"]
+    files = sorted(f for f in root.glob("*.npz") if f.stem.isdigit())
+    if not files:
+        return [f"{root}: no prepared frames (<index>.npz)"]
+    problems, sizes = [], set()
+    for f in files:
+        try:
+            frames, labels = read_prepared(f)
+        except ValueError as e:
+            problems.append(str(e) if str(e).startswith(str(f)) else f"{f}: {e}")
+            continue
+        sizes.add(len(frames))
+        empty = [t for t, fr in enumerate(frames) if len(fr) == 0]
+        if empty:
+            problems.append(f"{f}: empty frame(s) {empty}")
+    if len(sizes) > 1:
+        problems.append(f"{root}: frames were prepared with different --frames ({sorted(sizes)} frames per file)")
+    names = {f.stem for f in files}
+    for split in ("train", "val"):
+        lst = root / "ImageSets" / f"{split}.txt"
+        if not lst.exists():
+            problems.append(f"{lst}: missing (the {split} split list)")
+            continue
+        try:
+            listed = read_split(lst)
+        except ValueError as e:
+            problems.append(str(e))
+            continue
+        missing = [n for n in listed if n not in names]
+        if missing:
+            problems.append(f"{lst}: {len(missing)} listed frame(s) are not prepared: {', '.join(missing[:5])}")
+    return problems
 
 
 PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg}
-CHECKERS = {"msr_action": check_msr_action}
+CHECKERS = {"msr_action": check_msr_action, "kitti_seg": check_kitti_seg}

@@ -30,6 +30,7 @@ DATASET_SPLITS: dict[str, tuple[str, ...]] = {
     "kitti_flownet3d": ("test",),
     "flyingthings3d_flownet3d": ("train", "test"),
     "hplflownet": ("train", "test"),
+    "kitti_seg": ("train", "val"),
 }
 
 
@@ -191,6 +192,16 @@ def _hpl(cfg: dict, split: str, num_frames: int):
     sub = {"train": "train", "val": "val", "test": "val"}[split] if (root / "train").is_dir() else None
     return HPLFlowNetFolders(root / sub if sub else root, seed=cfg.get("data_seed", 0),
                              **_params(cfg, {"num_points", "depth_cut", "remove_ground"}))
+
+
+@register_dataset("kitti_seg", "seg")
+def _kitti_seg(cfg: dict, split: str, num_frames: int):
+    from .kitti import KITTISeg
+
+    if split == "test":
+        raise ValueError("kitti_seg has no test split with labels: evaluate on val (the paper's protocol)")
+    return KITTISeg(_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), ignore_index=cfg.get("ignore_index", -1),
+                    **_params(cfg, {"num_points", "split_file"}))
 
 
 class Clips(torch.utils.data.Dataset):
