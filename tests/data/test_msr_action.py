@@ -3,7 +3,13 @@ import pytest
 import torch
 
 from meteornet.cli import main
-from meteornet.data.msr_action import MSRAction3D, backproject, read_depth_bin, read_video, resample_indices
+from meteornet.data.msr_action import (
+    MSRAction3D,
+    backproject,
+    read_depth_bin,
+    read_video,
+    resample_indices,
+)
 from meteornet.data.prepare import check_msr_action, prepare_msr_action
 
 

@@ -1,7 +1,13 @@
 import pytest
 import torch
 
-from meteornet.data.registry import Clips, DiskCache, EpochItems, build_dataset, list_datasets
+from meteornet.data.registry import (
+    Clips,
+    DiskCache,
+    EpochItems,
+    build_dataset,
+    list_datasets,
+)
 from meteornet.data.synthetic_flow import FlowSceneConfig, SyntheticFlow
 from meteornet.data.transforms import Augment, sample_rng
 

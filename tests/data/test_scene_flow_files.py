@@ -3,7 +3,12 @@ import pytest
 import torch
 
 from meteornet.data.registry import build_dataset
-from meteornet.data.scene_flow_files import FlyingThings3DFlowNet3D, HPLFlowNetFolders, KITTIFlowNet3D, KITTIMultiFrame
+from meteornet.data.scene_flow_files import (
+    FlyingThings3DFlowNet3D,
+    HPLFlowNetFolders,
+    KITTIFlowNet3D,
+    KITTIMultiFrame,
+)
 
 rng = np.random.default_rng(0)
 

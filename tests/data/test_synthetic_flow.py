@@ -2,7 +2,11 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.data.synthetic_flow import FlowSceneConfig, SyntheticFlow, make_flow_sequence
+from meteornet.data.synthetic_flow import (
+    FlowSceneConfig,
+    SyntheticFlow,
+    make_flow_sequence,
+)
 
 
 def kabsch(p: np.ndarray, q: np.ndarray):

@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.data.synthetic_seg import CLASSES, MOTION_PAIRS, SegSceneConfig, SyntheticSeg, make_seg_sequence
+from meteornet.data.synthetic_seg import (
+    CLASSES,
+    MOTION_PAIRS,
+    SegSceneConfig,
+    SyntheticSeg,
+    make_seg_sequence,
+)
 
 
 def test_items_are_deterministic_and_shaped():

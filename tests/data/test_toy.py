@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.data.toy import CUBE, DIRECTIONS, STEP_RANGES, make_toy_particles, toy_splits
+from meteornet.data.toy import (
+    CUBE,
+    DIRECTIONS,
+    STEP_RANGES,
+    make_toy_particles,
+    toy_splits,
+)
 
 
 def test_paper_recipe_statistics():

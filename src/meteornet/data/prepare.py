@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 
 
-
 @dataclass
 class Summary:
     written: list[str] = field(default_factory=list)
@@ -117,7 +116,14 @@ def prepare_msr_action(raw: str | os.PathLike, out: str | os.PathLike, workers: 
 
 def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> list[str]:
     """Problems of a prepared MSRAction3D folder, each naming its file (empty: all good)."""
-    from .msr_action import NAME, NUM_CLASSES, TEST_SUBJECTS, TRAIN_SUBJECTS, parse_name, read_video
+    from .msr_action import (
+        NAME,
+        NUM_CLASSES,
+        TEST_SUBJECTS,
+        TRAIN_SUBJECTS,
+        parse_name,
+        read_video,
+    )
 
     root = Path(root)
     if not root.is_dir():
