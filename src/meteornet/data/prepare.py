@@ -243,5 +243,78 @@ def check_kitti_seg(root: str | os.PathLike) -> list[str]:
     return problems
 
 
-PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg}
-CHECKERS = {"msr_action": check_msr_action, "kitti_seg": check_kitti_seg}
+# ----------------------------------------------------------------------------- FlyingThings3D
+
+
+def prepare_flyingthings3d(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                           progress: bool | None = None, train_samples: int | None = 20000, test_samples: int | None = 2000,
+                           num_points: int = 8192, seed: int = 0, depth_cut: float = 35.0,
+                           occlusion_tol: float = 1.0) -> Summary:
+    """Raw FlyingThings3D (``disparity/``, ``disparity_change/``, ``optical_flow/``; see
+    :mod:`meteornet.data.flyingthings3d`) -> ``out/train/<L>_<NNNN>_<t>.npz`` and
+    ``out/test/...``: ``train_samples`` / ``test_samples`` 4-frame sequences drawn from the
+    TRAIN / TEST videos (the paper: 20,000 / 2,000; None = all)."""
+    from .flyingthings3d import prepare_sample, sample_list
+
+    raw, out = Path(raw), Path(out)
+    if not (raw / "disparity").is_dir():
+        raise FileNotFoundError(f"{raw / 'disparity'} does not exist (expected the raw FlyingThings3D release under {raw})")
+    jobs = []
+    for split, count, sub in (("TRAIN", train_samples, "train"), ("TEST", test_samples, "test")):
+        for letter, number, t in sample_list(raw, split, count, seed):
+            dst = out / sub / f"{letter}_{number}_{t:04d}.npz"
+            jobs.append((f"{split}/{letter}/{number}/{t:04d}", dst, prepare_sample,
+                         (raw, split, letter, number, t, dst, num_points, seed, depth_cut, occlusion_tol)))
+    if not jobs:
+        raise ValueError(f"{raw / 'disparity'} holds no TRAIN or TEST videos (<SPLIT>/<A|B|C>/<NNNN>/left/*.pfm)")
+    for sub in ("train", "test"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    return run_jobs(jobs, workers, progress)
+
+
+def _check_flow_file(f: Path, num_frames: int = 4) -> list[str]:
+    from .scene_flow_files import MultiFrameFiles
+
+    ds = MultiFrameFiles([f], 1, 0, num_frames)
+    try:
+        frames, flow, mask, backward = ds.read(0)
+    except ValueError as e:
+        return [str(e) if str(e).startswith(str(f)) else f"{f}: {e}"]
+    problems = []
+    if not mask.any():
+        problems.append(f"{f}: mask is all False (no valid reference point)")
+    if np.abs(flow).max() > 1e3:
+        problems.append(f"{f}: flow reaches {np.abs(flow).max():.3g} (broken disparity?)")
+    return problems
+
+
+def check_flyingthings3d(root: str | os.PathLike) -> list[str]:
+    """Problems of a prepared multi-frame FlyingThings3D folder (``train/``, ``test/``)."""
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: folder does not exist"]
+    problems = []
+    for sub in ("train", "test"):
+        files = sorted((root / sub).glob("*.npz")) if (root / sub).is_dir() else []
+        if not files:
+            problems.append(f"{root / sub}: no samples (the {sub} split is empty)")
+        for f in files:
+            problems += _check_flow_file(f)
+    return problems
+
+
+def check_kitti_meteornet(root: str | os.PathLike) -> list[str]:
+    """Problems of a folder of MeteorNet's multi-frame KITTI ``<id>.npz`` files."""
+    root = Path(root)
+    files = sorted(root.glob("*.npz")) if root.is_dir() else []
+    if not files:
+        return [f"{root}: no <id>.npz samples"]
+    problems = [p for f in files for p in _check_flow_file(f)]
+    if len(files) <= 100:
+        problems.append(f"{root}: {len(files)} samples; the paper's split trains on the first 100 and tests on the rest")
+    return problems
+
+
+PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg, "flyingthings3d": prepare_flyingthings3d}
+CHECKERS = {"msr_action": check_msr_action, "kitti_seg": check_kitti_seg, "flyingthings3d": check_flyingthings3d,
+            "kitti_meteornet": check_kitti_meteornet}

@@ -31,6 +31,7 @@ DATASET_SPLITS: dict[str, tuple[str, ...]] = {
     "flyingthings3d_flownet3d": ("train", "test"),
     "hplflownet": ("train", "test"),
     "kitti_seg": ("train", "val"),
+    "flyingthings3d_meteornet": ("train", "test"),
 }
 
 
@@ -180,6 +181,13 @@ def _kitti_mn(cfg: dict, split: str, num_frames: int):
 
     return KITTIMultiFrame(_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0),
                            **_params(cfg, {"num_points", "names", "num_train"}))
+
+
+@register_dataset("flyingthings3d_meteornet", "flow")
+def _ft3d_mn(cfg: dict, split: str, num_frames: int):
+    from .scene_flow_files import FlyingThings3DMultiFrame
+
+    return FlyingThings3DMultiFrame(_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), **_params(cfg, {"num_points"}))
 
 
 @register_dataset("hplflownet", "flow")

@@ -68,18 +68,24 @@ class _FlowFiles(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         if not 0 <= i < len(self.files):
             raise IndexError(f"sample {i} out of range for {len(self.files)} samples")
-        frames, flow, mask = self.read(i)
+        frames, flow, mask, *rest = self.read(i)
+        backward = rest[0][len(frames) - self.num_frames :] if rest and rest[0] is not None else None
         frames = frames[len(frames) - self.num_frames :]
         ref = self.num_frames - 2
-        pts, out_flow, out_mask = [], None, None
+        pts, bflow, out_flow, out_mask = [], [], None, None
         for t, f in enumerate(frames):
             rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, i, t])))
             idx = resample_indices(len(f), self.num_points, rng)
             pts.append(f[idx])
+            if backward is not None:
+                bflow.append(np.zeros((self.num_points, 3), np.float32) if backward[t] is None else backward[t][idx])
             if t == ref:
                 out_flow, out_mask = flow[idx], mask[idx]
-        return {"points": torch.from_numpy(np.stack(pts)), "flow": torch.from_numpy(out_flow.astype(np.float32)),
+        item = {"points": torch.from_numpy(np.stack(pts)), "flow": torch.from_numpy(out_flow.astype(np.float32)),
                 "mask": torch.from_numpy(out_mask.astype(bool)), "sequence_id": torch.tensor(i)}
+        if backward is not None:
+            item["backward_flow"] = torch.from_numpy(np.stack(bflow).astype(np.float32))
+        return item
 
     def describe(self) -> dict:
         return {"class": type(self).__name__, "files": len(self.files), "protocol": self.protocol}
@@ -127,13 +133,41 @@ class KITTIFlowNet3D(_FlowFiles):
         return [p1, p2], gt, np.ones(len(p1), bool)
 
 
-class KITTIMultiFrame(_FlowFiles):
-    """MeteorNet's multi-frame KITTI scene flow ``<id>.npz`` (``points1..points4``, ``flow``,
-    ``mask``): 150 samples; the paper trains on the first 100 (by name) and tests on the last
-    50 (``split``), or pass ``names``."""
+class MultiFrameFiles(_FlowFiles):
+    """MeteorNet's multi-frame ``.npz`` (``points1..points4``, ``flow``, ``mask`` of
+    ``points1``; optionally ``backward_flow1`` / ``backward_flow3``, the flow of frames t and
+    t-1 to their predecessors, for chained-flow grouping)."""
+
+    frame_keys = ("points4", "points3", "points1", "points2")  # t-2, t-1, t (reference), t+1
+    backward_keys = (None, "backward_flow3", "backward_flow1", None)  # t-2's predecessor is not in the sample
+
+    def read(self, i):
+        p = self.files[i]
+        z = _load_npz(p, (*self.frame_keys, "flow", "mask"))
+        frames = [_check_points(p, k, z[k]) for k in self.frame_keys]
+        flow = _check_points(p, "flow", z["flow"])
+        if len(flow) != len(frames[2]) or z["mask"].shape != (len(frames[2]),):
+            raise ValueError(f"{p}: flow {flow.shape} / mask {z['mask'].shape} do not match points1 {frames[2].shape}")
+        backward = None
+        with np.load(p, allow_pickle=False) as zz:
+            if all(k in zz.files for k in self.backward_keys if k):
+                backward = []
+                for k, f in zip(self.backward_keys, frames):
+                    if k is None:
+                        backward.append(None)
+                        continue
+                    b = _check_points(p, k, zz[k])
+                    if b.shape != f.shape:
+                        raise ValueError(f"{p}: {k} {b.shape} does not match its frame {f.shape}")
+                    backward.append(b)
+        return frames, flow, z["mask"].astype(bool), backward
+
+
+class KITTIMultiFrame(MultiFrameFiles):
+    """MeteorNet's multi-frame KITTI scene flow ``<id>.npz``: 150 samples; the paper trains on
+    the first 100 (by name) and tests on the last 50 (``split``), or pass ``names``."""
 
     protocol = "FlowNet3D-style (MeteorNet multi-frame KITTI)"
-    frame_keys = ("points4", "points3", "points1", "points2")  # t-2, t-1, t (reference), t+1
 
     def __init__(self, root: str | os.PathLike, split: str, num_frames: int = 3, num_points: int = 16384, seed: int = 0,
                  names: list[str] | None = None, num_train: int = 100):
@@ -148,14 +182,20 @@ class KITTIMultiFrame(_FlowFiles):
             files = files[num_train:]
         super().__init__(files, num_points, seed, num_frames)
 
-    def read(self, i):
-        p = self.files[i]
-        z = _load_npz(p, (*self.frame_keys, "flow", "mask"))
-        frames = [_check_points(p, k, z[k]) for k in self.frame_keys]
-        flow = _check_points(p, "flow", z["flow"])
-        if len(flow) != len(frames[2]) or len(z["mask"]) != len(frames[2]):
-            raise ValueError(f"{p}: flow {flow.shape} / mask {z['mask'].shape} do not match points1 {frames[2].shape}")
-        return frames, flow, z["mask"].astype(bool)
+
+class FlyingThings3DMultiFrame(MultiFrameFiles):
+    """4-frame FlyingThings3D samples made by ``meteornet data prepare flyingthings3d``
+    (``root/train/*.npz``, ``root/test/*.npz``; see :mod:`meteornet.data.flyingthings3d`)."""
+
+    protocol = "FlowNet3D-style (MeteorNet multi-frame FlyingThings3D: independent samples, occlusion mask)"
+
+    def __init__(self, root: str | os.PathLike, split: str, num_frames: int = 4, num_points: int = 8192, seed: int = 0):
+        if not 2 <= num_frames <= 4:
+            raise ValueError(f"the prepared FlyingThings3D samples hold 4 frames: num_frames must be 2..4, got {num_frames}")
+        folder = Path(root) / ("train" if split == "train" else "test")
+        if not folder.is_dir():
+            raise FileNotFoundError(f"{folder} does not exist (made by `meteornet data prepare flyingthings3d`)")
+        super().__init__(sorted(folder.glob("*.npz")), num_points, seed, num_frames)
 
 
 class HPLFlowNetFolders(_FlowFiles):

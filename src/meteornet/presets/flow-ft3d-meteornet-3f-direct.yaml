@@ -1,0 +1,23 @@
+# MeteorNet-flow (direct grouping), 3 frames, on the 4-frame FlyingThings3D
+# samples made by `meteornet data prepare flyingthings3d` (20,000 train / 2,000 test, as the
+# paper's Table 3), 2048 points per frame, random rotation about the vertical (camera y)
+# axis. Then fine-tune on KITTI with flow-kitti-meteornet-3f-direct and
+# train.init_from=<this run's best.pt>. data.root=<the prepared folder>.
+name: flow-ft3d-meteornet-3f-direct
+task: flow
+seed: 0
+num_frames: 3
+model:
+  name: meteornet_flow
+  in_channels: 0
+  grouping: direct
+data:
+  name: flyingthings3d_meteornet
+  root: null
+  params: {num_points: 2048}
+  augment: {rotate_z: 180, vertical_axis: 1}
+train:
+  epochs: 150
+  batch_size: 16
+  lr: 1.0e-3
+eval: {split: test}
