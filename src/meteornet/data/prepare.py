@@ -315,6 +315,87 @@ def check_kitti_meteornet(root: str | os.PathLike) -> list[str]:
     return problems
 
 
-PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg, "flyingthings3d": prepare_flyingthings3d}
+# ----------------------------------------------------------------------------- Synthia 4D
+
+
+def prepare_synthia(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                    progress: bool | None = None, num_points: int = 16384, downsample: float = 4.0, seed: int = 0,
+                    file_list: str | os.PathLike | None = None) -> Summary:
+    """Raw SYNTHIA-SEQS folders -> ``out/<SEQ>-<FFFFFF>.npz`` (see :mod:`meteornet.data.synthia`);
+    every frame of every sequence, or those of ``file_list``. Frames of sequences outside the
+    paper's splits are prepared too and reported as skipped-from-splits in the summary."""
+    from .synthia import prepare_frame, read_file_list, sequence_frames, split_of
+
+    raw, out = Path(raw), Path(out)
+    if not raw.is_dir():
+        raise FileNotFoundError(f"raw folder {raw} does not exist")
+    frames = read_file_list(Path(file_list)) if file_list else sequence_frames(raw)
+    if not frames:
+        raise ValueError(f"{raw} holds no SYNTHIA-SEQS-*/Depth/Stereo_Left/Omni_B/*.png frames")
+    notes = sorted({seq for seq, _ in frames if split_of(seq) is None})
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(f"{seq}/{fr:06d}", out / f"{seq}-{fr:06d}.npz", prepare_frame,
+             (raw, seq, fr, out / f"{seq}-{fr:06d}.npz", num_points, downsample, 25.0, seed)) for seq, fr in frames]
+    s = run_jobs(jobs, workers, progress)
+    s.skipped += [(seq, "prepared, but in none of the paper's splits (use data.params.file_list)") for seq in notes]
+    return s
+
+
+def check_synthia(root: str | os.PathLike, num_points: int | None = None) -> list[str]:
+    """Problems of a prepared Synthia folder: unreadable or malformed frames, NaN, raw ids
+    that should not be there (Sky / Reserved) or out of range, and the split coverage."""
+    from .synthia import DROPPED_IDS, NAME, RAW_TO_LABEL, SPLIT_FRAMES, SPLITS, split_of
+
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: folder does not exist"]
+    files = sorted(f for f in root.glob("*.npz") if not f.name.startswith("."))
+    if not files:
+        return [f"{root}: no prepared frames (<SEQ>-<FFFFFF>.npz)"]
+    problems, counts = [], {k: 0 for k in SPLITS}
+    for f in files:
+        m = NAME.match(f.name)
+        if not m:
+            problems.append(f"{f.name}: not a prepared Synthia name (SYNTHIA-SEQS-XX-WEATHER-FFFFFF.npz)")
+            continue
+        try:
+            with np.load(f, allow_pickle=False) as z:
+                missing = [k for k in ("pc", "rgb", "semantic", "center") if k not in z.files]
+                if missing:
+                    problems.append(f"{f.name}: lacks key(s) {', '.join(missing)}")
+                    continue
+                pc, rgb, sem, center = z["pc"], z["rgb"], z["semantic"], z["center"]
+        except Exception as e:  # noqa: BLE001 - reported per file
+            problems.append(f"{f.name}: unreadable ({type(e).__name__}: {e})")
+            continue
+        if num_points is None:
+            num_points = len(pc)  # the first frame sets the size (16384 unless prepared with --points)
+        if pc.shape != (num_points, 3) or rgb.shape != (num_points, 3) or sem.shape != (num_points,) or center.shape != (3,):
+            problems.append(f"{f.name}: shapes pc {pc.shape}, rgb {rgb.shape}, semantic {sem.shape}, center {center.shape}; "
+                            f"expected ({num_points}, 3), ({num_points}, 3), ({num_points},), (3,)")
+            continue
+        if not (np.isfinite(pc).all() and np.isfinite(center).all()):
+            problems.append(f"{f.name}: NaN or inf coordinates")
+        if not np.isfinite(rgb).all() or rgb.min() < 0 or rgb.max() > 1:
+            problems.append(f"{f.name}: rgb outside [0, 1]")
+        if sem.max() >= len(RAW_TO_LABEL):
+            problems.append(f"{f.name}: semantic ids above {len(RAW_TO_LABEL) - 1}")
+        elif np.isin(sem, DROPPED_IDS).any():
+            problems.append(f"{f.name}: holds Sky / Reserved points (ids {sorted(set(sem[np.isin(sem, DROPPED_IDS)].tolist()))})")
+        elif np.isfinite(pc).all() and np.abs(pc - center).max() >= 25.0 + 1e-3:
+            problems.append(f"{f.name}: points beyond the 25 m crop around center")
+        split = split_of(m.group(1))
+        if split:
+            counts[split] += 1
+    for split, n in counts.items():
+        if n == 0:
+            problems.append(f"{root}: the {split} split ({', '.join(SPLITS[split])}) has no frame")
+        elif n != SPLIT_FRAMES[split]:
+            print(f"note: {split} has {n} frames (the paper's full split: {SPLIT_FRAMES[split]})")
+    return problems
+
+
+PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg, "flyingthings3d": prepare_flyingthings3d,
+             "synthia": prepare_synthia}
 CHECKERS = {"msr_action": check_msr_action, "kitti_seg": check_kitti_seg, "flyingthings3d": check_flyingthings3d,
-            "kitti_meteornet": check_kitti_meteornet}
+            "kitti_meteornet": check_kitti_meteornet, "synthia": check_synthia}

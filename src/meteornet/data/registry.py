@@ -190,6 +190,14 @@ def _ft3d_mn(cfg: dict, split: str, num_frames: int):
     return FlyingThings3DMultiFrame(_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), **_params(cfg, {"num_points"}))
 
 
+@register_dataset("synthia", "seg")
+def _synthia(cfg: dict, split: str, num_frames: int):
+    from .synthia import Synthia4D
+
+    return Synthia4D(_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), ignore_index=cfg.get("ignore_index", -1),
+                     **_params(cfg, {"num_points", "file_list", "flow_root", "rgb"}))
+
+
 @register_dataset("hplflownet", "flow")
 def _hpl(cfg: dict, split: str, num_frames: int):
     from .scene_flow_files import HPLFlowNetFolders

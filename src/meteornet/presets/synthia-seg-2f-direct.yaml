@@ -1,0 +1,24 @@
+# Synthia 4D semantic segmentation (paper Table 3): MeteorNet-seg-m, 2 frames, direct grouping.
+# 12 classes (Void ignored), 8192 points per frame with rgb, the paper's split (sequences
+# 1, 2, 4 train without sunset / spring / fog; 05-FOG val; 06-SUNSET / 06-SPRING test),
+# the original's schedule (lr 1.6e-3, batch 12) and augmentation (flip, scale 0.8-1.2,
+# rotation about the vertical y axis). data.root=<folder made by `meteornet data prepare synthia`>.
+name: synthia-seg-2f-direct
+task: seg
+seed: 0
+num_frames: 2
+model:
+  name: meteornet_seg_m
+  in_channels: 3
+  num_classes: 12
+  grouping: direct
+data:
+  name: synthia
+  root: null
+  params: {num_points: 8192}
+  augment: {rotate_z: 180, vertical_axis: 1, flip_x: true, scale: [0.8, 1.2], scale_per_axis: false}
+train:
+  epochs: 150
+  batch_size: 12
+  lr: 1.6e-3
+eval: {split: test}

@@ -1,0 +1,138 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+cv2 = pytest.importorskip("cv2", reason="the Synthia reader needs opencv-python-headless (the synthia extra)")
+
+from meteornet.cli import main  # noqa: E402
+from meteornet.data.prepare import check_synthia  # noqa: E402
+from meteornet.data.synthia import (  # noqa: E402
+    RAW_TO_LABEL,
+    VIEWS,
+    Synthia4D,
+    read_file_list,
+    read_pose,
+    split_of,
+    view_points,
+)
+
+H, W = 8, 12
+F, CX, CY = 10.0, 6.0, 4.0
+
+
+def _pose_file(path, translation):
+    m = np.eye(4)
+    m[:3, 3] = -np.asarray(translation)  # stored negated, column-major
+    path.write_text(" ".join(f"{v:g}" for v in m.T.reshape(-1)))
+
+
+def _sequence(raw, seq, frames, car_id=8):
+    d = raw / seq
+    (d / "CameraParams").mkdir(parents=True)
+    (d / "CameraParams" / "intrinsics.txt").write_text(f"{F}\n0\n{CX}\n0\n{CY}\n")
+    for k, view in enumerate(VIEWS):
+        for sub in ("Depth", "RGB", "GT/LABELS", "CameraParams"):
+            (d / sub / "Stereo_Left" / view).mkdir(parents=True)
+        for fr in frames:
+            name = f"{fr:06d}"
+            depth = np.full((H, W, 3), 1000, np.uint16)  # 10 m
+            depth[:, :, 0] = 1000 + 100 * k  # OpenCV's channel 0 holds the depth: 10, 11, 12, 13 m per view
+            cv2.imwrite(str(d / "Depth" / "Stereo_Left" / view / f"{name}.png"), depth)
+            rgb = np.zeros((H, W, 3), np.uint8)
+            rgb[..., 2] = 255  # BGR: pure red
+            cv2.imwrite(str(d / "RGB" / "Stereo_Left" / view / f"{name}.png"), rgb)
+            lab = np.zeros((H, W, 3), np.uint16)
+            lab[:, :, 2] = 3  # the class id is the first (red) channel: Road
+            lab[0, :, 2] = 1  # Sky: dropped
+            lab[1, :3, 2] = 13  # Reserved: dropped
+            lab[2, :, 2] = car_id
+            lab[3, 0, 2] = 0  # Void: ignored
+            cv2.imwrite(str(d / "GT" / "LABELS" / "Stereo_Left" / view / f"{name}.png"), lab)
+            _pose_file(d / "CameraParams" / "Stereo_Left" / view / f"{name}.txt", (1.0 + fr, 2.0, 3.0))
+
+
+def test_known_pixel_pose_labels_and_splits(tmp_path):
+    raw = tmp_path / "raw"
+    _sequence(raw, "SYNTHIA-SEQS-01-DAWN", [0])
+    p = raw / "SYNTHIA-SEQS-01-DAWN" / "CameraParams" / "Stereo_Left" / "Omni_F" / "000000.txt"
+    np.testing.assert_array_equal(read_pose(p)[:3, 3], [1.0, 2.0, 3.0])
+    world, rgb, ids, pose = view_points(raw / "SYNTHIA-SEQS-01-DAWN", "Omni_B", 0, (F, CX, CY))
+    # pixel (u, v) = (2, 3), depth 10 m: camera (-(2 - 6) / 10 * 10, (3 - 4) / 10 * 10, 10) = (4, -1, 10), + (1, 2, 3)
+    np.testing.assert_allclose(world[3 * W + 2], [5.0, 1.0, 13.0])
+    assert rgb[0].tolist() == [255, 0, 0] and ids[0] == 1 and ids[2 * W] == 8
+    assert RAW_TO_LABEL[[0, 2, 8, 12, 15]].tolist() == [-1, 0, 6, 10, 11]
+    assert [split_of(s) for s in ("SYNTHIA-SEQS-01-DAWN", "SYNTHIA-SEQS-05-FOG", "SYNTHIA-SEQS-06-SUNSET",
+                                  "SYNTHIA-SEQS-01-SUNSET", "SYNTHIA-SEQS-04-WINTERNIGHT")] == ["train", "val", "test", None, "train"]
+    (tmp_path / "l.txt").write_text("SYNTHIA-SEQS-01-DAWN/Depth/Stereo_Left/Omni_B/000007.png 1\nSYNTHIA-SEQS-05-FOG-000002\n\n")
+    assert read_file_list(tmp_path / "l.txt") == [("SYNTHIA-SEQS-01-DAWN", 7), ("SYNTHIA-SEQS-05-FOG", 2)]
+    (tmp_path / "bad.txt").write_text("frame_7\n")
+    with pytest.raises(ValueError, match="bad.txt:1: expected SYNTHIA-SEQS"):
+        read_file_list(tmp_path / "bad.txt")
+
+
+def test_prepare_check_load_and_train(tmp_path, capsys):
+    raw = tmp_path / "raw"
+    for seq in ("SYNTHIA-SEQS-01-DAWN", "SYNTHIA-SEQS-05-FOG", "SYNTHIA-SEQS-06-SUNSET"):
+        _sequence(raw, seq, [0, 1])
+    _sequence(raw, "SYNTHIA-SEQS-01-SUNSET", [0])  # in no split
+    out = tmp_path / "prepared"
+    assert main(["data", "prepare", "synthia", "--raw", str(raw), "--out", str(out), "--points", "64", "--workers", "1"]) == 0
+    report = capsys.readouterr().out
+    assert "7 written" in report and "SYNTHIA-SEQS-01-SUNSET: prepared, but in none of the paper's splits" in report
+    with np.load(out / "SYNTHIA-SEQS-01-DAWN-000001.npz") as z:
+        pc, rgb, sem, center = z["pc"], z["rgb"], z["semantic"], z["center"]
+    assert pc.shape == (64, 3) and sem.dtype == np.uint8
+    np.testing.assert_allclose(center, [2.0, 2.0, 3.0])  # the last view's camera position at frame 1
+    assert not np.isin(sem, [1, 13, 14]).any() and set(sem.tolist()) <= {0, 3, 8}
+    np.testing.assert_allclose(rgb, np.tile([1.0, 0.0, 0.0], (64, 1)))
+    assert set(np.round(pc[:, 2] - 3.0, 4).tolist()) <= {10.0, 11.0, 12.0, 13.0}  # each view's depth, + z offset 3
+    assert len(np.unique(pc, axis=0)) == 64  # farthest point sampling picks distinct points
+    assert check_synthia(out) == []
+
+    ds = Synthia4D(out, "train", num_frames=3, num_points=16)
+    assert len(ds) == 2
+    item = ds[0]  # frame 0: the sequence start repeats it
+    assert item["points"].shape == (3, 16, 3) and item["features"].shape == (3, 16, 3) and item["labels"].shape == (3, 16)
+    assert ds._frames(0) == [("SYNTHIA-SEQS-01-DAWN", 0)] * 3 and ds._frames(1)[-2:] == [("SYNTHIA-SEQS-01-DAWN", 0), ("SYNTHIA-SEQS-01-DAWN", 1)]
+    assert set(item["labels"].unique().tolist()) <= {-1, 1, 6}
+    z = item["points"][..., 2]
+    assert float(z.min()) >= 10.0 - 1e-4 and float(z.max()) <= 13.0 + 1e-4  # relative to the camera position
+    assert torch.equal(ds[1]["points"], ds[1]["points"])
+    assert len(Synthia4D(out, "val", 2, 16)) == 2 and len(Synthia4D(out, "test", 2, 16)) == 2
+
+    run = tmp_path / "run"
+    small = ["data.params.num_points=32", "model.npoints=[16,8,4,2]", "train.epochs=1", "train.batch_size=2",
+             "log.progress=never", "log.tensorboard=false"]
+    assert main(["train", "--preset", "synthia-seg-2f-direct", "--out", str(run), f"data.root={out}", *small]) == 0
+    res = json.loads((run / "results.json").read_text())
+    assert res["split"] == "test" and len(res["metrics"]["iou"]) == 12
+
+    # chained-flow grouping reads the backward flow of every prepared point from flow_root
+    capsys.readouterr()
+    assert main(["train", "--preset", "synthia-seg-2f-chained", "--out", str(tmp_path / "c0"), f"data.root={out}", *small]) != 0
+    assert "chained-flow grouping needs the backward flow" in capsys.readouterr().err
+    flow = tmp_path / "flow"
+    flow.mkdir()
+    for f in out.glob("*.npz"):
+        np.savez(flow / f.name, backward_flow=np.zeros((64, 3), np.float32))
+    assert main(["train", "--preset", "synthia-seg-2f-chained", "--out", str(tmp_path / "c1"), f"data.root={out}",
+                 f"data.params.flow_root={flow}", *small]) == 0
+    assert Synthia4D(out, "train", 2, 16, flow_root=flow)[1]["backward_flow"].shape == (2, 16, 3)
+
+    # damage
+    with np.load(out / "SYNTHIA-SEQS-01-DAWN-000001.npz") as zz:
+        d = dict(zz)
+    np.savez(out / "SYNTHIA-SEQS-01-DAWN-000002.npz", **{**d, "semantic": np.ones(64, np.uint8)})
+    np.savez(out / "SYNTHIA-SEQS-01-DAWN-000003.npz", **{**d, "pc": d["pc"][:10]})
+    np.savez(out / "SYNTHIA-SEQS-01-DAWN-000004.npz", **{k: v for k, v in d.items() if k != "center"})
+    np.savez(out / "SYNTHIA-SEQS-01-DAWN-000005.npz", **{**d, "pc": d["pc"] + 100.0})
+    for f in out.glob("SYNTHIA-SEQS-06-*"):
+        f.unlink()
+    text = "\n".join(check_synthia(out))
+    assert "000002.npz: holds Sky / Reserved points (ids [1])" in text
+    assert "000003.npz: shapes pc (10, 3)" in text
+    assert "000004.npz: lacks key(s) center" in text
+    assert "000005.npz: points beyond the 25 m crop" in text
+    assert "the test split (06-SPRING, 06-SUNSET) has no frame" in text
