@@ -1,6 +1,14 @@
 import pytest
 
-from meteornet.config import DEFAULTS, ConfigError, list_presets, parse_override, read_preset, resolve_config, run_dir
+from meteornet.config import (
+    DEFAULTS,
+    ConfigError,
+    list_presets,
+    parse_override,
+    read_preset,
+    resolve_config,
+    run_dir,
+)
 
 
 def test_every_preset_resolves_and_builds(tmp_path):

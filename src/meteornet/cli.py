@@ -114,6 +114,12 @@ def _data(args: argparse.Namespace) -> int:
             files = export.export_flow(build_dataset(cfg, args.split, args.frames), args.out, args.split)
         print(f"wrote {len(files)} files to {args.out}")
         return 0
+    if args.action == "flow":
+        from .engine.predict import backward_flow_synthia
+
+        c = backward_flow_synthia(args.checkpoint, args.root, args.out, num_points=args.points, device=args.device)
+        print(f"{c['written']} written, {c['skipped']} kept (already there), {c['first_frames']} first frames (zero flow)")
+        return 0
     if args.action == "prepare":
         extra = {}
         if args.dataset == "kitti_seg":
@@ -191,6 +197,13 @@ def main(argv: list[str] | None = None) -> int:
     dx.add_argument("--frames", type=int, default=12, help="frames per sequence (synthetic_flow: 2 -> FlyingThings3D, 4 -> KITTI)")
     dx.add_argument("--points", type=int, default=512)
     dx.add_argument("--seed", type=int, default=0)
+    df = dsub.add_parser("flow", help="estimate the backward flow chained-flow grouping needs (the paper's off-line step)")
+    df.add_argument("dataset", choices=["synthia"])
+    df.add_argument("--checkpoint", required=True, help="a two-frame scene-flow checkpoint (e.g. flownet3d)")
+    df.add_argument("--root", required=True, help="the prepared folder")
+    df.add_argument("--out", required=True, help="the flow folder (data.params.flow_root); existing files are kept")
+    df.add_argument("--points", type=int, help="points per frame fed to the model (default: as in training)")
+    df.add_argument("--device", default="auto")
     dc = dsub.add_parser("check", help="report every problem of a prepared folder, with its file")
     dc.add_argument("dataset", choices=sorted(CHECKERS))
     dc.add_argument("folder")

@@ -7,7 +7,7 @@ import torch
 cv2 = pytest.importorskip("cv2", reason="the Synthia reader needs opencv-python-headless (the synthia extra)")
 
 from meteornet.cli import main  # noqa: E402
-from meteornet.data.prepare import check_synthia  # noqa: E402
+from meteornet.data.prepare import check_synthia, prepare_synthia  # noqa: E402
 from meteornet.data.synthia import (  # noqa: E402
     RAW_TO_LABEL,
     VIEWS,
@@ -136,3 +136,36 @@ def test_prepare_check_load_and_train(tmp_path, capsys):
     assert "000004.npz: lacks key(s) center" in text
     assert "000005.npz: points beyond the 25 m crop" in text
     assert "the test split (06-SPRING, 06-SUNSET) has no frame" in text
+
+
+def test_backward_flow_estimation_feeds_chained_grouping(tmp_path, capsys):
+    raw = tmp_path / "raw"
+    _sequence(raw, "SYNTHIA-SEQS-01-DAWN", [0, 1, 2])
+    _sequence(raw, "SYNTHIA-SEQS-06-SUNSET", [0])
+    out = tmp_path / "prepared"
+    assert prepare_synthia(raw, out, workers=1, progress=False, num_points=64).failed == []
+    ck = tmp_path / "fn3d"
+    assert main(["train", "--preset", "flow-synthetic-quick", "--out", str(ck), "model.name=flownet3d", "num_frames=2",
+                 "model.npoints=[16,8,4,2]", "data.params.num_points=32", "data.train_size=4", "data.val_size=2",
+                 "data.test_size=2", "train.epochs=1", "train.batch_size=2", "log.progress=never",
+                 "log.tensorboard=false"]) == 0
+    flow = tmp_path / "flow"
+    assert main(["data", "flow", "synthia", "--checkpoint", str(ck / "best.pt"), "--root", str(out), "--out", str(flow)]) == 0
+    assert "2 written, 0 kept (already there), 2 first frames (zero flow)" in capsys.readouterr().out
+    with np.load(flow / "SYNTHIA-SEQS-01-DAWN-000000.npz") as z:
+        assert (z["backward_flow"] == 0).all() and z["backward_flow"].shape == (64, 3)
+    with np.load(flow / "SYNTHIA-SEQS-01-DAWN-000002.npz") as z:
+        bf = z["backward_flow"]
+    assert bf.shape == (64, 3) and np.isfinite(bf).all() and np.abs(bf).max() > 0
+    assert main(["data", "flow", "synthia", "--checkpoint", str(ck / "best.pt"), "--root", str(out), "--out", str(flow)]) == 0
+    assert "0 written, 4 kept" in capsys.readouterr().out
+    item = Synthia4D(out, "train", 3, 16, flow_root=flow)[2]
+    assert item["backward_flow"].shape == (3, 16, 3) and item["backward_flow"].abs().max() > 0
+    seg = tmp_path / "seg"
+    assert main(["train", "--preset", "seg-synthetic-quick", "--out", str(seg), "num_frames=2", "model.npoints=[16,8,4,2]",
+                 "data.params.num_points=32", "data.train_size=2", "data.val_size=1", "data.test_size=1",
+                 "train.epochs=1", "train.batch_size=2", "log.progress=never", "log.tensorboard=false"]) == 0
+    from meteornet.engine.predict import backward_flow_synthia
+
+    with pytest.raises(ValueError, match="seg model on 2 frame.*needs a two-frame scene-flow model"):
+        backward_flow_synthia(seg / "best.pt", out, tmp_path / "x")

@@ -13,7 +13,13 @@ import torch
 import yaml
 
 from meteornet.engine import load_checkpoint
-from meteornet.engine.trainer import EpochSampler, NonFiniteLossError, build_model, fit, lr_factor
+from meteornet.engine.trainer import (
+    EpochSampler,
+    NonFiniteLossError,
+    build_model,
+    fit,
+    lr_factor,
+)
 from meteornet.tasks import SceneFlow
 
 from .helpers import same_weights, tiny_config, weights

@@ -2,7 +2,14 @@ import pytest
 import torch
 
 from meteornet import ops
-from meteornet.nn import FeaturePropagation, MeteorModule, SetAbstraction, SharedMLP, flatten_frames, unflatten_frames
+from meteornet.nn import (
+    FeaturePropagation,
+    MeteorModule,
+    SetAbstraction,
+    SharedMLP,
+    flatten_frames,
+    unflatten_frames,
+)
 
 
 def cloud(gen, B, N, dtype=torch.float32):

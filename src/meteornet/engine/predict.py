@@ -104,3 +104,77 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         result = {"flow": flow.cpu().numpy(), "points": frames[ref]}
     atomic_savez(output, **result)
     return result
+
+
+def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike, out: str | os.PathLike, *,
+                          num_points: int | None = None, device: str = "auto", seed: int = 0,
+                          progress: bool | None = None) -> dict[str, int]:
+    """The paper's off-line flow for chained-flow grouping on Synthia: a two-frame scene-flow
+    checkpoint (e.g. FlowNet3D trained on FlyingThings3D) estimates, for every prepared frame
+    ``<SEQ>-<FFFFFF>.npz`` of ``root``, the flow of each of its points to the previous frame of
+    its sequence (the frames given newest first, so the model's "next frame" is the previous
+    one), carried from the sampled points to all points by inverse-distance weighting (k=3).
+    A sequence's first frame gets zero flow. Writes ``out/<same name>.npz`` with
+    ``backward_flow`` (atomic; existing outputs are kept, so a rerun resumes). Coordinates are
+    taken relative to the frame's camera position, as the Synthia loader feeds them."""
+    import sys
+    from pathlib import Path
+
+    from ..data.synthia import NAME
+
+    state = load_checkpoint(checkpoint)
+    config = state["config"]
+    if state["config"]["task"] != "flow" or config["num_frames"] != 2:
+        raise ValueError(f"{checkpoint} is a {config['task']} model on {config['num_frames']} frame(s); "
+                         "backward flow needs a two-frame scene-flow model (task flow, num_frames 2)")
+    model = build_model(config)
+    load_checkpoint(checkpoint, model=model)
+    dev = resolve_device(device)
+    model.to(dev).eval()
+    task = build_task(config)
+    n = num_points or _points_per_frame(config)
+    root, out = Path(root), Path(out)
+    files = {}
+    for f in root.glob("*.npz"):
+        m = NAME.match(f.name)
+        if m:
+            files[(m.group(1), int(m.group(2)))] = f
+    if not files:
+        raise ValueError(f"{root} holds no prepared Synthia frames (<SEQ>-<FFFFFF>.npz)")
+    out.mkdir(parents=True, exist_ok=True)
+    counts = {"written": 0, "skipped": 0, "first_frames": 0}
+    keys = sorted(files)
+    bar = None
+    if progress if progress is not None else sys.stderr.isatty():
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(keys), desc="backward flow", dynamic_ncols=True)
+    for seq, fr in keys:
+        dst = out / files[(seq, fr)].name
+        if bar is not None:
+            bar.update(1)
+        if dst.exists():
+            counts["skipped"] += 1
+            continue
+        with np.load(files[(seq, fr)], allow_pickle=False) as z:
+            pc, center = z["pc"].astype(np.float64), z["center"].astype(np.float64)
+        prev = max((k for k in files if k[0] == seq and k[1] < fr), default=None, key=lambda k: k[1])
+        if prev is None:
+            atomic_savez(dst, backward_flow=np.zeros((len(pc), 3), np.float32))
+            counts["first_frames"] += 1
+            continue
+        with np.load(files[prev], allow_pickle=False) as z:
+            pc_prev = z["pc"].astype(np.float64)
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, fr, *seq.encode()])))
+        frames = [pc - center, pc_prev - center]  # newest first: the model's flow of frame 0 towards frame 1
+        picks = [resample(len(f), n, rng) for f in frames]
+        pts = torch.from_numpy(np.stack([f[i] for f, i in zip(frames, picks)])).float().unsqueeze(0).to(dev)
+        with torch.no_grad():
+            flow = task.forward(model, {"points": pts})
+            q = torch.from_numpy(frames[0]).float().unsqueeze(0).to(dev)
+            full = ops.idw_interpolate(q, pts[:, 0], flow, k=min(3, n))[0]
+        atomic_savez(dst, backward_flow=full.cpu().numpy().astype(np.float32))
+        counts["written"] += 1
+    if bar is not None:
+        bar.close()
+    return counts

@@ -34,8 +34,8 @@ from torch import nn
 from ..config import resolve_config
 from ..data.registry import build_dataset
 from ..engine.trainer import _loader, evaluate, fit, plain
-from ..utils.atomic import atomic_write_text
 from ..tasks import build_task
+from ..utils.atomic import atomic_write_text
 
 GRIDS: dict[str, list[tuple[str, list[str]]]] = {
     "action": [
