@@ -58,3 +58,37 @@ def test_cli_export_then_train_on_the_msr_loader(tmp_path):
                "model.mlps=[[8,8],[8,16],[16,16],[16,32]]", "train.epochs=1", "train.batch_size=4",
                "log.progress=never", "log.tensorboard=false"])
     assert rc == 0
+
+
+def test_check_released_flow_formats_and_train_on_kitti_multiframe(tmp_path, capsys):
+    import numpy as np
+
+    from meteornet.cli import main
+    from meteornet.data.prepare import check_flyingthings3d_flownet3d, check_hplflownet, check_kitti_meteornet
+
+    ft = tmp_path / "ft3d"
+    for split in ("train", "test"):
+        assert main(["data", "export", "synthetic_flow", "--out", str(ft), "--split", split, "--size", "2", "--frames", "2",
+                     "--points", "32"]) == 0
+    assert check_flyingthings3d_flownet3d(ft) == []
+    victim = sorted(ft.glob("TEST*.npz"))[0]
+    with np.load(victim) as z:
+        d = dict(z)
+    np.savez(victim, **{**d, "flow": d["flow"][:5]})
+    assert any("do not match points1" in p and victim.name in p for p in check_flyingthings3d_flownet3d(ft))
+    assert main(["data", "check", "flyingthings3d_flownet3d", str(ft)]) == 1
+
+    kitti = tmp_path / "kitti"
+    assert main(["data", "export", "synthetic_flow", "--out", str(kitti), "--size", "3", "--frames", "4", "--points", "32"]) == 0
+    assert check_kitti_meteornet(kitti) == [f"{kitti}: 3 samples; the paper's split trains on the first 100 and tests on the rest"]
+    capsys.readouterr()
+    rc = main(["train", "--preset", "flow-kitti-meteornet-3f-direct", "--out", str(tmp_path / "run"), f"data.root={kitti}",
+               "data.params.num_train=2", "data.params.num_points=32", "model.npoints=[16,8,4,2]", "train.epochs=1",
+               "train.batch_size=2", "log.progress=never", "log.tensorboard=false"])
+    assert rc == 0 and "MeteorNet multi-frame KITTI" in capsys.readouterr().out
+
+    hpl = tmp_path / "hpl" / "train" / "0000"
+    hpl.mkdir(parents=True)
+    np.save(hpl / "pc1.npy", np.ones((4, 3), np.float32))
+    np.save(hpl / "pc2.npy", np.ones((3, 3), np.float32))
+    assert any("must correspond point by point" in p for p in check_hplflownet(tmp_path / "hpl"))

@@ -395,7 +395,60 @@ def check_synthia(root: str | os.PathLike, num_points: int | None = None) -> lis
     return problems
 
 
+def _check_flow_dataset(ds) -> list[str]:
+    problems = []
+    for i, f in enumerate(ds.files):
+        try:
+            frames, flow, mask, *_ = ds.read(i)
+        except (ValueError, OSError) as e:
+            problems.append(str(e) if str(e).startswith(str(f)) else f"{f}: {e}")
+            continue
+        if not np.asarray(mask).any():
+            problems.append(f"{f}: no valid reference point (mask all False)")
+    return problems
+
+
+def check_flyingthings3d_flownet3d(root: str | os.PathLike) -> list[str]:
+    """Problems of FlowNet3D's FlyingThings3D folder (``TRAIN*.npz``, ``TEST*.npz``)."""
+    from .scene_flow_files import FlyingThings3DFlowNet3D
+
+    problems = []
+    for split in ("train", "test"):
+        try:
+            problems += _check_flow_dataset(FlyingThings3DFlowNet3D(root, split))
+        except ValueError as e:
+            problems.append(f"{root}: the {split} split: {e}")
+    return problems
+
+
+def check_kitti_flownet3d(root: str | os.PathLike) -> list[str]:
+    """Problems of FlowNet3D's KITTI folder (``*.npz`` with ``pos1, pos2, gt``)."""
+    from .scene_flow_files import KITTIFlowNet3D
+
+    try:
+        return _check_flow_dataset(KITTIFlowNet3D(root))
+    except ValueError as e:
+        return [f"{root}: {e}"]
+
+
+def check_hplflownet(root: str | os.PathLike) -> list[str]:
+    """Problems of HPLFlowNet-style folders (``<root>/{train,val}/<sample>/pc1.npy, pc2.npy``)."""
+    from .scene_flow_files import HPLFlowNetFolders
+
+    root = Path(root)
+    subs = [root / s for s in ("train", "val") if (root / s).is_dir()] or [root]
+    problems = []
+    for sub in subs:
+        try:
+            problems += _check_flow_dataset(HPLFlowNetFolders(sub))
+        except ValueError as e:
+            problems.append(f"{sub}: {e}")
+    return problems
+
+
 PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg, "flyingthings3d": prepare_flyingthings3d,
              "synthia": prepare_synthia}
 CHECKERS = {"msr_action": check_msr_action, "kitti_seg": check_kitti_seg, "flyingthings3d": check_flyingthings3d,
-            "kitti_meteornet": check_kitti_meteornet, "synthia": check_synthia}
+            "kitti_meteornet": check_kitti_meteornet, "synthia": check_synthia,
+            "flyingthings3d_flownet3d": check_flyingthings3d_flownet3d, "kitti_flownet3d": check_kitti_flownet3d,
+            "hplflownet": check_hplflownet}

@@ -404,7 +404,8 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
         if getattr(ds, "protocol", None):
             results["protocol"] = ds.protocol
         atomic_write_text(folder / "results.json", json.dumps(plain(results), indent=2, allow_nan=True))
-        _print(rank, f"{split}: " + ", ".join(f"{k} {v:.4f}" for k, v in scalar_metrics(metrics).items() if k != "count"))
+        proto = f" (protocol: {ds.protocol})" if getattr(ds, "protocol", None) else ""
+        _print(rank, f"{split}{proto}: " + ", ".join(f"{k} {v:.4f}" for k, v in scalar_metrics(metrics).items() if k != "count"))
     if distributed:
         torch.distributed.barrier()
     return results
