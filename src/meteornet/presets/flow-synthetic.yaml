@@ -1,5 +1,6 @@
-# Scene flow on synthetic_flow, the longer run (20 epochs x 128 steps; not yet timed end to end):
-# MeteorNet-flow, direct grouping, 3 frames, 1024 points per frame.
+# Scene flow on synthetic_flow, the longer run: the quick preset's scenes (512 points per frame)
+# and model with 3x the training scenes and 10 epochs (960 steps, 3.75x the quick budget),
+# lr x0.7 every 2 epochs. MeteorNet-flow, direct grouping, 3 frames.
 name: flow-synthetic
 task: flow
 seed: 0
@@ -7,17 +8,17 @@ num_frames: 3
 model:
   name: meteornet_flow
   in_channels: 0
-  npoints: [512, 128, 32, 8]
+  npoints: [256, 64, 16, 8]
 data:
   name: synthetic_flow
-  train_size: 1024
-  val_size: 64
-  test_size: 128
-  params: {num_frames: 4, num_points: 1024}
+  train_size: 768
+  val_size: 32
+  test_size: 64
+  params: {num_frames: 4, num_points: 512}
   augment: {rotate_z: 180}
 train:
-  epochs: 20
+  epochs: 10
   batch_size: 8
   lr: 1.0e-3
-  decay_samples: 40000
+  decay_samples: 1536
 eval: {split: test}
