@@ -94,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gflops", type=float, default=360.0, help="measured fp32 GEMM rate of this machine")
     ap.add_argument("--bf16", action="store_true", help="also time autocast bfloat16 and report its output change")
     ap.add_argument("--quick", action="store_true", help="batch 1, frames 1 and 2 only")
+    ap.add_argument("--chained-nsample", type=int, help="also time chained grouping with this layer-1 nsample "
+                    "(the original's is 32*T; 32 is direct grouping's)")
     ap.add_argument("--default-malloc", action="store_true", help="do not call meteornet.utils.tune_malloc()")
     args = ap.parse_args(argv)
     tuned = False if args.default_malloc else tune_malloc()
@@ -107,10 +109,14 @@ def main(argv: list[str] | None = None) -> int:
         head += " bf16 seq/s | bf16 speed-up | bf16 max abs logit change |"
     print(head)
     print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
-    for grouping in ("direct", "chained"):
+    variants = [("direct", {}), ("chained", {})]
+    if args.chained_nsample:
+        variants.append((f"chained, nsample {args.chained_nsample}", {"chained_nsample": args.chained_nsample}))
+    for label, extra in variants:
+        grouping = "chained" if label.startswith("chained") else "direct"
         for T in frames:
             radius = tuple(0.98 + 0.01 * i for i in range(max(T, 3)))
-            model = create_model(args.model, num_frames=T, radius=radius, grouping=grouping).eval()
+            model = create_model(args.model, num_frames=T, radius=radius, grouping=grouping, **extra).eval()
             for B in batches:
                 pts, rgb, flow = scene(gen, B, T, args.points)
                 kw = {"backward_flow": flow} if grouping == "chained" else {}
@@ -122,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                 sec = time_calls(run, 3, 1.0)
                 flops = count_flops(model, pts, rgb, **kw)
                 floor = flops / (args.gflops * 1e9)
-                row = f"| {grouping} | {B} | {T} | {B / sec:.2f} | {sec * 1e3:.0f} | {flops / 1e9:.2f} | {floor * 1e3:.1f} | {sec / floor:.1f} |"
+                row = f"| {label} | {B} | {T} | {B / sec:.2f} | {sec * 1e3:.0f} | {flops / 1e9:.2f} | {floor * 1e3:.1f} | {sec / floor:.1f} |"
                 if args.bf16:
 
                     def run16(run=run):

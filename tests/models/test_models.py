@@ -116,6 +116,23 @@ def test_chained_seg_with_zero_flow_equals_direct(gen):
         chained(pts, feats)
 
 
+@pytest.mark.parametrize("name", ["meteornet_seg_s", "meteornet_flow"])
+def test_chaining_only_the_centres_equals_chaining_every_point(name, gen):
+    """The models chain the backward flow of the points they group from (ops.chain_flow_at);
+    given every point's chained positions (ops.chain_flow) they must agree."""
+    from meteornet import ops
+
+    model = tiny(name, grouping="chained").eval()
+    pts, feats = inputs(model, gen)
+    flow = 0.1 * torch.randn(pts.shape, generator=gen)
+    lengths = torch.tensor([[200] * pts.shape[1], [150] * pts.shape[1]]) if "seg" in name else None
+    kw = {"lengths": lengths} if lengths is not None else {}
+    with torch.no_grad():
+        a = model(pts, feats, backward_flow=flow, **kw)
+        b = model(pts, feats, positions=ops.chain_flow(pts, flow, lengths=lengths), **kw)
+    torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
 def test_chained_flow_model_runs_with_flows(gen):
     model = tiny("meteornet_flow", grouping="chained").eval()
     pts, feats = inputs(model, gen)

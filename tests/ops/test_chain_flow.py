@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from meteornet.ops import chain_flow, chain_flow_naive
+from meteornet.ops import chain_flow, chain_flow_at, chain_flow_naive
 from tests.conftest import DEVICE_BACKENDS
 
 
@@ -117,3 +117,35 @@ def test_bad_inputs():
         chain_flow(p, p, k=0)
     with pytest.raises(ValueError, match="backward_flow contains NaN or inf"):
         chain_flow(p, p * float("inf"))
+
+
+@pytest.mark.parametrize("use_forward", [False, True])
+def test_chain_flow_at_equals_chain_flow_gathered(use_forward, gen):
+    for T in (1, 2, 3, 4):
+        B, N, M = 2, 120, 40
+        points = torch.rand(B, T, N, 3, generator=gen, dtype=torch.float64)
+        bflow = 0.05 * torch.randn(B, T, N, 3, generator=gen, dtype=torch.float64)
+        fflow = 0.05 * torch.randn(B, T, N, 3, generator=gen, dtype=torch.float64) if use_forward else None
+        lengths = torch.tensor([[N] * T, [N - 30 + 7 * t for t in range(T)]])
+        valid = [torch.cat([t * N + torch.arange(int(lengths[b, t])) for t in range(T)]) for b in range(B)]
+        idx = torch.stack([v[torch.randperm(len(v), generator=gen)[:M]] for v in valid])  # valid points only
+        full = chain_flow(points, bflow, forward_flow=fflow, lengths=lengths).reshape(B, T * N, T, 3)
+        want = torch.gather(full, 1, idx.view(B, M, 1, 1).expand(-1, -1, T, 3))
+        got = chain_flow_at(points, bflow, idx, forward_flow=fflow, lengths=lengths)
+        assert got.shape == (B, M, T, 3)
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+
+
+def test_chain_flow_at_gradients_and_errors(gen):
+    B, T, N = 1, 3, 60
+    points = torch.rand(B, T, N, 3, generator=gen, dtype=torch.float64)
+    bflow = (0.05 * torch.randn(B, T, N, 3, generator=gen, dtype=torch.float64)).requires_grad_()
+    idx = torch.tensor([[5, 70, 130, 179]])
+    g1 = torch.autograd.grad(chain_flow_at(points, bflow, idx).square().sum(), bflow)[0]
+    full = chain_flow(points, bflow).reshape(B, T * N, T, 3)[:, idx[0]]
+    g2 = torch.autograd.grad(full.square().sum(), bflow)[0]
+    torch.testing.assert_close(g1, g2)
+    with pytest.raises(ValueError, match=r"index holds values outside \[0, 180\)"):
+        chain_flow_at(points, bflow.detach(), torch.tensor([[180]]))
+    with pytest.raises(ValueError, match=r"index must be an integer tensor of shape \(1, M\)"):
+        chain_flow_at(points, bflow.detach(), torch.tensor([3.0]))

@@ -137,12 +137,14 @@ class SceneFlowNet(nn.Module):
     @staticmethod
     def _level2_positions(points, positions, backward_flow, idx1, idx2, B, T, N, M):
         """Every level-2 point's position in every frame, from the input points' positions."""
+        raw = torch.gather(idx1, 1, idx2)  # (B*T, M) level-2 -> input point index within its frame
         if positions is None:
             if backward_flow is None:
                 raise ValueError("grouping='chained' needs positions (B, T, N, T, 3) or backward_flow (B, T, N, 3)")
-            positions = ops.chain_flow(points, backward_flow)
+            # only the level-2 points' positions are needed: chain those alone
+            flat = raw.view(B, T, M) + N * torch.arange(T, device=raw.device).view(1, T, 1)
+            return ops.chain_flow_at(points, backward_flow, flat.reshape(B, T * M))
         check_float("positions", positions, shape=(B, T, N, T, 3))
-        raw = torch.gather(idx1, 1, idx2)  # (B*T, M) level-2 -> input point index within its frame
         pos = positions.reshape(B * T, N, T * 3)
         return ops.gather(pos, raw).view(B, T * M, T, 3)
 

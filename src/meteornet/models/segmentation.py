@@ -112,22 +112,27 @@ class MeteorNetSeg(nn.Module):
             check_float("backward_flow", backward_flow, shape=(B, T, N, 3))
         with trusted_inputs():  # validated above: the layers skip their NaN scans
             flat = flatten_frames(points, features, lengths)
-            pos = None
+            pos = centres = centre_pos = None
+            xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
             if self.grouping == "chained":
                 if positions is None:
                     if backward_flow is None:
                         raise ValueError("grouping='chained' needs positions (B, T, N, T, 3) or backward_flow (B, T, N, 3)")
-                    positions = ops.chain_flow(points, backward_flow, lengths=lengths)
-                check_float("positions", positions, shape=(B, T, N, T, 3))
-                pos = positions.reshape(B, T * N, T, 3)
-                if flat.order is not None:
-                    pos = torch.gather(pos, 1, flat.order.view(B, -1, 1, 1).expand(-1, -1, T, 3))
-            xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
+                    # layer 1 needs the positions of its FPS centres only: sample them, chain those alone
+                    first = self.layers[0]
+                    centres = ops.farthest_point_sample(xyz, first.npoint, lengths=n, start=first.fps_start)
+                    orig = centres if flat.order is None else torch.gather(flat.order, 1, centres)
+                    centre_pos = ops.chain_flow_at(points, backward_flow, orig, lengths=lengths)
+                else:
+                    check_float("positions", positions, shape=(B, T, N, T, 3))
+                    pos = positions.reshape(B, T * N, T, 3)
+                    if flat.order is not None:
+                        pos = torch.gather(pos, 1, flat.order.view(B, -1, 1, 1).expand(-1, -1, T, 3))
             levels = []
             for layer in self.layers:
-                out = layer(xyz, time, feats, positions=pos, lengths=n)
+                out = layer(xyz, time, feats, positions=pos, lengths=n, centres=centres, centre_positions=centre_pos)
                 levels.append(out)
-                xyz, time, feats, n, pos = out.xyz, out.time, out.features, None, None
+                xyz, time, feats, n, pos, centres, centre_pos = out.xyz, out.time, out.features, None, None, None, None
             tfeat = (flat.time - (T - 1)).to(points.dtype).unsqueeze(-1)
             skip0 = tfeat if flat.features is None else torch.cat([flat.features, tfeat], dim=-1)
             logits = self.decoder(flat.xyz, skip0, levels, flat.lengths)

@@ -176,7 +176,9 @@ class MeteorModule(nn.Module):
     Shapes:
         xyz ``(B, N, 3)``, time ``(B, N)`` int frame indices, features ``(B, N, C)`` or
         None, positions ``(B, N, T, 3)`` (chained), lengths ``(B,)``, centres ``(B, M)``
-        optional indices of the centres (skips FPS) -> :class:`SampledSet`.
+        optional indices of the centres (skips FPS), centre_positions ``(B, M, T, 3)``
+        (chained: the centres' positions alone, from :func:`meteornet.ops.chain_flow_at`, in
+        place of ``positions``) -> :class:`SampledSet`.
     """
 
     def __init__(
@@ -231,13 +233,20 @@ class MeteorModule(nn.Module):
         positions: Tensor | None = None,
         lengths: Tensor | None = None,
         centres: Tensor | None = None,
+        centre_positions: Tensor | None = None,
     ) -> SampledSet:
         B, N, lengths = _check_inputs(xyz, features, self.in_channels, lengths)
         time = check_int_tensor("time", time, shape=(B, N))
+        if centre_positions is not None:
+            if centres is None:
+                raise ValueError("centre_positions (B, M, T, 3) go with the centres (B, M) they belong to")
+            check_float("centre_positions", centre_positions, shape=(B, centres.shape[1], None, 3))
         if self.grouping == "chained":
-            if positions is None:
-                raise ValueError("grouping='chained' needs positions (B, N, T, 3), e.g. from ops.chain_flow")
-            check_float("positions", positions, shape=(B, N, None, 3))
+            if positions is None and centre_positions is None:
+                raise ValueError("grouping='chained' needs positions (B, N, T, 3), e.g. from ops.chain_flow "
+                                 "(or centres with their centre_positions, from ops.chain_flow_at)")
+            if positions is not None:
+                check_float("positions", positions, shape=(B, N, None, 3))
         if self.npoint is None:
             parts = [xyz, self._time_feature(time, None, xyz.dtype)]
             if features is not None:
@@ -250,7 +259,12 @@ class MeteorModule(nn.Module):
             centres = ops.farthest_point_sample(xyz, self.npoint, lengths=lengths, start=self.fps_start)
         new_xyz = ops.gather(xyz, centres)  # (B, M, 3)
         new_time = ops.gather(time, centres)  # (B, M)
-        new_pos = ops.gather(positions.flatten(2), centres).unflatten(2, positions.shape[2:]) if positions is not None else None
+        if centre_positions is not None:
+            new_pos = centre_positions
+        elif positions is not None:
+            new_pos = ops.gather(positions.flatten(2), centres).unflatten(2, positions.shape[2:])
+        else:
+            new_pos = None
         query = new_pos if self.grouping == "chained" else new_xyz  # (B, M, T, 3) or (B, M, 3)
         nb = ops.spatiotemporal_ball_query(
             query, xyz, self.radius, self.nsample, query_time=new_time, point_time=time, point_lengths=lengths, mode=self.mode

@@ -12,6 +12,7 @@ interpolated values are, with respect to coordinates and values.
 from .gather import gather
 from .interpolate import (
     chain_flow,
+    chain_flow_at,
     chain_flow_naive,
     idw_interpolate,
     idw_interpolate_naive,
@@ -34,6 +35,7 @@ __all__ = [
     "ball_query",
     "ball_query_naive",
     "chain_flow",
+    "chain_flow_at",
     "chain_flow_naive",
     "farthest_point_sample",
     "farthest_point_sample_naive",

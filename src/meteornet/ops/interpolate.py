@@ -205,6 +205,63 @@ def chain_flow(
     return torch.stack([torch.stack(row, dim=2) for row in cols], dim=1)  # type: ignore[arg-type]
 
 
+def chain_flow_at(
+    points: Tensor,
+    backward_flow: Tensor,
+    index: Tensor,
+    *,
+    forward_flow: Tensor | None = None,
+    lengths: Tensor | None = None,
+    k: int = 2,
+    p: float = 2.0,
+    backend: str = "auto",
+) -> Tensor:
+    """:func:`chain_flow` for a subset of the points only: the positions in every frame of
+    the points ``index (B, M)`` (flat indices ``t * N + i`` into the frames), i.e.
+    ``chain_flow(...).reshape(B, T * N, T, 3)`` gathered at ``index``, with the same
+    interpolations (so the same values up to rounding) but ``M * (T - 1)`` interpolated
+    queries per direction instead of about ``N * T * (T - 1) / 2``. A Meteor module needs
+    the positions of its FPS centres only: at T=4, B=1, 8192 points per frame and 2048
+    centres this is 12x fewer queries. Returns ``(B, M, T, 3)``; differentiable like
+    :func:`chain_flow`."""
+    k, p, lengths = _parse_chain(points, backward_flow, forward_flow, lengths, k, p)
+    B, T, N, _ = points.shape
+    if not isinstance(index, Tensor) or index.dim() != 2 or index.shape[0] != B or index.dtype not in (torch.int32, torch.int64):
+        raise ValueError(f"index must be an integer tensor of shape ({B}, M), got "
+                         f"{tuple(index.shape) if isinstance(index, Tensor) else type(index).__name__}")
+    index = index.long().to(points.device)
+    if index.numel() and (int(index.min()) < 0 or int(index.max()) >= T * N):
+        raise ValueError(f"index holds values outside [0, {T * N}) (flat indices t * N + i)")
+    lens = (lambda t: None) if lengths is None else (lambda t: lengths[:, t])
+
+    def interp(query, frame_points, values, t):
+        return idw_interpolate(query, frame_points, values, k, p, point_lengths=lens(t), backend=backend)
+
+    def take(a: Tensor) -> Tensor:  # (B, T, N, 3) -> (B, M, 3) at index
+        return torch.gather(a.reshape(B, T * N, 3), 1, index.unsqueeze(-1).expand(-1, -1, 3))
+
+    tq = (index // N).unsqueeze(-1)  # (B, M, 1) frame of every query
+    x = take(points)
+    own_b = take(backward_flow)
+    own_f = take(forward_flow) if forward_flow is not None else None
+    pos = [x] * T  # pos[s]: position in frame s (x where not yet defined)
+    for u in range(T - 1, 0, -1):  # backward, frame u -> u-1
+        nxt = x + own_b
+        if bool((tq > u).any()):
+            nxt = torch.where(tq > u, pos[u] + interp(pos[u], points[:, u], backward_flow[:, u], u), nxt)
+        pos[u - 1] = torch.where(tq >= u, nxt, pos[u - 1])
+    for u in range(T - 1):  # forward, frame u -> u+1
+        if forward_flow is not None:
+            nxt = x + own_f
+            if bool((tq < u).any()):
+                nxt = torch.where(tq < u, pos[u] + interp(pos[u], points[:, u], forward_flow[:, u], u), nxt)
+        else:
+            src = points[:, u + 1] + backward_flow[:, u + 1]
+            nxt = pos[u] + interp(pos[u], src, -backward_flow[:, u + 1], u + 1)
+        pos[u + 1] = torch.where(tq <= u, nxt, pos[u + 1])
+    return torch.stack(pos, dim=2)
+
+
 def chain_flow_naive(
     points: Tensor,
     backward_flow: Tensor,
