@@ -88,6 +88,20 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
     return fit(cfg, resume=(folder / "last.pt").exists())
 
 
+def _median_epoch_seconds(res: dict) -> float:
+    """Median of the epochs' wall times in the run's history.csv (robust to an epoch slowed
+    by something else on the machine); the mean from results.json when there is none."""
+    hist = Path(res.get("run", "")) / "history.csv"
+    if not hist.exists():
+        return float(res.get("seconds_per_epoch", 0.0))
+    with hist.open() as f:
+        secs = sorted(float(r["seconds"]) for r in csv.DictReader(f) if r.get("seconds"))
+    if not secs:
+        return 0.0
+    mid = len(secs) // 2
+    return secs[mid] if len(secs) % 2 else (secs[mid - 1] + secs[mid]) / 2
+
+
 def _fmt(v, pct: bool = False) -> str:
     if v is None or (isinstance(v, float) and v != v):
         return "-"
@@ -98,29 +112,29 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str) -> str:
     out = io.StringIO()
     out.write(f"Test split of `{preset}` (commands: `meteornet reproduce synthetic --task {task}`).\n\n")
     if task == "action":
-        out.write("| run | frames | params | clip acc % | sequence acc % | train s | s / epoch |\n|---|---|---|---|---|---|---|\n")
+        out.write("| run | frames | params | clip acc % | sequence acc % | train s | median s / epoch |\n|---|---|---|---|---|---|---|\n")
         for label, r in rows:
             m = r["metrics"]
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['clip_acc'], True)} | {_fmt(m['seq_acc'], True)} | "
-                      f"{r['train_seconds']:.0f} | {r['seconds_per_epoch']:.1f} |\n")
+                      f"{r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     elif task == "seg":
         from ..data.synthetic_seg import CLASSES
 
-        out.write("| run | frames | params | mIoU % | mAcc % | " + " | ".join(CLASSES) + " | train s | s / epoch |\n")
+        out.write("| run | frames | params | mIoU % | mAcc % | " + " | ".join(CLASSES) + " | train s | median s / epoch |\n")
         out.write("|---" * (7 + len(CLASSES)) + "|\n")
         for label, r in rows:
             m = r["metrics"]
             ious = " | ".join(_fmt(v, True) for v in m["iou"])
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['miou'], True)} | {_fmt(m['macc'], True)} | "
-                      f"{ious} | {r['train_seconds']:.0f} | {r['seconds_per_epoch']:.1f} |\n")
+                      f"{ious} | {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     else:
         out.write("| run | frames | params | EPE m | EPE std | Acc(0.05/5%) % | Acc(0.1/10%) % | outliers >0.3 m % | "
-                  "outliers >1 m % | train s | s / epoch |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+                  "outliers >1 m % | train s | median s / epoch |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
         for label, r in rows:
             m = r["metrics"]
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['epe'])} | {_fmt(m['epe_std'])} | "
                       f"{_fmt(m['acc_strict'], True)} | {_fmt(m['acc_relaxed'], True)} | {_fmt(m['outlier@0.3'], True)} | "
-                      f"{_fmt(m['outlier_1m'], True)} | {r['train_seconds']:.0f} | {r['seconds_per_epoch']:.1f} |\n")
+                      f"{_fmt(m['outlier_1m'], True)} | {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     return out.getvalue()
 
 
