@@ -31,7 +31,11 @@ def test_train_eval_predict_flow(tmp_path, capsys):
     assert "# resolved configuration" in printed and "name: meteornet_flow" in printed
     assert main(["eval", "--checkpoint", str(out / "best.pt"), "--split", "val", "--output", str(tmp_path / "m.json")]) == 0
     m = json.loads((tmp_path / "m.json").read_text())
-    assert m["split"] == "val" and np.isfinite(m["metrics"]["epe"])
+    assert m["split"] == "val" and np.isfinite(m["metrics"]["epe"]) and m["bf16"] is False
+    assert main(["eval", "--checkpoint", str(out / "best.pt"), "--split", "val", "--bf16", "--output", str(tmp_path / "b.json")]) == 0
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert b["bf16"] is True and abs(b["metrics"]["epe"] - m["metrics"]["epe"]) < 0.05 * m["metrics"]["epe"] + 1e-3
+    assert "bfloat16 autocast" in capsys.readouterr().out
     rng = np.random.default_rng(0)
     files = []
     for t, n in enumerate((80, 50, 64)):  # frames of other sizes than the training's 64 points

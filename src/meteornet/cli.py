@@ -74,15 +74,18 @@ def _eval(args: argparse.Namespace) -> int:
     task.load_state(state["extra"].get("task", {}))
     split = args.split or cfg["eval"]["split"]
     ds = build_dataset(cfg["data"], split, cfg["num_frames"])
-    metrics = evaluate(model, task, _loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev)
+    metrics = evaluate(model, task, _loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev,
+                       bf16=args.bf16)
     protocol = getattr(ds, "protocol", None)
-    print(f"{args.checkpoint} on {cfg['data']['name']} {split} ({len(ds)} samples)" + (f", protocol: {protocol}" if protocol else "") + ":")
+    print(f"{args.checkpoint} on {cfg['data']['name']} {split} ({len(ds)} samples)" + (f", protocol: {protocol}" if protocol else "")
+          + (", bfloat16 autocast" if args.bf16 else "") + ":")
     for k, v in scalar_metrics(metrics).items():
         print(f"  {k:>14}: {v:.4f}" if isinstance(v, float) else f"  {k:>14}: {v}")
     if args.output:
         from pathlib import Path
 
-        atomic_write_text(Path(args.output), json.dumps(plain({"checkpoint": str(args.checkpoint), "split": split, "protocol": protocol, "metrics": metrics}), indent=2))
+        atomic_write_text(Path(args.output), json.dumps(plain({"checkpoint": str(args.checkpoint), "split": split, "protocol": protocol,
+                                                               "bf16": args.bf16, "metrics": metrics}), indent=2))
     return 0
 
 
@@ -166,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--data-root", help="a prepared real dataset folder, in place of the checkpoint's")
     e.add_argument("--device", default="auto")
     e.add_argument("--output", help="also write the metrics to this JSON file")
+    e.add_argument("--bf16", action="store_true", help="run the forward under bfloat16 autocast (to measure its accuracy change)")
     p = sub.add_parser("predict", help="run a checkpoint on point files (one per frame, oldest first)")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt files, one per frame (or one sequence file)")

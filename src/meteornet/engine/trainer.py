@@ -134,9 +134,28 @@ def lr_factor(step: int, config: dict, world_size: int = 1) -> float:
 # ----------------------------------------------------------------------------- evaluation
 
 
+class _Autocast:
+    """A task whose forward runs under bfloat16 autocast (outputs back in float32)."""
+
+    def __init__(self, task: Task, device: torch.device):
+        self._task, self._device = task, device
+
+    def forward(self, model: nn.Module, batch: dict) -> torch.Tensor:
+        with torch.autocast(self._device.type, dtype=torch.bfloat16):
+            return self._task.forward(model, batch).float()
+
+    def __getattr__(self, name: str):
+        return getattr(self._task, name)
+
+
 @torch.no_grad()
-def evaluate(model: nn.Module, task: Task, loader, device: torch.device, progress: bool = False) -> dict[str, Any]:
-    """The task's metrics of ``model`` (in eval mode) on every batch of ``loader``."""
+def evaluate(model: nn.Module, task: Task, loader, device: torch.device, progress: bool = False,
+             bf16: bool = False) -> dict[str, Any]:
+    """The task's metrics of ``model`` (in eval mode) on every batch of ``loader``;
+    ``bf16``: the forward under bfloat16 autocast (AMX on recent Intel CPUs), outputs
+    cast back to float32 for the metrics."""
+    if bf16:
+        task = _Autocast(task, device)  # type: ignore[assignment]
     was = model.training
     model.eval()
     meter = task.meter()
