@@ -148,18 +148,29 @@ def main(argv: list[str] | None = None) -> int:
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true", help="the quick presets (default)")
     g.add_argument("--full", action="store_true", help="the longer presets")
-    ap.add_argument("--runs", nargs="+", help="only these runs of the grid (by label)")
+    ap.add_argument("--runs", nargs="+", help="train only these runs of the grid (by label); the tables also "
+                    "list the grid's other finished runs")
     ap.add_argument("--out", default="runs/synthetic", help="output folder (default: runs/synthetic)")
     ap.add_argument("overrides", nargs="*", help="dotted overrides applied to every run, e.g. train.epochs=2")
     args = ap.parse_args(argv)
     out = Path(args.out) / ("full" if args.full else "quick")
     tasks = list(GRIDS) if args.task == "all" else [args.task]
+    if args.runs:
+        known = {label for t in tasks for label, _ in GRIDS[t]}
+        unknown = [r for r in args.runs if r not in known]
+        if unknown:
+            ap.error(f"unknown run(s) {', '.join(unknown)} for --task {args.task}; the runs are: {', '.join(sorted(known))}")
     for task in tasks:
         preset = PRESET[task] + ("" if args.full else "-quick")
         rows = []
         t0 = time.perf_counter()
         for label, overrides in GRIDS[task]:
             if args.runs and label not in args.runs:
+                # not asked for: its finished result (if any) still goes in the table, so a
+                # partial rerun never drops rows an earlier run wrote
+                done = out / task / label / "results.json"
+                if done.exists():
+                    rows.append((label, json.loads(done.read_text())))
                 continue
             print(f"== {task}: {label}", flush=True)
             rows.append((label, _run(task, label, overrides, preset, out, args.overrides)))

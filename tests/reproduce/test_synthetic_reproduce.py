@@ -1,0 +1,42 @@
+import csv
+import json
+
+import pytest
+import torch
+
+from meteornet.cli import main
+from meteornet.config import resolve_config
+from meteornet.data.registry import build_dataset
+
+TINY = ["data.train_size=4", "data.val_size=2", "data.test_size=3", "data.params.num_points=128",
+        "model.npoints=[64,16,8,4]", "train.epochs=1", "train.batch_size=2", "train.threads=1"]
+
+
+def test_unknown_run_is_refused_with_the_known_ones(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["reproduce", "synthetic", "--task", "flow", "--runs", "zero_flow", "flownet_2f", "--out", str(tmp_path)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "unknown run(s) flownet_2f" in err and "flownet3d_2f" in err
+    assert not (tmp_path / "quick").exists()
+
+
+def test_zero_flow_row_is_the_mean_flow_norm_and_partial_reruns_keep_rows(tmp_path, capsys):
+    out = tmp_path / "syn"
+    assert main(["reproduce", "synthetic", "--task", "flow", "--runs", "zero_flow", "--out", str(out), *TINY]) == 0
+    res = json.loads((out / "quick" / "flow" / "zero_flow" / "results.json").read_text())
+    # zero flow's EPE is the mean norm of the ground-truth flow over the valid points of the test split
+    cfg = resolve_config(preset="flow-synthetic-quick", overrides=[*TINY, "num_frames=2"])
+    ds = build_dataset(cfg["data"], "test", 2)
+    norms = torch.cat([torch.as_tensor(s["flow"])[torch.as_tensor(s["mask"]).bool()].double().norm(dim=-1)
+                       for s in (ds[i] for i in range(len(ds)))])
+    assert res["metrics"]["epe"] == pytest.approx(norms.mean().item(), rel=1e-9)
+
+    # a second call that trains another run lists both: finished rows are never dropped
+    assert main(["reproduce", "synthetic", "--task", "flow", "--runs", "flownet3d_2f", "--out", str(out), *TINY]) == 0
+    table = (out / "quick" / "flow_table.md").read_text()
+    assert "| zero_flow | - | 0 |" in table and "| flownet3d_2f | 2 |" in table
+    assert "meteornet_direct_3f" not in table
+    rows = list(csv.DictReader(open(out / "quick" / "flow_results.csv")))
+    assert [r["run"] for r in rows] == ["zero_flow", "flownet3d_2f"]
+    assert not list((out / "quick").glob("*.tmp"))
