@@ -92,7 +92,8 @@ def _eval(args: argparse.Namespace) -> int:
 def _predict(args: argparse.Namespace) -> int:
     from .engine.predict import predict
 
-    out = predict(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device)
+    out = predict(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
+                  backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint)
     print(f"wrote {args.output}: " + ", ".join(f"{k} {tuple(v.shape)}" for k, v in out.items()))
     return 0
 
@@ -175,6 +176,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt files, one per frame (or one sequence file)")
     p.add_argument("--output", required=True, help="an .npz file for the predictions")
     p.add_argument("--num-points", type=int, help="points per frame fed to the model (default: as in training)")
+    p.add_argument("--backward-flow", nargs="+", metavar="FILE",
+                   help="chained-flow models: the backward scene flow (N, 3) of each frame after the oldest, oldest "
+                        "first (.npy, or .npz with backward_flow); a scene-flow model needs none for its last frame")
+    p.add_argument("--flow-checkpoint", help="chained-flow models: a two-frame scene-flow checkpoint that estimates "
+                                             "the backward flow instead (saved in the output as backward_flow_<t>)")
     p.add_argument("--device", default="auto")
     sub.add_parser("presets", help="list the shipped training presets")
     d = sub.add_parser("data", help="prepare a real dataset from its raw files, or check a prepared folder")

@@ -6,6 +6,14 @@ an ``.npy`` / ``.npz`` holds a whole sequence. Formats: ``.npy`` (``(N, >=3)`` o
 or ``points1``), KITTI Velodyne ``.bin`` (float32 x, y, z, reflectance), whitespace or
 comma separated ``.txt`` / ``.xyz`` / ``.csv``, and with the ``[io]`` extra ``.ply``
 (plyfile), ``.pcd`` (pypcd4) and ``.las`` (laspy, scaled coordinates).
+
+``read_points(path, channels=C)`` also returns ``C`` per-point feature channels after xyz,
+``(N, 3 + C)``: the columns after xyz of an array format (``.npy``, ``.bin``, ``.txt`` ...),
+or an ``.npz``'s ``features`` (else ``rgb``) array. ``.ply`` / ``.pcd`` / ``.las`` give xyz
+only (their attributes have no fixed order or scale).
+
+``read_vectors(path, key_names)`` reads a per-point ``(N, 3)`` array (e.g. a frame's
+backward scene flow) from ``.npy`` or from an ``.npz`` key.
 """
 
 from __future__ import annotations
@@ -46,11 +54,17 @@ def naming_file(path: str | os.PathLike):
         raise ValueError(f"{path} is unreadable ({type(e).__name__}: {e})") from None
 
 
-def read_points(path: str | os.PathLike) -> np.ndarray:
+def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
     p = Path(path)
+    if channels < 0:
+        raise ValueError(f"channels must be >= 0, got {channels}")
+    feats = None
     if not p.is_file():
         raise FileNotFoundError(f"point file {p} does not exist")
     ext = p.suffix.lower()
+    if channels and ext in (".ply", ".pcd", ".las"):
+        raise ValueError(f"{p}: the model takes {channels} feature channel(s) per point, and {ext} files are read as xyz "
+                         "only; give the frames as .npy / .txt (N, 3 + C) or .npz with points and features")
     with naming_file(p):
         if ext == ".npy":
             arr = np.load(p, allow_pickle=False)
@@ -60,6 +74,11 @@ def read_points(path: str | os.PathLike) -> np.ndarray:
                 if key is None:
                     raise ValueError(f"{p} has none of the keys {', '.join(NPZ_KEYS)} (it has {', '.join(z.files)})")
                 arr = z[key]
+                fkey = next((k for k in ("features", "rgb") if k in z.files), None)
+                if channels and fkey is not None:
+                    feats = np.asarray(z[fkey])
+                    if feats.shape[:-1] != arr.shape[:-1] or feats.ndim != arr.ndim:
+                        raise ValueError(f"{p}: {fkey} {feats.shape} does not match {key} {arr.shape} point for point")
         elif ext == ".bin":
             raw = np.fromfile(p, dtype="<f4")
             if raw.size % 4:
@@ -85,4 +104,41 @@ def read_points(path: str | os.PathLike) -> np.ndarray:
         raise ValueError(f"{p}: expected points (N, 3+) or a sequence (T, N, 3+), got shape {arr.shape}")
     if not np.issubdtype(arr.dtype, np.number):
         raise ValueError(f"{p}: points must be numbers, got dtype {arr.dtype}")
-    return np.ascontiguousarray(arr[..., :3], dtype=np.float32)
+    if not channels:
+        return np.ascontiguousarray(arr[..., :3], dtype=np.float32)
+    if feats is None:
+        if arr.shape[-1] < 3 + channels:
+            raise ValueError(f"{p}: the model takes {channels} feature channel(s) per point after xyz; the file has "
+                             f"{arr.shape[-1] - 3} column(s) after xyz (shape {arr.shape})")
+        feats = arr[..., 3:3 + channels]
+    elif feats.shape[-1] != channels:
+        raise ValueError(f"{p}: the model takes {channels} feature channel(s) per point; its features have "
+                         f"{feats.shape[-1]} (shape {feats.shape})")
+    if not np.issubdtype(feats.dtype, np.number):
+        raise ValueError(f"{p}: features must be numbers, got dtype {feats.dtype}")
+    return np.ascontiguousarray(np.concatenate([arr[..., :3], feats], -1), dtype=np.float32)
+
+
+def read_vectors(path: str | os.PathLike, keys: tuple[str, ...] = ("backward_flow", "flow")) -> np.ndarray:
+    """A per-point ``(N, 3)`` float32 array from ``.npy``, or from the first of ``keys`` in an ``.npz``."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"file {p} does not exist")
+    ext = p.suffix.lower()
+    with naming_file(p):
+        if ext == ".npy":
+            arr = np.load(p, allow_pickle=False)
+        elif ext == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                key = next((k for k in keys if k in z.files), None)
+                if key is None:
+                    raise ValueError(f"{p} has none of the keys {', '.join(keys)} (it has {', '.join(z.files)})")
+                arr = z[key]
+        else:
+            raise ValueError(f"{p}: expected .npy or .npz, got {ext!r}")
+    arr = np.asarray(arr)
+    if arr.ndim != 2 or arr.shape[1] != 3 or not np.issubdtype(arr.dtype, np.number):
+        raise ValueError(f"{p}: expected (N, 3) numbers, got shape {arr.shape} dtype {arr.dtype}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{p}: contains NaN or inf")
+    return np.ascontiguousarray(arr, dtype=np.float32)

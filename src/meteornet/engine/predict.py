@@ -25,13 +25,13 @@ from .checkpoint import load_checkpoint
 from .trainer import build_model, resolve_device
 
 
-def read_frames(paths: list[str | os.PathLike]) -> list[np.ndarray]:
-    """Frames ``(N_t, 3)`` float32 in the given order (see the module docstring)."""
+def read_frames(paths: list[str | os.PathLike], channels: int = 0) -> list[np.ndarray]:
+    """Frames ``(N_t, 3 + channels)`` float32 in the given order (see the module docstring)."""
     from ..data.io import read_points
 
     frames: list[tuple[str, np.ndarray]] = []
     for p in paths:
-        arr = read_points(p)
+        arr = read_points(p, channels)
         if arr.ndim == 3:
             if len(paths) != 1:
                 raise ValueError(f"{p} holds a whole sequence {arr.shape}; give it alone, not with other files")
@@ -64,44 +64,142 @@ def _points_per_frame(config: dict) -> int:
     return int(ds[0]["points"].shape[1])
 
 
+def _in_channels(model: torch.nn.Module) -> int:
+    return int(getattr(model, "in_channels", 0) or 0)
+
+
+class _Loaded:
+    """A checkpoint's model (eval mode, on its device), task, config and points per frame."""
+
+    def __init__(self, checkpoint: str | os.PathLike, device: str, num_points: int | None):
+        state = load_checkpoint(checkpoint)
+        self.config = state["config"]
+        self.model = build_model(self.config)
+        load_checkpoint(checkpoint, model=self.model)
+        self.device = resolve_device(device)
+        self.model.to(self.device).eval()
+        self.task = build_task(self.config)
+        self.num_frames = int(self.config["num_frames"])
+        self.channels = _in_channels(self.model)
+        self.num_points = num_points or _points_per_frame(self.config)
+        self.chained = getattr(self.model, "grouping", "direct") == "chained"
+        self.path = str(checkpoint)
+
+    def run(self, frames: list[np.ndarray], rng: np.random.Generator, backward_flow: list[np.ndarray] | None = None):
+        """Resample each frame to the model's points per frame, run the model once; returns
+        the output and the sampled points ``(1, T, n, 3)``."""
+        n = self.num_points
+        picks = [resample(len(f), n, rng) for f in frames]
+        arr = torch.from_numpy(np.stack([f[i] for f, i in zip(frames, picks)])).float().unsqueeze(0).to(self.device)
+        batch = {"points": arr[..., :3].contiguous()}
+        if self.channels:
+            batch["features"] = arr[..., 3:3 + self.channels].contiguous()
+        if backward_flow is not None:
+            bf = np.stack([b[i] for b, i in zip(backward_flow, picks)])
+            batch["backward_flow"] = torch.from_numpy(bf).float().unsqueeze(0).to(self.device)
+        with torch.no_grad():
+            out = self.task.forward(self.model, batch)
+        return out, batch["points"]
+
+
+def _two_frame_flow(flow: _Loaded, newer: np.ndarray, older: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A two-frame scene-flow model's flow of every point of ``newer`` towards ``older`` (the
+    frames given newest first, so the model's "next frame" is the previous one), carried from
+    the sampled points to all points by inverse-distance weighting (k=3)."""
+    out, pts = flow.run([newer, older], rng)
+    with torch.no_grad():
+        q = torch.from_numpy(np.ascontiguousarray(newer[:, :3])).float().unsqueeze(0).to(flow.device)
+        full = ops.idw_interpolate(q, pts[:, 0], out, k=min(3, flow.num_points))[0]
+    return full.cpu().numpy().astype(np.float32)
+
+
+def _load_flow_model(checkpoint: str | os.PathLike, device: str) -> _Loaded:
+    flow = _Loaded(checkpoint, device, None)
+    if flow.config["task"] != "flow" or flow.num_frames != 2:
+        raise ValueError(f"{checkpoint} is a {flow.config['task']} model on {flow.num_frames} frame(s); "
+                         "backward flow needs a two-frame scene-flow model (task flow, num_frames 2)")
+    if flow.chained:
+        raise ValueError(f"{checkpoint} uses chained-flow grouping itself; give a direct-grouping two-frame flow model")
+    return flow
+
+
 def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.PathLike, *, num_points: int | None = None,
-            device: str = "auto", seed: int = 0) -> dict[str, Any]:
-    state = load_checkpoint(checkpoint)
-    config = state["config"]
-    model = build_model(config)
-    load_checkpoint(checkpoint, model=model)
-    dev = resolve_device(device)
-    model.to(dev).eval()
-    task = build_task(config)
-    T = config["num_frames"]
-    frames = read_frames(inputs)
+            device: str = "auto", seed: int = 0, backward_flow: list[str] | None = None,
+            flow_checkpoint: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Run ``checkpoint`` on the frames in ``inputs`` and write its predictions to ``output``.
+
+    A model with ``in_channels = C > 0`` reads C feature channels per point from the frames
+    (the columns after xyz, or an ``.npz``'s ``features`` / ``rgb``). A chained-flow model
+    needs the backward scene flow of the frames after the oldest (each point's motion to the
+    previous frame; for a scene-flow model not of the last frame, whose backward flow is the
+    inverse of what it predicts): either ``backward_flow`` files, one ``(N_t, 3)`` ``.npy`` /
+    ``.npz`` (key ``backward_flow``) per such frame, oldest first, or ``flow_checkpoint``, a
+    two-frame scene-flow model that estimates them (written to the output as
+    ``backward_flow_<t>``), as the paper does for Synthia."""
+    from ..data.io import read_vectors
+
+    main = _Loaded(checkpoint, device, num_points)
+    T = main.num_frames
+    flow_model = None
+    if not main.chained and (backward_flow or flow_checkpoint):
+        raise ValueError(f"{checkpoint} uses direct grouping: it takes no backward flow (--backward-flow / --flow-checkpoint)")
+    if main.chained:
+        if backward_flow and flow_checkpoint:
+            raise ValueError("give the backward flow as files (--backward-flow) or a model to estimate it "
+                             "(--flow-checkpoint), not both")
+        if not backward_flow and not flow_checkpoint:
+            raise ValueError(f"{checkpoint} uses chained-flow grouping: it needs the backward scene flow of the frames "
+                             "after the oldest, as --backward-flow FILE ... (one (N, 3) .npy / .npz per frame) or "
+                             "--flow-checkpoint CKPT (a two-frame scene-flow model estimates it)")
+        if flow_checkpoint:
+            flow_model = _load_flow_model(flow_checkpoint, device)
+    channels = max(main.channels, flow_model.channels if flow_model else 0)
+    frames = read_frames(inputs, channels)
     if len(frames) != T:
         raise ValueError(f"{checkpoint} was trained on {T} frame(s); got {len(frames)} frame(s) from {len(inputs)} file(s)")
-    if getattr(model, "grouping", "direct") == "chained":
-        raise ValueError("predict does not take backward flow files yet: use a direct-grouping checkpoint")
-    n = num_points or _points_per_frame(config)
     rng = np.random.Generator(np.random.PCG64(seed))
-    picks = [resample(len(f), n, rng) for f in frames]
-    pts = torch.from_numpy(np.stack([f[i] for f, i in zip(frames, picks)])).float().unsqueeze(0).to(dev)  # (1, T, n, 3)
-    with torch.no_grad():
-        out = task.forward(model, {"points": pts})
     result: dict[str, np.ndarray] = {}
-    if task.name == "cls":
+    bflow = None
+    if main.chained:
+        need = list(range(1, T - 1 if main.task.name == "flow" else T))  # frames whose backward flow the model uses
+        bflow = [np.zeros((len(f), 3), np.float32) for f in frames]
+        if backward_flow:
+            if len(backward_flow) != len(need):
+                raise ValueError(f"{checkpoint} ({main.task.name}, {T} frames) needs the backward flow of {len(need)} "
+                                 f"frame(s) (frames {', '.join(str(t + 1) for t in need)} of {T}, oldest = 1); "
+                                 f"got {len(backward_flow)} file(s)")
+            for t, path in zip(need, backward_flow):
+                b = read_vectors(path)
+                if len(b) != len(frames[t]):
+                    raise ValueError(f"{path}: backward flow of {len(b)} points for frame {t + 1}, which has "
+                                     f"{len(frames[t])} points")
+                bflow[t] = b
+        else:
+            frng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 1])))
+            for t in need:
+                bflow[t] = _two_frame_flow(flow_model, frames[t][:, :flow_model.channels + 3],
+                                           frames[t - 1][:, :flow_model.channels + 3], frng)
+                result[f"backward_flow_{t}"] = bflow[t]
+    frames_main = [f[:, :3 + main.channels] for f in frames]
+    out, pts = main.run(frames_main, rng, bflow)
+    n = main.num_points
+    if main.task.name == "cls":
         prob = out.softmax(-1)[0]
-        result = {"probabilities": prob.cpu().numpy(), "label": np.asarray(int(prob.argmax()))}
-    elif task.name == "seg":
+        result.update(probabilities=prob.cpu().numpy(), label=np.asarray(int(prob.argmax())))
+    elif main.task.name == "seg":
         prob = out.softmax(-1)[0]  # (T, n, K)
         for t, f in enumerate(frames):
-            q = torch.from_numpy(f).float().unsqueeze(0).to(dev)
+            q = torch.from_numpy(np.ascontiguousarray(f[:, :3])).float().unsqueeze(0).to(main.device)
             nn1 = ops.knn(q, pts[:, t], 1).idx[0, :, 0]
             result[f"labels_{t}"] = prob[t].argmax(-1)[nn1].cpu().numpy()
-            result[f"points_{t}"] = f
+            result[f"points_{t}"] = np.ascontiguousarray(f[:, :3])
         result["labels"] = result[f"labels_{T - 1}"]
     else:
         ref = T - 2
-        q = torch.from_numpy(frames[ref]).float().unsqueeze(0).to(dev)
-        flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
-        result = {"flow": flow.cpu().numpy(), "points": frames[ref]}
+        q = torch.from_numpy(np.ascontiguousarray(frames[ref][:, :3])).float().unsqueeze(0).to(main.device)
+        with torch.no_grad():
+            flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
+        result.update(flow=flow.cpu().numpy(), points=np.ascontiguousarray(frames[ref][:, :3]))
     atomic_savez(output, **result)
     return result
 
@@ -122,17 +220,12 @@ def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike
 
     from ..data.synthia import NAME
 
-    state = load_checkpoint(checkpoint)
-    config = state["config"]
-    if state["config"]["task"] != "flow" or config["num_frames"] != 2:
-        raise ValueError(f"{checkpoint} is a {config['task']} model on {config['num_frames']} frame(s); "
-                         "backward flow needs a two-frame scene-flow model (task flow, num_frames 2)")
-    model = build_model(config)
-    load_checkpoint(checkpoint, model=model)
-    dev = resolve_device(device)
-    model.to(dev).eval()
-    task = build_task(config)
-    n = num_points or _points_per_frame(config)
+    flow = _load_flow_model(checkpoint, device)
+    if num_points:
+        flow.num_points = num_points
+    if flow.channels not in (0, 3):
+        raise ValueError(f"{checkpoint} takes {flow.channels} feature channels per point; prepared Synthia frames "
+                         "hold 3 (rgb)")
     root, out = Path(root), Path(out)
     files = {}
     for f in root.glob("*.npz"):
@@ -158,6 +251,7 @@ def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike
             continue
         with np.load(files[(seq, fr)], allow_pickle=False) as z:
             pc, center = z["pc"].astype(np.float64), z["center"].astype(np.float64)
+            rgb = z["rgb"] if flow.channels else None
         prev = max((k for k in files if k[0] == seq and k[1] < fr), default=None, key=lambda k: k[1])
         if prev is None:
             atomic_savez(dst, backward_flow=np.zeros((len(pc), 3), np.float32))
@@ -165,15 +259,13 @@ def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike
             continue
         with np.load(files[prev], allow_pickle=False) as z:
             pc_prev = z["pc"].astype(np.float64)
+            rgb_prev = z["rgb"] if flow.channels else None
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, fr, *seq.encode()])))
-        frames = [pc - center, pc_prev - center]  # newest first: the model's flow of frame 0 towards frame 1
-        picks = [resample(len(f), n, rng) for f in frames]
-        pts = torch.from_numpy(np.stack([f[i] for f, i in zip(frames, picks)])).float().unsqueeze(0).to(dev)
-        with torch.no_grad():
-            flow = task.forward(model, {"points": pts})
-            q = torch.from_numpy(frames[0]).float().unsqueeze(0).to(dev)
-            full = ops.idw_interpolate(q, pts[:, 0], flow, k=min(3, n))[0]
-        atomic_savez(dst, backward_flow=full.cpu().numpy().astype(np.float32))
+        newer, older = (pc - center).astype(np.float32), (pc_prev - center).astype(np.float32)
+        if flow.channels:
+            newer, older = np.concatenate([newer, rgb], 1), np.concatenate([older, rgb_prev], 1)
+        # newest first: the model's flow of frame 0 towards frame 1
+        atomic_savez(dst, backward_flow=_two_frame_flow(flow, newer.astype(np.float32), older.astype(np.float32), rng))
         counts["written"] += 1
     if bar is not None:
         bar.close()
