@@ -1,7 +1,7 @@
 """MeteorNet-seg inference speed: the paper's runtime analysis (supplementary, "Model Run
 Time Analysis") on this machine, beside the time the MLP arithmetic alone would take.
 
-    python benchmarks/bench_models.py [--quick] [--model meteornet_seg_m] [--gflops 360]
+    python benchmarks/bench_models.py [--quick] [--model meteornet_seg_m] [--gflops 360] [--device cuda]
 
 A grid over batch size {1, 2, 4} and frames {1, 2, 3, 4}, direct and chained-flow
 grouping, 8192 points per frame, in sequences per second (median of the timed calls).
@@ -14,6 +14,10 @@ grouping includes ``ops.chain_flow`` of the input flows on the fly.
 The scene: per frame, 8192 points of a 40 m x 40 m lidar-like slab (ground with noise,
 plus 20 boxes of random size) that moves 0.3 m per frame, RGB features; backward flows
 are the true motion plus noise.
+
+``--device cuda`` runs the same grid on a GPU (timed with ``torch.cuda.synchronize``; bf16
+autocast on the GPU), the comparison the paper's GTX 1080 Ti figures invite; give that
+GPU's own GEMM rate as ``--gflops`` for a meaningful floor.
 """
 
 from __future__ import annotations
@@ -97,13 +101,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chained-nsample", type=int, help="also time chained grouping with this layer-1 nsample "
                     "(the original's is 32*T; 32 is direct grouping's)")
     ap.add_argument("--default-malloc", action="store_true", help="do not call meteornet.utils.tune_malloc()")
+    ap.add_argument("--device", default="cpu", help="cpu (default) or cuda[:i]")
     args = ap.parse_args(argv)
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        ap.error("--device cuda: torch.cuda.is_available() is False on this machine")
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     tuned = False if args.default_malloc else tune_malloc()
     batches = [1] if args.quick else [int(b) for b in args.batches.split(",")]
     frames = [1, 2] if args.quick else [int(t) for t in args.frames.split(",")]
     gen = torch.Generator().manual_seed(0)
-    print(f"{args.model}, {args.points} points per frame, torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"malloc tuned: {tuned}")
+    where = torch.cuda.get_device_name(device) if device.type == "cuda" else f"{torch.get_num_threads()} threads"
+    print(f"{args.model}, {args.points} points per frame, torch {torch.__version__}, {where}, malloc tuned: {tuned}")
     head = "| grouping | B | T | seq/s | ms / batch | MLP GFLOP | fp32 floor ms | time / floor |"
     if args.bf16:
         head += " bf16 seq/s | bf16 speed-up | bf16 max abs logit change |"
@@ -116,14 +125,16 @@ def main(argv: list[str] | None = None) -> int:
         grouping = "chained" if label.startswith("chained") else "direct"
         for T in frames:
             radius = tuple(0.98 + 0.01 * i for i in range(max(T, 3)))
-            model = create_model(args.model, num_frames=T, radius=radius, grouping=grouping, **extra).eval()
+            model = create_model(args.model, num_frames=T, radius=radius, grouping=grouping, **extra).eval().to(device)
             for B in batches:
-                pts, rgb, flow = scene(gen, B, T, args.points)
+                pts, rgb, flow = (x.to(device) for x in scene(gen, B, T, args.points))
                 kw = {"backward_flow": flow} if grouping == "chained" else {}
 
                 def run(model=model, pts=pts, rgb=rgb, kw=kw):
                     with torch.no_grad():
-                        return model(pts, rgb, **kw)
+                        out = model(pts, rgb, **kw)
+                    sync()
+                    return out
 
                 sec = time_calls(run, 3, 1.0)
                 flops = count_flops(model, pts, rgb, **kw)
@@ -132,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
                 if args.bf16:
 
                     def run16(run=run):
-                        with torch.autocast("cpu", dtype=torch.bfloat16):
+                        with torch.autocast(device.type, dtype=torch.bfloat16):
                             return run()
 
                     sec16 = time_calls(run16, 3, 1.0)
