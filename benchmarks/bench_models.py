@@ -4,7 +4,8 @@ Time Analysis") on this machine, beside the time the MLP arithmetic alone would 
     python benchmarks/bench_models.py [--quick] [--model meteornet_seg_m] [--gflops 360] [--device cuda]
 
 A grid over batch size {1, 2, 4} and frames {1, 2, 3, 4}, direct and chained-flow
-grouping, 8192 points per frame, in sequences per second (median of the timed calls).
+grouping, 8192 points per frame, in sequences per second (median of the timed calls; the
+variants of a cell are timed round-robin, so the "vs direct" ratio compares like with like).
 Beside each cell: the floor, i.e. the nominal FLOPs of every linear layer (counted with
 forward hooks, every MLP row computed as the layer table writes it; the network itself
 evaluates some first layers by parts, with fewer FLOPs) divided by the machine's GEMM rate (``--gflops``; 360 GFLOP/s fp32 on
@@ -77,16 +78,24 @@ def count_flops(model: torch.nn.Module, *args, **kwargs) -> float:
 
 
 def time_calls(fn, repeats: int, min_seconds: float) -> float:
-    fn()
-    ts: list[float] = []
-    t_end = time.perf_counter() + min_seconds
-    while len(ts) < repeats or time.perf_counter() < t_end:
-        t0 = time.perf_counter()
+    return time_interleaved([fn], repeats, min_seconds)[0]
+
+
+def time_interleaved(fns, repeats: int, min_seconds: float) -> list[float]:
+    """Median seconds of each function, timed round-robin (one call of each per round), so a
+    drift of the machine's speed affects all of them alike and their ratios stay fair."""
+    for fn in fns:
         fn()
-        ts.append(time.perf_counter() - t0)
-        if len(ts) >= 50:
+    ts: list[list[float]] = [[] for _ in fns]
+    t_end = time.perf_counter() + min_seconds * len(fns)
+    while len(ts[0]) < repeats or time.perf_counter() < t_end:
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            ts[i].append(time.perf_counter() - t0)
+        if len(ts[0]) >= 50:
             break
-    return statistics.median(ts)
+    return [statistics.median(t) for t in ts]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,43 +122,60 @@ def main(argv: list[str] | None = None) -> int:
     gen = torch.Generator().manual_seed(0)
     where = torch.cuda.get_device_name(device) if device.type == "cuda" else f"{torch.get_num_threads()} threads"
     print(f"{args.model}, {args.points} points per frame, torch {torch.__version__}, {where}, malloc tuned: {tuned}")
-    head = "| grouping | B | T | seq/s | ms / batch | MLP GFLOP | fp32 floor ms | time / floor |"
+    head = "| grouping | B | T | seq/s | ms / batch | vs direct | MLP GFLOP | fp32 floor ms | time / floor |"
     if args.bf16:
         head += " bf16 seq/s | bf16 speed-up | bf16 max abs logit change |"
-    print(head)
-    print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
     variants = [("direct", {}), ("chained", {})]
     if args.chained_nsample:
         variants.append((f"chained, nsample {args.chained_nsample}", {"chained_nsample": args.chained_nsample}))
-    for label, extra in variants:
-        grouping = "chained" if label.startswith("chained") else "direct"
-        for T in frames:
-            radius = tuple(0.98 + 0.01 * i for i in range(max(T, 3)))
-            model = create_model(args.model, num_frames=T, radius=radius, grouping=grouping, **extra).eval().to(device)
-            for B in batches:
-                pts, rgb, flow = (x.to(device) for x in scene(gen, B, T, args.points))
-                kw = {"backward_flow": flow} if grouping == "chained" else {}
+    rows: dict[str, list[str]] = {label: [] for label, _ in variants}
+    for T in frames:
+        radius = tuple(0.98 + 0.01 * i for i in range(max(T, 3)))
+        models = [create_model(args.model, num_frames=T, radius=radius,
+                               grouping="chained" if label.startswith("chained") else "direct", **extra).eval().to(device)
+                  for label, extra in variants]
+        for B in batches:
+            pts, rgb, flow = (x.to(device) for x in scene(gen, B, T, args.points))
+            runs, kws = [], []
+            for model in models:
+                kw = {"backward_flow": flow} if model.grouping == "chained" else {}
 
-                def run(model=model, pts=pts, rgb=rgb, kw=kw):
+                def run(model=model, kw=kw):
                     with torch.no_grad():
                         out = model(pts, rgb, **kw)
                     sync()
                     return out
 
-                sec = time_calls(run, 3, 1.0)
-                flops = count_flops(model, pts, rgb, **kw)
-                floor = flops / (args.gflops * 1e9)
-                row = f"| {label} | {B} | {T} | {B / sec:.2f} | {sec * 1e3:.0f} | {flops / 1e9:.2f} | {floor * 1e3:.1f} | {sec / floor:.1f} |"
-                if args.bf16:
+                runs.append(run)
+                kws.append(kw)
+            # every variant of this cell timed round-robin: the ratios compare like with like
+            secs = time_interleaved(runs, 3, 1.0)
+            if args.bf16:
 
-                    def run16(run=run):
+                def bf16(run):
+                    def run16():
                         with torch.autocast(device.type, dtype=torch.bfloat16):
                             return run()
+                    return run16
 
-                    sec16 = time_calls(run16, 3, 1.0)
-                    change = (run16().float() - run()).abs().max().item()
-                    row += f" {B / sec16:.2f} | {sec / sec16:.2f} | {change:.3f} |"
-                print(row, flush=True)
+                runs16 = [bf16(r) for r in runs]
+                secs16 = time_interleaved(runs16, 3, 1.0)
+            for i, ((label, _), model) in enumerate(zip(variants, models)):
+                sec = secs[i]
+                flops = count_flops(model, pts, rgb, **kws[i])
+                floor = flops / (args.gflops * 1e9)
+                row = (f"| {label} | {B} | {T} | {B / sec:.2f} | {sec * 1e3:.0f} | {sec / secs[0]:.2f} | {flops / 1e9:.2f} | "
+                       f"{floor * 1e3:.1f} | {sec / floor:.1f} |")
+                if args.bf16:
+                    change = (runs16[i]().float() - runs[i]()).abs().max().item()
+                    row += f" {B / secs16[i]:.2f} | {sec / secs16[i]:.2f} | {change:.3f} |"
+                rows[label].append(row)
+            print(f"  timed B={B} T={T}", file=sys.stderr, flush=True)
+    print(head)
+    print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
+    for label, _ in variants:
+        for row in rows[label]:
+            print(row)
     return 0
 
 
