@@ -33,7 +33,9 @@ def test_zero_flow_row_is_the_mean_flow_norm_and_partial_reruns_keep_rows(tmp_pa
     assert res["metrics"]["epe"] == pytest.approx(norms.mean().item(), rel=1e-9)
 
     # a second call that trains another run lists both: finished rows are never dropped
+    threads = torch.get_num_threads()
     assert main(["reproduce", "synthetic", "--task", "flow", "--runs", "flownet3d_2f", "--out", str(out), *TINY]) == 0
+    assert torch.get_num_threads() == threads  # train.threads=1 held for the run only
     table = (out / "quick" / "flow_table.md").read_text()
     assert "| zero_flow | - | 0 |" in table and "| flownet3d_2f | 2 |" in table
     assert "meteornet_direct_3f" not in table

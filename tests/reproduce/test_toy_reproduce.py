@@ -6,10 +6,20 @@ from meteornet.reproduce.toy import ToyConfig, train_one
 
 
 def test_meteornet_toy_learns_the_task():
-    """A short training run: MeteorNet-toy separates all four speeds (paper: 100 / 100)."""
+    """A short training run: MeteorNet-toy separates all four speeds (paper: 100 / 100), at 1
+    and at 2 threads (float sums differ with the thread count: 20 epochs reached 94 % train
+    accuracy at 1 thread and 100 % at 2, so the budget is 25)."""
+    import torch
+
     train, val = toy_splits(0)
-    row = train_one("meteornet_toy", None, train, val, ToyConfig(epochs=20), seed=0)
-    assert row["train_acc"] >= 99.0 and row["val_acc"] >= 99.0, row
+    threads = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            row = train_one("meteornet_toy", None, train, val, ToyConfig(epochs=25), seed=0)
+            assert row["train_acc"] >= 99.0 and row["val_acc"] >= 99.0, (n, row)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_cli_writes_the_table(tmp_path, capsys):

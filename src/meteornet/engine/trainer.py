@@ -248,7 +248,19 @@ def _better(task: Task, new: float, old: float | None) -> bool:
 def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None = None) -> dict[str, Any]:
     """Train as ``config`` says (see :mod:`meteornet.config`); return the final results
     (also written to ``results.json``). ``resume=True`` continues from ``last.pt`` of the
-    run folder, which must have been written for the same task, model and data."""
+    run folder, which must have been written for the same task, model and data.
+    ``train.threads`` and ``train.deterministic`` apply for the run only: torch's thread
+    count and deterministic mode are restored when it returns or fails."""
+    threads = torch.get_num_threads()
+    det, warn_only = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    try:
+        return _fit(config, resume=resume, out_dir=out_dir)
+    finally:
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(det, warn_only=warn_only)
+
+
+def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> dict[str, Any]:
     rank, world, distributed = _dist()
     folder = Path(out_dir) if out_dir is not None else run_dir(config)
     t = config["train"]
