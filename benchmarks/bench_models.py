@@ -77,10 +77,6 @@ def count_flops(model: torch.nn.Module, *args, **kwargs) -> float:
     return total
 
 
-def time_calls(fn, repeats: int, min_seconds: float) -> float:
-    return time_interleaved([fn], repeats, min_seconds)[0]
-
-
 def time_interleaved(fns, repeats: int, min_seconds: float) -> list[float]:
     """Median seconds of each function, timed round-robin (one call of each per round), so a
     drift of the machine's speed affects all of them alike and their ratios stay fair."""

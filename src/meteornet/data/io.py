@@ -54,6 +54,14 @@ def naming_file(path: str | os.PathLike):
         raise ValueError(f"{path} is unreadable ({type(e).__name__}: {e})") from None
 
 
+def _npz_first(z, keys: tuple[str, ...], p: Path) -> tuple[str, np.ndarray]:
+    """The first of ``keys`` that the open ``.npz`` ``z`` holds, and its array."""
+    key = next((k for k in keys if k in z.files), None)
+    if key is None:
+        raise ValueError(f"{p} has none of the keys {', '.join(keys)} (it has {', '.join(z.files)})")
+    return key, z[key]
+
+
 def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
     p = Path(path)
     if channels < 0:
@@ -70,10 +78,7 @@ def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
             arr = np.load(p, allow_pickle=False)
         elif ext == ".npz":
             with np.load(p, allow_pickle=False) as z:
-                key = next((k for k in NPZ_KEYS if k in z.files), None)
-                if key is None:
-                    raise ValueError(f"{p} has none of the keys {', '.join(NPZ_KEYS)} (it has {', '.join(z.files)})")
-                arr = z[key]
+                key, arr = _npz_first(z, NPZ_KEYS, p)
                 fkey = next((k for k in ("features", "rgb") if k in z.files), None)
                 if channels and fkey is not None:
                     feats = np.asarray(z[fkey])
@@ -130,10 +135,7 @@ def read_vectors(path: str | os.PathLike, keys: tuple[str, ...] = ("backward_flo
             arr = np.load(p, allow_pickle=False)
         elif ext == ".npz":
             with np.load(p, allow_pickle=False) as z:
-                key = next((k for k in keys if k in z.files), None)
-                if key is None:
-                    raise ValueError(f"{p} has none of the keys {', '.join(keys)} (it has {', '.join(z.files)})")
-                arr = z[key]
+                _, arr = _npz_first(z, keys, p)
         else:
             raise ValueError(f"{p}: expected .npy or .npz, got {ext!r}")
     arr = np.asarray(arr)

@@ -261,7 +261,7 @@ def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike
             pc_prev = z["pc"].astype(np.float64)
             rgb_prev = z["rgb"] if flow.channels else None
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, fr, *seq.encode()])))
-        newer, older = (pc - center).astype(np.float32), (pc_prev - center).astype(np.float32)
+        newer, older = pc - center, pc_prev - center
         if flow.channels:
             newer, older = np.concatenate([newer, rgb], 1), np.concatenate([older, rgb_prev], 1)
         # newest first: the model's flow of frame 0 towards frame 1

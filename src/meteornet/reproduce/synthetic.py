@@ -72,18 +72,24 @@ class ZeroFlow(nn.Module):
         return points.new_zeros(points.shape[0], points.shape[2], 3)
 
 
+def _finished(folder: Path) -> dict | None:
+    """The results of a finished run of the grid (its ``results.json``), or None."""
+    done = folder / "results.json"
+    return json.loads(done.read_text()) if done.exists() else None
+
+
 def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, extra: list[str]) -> dict:
     folder = out / task / label
     cfg = resolve_config(preset=preset, overrides=[*overrides, *extra, f"name={label}", f"out_dir={folder}"])
-    done = folder / "results.json"
-    if done.exists():
-        return json.loads(done.read_text())
+    done = _finished(folder)
+    if done is not None:
+        return done
     if label == "zero_flow":
         ds = build_dataset(cfg["data"], cfg["eval"]["split"], cfg["num_frames"])
         metrics = evaluate(ZeroFlow(), build_task(cfg), _loader(ds, 8), torch.device("cpu"))
         res = {"run": str(folder), "parameters": 0, "train_seconds": 0.0, "seconds_per_epoch": 0.0, "epochs_done": 0,
                "split": cfg["eval"]["split"], "metrics": plain(metrics)}
-        atomic_write_text(done, json.dumps(res, indent=2))
+        atomic_write_text(folder / "results.json", json.dumps(res, indent=2))
         return res
     return fit(cfg, resume=(folder / "last.pt").exists())
 
@@ -168,9 +174,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.runs and label not in args.runs:
                 # not asked for: its finished result (if any) still goes in the table, so a
                 # partial rerun never drops rows an earlier run wrote
-                done = out / task / label / "results.json"
-                if done.exists():
-                    rows.append((label, json.loads(done.read_text())))
+                done = _finished(out / task / label)
+                if done is not None:
+                    rows.append((label, done))
                 continue
             print(f"== {task}: {label}", flush=True)
             rows.append((label, _run(task, label, overrides, preset, out, args.overrides)))
