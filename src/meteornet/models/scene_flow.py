@@ -62,10 +62,18 @@ class SceneFlowNet(nn.Module):
         mode: str,
         fps_start: str,
         npoints: Sequence[int] = (1024, 256, 64, 16),
+        sa_radius: Sequence[float] = (0.5, 1.0, 2.0, 4.0),
+        upconv_knn: bool = True,
+        width: float = 1.0,
     ) -> None:
         super().__init__()
+        if not width > 0:
+            raise ValueError(f"width must be > 0 (a multiplier of every layer's width), got {width}")
         if len(npoints) != 4:
             raise ValueError(f"npoints needs 4 entries (SA1..SA4), got {list(npoints)}")
+        if len(sa_radius) != 4:
+            raise ValueError(f"sa_radius needs 4 entries (SA1..SA4), got {list(sa_radius)}")
+        r1, r2, r3, r4 = (float(r) for r in sa_radius)
         if num_frames < 2:
             raise ValueError(f"scene flow needs at least 2 frames, got num_frames={num_frames}")
         if fusion not in ("meteor", "flow_embedding"):
@@ -76,21 +84,29 @@ class SceneFlowNet(nn.Module):
             raise ValueError(f"grouping must be 'direct' or 'chained', got {grouping!r}")
         self.num_frames, self.in_channels, self.fusion, self.grouping = num_frames, in_channels, fusion, grouping
         kw = dict(mode=mode, fps_start=fps_start)
-        self.sa1 = SetAbstraction(npoints[0], 0.5, 16, in_channels, (32, 32, 64), **kw)
-        self.sa2 = SetAbstraction(npoints[1], 1.0, 16, 64, (64, 64, 128), **kw)
+
+        def w(*widths: int) -> tuple[int, ...]:  # the paper's widths x ``width``
+            return tuple(max(1, round(c * width)) for c in widths)
+
+        self.sa1 = SetAbstraction(npoints[0], r1, 16, in_channels, w(32, 32, 64), **kw)
+        self.sa2 = SetAbstraction(npoints[1], r2, 16, self.sa1.out_channels, w(64, 64, 128), **kw)
+        c2 = self.sa2.out_channels
         if fusion == "meteor":
-            self.embed = MeteorModule(npoints[1], radius_list(radius, num_frames), nsample, 128, embed_mlp, variant="rel",
-                                      grouping=grouping, time_encoding=time_encoding, **kw)
+            self.embed = MeteorModule(npoints[1], radius_list(radius, num_frames), nsample, c2, w(*embed_mlp),
+                                      variant="rel", grouping=grouping, time_encoding=time_encoding, **kw)
         else:
-            self.embed = FlowEmbedding(float(radius[0]), nsample, 128, embed_mlp, knn=True)
+            self.embed = FlowEmbedding(float(radius[0]), nsample, c2, w(*embed_mlp), knn=True)
         e = self.embed.out_channels
-        self.sa3 = SetAbstraction(npoints[2], 2.0, 8, e, (128, 128, 256), **kw)
-        self.sa4 = SetAbstraction(npoints[3], 4.0, 8, 256, (256, 256, 512), **kw)
-        self.up3 = SetUpConv(2.4, 8, 512, 256, (), (256, 256))
-        self.up2 = SetUpConv(1.2, 8, 256, 128 + e, (128, 128, 256), (256,))
-        self.up1 = SetUpConv(0.6, 8, 256, 64, (128, 128, 256), (256,))
-        self.fp0 = FeaturePropagation(256 + in_channels, (256, 256))
-        self.head = nn.Sequential(SharedMLP(256, (128,)), nn.Linear(128, 3))
+        self.sa3 = SetAbstraction(npoints[2], r3, 8, e, w(128, 128, 256), **kw)
+        self.sa4 = SetAbstraction(npoints[3], r4, 8, self.sa3.out_channels, w(256, 256, 512), **kw)
+        # the original's up-conv radii are 1.2x the fine level's SA radius (2.4, 1.2, 0.6); they
+        # matter only with upconv_knn=False (the original calls set_upconv_module with knn=True)
+        up = dict(knn=upconv_knn)
+        self.up3 = SetUpConv(1.2 * r3, 8, self.sa4.out_channels, self.sa3.out_channels, (), w(256, 256), **up)
+        self.up2 = SetUpConv(1.2 * r2, 8, self.up3.out_channels, c2 + e, w(128, 128, 256), w(256), **up)
+        self.up1 = SetUpConv(1.2 * r1, 8, self.up2.out_channels, self.sa1.out_channels, w(128, 128, 256), w(256), **up)
+        self.fp0 = FeaturePropagation(self.up1.out_channels + in_channels, w(256, 256))
+        self.head = nn.Sequential(SharedMLP(self.fp0.out_channels, w(128)), nn.Linear(w(128)[0], 3))
 
     def forward(
         self,
@@ -158,13 +174,16 @@ def meteornet_flow(
     nsample: int = 64,
     embed_mlp: tuple = (128, 128, 128),
     npoints: tuple = (1024, 256, 64, 16),
+    sa_radius: tuple = (0.5, 1.0, 2.0, 4.0),
+    upconv_knn: bool = True,
+    width: float = 1.0,
     time_encoding: str = "relative",
     mode: str = "nearest",
     fps_start: str = "lexmin",
 ) -> SceneFlowNet:
     """MeteorNet-flow (late fusion): see :mod:`meteornet.models.scene_flow`."""
     return SceneFlowNet(num_frames, in_channels, "meteor", grouping, radius, nsample, embed_mlp, time_encoding, mode,
-                        fps_start, npoints)
+                        fps_start, npoints, sa_radius, upconv_knn, width)
 
 
 @register_model
@@ -174,9 +193,12 @@ def flownet3d(
     nsample: int = 64,
     embed_mlp: tuple = (128, 128, 128),
     npoints: tuple = (1024, 256, 64, 16),
+    sa_radius: tuple = (0.5, 1.0, 2.0, 4.0),
+    upconv_knn: bool = True,
+    width: float = 1.0,
     mode: str = "nearest",
     fps_start: str = "lexmin",
 ) -> SceneFlowNet:
     """FlowNet3D (Liu, Qi, Guibas, CVPR 2019), two frames."""
     return SceneFlowNet(2, in_channels, "flow_embedding", "direct", radius, nsample, embed_mlp, "relative", mode,
-                        fps_start, npoints)
+                        fps_start, npoints, sa_radius, upconv_knn, width)

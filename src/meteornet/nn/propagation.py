@@ -10,7 +10,7 @@ from torch import Tensor, nn
 
 from .. import ops
 from ..ops._validate import check_float, check_positive_int, check_radii
-from .mlp import SharedMLP
+from .mlp import SharedMLP, masked_max
 
 
 class FeaturePropagation(nn.Module):
@@ -69,8 +69,13 @@ class FeaturePropagation(nn.Module):
 
 class FlowEmbedding(nn.Module):
     """FlowNet3D flow embedding: for every point of frame 1, group ``nsample`` points of
-    frame 2 (nearest, or within ``radius`` when ``knn=False``) and pool
-    ``mlp(x2_j - x1_i, f2_j, f1_i)``.
+    frame 2 and pool ``mlp(x2_j - x1_i, f2_j, f1_i)``.
+
+    Neighbours (the original ``flow_embedding_module``): with ``knn=True`` (FlowNet3D's
+    setting) the ``nsample`` nearest points of frame 2; with ``knn=False`` the ``nsample``
+    nearest within ``radius``, and every row whose ball holds fewer than ``nsample``
+    points takes the ``nsample`` nearest instead (the original's ``tf.where(cnt >
+    nsample - 1, idx, idx_knn)``), so no row is ever empty or padded.
 
     Shapes: xyz1 ``(B, N1, 3)``, xyz2 ``(B, N2, 3)``, f1 ``(B, N1, C)``, f2 ``(B, N2, C)``
     -> ``(B, N1, mlp[-1])``.
@@ -85,11 +90,17 @@ class FlowEmbedding(nn.Module):
         self.mlp = SharedMLP(3 + 2 * in_channels, mlp)
         self.out_channels = self.mlp.out_channels
 
-    def forward(self, xyz1: Tensor, xyz2: Tensor, f1: Tensor, f2: Tensor) -> Tensor:
+    def neighbours(self, xyz1: Tensor, xyz2: Tensor) -> Tensor:
+        """``(B, N1, K)`` indices into frame 2, ``K = min(nsample, N2)``."""
+        k = min(self.nsample, xyz2.shape[1])
+        idx = ops.knn(xyz1, xyz2, k).idx
         if self.knn:
-            idx = ops.knn(xyz1, xyz2, min(self.nsample, xyz2.shape[1])).idx
-        else:
-            idx = ops.ball_query(xyz1, xyz2, self.radius, self.nsample).idx
+            return idx
+        nb = ops.ball_query(xyz1, xyz2, self.radius, k)
+        return torch.where((nb.count >= k).unsqueeze(-1), nb.idx, idx)
+
+    def forward(self, xyz1: Tensor, xyz2: Tensor, f1: Tensor, f2: Tensor) -> Tensor:
+        idx = self.neighbours(xyz1, xyz2)
         K = idx.shape[2]
         x = torch.cat(
             [ops.gather(xyz2, idx) - xyz1.unsqueeze(2), ops.gather(f2, idx), f1.unsqueeze(2).expand(-1, -1, K, -1)], dim=-1
@@ -98,9 +109,15 @@ class FlowEmbedding(nn.Module):
 
 
 class SetUpConv(nn.Module):
-    """FlowNet3D set upconv: every fine point groups the coarse points within ``radius``
-    (the ``nsample`` nearest), pools ``mlp(f2_j, x2_j - x1_i)``, concatenates its own skip
-    features and applies ``mlp2``.
+    """FlowNet3D set upconv: every fine point groups coarse points, pools
+    ``mlp(f2_j, x2_j - x1_i)``, concatenates its own skip features and applies ``mlp2``.
+
+    Neighbours: with ``knn=True`` (default, the original ``set_upconv_module`` as FlowNet3D
+    calls it) the ``nsample`` nearest coarse points, so every fine point receives
+    features. With ``knn=False`` the ``nsample`` nearest within ``radius``; the pool runs
+    over the real neighbours only, and a fine point with no coarse point within
+    ``radius`` receives a zero vector in place of the pooled features (never the
+    features of coarse point 0, which an unmasked gather would borrow).
 
     Shapes: xyz1 ``(B, N1, 3)`` fine, xyz2 ``(B, N2, 3)`` coarse, f1 ``(B, N1, C1)`` or
     None, f2 ``(B, N2, C2)`` -> ``(B, N1, out_channels)``.
@@ -114,21 +131,33 @@ class SetUpConv(nn.Module):
         skip_channels: int,
         mlp: Sequence[int],
         mlp2: Sequence[int],
+        *,
+        knn: bool = True,
     ) -> None:
         super().__init__()
         self.radius = check_radii("radius", radius)[0]
         self.nsample = check_positive_int("nsample", nsample)
+        self.knn = knn
         self.mlp = SharedMLP(3 + in_channels, mlp) if mlp else None
         c = mlp[-1] if mlp else 3 + in_channels
         self.mlp2 = SharedMLP(c + skip_channels, mlp2) if mlp2 else None
         self.out_channels = mlp2[-1] if mlp2 else c + skip_channels
 
+    def neighbours(self, xyz1: Tensor, xyz2: Tensor) -> tuple[Tensor, Tensor | None]:
+        """``(B, N1, K)`` indices into the coarse points and the ``(B, N1, K)`` mask of
+        real neighbours (``None`` with kNN: every slot is real)."""
+        k = min(self.nsample, xyz2.shape[1])
+        if self.knn:
+            return ops.knn(xyz1, xyz2, k).idx, None
+        nb = ops.ball_query(xyz1, xyz2, self.radius, k)
+        return nb.idx, nb.mask
+
     def forward(self, xyz1: Tensor, xyz2: Tensor, f1: Tensor | None, f2: Tensor) -> Tensor:
-        nb = ops.ball_query(xyz1, xyz2, self.radius, self.nsample)
-        x = torch.cat([ops.gather(f2, nb.idx), ops.gather(xyz2, nb.idx) - xyz1.unsqueeze(2)], dim=-1)
+        idx, mask = self.neighbours(xyz1, xyz2)
+        x = torch.cat([ops.gather(f2, idx), ops.gather(xyz2, idx) - xyz1.unsqueeze(2)], dim=-1)
         if self.mlp is not None:
             x = self.mlp(x)
-        x = x.amax(dim=2)
+        x = masked_max(x, mask, dim=2)
         if f1 is not None:
             x = torch.cat([x, f1], dim=-1)
         return self.mlp2(x) if self.mlp2 is not None else x
