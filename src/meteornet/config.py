@@ -57,6 +57,7 @@ DEFAULTS: dict[str, Any] = {
         "lr_decay": 0.7,
         "decay_samples": 200_000,  # lr x lr_decay every this many training samples
         "lr_min": 1e-5,
+        "bn_momentum": 0.1,  # BatchNorm momentum: a number, or "original" (0.5 halved every decay_samples, >= 0.01)
         "weight_decay": 0.0,
         "grad_clip": None,
         "num_workers": 0,
@@ -208,6 +209,9 @@ def validate_config(cfg: dict[str, Any]) -> None:
     for key in ("lr", "lr_decay", "decay_samples", "lr_min"):
         if not isinstance(t[key], (int, float)) or t[key] <= 0:
             raise ConfigError(f"train.{key} must be a positive number, got {t[key]!r}")
+    bm = t["bn_momentum"]
+    if bm != "original" and (isinstance(bm, bool) or not isinstance(bm, (int, float)) or not 0 <= bm <= 1):
+        raise ConfigError(f"train.bn_momentum must be a number in [0, 1] or 'original', got {bm!r}")
     if not isinstance(t["num_workers"], int) or t["num_workers"] < 0:
         raise ConfigError(f"train.num_workers must be an integer >= 0, got {t['num_workers']!r}")
     if not isinstance(t["checkpoint_every"], int) or t["checkpoint_every"] < 0:

@@ -16,6 +16,7 @@ from meteornet.engine import load_checkpoint
 from meteornet.engine.trainer import (
     EpochSampler,
     NonFiniteLossError,
+    bn_momentum,
     build_model,
     fit,
     lr_factor,
@@ -104,6 +105,31 @@ def test_lr_schedule_is_the_originals():
     assert lr_factor(75_000, cfg) == pytest.approx(0.7**3)
     assert lr_factor(10**7, cfg) == pytest.approx(1e-2)  # clipped at lr_min / lr
     assert lr_factor(12_500, cfg, world_size=2) == pytest.approx(0.7)  # samples count over all processes
+
+
+def test_bn_momentum_schedule_is_the_originals():
+    """TF bn_decay = min(0.99, 1 - 0.5 * 0.5^(samples // decay_step)); PyTorch momentum = 1 - decay."""
+    cfg = {"train": {"batch_size": 16, "decay_samples": 200_000, "bn_momentum": "original"}}
+    assert bn_momentum(0, cfg) == 0.5
+    assert bn_momentum(12_499, cfg) == 0.5  # 199,984 samples
+    assert bn_momentum(12_500, cfg) == 0.25
+    assert bn_momentum(12_500 * 5, cfg) == pytest.approx(0.5**6)
+    assert bn_momentum(10**7, cfg) == 0.01  # TF's clip at 0.99
+    assert bn_momentum(6_250, cfg, world_size=2) == 0.25
+    assert bn_momentum(5, {"train": {"batch_size": 8, "decay_samples": 1, "bn_momentum": 0.3}}) == 0.3
+
+
+def test_bn_momentum_reaches_every_batchnorm(tmp_path):
+    """Momentum 0 leaves every running statistic at its initial value; the schedule moves them."""
+    stats = {}
+    for m in (0, "original"):
+        cfg = tiny_config("flow", tmp_path / str(m), f"train.bn_momentum={m}", "train.max_steps=2")
+        fit(cfg)
+        w = weights(tmp_path / str(m) / "last.pt")
+        stats[m] = {k: v for k, v in w.items() if k.endswith("running_mean")}
+        assert stats[m]
+    assert all(torch.equal(v, torch.zeros_like(v)) for v in stats[0].values())
+    assert all(not torch.equal(v, torch.zeros_like(v)) for v in stats["original"].values())
 
 
 def test_epoch_sampler_is_a_function_of_seed_and_epoch_and_skips():

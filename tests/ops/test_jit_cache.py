@@ -8,11 +8,15 @@ SCRIPT = """
 import torch
 from meteornet import ops
 from meteornet.ops import _numba_kernels as K
+from meteornet.ops._backend import MIN_PARALLEL_WORK as W
 p = torch.rand(1, 500, 3)
 ops.farthest_point_sample(p, 10)
-ops.farthest_point_sample(torch.rand(2, 500, 3), 10)
-ops.ball_query(p[:, :20], p, 0.1, 8)
-ops.knn(p[:, :20], p, 3)
+# sizes at the parallel thresholds, so that the parallel twins run
+n = 1 << 12
+ops.farthest_point_sample(torch.rand(2, n, 3), max(1, min(n, W["fps"] // (2 * n) + 1)))
+big = torch.rand(1, n, 3)
+ops.ball_query(torch.rand(1, W["ball"] // 8 + 1, 3), big, 0.05, 8)
+ops.knn(torch.rand(1, W["knn"] // 3 + 1, 3), big, 3)
 torch.set_num_threads(1)
 ops.farthest_point_sample(torch.rand(2, 500, 3), 10)
 ops.ball_query(p[:, :20], p, 0.1, 8)

@@ -31,14 +31,31 @@ def test_one_thread_uses_serial_kernels_with_same_results():
     assert all(torch.equal(a, b) for a, b in zip(want, got))
 
 
+def _parallel_calls():
+    """One call of every parallel kernel, at sizes above the thresholds where they run."""
+    from meteornet.ops._backend import MIN_PARALLEL_WORK as W
+
+    n = 1 << 12
+    big = torch.rand(1, n, 3)
+    ops.farthest_point_sample(torch.rand(2, n, 3), min(n, W["fps"] // (2 * n) + 1))
+    ops.ball_query(torch.rand(1, W["ball"] // 8 + 1, 3), big, 0.05, 8)
+    ops.knn(torch.rand(1, W["knn"] // 3 + 1, 3), big, 3)
+
+
 def _child(queue):
+    # torch's own OpenMP pool is not fork-safe either (a child that runs a large parallel torch
+    # op after the parent did hangs, measured with either Numba layer); DataLoader workers
+    # therefore run at one torch thread, and so does this child
+    torch.set_num_threads(1)
+    _parallel_calls()
     queue.put([x.tolist() for x in _all_ops()])
 
 
 def test_forked_child_after_parallel_use():
     """GNU OpenMP is not fork-safe: Numba aborts a forked child that launches a parallel
     kernel after the parent did. The dispatch must fall back to serial kernels there."""
-    want = [x.tolist() for x in _all_ops()]  # the parent has now run parallel kernels
+    _parallel_calls()  # the parent has now run parallel kernels
+    want = [x.tolist() for x in _all_ops()]
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
     proc = ctx.Process(target=_child, args=(queue,))
@@ -58,8 +75,41 @@ class _Clouds(torch.utils.data.Dataset):
 
 
 def test_dataloader_workers():
-    _all_ops()
+    _parallel_calls()
     serial = [_Clouds()[i] for i in range(4)]
     loader = torch.utils.data.DataLoader(_Clouds(), batch_size=None, num_workers=2, multiprocessing_context="fork")
     for (a, b), (c, d) in zip(loader, serial):
         assert torch.equal(a, c) and torch.equal(b, d)
+
+
+def test_threads_calling_at_once_get_the_serial_results():
+    """Two Python threads in the ops at once: one runs the parallel kernels, the other the
+    serial twins (Numba's workqueue layer admits one caller); results are the same."""
+    import threading
+
+    from meteornet.ops._backend import MIN_PARALLEL_WORK as W
+
+    g = torch.Generator().manual_seed(3)
+    big = torch.rand(2, 1 << 12, 3, generator=g)
+    q = torch.rand(2, W["ball"] // 8 + 1, 3, generator=g)
+
+    def work():
+        return ops.ball_query(q, big, 0.05, 8).idx, ops.knn(q, big, 3).idx, ops.farthest_point_sample(big, 600)
+
+    want = work()
+    got, errors = [], []
+
+    def run():
+        try:
+            for _ in range(3):
+                got.append(work())
+        except Exception as e:  # noqa: BLE001
+            errors.append(e)
+
+    threads = [threading.Thread(target=run) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert not errors and len(got) == 9
+    assert all(all(torch.equal(a, b) for a, b in zip(want, r)) for r in got)

@@ -49,6 +49,7 @@ class FlowSceneConfig:
     ego_speed: float = 0.0
     ego_yaw: float = 0.0
     parts: tuple[int, int] = (1, 1)
+    part_scale: tuple[float, float] = (0.3, 0.7)
     terrain: float = 0.0
 
 
@@ -153,7 +154,7 @@ def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> d
         for k in range(K):
             for _ in range(int(rng.integers(cfg.parts[0], cfg.parts[1] + 1)) - 1):
                 ps = SHAPES[int(rng.integers(0, len(SHAPES)))]
-                psize = sizes[k] * rng.uniform(0.3, 0.7, 3)
+                psize = sizes[k] * rng.uniform(cfg.part_scale[0], cfg.part_scale[1], 3)
                 if ps in ("sphere", "cylinder", "cone"):
                     psize[1] = psize[0]
                 if ps == "sphere":

@@ -131,6 +131,25 @@ def lr_factor(step: int, config: dict, world_size: int = 1) -> float:
     return max(t["lr_decay"] ** (samples // t["decay_samples"]), t["lr_min"] / t["lr"])
 
 
+def bn_momentum(step: int, config: dict, world_size: int = 1) -> float:
+    """BatchNorm momentum at ``step``: a number from ``train.bn_momentum`` as given, or
+    ``"original"``, the schedule of the original PointNet++ / FlowNet3D / MeteorNet code
+    (TF decay ``min(0.99, 1 - 0.5 * 0.5^(samples // decay_samples))``, i.e. a PyTorch
+    momentum of 0.5, halved every ``decay_samples`` training samples, never below 0.01)."""
+    t = config["train"]
+    m = t.get("bn_momentum", 0.1)
+    if m != "original":
+        return float(m)
+    samples = step * t["batch_size"] * world_size
+    return max(0.01, 0.5 * 0.5 ** (samples // t["decay_samples"]))
+
+
+def _set_bn_momentum(model: torch.nn.Module, momentum: float) -> None:
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.momentum = momentum
+
+
 # ----------------------------------------------------------------------------- evaluation
 
 
@@ -359,6 +378,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
             bar = tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
         for k in range(skip, steps_per_epoch):
             batch = _to(next(it), device)
+            _set_bn_momentum(model, bn_momentum(global_step, config, world))
             out = task.forward(net, batch)
             loss = task.loss(out, batch)
             bad = (~torch.isfinite(loss.detach())).float().reshape(1)  # on the loss's device (NCCL needs CUDA tensors)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 
 import numpy as np
 import torch
@@ -30,6 +31,16 @@ from torch import Tensor
 from ._validate import check_choice
 
 BACKENDS = ("auto", "numba", "torch")
+
+#: Numba threading layer of the parallel kernels (unless NUMBA_THREADING_LAYER is set).
+#: ``omp``: GNU OpenMP, the pool torch already runs, so no second set of threads competes
+#: with torch's (measured with 2 busy processes on 2 cores, ``benchmarks/bench_contention.py``:
+#: ``workqueue`` was 1.2-3x slower than ``omp`` there, its threads competing with torch's).
+THREADING_LAYER = "omp"
+
+#: smallest amount of work (queries x candidates, or points x samples) for which a parallel
+#: kernel beats its serial twin on the development machine (``bench_contention.py``).
+MIN_PARALLEL_WORK = {"fps": 1 << 20, "ball": 1 << 13, "knn": 1 << 13}
 
 
 def resolve(backend: str, device: torch.device) -> str:
@@ -61,6 +72,28 @@ def use_parallel() -> bool:
     if numba.get_num_threads() != want:
         numba.set_num_threads(want)
     return True
+
+
+_parallel_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def parallel_slot(work: int = 1 << 30, min_work: int = 0):
+    """Yields whether this call may run a parallel kernel, and keeps torch's thread count.
+
+    Parallel only when it pays and is safe: ``work >= min_work`` (below it the serial twin
+    is faster, measured per kernel in ``benchmarks/bench_contention.py``), the process may
+    run parallel kernels (:func:`use_parallel`), and no other thread of this process is
+    inside one (Numba's ``workqueue`` layer, the one :mod:`._numba_kernels` selects, must
+    not be entered by two threads at once; a second thread runs the serial twin instead
+    of waiting)."""
+    with keep_torch_threads():
+        par = work >= min_work and use_parallel() and _parallel_lock.acquire(blocking=False)
+        try:
+            yield par
+        finally:
+            if par:
+                _parallel_lock.release()
 
 
 @contextlib.contextmanager

@@ -1,0 +1,111 @@
+"""``meteornet reproduce flow-ladder``: does a scene-flow network learn, rung by rung?
+
+Each rung is a short training run of one network (FlowNet3D by default) through the same
+engine as ``meteornet train``, on generated scenes of increasing difficulty, scored on its
+test split against the zero-flow baseline of the same scenes; a rung passes when the
+network's EPE is at most ``margin`` x zero flow's:
+
+* ``a``: the whole scene translated (the sensor moves, nothing else does), the *same*
+  surface points in both frames: exact correspondences exist;
+* ``b``: the same motion, every frame sampled anew (no point recurs, as with a sensor);
+* ``c``: one moving object over static ground, no sensor motion;
+* ``d``: the preset's own data (objects moving, the sensor moving).
+
+Every rung starts from a preset (default ``flow-synthetic-quick``) and overrides only
+``data.params`` (and the step budget); each run trains on fresh scenes (no scene is seen
+twice), so what is measured is learning, not memorising. Runs are kept in
+``OUT/<rung>/``; a finished run is read back. Writes ``OUT/ladder.md`` (atomically).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from ..config import resolve_config
+from ..data.registry import build_dataset
+from ..engine.trainer import _loader, evaluate, fit, plain
+from ..tasks import build_task
+from ..utils.atomic import atomic_write_text
+from .synthetic import ZeroFlow
+
+#: data.params overrides of every rung (on top of the preset's own data.params)
+RUNGS: dict[str, dict] = {
+    "a": {"max_speed": 0.0, "max_accel": 0.0, "max_yaw": 0.0, "ego_yaw": 0.0, "resample": False},
+    "b": {"max_speed": 0.0, "max_accel": 0.0, "max_yaw": 0.0, "ego_yaw": 0.0},
+    "c": {"num_objects": [1, 1], "ego_speed": 0.0, "ego_yaw": 0.0},
+    "d": {},
+}
+DESCRIBE = {
+    "a": "scene translated, same points",
+    "b": "scene translated, points re-sampled",
+    "c": "one moving object, static ground",
+    "d": "the preset's scenes",
+}
+
+
+def _overrides(rung: str) -> list[str]:
+    return [f"data.params.{k}={json.dumps(v)}" for k, v in RUNGS[rung].items()]
+
+
+def rung_config(rung: str, preset: str, out: Path, extra: list[str]) -> dict:
+    if rung not in RUNGS:
+        raise ValueError(f"unknown rung {rung!r}; the rungs are {', '.join(RUNGS)}")
+    return resolve_config(preset=preset, overrides=[*_overrides(rung), *extra, f"name=ladder-{rung}", f"out_dir={out}"])
+
+
+def zero_flow_metrics(cfg: dict) -> dict:
+    ds = build_dataset(cfg["data"], cfg["eval"]["split"], cfg["num_frames"])
+    import torch
+
+    return plain(evaluate(ZeroFlow(), build_task(cfg), _loader(ds, 8), torch.device("cpu")))
+
+
+def run_rung(rung: str, preset: str, out: Path, extra: list[str], margin: float) -> dict:
+    folder = out / rung
+    cfg = rung_config(rung, preset, folder, extra)
+    done = folder / "results.json"
+    res = json.loads(done.read_text()) if done.exists() else fit(cfg, resume=(folder / "last.pt").exists())
+    zero = zero_flow_metrics(cfg)
+    epe, z = res["metrics"]["epe"], zero["epe"]
+    return {"rung": rung, "model": cfg["model"]["name"], "steps": res.get("steps", None), "epe": epe, "zero_epe": z,
+            "ratio": epe / z if z > 0 else float("inf"), "passed": epe <= margin * z, "train_seconds": res["train_seconds"],
+            "metrics": res["metrics"]}
+
+
+def table(rows: list[dict], preset: str, margin: float) -> str:
+    lines = [f"Scene-flow learning ladder on `{preset}` (pass: EPE <= {margin} x zero flow's); "
+             "`meteornet reproduce flow-ladder`.", "",
+             "| rung | scenes | model | EPE m | zero-flow EPE m | ratio | Acc(0.05/5%) % | train s | passed |",
+             "|---|---|---|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        lines.append(f"| {r['rung']} | {DESCRIBE[r['rung']]} | {r['model']} | {r['epe']:.3f} | {r['zero_epe']:.3f} | "
+                     f"{r['ratio']:.2f} | {100 * r['metrics']['acc_strict']:.1f} | {r['train_seconds']:.0f} | "
+                     f"{'yes' if r['passed'] else 'NO'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="meteornet reproduce flow-ladder", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rungs", default="a,b,c,d", help="comma-separated rungs (default: a,b,c,d)")
+    ap.add_argument("--preset", default="flow-synthetic-quick")
+    ap.add_argument("--margin", type=float, default=0.6, help="pass when EPE <= margin x zero-flow EPE (default 0.6)")
+    ap.add_argument("--out", default="runs/flow-ladder")
+    ap.add_argument("overrides", nargs="*", help="dotted overrides for every rung, e.g. model.name=meteornet_flow num_frames=3")
+    args = ap.parse_args(argv)
+    rungs = [r.strip() for r in args.rungs.split(",") if r.strip()]
+    bad = [r for r in rungs if r not in RUNGS]
+    if bad:
+        ap.error(f"unknown rung(s) {', '.join(bad)}; the rungs are {', '.join(RUNGS)}")
+    out = Path(args.out)
+    rows = []
+    t0 = time.perf_counter()
+    for r in rungs:
+        print(f"== rung {r}: {DESCRIBE[r]}", flush=True)
+        rows.append(run_rung(r, args.preset, out, args.overrides, args.margin))
+    text = table(rows, args.preset, args.margin)
+    atomic_write_text(out / "ladder.md", text)
+    print(f"\n{text}\n({time.perf_counter() - t0:.0f} s; written to {out / 'ladder.md'})", flush=True)
+    return 0 if all(r["passed"] for r in rows) else 1
