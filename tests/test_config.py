@@ -28,8 +28,10 @@ def test_layers_merge_in_order(tmp_path):
     f.write_text("train:\n  epochs: 3\n  lr: 0.01\nmodel:\n  npoints: [64, 32, 16, 8]\n")
     cfg = resolve_config(f, preset="flow-synthetic-quick", overrides=["train.lr=5e-4", "data.params.noise=0.0", "name=x"])
     assert cfg["train"]["epochs"] == 3 and cfg["train"]["lr"] == 5e-4  # file over preset, override over file
-    assert cfg["model"] == {"name": "meteornet_flow", "in_channels": 0, "npoints": [64, 32, 16, 8]}
-    assert cfg["data"]["params"] == {"num_frames": 4, "num_points": 512, "noise": 0.0}
+    assert cfg["model"] == {"name": "meteornet_flow", "in_channels": 0, "npoints": [64, 32, 16, 8],
+                            "sa_radius": [0.61, 0.91, 1.3, 2.7], "width": 0.25}
+    assert cfg["data"]["params"]["noise"] == 0.0 and cfg["data"]["params"]["num_points"] == 512
+    assert cfg["data"]["params"]["extent"] == 6.0  # the preset's other params are kept
     assert cfg["train"]["batch_size"] == 8 and cfg["train"]["lr_decay"] == DEFAULTS["train"]["lr_decay"]
     assert str(run_dir(cfg)) == "runs/x"
 

@@ -220,8 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("bench", help="side-by-side benchmarks (ops: geometric ops vs peer libraries)")
     b.add_argument("target", choices=["ops"])
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see `meteornet bench ops --help`)")
-    r = sub.add_parser("reproduce", help="reproduce a table (toy: grids versus point clouds; synthetic: the three tasks)")
-    r.add_argument("target", choices=["toy", "synthetic"])
+    r = sub.add_parser("reproduce", help="reproduce a table (toy: grids versus point clouds; synthetic: the three tasks; "
+                       "flow-ladder: does a scene-flow network learn)")
+    r.add_argument("target", choices=["toy", "synthetic", "flow-ladder"])
     r.add_argument("rest", nargs=argparse.REMAINDER, help="options (see `meteornet reproduce toy --help`)")
     sub.add_parser("info", help="versions, threads and backends")
     args = ap.parse_args(argv)
@@ -257,6 +258,10 @@ def main(argv: list[str] | None = None) -> int:
             from .reproduce import synthetic
 
             return synthetic.main(args.rest)
+        if args.target == "flow-ladder":
+            from .reproduce import flow_ladder
+
+            return flow_ladder.main(args.rest)
         from .reproduce import toy
 
         return toy.main(args.rest)

@@ -90,3 +90,17 @@ def test_hplflownet_folders_depth_cut_and_flow(tmp_path):
     np.save(d / "pc2.npy", p2[:10])
     with pytest.raises(ValueError, match="must correspond point by point"):
         ds.read(0)
+
+
+def test_flyingthings_flownet3d_colour_features_follow_their_points(tmp_path):
+    p1, p2 = pts(200), pts(150)
+    np.savez(tmp_path / "TRAIN_C_0000_left_0006-0.npz", points1=p1, points2=p2, color1=(p1 % 1).astype(np.float32),
+             color2=(p2 % 1).astype(np.float32), flow=np.zeros_like(p1), valid_mask1=np.ones(200, bool))
+    item = FlyingThings3DFlowNet3D(tmp_path, "train", num_points=64, color=True)[0]
+    assert item["features"].shape == (2, 64, 3)
+    torch.testing.assert_close(item["features"], item["points"] % 1, atol=1e-6, rtol=0)
+    assert "features" not in FlyingThings3DFlowNet3D(tmp_path, "train", num_points=64)[0]
+    np.savez(tmp_path / "TRAIN_C_0000_left_0006-0.npz", points1=p1, points2=p2, color1=np.zeros((5, 3)),
+             color2=np.zeros((150, 3)), flow=np.zeros_like(p1), valid_mask1=np.ones(200, bool))
+    with pytest.raises(ValueError, match="color1 has shape"):
+        FlyingThings3DFlowNet3D(tmp_path, "train", num_points=64, color=True)[0]

@@ -71,3 +71,46 @@ def test_dataset_items_and_loader():
         SyntheticFlow("dev", 3)
     with pytest.raises(ValueError, match="num_frames >= 2"):
         SyntheticFlow("train", 3, config=FlowSceneConfig(num_frames=1))
+
+
+def test_ego_motion_same_points_is_one_rigid_motion_of_the_whole_scene():
+    """Rung (a) of the learning ladder: a moving sensor, nothing else moving, the same
+    surface points in every frame: frame t+1 is frame t under one rigid map, and the flow is
+    that map's displacement for every point, ground included."""
+    cfg = FlowSceneConfig(num_frames=3, num_points=400, noise=0.0, max_speed=0.0, max_accel=0.0, max_yaw=0.0,
+                          ego_speed=1.0, ego_yaw=0.1, resample=False, parts=(2, 4), terrain=0.3)
+    for seed in range(3):
+        s = make_flow_sequence(seed, cfg)
+        p, q = s["points"][1].double().numpy(), s["points"][2].double().numpy()
+        torch.testing.assert_close(s["points"][1] + s["flow"], s["points"][2], atol=1e-5, rtol=0)
+        r, t = kabsch(p, q)
+        assert np.abs(p @ r.T + t - q).max() < 1e-4
+        # the backward flow carries frame t to t-1 exactly, for the same points
+        torch.testing.assert_close(s["points"][1] + s["backward_flow"][1], s["points"][0], atol=1e-5, rtol=0)
+        assert torch.equal(s["backward_flow"][0], torch.zeros_like(s["backward_flow"][0]))
+
+
+def test_compound_objects_move_rigidly_and_terrain_is_static_in_the_world():
+    cfg = FlowSceneConfig(num_points=1500, noise=0.0, parts=(3, 6), terrain=0.4, ego_speed=0.0)
+    for seed in range(3):
+        s = make_flow_sequence(seed, cfg)
+        ref = s["points"].shape[0] - 2
+        obj = s["object_id"][ref].numpy()
+        p = s["points"][ref].double().numpy()
+        q = p + s["flow"].double().numpy()
+        ground = obj == -1
+        assert np.abs(s["flow"][ground].numpy()).max() == 0
+        assert np.abs(p[ground, 2]).max() > 0.05  # the terrain is not flat
+        for k in set(obj.tolist()) - {-1}:
+            sel = obj == k
+            if sel.sum() >= 4:
+                r, t = kabsch(p[sel], q[sel])
+                assert np.abs(p[sel] @ r.T + t - q[sel]).max() < 1e-4
+
+
+def test_default_options_keep_the_former_scenes():
+    """The new options (ego motion, parts, terrain, resample) at their defaults leave the
+    generated scenes of earlier versions unchanged (same draws, same values)."""
+    s = make_flow_sequence(5, FlowSceneConfig(num_points=300))
+    t = make_flow_sequence(5, FlowSceneConfig(num_points=300, parts=(1, 1), terrain=0.0, ego_speed=0.0, resample=True))
+    assert all(torch.equal(s[k], t[k]) for k in s)

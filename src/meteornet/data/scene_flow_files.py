@@ -65,6 +65,10 @@ class _FlowFiles(torch.utils.data.Dataset):
         """frames in time order [(N_t, 3)], flow (N_ref, 3), mask (N_ref,) of the reference frame."""
         raise NotImplementedError
 
+    def read_features(self, i: int) -> list[np.ndarray] | None:
+        """Per-point input features of every frame in time order [(N_t, C)], or None."""
+        return None
+
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         if not 0 <= i < len(self.files):
             raise IndexError(f"sample {i} out of range for {len(self.files)} samples")
@@ -72,11 +76,15 @@ class _FlowFiles(torch.utils.data.Dataset):
         backward = rest[0][len(frames) - self.num_frames :] if rest and rest[0] is not None else None
         frames = frames[len(frames) - self.num_frames :]
         ref = self.num_frames - 2
-        pts, bflow, out_flow, out_mask = [], [], None, None
+        feats = self.read_features(i)
+        feats = None if feats is None else feats[len(feats) - self.num_frames :]
+        pts, bflow, out_flow, out_mask, out_feats = [], [], None, None, []
         for t, f in enumerate(frames):
             rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, i, t])))
             idx = resample_indices(len(f), self.num_points, rng)
             pts.append(f[idx])
+            if feats is not None:
+                out_feats.append(feats[t][idx])
             if backward is not None:
                 bflow.append(np.zeros((self.num_points, 3), np.float32) if backward[t] is None else backward[t][idx])
             if t == ref:
@@ -85,6 +93,8 @@ class _FlowFiles(torch.utils.data.Dataset):
                 "mask": torch.from_numpy(out_mask.astype(bool)), "sequence_id": torch.tensor(i)}
         if backward is not None:
             item["backward_flow"] = torch.from_numpy(np.stack(bflow).astype(np.float32))
+        if feats is not None:
+            item["features"] = torch.from_numpy(np.stack(out_feats).astype(np.float32))
         return item
 
     def describe(self) -> dict:
@@ -92,14 +102,32 @@ class _FlowFiles(torch.utils.data.Dataset):
 
 
 class FlyingThings3DFlowNet3D(_FlowFiles):
-    """FlowNet3D's FlyingThings3D ``.npz`` files (``root/TRAIN*.npz``, ``root/TEST*.npz``)."""
+    """FlowNet3D's FlyingThings3D ``.npz`` files (``root/TRAIN*.npz``, ``root/TEST*.npz``).
+    With ``color=True`` the items carry ``features (2, N, 3)``: ``color1`` / ``color2`` (RGB
+    in [0, 1]), which FlowNet3D feeds its first layer."""
 
     protocol = "FlowNet3D-style (independent samples, occlusion mask)"
 
-    def __init__(self, root: str | os.PathLike, split: str, num_points: int = 2048, seed: int = 0):
+    def __init__(self, root: str | os.PathLike, split: str, num_points: int = 2048, seed: int = 0, color: bool = False):
         root = Path(root)
         prefix = "TRAIN" if split == "train" else "TEST"
         super().__init__(sorted(root.glob(f"{prefix}*.npz")), num_points, seed, 2)
+        self.color = bool(color)
+
+    def read_features(self, i):
+        if not self.color:
+            return None
+        p = self.files[i]
+        z = _load_npz(p, ("points1", "points2", "color1", "color2"))
+        out = []
+        for pk, ck in (("points1", "color1"), ("points2", "color2")):
+            c = np.asarray(z[ck], dtype=np.float32)
+            if c.shape != (len(z[pk]), 3):
+                raise ValueError(f"{p}: {ck} has shape {c.shape}, expected ({len(z[pk])}, 3) like {pk}")
+            if not np.isfinite(c).all():
+                raise ValueError(f"{p}: {ck} holds NaN or inf")
+            out.append(c)
+        return out
 
     def read(self, i):
         p = self.files[i]

@@ -1,5 +1,10 @@
-# Scene flow on the embedded synthetic_flow scenes, small enough for a laptop CPU
-# (8 epochs of 32 steps, 11 s each on 2 cores). MeteorNet-flow, direct grouping, 3 frames.
+# Scene flow on the embedded synthetic_flow scenes, sized so that a laptop CPU trains it in
+# ~10 minutes (2 cores): cluttered compound objects moving over a bumpy ground, seen by a
+# moving sensor (every point moves), 512 points per frame. The radii follow the rule of
+# meteornet.data.flow_stats (SA radius = median distance to the half-full ball's farthest
+# point, on these scenes: 0.61 / 0.91 / 1.3 / 2.7 m); up-convolutions take the 8 nearest.
+# The networks run at width 0.25 (every MLP a quarter of the paper's width) for CPU speed;
+# FlowNet3D and MeteorNet-flow get the same width. MeteorNet-flow, direct grouping, 3 frames.
 name: flow-synthetic-quick
 task: flow
 seed: 0
@@ -8,15 +13,18 @@ model:
   name: meteornet_flow
   in_channels: 0
   npoints: [256, 64, 16, 8]
+  sa_radius: [0.61, 0.91, 1.3, 2.7]
+  width: 0.25
 data:
   name: synthetic_flow
-  train_size: 256
-  val_size: 32
-  test_size: 64
-  params: {num_frames: 4, num_points: 512}
+  train_size: 4000
+  val_size: 64
+  test_size: 128
+  params: {num_frames: 4, num_points: 512, extent: 6.0, num_objects: [6, 10], parts: [3, 6], ground_share: 0.1,
+           terrain: 0.3, ego_speed: 1.5, ego_yaw: 0.05, max_speed: 1.0, max_yaw: 0.1}
   augment: {rotate_z: 180}
 train:
-  epochs: 8
+  epochs: 6
   batch_size: 8
   lr: 1.0e-3
 eval: {split: test}

@@ -1,6 +1,6 @@
-# Scene flow on synthetic_flow, the longer run: the quick preset's scenes (512 points per frame)
-# and model with 3x the training scenes and 10 epochs (960 steps, 3.75x the quick budget),
-# lr x0.7 every 2 epochs. MeteorNet-flow, direct grouping, 3 frames.
+# Scene flow on synthetic_flow, the longer run: the quick preset's scenes and networks with
+# twice the training scenes and 10 epochs (10,000 steps, ~3x the quick budget), lr x0.7 every
+# 2 epochs. MeteorNet-flow, direct grouping, 3 frames.
 name: flow-synthetic
 task: flow
 seed: 0
@@ -9,16 +9,19 @@ model:
   name: meteornet_flow
   in_channels: 0
   npoints: [256, 64, 16, 8]
+  sa_radius: [0.61, 0.91, 1.3, 2.7]
+  width: 0.25
 data:
   name: synthetic_flow
-  train_size: 768
-  val_size: 32
-  test_size: 64
-  params: {num_frames: 4, num_points: 512}
+  train_size: 8000
+  val_size: 64
+  test_size: 128
+  params: {num_frames: 4, num_points: 512, extent: 6.0, num_objects: [6, 10], parts: [3, 6], ground_share: 0.1,
+           terrain: 0.3, ego_speed: 1.5, ego_yaw: 0.05, max_speed: 1.0, max_yaw: 0.1}
   augment: {rotate_z: 180}
 train:
   epochs: 10
   batch_size: 8
   lr: 1.0e-3
-  decay_samples: 1536
+  decay_samples: 16000
 eval: {split: test}

@@ -1,0 +1,28 @@
+"""The scene-flow learning ladder, rung (a), at test size: FlowNet3D (a small width) learns
+the motion of a translated scene from scratch in seconds, through the same engine as
+``meteornet train``, and beats zero flow by a margin on unseen scenes.
+
+The longer ladder (every rung on the quick preset's scenes) is ``meteornet reproduce
+flow-ladder``."""
+
+import pytest
+
+from meteornet.reproduce.flow_ladder import rung_config, zero_flow_metrics
+
+TINY = [
+    "model.name=flownet3d", "num_frames=2", "model.npoints=[64,16,8,4]", "model.sa_radius=[0.82,1.3,1.8,2.7]",
+    "model.width=0.125", "data.params.num_points=128", "data.params.extent=4.0", "data.params.num_objects=[4,6]",
+    "data.params.ground_share=0.0", "data.params.terrain=0.0", "data.params.ego_speed=1.0", "data.train_size=1600",
+    "data.val_size=16", "data.test_size=64", "train.epochs=4", "train.lr=3e-3", "train.batch_size=8",
+    "log.progress=never", "log.tensorboard=false",
+]
+
+
+@pytest.mark.parametrize("rung", ["a"])
+def test_ladder_rung_learns(tmp_path, rung):
+    from meteornet.engine.trainer import fit
+
+    cfg = rung_config(rung, "flow-synthetic-quick", tmp_path / rung, TINY)
+    res = fit(cfg)
+    zero = zero_flow_metrics(cfg)["epe"]
+    assert res["metrics"]["epe"] <= 0.6 * zero, (res["metrics"]["epe"], zero)
