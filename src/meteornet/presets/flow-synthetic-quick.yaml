@@ -1,6 +1,6 @@
-# Scene flow on the embedded synthetic_flow scenes, sized so that a laptop CPU trains it in
-# ~10 minutes (2 cores): cluttered compound objects moving over a bumpy ground, seen by a
-# moving sensor (every point moves), 512 points per frame. The radii follow the rule of
+# Scene flow on the embedded synthetic_flow scenes, sized so that a laptop CPU trains FlowNet3D
+# in under 10 minutes (2 cores): 3-5 compound objects (1.5-3.5 m, 3-6 parts each) moving over a
+# bumpy ground, seen by a moving sensor (every point moves), 512 points per frame over 6 x 6 m. The radii follow the rule of
 # meteornet.data.flow_stats (SA radius = median distance to the half-full ball's farthest
 # point, on these scenes: 0.61 / 0.91 / 1.3 / 2.7 m); up-convolutions take the 8 nearest.
 # The networks run at width 0.25 (every MLP a quarter of the paper's width) for CPU speed;
@@ -20,11 +20,11 @@ data:
   train_size: 4000
   val_size: 64
   test_size: 128
-  params: {num_frames: 4, num_points: 512, extent: 6.0, num_objects: [6, 10], parts: [3, 6], ground_share: 0.1,
+  params: {num_frames: 4, num_points: 512, extent: 6.0, num_objects: [3, 5], size_range: [1.5, 3.5], parts: [3, 6], ground_share: 0.1,
            terrain: 0.3, ego_speed: 1.5, ego_yaw: 0.05, max_speed: 1.0, max_yaw: 0.1}
   augment: {rotate_z: 180}
 train:
-  epochs: 6
+  epochs: 9
   batch_size: 8
-  lr: 1.0e-3
+  lr: 3.0e-3
 eval: {split: test}
