@@ -14,7 +14,7 @@ TINY = [
     "model.width=0.125", "data.params.num_points=128", "data.params.extent=4.0", "data.params.num_objects=[4,6]",
     "data.params.ground_share=0.0", "data.params.terrain=0.0", "data.params.ego_speed=1.0", "data.train_size=1600",
     "data.val_size=16", "data.test_size=64", "train.epochs=4", "train.lr=3e-3", "train.batch_size=8",
-    "log.progress=never", "log.tensorboard=false",
+    "log.progress=never", "log.tensorboard=false", "train.threads=1",
 ]
 
 
@@ -26,3 +26,19 @@ def test_ladder_rung_learns(tmp_path, rung):
     res = fit(cfg)
     zero = zero_flow_metrics(cfg)["epe"]
     assert res["metrics"]["epe"] <= 0.6 * zero, (res["metrics"]["epe"], zero)
+
+
+def test_ladder_command_writes_its_table_and_fails_on_a_rung_below_the_margin(tmp_path, capsys):
+    """A 2-step run cannot pass: the command says so by its exit code and in the table."""
+    from meteornet.cli import main
+
+    out = tmp_path / "ladder"
+    args = ["reproduce", "flow-ladder", "--rungs", "a", "--out", str(out), *TINY, "data.train_size=16", "train.epochs=1"]
+    assert main(args) == 1
+    table = (out / "ladder.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| a |"))
+    assert "scene translated, same points" in row and row.rstrip().endswith("| NO |")
+    assert main(args) == 1  # a finished rung is read back, not trained again
+    assert "epoch 1/1" not in capsys.readouterr().out.split("== rung a")[-1]
+    with pytest.raises(SystemExit):
+        main(["reproduce", "flow-ladder", "--rungs", "z", "--out", str(out)])
