@@ -17,8 +17,14 @@ MeteorNet-flow was never released by its authors; this design follows the paper'
    FlowNet3D's kNN embedding), or chained-flow grouping given the positions of the points
    in every frame (``positions`` or ``backward_flow``);
 3. FlowNet3D's tail on the reference frame: SA 64 / r 2 / ns 8 / [128,128,256], SA 16 /
-   r 4 / ns 8 / [256,256,512], set upconvs (r 2.4, 1.2, 0.6; ns 8) with skips, feature
-   propagation [256,256], then FC 128 -> 3.
+   r 4 / ns 8 / [256,256,512], set upconvs over the 8 nearest coarse points (the original's
+   ``knn=True``; ``upconv_knn=False``: radii 2.4, 1.2, 0.6) with skips, feature propagation
+   [256,256], then FC 128 -> 3.
+
+The SA radii (``sa_radius``, default FlowNet3D's 0.5 / 1 / 2 / 4 m, chosen for
+FlyingThings3D at 2048 points) should fit the data's spacing: :mod:`meteornet.data.flow_stats`
+measures it and states the rule the generated presets follow. ``width`` multiplies every MLP
+width (1 = the paper's).
 
 FlowNet3D is the same network with T = 2 and its flow embedding (kNN 64 in frame 2 of
 ``[x2_j - x1_i, f2_j, f1_i]``) in place of step 2.
