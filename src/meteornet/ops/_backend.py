@@ -38,8 +38,10 @@ BACKENDS = ("auto", "numba", "torch")
 #: ``workqueue`` was 1.2-3x slower than ``omp`` there, its threads competing with torch's).
 THREADING_LAYER = "omp"
 
-#: smallest amount of work (queries x candidates, or points x samples) for which a parallel
-#: kernel beats its serial twin on the development machine (``bench_contention.py``).
+#: smallest amount of work (queries x candidates, or clouds x points x samples) for which the
+#: parallel kernel runs. Chosen from ``bench_contention.py``'s rows on the development machine:
+#: calls of 32 queries were as fast or faster serially, idle and loaded, and collapsed in
+#: parallel under load; calls of thousands of queries gain from threads on an idle machine.
 MIN_PARALLEL_WORK = {"fps": 1 << 20, "ball": 1 << 13, "knn": 1 << 13}
 
 
@@ -81,12 +83,12 @@ _parallel_lock = threading.Lock()
 def parallel_slot(work: int = 1 << 30, min_work: int = 0):
     """Yields whether this call may run a parallel kernel, and keeps torch's thread count.
 
-    Parallel only when it pays and is safe: ``work >= min_work`` (below it the serial twin
-    is faster, measured per kernel in ``benchmarks/bench_contention.py``), the process may
-    run parallel kernels (:func:`use_parallel`), and no other thread of this process is
-    inside one (Numba's ``workqueue`` layer, the one :mod:`._numba_kernels` selects, must
-    not be entered by two threads at once; a second thread runs the serial twin instead
-    of waiting)."""
+    Parallel only when it pays and is safe: ``work >= min_work`` (see ``MIN_PARALLEL_WORK``),
+    the process may run parallel kernels (:func:`use_parallel`), and no other thread of this
+    process is inside one: a second thread runs the serial twin instead of waiting, so two
+    threads never start two thread teams on the same cores (and Numba's ``workqueue`` layer,
+    which a user may pick with ``NUMBA_THREADING_LAYER``, is never entered twice: it aborts
+    the process on concurrent use)."""
     with keep_torch_threads():
         par = work >= min_work and use_parallel() and _parallel_lock.acquire(blocking=False)
         try:
