@@ -4,18 +4,24 @@ every frame (no point recurs, as with a real sensor).
 Every sequence is generated from ``(seed, split, index)`` alone, so any item can be made
 on demand, in any order, by any worker. A scene has:
 
-* a static ground plane (``z = 0``) over the view, ``extent x extent`` metres;
-* ``num_objects`` rigid primitives (box, cylinder, sphere, cone, random sizes 0.5-3 m),
-  each with a smooth motion: a start pose, a velocity (up to ``max_speed`` m per frame)
-  and an acceleration, a yaw rate (up to ``max_yaw`` rad per frame) and a yaw
-  acceleration;
+* a static ground over the view, ``extent x extent`` metres: a plane (``z = 0``), or with
+  ``terrain > 0`` a height field of Gaussian bumps (up to ``terrain`` m) fixed in the world;
+* ``num_objects`` rigid objects (box, cylinder, sphere, cone, sizes in ``size_range`` m;
+  with ``parts`` a compound of that many primitives rigidly attached), each with a smooth
+  motion: a start pose, a velocity (up to ``max_speed`` m per frame) and an acceleration,
+  a yaw rate (up to ``max_yaw`` rad per frame) and a yaw acceleration;
+* optionally a moving sensor (``ego_speed``, ``ego_yaw`` per frame): every frame is seen in
+  its own sensor coordinates, so static points move too (FlyingThings3D's and KITTI's flow);
 * ``num_points`` points per frame, drawn from the visible surfaces (area-weighted, the
   ground taking ``ground_share`` of them), with Gaussian noise ``noise`` (m) added to the
-  observed positions; surfaces outside the view contribute nothing.
+  observed positions; surfaces outside the view contribute nothing; ``resample=False``
+  observes the same surface points in every frame.
 
-Frames are in time order ``0..T-1``. The ground truth is the flow of the points of the
-reference frame ``T-2`` to frame ``T-1``: ``flow = pose_{T-1}(b) - pose_{T-2}(b)`` for the
-body point ``b`` that was sampled (the motion of the surface itself, not of the noise);
+The defaults are the scenes of earlier versions; the flow presets choose their own (see
+``docs/scene_flow.md``). Frames are in time order ``0..T-1``. The ground truth is the flow of
+the points of the reference frame ``T-2`` to frame ``T-1``: the next position of the body
+point ``b`` that was sampled minus its position, both in the sensor coordinates of their
+frames (the motion of the surface itself, not of the noise);
 ``mask`` is False for points whose next position leaves the view. This matches
 :class:`meteornet.models.SceneFlowNet`'s convention (T = 2 is FlowNet3D's frame 1 -> 2).
 """
