@@ -47,7 +47,6 @@ def _busy(deadline: float) -> None:
 
 
 def _child(variant: str, repeats: int, peers: bool) -> dict:
-    import numpy as np
     import torch
 
     from meteornet import ops
@@ -107,7 +106,6 @@ def _child(variant: str, repeats: int, peers: bool) -> dict:
     import numba
 
     out["_info"] = {"threading_layer": str(numba.threading_layer()) if _launched() else "none", "threads": torch.get_num_threads()}
-    _ = np  # keep the import for the peers' arrays
     return out
 
 

@@ -12,8 +12,9 @@ network's EPE is at most ``margin`` x zero flow's:
 * ``d``: the preset's own data (objects moving, the sensor moving).
 
 Every rung starts from a preset (default ``flow-synthetic-quick``) and overrides only
-``data.params`` (and the step budget); each run trains on fresh scenes (no scene is seen
-twice), so what is measured is learning, not memorising. Runs are kept in
+``data.params`` (further dotted overrides apply to every rung); the preset's thousands of
+training scenes, against test scenes never seen, make what is measured learning, not
+memorising. Runs are kept in
 ``OUT/<rung>/``; a finished run is read back. Writes ``OUT/ladder.md`` (atomically).
 """
 
@@ -25,11 +26,9 @@ import time
 from pathlib import Path
 
 from ..config import resolve_config
-from ..data.registry import build_dataset
-from ..engine.trainer import _loader, evaluate, fit, plain
-from ..tasks import build_task
+from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
-from .synthetic import ZeroFlow
+from .synthetic import zero_flow_metrics
 
 #: data.params overrides of every rung (on top of the preset's own data.params)
 RUNGS: dict[str, dict] = {
@@ -54,13 +53,6 @@ def rung_config(rung: str, preset: str, out: Path, extra: list[str]) -> dict:
     if rung not in RUNGS:
         raise ValueError(f"unknown rung {rung!r}; the rungs are {', '.join(RUNGS)}")
     return resolve_config(preset=preset, overrides=[*_overrides(rung), *extra, f"name=ladder-{rung}", f"out_dir={out}"])
-
-
-def zero_flow_metrics(cfg: dict) -> dict:
-    ds = build_dataset(cfg["data"], cfg["eval"]["split"], cfg["num_frames"])
-    import torch
-
-    return plain(evaluate(ZeroFlow(), build_task(cfg), _loader(ds, 8), torch.device("cpu")))
 
 
 def run_rung(rung: str, preset: str, out: Path, extra: list[str], margin: float) -> dict:

@@ -72,6 +72,12 @@ class ZeroFlow(nn.Module):
         return points.new_zeros(points.shape[0], points.shape[2], 3)
 
 
+def zero_flow_metrics(cfg: dict) -> dict:
+    """The zero-flow baseline's metrics on the run's evaluation split."""
+    ds = build_dataset(cfg["data"], cfg["eval"]["split"], cfg["num_frames"])
+    return plain(evaluate(ZeroFlow(), build_task(cfg), _loader(ds, 8), torch.device("cpu")))
+
+
 def _finished(folder: Path) -> dict | None:
     """The results of a finished run of the grid (its ``results.json``), or None."""
     done = folder / "results.json"
@@ -85,10 +91,8 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
     if done is not None:
         return done
     if label == "zero_flow":
-        ds = build_dataset(cfg["data"], cfg["eval"]["split"], cfg["num_frames"])
-        metrics = evaluate(ZeroFlow(), build_task(cfg), _loader(ds, 8), torch.device("cpu"))
         res = {"run": str(folder), "parameters": 0, "train_seconds": 0.0, "seconds_per_epoch": 0.0, "epochs_done": 0,
-               "split": cfg["eval"]["split"], "metrics": plain(metrics)}
+               "split": cfg["eval"]["split"], "metrics": zero_flow_metrics(cfg)}
         atomic_write_text(folder / "results.json", json.dumps(res, indent=2))
         return res
     return fit(cfg, resume=(folder / "last.pt").exists())
