@@ -42,3 +42,31 @@ def test_zero_flow_row_is_the_mean_flow_norm_and_partial_reruns_keep_rows(tmp_pa
     rows = list(csv.DictReader(open(out / "quick" / "flow_results.csv")))
     assert [r["run"] for r in rows] == ["zero_flow", "flownet3d_2f"]
     assert not list((out / "quick").glob("*.tmp"))
+
+
+def test_seeds_train_each_run_once_per_seed_and_summarise(tmp_path, capsys):
+    out = tmp_path / "syn"
+    argv = ["reproduce", "synthetic", "--task", "flow", "--out", str(out), *TINY, "--runs", "zero_flow", "flownet3d_2f",
+            "--seeds", "3", "4"]
+    assert main(argv) == 0
+    flow = out / "quick" / "flow"
+    assert sorted(p.name for p in flow.iterdir()) == ["flownet3d_2f_seed3", "flownet3d_2f_seed4", "zero_flow"]
+    r3, r4 = (json.loads((flow / f"flownet3d_2f_seed{k}" / "results.json").read_text()) for k in (3, 4))
+    assert r3["metrics"]["epe"] != r4["metrics"]["epe"]  # another seed: other weights, shuffling, augmentation
+    import yaml
+    assert yaml.safe_load((flow / "flownet3d_2f_seed4" / "config.yaml").read_text())["seed"] == 4
+    table = (out / "quick" / "flow_table.md").read_text()
+    epes = [r3["metrics"]["epe"], r4["metrics"]["epe"]]
+    import statistics
+    mean, sd = statistics.fmean(epes), statistics.stdev(epes)
+    assert f"| flownet3d_2f | 2 | {mean:.3f} +- {sd:.3f} |" in table
+    assert "| flownet3d_2f_seed3 | 2 |" in table and "| zero_flow | - | 0 |" in table
+    # a rerun reads the finished seeds back and a run not asked for keeps its seeded rows
+    assert main(["reproduce", "synthetic", "--task", "flow", "--out", str(out), *TINY, "--runs", "zero_flow"]) == 0
+    assert f"| flownet3d_2f | 2 | {mean:.3f} +- {sd:.3f} |" in (out / "quick" / "flow_table.md").read_text()
+
+
+def test_repeated_seed_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["reproduce", "synthetic", "--task", "flow", "--seeds", "1", "1", "--out", str(tmp_path)])
+    assert e.value.code == 2 and "repeats a seed: 1 1" in capsys.readouterr().err

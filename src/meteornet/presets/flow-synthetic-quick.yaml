@@ -24,7 +24,8 @@ data:
            terrain: 0.3, ego_speed: 1.5, ego_yaw: 0.05, max_speed: 1.0, max_yaw: 0.1}
   augment: {rotate_z: 180}
 train:
-  epochs: 9
+  epochs: 10
   batch_size: 8
   lr: 3.0e-3
+  decay_samples: 10000
 eval: {split: test}

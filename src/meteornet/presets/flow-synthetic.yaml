@@ -1,5 +1,5 @@
 # Scene flow on synthetic_flow, the longer run: the quick preset's scenes and networks with
-# twice the training scenes and 10 epochs (10,000 steps, ~3x the quick budget), lr x0.7 every
+# twice the training scenes and 8 epochs (8,000 steps, 1.6x the quick budget), lr x0.7 every
 # 2 epochs. MeteorNet-flow, direct grouping, 3 frames.
 name: flow-synthetic
 task: flow
@@ -20,7 +20,7 @@ data:
            terrain: 0.3, ego_speed: 1.5, ego_yaw: 0.05, max_speed: 1.0, max_yaw: 0.1}
   augment: {rotate_z: 180}
 train:
-  epochs: 10
+  epochs: 8
   batch_size: 8
   lr: 3.0e-3
   decay_samples: 16000

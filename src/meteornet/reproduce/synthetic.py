@@ -16,6 +16,9 @@ seed and schedule and is evaluated on the test split with its best-validation ch
 The generated sequences have the preset's ``data.params.num_frames`` frames and a run of T
 frames sees their last T, so all runs of a task are scored on the same frames. Runs are
 kept in ``OUT/<task>/<run>/``: a finished run is read back, an interrupted one resumed.
+With ``--seeds 0 1 2`` every run trains once per seed (the training seed: initial weights,
+shuffling and augmentation; the data stay the same) in ``OUT/<task>/<run>_seed<k>/``, and
+the table adds each run's mean and sample standard deviation over its seeds.
 Writes ``OUT/<task>_table.md`` and ``OUT/<task>_results.csv`` (atomically).
 """
 
@@ -25,6 +28,7 @@ import argparse
 import csv
 import io
 import json
+import statistics
 import time
 from pathlib import Path
 
@@ -98,6 +102,36 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
     return fit(cfg, resume=(folder / "last.pt").exists())
 
 
+SUMMARY = {"action": [("clip acc %", "clip_acc", True), ("sequence acc %", "seq_acc", True)],
+           "seg": [("mIoU %", "miou", True), ("mAcc %", "macc", True)],
+           "flow": [("EPE m", "epe", False), ("Acc(0.05/5%) %", "acc_strict", True),
+                    ("Acc(0.1/10%) %", "acc_relaxed", True), ("outliers >0.3 m %", "outlier@0.3", True)]}
+
+
+def _seed_summary(task: str, rows: list[tuple[str, dict]]) -> str:
+    """Mean +- sample standard deviation over the seeds of each run with more than one."""
+    groups: dict[str, list[dict]] = {}
+    for label, r in rows:
+        if "_seed" in label:
+            groups.setdefault(label.rsplit("_seed", 1)[0], []).append(r)
+    groups = {k: v for k, v in groups.items() if len(v) > 1}
+    if not groups:
+        return ""
+    cols = SUMMARY[task]
+    out = io.StringIO()
+    out.write("\nMean +- sample standard deviation over seeds:\n\n")
+    out.write("| run | seeds | " + " | ".join(c[0] for c in cols) + " | median train s |\n")
+    out.write("|---|---" + "|---" * len(cols) + "|---|\n")
+    for label, rs in groups.items():
+        cells = []
+        for _, key, pct in cols:
+            vals = [float(r["metrics"][key]) * (100 if pct else 1) for r in rs]
+            cells.append(f"{statistics.fmean(vals):.{1 if pct else 3}f} +- {statistics.stdev(vals):.{1 if pct else 3}f}")
+        secs = statistics.median(float(r["train_seconds"]) for r in rs)
+        out.write(f"| {label} | {len(rs)} | " + " | ".join(cells) + f" | {secs:.0f} |\n")
+    return out.getvalue()
+
+
 def _median_epoch_seconds(res: dict) -> float:
     """Median of the epochs' wall times in the run's history.csv (robust to an epoch slowed
     by something else on the machine); the mean from results.json when there is none."""
@@ -149,6 +183,7 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str) -> str:
 
 
 def _frames(label: str) -> str:
+    label = label.rsplit("_seed", 1)[0]
     return label.rsplit("_", 1)[-1].rstrip("f") if label[-1] == "f" else "-"
 
 
@@ -160,9 +195,14 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--full", action="store_true", help="the longer presets")
     ap.add_argument("--runs", nargs="+", help="train only these runs of the grid (by label); the tables also "
                     "list the grid's other finished runs")
+    ap.add_argument("--seeds", nargs="+", type=int, metavar="K",
+                    help="train every run once per training seed K (folders <run>_seed<K>); the table adds the "
+                    "mean and standard deviation over the seeds. Default: the preset's seed, folder <run>")
     ap.add_argument("--out", default="runs/synthetic", help="output folder (default: runs/synthetic)")
     ap.add_argument("overrides", nargs="*", help="dotted overrides applied to every run, e.g. train.epochs=2")
-    args = ap.parse_args(argv)
+    args = ap.parse_intermixed_args(argv)
+    if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
+        ap.error(f"--seeds repeats a seed: {' '.join(map(str, args.seeds))}")
     out = Path(args.out) / ("full" if args.full else "quick")
     tasks = list(GRIDS) if args.task == "all" else [args.task]
     if args.runs:
@@ -175,16 +215,21 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         t0 = time.perf_counter()
         for label, overrides in GRIDS[task]:
+            # zero flow does not train: one row whatever the seeds
+            seeded = [(label, [])] if args.seeds is None or label == "zero_flow" else \
+                [(f"{label}_seed{k}", [f"seed={k}"]) for k in args.seeds]
             if args.runs and label not in args.runs:
-                # not asked for: its finished result (if any) still goes in the table, so a
+                # not asked for: its finished results (if any) still go in the table, so a
                 # partial rerun never drops rows an earlier run wrote
-                done = _finished(out / task / label)
-                if done is not None:
-                    rows.append((label, done))
+                for name in [label, *sorted(p.name for p in (out / task).glob(f"{label}_seed*"))]:
+                    done = _finished(out / task / name)
+                    if done is not None:
+                        rows.append((name, done))
                 continue
-            print(f"== {task}: {label}", flush=True)
-            rows.append((label, _run(task, label, overrides, preset, out, args.overrides)))
-        table = _table(task, rows, preset)
+            for name, seed_override in seeded:
+                print(f"== {task}: {name}", flush=True)
+                rows.append((name, _run(task, name, [*overrides, *seed_override], preset, out, args.overrides)))
+        table = _table(task, rows, preset) + _seed_summary(task, rows)
         atomic_write_text(out / f"{task}_table.md", table)
         buf = io.StringIO()
         w = csv.writer(buf)
