@@ -1,6 +1,7 @@
-"""The scene-flow learning ladder, rung (a), at test size: FlowNet3D (a small width) learns
-the motion of a translated scene from scratch in seconds, through the same engine as
-``meteornet train``, and beats zero flow by a margin on unseen scenes.
+"""The scene-flow learning ladder, rungs (a) and (b), at test size: FlowNet3D (a small width)
+learns the motion of a translated scene from scratch in under a minute, through the same
+engine as ``meteornet train``, and beats zero flow by a margin on unseen scenes, with the
+same points in both frames (a) and with every frame sampled anew (b).
 
 The longer ladder (every rung on the quick preset's scenes) is ``meteornet reproduce
 flow-ladder``."""
@@ -17,12 +18,17 @@ TINY = [
     "log.progress=never", "log.tensorboard=false", "train.threads=1",
 ]
 
+#: rung (b): without exact correspondences the sampling jitter of a 128-point frame hides a
+#: 1 m motion, so the frames are denser (256 points), the motion larger and the schedule longer
+TINY_B = [*TINY, "data.params.num_points=256", "model.npoints=[128,32,8,4]", "data.params.ego_speed=1.5",
+          "train.epochs=6", "train.decay_samples=3200"]
 
-@pytest.mark.parametrize("rung", ["a"])
-def test_ladder_rung_learns(tmp_path, rung):
+
+@pytest.mark.parametrize("rung,extra", [("a", TINY), ("b", TINY_B)])
+def test_ladder_rung_learns(tmp_path, rung, extra):
     from meteornet.engine.trainer import fit
 
-    cfg = rung_config(rung, "flow-synthetic-quick", tmp_path / rung, TINY)
+    cfg = rung_config(rung, "flow-synthetic-quick", tmp_path / rung, extra)
     res = fit(cfg)
     zero = zero_flow_metrics(cfg)["epe"]
     assert res["metrics"]["epe"] <= 0.6 * zero, (res["metrics"]["epe"], zero)
