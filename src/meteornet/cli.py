@@ -54,6 +54,7 @@ def _eval(args: argparse.Namespace) -> int:
     from .engine.trainer import (
         _loader,
         build_model,
+        check_flow_reference,
         evaluate,
         plain,
         resolve_device,
@@ -74,6 +75,7 @@ def _eval(args: argparse.Namespace) -> int:
     task.load_state(state["extra"].get("task", {}))
     split = args.split or cfg["eval"]["split"]
     ds = build_dataset(cfg["data"], split, cfg["num_frames"])
+    check_flow_reference(model, ds)
     metrics = evaluate(model, task, _loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev,
                        bf16=args.bf16)
     protocol = getattr(ds, "protocol", None)

@@ -31,13 +31,20 @@ def test_synthetic_action_through_the_msr_loader(tmp_path):
 def test_synthetic_flow_through_the_real_flow_loaders(tmp_path):
     four = SyntheticFlow("train", 3, config=FlowSceneConfig(num_frames=4, num_points=64))
     export_flow(four, tmp_path / "kitti", "train")
+    with np.load(tmp_path / "kitti" / "000001.npz") as z:  # gen_kitti_flow.py's layout: NaN where mask is False
+        assert np.isnan(z["flow"][~z["mask"]]).all() and np.isfinite(z["flow"][z["mask"]]).all()
     ds = KITTIMultiFrame(tmp_path / "kitti", "train", num_frames=4, num_points=64, num_train=3)
     item, src = ds[1], four[1]
+    # the loader's reversed reading gives back the generated frames in their own order
     assert torch.allclose(torch.sort(item["points"], 1).values, torch.sort(src["points"], 1).values)
-    # flow and mask follow their points through the loader's resampling
-    order_src = {tuple(p): (tuple(f), bool(m)) for p, f, m in zip(src["points"][2].tolist(), src["flow"].tolist(), src["mask"].tolist())}
-    for p, f, m in zip(item["points"][2].tolist(), item["flow"].tolist(), item["mask"].tolist()):
-        assert order_src[tuple(p)] == (tuple(f), bool(m))
+    # the target is the last frame's exact motion back to frame 2, following its points
+    half = four.config.extent / 2
+    order_src = {tuple(p): (tuple(f), bool((p_ + f_)[:2].abs().max() < half))
+                 for p, f, p_, f_ in zip(src["points"][3].tolist(), src["backward_flow"][3].tolist(), src["points"][3],
+                                         src["backward_flow"][3])}
+    for p, f, m in zip(item["points"][3].tolist(), item["flow"].tolist(), item["mask"].tolist()):
+        want_f, want_m = order_src[tuple(p)]
+        assert want_m == m and (tuple(f) == want_f if m else f == [0.0, 0.0, 0.0])
     two = SyntheticFlow("test", 2, config=FlowSceneConfig(num_frames=2, num_points=64))
     export_flow(two, tmp_path / "ft3d", "test")
     ft = FlyingThings3DFlowNet3D(tmp_path / "ft3d", "test", num_points=64)

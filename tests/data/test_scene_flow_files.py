@@ -34,22 +34,69 @@ def test_flyingthings_flownet3d_flow_follows_its_points(tmp_path):
     assert torch.equal(train[0]["points"], item["points"])  # deterministic
 
 
-def test_kitti_multi_frame_order_and_split(tmp_path):
+def _gen_kitti_flow_file(path, n=200, nan_rows=()):
+    """A sample as gen_kitti_flow.py writes it: points1..points4 = raw frames f0..f0+3 (here z
+    encodes the raw index: 10, 11, 12, 13), float64 rectified coordinates, ``flow`` of
+    points1 towards points2, NaN where ``mask`` is False, savez_compressed."""
+    frames = {}
+    for k in range(1, 5):
+        a = rng.uniform(-5, 5, (n + 10 * k, 3))
+        a[:, 2] = 10 + (k - 1)
+        frames[f"points{k}"] = a
+    flow = np.tile([0.5, 0.0, 1.0], (n + 10, 1))
+    flow[list(nan_rows)] = np.nan
+    np.savez_compressed(path, **frames, flow=flow, mask=np.logical_not(np.isnan(flow[:, 0])))
+
+
+def test_kitti_multi_frame_reads_the_released_files_in_reversed_time(tmp_path):
     for i in range(5):
-        frames = {f"points{k}": pts(200 + 10 * k) + 100 * k for k in range(1, 5)}
-        p1 = frames["points1"]
-        np.savez(tmp_path / f"{i:06d}.npz", **frames, flow=np.tile([0.5, 0, 0], (len(p1), 1)).astype(np.float32),
-                 mask=np.ones(len(p1), bool))
+        _gen_kitti_flow_file(tmp_path / f"{i:06d}.npz", nan_rows=range(0, 210, 3))
     train = KITTIMultiFrame(tmp_path, "train", num_frames=4, num_points=64, num_train=3)
     test = KITTIMultiFrame(tmp_path, "test", num_frames=3, num_points=64, num_train=3)
     assert len(train) == 3 and len(test) == 2 and test.files[0].name == "000003.npz"
+    assert train.reference == "last" and "reversed time" in train.protocol
     it = train[1]
-    # time order t-2, t-1, t, t+1 = points4, points3, points1, points2 (offsets 400, 300, 100, 200)
-    assert [round(float(it["points"][t, :, 0].mean()), -2) for t in range(4)] == [400.0, 300.0, 100.0, 200.0]
-    three = test[0]["points"]
-    assert three.shape == (3, 64, 3) and round(float(three[1, :, 0].mean()), -2) == 100.0  # the reference is T-2
+    # frames t-3 .. t = raw f0+3, f0+2, f0+1, f0 (z 13, 12, 11, 10): newest last, in reversed time
+    assert [float(it["points"][t, 0, 2]) for t in range(4)] == [13.0, 12.0, 11.0, 10.0]
+    # the flow is that of the last frame (f0, the scene-flow pair's first): towards t-1 = f0+1
+    three, two = test[0]["points"], KITTIMultiFrame(tmp_path, "test", num_frames=2, num_points=64, num_train=3)[0]
+    assert three[:, 0, 2].tolist() == [12.0, 11.0, 10.0] and two["points"][:, 0, 2].tolist() == [11.0, 10.0]
+    # NaN where mask is False is the format: those rows are not scored and come out 0
+    assert torch.isfinite(it["flow"]).all() and not it["mask"].all() and it["mask"].any()
+    assert torch.equal(it["flow"][~it["mask"]], torch.zeros(int((~it["mask"]).sum()), 3))
+    assert torch.allclose(it["flow"][it["mask"]], torch.tensor([0.5, 0.0, 1.0]).expand(int(it["mask"].sum()), 3))
     with pytest.raises(ValueError, match="num_frames must be 2..4"):
         KITTIMultiFrame(tmp_path, "train", num_frames=5)
+
+
+def test_kitti_multi_frame_refuses_nan_flow_where_mask_is_true(tmp_path):
+    _gen_kitti_flow_file(tmp_path / "000000.npz", nan_rows=[4, 7])
+    with np.load(tmp_path / "000000.npz") as z:
+        d = dict(z)
+    d["mask"][7] = True  # ground truth claimed where the script wrote none
+    np.savez_compressed(tmp_path / "000000.npz", **d)
+    with pytest.raises(ValueError, match=r"000000\.npz: flow holds NaN or inf where mask is True \(1 rows, first row 7\)"):
+        KITTIMultiFrame(tmp_path, "test", num_frames=2, num_points=64, num_train=0)[0]
+
+
+def test_data_check_accepts_the_released_kitti_files(tmp_path):
+    from meteornet.data.prepare import check_kitti_meteornet
+
+    for i in range(101):
+        _gen_kitti_flow_file(tmp_path / f"{i:06d}.npz", n=20, nan_rows=[1, 2])
+    assert check_kitti_meteornet(tmp_path) == []
+
+
+def test_a_model_with_the_other_reference_frame_is_refused(tmp_path):
+    from meteornet.engine.trainer import check_flow_reference
+    from meteornet.models import create_model
+
+    for i in range(2):
+        _gen_kitti_flow_file(tmp_path / f"{i:06d}.npz", n=20)
+    ds = KITTIMultiFrame(tmp_path, "test", num_frames=2, num_points=16, num_train=1)
+    with pytest.raises(ValueError, match="set model.reference=last"):
+        check_flow_reference(create_model("flownet3d", in_channels=0), ds)
+    check_flow_reference(create_model("flownet3d", in_channels=0, reference="last"), ds)
 
 
 def test_kitti_flownet3d_and_damage(tmp_path):

@@ -240,3 +240,21 @@ def test_nan_inputs_are_refused(gen):
     f[1, 0, 3] = float("nan")
     with pytest.raises(ValueError, match="features contains NaN or inf"):
         model(pts, f, backward_flow=torch.zeros_like(pts))
+
+
+def test_flow_reference_last_is_the_time_reversed_pair(gen):
+    """FlowNet3D with reference="last" estimates frame 1's flow towards frame 0: with the same
+    weights, exactly the default network on the frames swapped."""
+    a, b = tiny("flownet3d").eval(), tiny("flownet3d", reference="last").eval()
+    b.load_state_dict(a.state_dict())
+    pts, feats = inputs(a, gen)
+    with torch.no_grad():
+        assert torch.allclose(b(pts, feats), a(pts.flip(1), feats.flip(1)), atol=1e-5)
+    assert a.reference_index(2) == 0 and b.reference_index(2) == 1
+    m = tiny("meteornet_flow", reference="last").eval()
+    pts, feats = inputs(m, gen)
+    with torch.no_grad():
+        out = m(pts, feats)
+    assert out.shape == (2, 200, 3) and m.reference_index(3) == 2
+    with pytest.raises(ValueError, match="reference must be 'second_last'"):
+        create_model("flownet3d", reference="first")

@@ -6,8 +6,13 @@ loaders (and ``meteornet data check``) run on them end to end:
   ``ZZ`` numbers the takes), turned into the depth camera's axes (x right, y down, z depth:
   ``(x, y, z)_cam = (x, -z, y)`` of the generator's z-up frame) and x 300 (the MSR loader
   divides by 300 again);
-* ``synthetic_flow`` with 4 frames -> MeteorNet's multi-frame KITTI ``<id>.npz``
-  (``points4, points3, points1, points2`` = frames 0..3, ``flow``, ``mask`` of frame 2);
+* ``synthetic_flow`` with 4 frames -> MeteorNet's multi-frame KITTI ``<id>.npz`` as
+  ``gen_kitti_flow.py`` writes them: ``points1..points4`` consecutive frames f0 .. f0+3 and
+  ``flow`` the motion of ``points1`` towards ``points2`` (NaN where ``mask`` is False). The
+  generated sequence is written in reversed time (``points1`` = its last frame, ``flow`` =
+  that frame's exact backward motion), so that the KITTI loader, which reads the files newest
+  last in reversed time, gives back the generated frames in their own order, the target being
+  the last frame's flow towards the one before (``model.reference=last``);
   with 2 frames -> FlowNet3D's FlyingThings3D ``TRAIN_*.npz`` / ``TEST_*.npz``.
 """
 
@@ -49,8 +54,14 @@ def export_flow(dataset, out: str | os.PathLike, split: str) -> list[Path]:
         item = {k: v.numpy() for k, v in dataset[i].items()}
         pts = item["points"]
         if len(pts) == 4:
+            if "backward_flow" not in item:
+                raise ValueError("the KITTI multi-frame export needs the sequence's backward_flow (synthetic_flow gives it)")
+            flow = item["backward_flow"][3].astype(np.float64)  # frame 3's motion back to frame 2
+            half = dataset.config.extent / 2
+            mask = np.abs((pts[3] + flow)[:, :2]).max(1) < half  # the previous position is in view
+            flow[~mask] = np.nan  # as gen_kitti_flow.py: no ground truth there
             path = out / f"{i:06d}.npz"
-            atomic_savez(path, points4=pts[0], points3=pts[1], points1=pts[2], points2=pts[3], flow=item["flow"], mask=item["mask"])
+            atomic_savez(path, points1=pts[3], points2=pts[2], points3=pts[1], points4=pts[0], flow=flow, mask=mask)
         elif len(pts) == 2:
             path = out / f"{'TRAIN' if split == 'train' else 'TEST'}_{i:06d}.npz"
             atomic_savez(path, points1=pts[0], points2=pts[1], color1=np.zeros_like(pts[0]), color2=np.zeros_like(pts[1]),

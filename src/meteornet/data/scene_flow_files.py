@@ -15,11 +15,14 @@ own in ``protocol``, and ``meteornet eval`` prints it:
   removed by its preprocessing.
 
 Frame order of the samples: time order, the flow is that of frame ``T-2`` to frame ``T-1``
-(:class:`meteornet.models.SceneFlowNet`'s convention). For MeteorNet's KITTI files,
-``points1`` is the reference frame t and ``points2`` frame t+1; ``points3`` and ``points4``
-are read as frames t-1 and t-2 (the released loader never documented it; check
-``frame_keys`` against your copy). Each frame is resampled to ``num_points`` (without
-replacement, or with repeats when it has fewer), as a function of (seed, sample, frame).
+(:class:`meteornet.models.SceneFlowNet`'s convention, ``reference = "second_last"``), except
+for MeteorNet's KITTI files (``reference = "last"``, see :class:`KITTIMultiFrame`): their
+``points1..points4`` are the raw LiDAR frames f0, f0+1, f0+2, f0+3 and ``flow`` is the motion
+of f0's points towards f0+1, so the only physically consistent order with past frames is
+time reversed: f0+3, f0+2, f0+1, f0 as t-3 .. t, the target being the flow of the newest
+frame t (f0) towards t-1 (f0+1). A dataset's ``reference`` must match the model's
+(``model.reference``). Each frame is resampled to ``num_points`` (without replacement, or
+with repeats when it has fewer), as a function of (seed, sample, frame).
 """
 
 from __future__ import annotations
@@ -50,8 +53,28 @@ def _check_points(path: Path, name: str, a: np.ndarray) -> np.ndarray:
     return a.astype(np.float32)
 
 
+def _masked_flow(path: Path, flow: np.ndarray, mask: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``flow`` and boolean ``mask`` of the reference frame ``ref``. MeteorNet's
+    ``gen_kitti_flow.py`` leaves ``flow`` NaN wherever ``mask`` is False (no ground truth
+    there): those rows are not scored and become 0; NaN / inf where ``mask`` is True is refused."""
+    if flow.ndim != 2 or flow.shape != (len(ref), 3) or mask.shape != (len(ref),):
+        raise ValueError(f"{path}: flow {flow.shape} / mask {mask.shape} do not match points1 {ref.shape}")
+    if mask.dtype != bool and not np.isin(mask, (0, 1)).all():
+        raise ValueError(f"{path}: mask must be boolean (or 0 / 1), got values {np.unique(mask)[:5]}")
+    mask = mask.astype(bool)
+    flow = flow.astype(np.float32)
+    bad = ~np.isfinite(flow).all(axis=1)
+    if (bad & mask).any():
+        i = int(np.flatnonzero(bad & mask)[0])
+        raise ValueError(f"{path}: flow holds NaN or inf where mask is True ({int((bad & mask).sum())} rows, "
+                         f"first row {i})")
+    return np.where(bad[:, None], np.float32(0), flow), mask
+
+
 class _FlowFiles(torch.utils.data.Dataset):
     protocol = ""
+    #: which frame the flow belongs to: "second_last" (T-2, towards T-1) or "last" (T-1, towards T-2)
+    reference = "second_last"
 
     def __init__(self, files: list[Path], num_points: int, seed: int, num_frames: int):
         if not files:
@@ -75,7 +98,7 @@ class _FlowFiles(torch.utils.data.Dataset):
         frames, flow, mask, *rest = self.read(i)
         backward = rest[0][len(frames) - self.num_frames :] if rest and rest[0] is not None else None
         frames = frames[len(frames) - self.num_frames :]
-        ref = self.num_frames - 2
+        ref = self.num_frames - (1 if self.reference == "last" else 2)
         feats = self.read_features(i)
         feats = None if feats is None else feats[len(feats) - self.num_frames :]
         pts, bflow, out_flow, out_mask, out_feats = [], [], None, None, []
@@ -98,7 +121,8 @@ class _FlowFiles(torch.utils.data.Dataset):
         return item
 
     def describe(self) -> dict:
-        return {"class": type(self).__name__, "files": len(self.files), "protocol": self.protocol}
+        return {"class": type(self).__name__, "files": len(self.files), "protocol": self.protocol,
+                "reference": self.reference}
 
 
 class FlyingThings3DFlowNet3D(_FlowFiles):
@@ -167,18 +191,17 @@ class MultiFrameFiles(_FlowFiles):
     t-1 to their predecessors, for chained-flow grouping)."""
 
     frame_keys = ("points4", "points3", "points1", "points2")  # t-2, t-1, t (reference), t+1
-    backward_keys = (None, "backward_flow3", "backward_flow1", None)  # t-2's predecessor is not in the sample
+    backward_keys: tuple[str | None, ...] = (None, "backward_flow3", "backward_flow1", None)  # t-2's predecessor is not in the sample
+    ref_key = "points1"  # the frame ``flow`` and ``mask`` belong to
 
     def read(self, i):
         p = self.files[i]
         z = _load_npz(p, (*self.frame_keys, "flow", "mask"))
         frames = [_check_points(p, k, z[k]) for k in self.frame_keys]
-        flow = _check_points(p, "flow", z["flow"])
-        if len(flow) != len(frames[2]) or z["mask"].shape != (len(frames[2]),):
-            raise ValueError(f"{p}: flow {flow.shape} / mask {z['mask'].shape} do not match points1 {frames[2].shape}")
+        flow, mask = _masked_flow(p, z["flow"], z["mask"], frames[self.frame_keys.index(self.ref_key)])
         backward = None
         with np.load(p, allow_pickle=False) as zz:
-            if all(k in zz.files for k in self.backward_keys if k):
+            if any(self.backward_keys) and all(k in zz.files for k in self.backward_keys if k):
                 backward = []
                 for k, f in zip(self.backward_keys, frames):
                     if k is None:
@@ -188,14 +211,27 @@ class MultiFrameFiles(_FlowFiles):
                     if b.shape != f.shape:
                         raise ValueError(f"{p}: {k} {b.shape} does not match its frame {f.shape}")
                     backward.append(b)
-        return frames, flow, z["mask"].astype(bool), backward
+        return frames, flow, mask, backward
 
 
 class KITTIMultiFrame(MultiFrameFiles):
-    """MeteorNet's multi-frame KITTI scene flow ``<id>.npz``: 150 samples; the paper trains on
-    the first 100 (by name) and tests on the last 50 (``split``), or pass ``names``."""
+    """MeteorNet's multi-frame KITTI scene flow ``<id>.npz`` (``gen_kitti_flow.py``): 150
+    samples; the paper trains on the first 100 (by name) and tests on the last 50
+    (``split``), or pass ``names``.
 
-    protocol = "FlowNet3D-style (MeteorNet multi-frame KITTI)"
+    The files hold the raw LiDAR frames f0 .. f0+3 as ``points1 .. points4`` and the motion of
+    f0's points towards f0+1 as ``flow`` (NaN where ``mask`` is False). The items are in
+    reversed time, newest last: ``points4, points3, points2, points1`` (f0+3, f0+2, f0+1, f0)
+    as frames t-3 .. t; the target is the flow of frame t (f0) towards frame t-1 (f0+1), the
+    convention of ``model.reference=last``. With T frames the last T are taken, so T = 2 is
+    FlowNet3D's pair (f0 -> f0+1) and T = 3, 4 add the frames the script extracted after it.
+    The paper's KITTI figure labels these frames t-3 .. t and draws "frame t-3 + estimated
+    flow" over frame t-2, i.e. flow from the first raw frame to the second, as here."""
+
+    protocol = "FlowNet3D-style (MeteorNet multi-frame KITTI, frames in reversed time)"
+    frame_keys = ("points4", "points3", "points2", "points1")  # f0+3, f0+2, f0+1, f0 = t-3 .. t
+    backward_keys = (None, None, None, None)  # the files hold no backward flow
+    reference = "last"
 
     def __init__(self, root: str | os.PathLike, split: str, num_frames: int = 3, num_points: int = 16384, seed: int = 0,
                  names: list[str] | None = None, num_train: int = 100):

@@ -195,7 +195,7 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
             result[f"points_{t}"] = np.ascontiguousarray(f[:, :3])
         result["labels"] = result[f"labels_{T - 1}"]
     else:
-        ref = T - 2
+        ref = main.model.reference_index(T) if hasattr(main.model, "reference_index") else T - 2
         q = torch.from_numpy(np.ascontiguousarray(frames[ref][:, :3])).float().unsqueeze(0).to(main.device)
         with torch.no_grad():
             flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]

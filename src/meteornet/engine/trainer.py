@@ -83,6 +83,17 @@ def build_model(config: dict) -> nn.Module:
     return model
 
 
+def check_flow_reference(model: nn.Module, dataset: torch.utils.data.Dataset) -> None:
+    """Refuse a scene-flow model whose reference frame is not the one the dataset's flow
+    belongs to (``model.reference`` vs the dataset's ``reference``): it would be trained or
+    scored against another frame's flow."""
+    want, have = getattr(dataset, "reference", None), getattr(model, "reference", None)
+    if want is not None and have is not None and want != have:
+        raise ValueError(f"{type(dataset).__name__}'s flow is that of its {want.replace('_', '-')} frame "
+                         f"(reference={want!r}), the model estimates it for its {have.replace('_', '-')} frame; "
+                         f"set model.reference={want}")
+
+
 class EpochSampler(DistributedSampler):
     """A :class:`DistributedSampler` (one process: ``num_replicas=1``) that yields
     ``(index, epoch)`` keys for :class:`meteornet.data.registry.EpochItems` and can skip
@@ -310,6 +321,9 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     train_raw = build_dataset(config["data"], "train", T)
     train_set = EpochItems(train_raw, Augment.from_config(config["data"]["augment"]), seed)
     val_set = build_dataset(config["data"], "val", T) if _has_split(config, "val") else None
+    for ds in (train_raw, val_set):
+        if ds is not None:
+            check_flow_reference(model, ds)
     optimizer = torch.optim.Adam(model.parameters(), lr=t["lr"], weight_decay=t["weight_decay"])
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, config, world))
 

@@ -3,7 +3,10 @@
 Frame order: the input frames ``0..T-1`` are in time order; the flow is estimated for the
 points of the *reference* frame ``T-2`` towards the last frame ``T-1`` (for T = 2 this is
 FlowNet3D's frame 1 -> frame 2). Earlier frames ``0..T-3`` are the past that MeteorNet
-adds.
+adds. With ``reference="last"`` the reference is the last frame ``T-1`` and the flow is
+that of its points towards frame ``T-2``: the convention for sequences given in reversed
+time (MeteorNet's KITTI files hold a scene-flow pair and the two frames *after* it; read
+newest first, those are the pair's past, see :class:`meteornet.data.scene_flow_files.KITTIMultiFrame`).
 
 MeteorNet-flow was never released by its authors; this design follows the paper's text
 (Sec. 3.3, supplementary "MeteorNet-flow Architecture") and FlowNet3D's layers:
@@ -53,7 +56,8 @@ from .registry import register_model
 
 class SceneFlowNet(nn.Module):
     """Shapes: points ``(B, T, N, 3)``, features ``(B, T, N, C)`` or None ->
-    flow ``(B, N, 3)`` for the points of frame ``T - 2``. See the module docstring."""
+    flow ``(B, N, 3)`` for the points of frame ``T - 2`` (``reference="last"``: frame ``T - 1``,
+    towards frame ``T - 2``). See the module docstring."""
 
     def __init__(
         self,
@@ -71,8 +75,13 @@ class SceneFlowNet(nn.Module):
         sa_radius: Sequence[float] = (0.5, 1.0, 2.0, 4.0),
         upconv_knn: bool = True,
         width: float = 1.0,
+        reference: str = "second_last",
     ) -> None:
         super().__init__()
+        if reference not in ("second_last", "last"):
+            raise ValueError(f"reference must be 'second_last' (flow of frame T-2 to T-1) or 'last' (flow of frame "
+                             f"T-1 to T-2, for sequences in reversed time), got {reference!r}")
+        self.reference = reference
         if not width > 0:
             raise ValueError(f"width must be > 0 (a multiplier of every layer's width), got {width}")
         if len(npoints) != 4:
@@ -128,7 +137,7 @@ class SceneFlowNet(nn.Module):
         if backward_flow is not None:
             check_float("backward_flow", backward_flow, shape=(B, T, N, 3))
         with trusted_inputs():  # validated above: the layers skip their NaN scans
-            ref = T - 2
+            ref = self.reference_index(T)
             xyz = points.reshape(B * T, N, 3)
             f0 = None if features is None else features.reshape(B * T, N, -1)
             l1 = self.sa1(xyz, f0)  # per frame, shared weights: (B*T, 1024, ...)
@@ -137,7 +146,8 @@ class SceneFlowNet(nn.Module):
             x2 = l2.xyz.view(B, T, M, 3)
             f2 = l2.features.view(B, T, M, -1)
             if self.fusion == "flow_embedding":
-                emb = self.embed(x2[:, 0], x2[:, 1], f2[:, 0], f2[:, 1])  # (B, M, e)
+                o = 1 - ref  # the frame the reference's points move towards
+                emb = self.embed(x2[:, ref], x2[:, o], f2[:, ref], f2[:, o])  # (B, M, e)
             else:
                 time = torch.arange(T, device=points.device).repeat_interleave(M).expand(B, T * M)
                 pos = None
@@ -155,6 +165,10 @@ class SceneFlowNet(nn.Module):
             skip0 = None if features is None else features[:, ref]
             u0 = self.fp0(points[:, ref], x1_ref, skip0, u1)
             return self.head(u0)
+
+    def reference_index(self, num_frames: int) -> int:
+        """The index of the frame whose points' flow is estimated."""
+        return num_frames - (1 if self.reference == "last" else 2)
 
     @staticmethod
     def _level2_positions(points, positions, backward_flow, idx1, idx2, B, T, N, M):
@@ -186,10 +200,11 @@ def meteornet_flow(
     time_encoding: str = "relative",
     mode: str = "nearest",
     fps_start: str = "lexmin",
+    reference: str = "second_last",
 ) -> SceneFlowNet:
     """MeteorNet-flow (late fusion): see :mod:`meteornet.models.scene_flow`."""
     return SceneFlowNet(num_frames, in_channels, "meteor", grouping, radius, nsample, embed_mlp, time_encoding, mode,
-                        fps_start, npoints, sa_radius, upconv_knn, width)
+                        fps_start, npoints, sa_radius, upconv_knn, width, reference)
 
 
 @register_model
@@ -204,7 +219,9 @@ def flownet3d(
     width: float = 1.0,
     mode: str = "nearest",
     fps_start: str = "lexmin",
+    reference: str = "second_last",
 ) -> SceneFlowNet:
-    """FlowNet3D (Liu, Qi, Guibas, CVPR 2019), two frames."""
+    """FlowNet3D (Liu, Qi, Guibas, CVPR 2019), two frames (``reference="last"``: the flow of
+    frame 1's points towards frame 0)."""
     return SceneFlowNet(2, in_channels, "flow_embedding", "direct", radius, nsample, embed_mlp, "relative", mode,
-                        fps_start, npoints, sa_radius, upconv_knn, width)
+                        fps_start, npoints, sa_radius, upconv_knn, width, reference)
