@@ -131,7 +131,8 @@ def _data(args: argparse.Namespace) -> int:
         if args.dataset == "kitti_seg":
             extra = {"num_frames": args.frames, "fov": not args.all_points}
         elif args.dataset == "synthia":
-            extra = {"num_points": args.points or 16384, "seed": args.seed, "file_list": args.file_list}
+            extra = {"num_points": args.points or 16384, "seed": args.seed, "file_list": args.file_list,
+                     "downsample": args.downsample}
         elif args.dataset == "flyingthings3d":
             extra = {"train_samples": args.train_samples or None, "test_samples": args.test_samples or None,
                      "num_points": args.points or 8192, "seed": args.seed}
@@ -200,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     dp.add_argument("--test-samples", type=int, default=2000, help="flyingthings3d: 4-frame test samples (0: all)")
     dp.add_argument("--points", type=int, help="points per frame (flyingthings3d: 8192, synthia: 16384)")
     dp.add_argument("--file-list", help="synthia: prepare only the frames of this list (SEQ/FFFFFF per line)")
+    dp.add_argument("--downsample", type=float, default=16.0,
+                    help="synthia: keep 1 point in this many (distance-weighted draw) before farthest point sampling "
+                    "(default 16, the released command's downsample_rate; its script's own default is 4)")
     dp.add_argument("--seed", type=int, default=0, help="seed of the sample draw and the point subsets")
     dx = dsub.add_parser("export", help="write a generated dataset in a real dataset's format (MSRAction3D / KITTI / FlyingThings3D)")
     dx.add_argument("dataset", choices=["synthetic_action", "synthetic_flow"])

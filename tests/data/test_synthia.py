@@ -18,6 +18,9 @@ from meteornet.data.synthia import (  # noqa: E402
     view_points,
 )
 
+# the fabricated folders hold a few frames of each split: the partial-split warning is expected
+pytestmark = pytest.mark.filterwarnings("ignore:.*frames of the paper's:UserWarning")
+
 H, W = 8, 12
 F, CX, CY = 10.0, 6.0, 4.0
 
@@ -169,3 +172,46 @@ def test_backward_flow_estimation_feeds_chained_grouping(tmp_path, capsys):
 
     with pytest.raises(ValueError, match="seg model on 2 frame.*needs a two-frame scene-flow model"):
         backward_flow_synthia(seg / "best.pt", out, tmp_path / "x")
+
+
+def test_default_splits_are_the_released_lists():
+    """The original's train_raw.txt / val_raw.txt / test_raw.txt: 19,888 / 815 / 1,886 frames,
+    01-WINTERNIGHT in train, and the frames those lists leave out stay out."""
+    from meteornet.data.synthia import SPLIT_FRAMES, SPLITS, released_split
+
+    sets = {k: released_split(k) for k in ("train", "val", "test")}
+    assert {k: len(v) for k, v in sets.items()} == SPLIT_FRAMES == {"train": 19888, "val": 815, "test": 1886}
+    assert not (sets["train"] & sets["val"]) and not (sets["train"] & sets["test"]) and not (sets["val"] & sets["test"])
+    train = sets["train"]
+    assert sum(1 for s, _ in train if s == "SYNTHIA-SEQS-01-WINTERNIGHT") == 964
+    assert ("SYNTHIA-SEQS-02-NIGHT", 0) not in train and ("SYNTHIA-SEQS-02-NIGHT", 719) in train
+    assert ("SYNTHIA-SEQS-02-WINTER", 897) not in train and ("SYNTHIA-SEQS-02-WINTER", 1023) in train
+    assert ("SYNTHIA-SEQS-06-SUNSET", 477) not in sets["test"] and ("SYNTHIA-SEQS-06-SUNSET", 841) in sets["test"]
+    assert {s for s, _ in train} == {f"SYNTHIA-SEQS-{t}" for t in SPLITS["train"]}
+
+
+def test_a_partial_split_loads_with_a_warning_and_unlisted_frames_stay_out(tmp_path):
+    for seq, fr in (("SYNTHIA-SEQS-02-NIGHT", 0), ("SYNTHIA-SEQS-02-NIGHT", 1), ("SYNTHIA-SEQS-02-NIGHT", 2)):
+        np.savez(tmp_path / f"{seq}-{fr:06d}.npz", pc=np.zeros((4, 3), np.float32), rgb=np.zeros((4, 3), np.float32),
+                 semantic=np.full(4, 2, np.uint8), center=np.zeros(3, np.float32))
+    with pytest.warns(UserWarning, match="holds 2 of the 19888 frames of the paper's train split"):
+        ds = Synthia4D(tmp_path, "train", 2, 4)
+    assert [k for k in ds.keys] == [("SYNTHIA-SEQS-02-NIGHT", 1), ("SYNTHIA-SEQS-02-NIGHT", 2)]
+
+
+def test_prepare_thins_by_the_released_rate_before_fps(tmp_path, monkeypatch):
+    """Default 1 in 16 (the released command's downsample_rate), ``--downsample`` changes it:
+    the farthest point sampling sees len / rate points (never fewer than --points)."""
+    import meteornet.data.synthia as synthia
+
+    raw = tmp_path / "raw"
+    _sequence(raw, "SYNTHIA-SEQS-01-DAWN", [0])
+    seen = []
+    real = synthia.fps_indices
+    monkeypatch.setattr(synthia, "fps_indices", lambda pc, n: seen.append(len(pc)) or real(pc, n))
+    total = 4 * (H * W - W - 3)  # four views of H x W pixels less the Sky row and 3 Reserved pixels
+    for extra, want in (([], max(8, total // 16)), (["--downsample", "2"], total // 2)):
+        out = tmp_path / f"out{len(extra)}"
+        assert main(["data", "prepare", "synthia", "--raw", str(raw), "--out", str(out), "--points", "8", "--workers", "1",
+                     *extra]) == 0
+        assert seen[-1] == want, (extra, seen)

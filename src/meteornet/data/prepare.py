@@ -319,7 +319,7 @@ def check_kitti_meteornet(root: str | os.PathLike) -> list[str]:
 
 
 def prepare_synthia(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
-                    progress: bool | None = None, num_points: int = 16384, downsample: float = 4.0, seed: int = 0,
+                    progress: bool | None = None, num_points: int = 16384, downsample: float = 16.0, seed: int = 0,
                     file_list: str | os.PathLike | None = None) -> Summary:
     """Raw SYNTHIA-SEQS folders -> ``out/<SEQ>-<FFFFFF>.npz`` (see :mod:`meteornet.data.synthia`);
     every frame of every sequence, or those of ``file_list``. Frames of sequences outside the
@@ -344,8 +344,9 @@ def prepare_synthia(raw: str | os.PathLike, out: str | os.PathLike, workers: int
 def check_synthia(root: str | os.PathLike, num_points: int | None = None) -> list[str]:
     """Problems of a prepared Synthia folder: unreadable or malformed frames, NaN, raw ids
     that should not be there (Sky / Reserved) or out of range, and the split coverage."""
-    from .synthia import DROPPED_IDS, NAME, RAW_TO_LABEL, SPLIT_FRAMES, SPLITS, split_of
+    from .synthia import DROPPED_IDS, NAME, RAW_TO_LABEL, SPLIT_FRAMES, SPLITS, released_split
 
+    listed = {k: released_split(k) for k in SPLITS}
     root = Path(root)
     if not root.is_dir():
         return [f"{root}: folder does not exist"]
@@ -384,7 +385,8 @@ def check_synthia(root: str | os.PathLike, num_points: int | None = None) -> lis
             problems.append(f"{f.name}: holds Sky / Reserved points (ids {sorted(set(sem[np.isin(sem, DROPPED_IDS)].tolist()))})")
         elif np.isfinite(pc).all() and np.abs(pc - center).max() >= 25.0 + 1e-3:
             problems.append(f"{f.name}: points beyond the 25 m crop around center")
-        split = split_of(m.group(1))
+        key = (m.group(1), int(m.group(2)))
+        split = next((k for k in SPLITS if key in listed[k]), None)
         if split:
             counts[split] += 1
     for split, n in counts.items():

@@ -13,17 +13,18 @@ pixel of each view, ``x = -(u - cx) / f * z``, ``y = (v - cy) / f * z``, ``z = d
 (depth: channel 0 in OpenCV's BGR order), moves it to world coordinates with the view's pose
 (the transposed matrix with its translation negated, as the original), merges the views,
 keeps the points within 25 m (Chebyshev) of the camera position ``center`` (the last view's
-pose translation), drops Sky (1) and the two Reserved ids (13, 14), keeps a random quarter of
-the points drawn with probability proportional to their distance from ``center`` (thinning
-the dense near field) and farthest-point samples ``num_points`` (16,384) of them. Output:
+pose translation), drops Sky (1) and the two Reserved ids (13, 14), keeps 1 point in
+``downsample`` (16, the released command's ``downsample_rate``) drawn with probability
+proportional to their distance from ``center`` (thinning the dense near field) and farthest-point samples ``num_points`` (16,384) of them. Output:
 ``processed_pc/<SEQ>-<FFFFFF>.npz`` with ``pc (16384, 3)`` float32 world metres, ``rgb`` in
 [0, 1], ``semantic`` raw ids (uint8) and ``center (3,)``, the original's released format.
 
 Classes: raw ids 2..12 -> train labels 0..10 (Building, Road, Sidewalk, Fence, Vegetation,
 Pole, Car, Traffic Sign, Pedestrian, Bicycle, Lanemarking), 15 -> 11 (Traffic Light), Void (0)
--> ignored. Splits (the paper's, from MinkowskiNet): sequences 1, 2, 4 except the sunset,
-spring and fog weathers train (19,888 frames), 05-FOG validation (815), 06-SUNSET and
-06-SPRING test (1,886); or user lists of ``<SEQ>/<frame>`` lines (``file_list``, where
+-> ignored. Splits (the paper's, from MinkowskiNet; by default exactly the frames of the original's
+train_raw.txt / val_raw.txt / test_raw.txt): sequences 1, 2, 4 except the sunset, spring
+and fog weathers train (19,888 frames), 05-FOG validation (815), 06-SUNSET and 06-SPRING
+test (1,886); a folder with fewer of them loads with a warning that says so; or user lists of ``<SEQ>/<frame>`` lines (``file_list``, where
 ``{split}`` is replaced by the split's name, e.g. ``lists/{split}_raw.txt``: the original's
 train_raw.txt / val_raw.txt / test_raw.txt work as they are).
 
@@ -57,13 +58,33 @@ VOID = 0
 #: raw SYNTHIA class id -> train label (-1: Void, ignored; Sky / Reserved never reach the files)
 RAW_TO_LABEL = np.array([-1, -1, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, -1, -1, 11], dtype=np.int64)
 SPLITS = {
-    "train": ("01-DAWN", "01-FALL", "01-NIGHT", "01-SUMMER", "01-WINTER",
+    "train": ("01-DAWN", "01-FALL", "01-NIGHT", "01-SUMMER", "01-WINTER", "01-WINTERNIGHT",
               "02-DAWN", "02-FALL", "02-NIGHT", "02-RAINNIGHT", "02-SOFTRAIN", "02-SUMMER", "02-WINTER",
               "04-DAWN", "04-FALL", "04-NIGHT", "04-RAINNIGHT", "04-SOFTRAIN", "04-SUMMER", "04-WINTER", "04-WINTERNIGHT"),
     "val": ("05-FOG",),
     "test": ("06-SPRING", "06-SUNSET"),
 }
 SPLIT_FRAMES = {"train": 19888, "val": 815, "test": 1886}  # the paper's counts
+#: the frames of the released lists (xingyul/meteornet ``data_prep/{train,val,test}_raw.txt``),
+#: per sequence: (first, last, frames between them that the list leaves out)
+RELEASED_FRAMES: dict[str, dict[str, tuple[int, int, tuple[int, ...]]]] = {
+    "train": {"01-DAWN": (0, 1450, ()), "01-FALL": (0, 1170, ()), "01-NIGHT": (0, 934, ()), "01-SUMMER": (0, 943, ()),
+              "01-WINTER": (0, 1026, ()), "01-WINTERNIGHT": (0, 963, ()), "02-DAWN": (0, 940, ()), "02-FALL": (0, 741, ()),
+              "02-NIGHT": (1, 719, ()), "02-RAINNIGHT": (0, 822, ()), "02-SOFTRAIN": (0, 1003, ()), "02-SUMMER": (0, 887, ()),
+              "02-WINTER": (0, 1023, (897, 968)), "04-DAWN": (0, 849, ()), "04-FALL": (0, 910, ()), "04-NIGHT": (0, 812, ()),
+              "04-RAINNIGHT": (0, 1114, ()), "04-SOFTRAIN": (0, 935, ()), "04-SUMMER": (0, 900, (592,)),
+              "04-WINTER": (0, 946, ()), "04-WINTERNIGHT": (0, 784, ())},
+    "val": {"05-FOG": (0, 814, ())},
+    "test": {"06-SPRING": (0, 1044, ()), "06-SUNSET": (0, 841, (477,))},
+}
+
+
+def released_split(split: str) -> set[tuple[str, int]]:
+    """The (sequence, frame) pairs of the original's list for ``split`` (train / val / test)."""
+    out = set()
+    for tail, (first, last, gaps) in RELEASED_FRAMES[split].items():
+        out |= {(f"SYNTHIA-SEQS-{tail}", f) for f in range(first, last + 1) if f not in gaps}
+    return out
 NAME = re.compile(r"^(SYNTHIA-SEQS-\d{2}-[A-Z]+)-(\d{6})\.npz$")
 
 
@@ -133,7 +154,7 @@ def fps_indices(points: np.ndarray, k: int) -> np.ndarray:
     return ops.farthest_point_sample(torch.from_numpy(points[None].astype(np.float32)), k, start="first")[0].numpy()
 
 
-def prepare_frame(raw: Path, seq: str, frame: int, out: Path, num_points: int = 16384, downsample: float = 4.0,
+def prepare_frame(raw: Path, seq: str, frame: int, out: Path, num_points: int = 16384, downsample: float = 16.0,
                   crop: float = 25.0, seed: int = 0) -> None:
     from ..utils.atomic import atomic_savez
 
@@ -215,9 +236,15 @@ class Synthia4D(torch.utils.data.Dataset):
         else:
             if split not in SPLITS:
                 raise ValueError(f"split must be train, val or test, got {split!r}")
-            keys = sorted(k for k in present if split_of(k[0]) == split)
+            listed = released_split(split)
+            keys = sorted(k for k in present if k in listed)
             if not keys:
                 raise ValueError(f"{self.root} holds no frames of the {split} sequences ({', '.join(SPLITS[split])})")
+            if len(keys) < len(listed):
+                import warnings
+
+                warnings.warn(f"{self.root} holds {len(keys)} of the {len(listed)} frames of the paper's {split} split; "
+                              "its scores are not comparable with the paper's", stacklevel=2)
         self.keys, self.present = keys, present
         self.num_frames, self.num_points, self.seed, self.ignore_index, self.rgb = num_frames, num_points, seed, ignore_index, rgb
         self.flow_root = Path(flow_root) if flow_root else None
