@@ -24,8 +24,8 @@ data:
            terrain: 0.3, ego_speed: 1.5, ego_yaw: 0.05, max_speed: 1.0, max_yaw: 0.1}
   augment: {rotate_z: 180}
 train:
-  epochs: 10
+  epochs: 12
   batch_size: 8
   lr: 3.0e-3
-  decay_samples: 10000
+  decay_samples: 12000
 eval: {split: test}
