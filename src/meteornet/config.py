@@ -49,6 +49,7 @@ DEFAULTS: dict[str, Any] = {
         "clip_stride": 1,  # classification: training clips of num_frames frames at this stride (evaluation: every clip)
         "augment": {},  # see meteornet.data.transforms.Augment
         "cache": "memory",  # memory | none | a folder (items written once, read after)
+        "resample": "epoch",  # real datasets' training points: a fresh subset per epoch (the originals) | fixed
     },
     "train": {
         "epochs": 10,
@@ -218,6 +219,9 @@ def validate_config(cfg: dict[str, Any]) -> None:
         raise ConfigError(f"train.checkpoint_every must be an integer >= 0, got {t['checkpoint_every']!r}")
     if t["class_weights"] not in ("auto", "none"):
         raise ConfigError(f"train.class_weights must be 'auto' or 'none', got {t['class_weights']!r}")
+    if cfg["data"]["resample"] not in ("epoch", "fixed"):
+        raise ConfigError(f"data.resample must be 'epoch' (a fresh point subset per epoch) or 'fixed', "
+                          f"got {cfg['data']['resample']!r}")
     if cfg["eval"]["split"] not in ("train", "val", "test"):
         raise ConfigError(f"eval.split must be train, val or test, got {cfg['eval']['split']!r}")
 

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 
@@ -86,3 +87,49 @@ def test_disk_cache_writes_once_and_names_a_damaged_file(tmp_path):
     files[0].write_bytes(b"PK\x03\x04 damaged")
     with pytest.raises(ValueError, match=r"cached sample .*0000001\.npz is damaged"):
         DiskCache(ds, tmp_path)[1]
+
+
+def _real_datasets(tmp_path):
+    """One small real-format dataset of each loader family that draws point subsets."""
+    from meteornet.data.export import export_action_to_msr
+    from meteornet.data.msr_action import MSRAction3D
+    from meteornet.data.scene_flow_files import FlyingThings3DFlowNet3D, KITTIMultiFrame
+    from meteornet.data.synthetic_action import ActionConfig, SyntheticAction
+
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        p1 = rng.uniform(-3, 3, (300, 3)).astype(np.float32)
+        np.savez(tmp_path / f"TRAIN_A_{i:04d}_left_0006-0.npz", points1=p1, points2=p1 + 0.1, color1=np.zeros_like(p1),
+                 color2=np.zeros_like(p1), flow=np.full_like(p1, 0.1), valid_mask1=np.ones(300, bool))
+        frames = {f"points{k}": rng.uniform(-3, 3, (300, 3)) for k in range(1, 5)}
+        np.savez(tmp_path / f"{i:06d}.npz", **frames, flow=np.zeros((300, 3)), mask=np.ones(300, bool))
+    export_action_to_msr(SyntheticAction("train", 14, config=ActionConfig(num_frames=4, num_points=200)), tmp_path / "msr",
+                         "train")
+    return [FlyingThings3DFlowNet3D(tmp_path, "train", num_points=64),
+            KITTIMultiFrame(tmp_path, "train", num_frames=3, num_points=64, num_train=2),
+            MSRAction3D(tmp_path / "msr", "train", num_frames=2, num_points=64)]
+
+
+def test_real_datasets_draw_a_fresh_subset_every_training_epoch(tmp_path):
+    """The originals draw new points on every read; here the training view draws per epoch,
+    a function of (seed, epoch, sample), so resume stays exact; evaluation keeps one subset."""
+    for ds in _real_datasets(tmp_path):
+        e = EpochItems(ds, None, seed=0)
+        fixed = ds[1]["points"]
+        assert torch.equal(e[1]["points"], fixed)  # a plain index (evaluation): the fixed subset
+        ep0, ep1 = e[(1, 0)]["points"], e[(1, 1)]["points"]
+        assert not torch.equal(ep0, ep1) and not torch.equal(ep0, fixed), type(ds).__name__
+        assert torch.equal(e[(1, 0)]["points"], ep0)  # the same epoch draws the same subset again
+        assert torch.equal(ds.get_epoch(1, 1)["points"], ep1)
+        held = EpochItems(ds, None, seed=0, resample="fixed")
+        assert torch.equal(held[(1, 0)]["points"], fixed) and torch.equal(held[(1, 5)]["points"], fixed)
+    with pytest.raises(ValueError, match="data.resample must be 'epoch' or 'fixed'"):
+        EpochItems(ds, None, seed=0, resample="always")
+
+
+def test_resample_option_is_checked():
+    from meteornet.config import ConfigError, resolve_config
+
+    assert resolve_config(preset="flow-synthetic-quick")["data"]["resample"] == "epoch"
+    with pytest.raises(ConfigError, match="data.resample must be 'epoch'"):
+        resolve_config(preset="flow-synthetic-quick", overrides=["data.resample=sometimes"])

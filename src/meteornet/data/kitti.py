@@ -305,7 +305,11 @@ class KITTISeg(torch.utils.data.Dataset):
         return len(self.files)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        from .msr_action import resample_indices
+        return self.get_epoch(i, None)
+
+    def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        """Sample ``i`` with the point subsets of ``epoch`` (None: the fixed ones)."""
+        from .msr_action import point_rng, resample_indices
 
         if not 0 <= i < len(self.files):
             raise IndexError(f"sample {i} out of range for {len(self.files)} samples")
@@ -318,8 +322,7 @@ class KITTISeg(torch.utils.data.Dataset):
         for t, f in enumerate(frames):
             if len(f) == 0:
                 raise ValueError(f"{self.files[i]}: frame {t} holds no points")
-            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, i, t])))
-            idx = resample_indices(len(f), self.num_points, rng)
+            idx = resample_indices(len(f), self.num_points, point_rng(self.seed, i, t, epoch))
             pts.append(f[idx])
             last = t == self.num_frames - 1
             labs.append(labels[idx] if last else np.full(self.num_points, self.ignore_index, np.int64))

@@ -13,7 +13,8 @@ form, ``point_clouds`` = an object array of ``(N_t, 3)`` frames, which needs pic
 Loader (:class:`MSRAction3D`): coordinates / 300; every clip of ``num_frames`` frames at
 stride 1 is a sample; each frame is resampled to ``num_points`` (drawn without replacement,
 or all points repeated plus a random remainder when fewer; a function of (seed, video,
-frame) so every epoch sees the same points unless ``resample_each_epoch``); label = XX - 1
+frame), and for training of the epoch too: a fresh subset every epoch as the original draws
+on every read, ``data.resample: fixed`` keeps one); label = XX - 1
 (20 classes); subjects 1-5 train, 6-10 test. Training scale augmentation U(0.9, 1.1) per
 axis, one draw per clip, is ``data.augment: {scale: [0.9, 1.1]}``.
 """
@@ -104,6 +105,14 @@ def read_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.n
             raise
 
 
+def point_rng(seed: int, sample: int, frame: int, epoch: int | None = None) -> np.random.Generator:
+    """The draw of one frame's point subset: a function of (seed, sample, frame), and of the
+    epoch for the training split's fresh subset per epoch (``epoch=None``: the fixed subset
+    that evaluation uses, the same on every read)."""
+    key = [seed, sample, frame] if epoch is None else [seed, sample, frame, epoch, 0xE9]
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(key)))
+
+
 def resample_indices(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     """k indices into n points: without replacement when n >= k, else every point
     repeated as many whole times as fit plus a random remainder (the original loader)."""
@@ -155,6 +164,10 @@ class MSRAction3D(torch.utils.data.Dataset):
         return len(self.index_map)
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        return self.get_epoch(k, None)
+
+    def get_epoch(self, k: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        """Clip ``k`` with the point subsets of ``epoch`` (None: the fixed ones)."""
         if not 0 <= k < len(self.index_map):
             raise IndexError(f"clip {k} out of range for {len(self.index_map)} clips")
         v, t = self.index_map[k]
@@ -164,7 +177,7 @@ class MSRAction3D(torch.utils.data.Dataset):
             frame = frames[min(f, len(frames) - 1)]  # a video shorter than a clip repeats its last frame
             if len(frame) == 0:
                 raise ValueError(f"{self.files[v]}: frame {min(f, len(frames) - 1)} holds no points")
-            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, v, f])))
+            rng = point_rng(self.seed, v, f, epoch)
             out.append(frame[resample_indices(len(frame), self.num_points, rng)])
         pts = torch.from_numpy(np.stack(out) / SCALE).float()
         return {"points": pts, "label": torch.tensor(self.labels[v]), "sequence_id": torch.tensor(v),

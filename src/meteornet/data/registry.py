@@ -312,15 +312,19 @@ class EpochItems(torch.utils.data.Dataset):
     :class:`meteornet.engine.EpochSampler`) gets the item augmented with the draw of
     ``(seed, epoch, index)``; a plain index gets the item unaugmented."""
 
-    def __init__(self, dataset: torch.utils.data.Dataset, augment: Augment | None, seed: int):
+    def __init__(self, dataset: torch.utils.data.Dataset, augment: Augment | None, seed: int, resample: str = "epoch"):
+        if resample not in ("epoch", "fixed"):
+            raise ValueError(f"data.resample must be 'epoch' or 'fixed', got {resample!r}")
         self.dataset, self.augment, self.seed = dataset, augment, seed
+        # real datasets draw a fresh point subset each epoch (get_epoch); generated ones are new scenes already
+        self._get_epoch = getattr(dataset, "get_epoch", None) if resample == "epoch" else None
 
     def __len__(self) -> int:
         return len(self.dataset)
 
     def __getitem__(self, key) -> dict[str, torch.Tensor]:
         index, epoch = key if isinstance(key, tuple) else (key, None)
-        item = self.dataset[index]
+        item = self.dataset[index] if epoch is None or self._get_epoch is None else self._get_epoch(index, epoch)
         if self.augment is not None and epoch is not None:
             item = self.augment(item, sample_rng(self.seed, epoch, index))
         return item

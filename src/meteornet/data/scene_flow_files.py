@@ -22,7 +22,9 @@ of f0's points towards f0+1, so the only physically consistent order with past f
 time reversed: f0+3, f0+2, f0+1, f0 as t-3 .. t, the target being the flow of the newest
 frame t (f0) towards t-1 (f0+1). A dataset's ``reference`` must match the model's
 (``model.reference``). Each frame is resampled to ``num_points`` (without replacement, or
-with repeats when it has fewer), as a function of (seed, sample, frame).
+with repeats when it has fewer), as a function of (seed, sample, frame); for training also of
+the epoch (a fresh subset each epoch, as the originals draw on every read; ``data.resample:
+fixed`` keeps one).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import numpy as np
 import torch
 
 from .io import naming_file
-from .msr_action import resample_indices
+from .msr_action import point_rng, resample_indices
 
 
 def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -93,6 +95,10 @@ class _FlowFiles(torch.utils.data.Dataset):
         return None
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return self.get_epoch(i, None)
+
+    def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        """Sample ``i`` with the point subsets of ``epoch`` (None: the fixed ones)."""
         if not 0 <= i < len(self.files):
             raise IndexError(f"sample {i} out of range for {len(self.files)} samples")
         frames, flow, mask, *rest = self.read(i)
@@ -103,8 +109,7 @@ class _FlowFiles(torch.utils.data.Dataset):
         feats = None if feats is None else feats[len(feats) - self.num_frames :]
         pts, bflow, out_flow, out_mask, out_feats = [], [], None, None, []
         for t, f in enumerate(frames):
-            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, i, t])))
-            idx = resample_indices(len(f), self.num_points, rng)
+            idx = resample_indices(len(f), self.num_points, point_rng(self.seed, i, t, epoch))
             pts.append(f[idx])
             if feats is not None:
                 out_feats.append(feats[t][idx])

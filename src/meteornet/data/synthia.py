@@ -290,7 +290,11 @@ class Synthia4D(torch.utils.data.Dataset):
         return d
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        from .msr_action import resample_indices
+        return self.get_epoch(i, None)
+
+    def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        """Sample ``i`` with the point subsets of ``epoch`` (None: the fixed ones)."""
+        from .msr_action import point_rng, resample_indices
 
         if not 0 <= i < len(self.keys):
             raise IndexError(f"sample {i} out of range for {len(self.keys)} samples")
@@ -299,8 +303,7 @@ class Synthia4D(torch.utils.data.Dataset):
         center = data[-1]["center"].astype(np.float64)
         pts, feats, labs, bflow = [], [], [], []
         for t, d in enumerate(data):
-            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, i, t])))
-            idx = resample_indices(len(d["pc"]), self.num_points, rng)
+            idx = resample_indices(len(d["pc"]), self.num_points, point_rng(self.seed, i, t, epoch))
             pts.append(d["pc"][idx] - center)
             feats.append(d["rgb"][idx])
             lab = RAW_TO_LABEL[d["semantic"][idx].astype(np.int64)]

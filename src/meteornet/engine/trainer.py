@@ -319,7 +319,8 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
 
         convert_batchnorm(model)
     train_raw = build_dataset(config["data"], "train", T)
-    train_set = EpochItems(train_raw, Augment.from_config(config["data"]["augment"]), seed)
+    train_set = EpochItems(train_raw, Augment.from_config(config["data"]["augment"]), seed,
+                           config["data"].get("resample", "epoch"))
     val_set = build_dataset(config["data"], "val", T) if _has_split(config, "val") else None
     for ds in (train_raw, val_set):
         if ds is not None:
