@@ -139,7 +139,10 @@ def _data(args: argparse.Namespace) -> int:
         s = PREPARERS[args.dataset](args.raw, args.out, workers=args.workers, **extra)
         print(s.report())
         return 1 if s.failed else 0
-    problems = CHECKERS[args.dataset](args.folder)
+    if args.allow_pickle and args.dataset != "msr_action":
+        print(f"--allow-pickle applies to msr_action only, not {args.dataset}", file=sys.stderr)
+        return 2
+    problems = CHECKERS[args.dataset](args.folder, **({"allow_pickle": True} if args.allow_pickle else {}))
     for p in problems:
         print(p)
     print(f"{args.folder}: {'OK' if not problems else f'{len(problems)} problem(s)'}")
@@ -223,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     dc = dsub.add_parser("check", help="report every problem of a prepared folder, with its file")
     dc.add_argument("dataset", choices=sorted(CHECKERS))
     dc.add_argument("folder")
+    dc.add_argument("--allow-pickle", action="store_true",
+                    help="msr_action: read the original code's pickled point_clouds files (only for files you trust)")
     b = sub.add_parser("bench", help="side-by-side benchmarks (ops: geometric ops vs peer libraries)")
     b.add_argument("target", choices=["ops"])
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see `meteornet bench ops --help`)")

@@ -87,6 +87,27 @@ def test_prepare_check_load_and_train(tmp_path):
     assert res["split"] == "test" and res["metrics"]["num_sequences"] == 20 and res["metrics"]["num_clips"] == 40
 
 
+def test_videos_shorter_than_a_clip_give_no_clip_unless_padded(tmp_path):
+    """The original's index map, range(0, frames - (T - 1)), has no clip for a video shorter
+    than T frames; pad_short=True gives it one that repeats its last frame."""
+    raw = make_raw(tmp_path / "raw")  # 3-frame videos
+    out = tmp_path / "prepared"
+    prepare_msr_action(raw, out, workers=1, progress=False)
+    short = out / "a05_s06_e01_sdepth.npz"
+    frames = read_video(short)
+    np.savez(short, points=np.concatenate(frames[:1]).astype(np.float32), frame_sizes=np.array([len(frames[0])]))
+    test = MSRAction3D(out, "test", num_frames=2, num_points=16)
+    assert test.short_videos == ["a05_s06_e01_sdepth.npz"] and len(test) == 19 * 2
+    assert 4 not in {v for v, _ in test.index_map}  # the 1-frame video (index 4) has no clip
+    padded = MSRAction3D(out, "test", num_frames=2, num_points=16, pad_short=True)
+    assert len(padded) == 19 * 2 + 1 and padded.index_map[8] == (4, 0)
+    only = {tuple(np.round(p, 4)) for p in (frames[0] / 300).tolist()}
+    for t in range(2):  # both frames of the padded clip are drawn from the video's one frame
+        assert {tuple(np.round(p, 4)) for p in padded[8]["points"][t].double().tolist()} <= only
+    with pytest.raises(ValueError, match="shorter than num_frames=4: no clip"):
+        MSRAction3D(out, "test", num_frames=4, num_points=16)
+
+
 def test_resampling_rules():
     rng = np.random.default_rng(0)
     idx = resample_indices(10, 4, rng)
@@ -116,7 +137,7 @@ def test_check_finds_each_kind_of_damage(tmp_path, capsys):
     assert "a04_s01_e01_sdepth.npz: NaN or inf" in problems
     assert "a06_s01_e01_sdepth.npz: empty frame(s) [1]" in problems
     assert "a07_s01_e01_sdepth.npz: " in problems and "do not match frame_sizes" in problems
-    assert "a08_s01_e01_sdepth.npz: " in problems and "allow_pickle=True" in problems
+    assert "1 video(s) hold the original code's pickled point_clouds (e.g. a08_s01_e01_sdepth.npz)" in problems
     assert "a21_s01_e01_sdepth.npz: action 21 outside 1..20" in problems
     assert "the test split (subjects 6-10) has no video of action(s) [9]" in problems
     assert main(["data", "check", "msr_action", str(out)]) == 1
@@ -130,3 +151,26 @@ def test_cli_prepare(tmp_path, capsys):
     raw = make_raw(tmp_path / "raw", subjects=(2,))
     assert main(["data", "prepare", "msr_action", "--raw", str(raw), "--out", str(tmp_path / "p"), "--workers", "1"]) == 0
     assert "20 written, 0 skipped, 0 failed" in capsys.readouterr().out
+
+
+def test_check_accepts_the_original_codes_pickled_files(tmp_path, capsys):
+    """preprocess_file.py saves ``point_clouds`` (a list of frames of different sizes, an object
+    array): the loader reads it with allow_pickle; check says so once, and checks the
+    contents with --allow-pickle."""
+    rng = np.random.default_rng(0)
+    for action in range(1, 21):
+        for subject in (1, 6):
+            clouds = np.empty(3, dtype=object)
+            for t in range(3):
+                clouds[t] = rng.uniform(1, 300, (40 + t, 3))
+            np.savez_compressed(tmp_path / f"a{action:02d}_s{subject:02d}_e01_sdepth.npz", point_clouds=clouds)
+    problems = check_msr_action(tmp_path)
+    assert len(problems) == 1 and "40 video(s) hold the original code's pickled point_clouds" in problems[0]
+    assert "data.params.allow_pickle=true" in problems[0]
+    assert check_msr_action(tmp_path, allow_pickle=True) == []
+    assert main(["data", "check", "msr_action", str(tmp_path), "--allow-pickle"]) == 0
+    assert main(["data", "check", "msr_action", str(tmp_path)]) == 1
+    assert main(["data", "check", "synthia", str(tmp_path), "--allow-pickle"]) == 2
+    assert "--allow-pickle applies to msr_action only" in capsys.readouterr().err
+    ds = MSRAction3D(tmp_path, "train", num_frames=2, num_points=16, allow_pickle=True)
+    assert len(ds) == 40 and ds[0]["points"].shape == (2, 16, 3)

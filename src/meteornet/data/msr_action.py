@@ -11,7 +11,8 @@ form, ``point_clouds`` = an object array of ``(N_t, 3)`` frames, which needs pic
 (``allow_pickle=True``): only for files you trust.
 
 Loader (:class:`MSRAction3D`): coordinates / 300; every clip of ``num_frames`` frames at
-stride 1 is a sample; each frame is resampled to ``num_points`` (drawn without replacement,
+stride 1 is a sample (a video shorter than ``num_frames`` gives none, as in the original;
+``pad_short=True`` gives it one clip that repeats its last frame); each frame is resampled to ``num_points`` (drawn without replacement,
 or all points repeated plus a random remainder when fewer; a function of (seed, video,
 frame), and for training of the epoch too: a fresh subset every epoch as the original draws
 on every read, ``data.resample: fixed`` keeps one); label = XX - 1
@@ -131,7 +132,7 @@ class MSRAction3D(torch.utils.data.Dataset):
     video's index), ``clip_start``."""
 
     def __init__(self, root: str | os.PathLike, split: str, num_frames: int, num_points: int = 2048, seed: int = 0,
-                 subjects: tuple[int, ...] | None = None, allow_pickle: bool = False):
+                 subjects: tuple[int, ...] | None = None, allow_pickle: bool = False, pad_short: bool = False):
         if split not in ("train", "test", "val"):
             raise ValueError(f"split must be train, val or test, got {split!r}")
         self.root = Path(root)
@@ -147,7 +148,14 @@ class MSRAction3D(torch.utils.data.Dataset):
         self.labels = [parse_name(f.name)[0] - 1 for f in self.files]
         self._videos: dict[int, list[np.ndarray]] = {}
         self.lengths = [self._length(i) for i in range(len(self.files))]
-        self.index_map = [(v, t) for v, L in enumerate(self.lengths) for t in range(max(L - num_frames, 0) + 1)]
+        self.pad_short = bool(pad_short)
+        self.index_map = [(v, t) for v, L in enumerate(self.lengths)
+                          for t in range((max(L - num_frames, 0) if self.pad_short else L - num_frames) + 1)]
+        #: videos shorter than a clip: no sample (the original), unless pad_short
+        self.short_videos = [self.files[v].name for v, L in enumerate(self.lengths) if L < num_frames]
+        if not self.index_map:
+            raise ValueError(f"every video of {self.root} ({split}) is shorter than num_frames={num_frames}: no clip "
+                             "(data.params.pad_short=true pads them)")
 
     def _length(self, i: int) -> int:
         with np.load(self.files[i], allow_pickle=self.allow_pickle) as z:
@@ -174,7 +182,7 @@ class MSRAction3D(torch.utils.data.Dataset):
         frames = self._video(v)
         out = []
         for f in range(t, t + self.num_frames):
-            frame = frames[min(f, len(frames) - 1)]  # a video shorter than a clip repeats its last frame
+            frame = frames[min(f, len(frames) - 1)]  # pad_short: a video shorter than a clip repeats its last frame
             if len(frame) == 0:
                 raise ValueError(f"{self.files[v]}: frame {min(f, len(frames) - 1)} holds no points")
             rng = point_rng(self.seed, v, f, epoch)
@@ -184,4 +192,5 @@ class MSRAction3D(torch.utils.data.Dataset):
                 "clip_start": torch.tensor(t)}
 
     def describe(self) -> dict:
-        return {"root": str(self.root), "files": len(self.files), "num_frames": self.num_frames, "num_points": self.num_points}
+        return {"root": str(self.root), "files": len(self.files), "num_frames": self.num_frames, "num_points": self.num_points,
+                "pad_short": self.pad_short}

@@ -128,7 +128,7 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
     root = Path(root)
     if not root.is_dir():
         return [f"{root}: folder does not exist"]
-    problems = []
+    problems, pickled = [], []
     seen: dict[str, set[int]] = {"train": set(), "test": set()}
     files = sorted(f for f in root.iterdir() if f.suffix == ".npz" and not f.name.startswith("."))
     if not files:
@@ -145,7 +145,11 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
         try:
             frames = read_video(f, allow_pickle)
         except ValueError as e:
-            problems.append(f"{f.name}: {e}")
+            if "holds pickled frames" in str(e):  # the original code's format: the loader reads it when allowed
+                pickled.append(f.name)
+                seen["train" if subject in TRAIN_SUBJECTS else "test"].add(action)
+            else:
+                problems.append(f"{f.name}: {e}")
             continue
         if not frames:
             problems.append(f"{f.name}: no frames")
@@ -162,6 +166,10 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
         missing = sorted(set(range(1, NUM_CLASSES + 1)) - actions)
         if missing:
             problems.append(f"{root}: the {split} split (subjects {'1-5' if split == 'train' else '6-10'}) has no video of action(s) {missing}")
+    if pickled:
+        problems.append(f"{root}: {len(pickled)} video(s) hold the original code's pickled point_clouds (e.g. {pickled[0]}): "
+                        "the loader reads them with data.params.allow_pickle=true, and `meteornet data check msr_action "
+                        f"{root} --allow-pickle` checks their contents (only for files you trust)")
     return problems
 
 

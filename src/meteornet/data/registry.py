@@ -137,7 +137,7 @@ def _msr_action(cfg: dict, split: str, num_frames: int):
 
     if not cfg.get("root"):
         raise ValueError("msr_action needs data.root: a folder made by `meteornet data prepare msr_action`")
-    params = _params(cfg, {"num_points", "allow_pickle"})
+    params = _params(cfg, {"num_points", "allow_pickle", "pad_short"})
     if split not in DATASET_SPLITS["msr_action"]:
         raise ValueError("msr_action has no validation split (subjects 1-5 train, 6-10 test)")
     return MSRAction3D(cfg["root"], split, num_frames, seed=cfg.get("data_seed", 0), **params)
