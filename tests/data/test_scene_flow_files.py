@@ -140,14 +140,30 @@ def test_hplflownet_folders_depth_cut_and_flow(tmp_path):
 
 
 def test_flyingthings_flownet3d_colour_features_follow_their_points(tmp_path):
+    """The files hold colour in 0..255 and FlowNet3D's loader divides by 255: so does ours."""
     p1, p2 = pts(200), pts(150)
-    np.savez(tmp_path / "TRAIN_C_0000_left_0006-0.npz", points1=p1, points2=p2, color1=(p1 % 1).astype(np.float32),
-             color2=(p2 % 1).astype(np.float32), flow=np.zeros_like(p1), valid_mask1=np.ones(200, bool))
+    np.savez(tmp_path / "TRAIN_C_0000_left_0006-0.npz", points1=p1, points2=p2, color1=(p1 % 1 * 255).astype(np.float32),
+             color2=(p2 % 1 * 255).astype(np.float32), flow=np.zeros_like(p1), valid_mask1=np.ones(200, bool))
     item = FlyingThings3DFlowNet3D(tmp_path, "train", num_points=64, color=True)[0]
     assert item["features"].shape == (2, 64, 3)
-    torch.testing.assert_close(item["features"], item["points"] % 1, atol=1e-6, rtol=0)
+    torch.testing.assert_close(item["features"], item["points"] % 1, atol=1e-5, rtol=0)
     assert "features" not in FlyingThings3DFlowNet3D(tmp_path, "train", num_points=64)[0]
     np.savez(tmp_path / "TRAIN_C_0000_left_0006-0.npz", points1=p1, points2=p2, color1=np.zeros((5, 3)),
              color2=np.zeros((150, 3)), flow=np.zeros_like(p1), valid_mask1=np.ones(200, bool))
     with pytest.raises(ValueError, match="color1 has shape"):
         FlyingThings3DFlowNet3D(tmp_path, "train", num_points=64, color=True)[0]
+
+
+def test_flyingthings_known_bad_file_is_left_out_by_name(tmp_path):
+    for name in ("TRAIN_C_0139_left_0006-0", "TRAIN_C_0140_left_0006-0"):
+        p1 = pts(50)
+        if name.endswith("0140_left_0006-0"):
+            p1[3] = np.nan  # the release's one file with NaN values
+        np.savez(tmp_path / f"{name}.npz", points1=p1, points2=pts(50), color1=np.zeros_like(p1), color2=np.zeros((50, 3)),
+                 flow=np.zeros_like(p1), valid_mask1=np.ones(50, bool))
+    with pytest.warns(UserWarning, match="leaving out TRAIN_C_0140_left_0006-0.npz: the known bad file"):
+        ds = FlyingThings3DFlowNet3D(tmp_path, "train", num_points=32)
+    assert [f.stem for f in ds.files] == ["TRAIN_C_0139_left_0006-0"] and torch.isfinite(ds[0]["points"]).all()
+    kept = FlyingThings3DFlowNet3D(tmp_path, "train", num_points=32, skip_known_bad=False)
+    with pytest.raises(ValueError, match="TRAIN_C_0140_left_0006-0.npz: points1 holds NaN or inf"):
+        kept[1]

@@ -130,17 +130,33 @@ class _FlowFiles(torch.utils.data.Dataset):
                 "reference": self.reference}
 
 
+#: FlyingThings3D files of FlowNet3D's release that its loader leaves out (NaN values)
+KNOWN_BAD_FT3D = ("TRAIN_C_0140_left_0006-0",)
+
+
 class FlyingThings3DFlowNet3D(_FlowFiles):
     """FlowNet3D's FlyingThings3D ``.npz`` files (``root/TRAIN*.npz``, ``root/TEST*.npz``).
-    With ``color=True`` the items carry ``features (2, N, 3)``: ``color1`` / ``color2`` (RGB
-    in [0, 1]), which FlowNet3D feeds its first layer."""
+    With ``color=True`` the items carry ``features (2, N, 3)``: ``color1`` / ``color2`` / 255
+    (the files hold 0..255, FlowNet3D's loader divides), which FlowNet3D feeds its first layer.
+    The one file of the release with NaN values (``KNOWN_BAD_FT3D``) is left out, as FlowNet3D's
+    loader does, with a warning that names it (``skip_known_bad=False`` keeps it)."""
 
     protocol = "FlowNet3D-style (independent samples, occlusion mask)"
 
-    def __init__(self, root: str | os.PathLike, split: str, num_points: int = 2048, seed: int = 0, color: bool = False):
+    def __init__(self, root: str | os.PathLike, split: str, num_points: int = 2048, seed: int = 0, color: bool = False,
+                 skip_known_bad: bool = True):
         root = Path(root)
         prefix = "TRAIN" if split == "train" else "TEST"
-        super().__init__(sorted(root.glob(f"{prefix}*.npz")), num_points, seed, 2)
+        files = sorted(root.glob(f"{prefix}*.npz"))
+        if skip_known_bad:
+            bad = [f for f in files if any(b in f.name for b in KNOWN_BAD_FT3D)]
+            if bad:
+                import warnings
+
+                warnings.warn(f"leaving out {', '.join(f.name for f in bad)}: the known bad file(s) of FlowNet3D's "
+                              "FlyingThings3D release (NaN values), as FlowNet3D's loader does", stacklevel=2)
+                files = [f for f in files if f not in bad]
+        super().__init__(files, num_points, seed, 2)
         self.color = bool(color)
 
     def read_features(self, i):
@@ -150,7 +166,7 @@ class FlyingThings3DFlowNet3D(_FlowFiles):
         z = _load_npz(p, ("points1", "points2", "color1", "color2"))
         out = []
         for pk, ck in (("points1", "color1"), ("points2", "color2")):
-            c = np.asarray(z[ck], dtype=np.float32)
+            c = np.asarray(z[ck], dtype=np.float32) / np.float32(255)  # FlowNet3D: color / 255
             if c.shape != (len(z[pk]), 3):
                 raise ValueError(f"{p}: {ck} has shape {c.shape}, expected ({len(z[pk])}, 3) like {pk}")
             if not np.isfinite(c).all():
