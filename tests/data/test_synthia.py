@@ -94,8 +94,15 @@ def test_prepare_check_load_and_train(tmp_path, capsys):
     assert len(np.unique(pc, axis=0)) == 64  # farthest point sampling picks distinct points
     assert check_synthia(out) == []
 
-    ds = Synthia4D(out, "train", num_frames=3, num_points=16)
+    ds = Synthia4D(out, "train", num_frames=3, num_points=16, train_split="train")  # 05-FOG held out
     assert len(ds) == 2
+    # by default training takes train + 05-FOG (the original's trainval_raw.txt) and there is no val split
+    assert [k[0] for k in Synthia4D(out, "train", 3, 16).keys].count("SYNTHIA-SEQS-05-FOG") == 2
+    with pytest.raises(ValueError, match="05-FOG .* is training data with train_split='trainval'"):
+        Synthia4D(out, "val", 2, 16)
+    from meteornet.data.registry import dataset_splits
+    assert dataset_splits({"name": "synthia"}) == ("train", "test")
+    assert dataset_splits({"name": "synthia", "params": {"train_split": "train"}}) == ("train", "val", "test")
     item = ds[0]  # frame 0: the sequence start repeats it
     assert item["points"].shape == (3, 16, 3) and item["features"].shape == (3, 16, 3) and item["labels"].shape == (3, 16)
     assert ds._frames(0) == [("SYNTHIA-SEQS-01-DAWN", 0)] * 3 and ds._frames(1)[-2:] == [("SYNTHIA-SEQS-01-DAWN", 0), ("SYNTHIA-SEQS-01-DAWN", 1)]
@@ -103,7 +110,7 @@ def test_prepare_check_load_and_train(tmp_path, capsys):
     z = item["points"][..., 2]
     assert float(z.min()) >= 10.0 - 1e-4 and float(z.max()) <= 13.0 + 1e-4  # relative to the camera position
     assert torch.equal(ds[1]["points"], ds[1]["points"])
-    assert len(Synthia4D(out, "val", 2, 16)) == 2 and len(Synthia4D(out, "test", 2, 16)) == 2
+    assert len(Synthia4D(out, "val", 2, 16, train_split="train")) == 2 and len(Synthia4D(out, "test", 2, 16)) == 2
 
     run = tmp_path / "run"
     small = ["data.params.num_points=32", "model.npoints=[16,8,4,2]", "train.epochs=1", "train.batch_size=2",
@@ -194,7 +201,7 @@ def test_a_partial_split_loads_with_a_warning_and_unlisted_frames_stay_out(tmp_p
     for seq, fr in (("SYNTHIA-SEQS-02-NIGHT", 0), ("SYNTHIA-SEQS-02-NIGHT", 1), ("SYNTHIA-SEQS-02-NIGHT", 2)):
         np.savez(tmp_path / f"{seq}-{fr:06d}.npz", pc=np.zeros((4, 3), np.float32), rgb=np.zeros((4, 3), np.float32),
                  semantic=np.full(4, 2, np.uint8), center=np.zeros(3, np.float32))
-    with pytest.warns(UserWarning, match="holds 2 of the 19888 frames of the paper's train split"):
+    with pytest.warns(UserWarning, match="holds 2 of the 20703 frames of the paper's trainval split"):
         ds = Synthia4D(tmp_path, "train", 2, 4)
     assert [k for k in ds.keys] == [("SYNTHIA-SEQS-02-NIGHT", 1), ("SYNTHIA-SEQS-02-NIGHT", 2)]
 

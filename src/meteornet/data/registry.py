@@ -35,6 +35,16 @@ DATASET_SPLITS: dict[str, tuple[str, ...]] = {
 }
 
 
+def dataset_splits(cfg: dict) -> tuple[str, ...]:
+    """The splits a real dataset's ``data`` section has (no "val": ``best.pt`` = ``last.pt``).
+    Synthia trains on train + 05-FOG by default (the original's ``trainval_raw.txt``), so its
+    validation split exists only with ``data.params.train_split: train``."""
+    if cfg.get("name") == "synthia":
+        held_out = (cfg.get("params") or {}).get("train_split", "trainval") == "train"
+        return ("train", "val", "test") if held_out else ("train", "test")
+    return DATASET_SPLITS.get(cfg.get("name"), ("train", "val", "test"))
+
+
 def register_dataset(name: str, task: str):
     def deco(fn):
         _BUILDERS[name] = fn
@@ -195,7 +205,7 @@ def _synthia(cfg: dict, split: str, num_frames: int):
     from .synthia import Synthia4D
 
     return Synthia4D(_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), ignore_index=cfg.get("ignore_index", -1),
-                     **_params(cfg, {"num_points", "file_list", "flow_root", "rgb"}))
+                     **_params(cfg, {"num_points", "file_list", "flow_root", "rgb", "train_split"}))
 
 
 @register_dataset("hplflownet", "flow")

@@ -24,7 +24,9 @@ Pole, Car, Traffic Sign, Pedestrian, Bicycle, Lanemarking), 15 -> 11 (Traffic Li
 -> ignored. Splits (the paper's, from MinkowskiNet; by default exactly the frames of the original's
 train_raw.txt / val_raw.txt / test_raw.txt): sequences 1, 2, 4 except the sunset, spring
 and fog weathers train (19,888 frames), 05-FOG validation (815), 06-SUNSET and 06-SPRING
-test (1,886); a folder with fewer of them loads with a warning that says so; or user lists of ``<SEQ>/<frame>`` lines (``file_list``, where
+test (1,886); like the original (``trainval_raw.txt``) training takes train + 05-FOG
+(20,703 frames) and there is no validation split, unless ``train_split="train"`` holds 05-FOG
+out; a folder with fewer of them loads with a warning that says so; or user lists of ``<SEQ>/<frame>`` lines (``file_list``, where
 ``{split}`` is replaced by the split's name, e.g. ``lists/{split}_raw.txt``: the original's
 train_raw.txt / val_raw.txt / test_raw.txt work as they are).
 
@@ -218,7 +220,11 @@ class Synthia4D(torch.utils.data.Dataset):
 
     def __init__(self, root: str | os.PathLike, split: str, num_frames: int, num_points: int = 8192, seed: int = 0,
                  file_list: str | os.PathLike | None = None, flow_root: str | os.PathLike | None = None,
-                 ignore_index: int = -1, rgb: bool = True):
+                 ignore_index: int = -1, rgb: bool = True, train_split: str = "trainval"):
+        if train_split not in ("trainval", "train"):
+            raise ValueError(f"train_split must be 'trainval' (train + 05-FOG, the original's trainval_raw.txt) or "
+                             f"'train' (05-FOG held out for validation), got {train_split!r}")
+        self.train_split = train_split
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"Synthia folder {self.root} does not exist")
@@ -237,13 +243,19 @@ class Synthia4D(torch.utils.data.Dataset):
             if split not in SPLITS:
                 raise ValueError(f"split must be train, val or test, got {split!r}")
             listed = released_split(split)
+            if split == "train" and train_split == "trainval":
+                listed |= released_split("val")  # the original trains on trainval_raw.txt
+            elif split == "val" and train_split == "trainval":
+                raise ValueError("05-FOG (the val split) is training data with train_split='trainval' (the original's "
+                                 "trainval_raw.txt); set data.params.train_split=train to hold it out")
             keys = sorted(k for k in present if k in listed)
             if not keys:
                 raise ValueError(f"{self.root} holds no frames of the {split} sequences ({', '.join(SPLITS[split])})")
             if len(keys) < len(listed):
                 import warnings
 
-                warnings.warn(f"{self.root} holds {len(keys)} of the {len(listed)} frames of the paper's {split} split; "
+                name = "trainval" if split == "train" and train_split == "trainval" else split
+                warnings.warn(f"{self.root} holds {len(keys)} of the {len(listed)} frames of the paper's {name} split; "
                               "its scores are not comparable with the paper's", stacklevel=2)
         self.keys, self.present = keys, present
         self.num_frames, self.num_points, self.seed, self.ignore_index, self.rgb = num_frames, num_points, seed, ignore_index, rgb

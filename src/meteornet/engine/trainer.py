@@ -478,10 +478,10 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
 
 
 def _has_split(config: dict, split: str) -> bool:
-    from ..data.registry import DATASET_SPLITS
+    from ..data.registry import dataset_splits
 
     d = config["data"]
     if d.get("root"):
-        return split in DATASET_SPLITS.get(d["name"], ("train", "val", "test"))
+        return split in dataset_splits(d)
     return bool(d.get(f"{split}_size"))
 

@@ -1,6 +1,8 @@
 # Synthia 4D semantic segmentation (paper Table 3): MeteorNet-seg-m, 3 frames, direct grouping.
 # 12 classes (Void ignored), 8192 points per frame with rgb, the paper's split (sequences
-# 1, 2, 4 train without sunset / spring / fog; 05-FOG val; 06-SUNSET / 06-SPRING test),
+# 1, 2, 4 without sunset / spring / fog, plus 05-FOG, train, as the original trainval_raw.txt:
+# no validation, best.pt = the last epoch; 06-SUNSET / 06-SPRING test; data.params.train_split=train
+# holds 05-FOG out for validation),
 # the original's schedule (lr 1.6e-3, batch 12) and augmentation (flip, scale 0.8-1.2,
 # rotation about the vertical y axis). data.root=<folder made by `meteornet data prepare synthia`>.
 name: synthia-seg-3f-direct
