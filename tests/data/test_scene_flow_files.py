@@ -167,3 +167,18 @@ def test_flyingthings_known_bad_file_is_left_out_by_name(tmp_path):
     kept = FlyingThings3DFlowNet3D(tmp_path, "train", num_points=32, skip_known_bad=False)
     with pytest.raises(ValueError, match="TRAIN_C_0140_left_0006-0.npz: points1 holds NaN or inf"):
         kept[1]
+
+
+def test_flyingthings_evaluation_takes_the_first_points_as_flownet3d(tmp_path):
+    p1, p2 = pts(100), pts(90)
+    np.savez(tmp_path / "TEST_A_0000_left_0006-0.npz", points1=p1, points2=p2, color1=np.zeros_like(p1),
+             color2=np.zeros((90, 3)), flow=p1 * 0.5, valid_mask1=np.ones(100, bool))
+    ds = FlyingThings3DFlowNet3D(tmp_path, "test", num_points=32)
+    item = ds[0]  # FlowNet3D's test rule: pos1[:npoints], pos2[:npoints]
+    assert torch.equal(item["points"][0], torch.from_numpy(p1[:32])) and torch.equal(item["points"][1], torch.from_numpy(p2[:32]))
+    assert torch.allclose(item["flow"], torch.from_numpy(p1[:32] * 0.5))
+    rand = FlyingThings3DFlowNet3D(tmp_path, "test", num_points=32, eval_sampling="random")[0]
+    assert not torch.equal(rand["points"][0], item["points"][0])
+    assert not torch.equal(ds.get_epoch(0, 0)["points"][0], item["points"][0])  # training draws anew
+    with pytest.raises(ValueError, match="eval_sampling must be 'first'"):
+        FlyingThings3DFlowNet3D(tmp_path, "test", eval_sampling="last")

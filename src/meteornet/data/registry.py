@@ -173,7 +173,7 @@ def _ft3d(cfg: dict, split: str, num_frames: int):
 
     if num_frames != 2:
         raise ValueError("FlowNet3D's FlyingThings3D files hold 2 frames: num_frames must be 2")
-    return FlyingThings3DFlowNet3D(_root(cfg), split, seed=cfg.get("data_seed", 0), **_params(cfg, {"num_points", "color", "skip_known_bad"}))
+    return FlyingThings3DFlowNet3D(_root(cfg), split, seed=cfg.get("data_seed", 0), **_params(cfg, {"num_points", "color", "skip_known_bad", "eval_sampling"}))
 
 
 @register_dataset("kitti_flownet3d", "flow")

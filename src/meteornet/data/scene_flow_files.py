@@ -77,6 +77,8 @@ class _FlowFiles(torch.utils.data.Dataset):
     protocol = ""
     #: which frame the flow belongs to: "second_last" (T-2, towards T-1) or "last" (T-1, towards T-2)
     reference = "second_last"
+    #: the fixed (evaluation) subset: "random" (seeded) or "first" (the file's first num_points, FlowNet3D's test rule)
+    eval_sampling = "random"
 
     def __init__(self, files: list[Path], num_points: int, seed: int, num_frames: int):
         if not files:
@@ -109,7 +111,10 @@ class _FlowFiles(torch.utils.data.Dataset):
         feats = None if feats is None else feats[len(feats) - self.num_frames :]
         pts, bflow, out_flow, out_mask, out_feats = [], [], None, None, []
         for t, f in enumerate(frames):
-            idx = resample_indices(len(f), self.num_points, point_rng(self.seed, i, t, epoch))
+            if epoch is None and self.eval_sampling == "first" and len(f) >= self.num_points:
+                idx = np.arange(self.num_points)
+            else:
+                idx = resample_indices(len(f), self.num_points, point_rng(self.seed, i, t, epoch))
             pts.append(f[idx])
             if feats is not None:
                 out_feats.append(feats[t][idx])
@@ -139,12 +144,17 @@ class FlyingThings3DFlowNet3D(_FlowFiles):
     With ``color=True`` the items carry ``features (2, N, 3)``: ``color1`` / ``color2`` / 255
     (the files hold 0..255, FlowNet3D's loader divides), which FlowNet3D feeds its first layer.
     The one file of the release with NaN values (``KNOWN_BAD_FT3D``) is left out, as FlowNet3D's
-    loader does, with a warning that names it (``skip_known_bad=False`` keeps it)."""
+    loader does, with a warning that names it (``skip_known_bad=False`` keeps it). The fixed
+    (evaluation) subset is each frame's first ``num_points`` points, FlowNet3D's test rule
+    (``eval_sampling="random"``: a seeded random subset); training draws a new one each epoch."""
 
     protocol = "FlowNet3D-style (independent samples, occlusion mask)"
 
     def __init__(self, root: str | os.PathLike, split: str, num_points: int = 2048, seed: int = 0, color: bool = False,
-                 skip_known_bad: bool = True):
+                 skip_known_bad: bool = True, eval_sampling: str = "first"):
+        if eval_sampling not in ("first", "random"):
+            raise ValueError(f"eval_sampling must be 'first' (FlowNet3D's test rule) or 'random', got {eval_sampling!r}")
+        self.eval_sampling = eval_sampling
         root = Path(root)
         prefix = "TRAIN" if split == "train" else "TEST"
         files = sorted(root.glob(f"{prefix}*.npz"))
