@@ -135,7 +135,7 @@ def _data(args: argparse.Namespace) -> int:
                      "downsample": args.downsample}
         elif args.dataset == "flyingthings3d":
             extra = {"train_samples": args.train_samples or None, "test_samples": args.test_samples or None,
-                     "num_points": args.points or 8192, "seed": args.seed}
+                     "num_points": args.points or 8192, "seed": args.seed, "axes": args.axes, "mask_rule": args.mask_rule}
         s = PREPARERS[args.dataset](args.raw, args.out, workers=args.workers, **extra)
         print(s.report())
         return 1 if s.failed else 0
@@ -208,6 +208,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="synthia: keep 1 point in this many (distance-weighted draw) before farthest point sampling "
                     "(default 16, the released command's downsample_rate; its script's own default is 4)")
     dp.add_argument("--seed", type=int, default=0, help="seed of the sample draw and the point subsets")
+    dp.add_argument("--axes", choices=["flownet3d", "image"], default="flownet3d",
+                    help="flyingthings3d: FlowNet3D's frame (y up, as its released files; default) or the image's (y down)")
+    dp.add_argument("--mask-rule", choices=["disparity", "flownet3d"], default="disparity",
+                    help="flyingthings3d: visibility in the next frame by a two-sided disparity test (default) or "
+                    "FlowNet3D's one-sided depth test")
     dx = dsub.add_parser("export", help="write a generated dataset in a real dataset's format (MSRAction3D / KITTI / FlyingThings3D)")
     dx.add_argument("dataset", choices=["synthetic_action", "synthetic_flow"])
     dx.add_argument("--out", required=True)

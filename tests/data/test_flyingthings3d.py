@@ -146,3 +146,77 @@ def test_prepare_check_load_and_train(tmp_path, capsys):
     assert "A_0001_0008.npz: flow holds NaN or inf" in text
     (out / "test" / "A_0001_0008.npz").unlink()
     assert any("the test split is empty" in p for p in check_flyingthings3d(out))
+
+
+def _flownet3d_reference(disp, disp_next, dchange, oflow):
+    """FlowNet3D's proc_dataset_gen_point_pairs_color.py for every pixel, written from its text:
+    arrays as its load_pfm returns them (rows bottom first), y' = row, centre (480, 270)."""
+    disp, disp_next, dchange, oflow = (a[::-1].astype(np.float64) for a in (disp, disp_next, dchange, oflow))
+    h, w = disp.shape
+    depth, depth_next, future_depth = 1050.0 / disp, 1050.0 / disp_next, 1050.0 / (disp + dchange)
+
+    def pos(y, x, d):
+        return np.array([(x - 480.0) * d / 1050.0, (y - 270.0) * d / 1050.0, d])
+
+    def bilinear(vmap, y, x):
+        x1, y1 = int(x), int(y)
+        x2, y2 = min(x1 + 1, w - 1), min(y1 + 1, h - 1)
+        return (vmap[y1, x1] * (x2 - x) * (y2 - y) + vmap[y1, x2] * (x - x1) * (y2 - y)
+                + vmap[y2, x1] * (x2 - x) * (y - y1) + vmap[y2, x2] * (x - x1) * (y - y1))
+
+    out = []
+    for y in range(h):
+        for x in range(w):
+            if depth[y, x] >= 35:
+                continue
+            p1 = pos(y, x, depth[y, x])
+            fx, fy = x + oflow[y, x, 0], y - oflow[y, x, 1]
+            flow = pos(fy, fx, future_depth[y, x]) - p1
+            inside = 0 < fy < h and 0 < fx < w
+            mask = inside and bilinear(depth_next, fy, fx) - future_depth[y, x] > -0.5
+            out.append((p1, flow, mask))
+    return out
+
+
+def test_flownet3d_axes_and_mask_rule_follow_its_recipe(tmp_path):
+    """A scene prepared with axes=flownet3d and mask_rule=flownet3d gives the same points, flows
+    and masks as FlowNet3D's own preparation of the same PFM files; axes=image is the y-down
+    mirror of it (y_FlowNet3D = -y + (H - 1 - 540) z / 1050)."""
+    from meteornet.data.flyingthings3d import prepare_sample, to_flownet3d
+
+    rng = np.random.default_rng(3)
+    raw = tmp_path / "raw"
+    base = raw / "disparity" / "TRAIN" / "A" / "0000" / "left"
+    base.mkdir(parents=True)
+    dcd = raw / "disparity_change" / "TRAIN" / "A" / "0000" / "into_future" / "left"
+    ofd = raw / "optical_flow" / "TRAIN" / "A" / "0000" / "into_future" / "left"
+    dcd.mkdir(parents=True)
+    ofd.mkdir(parents=True)
+    disps = {}
+    for f in range(6, 10):
+        disps[f] = rng.uniform(40, 60, (H, W)).astype(np.float32)
+        disps[f][0, :3] = 20.0  # beyond the depth cut
+        write_pfm(base / f"{f:04d}.pfm", disps[f])
+    dc = rng.uniform(-3, 3, (H, W)).astype(np.float32)
+    of = np.zeros((H, W, 3), np.float32)
+    of[..., :2] = rng.uniform(-2.5, 2.5, (H, W, 2))
+    write_pfm(dcd / "0008.pfm", dc)
+    write_pfm(ofd / "OpticalFlowIntoFuture_0008_L.pfm", of)
+    n = int((1050.0 / disps[8] < 35).sum())
+    for axes in ("flownet3d", "image"):
+        prepare_sample(raw, "TRAIN", "A", "0000", 8, tmp_path / f"{axes}.npz", n, 0, axes=axes, mask_rule="flownet3d")
+    ref = _flownet3d_reference(disps[8], disps[9], dc, of)
+    assert len(ref) == n
+    with np.load(tmp_path / "flownet3d.npz") as z:
+        p1, flow, mask = z["points1"].astype(np.float64), z["flow"].astype(np.float64), z["mask"]
+    for p, fl, m in ref:  # every pixel once (all n drawn), in another order
+        k = int(np.argmin(np.abs(p1 - p).sum(1)))
+        np.testing.assert_allclose(p1[k], p, atol=1e-4)
+        np.testing.assert_allclose(flow[k], fl, atol=1e-4)
+        assert bool(mask[k]) == m
+    assert 0 < mask.sum() < n  # the rule rejects some points and keeps others on this scene
+    with np.load(tmp_path / "image.npz") as z:
+        np.testing.assert_allclose(z["points1"] @ to_flownet3d(H).T, p1, atol=1e-4)
+        np.testing.assert_allclose(z["flow"] @ to_flownet3d(H).T, flow, atol=1e-4)
+    with pytest.raises(ValueError, match="axes must be 'flownet3d'"):
+        prepare_flyingthings3d(raw, tmp_path / "x", axes="up")

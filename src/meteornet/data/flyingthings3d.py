@@ -18,10 +18,20 @@ forward). Its position in the next frame is the back-projection of ``(u + flow_u
 v + flow_v)`` at disparity ``d + disparity_change``; the scene flow is the difference.
 Points with depth >= ``depth_cut`` (35) are dropped, in every frame.
 
-Occlusion: a reference point is *valid* (``mask``) when its next-frame pixel lies in the
-image and the next frame's disparity there (nearest pixel) agrees with the predicted one
-within ``occlusion_tol`` px; otherwise it is hidden (or leaves the view) in the next frame
-and is excluded from the loss and the metrics, as FlowNet3D's ``valid_mask1``.
+Axes (``axes``): FlowNet3D's recipe back-projects the PFM rows as stored, bottom row first,
+so its y axis points *up* and is offset by one pixel row: ``y_FlowNet3D = (H - 1 - v - 270) z
+/ 1050 = -y - z / 1050``. ``axes="flownet3d"`` (default) writes that frame, so samples of
+this preparation and FlowNet3D's released ``.npz`` files share one coordinate frame (a model
+trained on one is not fed the other mirrored); ``axes="image"`` keeps the y-down frame above.
+
+Occlusion (``mask_rule``): a reference point is *valid* (``mask``) when it is still seen in
+the next frame; invalid points are excluded from the loss and the metrics, as FlowNet3D's
+``valid_mask1``. ``"disparity"`` (default): its next-frame pixel (rounded) lies in the
+image and the next frame's disparity there agrees with the predicted one within
+``occlusion_tol`` px, a two-sided test. ``"flownet3d"``: FlowNet3D's rule, the landing
+pixel strictly inside the image (``0 < x < W``, ``0 < y < H`` in its bottom-first rows) and
+the next frame's depth there (bilinear) minus the predicted depth > -0.5, a one-sided test
+(a point may land in front of the visible surface, not more than 0.5 behind it).
 
 A sample is the reference frame t with t-2, t-1 before it and t+1 after it, written as
 MeteorNet's multi-frame ``.npz`` (``points4, points3, points1, points2`` = frames t-2, t-1,
@@ -108,6 +118,40 @@ def scene_flow(disparity: np.ndarray, disparity_change: np.ndarray, optical_flow
     return p2 - points
 
 
+def to_flownet3d(height: int) -> np.ndarray:
+    """The linear map of our (x, y, z) to FlowNet3D's axes for images of ``height`` rows: it
+    back-projects row ``height - 1 - v`` with the fixed centre 270, so ``y' = -y + (height - 1
+    - 2 * 270) z / 1050`` (``-y - z / 1050`` for the release's 540 rows); flows map alike."""
+    return np.array([[1.0, 0.0, 0.0], [0.0, -1.0, (height - 1 - 2 * CY) / FOCAL], [0.0, 0.0, 1.0]])
+
+
+def _bilinear_flownet3d(vmap: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """FlowNet3D's ``bilinear_interp_val`` at (y, x), vectorised, with its clamping at the
+    last row / column (where its weights no longer sum to one) kept as it is."""
+    h, w = vmap.shape
+    x1, y1 = x.astype(np.int64), y.astype(np.int64)
+    x2, y2 = np.minimum(x1 + 1, w - 1), np.minimum(y1 + 1, h - 1)
+    return (vmap[y1, x1] * (x2 - x) * (y2 - y) + vmap[y1, x2] * (x - x1) * (y2 - y)
+            + vmap[y2, x1] * (x2 - x) * (y - y1) + vmap[y2, x2] * (x - x1) * (y - y1))
+
+
+def visible_next_flownet3d(disparity: np.ndarray, disparity_change: np.ndarray, optical_flow: np.ndarray,
+                           next_disparity: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """FlowNet3D's visibility mask of the pixels ``idx`` (top-first images; its test runs in
+    its bottom-first rows, see the module docstring)."""
+    H, W = disparity.shape
+    of = optical_flow.reshape(-1, optical_flow.shape[-1])[idx].astype(np.float64)
+    x2 = (idx % W) + of[:, 0]
+    y2 = (H - 1 - idx // W) - of[:, 1]  # its row index counts from the bottom; flow_v points down
+    inside = (y2 > 0) & (y2 < H) & (x2 > 0) & (x2 < W)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        future_depth = FOCAL / (disparity.reshape(-1)[idx].astype(np.float64) + disparity_change.reshape(-1)[idx])
+        next_depth = FOCAL / next_disparity[::-1].astype(np.float64)
+        seen = np.zeros(len(idx))
+        seen[inside] = _bilinear_flownet3d(next_depth, y2[inside], x2[inside])
+        return inside & (seen - future_depth > -0.5)
+
+
 def visible_next(disparity: np.ndarray, disparity_change: np.ndarray, optical_flow: np.ndarray, next_disparity: np.ndarray,
                  idx: np.ndarray, tol: float) -> np.ndarray:
     """Mask of the pixels ``idx`` still seen in the next frame (see the module docstring)."""
@@ -156,8 +200,13 @@ class _Video:
 
 
 def prepare_sample(raw: Path, split: str, letter: str, number: str, t: int, out: Path, num_points: int, seed: int,
-                   depth_cut: float = DEPTH_CUT, occlusion_tol: float = 1.0) -> None:
+                   depth_cut: float = DEPTH_CUT, occlusion_tol: float = 1.0, axes: str = "flownet3d",
+                   mask_rule: str = "disparity") -> None:
     """The 4-frame sample with reference frame ``t`` of one video -> ``out`` (atomic)."""
+    if axes not in ("flownet3d", "image"):
+        raise ValueError(f"axes must be 'flownet3d' (y up, FlowNet3D's files) or 'image' (y down), got {axes!r}")
+    if mask_rule not in ("disparity", "flownet3d"):
+        raise ValueError(f"mask_rule must be 'disparity' or 'flownet3d', got {mask_rule!r}")
     from ..utils.atomic import atomic_savez
     from .msr_action import resample_indices
 
@@ -176,7 +225,11 @@ def prepare_sample(raw: Path, split: str, letter: str, number: str, t: int, out:
         if f == t:
             dc, of = vid.read("dchange_future", t), vid.read("flow_future", t)
             flow = scene_flow(disp[t], dc, of, idx, pts)
-            mask = visible_next(disp[t], dc, of, disp[t + 1], idx, occlusion_tol) & np.isfinite(flow).all(1)
+            if mask_rule == "flownet3d":
+                mask = visible_next_flownet3d(disp[t], dc, of, disp[t + 1], idx)
+            else:
+                mask = visible_next(disp[t], dc, of, disp[t + 1], idx, occlusion_tol)
+            mask &= np.isfinite(flow).all(1)
             arrays["flow"] = np.where(np.isfinite(flow), flow, 0.0).astype(np.float32)
             arrays["mask"] = mask
         if f in (t - 1, t) and vid.has("dchange_past", f) and vid.has("flow_past", f):
@@ -185,6 +238,11 @@ def prepare_sample(raw: Path, split: str, letter: str, number: str, t: int, out:
     if ("backward_flow1" in arrays) != ("backward_flow3" in arrays):
         arrays.pop("backward_flow1", None)
         arrays.pop("backward_flow3", None)
+    if axes == "flownet3d":  # every array here is points or flows (differences of points): one linear map
+        m = to_flownet3d(disp[t].shape[0])
+        for k, a in arrays.items():
+            if k != "mask":
+                arrays[k] = (a.astype(np.float64) @ m.T).astype(np.float32)
     atomic_savez(out, **arrays)
 
 

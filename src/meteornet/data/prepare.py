@@ -257,13 +257,17 @@ def check_kitti_seg(root: str | os.PathLike) -> list[str]:
 def prepare_flyingthings3d(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
                            progress: bool | None = None, train_samples: int | None = 20000, test_samples: int | None = 2000,
                            num_points: int = 8192, seed: int = 0, depth_cut: float = 35.0,
-                           occlusion_tol: float = 1.0) -> Summary:
+                           occlusion_tol: float = 1.0, axes: str = "flownet3d", mask_rule: str = "disparity") -> Summary:
     """Raw FlyingThings3D (``disparity/``, ``disparity_change/``, ``optical_flow/``; see
     :mod:`meteornet.data.flyingthings3d`) -> ``out/train/<L>_<NNNN>_<t>.npz`` and
     ``out/test/...``: ``train_samples`` / ``test_samples`` 4-frame sequences drawn from the
     TRAIN / TEST videos (the paper: 20,000 / 2,000; None = all)."""
     from .flyingthings3d import prepare_sample, sample_list
 
+    if axes not in ("flownet3d", "image"):
+        raise ValueError(f"axes must be 'flownet3d' (y up, FlowNet3D's files) or 'image' (y down), got {axes!r}")
+    if mask_rule not in ("disparity", "flownet3d"):
+        raise ValueError(f"mask_rule must be 'disparity' or 'flownet3d', got {mask_rule!r}")
     raw, out = Path(raw), Path(out)
     if not (raw / "disparity").is_dir():
         raise FileNotFoundError(f"{raw / 'disparity'} does not exist (expected the raw FlyingThings3D release under {raw})")
@@ -272,7 +276,7 @@ def prepare_flyingthings3d(raw: str | os.PathLike, out: str | os.PathLike, worke
         for letter, number, t in sample_list(raw, split, count, seed):
             dst = out / sub / f"{letter}_{number}_{t:04d}.npz"
             jobs.append((f"{split}/{letter}/{number}/{t:04d}", dst, prepare_sample,
-                         (raw, split, letter, number, t, dst, num_points, seed, depth_cut, occlusion_tol)))
+                         (raw, split, letter, number, t, dst, num_points, seed, depth_cut, occlusion_tol, axes, mask_rule)))
     if not jobs:
         raise ValueError(f"{raw / 'disparity'} holds no TRAIN or TEST videos (<SPLIT>/<A|B|C>/<NNNN>/left/*.pfm)")
     for sub in ("train", "test"):
