@@ -133,6 +133,8 @@ def _data(args: argparse.Namespace) -> int:
         elif args.dataset == "synthia":
             extra = {"num_points": args.points or 16384, "seed": args.seed, "file_list": args.file_list,
                      "downsample": args.downsample}
+        elif args.dataset == "kitti_flow":
+            extra = {"kitti_raw": args.kitti_raw, "nearest": args.nearest}
         elif args.dataset == "flyingthings3d":
             extra = {"train_samples": args.train_samples or None, "test_samples": args.test_samples or None,
                      "num_points": args.points or 8192, "seed": args.seed, "axes": args.axes, "mask_rule": args.mask_rule}
@@ -208,6 +210,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="synthia: keep 1 point in this many (distance-weighted draw) before farthest point sampling "
                     "(default 16, the released command's downsample_rate; its script's own default is 4)")
     dp.add_argument("--seed", type=int, default=0, help="seed of the sample draw and the point subsets")
+    dp.add_argument("--kitti-raw", help="kitti_flow: the KITTI raw drives (<date>/calib_*.txt, <date>/<drive>/velodyne_points); "
+                    "--raw is then the scene flow 2015 release (devkit/, training/)")
+    dp.add_argument("--nearest", action="store_true",
+                    help="kitti_flow: each point takes the flow of the nearest valid pixel of its 4x4 window (the released "
+                    "script ends on the farthest)")
     dp.add_argument("--axes", choices=["flownet3d", "image"], default="flownet3d",
                     help="flyingthings3d: FlowNet3D's frame (y up, as its released files; default) or the image's (y down)")
     dp.add_argument("--mask-rule", choices=["disparity", "flownet3d"], default="disparity",

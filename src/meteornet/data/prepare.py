@@ -460,8 +460,31 @@ def check_hplflownet(root: str | os.PathLike) -> list[str]:
     return problems
 
 
+def prepare_kitti_flow(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                       progress: bool | None = None, kitti_raw: str | os.PathLike | None = None,
+                       nearest: bool = False) -> Summary:
+    """The KITTI scene flow 2015 release (``raw``) and the KITTI raw drives (``kitti_raw``) ->
+    MeteorNet's multi-frame ``out/<ID>.npz`` as ``gen_kitti_flow.py`` writes them (see
+    :mod:`meteornet.data.kitti_flow`); read by ``data.name: kitti_meteornet``."""
+    from .kitti_flow import sample_jobs
+
+    if kitti_raw is None:
+        raise ValueError("kitti_flow needs the KITTI raw drives too (--kitti-raw DIR with <date>/<drive>/velodyne_points)")
+    raw, kitti_raw, out = Path(raw), Path(kitti_raw), Path(out)
+    for p, what in ((raw, "the scene flow release (devkit/, training/)"), (kitti_raw, "the KITTI raw drives (<date>/...)")):
+        if not p.is_dir():
+            raise FileNotFoundError(f"{p} does not exist ({what})")
+    jobs, skipped = sample_jobs(raw, kitti_raw, out, nearest)
+    if not jobs:
+        raise ValueError(f"{raw / 'devkit/mapping/train_mapping.txt'} maps no sample to the raw drives")
+    out.mkdir(parents=True, exist_ok=True)
+    s = run_jobs(jobs, workers, progress)
+    s.skipped += skipped
+    return s
+
+
 PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg, "flyingthings3d": prepare_flyingthings3d,
-             "synthia": prepare_synthia}
+             "synthia": prepare_synthia, "kitti_flow": prepare_kitti_flow}
 CHECKERS = {"msr_action": check_msr_action, "kitti_seg": check_kitti_seg, "flyingthings3d": check_flyingthings3d,
             "kitti_meteornet": check_kitti_meteornet, "synthia": check_synthia,
             "flyingthings3d_flownet3d": check_flyingthings3d_flownet3d, "kitti_flownet3d": check_kitti_flownet3d,
