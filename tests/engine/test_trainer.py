@@ -245,3 +245,77 @@ def test_tensorboard_events_are_written(tmp_path):
     acc.Reload()
     tags = acc.Tags()["scalars"]
     assert "val/miou" in tags and "epoch/train_loss" in tags
+
+
+class _Killed(BaseException):
+    """Stands for kill -9 right after a write: nothing after it runs."""
+
+
+def _run_state(folder):
+    """What a resumed run must reproduce: the files, the checkpoints' weights, optimizer
+    state and records, history rows and results (wall-clock seconds left out)."""
+    import json
+
+    files = sorted(p.name for p in folder.iterdir() if p.is_file())
+    out = {"files": files}
+    for name in ("last.pt", "best.pt"):
+        ck = torch.load(folder / name, weights_only=True)
+        hist = [{k: v for k, v in r.items() if k != "seconds"} for r in ck["extra"]["history"]]
+        out[name] = (ck["epoch"], ck["step"], ck["extra"]["best"], ck["extra"].get("best_epoch"), hist,
+                     {k: v.clone() for k, v in ck["model"].items()}, ck["optimizer"]["state"])
+    out["history"] = [{k: v for k, v in r.items() if k != "seconds"} for r in csv.DictReader(open(folder / "history.csv"))]
+    res = json.loads((folder / "results.json").read_text())
+    out["results"] = {k: v for k, v in res.items() if k not in ("train_seconds", "seconds_per_epoch", "run")}
+    return out
+
+
+def _same_state(a, b):
+    assert a["files"] == b["files"] and a["history"] == b["history"] and a["results"] == b["results"]
+    for name in ("last.pt", "best.pt"):
+        (*ra, wa, oa), (*rb, wb, ob) = a[name], b[name]
+        assert ra == rb, name
+        assert same_weights(wa, wb), name
+        assert oa.keys() == ob.keys() and all(torch.equal(oa[k][s], ob[k][s]) for k in oa for s in oa[k]), name
+
+
+def test_a_kill_after_any_write_resumes_to_the_uninterrupted_run(tmp_path, monkeypatch):
+    """Kill the run right after each of its writes (config.yaml, last.pt / best.pt /
+    history.csv of every epoch end, results.json), resume it, and compare with a run never
+    interrupted: the same files, weights, records and results. In particular a kill between
+    last.pt and best.pt of a best epoch no longer loses best.pt."""
+    import meteornet.engine.trainer as trainer
+
+    more = ["train.epochs=3", "train.threads=1"]
+    ref_dir = tmp_path / "ref"
+    fit(tiny_config("seg", ref_dir, *more))
+    want = _run_state(ref_dir)
+    real_save, real_text = trainer.save_checkpoint, trainer.atomic_write_text
+    writes = []
+
+    def counting(real):
+        def wrapped(path, *a, **k):
+            out = real(path, *a, **k)
+            writes.append(Path(path).name)
+            if len(writes) == kill_at:
+                raise _Killed(Path(path).name)
+            return out
+        return wrapped
+
+    monkeypatch.setattr(trainer, "save_checkpoint", counting(real_save))
+    monkeypatch.setattr(trainer, "atomic_write_text", counting(real_text))
+    kill_at = 0
+    fit(tiny_config("seg", tmp_path / "count", *more))
+    sequence = list(writes)
+    assert sequence[0] == "config.yaml" and sequence[-1] == "results.json" and "best.pt" in sequence
+    for kill_at in range(1, len(sequence) + 1):
+        writes.clear()
+        folder = tmp_path / f"kill{kill_at}"
+        with pytest.raises(_Killed):
+            fit(tiny_config("seg", folder, *more))
+        writes.clear()
+        resume = (folder / "last.pt").exists()  # killed after config.yaml alone: nothing to resume, start again
+        saved = kill_at
+        kill_at = 0  # the resumed run is not killed
+        fit(tiny_config("seg", folder, *more), resume=resume)
+        kill_at = saved
+        _same_state(_run_state(folder), want)

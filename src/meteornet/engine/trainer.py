@@ -331,6 +331,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     start_epoch, start_step, global_step = 0, 0, 0
     history: list[dict] = []
     best: float | None = None
+    best_epoch: int | None = None
     running = [0.0, 0]
     if resume:
         if not last.exists():
@@ -341,6 +342,9 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         ex = state["extra"]
         start_epoch, start_step, global_step = state["epoch"], ex["step_in_epoch"], state["step"]
         history, best, running = ex["history"], ex["best"], ex["running"]
+        best_epoch = ex.get("best_epoch")
+        if rank == 0 and best_epoch is not None and best_epoch == state["epoch"] and start_step == 0:
+            _restore_best(last, best_path, best_epoch)
         task.load_state(ex["task"])
         if ex.get("world_size", 1) != world:
             raise ValueError(f"{last} was written by {ex.get('world_size', 1)} process(es); resume it with as many (now {world})")
@@ -365,6 +369,8 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     eval_bs = config["eval"]["batch_size"] or bs
     val_loader = _loader(val_set, eval_bs) if val_set is not None else None
     logger = _Logger(folder, config, rank)
+    if resume and history:
+        logger.history(history)  # a kill after last.pt but before history.csv: the record is last.pt's
     progress = _show_progress(config, rank)
     _print(rank, f"{config['model']['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
                  f"{steps_per_epoch} steps per epoch x {t['epochs']} epochs; device {device}, {world} process(es)")
@@ -373,7 +379,8 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         if rank == 0:
             save_checkpoint(path, model=model, config=plain(config), epoch=epoch, step=global_step, optimizer=optimizer,
                             scheduler=scheduler, extra={"step_in_epoch": step_in_epoch, "history": history, "best": best,
-                                                        "running": running, "task": task.state(), "world_size": world})
+                                                        "running": running, "task": task.state(), "world_size": world,
+                                                        "best_epoch": best_epoch})
 
     max_steps = t["max_steps"]
     stopped = False
@@ -443,6 +450,11 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
                 best, is_best = metrics[task.main_metric], True
         logger.scalars("epoch", {"train_loss": row["train_loss"], "seconds": seconds}, global_step)
         history.append(row)
+        if is_best or val_loader is None:
+            best_epoch = epoch + 1
+        # last.pt is the record a resume starts from; best.pt and history.csv follow it and are
+        # rebuilt from it on resume when a kill came between the writes (best.pt of the record's
+        # own epoch is a copy of last.pt; history.csv is its history)
         checkpoint(last, epoch + 1, 0)
         if is_best or (val_loader is None and rank == 0):
             checkpoint(best_path, epoch + 1, 0)
@@ -475,6 +487,21 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     if distributed:
         torch.distributed.barrier()
     return results
+
+
+def _restore_best(last: Path, best_path: Path, best_epoch: int) -> None:
+    """After a kill between last.pt and best.pt of the best epoch: best.pt is that epoch's
+    state, which last.pt holds; copy it (atomically) unless best.pt already is it."""
+    from ..utils.atomic import atomic_write
+
+    if best_path.exists():
+        try:
+            if int(torch.load(best_path, map_location="cpu", weights_only=True)["epoch"]) == best_epoch:
+                return
+        except Exception:  # noqa: BLE001 - a damaged best.pt is rebuilt too
+            pass
+    data = last.read_bytes()
+    atomic_write(best_path, lambda f: f.write(data))
 
 
 def _has_split(config: dict, split: str) -> bool:
