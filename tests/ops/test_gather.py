@@ -36,3 +36,17 @@ def test_bad_inputs():
         gather(v, torch.zeros(2, 2))
     with pytest.raises(ValueError, match="values must have shape"):
         gather(torch.randn(2, 4, 3, 1), torch.zeros(2, 2, dtype=torch.long))
+
+
+def test_indices_outside_the_cloud_are_refused():
+    """An index N or -1 would read another cloud's row (or wrap): refused by name."""
+    values = torch.arange(8.0).reshape(2, 4, 1)
+    with pytest.raises(ValueError, match=r"idx holds 4, outside \[0, 4\)"):
+        gather(values, torch.tensor([[4], [0]]))
+    with pytest.raises(ValueError, match=r"idx holds -1, outside \[0, 4\)"):
+        gather(values, torch.tensor([[0], [-1]]))
+    # with lengths: each cloud's own valid rows
+    with pytest.raises(ValueError, match=r"idx of cloud 1 holds 2, outside its lengths\[1\] = 2 rows"):
+        gather(values, torch.tensor([[3], [2]]), lengths=torch.tensor([4, 2]))
+    assert gather(values, torch.tensor([[3], [1]]), lengths=torch.tensor([4, 2])).flatten().tolist() == [3.0, 5.0]
+    assert gather(values, torch.zeros(2, 0, dtype=torch.long)).shape == (2, 0, 1)

@@ -15,9 +15,10 @@ _TRUSTED: ContextVar[bool] = ContextVar("meteornet_trusted_inputs", default=Fals
 
 @contextmanager
 def trusted_inputs() -> Iterator[None]:
-    """Inside, ops skip their NaN/inf scans (one pass over every input tensor). A
-    network uses it after validating its own input, so that its layers do not scan the
-    same data again; shapes, dtypes and ranges are still checked."""
+    """Inside, ops skip their NaN/inf scans (one pass over every input tensor) and
+    ``gather`` its index bounds (the indices come from the network's own ops). A network
+    uses it after validating its own input, so that its layers do not scan the same data
+    again; shapes, dtypes and parameter ranges are still checked."""
     token = _TRUSTED.set(True)
     try:
         yield

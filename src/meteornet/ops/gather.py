@@ -6,12 +6,14 @@ import torch
 from torch import Tensor
 
 
-def gather(values: Tensor, idx: Tensor) -> Tensor:
+def gather(values: Tensor, idx: Tensor, lengths: Tensor | None = None) -> Tensor:
     """Rows of ``values`` picked by ``idx``, per batch element.
 
     Args:
         values: ``(B, N, C)`` or ``(B, N)``.
-        idx: ``(B, *S)`` integer indices into dim 1 of ``values``.
+        idx: ``(B, *S)`` integer indices into dim 1 of ``values``, each in ``[0, N)`` (or
+            ``[0, lengths[b])``); an index outside is refused (it would read another cloud's row).
+        lengths: optional ``(B,)`` valid rows per cloud.
 
     Returns:
         ``(B, *S, C)`` (or ``(B, *S)`` for 2-D ``values``), with
@@ -29,6 +31,23 @@ def gather(values: Tensor, idx: Tensor) -> Tensor:
     if idx.is_floating_point() or idx.dtype == torch.bool:
         raise TypeError(f"idx must have an integer dtype, got {idx.dtype}")
     B, N = values.shape[:2]
+    from ._validate import _TRUSTED
+
+    if idx.numel() and not _TRUSTED.get():  # inside a network the indices come from its own ops
+        lo, hi = int(idx.min()), int(idx.max())
+        if lo < 0 or hi >= N:
+            bad = lo if lo < 0 else hi
+            raise ValueError(f"idx holds {bad}, outside [0, {N}) (the {N} rows of values)")
+        if lengths is not None:
+            from ._validate import check_lengths
+
+            lens = check_lengths("lengths", lengths, B, N, values.device)
+            if lens is not None:
+                over = idx.reshape(B, -1) >= lens.to(idx.device).unsqueeze(1)
+                if bool(over.any()):
+                    b = int(over.any(1).nonzero()[0])
+                    raise ValueError(f"idx of cloud {b} holds {int(idx.reshape(B, -1)[b].max())}, outside its "
+                                     f"lengths[{b}] = {int(lens[b])} rows")
     # one index_select over the flattened batch: a row copy per index, several times
     # faster than torch.gather with an expanded index on CPU (benchmarks/bench_ops.py)
     flat = idx.reshape(B, -1).long()
