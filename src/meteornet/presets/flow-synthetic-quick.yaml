@@ -18,7 +18,7 @@ model:
 data:
   name: synthetic_flow
   train_size: 4000
-  val_size: 64
+  val_size: 256
   test_size: 128
   params: {num_frames: 4, num_points: 512, extent: 6.0, num_objects: [3, 5], size_range: [1.5, 3.5], parts: [3, 6], ground_share: 0.1,
            terrain: 0.3, ego_speed: 1.5, ego_yaw: 0.05, max_speed: 1.0, max_yaw: 0.1}
