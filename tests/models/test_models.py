@@ -258,3 +258,33 @@ def test_flow_reference_last_is_the_time_reversed_pair(gen):
     assert out.shape == (2, 200, 3) and m.reference_index(3) == 2
     with pytest.raises(ValueError, match="reference must be 'second_last'"):
         create_model("flownet3d", reference="first")
+
+
+@pytest.mark.parametrize("name", sorted(TINY))
+def test_batch_zero_is_refused_by_name(name):
+    model = tiny(name)
+    T = frames_of(model)
+    C = model.config["in_channels"]
+    with pytest.raises(ValueError, match=r"points holds no sequence \(batch size B=0\)"):
+        model(torch.rand(0, T, 100, 3), torch.rand(0, T, 100, C) if C else None)
+
+
+@pytest.mark.parametrize("name", ["faf_toy", "minknet_toy", "meteornet_toy"])
+def test_toy_models_refuse_non_finite_particles_and_batch_zero(name):
+    model = create_model(name)
+    x = torch.rand(2, model.num_frames, 1, 3)
+    for bad in (float("nan"), float("inf")):
+        y = x.clone()
+        y[1, 0, 0, 2] = bad
+        with pytest.raises(ValueError, match="points contains NaN or inf"):
+            model(y)
+    with pytest.raises(ValueError, match="batch size B=0"):
+        model(x[:0])
+
+
+def test_chain_flow_of_no_frame_is_empty():
+    from meteornet import ops
+
+    pts = torch.rand(2, 0, 5, 3)
+    assert ops.chain_flow(pts, pts).shape == (2, 0, 5, 0, 3)
+    assert ops.chain_flow_at(pts, pts, torch.zeros(2, 0, dtype=torch.long)).shape == (2, 0, 0, 3)

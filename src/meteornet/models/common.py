@@ -20,6 +20,8 @@ def check_sequence(
         raise ValueError(f"{name} takes points of shape (B, T, N, 3), got {shape}")
     check_float("points", points, shape=(None, None, None, 3))
     B, T, N, _ = points.shape
+    if B == 0:
+        raise ValueError(f"{name}: points holds no sequence (batch size B=0); pass at least one")
     if num_frames is not None and T != num_frames:
         raise ValueError(f"{name} was built for {num_frames} frame(s), got points with T={T}")
     if N == 0:

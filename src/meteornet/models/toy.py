@@ -98,6 +98,7 @@ class FaFToy(nn.Module):
     def forward(self, points: Tensor) -> Tensor:
         if points.dim() != 4 or points.shape[1] != self.num_frames or points.shape[2] != 1:
             raise ValueError(f"FaFToy takes points (B, {self.num_frames}, 1, 3), got {tuple(points.shape)}")
+        _check_particles("FaFToy", points)
         B, T = points.shape[:2]
         dev = points.device
         v, G = voxelize(points, self.grid)
@@ -179,6 +180,7 @@ class MinkNetToy(nn.Module):
     def forward(self, points: Tensor) -> Tensor:
         if points.dim() != 4 or points.shape[1] != self.num_frames or points.shape[2] != 1:
             raise ValueError(f"MinkNetToy takes points (B, {self.num_frames}, 1, 3), got {tuple(points.shape)}")
+        _check_particles("MinkNetToy", points)
         B, T = points.shape[:2]
         v, _ = voxelize(points, self.grid)
         t = torch.arange(T, device=points.device).view(1, T, 1).expand(B, T, 1)
@@ -203,12 +205,21 @@ class MeteorNetToy(nn.Module):
     def forward(self, points: Tensor) -> Tensor:
         if points.dim() != 4 or points.shape[1] != self.num_frames or points.shape[2] != 1:
             raise ValueError(f"MeteorNetToy takes points (B, {self.num_frames}, 1, 3), got {tuple(points.shape)}")
+        _check_particles("MeteorNetToy", points)
         B, T = points.shape[:2]
         xyz = points.reshape(B, T, 3)
         time = torch.arange(T, device=points.device).expand(B, T)
         centres = time  # every point is a centre
         out = self.meteor(xyz, time, centres=centres)
         return self.fc(out.features.amax(1))
+
+
+def _check_particles(name: str, points: Tensor) -> None:
+    from ..ops._validate import check_float
+
+    check_float("points", points, shape=(None, None, 1, 3))  # names NaN / inf
+    if points.shape[0] == 0:
+        raise ValueError(f"{name}: points holds no sequence (batch size B=0); pass at least one")
 
 
 @register_model

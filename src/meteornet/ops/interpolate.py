@@ -170,6 +170,8 @@ def chain_flow(
     """
     k, p, lengths = _parse_chain(points, backward_flow, forward_flow, lengths, k, p)
     B, T, N, _ = points.shape
+    if T == 0:  # no frame: no position
+        return points.new_zeros(B, 0, N, 0, 3)
     lens = (lambda t: None) if lengths is None else (lambda t: lengths[:, t])
 
     def interp(query, frame_points, values, t):
@@ -232,6 +234,8 @@ def chain_flow_at(
     index = index.long().to(points.device)
     if index.numel() and (int(index.min()) < 0 or int(index.max()) >= T * N):
         raise ValueError(f"index holds values outside [0, {T * N}) (flat indices t * N + i)")
+    if T == 0:  # no frame (and so no index): no position
+        return points.new_zeros(B, index.shape[1], 0, 3)
     lens = (lambda t: None) if lengths is None else (lambda t: lengths[:, t])
 
     def interp(query, frame_points, values, t):
