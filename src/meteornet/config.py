@@ -72,7 +72,8 @@ DEFAULTS: dict[str, Any] = {
         "sync_bn": True,  # under torchrun: BatchNorm statistics over all processes
         "max_steps": None,  # stop after this many optimizer steps (tests, smoke runs)
     },
-    "eval": {"split": "test", "batch_size": None},
+    "eval": {"split": "test", "batch_size": None,
+             "absent_classes": "predicted"},  # seg: classes absent from the truth: predicted -> 0 | all (the released Synthia eval) | skip
     "log": {"progress": "auto", "tensorboard": "auto", "csv": True},
 }
 
@@ -222,6 +223,8 @@ def validate_config(cfg: dict[str, Any]) -> None:
     if cfg["data"]["resample"] not in ("epoch", "fixed"):
         raise ConfigError(f"data.resample must be 'epoch' (a fresh point subset per epoch) or 'fixed', "
                           f"got {cfg['data']['resample']!r}")
+    if cfg["eval"]["absent_classes"] not in ("predicted", "all", "skip"):
+        raise ConfigError(f"eval.absent_classes must be predicted, all or skip, got {cfg['eval']['absent_classes']!r}")
     if cfg["eval"]["split"] not in ("train", "val", "test"):
         raise ConfigError(f"eval.split must be train, val or test, got {cfg['eval']['split']!r}")
 

@@ -129,8 +129,8 @@ class _ClsMeter(Meter):
 class Segmentation(Task):
     name, main_metric = "seg", "miou"
 
-    def __init__(self, num_classes: int, ignore_index: int = -1):
-        self.num_classes, self.ignore_index = num_classes, ignore_index
+    def __init__(self, num_classes: int, ignore_index: int = -1, absent: str = "predicted"):
+        self.num_classes, self.ignore_index, self.absent = num_classes, ignore_index, absent
         self.class_weights: Tensor | None = None
 
     def setup(self, model, train_set, config):
@@ -170,15 +170,15 @@ class Segmentation(Task):
         return (per * w).sum() / (w > 0).sum().clamp_min(1)
 
     def meter(self):
-        return _SegMeter(self.num_classes, self.ignore_index)
+        return _SegMeter(self.num_classes, self.ignore_index, self.absent)
 
     def predictions(self, out):
         return {"labels": out.argmax(-1), "probabilities": out.softmax(-1)}
 
 
 class _SegMeter(Meter):
-    def __init__(self, num_classes, ignore_index):
-        self.K, self.ignore = num_classes, ignore_index
+    def __init__(self, num_classes, ignore_index, absent="predicted"):
+        self.K, self.ignore, self.absent = num_classes, ignore_index, absent
         self.conf = torch.zeros(num_classes, num_classes, dtype=torch.long)
 
     def update(self, out, batch):
@@ -186,7 +186,7 @@ class _SegMeter(Meter):
         self.conf += confusion_matrix(pred, batch["labels"][:, -1], self.K, self.ignore)
 
     def compute(self):
-        s = scores_from_confusion(self.conf)
+        s = scores_from_confusion(self.conf, self.absent)
         return {"miou": s.miou, "macc": s.macc, "overall_acc": s.overall, "iou": s.iou.tolist(), "acc": s.acc.tolist()}
 
 
@@ -236,7 +236,8 @@ def build_task(config: dict) -> Task:
             from .models import model_defaults
 
             num_classes = model_defaults(config["model"]["name"]).get("num_classes")
-        return Segmentation(int(num_classes), int(config["data"].get("ignore_index", -1)))
+        return Segmentation(int(num_classes), int(config["data"].get("ignore_index", -1)),
+                            config.get("eval", {}).get("absent_classes", "predicted"))
     if task == "flow":
         return SceneFlow()
     raise ValueError(f"unknown task {task!r}")

@@ -39,6 +39,24 @@ def test_segmentation_scores_by_hand():
     assert s.overall == pytest.approx(4 / 7)
 
 
+def test_a_class_predicted_but_absent_from_the_truth_scores_zero():
+    """The released Synthia evaluation and torchmetrics score it 0 accuracy (default); "all"
+    is the released script's means over every class; "skip" leaves classes absent from the
+    truth out of mAcc."""
+    target = torch.tensor([0, 0, 1, 1])
+    pred = torch.tensor([0, 2, 1, 1])  # class 2 is predicted once, never true; class 3 never appears
+    s = segmentation_scores(pred, target, 4)
+    assert s.acc.tolist()[:3] == [0.5, 1.0, 0.0] and math.isnan(s.acc[3])
+    assert s.macc == pytest.approx(1.5 / 3) and s.miou == pytest.approx((0.5 + 1.0 + 0.0) / 3)
+    every = segmentation_scores(pred, target, 4, absent="all")
+    assert every.acc.tolist() == [0.5, 1.0, 0.0, 0.0] and every.macc == pytest.approx(1.5 / 4)
+    assert every.miou == pytest.approx(1.5 / 4)
+    skip = segmentation_scores(pred, target, 4, absent="skip")
+    assert skip.macc == pytest.approx(1.5 / 2)
+    with pytest.raises(ValueError, match="absent must be one of"):
+        segmentation_scores(pred, target, 4, absent="zero")
+
+
 def test_clip_averaging():
     logits = torch.tensor([[2.0, 0.0], [0.0, 0.1], [0.0, 3.0], [1.0, 1.0]])
     ids = torch.tensor([7, 7, 9, 9])

@@ -96,3 +96,19 @@ def test_bad_inputs():
         knn(q, p.int(), 1)
     with pytest.raises(ValueError, match="points contains NaN or inf"):
         knn(q, p / 0, 1)
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_padded_query_rows_are_zero_and_carry_no_gradient(backend, gen):
+    """A loss summed over every row must not send gradient through padding (PyTorch3D's
+    knn_points returns 0 there): padded query rows get index 0, distance 0, zero gradient."""
+    q = torch.rand(2, 6, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    p = torch.rand(2, 9, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    qlen = torch.tensor([6, 4])
+    out = knn(q, p, 3, query_lengths=qlen, backend=backend)
+    assert torch.equal(out.dists2[1, 4:], torch.zeros(2, 3, dtype=torch.float64))
+    assert torch.equal(out.idx[1, 4:], torch.zeros(2, 3, dtype=torch.long))
+    out.dists2.sum().backward()
+    assert torch.equal(q.grad[1, 4:], torch.zeros(2, 3, dtype=torch.float64))
+    ref = knn(q[1:, :4].detach(), p[1:].detach(), 3, backend=backend)
+    torch.testing.assert_close(out.dists2[1, :4], ref.dists2[0])

@@ -16,6 +16,7 @@ from ._validate import (
     check_positive_int,
     check_radii,
     check_same_device,
+    trusted_inputs,
 )
 from .gather import gather
 
@@ -388,10 +389,19 @@ def _knn_dense(query, points, k, qlen, plen, chunk) -> tuple[Tensor, Tensor]:
     return idx, _sqdist(gather(x, idx), qq.unsqueeze(2))
 
 
-def _knn_result(query, points, idx, d2):
-    """As :func:`_finish`: recompute distances only for a gradient or a lower precision."""
+def _knn_result(query, points, idx, d2, qlen=None):
+    """As :func:`_finish`: recompute distances only for a gradient or a lower precision.
+    Padded query rows (``m >= qlen[b]``) get index 0 and distance 0, with no gradient."""
     if _needs_grad(query, points) or d2.dtype != points.dtype:
-        d2 = _sqdist(gather(points, idx), query.unsqueeze(2))
+        with trusted_inputs():
+            d2 = _sqdist(gather(points, idx), query.unsqueeze(2))
+    if qlen is not None:
+        M = query.shape[1]
+        pad = torch.arange(M, device=idx.device).view(1, M) >= qlen.to(idx.device).view(-1, 1)
+        if bool(pad.any()):
+            pad = pad.unsqueeze(-1)
+            idx = idx.masked_fill(pad, 0)
+            d2 = torch.where(pad, torch.zeros((), dtype=d2.dtype, device=d2.device), d2)
     return KNN(d2, idx)
 
 
@@ -411,7 +421,8 @@ def knn(
         points: ``(B, N, 3)``.
         k: number of neighbours; must not exceed any cloud's valid point count.
         query_lengths, point_lengths: optional ``(B,)`` valid counts; padded points are
-            never neighbours, padded query rows get index 0.
+            never neighbours, padded query rows get index 0 and distance 0 (no gradient
+            flows through them, as PyTorch3D's ``knn_points``).
         backend: ``"auto"``, ``"numba"`` (CPU) or ``"torch"``.
 
     Returns:
@@ -422,7 +433,7 @@ def knn(
     which = _backend.resolve(backend, points.device)
     if which == "torch":
         chunk = _backend.query_chunk(points.shape[0], points.shape[1], 3)
-        return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, chunk))
+        return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, chunk), qlen)
     from . import _numba_kernels as K
 
     B, M = query.shape[:2]
@@ -438,7 +449,7 @@ def knn(
         kernel = K.knn_cloud if par else K.knn_cloud_serial
         for b in range(B):
             kernel(pts[b], plen_l[b], qry[b], qlen_l[b], k, KNN_POINTS_PER_CELL, max_cells, idx_np[b], d2_np[b])
-    return _knn_result(query, points, idx, d2)
+    return _knn_result(query, points, idx, d2, qlen)
 
 
 #: target mean occupancy of the kNN grid (measured best of 1/2/4/8 in bench_ops.py).
@@ -456,4 +467,4 @@ def knn_naive(
 ) -> KNN:
     """Reference for :func:`knn`: a dense distance matrix and a stable sort."""
     k, qlen, plen = _parse_knn(query, points, k, query_lengths, point_lengths)
-    return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, None))
+    return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, None), qlen)
