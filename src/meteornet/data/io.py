@@ -97,7 +97,11 @@ def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
             arr = np.stack([np.asarray(v[k], dtype=np.float64) for k in ("x", "y", "z")], 1)
         elif ext == ".pcd":
             pypcd4 = _optional("pypcd4")
-            arr = pypcd4.PointCloud.from_path(p).numpy(("x", "y", "z"))
+            pc = pypcd4.PointCloud.from_path(p)
+            arr = pc.numpy(("x", "y", "z"))
+            if len(arr) != pc.metadata.points:
+                raise ValueError(f"{p}: its header says {pc.metadata.points} points, its data holds {len(arr)} "
+                                 "(truncated?)")
         elif ext == ".las":
             laspy = _optional("laspy")
             las = laspy.read(str(p))

@@ -87,6 +87,24 @@ def save_checkpoint(
     return atomic_torch_save(state, path)
 
 
+def _check_archive(path: Path) -> None:
+    """torch.load does not verify the CRC-32 its zip archive stores per record, so a flipped
+    bit in the weights loads silently; check every record's CRC first (one read of the file)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+    except zipfile.BadZipFile as e:
+        raise ValueError(f"checkpoint {path} is unreadable (truncated or corrupt?): {e}") from None
+    except (OSError, EOFError) as e:
+        raise ValueError(f"checkpoint {path} is unreadable ({type(e).__name__}: {e})") from None
+    except Exception as e:  # noqa: BLE001 - zlib / struct errors of a damaged archive
+        raise ValueError(f"checkpoint {path} is corrupt ({type(e).__name__}: {e})") from None
+    if bad is not None:
+        raise ValueError(f"checkpoint {path} is corrupt: record {bad} fails its CRC-32 check (a damaged copy?)")
+
+
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
@@ -120,7 +138,8 @@ def load_checkpoint(
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
+        raise FileNotFoundError(f"checkpoint {path} does not exist" + (" (it is a folder)" if path.is_dir() else ""))
+    _check_archive(path)
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises many kinds on a damaged file
