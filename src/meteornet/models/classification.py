@@ -9,7 +9,7 @@ from torch import Tensor, nn
 
 from ..nn import MeteorModule, SetAbstraction, flatten_frames
 from ..ops._validate import trusted_inputs
-from .common import ClassifierHead, SetAbstractionStack, check_sequence, radius_list
+from .common import ClassifierHead, SetAbstractionStack, check_sequence, param_dtype, radius_list
 from .registry import register_model
 
 
@@ -65,7 +65,7 @@ class MeteorNetCls(nn.Module):
             self.head = ClassifierHead(npoints[-1] * c, num_classes, dropout=dropout)
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
-        check_sequence("MeteorNetCls", points, features, self.in_channels, self.num_frames)
+        check_sequence("MeteorNetCls", points, features, self.in_channels, self.num_frames, param_dtype(self))
         with trusted_inputs():  # validated above: the layers skip their NaN scans
             flat = flatten_frames(points, features, lengths)
             xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
@@ -100,7 +100,7 @@ class PointNet2Cls(nn.Module):
         self.head = ClassifierHead(self.pool.out_channels, num_classes, dropout=dropout)
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
-        check_sequence("PointNet2Cls", points, features, self.in_channels, 1)
+        check_sequence("PointNet2Cls", points, features, self.in_channels, 1, param_dtype(self))
         with trusted_inputs():  # validated above: the layers skip their NaN scans
             last = self.encoder(points[:, 0], None if features is None else features[:, 0], lengths)[-1]
             return self.head(self.pool(last.xyz, last.features).features.flatten(1))

@@ -11,15 +11,26 @@ from ..nn import SampledSet, SetAbstraction
 from ..ops._validate import check_float
 
 
+def param_dtype(module: nn.Module) -> torch.dtype | None:
+    """The dtype of a module's (first) parameter, or None."""
+    p = next(module.parameters(), None)
+    return None if p is None else p.dtype
+
+
 def check_sequence(
-    name: str, points: Tensor, features: Tensor | None, in_channels: int, num_frames: int | None
+    name: str, points: Tensor, features: Tensor | None, in_channels: int, num_frames: int | None,
+    dtype: torch.dtype | None = None,
 ) -> tuple[int, int, int]:
-    """points ``(B, T, N, 3)``; features ``(B, T, N, in_channels)`` or None. Returns B, T, N."""
+    """points ``(B, T, N, 3)``; features ``(B, T, N, in_channels)`` or None, of the model's
+    parameter ``dtype`` when given. Returns B, T, N."""
     if not hasattr(points, "dim") or points.dim() != 4:
         shape = tuple(points.shape) if hasattr(points, "shape") else type(points).__name__
         raise ValueError(f"{name} takes points of shape (B, T, N, 3), got {shape}")
     check_float("points", points, shape=(None, None, None, 3))
     B, T, N, _ = points.shape
+    if dtype is not None and points.dtype != dtype and not torch.is_autocast_enabled(points.device.type):
+        raise TypeError(f"{name}: points are {points.dtype} but the model's parameters are {dtype}; "
+                        f"convert one (points.to({dtype}) or model.to({points.dtype}))")
     if B == 0:
         raise ValueError(f"{name}: points holds no sequence (batch size B=0); pass at least one")
     if num_frames is not None and T != num_frames:
@@ -33,6 +44,8 @@ def check_sequence(
         if features.dim() != 4 or tuple(features.shape[:3]) != (B, T, N):
             raise ValueError(f"features must have shape ({B}, {T}, {N}, {in_channels}), got {tuple(features.shape)}")
         check_float("features", features, shape=(B, T, N, in_channels))
+        if features.dtype != points.dtype:
+            raise TypeError(f"{name}: features are {features.dtype} but points are {points.dtype}")
     return B, T, N
 
 

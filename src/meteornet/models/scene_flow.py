@@ -50,7 +50,7 @@ from ..nn import (
     SharedMLP,
 )
 from ..ops._validate import check_float, trusted_inputs
-from .common import check_sequence, radius_list
+from .common import check_sequence, param_dtype, radius_list
 from .registry import register_model
 
 
@@ -131,7 +131,8 @@ class SceneFlowNet(nn.Module):
         positions: Tensor | None = None,
         backward_flow: Tensor | None = None,
     ) -> Tensor:
-        B, T, N = check_sequence(type(self).__name__, points, features, self.in_channels, self.num_frames)
+        B, T, N = check_sequence(type(self).__name__, points, features, self.in_channels, self.num_frames,
+                                 param_dtype(self))
         if positions is not None:
             check_float("positions", positions, shape=(B, T, N, T, 3))
         if backward_flow is not None:

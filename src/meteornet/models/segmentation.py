@@ -10,7 +10,7 @@ from torch import Tensor, nn
 from .. import ops
 from ..nn import FeaturePropagation, MeteorModule, flatten_frames, unflatten_frames
 from ..ops._validate import check_float, trusted_inputs
-from .common import SetAbstractionStack, check_sequence, radius_list
+from .common import SetAbstractionStack, check_sequence, param_dtype, radius_list
 from .registry import register_model
 
 
@@ -105,7 +105,7 @@ class MeteorNetSeg(nn.Module):
         positions: Tensor | None = None,
         backward_flow: Tensor | None = None,
     ) -> Tensor:
-        B, T, N = check_sequence("MeteorNetSeg", points, features, self.in_channels, self.num_frames)
+        B, T, N = check_sequence("MeteorNetSeg", points, features, self.in_channels, self.num_frames, param_dtype(self))
         if positions is not None:
             check_float("positions", positions, shape=(B, T, N, T, 3))
         if backward_flow is not None:
@@ -162,7 +162,7 @@ class PointNet2Seg(nn.Module):
         self.decoder = _Decoder(self.encoder.out_channels, in_channels, fp_mlps, num_classes, dropout)
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
-        B, T, N = check_sequence("PointNet2Seg", points, features, self.in_channels, 1)
+        B, T, N = check_sequence("PointNet2Seg", points, features, self.in_channels, 1, param_dtype(self))
         with trusted_inputs():  # validated above: the layers skip their NaN scans
             skip0 = None if features is None else features[:, 0]
             levels = self.encoder(points[:, 0], skip0, lengths)

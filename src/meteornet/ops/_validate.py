@@ -38,7 +38,7 @@ def check_float(name: str, x: object, *, shape: Sequence[int | None], finite: bo
     for axis, (got, want) in enumerate(zip(x.shape, shape)):
         if want is not None and got != want:
             raise ValueError(f"{name} must have size {want} in dim {axis}, got shape {tuple(x.shape)}")
-    if finite and x.numel() and not _TRUSTED.get() and not bool(torch.isfinite(x).all()):
+    if finite and x.numel() and x.device.type != "meta" and not _TRUSTED.get() and not bool(torch.isfinite(x).all()):
         raise ValueError(f"{name} contains NaN or inf")
     return x
 

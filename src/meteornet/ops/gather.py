@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -30,7 +32,10 @@ def gather(values: Tensor, idx: Tensor, lengths: Tensor | None = None) -> Tensor
         )
     if idx.is_floating_point() or idx.dtype == torch.bool:
         raise TypeError(f"idx must have an integer dtype, got {idx.dtype}")
+    if idx.device != values.device:
+        raise ValueError(f"values and idx must be on one device, got values on {values.device}, idx on {idx.device}")
     B, N = values.shape[:2]
+    S = math.prod(idx.shape[1:])  # indices per cloud (reshape(B, -1) is ambiguous for B = 0)
     from ._validate import _TRUSTED
 
     if idx.numel() and not _TRUSTED.get():  # inside a network the indices come from its own ops
@@ -43,14 +48,14 @@ def gather(values: Tensor, idx: Tensor, lengths: Tensor | None = None) -> Tensor
 
             lens = check_lengths("lengths", lengths, B, N, values.device)
             if lens is not None:
-                over = idx.reshape(B, -1) >= lens.to(idx.device).unsqueeze(1)
+                over = idx.reshape(B, S) >= lens.to(idx.device).unsqueeze(1)
                 if bool(over.any()):
                     b = int(over.any(1).nonzero()[0])
-                    raise ValueError(f"idx of cloud {b} holds {int(idx.reshape(B, -1)[b].max())}, outside its "
+                    raise ValueError(f"idx of cloud {b} holds {int(idx.reshape(B, S)[b].max())}, outside its "
                                      f"lengths[{b}] = {int(lens[b])} rows")
     # one index_select over the flattened batch: a row copy per index, several times
     # faster than torch.gather with an expanded index on CPU (benchmarks/bench_ops.py)
-    flat = idx.reshape(B, -1).long()
+    flat = idx.reshape(B, S).long()
     if B > 1:
         flat = flat + torch.arange(B, device=idx.device).unsqueeze(1) * N
     rows = values.reshape(B * N, *values.shape[2:]).index_select(0, flat.reshape(-1))

@@ -45,6 +45,8 @@ def _interp(found, values: Tensor, p: float, eps: float) -> Tensor:
     w = _weights(found.dists2, p, eps).to(values.dtype)  # (B, M, k)
     B, N, C = values.shape
     M, k = found.idx.shape[1:]
+    if B * M == 0:  # no query: embedding_bag refuses an empty bag list
+        return values.new_zeros(B, M, C) + 0 * values.sum()
     flat = found.idx
     if B > 1:
         flat = flat + (torch.arange(B, device=flat.device) * N).view(B, 1, 1)

@@ -98,7 +98,7 @@ def _parse(query, points, radius, nsample, query_time, point_time, query_lengths
         if query.dim() == 3:
             query = query.unsqueeze(2)
         if _is_scalar(radius):  # one radius for every offset that can occur
-            span = max(int(ptime.max()) if N else 0, int(qtime.max()) if M else 0) + 1
+            span = max(int(ptime.max()) if ptime.numel() else 0, int(qtime.max()) if qtime.numel() else 0) + 1
             radii = radii * span
     else:
         qtime = torch.zeros((B, M), dtype=torch.long, device=dev)

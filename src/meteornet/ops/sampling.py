@@ -105,6 +105,8 @@ def farthest_point_sample(
     """
     npoint, lens, counts, starts, lex = _prepare(xyz, npoint, lengths, start, generator, allow_repeat)
     which = _backend.resolve(backend, xyz.device)
+    if xyz.shape[0] == 0:  # no cloud: no sample
+        return torch.zeros((0, npoint), dtype=torch.long, device=xyz.device)
     if which == "torch":
         return _fps_torch(xyz, npoint, lens, counts, starts, lex)
     from . import _numba_kernels as K
