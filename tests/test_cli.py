@@ -1,7 +1,9 @@
 import json
 
 import numpy as np
+import pytest
 import torch
+import yaml
 
 from meteornet.cli import main
 
@@ -89,3 +91,17 @@ def test_predict_classification(tmp_path):
         assert int(z["label"]) == int(np.argmax(z["probabilities"]))
     state = torch.load(out / "last.pt", weights_only=True)
     assert state["config"]["task"] == "cls"
+
+
+def test_overrides_may_follow_options(tmp_path, capsys):
+    """`train --preset P a=1 --out D b=2`: both overrides apply, in their order."""
+    out = tmp_path / "run"
+    rc = main(["train", "--preset", "seg-synthetic-quick", "train.epochs=1", "--out", str(out), "log.progress=never",
+               "data.train_size=4", "data.val_size=2", "data.test_size=2", "data.params.num_points=64",
+               "model.npoints=[32,16,8,4]", "train.batch_size=2", "log.tensorboard=false", "train.max_steps=1"])
+    assert rc == 0
+    cfg = yaml.safe_load((out / "config.yaml").read_text())
+    assert cfg["train"]["epochs"] == 1 and cfg["log"]["progress"] == "never" and cfg["data"]["train_size"] == 4
+    with pytest.raises(SystemExit):
+        main(["train", "--preset", "seg-synthetic-quick", "--out", str(out), "--bogus"])
+    assert "unrecognized arguments: --bogus" in capsys.readouterr().err

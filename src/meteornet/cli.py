@@ -248,7 +248,14 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("target", choices=["toy", "synthetic", "flow-ladder"])
     r.add_argument("rest", nargs=argparse.REMAINDER, help="options (see `meteornet reproduce toy --help`)")
     sub.add_parser("info", help="versions, threads and backends")
-    args = ap.parse_args(argv)
+    # dotted overrides may stand anywhere on the line, also after an option (argparse's
+    # intermixed parsing does not support subcommands, so leftovers that are overrides join them)
+    args, extra = ap.parse_known_args(argv)
+    if extra:
+        if hasattr(args, "overrides") and all("=" in x and not x.startswith("-") for x in extra):
+            args.overrides = [*args.overrides, *extra]
+        else:
+            ap.error("unrecognized arguments: " + " ".join(extra))
     if args.verb in ("bench", "reproduce", "train", "eval", "predict"):
         from .utils import tune_malloc
 

@@ -72,11 +72,15 @@ def test_resume_mid_epoch_ends_with_the_uninterrupted_weights(tmp_path):
 
 def test_resume_refuses_another_model(tmp_path):
     fit(tiny_config("seg", tmp_path / "run", "train.epochs=1"))
+    before = {p.name: p.read_bytes() for p in (tmp_path / "run").iterdir() if p.is_file()}
     other = tiny_config("seg", tmp_path / "run", "model.npoints=[32,16,8,2]")
     with pytest.raises(ValueError, match=r"model\.npoints"):
         fit(other, resume=True)
+    # a refused resume writes nothing: config.yaml still describes the checkpoints beside it
+    assert {p.name: p.read_bytes() for p in (tmp_path / "run").iterdir() if p.is_file()} == before
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
         fit(tiny_config("seg", tmp_path / "none"), resume=True)
+    assert not (tmp_path / "none").exists()  # --resume on a folder that never ran creates nothing
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):

@@ -305,11 +305,15 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     seed = int(config["seed"])
     torch.manual_seed(seed)
     last, best_path = folder / "last.pt", folder / "best.pt"
+    # nothing is written before every check has passed: a refused --resume leaves the folder as it was
     if rank == 0:
         if not resume and last.exists():
             raise FileExistsError(f"{folder} already holds a run (last.pt); pass --resume to continue it or choose another out_dir")
-        folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
+        if resume and not last.exists():
+            raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
+        if not resume:
+            folder.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
 
     T = config["num_frames"]
     task = build_task(config)
@@ -349,7 +353,10 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         if ex.get("world_size", 1) != world:
             raise ValueError(f"{last} was written by {ex.get('world_size', 1)} process(es); resume it with as many (now {world})")
         set_rng_state(state["rng"])
-        _print(rank, f"resuming {folder} at epoch {start_epoch}, step {start_step} of the epoch")
+        if rank == 0:
+            atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))  # the checks passed
+        _print(rank, f"resuming {folder} after {start_epoch} finished epoch(s), at step {start_step} of epoch "
+                     f"{start_epoch + 1}")
     else:
         if t["init_from"]:
             load_checkpoint(t["init_from"], model=model, map_location=device)  # weights only; shapes must fit
