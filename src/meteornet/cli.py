@@ -63,9 +63,19 @@ def _eval(args: argparse.Namespace) -> int:
     from .tasks import build_task
     from .utils.atomic import atomic_write_text
 
+    from .utils.paths import need_dir, output_file
+
+    if args.output:
+        output_file(args.output, "--output", (".json",))  # refused before the evaluation, not after it
+    if args.batch_size is not None and args.batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
     state = load_checkpoint(args.checkpoint)
     cfg = state["config"]
     if args.data_root:
+        if not cfg["data"].get("root"):
+            raise ValueError(f"--data-root does not apply: {args.checkpoint} was trained on generated data "
+                             f"({cfg['data']['name']}), which has no folder")
+        need_dir(args.data_root, "--data-root")
         cfg["data"]["root"] = args.data_root
     model = build_model(cfg)
     load_checkpoint(args.checkpoint, model=model)
@@ -93,6 +103,13 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _predict(args: argparse.Namespace) -> int:
     from .engine.predict import predict
+    from .utils.paths import need_file, output_file
+
+    output_file(args.output, "--output", (".npz",))
+    if args.num_points is not None and args.num_points < 1:
+        raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
+    for f in [*args.input, *(args.backward_flow or [])]:
+        need_file(f, "--input" if f in args.input else "--backward-flow")
 
     out = predict(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
                   backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint)

@@ -179,6 +179,8 @@ def resolve_config(
         layers.append((config, "config"))
     elif config is not None:
         p = Path(config)
+        if p.is_dir():
+            raise ConfigError(f"config file {p} is a folder; expected a YAML file")
         if not p.is_file():
             raise ConfigError(f"config file {p} does not exist")
         layers.append((_read_yaml(p.read_text(), str(p)), str(p)))

@@ -67,8 +67,9 @@ def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
     if channels < 0:
         raise ValueError(f"channels must be >= 0, got {channels}")
     feats = None
-    if not p.is_file():
-        raise FileNotFoundError(f"point file {p} does not exist")
+    from ..utils.paths import need_file
+
+    need_file(p, "point file")
     ext = p.suffix.lower()
     if channels and ext in (".ply", ".pcd", ".las"):
         raise ValueError(f"{p}: the model takes {channels} feature channel(s) per point, and {ext} files are read as xyz "
@@ -130,9 +131,9 @@ def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
 
 def read_vectors(path: str | os.PathLike, keys: tuple[str, ...] = ("backward_flow", "flow")) -> np.ndarray:
     """A per-point ``(N, 3)`` float32 array from ``.npy``, or from the first of ``keys`` in an ``.npz``."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"file {p} does not exist")
+    from ..utils.paths import need_file
+
+    p = need_file(path, "file")
     ext = p.suffix.lower()
     with naming_file(p):
         if ext == ".npy":

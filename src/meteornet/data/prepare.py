@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..utils.paths import need_dir
+
 
 @dataclass
 class Summary:
@@ -98,7 +100,7 @@ def prepare_msr_action(raw: str | os.PathLike, out: str | os.PathLike, workers: 
 
     raw, out = Path(raw), Path(out)
     if not raw.is_dir():
-        raise FileNotFoundError(f"raw folder {raw} does not exist")
+        need_dir(raw, "raw folder")
     files = sorted(raw.iterdir())
     jobs, summary_skips = [], []
     for f in files:
@@ -188,7 +190,7 @@ def prepare_kitti_seg(raw: str | os.PathLike, out: str | os.PathLike, workers: i
 
     from .kitti import prepare_frame, read_mapping
 
-    raw, out = Path(raw), Path(out)
+    raw, out = need_dir(raw, "raw folder"), Path(out)
     velo = raw / "object" / "training" / "velodyne"
     if not velo.is_dir():
         raise FileNotFoundError(f"{velo} does not exist (expected the KITTI object benchmark under {raw})")
@@ -268,7 +270,7 @@ def prepare_flyingthings3d(raw: str | os.PathLike, out: str | os.PathLike, worke
         raise ValueError(f"axes must be 'flownet3d' (y up, FlowNet3D's files) or 'image' (y down), got {axes!r}")
     if mask_rule not in ("disparity", "flownet3d"):
         raise ValueError(f"mask_rule must be 'disparity' or 'flownet3d', got {mask_rule!r}")
-    raw, out = Path(raw), Path(out)
+    raw, out = need_dir(raw, "raw folder"), Path(out)
     if not (raw / "disparity").is_dir():
         raise FileNotFoundError(f"{raw / 'disparity'} does not exist (expected the raw FlyingThings3D release under {raw})")
     jobs = []
@@ -340,7 +342,7 @@ def prepare_synthia(raw: str | os.PathLike, out: str | os.PathLike, workers: int
 
     raw, out = Path(raw), Path(out)
     if not raw.is_dir():
-        raise FileNotFoundError(f"raw folder {raw} does not exist")
+        need_dir(raw, "raw folder")
     frames = read_file_list(Path(file_list)) if file_list else sequence_frames(raw)
     if not frames:
         raise ValueError(f"{raw} holds no SYNTHIA-SEQS-*/Depth/Stereo_Left/Omni_B/*.png frames")
@@ -471,9 +473,8 @@ def prepare_kitti_flow(raw: str | os.PathLike, out: str | os.PathLike, workers: 
     if kitti_raw is None:
         raise ValueError("kitti_flow needs the KITTI raw drives too (--kitti-raw DIR with <date>/<drive>/velodyne_points)")
     raw, kitti_raw, out = Path(raw), Path(kitti_raw), Path(out)
-    for p, what in ((raw, "the scene flow release (devkit/, training/)"), (kitti_raw, "the KITTI raw drives (<date>/...)")):
-        if not p.is_dir():
-            raise FileNotFoundError(f"{p} does not exist ({what})")
+    need_dir(raw, "scene flow release (devkit/, training/)")
+    need_dir(kitti_raw, "KITTI raw drives folder (<date>/...)")
     jobs, skipped = sample_jobs(raw, kitti_raw, out, nearest)
     if not jobs:
         raise ValueError(f"{raw / 'devkit/mapping/train_mapping.txt'} maps no sample to the raw drives")

@@ -137,8 +137,11 @@ def load_checkpoint(
     the model's configuration; ``None`` compares everything) or the weights do not fit.
     """
     path = Path(path)
+    if path.is_dir():
+        best = path / "best.pt"
+        raise ValueError(f"checkpoint {path} is a folder; expected a .pt file" + (f" (e.g. {best})" if best.exists() else ""))
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist" + (" (it is a folder)" if path.is_dir() else ""))
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
     _check_archive(path)
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)

@@ -1,0 +1,41 @@
+"""Checks of a path a user gave, with a message that says what it is and what was expected."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def need_file(path: str | os.PathLike, what: str) -> Path:
+    """``path`` must be an existing file: FileNotFoundError when nothing is there,
+    ValueError when it is a folder."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {p} is a folder; expected a file")
+    if not p.is_file():
+        raise FileNotFoundError(f"{what} {p} does not exist")
+    return p
+
+
+def need_dir(path: str | os.PathLike, what: str) -> Path:
+    """``path`` must be an existing folder: FileNotFoundError when nothing is there,
+    ValueError when it is a file."""
+    p = Path(path)
+    if p.is_file():
+        raise ValueError(f"{what} {p} is a file; expected a folder")
+    if not p.is_dir():
+        raise FileNotFoundError(f"{what} {p} does not exist")
+    return p
+
+
+def output_file(path: str | os.PathLike, what: str, suffixes: tuple[str, ...] | None = None) -> Path:
+    """``path`` is where a file will be written: not a folder, its folder must exist (or be
+    creatable), and with one of ``suffixes`` when given."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {p} is a folder; give a file name in it (e.g. {p / ('out' + (suffixes or ('',))[0])})")
+    if suffixes and p.suffix.lower() not in suffixes:
+        raise ValueError(f"{what} {p} must end in {' or '.join(suffixes)}, got {p.suffix or 'no suffix'!r}")
+    if p.parent.exists() and not p.parent.is_dir():
+        raise ValueError(f"{what} {p}: {p.parent} is a file, not a folder")
+    return p

@@ -1,0 +1,75 @@
+"""The command line refuses careless inputs up front, by option name, before any work or
+any write: folders where files are expected (and the converse), outputs that cannot be
+written, options that cannot apply, counts out of range."""
+
+import numpy as np
+import pytest
+import torch
+
+from meteornet.cli import main
+from meteornet.engine.checkpoint import save_checkpoint
+from meteornet.engine.trainer import build_model
+
+from .engine.helpers import tiny_config
+
+
+@pytest.fixture
+def ckpt(tmp_path):
+    torch.manual_seed(0)
+    cfg = tiny_config("seg", tmp_path / "run")
+    path = tmp_path / "seg.pt"
+    save_checkpoint(path, model=build_model(cfg), config=cfg, epoch=1, step=0)
+    frames = []
+    for t in range(3):
+        f = tmp_path / f"f{t}.npy"
+        np.save(f, np.random.default_rng(t).uniform(-3, 3, (64, 3)).astype(np.float32))
+        frames.append(str(f))
+    return path, frames
+
+
+def _err(capsys):
+    return capsys.readouterr().err
+
+
+def test_eval_output_folder_and_data_root_are_refused_before_evaluating(tmp_path, ckpt, capsys):
+    path, _ = ckpt
+    assert main(["eval", "--checkpoint", str(path), "--output", str(tmp_path)]) == 1
+    assert f"--output {tmp_path} is a folder" in _err(capsys)
+    assert main(["eval", "--checkpoint", str(path), "--output", str(tmp_path / "m.txt")]) == 1
+    assert "--output" in _err(capsys) and not (tmp_path / "m.txt").exists()
+    assert main(["eval", "--checkpoint", str(path), "--batch-size", "0"]) == 1
+    assert "--batch-size must be >= 1" in _err(capsys)
+
+
+def test_data_root_message(tmp_path, ckpt, capsys):
+    path, _ = ckpt
+    assert main(["eval", "--checkpoint", str(path), "--data-root", str(tmp_path)]) == 1
+    assert "--data-root does not apply: " in (err := _err(capsys)) and "generated data (synthetic_seg)" in err
+
+
+def test_predict_options_are_checked(tmp_path, ckpt, capsys):
+    path, frames = ckpt
+    base = ["predict", "--checkpoint", str(path), "--input", *frames]
+    for n in ("-5", "0"):
+        assert main([*base, "--output", str(tmp_path / "p.npz"), "--num-points", n]) == 1
+        assert f"--num-points must be >= 1, got {n}" in _err(capsys)
+    assert main([*base, "--output", str(tmp_path / "p.txt")]) == 1
+    assert "--output" in (err := _err(capsys)) and "must end in .npz" in err and not (tmp_path / "p.txt").exists()
+    assert main([*base, "--output", str(tmp_path)]) == 1
+    assert "is a folder" in _err(capsys)
+    assert main(["predict", "--checkpoint", str(path), "--input", str(tmp_path), frames[0], "--output",
+                 str(tmp_path / "p.npz")]) == 1
+    assert f"--input {tmp_path} is a folder; expected a file" in _err(capsys)
+    assert main([*base, "--output", str(tmp_path / "p.npz")]) == 0  # and the good call works
+
+
+def test_folders_and_files_are_named_for_what_they_are(tmp_path, ckpt, capsys):
+    path, _ = ckpt
+    assert main(["train", "--config", str(tmp_path)]) == 1
+    assert f"config file {tmp_path} is a folder; expected a YAML file" in _err(capsys)
+    assert main(["eval", "--checkpoint", str(tmp_path)]) == 1
+    assert f"checkpoint {tmp_path} is a folder; expected a .pt file" in _err(capsys)
+    assert main(["data", "prepare", "msr_action", "--raw", str(path), "--out", str(tmp_path / "o")]) == 1
+    assert f"raw folder {path} is a file; expected a folder" in _err(capsys)
+    assert main(["data", "prepare", "msr_action", "--raw", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 1
+    assert "does not exist" in _err(capsys)
