@@ -13,14 +13,23 @@ from typing import IO, Any
 import numpy as np
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any], durable: bool = True) -> Path:
     """Call ``write(f)`` on a binary temporary file beside ``path``, then rename it over
     ``path``. ``durable=False`` skips the fsyncs (still atomic; for caches that can be
-    regenerated)."""
+    regenerated). The file gets the mode a plain ``open`` would give it (0666 less the
+    umask), not the temporary file's private 0600."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        if hasattr(os, "fchmod"):
+            os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             if durable:
