@@ -279,7 +279,15 @@ def main(argv: list[str] | None = None) -> int:
         tune_malloc()
     try:
         if args.verb == "train":
-            return _train(args)
+            try:
+                return _train(args)
+            except KeyboardInterrupt as stop:  # TrainingInterrupted: last.pt saved; a second Ctrl-C: stopped at once
+                from .engine.trainer import TrainingInterrupted
+
+                msg = str(stop) if isinstance(stop, TrainingInterrupted) else \
+                    "stopped at once; the last checkpoint written before is kept (resume with --resume)"
+                print(f"meteornet train: {msg}", file=sys.stderr)
+                return 130
         if args.verb == "eval":
             return _eval(args)
         if args.verb == "predict":

@@ -18,13 +18,16 @@ TINY = {
 }
 
 
-def tiny_config(task: str, out: Path, *more: str) -> dict:
-    preset, over = TINY[task]
+def tiny_overrides(task: str, *more: str) -> list[str]:
+    """The dotted overrides of the tiny run of ``task`` (on top of ``TINY[task][0]``, its preset)."""
+    _, over = TINY[task]
     sizes = ["data.train_size=14", "data.val_size=14", "data.test_size=14"] if task == "cls" else \
         ["data.train_size=8", "data.val_size=4", "data.test_size=4"]
-    return resolve_config(preset=preset, overrides=[*over, *sizes, "train.epochs=2", "train.batch_size=4",
-                                                    "log.progress=never", "log.tensorboard=false", f"out_dir={out}",
-                                                    *more])
+    return [*over, *sizes, "train.epochs=2", "train.batch_size=4", "log.progress=never", "log.tensorboard=false", *more]
+
+
+def tiny_config(task: str, out: Path, *more: str) -> dict:
+    return resolve_config(preset=TINY[task][0], overrides=[*tiny_overrides(task), f"out_dir={out}", *more])
 
 
 def weights(path: Path) -> dict[str, torch.Tensor]:

@@ -23,7 +23,7 @@ from meteornet.engine.trainer import (
 )
 from meteornet.tasks import SceneFlow
 
-from .helpers import same_weights, tiny_config, weights
+from .helpers import same_weights, tiny_config, tiny_overrides, weights
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -323,3 +323,27 @@ def test_a_kill_after_any_write_resumes_to_the_uninterrupted_run(tmp_path, monke
         fit(tiny_config("seg", folder, *more), resume=resume)
         kill_at = saved
         _same_state(_run_state(folder), want)
+
+
+def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_130(tmp_path):
+    """SIGINT to `meteornet train`: one line saying how to resume, exit code 130, a last.pt
+    that a --resume run continues from to the weights of an uninterrupted run."""
+    ref = tmp_path / "ref"
+    more = ("train.epochs=40", "train.threads=1")
+    fit(tiny_config("seg", ref, *more))
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "meteornet", "train", "--preset", "seg-synthetic-quick", "--out", str(out),
+            *tiny_overrides("seg", *more)]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    for line in proc.stdout:  # wait until training has started
+        if "parameters;" in line:
+            break
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "continue with the same command and --resume" in err
+    assert (out / "last.pt").exists()
+    subprocess.run([*args, "--resume"], check=True, cwd=REPO, capture_output=True, timeout=300)
+    assert same_weights(weights(out / "last.pt"), weights(ref / "last.pt"))

@@ -50,6 +50,39 @@ class NonFiniteLossError(RuntimeError):
     """The loss became NaN or infinite; the run stopped without writing a checkpoint."""
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) during training: the run finished its step, wrote a resumable
+    ``last.pt`` and stopped; ``str()`` says how to resume."""
+
+
+class _Interrupts:
+    """While training in one process: the first SIGINT asks the loop to stop after the step
+    under way (and save), a second one stops at once."""
+
+    def __init__(self, active: bool):
+        self.asked, self.old, self.active = False, None, False
+        import signal
+        import threading
+
+        if active and threading.current_thread() is threading.main_thread():
+            self.old = signal.signal(signal.SIGINT, self._handle)
+            self.active = True
+
+    def _handle(self, signum, frame):
+        if self.asked:
+            raise KeyboardInterrupt
+        self.asked = True
+        print("\ninterrupted: saving a checkpoint after this step (Ctrl-C again to stop at once)", file=sys.stderr,
+              flush=True)
+
+    def restore(self):
+        if self.active:
+            import signal
+
+            signal.signal(signal.SIGINT, self.old)
+            self.active = False
+
+
 def plain(x: Any) -> Any:
     """Tuples -> lists, tensors -> lists/numbers, recursively (for YAML / JSON / checkpoints)."""
     if isinstance(x, dict):
@@ -391,88 +424,95 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
 
     max_steps = t["max_steps"]
     stopped = False
-    for epoch in range(start_epoch, t["epochs"]):
-        sampler.set_epoch(epoch)
-        skip = start_step if epoch == start_epoch else 0
-        sampler.start = skip * bs
-        if skip == 0:
-            running = [0.0, 0]
-        net.train()
-        t0 = time.perf_counter()
-        it = iter(loader)
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
+    interrupts = _Interrupts(active=not distributed)
+    try:
+        for epoch in range(start_epoch, t["epochs"]):
+            sampler.set_epoch(epoch)
+            skip = start_step if epoch == start_epoch else 0
+            sampler.start = skip * bs
+            if skip == 0:
+                running = [0.0, 0]
+            net.train()
+            t0 = time.perf_counter()
+            it = iter(loader)
+            bar = None
+            if progress:
+                from tqdm.auto import tqdm
 
-            bar = tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
-        for k in range(skip, steps_per_epoch):
-            batch = _to(next(it), device)
-            _set_bn_momentum(model, bn_momentum(global_step, config, world))
-            out = task.forward(net, batch)
-            loss = task.loss(out, batch)
-            bad = (~torch.isfinite(loss.detach())).float().reshape(1)  # on the loss's device (NCCL needs CUDA tensors)
-            if distributed:
-                torch.distributed.all_reduce(bad)
-            if bad.item():
-                logger.close()
-                kept = f"the last good checkpoint {last} is kept" if last.exists() else "no checkpoint was written yet"
-                raise NonFiniteLossError(
-                    f"loss is {loss.item()} at epoch {epoch + 1}, step {k + 1} (global step {global_step + 1}); "
-                    f"stopped without saving: {kept}. Lower train.lr or set train.grad_clip."
-                )
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if t["grad_clip"]:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), float(t["grad_clip"]))
-            optimizer.step()
-            scheduler.step()
-            global_step += 1
-            running[0] += float(loss.detach())
-            running[1] += 1
+                bar = tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
+            for k in range(skip, steps_per_epoch):
+                batch = _to(next(it), device)
+                _set_bn_momentum(model, bn_momentum(global_step, config, world))
+                out = task.forward(net, batch)
+                loss = task.loss(out, batch)
+                bad = (~torch.isfinite(loss.detach())).float().reshape(1)  # on the loss's device (NCCL needs CUDA tensors)
+                if distributed:
+                    torch.distributed.all_reduce(bad)
+                if bad.item():
+                    logger.close()
+                    kept = f"the last good checkpoint {last} is kept" if last.exists() else "no checkpoint was written yet"
+                    raise NonFiniteLossError(
+                        f"loss is {loss.item()} at epoch {epoch + 1}, step {k + 1} (global step {global_step + 1}); "
+                        f"stopped without saving: {kept}. Lower train.lr or set train.grad_clip."
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if t["grad_clip"]:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), float(t["grad_clip"]))
+                optimizer.step()
+                scheduler.step()
+                global_step += 1
+                running[0] += float(loss.detach())
+                running[1] += 1
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{running[0] / running[1]:.4f}", lr=f"{optimizer.param_groups[0]['lr']:.2e}")
+                if global_step % 50 == 0:
+                    logger.scalars("train", {"loss": float(loss.detach()), "lr": optimizer.param_groups[0]["lr"]}, global_step)
+                if (max_steps is not None and global_step >= max_steps) or interrupts.asked:
+                    stopped = True
+                if t["checkpoint_every"] and global_step % t["checkpoint_every"] == 0 and k + 1 < steps_per_epoch:
+                    checkpoint(last, epoch, k + 1)
+                if stopped:
+                    break
             if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{running[0] / running[1]:.4f}", lr=f"{optimizer.param_groups[0]['lr']:.2e}")
-            if global_step % 50 == 0:
-                logger.scalars("train", {"loss": float(loss.detach()), "lr": optimizer.param_groups[0]["lr"]}, global_step)
-            if max_steps is not None and global_step >= max_steps:
-                stopped = True
-            if t["checkpoint_every"] and global_step % t["checkpoint_every"] == 0 and k + 1 < steps_per_epoch:
+                bar.close()
+            if stopped and k + 1 < steps_per_epoch:
                 checkpoint(last, epoch, k + 1)
+                break
+            seconds = time.perf_counter() - t0
+            row: dict[str, Any] = {"epoch": epoch + 1, "step": global_step, "train_loss": running[0] / max(running[1], 1),
+                                   "lr": optimizer.param_groups[0]["lr"], "seconds": round(seconds, 3)}
+            is_best = False
+            if val_loader is not None and ((epoch + 1) % t["eval_every"] == 0 or epoch + 1 == t["epochs"]):
+                metrics = scalar_metrics(evaluate(model, task, val_loader, device))
+                row.update({f"val_{k}": v for k, v in metrics.items()})
+                logger.scalars("val", metrics, global_step)
+                if _better(task, metrics[task.main_metric], best):
+                    best, is_best = metrics[task.main_metric], True
+            logger.scalars("epoch", {"train_loss": row["train_loss"], "seconds": seconds}, global_step)
+            history.append(row)
+            if is_best or val_loader is None:
+                best_epoch = epoch + 1
+            # last.pt is the record a resume starts from; best.pt and history.csv follow it and are
+            # rebuilt from it on resume when a kill came between the writes (best.pt of the record's
+            # own epoch is a copy of last.pt; history.csv is its history)
+            checkpoint(last, epoch + 1, 0)
+            if is_best or (val_loader is None and rank == 0):
+                checkpoint(best_path, epoch + 1, 0)
+            logger.history(history)
+            msg = f"epoch {epoch + 1}/{t['epochs']}: loss {row['train_loss']:.4f}, {seconds:.1f} s"
+            if val_loader is not None and f"val_{task.main_metric}" in row:
+                msg += f", val {task.main_metric} {row[f'val_{task.main_metric}']:.4f}" + (" (best)" if is_best else "")
+            _print(rank, msg)
             if stopped:
                 break
-        if bar is not None:
-            bar.close()
-        if stopped and k + 1 < steps_per_epoch:
-            checkpoint(last, epoch, k + 1)
-            break
-        seconds = time.perf_counter() - t0
-        row: dict[str, Any] = {"epoch": epoch + 1, "step": global_step, "train_loss": running[0] / max(running[1], 1),
-                               "lr": optimizer.param_groups[0]["lr"], "seconds": round(seconds, 3)}
-        is_best = False
-        if val_loader is not None and ((epoch + 1) % t["eval_every"] == 0 or epoch + 1 == t["epochs"]):
-            metrics = scalar_metrics(evaluate(model, task, val_loader, device))
-            row.update({f"val_{k}": v for k, v in metrics.items()})
-            logger.scalars("val", metrics, global_step)
-            if _better(task, metrics[task.main_metric], best):
-                best, is_best = metrics[task.main_metric], True
-        logger.scalars("epoch", {"train_loss": row["train_loss"], "seconds": seconds}, global_step)
-        history.append(row)
-        if is_best or val_loader is None:
-            best_epoch = epoch + 1
-        # last.pt is the record a resume starts from; best.pt and history.csv follow it and are
-        # rebuilt from it on resume when a kill came between the writes (best.pt of the record's
-        # own epoch is a copy of last.pt; history.csv is its history)
-        checkpoint(last, epoch + 1, 0)
-        if is_best or (val_loader is None and rank == 0):
-            checkpoint(best_path, epoch + 1, 0)
-        logger.history(history)
-        msg = f"epoch {epoch + 1}/{t['epochs']}: loss {row['train_loss']:.4f}, {seconds:.1f} s"
-        if val_loader is not None and f"val_{task.main_metric}" in row:
-            msg += f", val {task.main_metric} {row[f'val_{task.main_metric}']:.4f}" + (" (best)" if is_best else "")
-        _print(rank, msg)
-        if stopped:
-            break
+    finally:
+        interrupts.restore()
     logger.close()
+    if interrupts.asked:
+        raise TrainingInterrupted(f"interrupted at step {global_step} ({len(history)} epoch(s) finished); {last} is "
+                                  "saved: continue with the same command and --resume")
 
     results: dict[str, Any] = {"run": str(folder), "epochs_done": len(history), "steps": global_step,
                                "parameters": count_parameters(model),
