@@ -28,7 +28,7 @@ def test_a_truncated_checkpoint_is_named(tmp_path, checkpoint):
     for cut in (10, len(data) // 2, len(data) - 5):
         bad = tmp_path / f"cut{cut}.pt"
         bad.write_bytes(data[:cut])
-        with pytest.raises(ValueError, match=f"checkpoint {bad} is (unreadable|corrupt)"):
+        with pytest.raises(ValueError, match=f"checkpoint {bad} is (unreadable|corrupt|not a PyTorch checkpoint)"):
             load_checkpoint(bad, model=_model())
 
 
@@ -47,7 +47,7 @@ def test_a_bit_flip_in_the_weights_is_caught(tmp_path, checkpoint):
     with pytest.raises(ValueError, match=f"checkpoint {bad} is corrupt: record .* fails its CRC-32 check"):
         load_checkpoint(bad, model=_model())
     load_checkpoint(checkpoint, model=_model())  # the intact copy still loads
-    with pytest.raises(FileNotFoundError, match=r"\(it is a folder\)"):
+    with pytest.raises(ValueError, match=r"is a folder; expected a .pt file"):
         load_checkpoint(tmp_path)
 
 
@@ -94,3 +94,26 @@ def test_one_damaged_file_of_a_hundred_is_listed_and_the_rest_load(tmp_path, cap
     assert len(good) == 99 and all(ds[i]["points"].shape == (2, 16, 3) for i in good)
     with pytest.raises(ValueError, match=victim.name):
         ds[ds.files.index(victim)]
+
+
+def test_checkpoint_errors_say_what_the_file_is(tmp_path, checkpoint):
+    (tmp_path / "empty.pt").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"empty.pt is not a PyTorch checkpoint \(it is empty\)"):
+        load_checkpoint(tmp_path / "empty.pt")
+    (tmp_path / "text.pt").write_text("hello " * 50)
+    with pytest.raises(ValueError, match=r"text.pt is not a PyTorch checkpoint \(its 300 bytes are not a zip archive"):
+        load_checkpoint(tmp_path / "text.pt")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="other.pt is a PyTorch file but not a meteornet checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    import fractions
+
+    torch.save({"x": fractions.Fraction(1, 3)}, tmp_path / "pickled.pt")  # a pickled object: loading it runs code
+    with pytest.raises(ValueError, match="holds Python objects other than tensors .* not written by meteornet") as e:
+        load_checkpoint(tmp_path / "pickled.pt")
+    assert "weights_only=False" not in str(e.value)
+    state = torch.load(checkpoint, weights_only=True)
+    state["format"] = 99
+    torch.save(state, tmp_path / "future.pt")
+    with pytest.raises(ValueError, match="another meteornet version .*format 99"):
+        load_checkpoint(tmp_path / "future.pt")

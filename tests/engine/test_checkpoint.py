@@ -69,7 +69,7 @@ def test_refusals_name_the_file_and_the_difference(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
     bad = tmp_path / "bad.pt"
     bad.write_bytes(path.read_bytes()[:100])
-    with pytest.raises(ValueError, match=r"bad.pt is unreadable \(truncated or corrupt\?\)"):
+    with pytest.raises(ValueError, match=r"bad.pt is not a PyTorch checkpoint \(its 100 bytes are not a zip archive"):
         load_checkpoint(bad)
     other = create_model("faf_toy", grid=0.5)
     with pytest.raises(ValueError, match=r"another configuration:\n  model.grid: 1.0 in the checkpoint, 0.5 here"):
@@ -77,5 +77,5 @@ def test_refusals_name_the_file_and_the_difference(tmp_path):
     with pytest.raises(ValueError, match="does not fit this model"):
         load_checkpoint(path, model=other)
     torch.save({"weights": torch.zeros(2)}, tmp_path / "foreign.pt")
-    with pytest.raises(ValueError, match="foreign.pt is not a meteornet checkpoint"):
+    with pytest.raises(ValueError, match="foreign.pt is a PyTorch file but not a meteornet checkpoint"):
         load_checkpoint(tmp_path / "foreign.pt")

@@ -95,8 +95,10 @@ def _check_archive(path: Path) -> None:
     try:
         with zipfile.ZipFile(path) as z:
             bad = z.testzip()
-    except zipfile.BadZipFile as e:
-        raise ValueError(f"checkpoint {path} is unreadable (truncated or corrupt?): {e}") from None
+    except zipfile.BadZipFile:
+        size = path.stat().st_size
+        what = "it is empty" if size == 0 else f"its {size} bytes are not a zip archive: truncated, or another kind of file"
+        raise ValueError(f"checkpoint {path} is not a PyTorch checkpoint ({what})") from None
     except (OSError, EOFError) as e:
         raise ValueError(f"checkpoint {path} is unreadable ({type(e).__name__}: {e})") from None
     except Exception as e:  # noqa: BLE001 - zlib / struct errors of a damaged archive
@@ -146,9 +148,17 @@ def load_checkpoint(
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises many kinds on a damaged file
-        raise ValueError(f"checkpoint {path} is unreadable (truncated or corrupt?): {e}") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT or "model" not in state:
-        raise ValueError(f"{path} is not a meteornet checkpoint (format {FORMAT})")
+        if "weights_only" in str(e) or "Unsupported global" in str(e):
+            raise ValueError(f"checkpoint {path} holds Python objects other than tensors and plain data, so it was not "
+                             "written by meteornet; it is not loaded (that could run code from the file)") from None
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"checkpoint {path} cannot be read ({first})") from None
+    if not isinstance(state, dict) or "model" not in state or "format" not in state:
+        raise ValueError(f"{path} is a PyTorch file but not a meteornet checkpoint (it lacks the model weights and "
+                         "run record that `meteornet train` / save_checkpoint write)")
+    if state.get("format") != FORMAT:
+        raise ValueError(f"checkpoint {path} was written by another meteornet version (checkpoint format "
+                         f"{state.get('format')}, this version reads {FORMAT})")
     if config is not None:
         stored = state["config"]
         keys = sorted(set(stored) | set(config)) if compare is None else list(compare)
