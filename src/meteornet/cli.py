@@ -56,6 +56,7 @@ def _eval(args: argparse.Namespace) -> int:
         build_model,
         check_flow_reference,
         evaluate,
+        format_metric,
         plain,
         resolve_device,
         scalar_metrics,
@@ -92,7 +93,7 @@ def _eval(args: argparse.Namespace) -> int:
     print(f"{args.checkpoint} on {cfg['data']['name']} {split} ({len(ds)} samples)" + (f", protocol: {protocol}" if protocol else "")
           + (", bfloat16 autocast" if args.bf16 else "") + ":")
     for k, v in scalar_metrics(metrics).items():
-        print(f"  {k:>14}: {v:.4f}" if isinstance(v, float) else f"  {k:>14}: {v}")
+        print(f"  {k:>14}: {format_metric(k, v)}")
     if args.output:
         from pathlib import Path
 

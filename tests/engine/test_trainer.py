@@ -63,7 +63,11 @@ def test_resume_mid_epoch_ends_with_the_uninterrupted_weights(tmp_path):
     state = torch.load(tmp_path / "b" / "last.pt", weights_only=True)
     assert (state["epoch"], state["extra"]["step_in_epoch"], state["step"]) == (1, 1, 3)
     assert not same_weights(weights(tmp_path / "a" / "last.pt"), state["model"])
+    before = state["extra"]["epoch_seconds"]
+    assert before > 0
     fit(tiny_config("seg", tmp_path / "b", *more), resume=True)
+    # the resumed epoch's time counts the part before the interruption too
+    assert float(list(csv.DictReader((tmp_path / "b" / "history.csv").open()))[1]["seconds"]) >= before
     assert same_weights(weights(tmp_path / "a" / "last.pt"), weights(tmp_path / "b" / "last.pt"))
     ha = list(csv.DictReader((tmp_path / "a" / "history.csv").open()))
     hb = list(csv.DictReader((tmp_path / "b" / "history.csv").open()))

@@ -238,6 +238,13 @@ def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float]:
     return {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
+def format_metric(key: str, value: float) -> str:
+    """A metric for printing: counts (``count``, ``num_*``) as integers, the rest to 4 places."""
+    if isinstance(value, int) or key == "count" or key.startswith("num_"):
+        return str(int(round(value)))
+    return f"{value:.4f}"
+
+
 # ----------------------------------------------------------------------------- logging
 
 
@@ -369,6 +376,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     history: list[dict] = []
     best: float | None = None
     best_epoch: int | None = None
+    carried_seconds = 0.0  # a resumed epoch's time before the interruption
     running = [0.0, 0]
     if resume:
         if not last.exists():
@@ -380,6 +388,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         start_epoch, start_step, global_step = state["epoch"], ex["step_in_epoch"], state["step"]
         history, best, running = ex["history"], ex["best"], ex["running"]
         best_epoch = ex.get("best_epoch")
+        carried_seconds = float(ex.get("epoch_seconds", 0.0))
         if rank == 0 and best_epoch is not None and best_epoch == state["epoch"] and start_step == 0:
             _restore_best(last, best_path, best_epoch)
         task.load_state(ex["task"])
@@ -420,7 +429,9 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
             save_checkpoint(path, model=model, config=plain(config), epoch=epoch, step=global_step, optimizer=optimizer,
                             scheduler=scheduler, extra={"step_in_epoch": step_in_epoch, "history": history, "best": best,
                                                         "running": running, "task": task.state(), "world_size": world,
-                                                        "best_epoch": best_epoch})
+                                                        "best_epoch": best_epoch,
+                                                        # a mid-epoch checkpoint carries the epoch's time so far
+                                                        "epoch_seconds": (time.perf_counter() - t0) if step_in_epoch else 0.0})
 
     max_steps = t["max_steps"]
     stopped = False
@@ -433,7 +444,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
             if skip == 0:
                 running = [0.0, 0]
             net.train()
-            t0 = time.perf_counter()
+            t0 = time.perf_counter() - (carried_seconds if epoch == start_epoch and skip else 0.0)
             it = iter(loader)
             bar = None
             if progress:
@@ -530,7 +541,9 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
             results["protocol"] = ds.protocol
         atomic_write_text(folder / "results.json", json.dumps(plain(results), indent=2, allow_nan=True))
         proto = f" (protocol: {ds.protocol})" if getattr(ds, "protocol", None) else ""
-        _print(rank, f"{split}{proto}: " + ", ".join(f"{k} {v:.4f}" for k, v in scalar_metrics(metrics).items() if k != "count"))
+        _print(rank, f"{split}{proto}: " + ", ".join(f"{k} {format_metric(k, v)}" for k, v in scalar_metrics(metrics).items()
+                                                   if k != "count"))
+    _print(rank, f"run folder: {folder}")
     if distributed:
         torch.distributed.barrier()
     return results
