@@ -225,6 +225,7 @@ def test_torchrun_two_processes_match_one_process(tmp_path):
         extra = ("train.max_steps=4",) if name == "half" else ()
         r = subprocess.run(cmd(tmp_path / name, nproc, batch, *extra), env=_env(), capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stderr[-3000:]
+        assert "FutureWarning" not in r.stderr, r.stderr[-3000:]  # no deprecated collective in the synced BatchNorm
         assert torch.load(tmp_path / name / "last.pt", weights_only=True)["step"] == 4
     w = {n: weights(tmp_path / n / "last.pt") for n in runs}
     state = torch.load(tmp_path / "single" / "last.pt", weights_only=True)

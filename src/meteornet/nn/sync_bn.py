@@ -15,18 +15,33 @@ import torch.distributed as dist
 from torch import Tensor, nn
 
 
+class _AllReduceSum(torch.autograd.Function):
+    """Sum over every process, differentiable: the gradient of a sum is the sum of the
+    gradients (torch.distributed.nn.functional.all_reduce is deprecated)."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        out = x.clone()
+        dist.all_reduce(out, op=dist.ReduceOp.SUM)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        g = grad.clone()
+        dist.all_reduce(g, op=dist.ReduceOp.SUM)
+        return g
+
+
 class DistributedBatchNorm1d(nn.BatchNorm1d):
     def forward(self, x: Tensor) -> Tensor:
         if not (self.training and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1):
             return super().forward(x)
         if x.dim() != 2:
             raise ValueError(f"DistributedBatchNorm1d takes (rows, channels), got shape {tuple(x.shape)}")
-        from torch.distributed.nn.functional import all_reduce
-
         C = x.shape[1]
         xd = x.double()  # sums of squares over many rows: accumulate in float64
         n = torch.tensor([float(x.shape[0])], dtype=torch.float64, device=x.device)
-        stats = all_reduce(torch.cat([xd.sum(0), (xd * xd).sum(0), n]))
+        stats = _AllReduceSum.apply(torch.cat([xd.sum(0), (xd * xd).sum(0), n]))
         total = stats[-1]
         mean = stats[:C] / total
         var = (stats[C : 2 * C] / total - mean * mean).clamp_min(0)
