@@ -1,5 +1,8 @@
 import csv
 
+import pytest
+import torch
+
 from meteornet.cli import main
 from meteornet.data.toy import toy_splits
 from meteornet.reproduce.toy import ToyConfig, train_one
@@ -9,8 +12,6 @@ def test_meteornet_toy_learns_the_task():
     """A short training run: MeteorNet-toy separates all four speeds (paper: 100 / 100), at 1
     and at 2 threads (float sums differ with the thread count: 20 epochs reached 94 % train
     accuracy at 1 thread and 100 % at 2, so the budget is 25)."""
-    import torch
-
     train, val = toy_splits(0)
     threads = torch.get_num_threads()
     try:
@@ -32,3 +33,35 @@ def test_cli_writes_the_table(tmp_path, capsys):
     assert all(0 <= float(r["val_acc"]) <= 100 for r in rows)
     assert (out / "toy_table.md").read_text().startswith("Accuracy %")
     assert not list(out.glob("*.tmp"))
+
+
+def test_finished_jobs_are_written_at_once_and_skipped_on_a_rerun(tmp_path, capsys, monkeypatch):
+    """An interrupt loses only the job under way: each finished job is on disk, and a rerun
+    with the same configuration reads it back instead of training it again."""
+    import meteornet.reproduce.toy as toy
+
+    out = tmp_path / "toy"
+    args = ["reproduce", "toy", "--grids", "10", "--epochs", "1", "--seeds", "0", "--out", str(out)]
+    real = toy.train_one
+    calls = []
+
+    def interrupted(name, *a, **k):
+        if name == "minknet_toy":
+            raise KeyboardInterrupt
+        calls.append(name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(toy, "train_one", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        main(args)
+    assert sorted(p.name for p in (out / "jobs").iterdir()) == ["faf_toy_grid10.0_seed0.json", "meteornet_toy_grid-_seed0.json"]
+    monkeypatch.setattr(toy, "train_one", lambda name, *a, **k: calls.append(name) or real(name, *a, **k))
+    calls.clear()
+    assert main(args) == 0
+    assert calls == ["minknet_toy"]  # the two finished jobs were read back
+    text = capsys.readouterr().out
+    assert "finished before" in text and "training 1 epochs" in text
+    # another configuration does not reuse them
+    calls.clear()
+    other = ["reproduce", "toy", "--grids", "10", "--epochs", "2", "--seeds", "0", "--out", str(out)]
+    assert main(other) == 0 and calls == ["meteornet_toy", "faf_toy", "minknet_toy"]

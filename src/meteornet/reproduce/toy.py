@@ -5,7 +5,10 @@ MeteorNet-toy once and FaF-toy and MinkNet-toy at every grid size with the same 
 (Adam, cross-entropy, batch 32, no augmentation), then report the final training and
 validation accuracy (%, evaluated in eval mode on the whole split). Prints our table
 beside the paper's and writes ``toy_results.csv`` (one row per run), ``toy_table.md``
-(means over seeds) and ``toy_config.json`` to the output folder, atomically.
+(means over seeds) and ``toy_config.json`` to the output folder, atomically. Every
+finished job is written at once to ``OUT/jobs/`` (with the configuration it ran under), so
+an interrupted job loses only the job under way and a rerun with the same configuration
+skips the finished ones; each job reports its progress every few epochs.
 """
 
 from __future__ import annotations
@@ -54,13 +57,17 @@ def accuracy(model: torch.nn.Module, data: ToyParticles, batch: int = 500) -> fl
     return 100.0 * hits / len(data)
 
 
-def train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParticles, cfg: ToyConfig, seed: int) -> dict:
+def train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParticles, cfg: ToyConfig, seed: int,
+              log=None) -> dict:
     torch.manual_seed(seed)
     model = create_model(name, **({} if grid is None else {"grid": grid}))
     opt = torch.optim.Adam(model.parameters(), lr=LR[name])
     gen = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
-    for _ in range(cfg.epochs):
+    every = max(1, cfg.epochs // 4)
+    for epoch in range(cfg.epochs):
+        if log is not None and epoch and epoch % every == 0:
+            log(f"  {name} grid {grid or '-'}: epoch {epoch}/{cfg.epochs} ({time.perf_counter() - t0:.0f} s)")
         model.train()
         order = torch.randperm(len(train), generator=gen)
         for i in range(0, len(train), cfg.batch_size):
@@ -83,16 +90,36 @@ def train_one(name: str, grid: float | None, train: ToyParticles, val: ToyPartic
     }
 
 
-def run(cfg: ToyConfig, log=print) -> list[dict]:
+def _job_key(cfg: ToyConfig, name: str, grid: float | None, seed: int) -> dict:
+    """What a finished job's result depends on (a result is reused only under the same)."""
+    return {"model": name, "grid": grid, "seed": seed, "epochs": cfg.epochs, "batch_size": cfg.batch_size,
+            "num_train": cfg.num_train, "num_val": cfg.num_val, "lr": LR[name]}
+
+
+def run(cfg: ToyConfig, log=print, out: Path | None = None) -> list[dict]:
     rows = []
     for seed in cfg.seeds:
         train, val = toy_splits(seed, cfg.num_train, cfg.num_val)
         jobs = [("meteornet_toy", None)] + [(n, g) for n in ("faf_toy", "minknet_toy") for g in cfg.grids]
         for name, grid in jobs:
-            row = train_one(name, grid, train, val, cfg, seed)
+            key = _job_key(cfg, name, grid, seed)
+            path = None if out is None else out / "jobs" / f"{name}_grid{grid or '-'}_seed{seed}.json"
+            row = None
+            if path is not None and path.exists():
+                done = json.loads(path.read_text())
+                if done.get("key") == key:
+                    row = done["row"]
+                    log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} finished before: train {row['train_acc']:6.2f} "
+                        f"val {row['val_acc']:6.2f}")
+            if row is None:
+                log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} training {cfg.epochs} epochs ...")
+                row = train_one(name, grid, train, val, cfg, seed, log)
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    _write_atomic(path, json.dumps({"key": key, "row": row}, indent=2) + "\n")
+                log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} train {row['train_acc']:6.2f} "
+                    f"val {row['val_acc']:6.2f} ({row['seconds']:.1f} s)")
             rows.append(row)
-            log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} train {row['train_acc']:6.2f} "
-                f"val {row['val_acc']:6.2f} ({row['seconds']:.1f} s)")
     return rows
 
 
@@ -131,9 +158,9 @@ def table(rows: list[dict], grids: tuple[float, ...]) -> str:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    from ..utils.atomic import atomic_write_text
+
+    atomic_write_text(path, text)
 
 
 def save(rows: list[dict], cfg: ToyConfig, out: Path) -> None:
@@ -165,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.grids:
         cfg.grids = tuple(float(g) for g in args.grids.split(","))
     t0 = time.perf_counter()
-    rows = run(cfg)
+    rows = run(cfg, log=lambda m: print(m, flush=True), out=Path(args.out))
     print()
     print(table(rows, cfg.grids))
     save(rows, cfg, Path(args.out))
