@@ -92,8 +92,10 @@ def train_one(name: str, grid: float | None, train: ToyParticles, val: ToyPartic
 
 def _job_key(cfg: ToyConfig, name: str, grid: float | None, seed: int) -> dict:
     """What a finished job's result depends on (a result is reused only under the same)."""
+    from .. import __version__
+
     return {"model": name, "grid": grid, "seed": seed, "epochs": cfg.epochs, "batch_size": cfg.batch_size,
-            "num_train": cfg.num_train, "num_val": cfg.num_val, "lr": LR[name]}
+            "num_train": cfg.num_train, "num_val": cfg.num_val, "lr": LR[name], "meteornet": __version__}
 
 
 def run(cfg: ToyConfig, log=print, out: Path | None = None) -> list[dict]:
