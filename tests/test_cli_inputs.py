@@ -54,7 +54,7 @@ def test_predict_options_are_checked(tmp_path, ckpt, capsys):
         assert main([*base, "--output", str(tmp_path / "p.npz"), "--num-points", n]) == 1
         assert f"--num-points must be >= 1, got {n}" in _err(capsys)
     assert main([*base, "--output", str(tmp_path / "p.txt")]) == 1
-    assert "--output" in (err := _err(capsys)) and "must end in .npz" in err and not (tmp_path / "p.txt").exists()
+    assert "--output" in (err := _err(capsys)) and "must end in .npz or .ply" in err and not (tmp_path / "p.txt").exists()
     assert main([*base, "--output", str(tmp_path)]) == 1
     assert "is a folder" in _err(capsys)
     assert main(["predict", "--checkpoint", str(path), "--input", str(tmp_path), frames[0], "--output",
@@ -73,3 +73,20 @@ def test_folders_and_files_are_named_for_what_they_are(tmp_path, ckpt, capsys):
     assert f"raw folder {path} is a file; expected a folder" in _err(capsys)
     assert main(["data", "prepare", "msr_action", "--raw", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 1
     assert "does not exist" in _err(capsys)
+
+
+def test_predict_writes_a_labelled_ply_and_class_names(tmp_path, ckpt, capsys):
+    """A viewer-ready .ply of the newest frame with a label property and the class names in
+    its header; the .npz carries the names too."""
+    plyfile = pytest.importorskip("plyfile")
+    path, frames = ckpt
+    assert main(["predict", "--checkpoint", str(path), "--input", *frames, "--output", str(tmp_path / "p.ply")]) == 0
+    assert main(["predict", "--checkpoint", str(path), "--input", *frames, "--output", str(tmp_path / "p.npz")]) == 0
+    ply = plyfile.PlyData.read(str(tmp_path / "p.ply"))
+    v = ply["vertex"]
+    with np.load(tmp_path / "p.npz") as z:
+        names = z["class_names"].tolist()
+        np.testing.assert_array_equal(np.asarray(v["label"]), z["labels"])
+        np.testing.assert_allclose(np.stack([v["x"], v["y"], v["z"]], 1), z["points_2"])
+    assert names[:2] == ["ground", "building"]
+    assert any(c == f"class 1 {names[1]}" for c in ply.comments)

@@ -106,7 +106,7 @@ def _predict(args: argparse.Namespace) -> int:
     from .engine.predict import predict
     from .utils.paths import need_file, output_file
 
-    output_file(args.output, "--output", (".npz",))
+    output_file(args.output, "--output", (".npz", ".ply"))
     if args.num_points is not None and args.num_points < 1:
         raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
     for f in [*args.input, *(args.backward_flow or [])]:
@@ -200,7 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("predict", help="run a checkpoint on point files (one per frame, oldest first)")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt files, one per frame (or one sequence file)")
-    p.add_argument("--output", required=True, help="an .npz file for the predictions")
+    p.add_argument("--output", required=True, help="an .npz file for the predictions (with class names), or a .ply "
+                   "(segmentation: the newest frame's points with a label property; scene flow: the reference frame's "
+                   "points with flow_x/y/z) for any point-cloud viewer")
     p.add_argument("--num-points", type=int, help="points per frame fed to the model (default: as in training)")
     p.add_argument("--backward-flow", nargs="+", metavar="FILE",
                    help="chained-flow models: the backward scene flow (N, 3) of each frame after the oldest, oldest "

@@ -52,3 +52,19 @@ def test_errors_name_the_file(tmp_path):
     (tmp_path / "bad.npy").write_bytes(b"\x93NUMPY garbage")
     with pytest.raises(ValueError, match=r"bad\.npy is unreadable"):
         read_points(tmp_path / "bad.npy")
+
+
+def test_write_ply_with_vector_and_integer_properties(tmp_path):
+    plyfile = pytest.importorskip("plyfile")
+    from meteornet.data.io import write_ply
+
+    rng = np.random.default_rng(0)
+    pts, flow, lab = rng.random((20, 3)), rng.random((20, 3)), rng.integers(0, 5, 20)
+    write_ply(tmp_path / "a.ply", pts, comments=("hello",), flow=flow, label=lab)
+    ply = plyfile.PlyData.read(str(tmp_path / "a.ply"))
+    v = ply["vertex"]
+    np.testing.assert_allclose(np.stack([v["flow_x"], v["flow_y"], v["flow_z"]], 1), flow.astype(np.float32))
+    np.testing.assert_array_equal(v["label"], lab)
+    assert ply.comments == ["hello"] and len(v) == 20
+    with pytest.raises(ValueError, match="property label has 3 rows for 20 points"):
+        write_ply(tmp_path / "b.ply", pts, label=lab[:3])

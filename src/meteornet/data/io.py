@@ -149,3 +149,39 @@ def read_vectors(path: str | os.PathLike, keys: tuple[str, ...] = ("backward_flo
     if not np.isfinite(arr).all():
         raise ValueError(f"{p}: contains NaN or inf")
     return np.ascontiguousarray(arr, dtype=np.float32)
+
+
+def write_ply(path: str | os.PathLike, points: np.ndarray, comments: tuple[str, ...] = (), **properties: np.ndarray) -> Path:
+    """A binary little-endian PLY of ``points (N, 3)`` with per-point ``properties`` (each
+    ``(N,)``: integer arrays become ``int32``, the rest ``float32``; ``(N, 3)`` arrays become
+    three properties ``<name>_x, _y, _z``), written atomically; ``comments`` go into the
+    header (e.g. the class names of a ``label`` property). Any PLY viewer opens it."""
+    from ..utils.atomic import atomic_write
+
+    pts = np.asarray(points, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {pts.shape}")
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    cols = [pts[:, 0], pts[:, 1], pts[:, 2]]
+    for name, a in properties.items():
+        a = np.asarray(a)
+        if a.shape[0] != len(pts):
+            raise ValueError(f"property {name} has {a.shape[0]} rows for {len(pts)} points")
+        kind = "<i4" if np.issubdtype(a.dtype, np.integer) or a.dtype == bool else "<f4"
+        if a.ndim == 2 and a.shape[1] == 3:
+            for j, axis in enumerate("xyz"):
+                fields.append((f"{name}_{axis}", kind))
+                cols.append(a[:, j])
+        elif a.ndim == 1:
+            fields.append((name, kind))
+            cols.append(a)
+        else:
+            raise ValueError(f"property {name} must be (N,) or (N, 3), got {a.shape}")
+    rec = np.empty(len(pts), dtype=fields)
+    for (name, _), c in zip(fields, cols):
+        rec[name] = c
+    ply_type = {"<f4": "float", "<i4": "int"}
+    header = ["ply", "format binary_little_endian 1.0", *(f"comment {c}" for c in comments),
+              f"element vertex {len(pts)}", *(f"property {ply_type[k]} {n}" for n, k in fields), "end_header"]
+    data = ("\n".join(header) + "\n").encode("ascii") + rec.tobytes()
+    return atomic_write(path, lambda f: f.write(data))

@@ -35,6 +35,22 @@ DATASET_SPLITS: dict[str, tuple[str, ...]] = {
 }
 
 
+def class_names(name: str) -> tuple[str, ...] | None:
+    """The class names of a classification / segmentation dataset, in label order (None when
+    the dataset has none, e.g. scene flow, or labels without names)."""
+    if name == "synthetic_seg":
+        from .synthetic_seg import CLASSES
+    elif name == "synthia":
+        from .synthia import CLASSES
+    elif name == "kitti_seg":
+        from .kitti import CLASSES
+    elif name == "synthetic_action":
+        from .synthetic_action import ACTIONS as CLASSES
+    else:
+        return None
+    return tuple(CLASSES)
+
+
 def dataset_splits(cfg: dict) -> tuple[str, ...]:
     """The splits a real dataset's ``data`` section has (no "val": ``best.pt`` = ``last.pt``).
     Synthia trains on train + 05-FOG by default (the original's ``trainval_raw.txt``), so its

@@ -136,9 +136,16 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     ``.npz`` (key ``backward_flow``) per such frame, oldest first, or ``flow_checkpoint``, a
     two-frame scene-flow model that estimates them (written to the output as
     ``backward_flow_<t>``), as the paper does for Synthia."""
-    from ..data.io import read_vectors
+    from pathlib import Path
 
+    from ..data.io import read_vectors, write_ply
+    from ..data.registry import class_names
+
+    ply = Path(output).suffix.lower() == ".ply"
     main = _Loaded(checkpoint, device, num_points)
+    if ply and main.task.name == "cls":
+        raise ValueError(f"--output {output}: a .ply holds points; {checkpoint} classifies whole sequences (one label): "
+                         "write an .npz")
     T = main.num_frames
     flow_model = None
     if not main.chained and (backward_flow or flow_checkpoint):
@@ -200,7 +207,19 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         with torch.no_grad():
             flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
         result.update(flow=flow.cpu().numpy(), points=np.ascontiguousarray(frames[ref][:, :3]))
-    atomic_savez(output, **result)
+    names = class_names(main.config["data"]["name"]) if main.task.name != "flow" else None
+    if names is not None:
+        result["class_names"] = np.array(names)  # a unicode array: loads without pickle
+    if ply:  # the newest frame (seg) or the reference frame (flow), for any point-cloud viewer
+        comments = tuple(f"class {k} {n}" for k, n in enumerate(names or ()))
+        if main.task.name == "seg":
+            write_ply(output, result["points"] if "points" in result else result[f"points_{T - 1}"],
+                      comments=("label: the predicted class of each point", *comments), label=result["labels"])
+        else:
+            write_ply(output, result["points"], comments=("flow: the predicted scene flow of each point",),
+                      flow=result["flow"])
+    else:
+        atomic_savez(output, **result)
     return result
 
 
