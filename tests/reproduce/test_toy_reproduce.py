@@ -65,3 +65,17 @@ def test_finished_jobs_are_written_at_once_and_skipped_on_a_rerun(tmp_path, caps
     calls.clear()
     other = ["reproduce", "toy", "--grids", "10", "--epochs", "2", "--seeds", "0", "--out", str(out)]
     assert main(other) == 0 and calls == ["meteornet_toy", "faf_toy", "minknet_toy"]
+
+
+def test_faf_toy_repeats_exactly_on_one_thread_and_restores_the_threads():
+    train, val = toy_splits(0, 400, 100)
+    cfg = ToyConfig(epochs=3)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        a = train_one("faf_toy", 10.0, train, val, cfg, 0)
+        b = train_one("faf_toy", 10.0, train, val, cfg, 0)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+    assert (a["train_acc"], a["val_acc"]) == (b["train_acc"], b["val_acc"])

@@ -36,6 +36,10 @@ PAPER = {
     "minknet_toy": {0.05: (76.41, 75.00), 0.1: (76.16, 75.50), 0.5: (89.31, 87.50), 1.0: (79.73, 82.00), 5.0: (59.87, 61.00), 10.0: (51.41, 53.00)},
 }
 LR = {"meteornet_toy": 1e-2, "minknet_toy": 1e-2, "faf_toy": 1e-3}
+#: models trained on one thread: FaF-toy's sparse evaluation accumulates into shared rows, whose
+#: float sums come out in another order from run to run on two threads (measured: train 61.20 vs
+#: 60.55 %, grid 10); on one thread it repeats exactly, and its small ops run faster (16 vs 38 s)
+ONE_THREAD = ("faf_toy",)
 
 
 @dataclass
@@ -59,6 +63,20 @@ def accuracy(model: torch.nn.Module, data: ToyParticles, batch: int = 500) -> fl
 
 def train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParticles, cfg: ToyConfig, seed: int,
               log=None) -> dict:
+    """Train and score one model (``ONE_THREAD`` models on one torch thread, then the
+    caller's thread count is restored)."""
+    if name in ONE_THREAD:
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return _train_one(name, grid, train, val, cfg, seed, log)
+        finally:
+            torch.set_num_threads(threads)
+    return _train_one(name, grid, train, val, cfg, seed, log)
+
+
+def _train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParticles, cfg: ToyConfig, seed: int,
+               log=None) -> dict:
     torch.manual_seed(seed)
     model = create_model(name, **({} if grid is None else {"grid": grid}))
     opt = torch.optim.Adam(model.parameters(), lr=LR[name])
