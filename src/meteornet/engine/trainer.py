@@ -37,7 +37,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from ..config import run_dir, to_yaml
 from ..data.registry import EpochItems, build_dataset
 from ..data.transforms import Augment
-from ..models import count_parameters, create_model, model_defaults
+from ..models import count_parameters, create_model, model_defaults, model_info
 from ..tasks import Task, build_task
 from ..utils.atomic import atomic_write_text
 from .checkpoint import load_checkpoint, save_checkpoint, set_rng_state
@@ -103,14 +103,15 @@ def build_model(config: dict) -> nn.Module:
     m = dict(config["model"])
     name = m.pop("name")
     defaults = model_defaults(name)
+    info = model_info(name)
+    if config.get("task") and info.task != "toy" and info.task != config["task"]:
+        raise ValueError(f"model {name} serves the {info.task} task; the configuration's task is {config['task']}")
     T = config["num_frames"]
     if "num_frames" in defaults:
         if m.setdefault("num_frames", T) != T:
             raise ValueError(f"model.num_frames={m['num_frames']} disagrees with num_frames={T}")
     model = create_model(name, **m)
-    fixed = getattr(model, "num_frames", None)
-    if fixed is None and name.startswith("pointnet2"):
-        fixed = 1
+    fixed = info.frames if info.frames is not None else getattr(model, "num_frames", None)
     if fixed is not None and fixed != T:
         raise ValueError(f"{name} takes {fixed} frame(s); set num_frames={fixed} (got {T})")
     return model

@@ -12,10 +12,12 @@ plain dict in ``model.config``.
 from . import classification, scene_flow, segmentation, toy  # noqa: F401  (registers the models)
 from .classification import MeteorNetCls, PointNet2Cls
 from .registry import (
+    ModelInfo,
     count_parameters,
     create_model,
     list_models,
     model_defaults,
+    model_info,
     register_model,
 )
 from .scene_flow import SceneFlowNet
@@ -28,6 +30,7 @@ __all__ = [
     "MeteorNetSeg",
     "MeteorNetToy",
     "MinkNetToy",
+    "ModelInfo",
     "PointNet2Cls",
     "PointNet2Seg",
     "SceneFlowNet",
@@ -35,5 +38,6 @@ __all__ = [
     "create_model",
     "list_models",
     "model_defaults",
+    "model_info",
     "register_model",
 ]

@@ -109,7 +109,7 @@ class PointNet2Cls(nn.Module):
 _CLS_MLPS = ((32, 32, 64), (64, 64, 128), (128, 128, 256), (256, 512, 1024))
 
 
-@register_model
+@register_model(task="cls")
 def meteornet_cls(
     num_classes: int = 20,
     num_frames: int = 4,
@@ -133,7 +133,7 @@ def meteornet_cls(
                         head, dropout, time_encoding, mode, fps_start)
 
 
-@register_model
+@register_model(task="cls", frames=1)
 def pointnet2_cls(
     num_classes: int = 20,
     in_channels: int = 0,

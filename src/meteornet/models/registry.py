@@ -5,19 +5,45 @@ from __future__ import annotations
 import fnmatch
 import inspect
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from torch import nn
 
 _REGISTRY: dict[str, Callable[..., nn.Module]] = {}
 
 
-def register_model(fn: Callable[..., nn.Module]) -> Callable[..., nn.Module]:
-    """Register a builder under its function name; its keyword defaults are the model's
+@dataclass(frozen=True)
+class ModelInfo:
+    """Registered facts about a model: the task it serves (``cls`` / ``seg`` / ``flow``, or
+    ``toy`` for the grids-versus-points toys) and the number of frames it takes when fixed
+    (None: ``num_frames`` is an option)."""
+
+    task: str
+    frames: int | None = None
+
+
+_INFO: dict[str, ModelInfo] = {}
+
+
+def register_model(fn: Callable[..., nn.Module] | None = None, *, task: str, frames: int | None = None):
+    """Register a builder under its function name, with its :class:`ModelInfo`
+    (``@register_model(task="seg")``); the builder's keyword defaults are the model's
     default configuration (the paper's / original code's hyperparameters)."""
-    if fn.__name__ in _REGISTRY:
-        raise ValueError(f"model {fn.__name__!r} is registered twice")
-    _REGISTRY[fn.__name__] = fn
-    return fn
+
+    def deco(f: Callable[..., nn.Module]) -> Callable[..., nn.Module]:
+        if f.__name__ in _REGISTRY:
+            raise ValueError(f"model {f.__name__!r} is registered twice")
+        _REGISTRY[f.__name__] = f
+        _INFO[f.__name__] = ModelInfo(task, frames)
+        return f
+
+    return deco if fn is None else deco(fn)
+
+
+def model_info(name: str) -> ModelInfo:
+    """The registered :class:`ModelInfo` of a model."""
+    _lookup(name)
+    return _INFO[name]
 
 
 def list_models(pattern: str = "*") -> list[str]:

@@ -186,7 +186,7 @@ class SceneFlowNet(nn.Module):
         return ops.gather(pos, raw).view(B, T * M, T, 3)
 
 
-@register_model
+@register_model(task="flow")
 def meteornet_flow(
     num_frames: int = 3,
     in_channels: int = 3,
@@ -208,7 +208,7 @@ def meteornet_flow(
                         fps_start, npoints, sa_radius, upconv_knn, width, reference)
 
 
-@register_model
+@register_model(task="flow", frames=2)
 def flownet3d(
     in_channels: int = 3,
     radius: tuple = (10.0,),

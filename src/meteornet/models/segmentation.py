@@ -211,7 +211,7 @@ def _seg_builder(size: str):
         f"MeteorNet-seg-{size} for Synthia 4D (12 classes, RGB input): npoint 2048/512/128/64, nsample 32, radius "
         f"[0.98, 0.99, 1.0] m per |dt|, x2/x4/x8 after; mlps {list(map(list, _SEG_MLPS[size]))}; FP {list(map(list, _FP_MLPS))}."
     )
-    return register_model(build)
+    return register_model(build, task="seg")
 
 
 meteornet_seg_s = _seg_builder("s")
@@ -219,7 +219,7 @@ meteornet_seg_m = _seg_builder("m")
 meteornet_seg_l = _seg_builder("l")
 
 
-@register_model
+@register_model(task="seg", frames=1)
 def pointnet2_seg(
     num_classes: int = 12,
     in_channels: int = 3,

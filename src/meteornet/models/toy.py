@@ -222,19 +222,19 @@ def _check_particles(name: str, points: Tensor) -> None:
         raise ValueError(f"{name}: points holds no sequence (batch size B=0); pass at least one")
 
 
-@register_model
+@register_model(task="toy")
 def faf_toy(grid: float = 1.0, channels: int = 16, num_classes: int = 4) -> FaFToy:
     """FaF-toy: two 3x3x3 conv16 over (t, x, y), vertical cells as channels, max pool, fc."""
     return FaFToy(grid, channels, num_classes)
 
 
-@register_model
+@register_model(task="toy")
 def minknet_toy(grid: float = 1.0, channels: int = 16, num_classes: int = 4) -> MinkNetToy:
     """MinkNet-toy: two 3x3x3x3 sparse conv16 on the 4D occupancy, max pool, fc."""
     return MinkNetToy(grid, channels, num_classes)
 
 
-@register_model
+@register_model(task="toy")
 def meteornet_toy(channels: int = 16, num_classes: int = 4, radius: float = 200.0) -> MeteorNetToy:
     """MeteorNet-toy: one Meteor-ind module (MLP [16, 16]) over all pairs, max pool, fc."""
     return MeteorNetToy(channels, num_classes, radius=radius)
