@@ -43,7 +43,10 @@ def _train(args: argparse.Namespace) -> int:
     import os
 
     if int(os.environ.get("RANK", "0")) == 0:
-        print("# resolved configuration\n" + to_yaml(plain(cfg)), flush=True)
+        from .config import run_dir
+
+        shown = {**plain(cfg), "out_dir": str(run_dir(cfg))}  # the folder actually used, not its pattern
+        print("# resolved configuration\n" + to_yaml(shown), flush=True)
     fit(cfg, resume=args.resume)
     return 0
 
