@@ -8,8 +8,8 @@ grouping, 8192 points per frame, in sequences per second (median of the timed ca
 variants of a cell are timed round-robin, so the "vs direct" ratio compares like with like).
 Beside each cell: the floor, i.e. the nominal FLOPs of every linear layer (counted with
 forward hooks, every MLP row computed as the layer table writes it; the network itself
-evaluates some first layers by parts, with fewer FLOPs) divided by the machine's GEMM rate (``--gflops``; 360 GFLOP/s fp32 on
-this machine per shared/research/cpu_kernels.md), and the ratio time / floor. Chained
+evaluates some first layers by parts, with fewer FLOPs) divided by the machine's GEMM rate (``--gflops``; default
+360 GFLOP/s fp32, the rate measured on the 2-core development machine), and the ratio time / floor. Chained
 grouping includes ``ops.chain_flow`` of the input flows on the fly.
 
 The scene: per frame, 8192 points of a 40 m x 40 m lidar-like slab (ground with noise,

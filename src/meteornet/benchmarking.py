@@ -134,7 +134,7 @@ def _kd_spatiotemporal(pts, ptime, centres, ctime, radii, k):
 
 
 N, S, K = 16384, 2048, 32
-R = 0.0458  # mean ~30 points in range on this slab (as in shared/research/cpu_kernels.md)
+R = 0.0458  # a ball of this radius holds ~30 of the slab's points on average
 
 
 class _Peers:
