@@ -6,7 +6,7 @@ For each run of a task's grid: build the model and data exactly as the preset sa
 step time and the implied seconds per epoch beside the run, with the ratio to the task's
 first run. Run it on an otherwise idle machine; these are the figures the README quotes.
 
-    python benchmarks/bench_training.py --task seg [--full] [--steps 10]
+    python benchmarks/bench_training.py --task seg [--full] [--steps 10] [--runs LABEL ...]
 """
 
 from __future__ import annotations
@@ -63,6 +63,7 @@ def main() -> None:
     ap.add_argument("--task", choices=[*GRIDS, "all"], default="all")
     ap.add_argument("--full", action="store_true", help="the longer presets")
     ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--runs", nargs="+", help="only these runs of the grid (by label)")
     args = ap.parse_args()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; median of {args.steps} steps\n")
     for task in (list(GRIDS) if args.task == "all" else [args.task]):
@@ -70,7 +71,7 @@ def main() -> None:
         print(f"| {preset} run | median step s | steps / epoch | s / epoch | ratio |\n|---|---|---|---|---|")
         base = None
         for label, overrides in GRIDS[task]:
-            if label == "zero_flow":
+            if label == "zero_flow" or (args.runs and label not in args.runs):
                 continue
             step, n = time_run(preset, overrides, args.steps)
             base = base or step * n
