@@ -213,8 +213,7 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     if ply:  # the newest frame (seg) or the reference frame (flow), for any point-cloud viewer
         comments = tuple(f"class {k} {n}" for k, n in enumerate(names or ()))
         if main.task.name == "seg":
-            write_ply(output, result["points"] if "points" in result else result[f"points_{T - 1}"],
-                      comments=("label: the predicted class of each point", *comments), label=result["labels"])
+            write_ply(output, result[f"points_{T - 1}"], comments=("label: the predicted class of each point", *comments), label=result["labels"])
         else:
             write_ply(output, result["points"], comments=("flow: the predicted scene flow of each point",),
                       flow=result["flow"])

@@ -7,6 +7,8 @@ import math
 import torch
 from torch import Tensor
 
+from ._validate import _TRUSTED, check_lengths
+
 
 def gather(values: Tensor, idx: Tensor, lengths: Tensor | None = None) -> Tensor:
     """Rows of ``values`` picked by ``idx``, per batch element.
@@ -36,16 +38,12 @@ def gather(values: Tensor, idx: Tensor, lengths: Tensor | None = None) -> Tensor
         raise ValueError(f"values and idx must be on one device, got values on {values.device}, idx on {idx.device}")
     B, N = values.shape[:2]
     S = math.prod(idx.shape[1:])  # indices per cloud (reshape(B, -1) is ambiguous for B = 0)
-    from ._validate import _TRUSTED
-
     if idx.numel() and not _TRUSTED.get():  # inside a network the indices come from its own ops
         lo, hi = int(idx.min()), int(idx.max())
         if lo < 0 or hi >= N:
             bad = lo if lo < 0 else hi
             raise ValueError(f"idx holds {bad}, outside [0, {N}) (the {N} rows of values)")
         if lengths is not None:
-            from ._validate import check_lengths
-
             lens = check_lengths("lengths", lengths, B, N, values.device)
             if lens is not None:
                 over = idx.reshape(B, S) >= lens.to(idx.device).unsqueeze(1)

@@ -391,17 +391,15 @@ def _knn_dense(query, points, k, qlen, plen, chunk) -> tuple[Tensor, Tensor]:
 
 def _knn_result(query, points, idx, d2, qlen=None):
     """As :func:`_finish`: recompute distances only for a gradient or a lower precision.
-    Padded query rows (``m >= qlen[b]``) get index 0 and distance 0, with no gradient."""
+    ``qlen``: the caller's query lengths (None when it gave none): padded query rows, which
+    both backends already give index 0, get distance 0 too, with no gradient."""
     if _needs_grad(query, points) or d2.dtype != points.dtype:
         with trusted_inputs():
             d2 = _sqdist(gather(points, idx), query.unsqueeze(2))
     if qlen is not None:
         M = query.shape[1]
-        pad = torch.arange(M, device=idx.device).view(1, M) >= qlen.to(idx.device).view(-1, 1)
-        if bool(pad.any()):
-            pad = pad.unsqueeze(-1)
-            idx = idx.masked_fill(pad, 0)
-            d2 = torch.where(pad, torch.zeros((), dtype=d2.dtype, device=d2.device), d2)
+        pad = torch.arange(M, device=idx.device).view(1, M, 1) >= qlen.to(idx.device).view(-1, 1, 1)
+        d2 = torch.where(pad, torch.zeros((), dtype=d2.dtype, device=d2.device), d2)
     return KNN(d2, idx)
 
 
@@ -433,7 +431,8 @@ def knn(
     which = _backend.resolve(backend, points.device)
     if which == "torch":
         chunk = _backend.query_chunk(points.shape[0], points.shape[1], 3)
-        return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, chunk), qlen)
+        return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, chunk),
+                           None if query_lengths is None else qlen)
     from . import _numba_kernels as K
 
     B, M = query.shape[:2]
@@ -449,7 +448,7 @@ def knn(
         kernel = K.knn_cloud if par else K.knn_cloud_serial
         for b in range(B):
             kernel(pts[b], plen_l[b], qry[b], qlen_l[b], k, KNN_POINTS_PER_CELL, max_cells, idx_np[b], d2_np[b])
-    return _knn_result(query, points, idx, d2, qlen)
+    return _knn_result(query, points, idx, d2, None if query_lengths is None else qlen)
 
 
 #: target mean occupancy of the kNN grid (measured best of 1/2/4/8 in bench_ops.py).
@@ -467,4 +466,5 @@ def knn_naive(
 ) -> KNN:
     """Reference for :func:`knn`: a dense distance matrix and a stable sort."""
     k, qlen, plen = _parse_knn(query, points, k, query_lengths, point_lengths)
-    return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, None), qlen)
+    return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, None),
+                       None if query_lengths is None else qlen)

@@ -6,26 +6,26 @@ import os
 from pathlib import Path
 
 
+def _need(path: str | os.PathLike, what: str, folder: bool) -> Path:
+    p = Path(path)
+    found, wanted = ("file", "folder") if folder else ("folder", "file")
+    if (p.is_file() if folder else p.is_dir()):
+        raise ValueError(f"{what} {p} is a {found}; expected a {wanted}")
+    if not (p.is_dir() if folder else p.is_file()):
+        raise FileNotFoundError(f"{what} {p} does not exist")
+    return p
+
+
 def need_file(path: str | os.PathLike, what: str) -> Path:
     """``path`` must be an existing file: FileNotFoundError when nothing is there,
     ValueError when it is a folder."""
-    p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"{what} {p} is a folder; expected a file")
-    if not p.is_file():
-        raise FileNotFoundError(f"{what} {p} does not exist")
-    return p
+    return _need(path, what, folder=False)
 
 
 def need_dir(path: str | os.PathLike, what: str) -> Path:
     """``path`` must be an existing folder: FileNotFoundError when nothing is there,
     ValueError when it is a file."""
-    p = Path(path)
-    if p.is_file():
-        raise ValueError(f"{what} {p} is a file; expected a folder")
-    if not p.is_dir():
-        raise FileNotFoundError(f"{what} {p} does not exist")
-    return p
+    return _need(path, what, folder=True)
 
 
 def output_file(path: str | os.PathLike, what: str, suffixes: tuple[str, ...] | None = None) -> Path:
