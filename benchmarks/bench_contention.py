@@ -1,20 +1,23 @@
 """The CPU ops on a busy machine: each op's time idle and while N busy-loop processes compete
 for the cores, for meteornet's threading choices and for the peer libraries.
 
-    python benchmarks/bench_contention.py [--busy N] [--repeats R] [--variants default,omp]
+    python benchmarks/bench_contention.py [--busy N] [--repeats R] [--variants default,serial]
+                                          [--compare-src DIR]
 
-Every (variant, load) cell runs in a fresh child process (Numba's threading layer is fixed
-at its first parallel launch, so variants cannot share a process); the children of one load
-level run one after another while the busy processes spin, and the busy processes are
-stopped (and bounded by a deadline) by this script. Variants:
+Every (variant, load) cell runs in a fresh child process (Numba's threading layer is fixed at
+its first parallel launch, so variants cannot share a process); the children of one load level run one after another while the busy processes spin,
+and the busy processes are stopped (and bounded by a deadline) by this script. Variants:
 
-* ``default``: what the library does when the user sets nothing: Numba's ``omp`` layer (the
-  OpenMP pool torch runs), OpenMP's default wait policy, parallel kernels only above
+* ``default``: what the library does when the user sets nothing: Numba's ``tbb`` threading
+  layer (``workqueue`` where oneTBB does not load), parallel kernels only above
   ``_backend.MIN_PARALLEL_WORK``;
-* ``passive``: the same with ``OMP_WAIT_POLICY=PASSIVE`` in the environment;
-* ``before``: parallel kernels at every size (the library before the size thresholds);
-* ``workqueue``: Numba's ``workqueue`` layer (its own threads, beside torch's), passive OpenMP;
-* ``serial``: one thread (``torch.set_num_threads(1)``: the serial twins of the kernels).
+* ``omp``: the same on Numba's ``omp`` layer (GNU OpenMP, the pool torch runs);
+* ``workqueue``: the same on Numba's ``workqueue`` layer;
+* ``always``: ``default`` with parallel kernels at every size;
+* ``serial``: one thread (``torch.set_num_threads(1)``: the serial twins of the kernels);
+* ``passive``: ``omp`` with ``OMP_WAIT_POLICY=PASSIVE`` in the environment;
+* ``compare``: ``default`` of another checkout of meteornet (``--compare-src DIR``, e.g. a
+  ``git worktree`` of an older commit), to compare two versions side by side in one run.
 
 Prints one table: per op and implementation the median idle and loaded times, the slowdown
 (loaded / idle) and, for meteornet rows, the ratio to the fastest peer idle and loaded.
@@ -33,10 +36,12 @@ import time
 
 VARIANTS = {
     "default": {},
-    "passive": {"OMP_WAIT_POLICY": "PASSIVE"},
-    "before": {"METEORNET_BENCH_ALWAYS_PARALLEL": "1"},
-    "workqueue": {"NUMBA_THREADING_LAYER": "workqueue", "OMP_WAIT_POLICY": "PASSIVE"},
+    "omp": {"NUMBA_THREADING_LAYER": "omp"},
+    "workqueue": {"NUMBA_THREADING_LAYER": "workqueue"},
+    "always": {"METEORNET_BENCH_ALWAYS_PARALLEL": "1"},
     "serial": {"METEORNET_BENCH_THREADS": "1"},
+    "passive": {"NUMBA_THREADING_LAYER": "omp", "OMP_WAIT_POLICY": "PASSIVE"},
+    "compare": {},
 }
 
 
@@ -63,8 +68,13 @@ def _child(variant: str, repeats: int, peers: bool) -> dict:
     small = torch.rand(1, 2048, 3, generator=g) * torch.tensor([1.0, 1.0, 0.2])
     centres = ops.gather(big, ops.farthest_point_sample(big, 2048))
     c32 = small[:, :32]
+    batch = torch.rand(24, 512, 3, generator=g)  # MeteorNet-flow's first layer: B 8 x 3 frames
+    bcentres = ops.gather(batch, ops.farthest_point_sample(batch, 256))
     r_big, r_small = 0.0458, 0.13
     cases = {
+        "fps 24 x 512 -> 256": lambda: ops.farthest_point_sample(batch, 256),
+        "ball query 24 x 256 x 512, k 32": lambda: ops.ball_query(bcentres, batch, 0.2, 32),
+        "knn 24 x 512 -> 256, k 3": lambda: ops.knn(batch, bcentres, 3),
         "fps 16384 -> 2048": lambda: ops.farthest_point_sample(big, 2048),
         "fps 2048 -> 256": lambda: ops.farthest_point_sample(small, 256),
         "ball query 2048 x 16384, k 32": lambda: ops.ball_query(centres, big, r_big, 32),
@@ -105,7 +115,10 @@ def _child(variant: str, repeats: int, peers: bool) -> dict:
         out[name] = {k: statistics.median(v) for k, v in times.items()}
     import numba
 
-    out["_info"] = {"threading_layer": str(numba.threading_layer()) if _launched() else "none", "threads": torch.get_num_threads()}
+    import meteornet
+
+    out["_info"] = {"threading_layer": str(numba.threading_layer()) if _launched() else "none",
+                    "threads": torch.get_num_threads(), "module": os.path.dirname(meteornet.__file__)}
     return out
 
 
@@ -119,8 +132,10 @@ def _launched() -> bool:
         return False
 
 
-def _run_child(variant: str, repeats: int, peers: bool) -> dict:
+def _run_child(variant: str, repeats: int, peers: bool, compare_src: str | None = None) -> dict:
     env = dict(os.environ, **VARIANTS[variant])
+    if variant == "compare":
+        env["PYTHONPATH"] = os.path.join(os.path.abspath(compare_src), "src") + os.pathsep + env.get("PYTHONPATH", "")
     cmd = [sys.executable, __file__, "--child", variant, "--repeats", str(repeats)] + (["--peers"] if peers else [])
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     if res.returncode != 0:
@@ -132,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--busy", type=int, default=os.cpu_count() or 2, help="busy-loop processes under load (default: cores)")
     ap.add_argument("--repeats", type=int, default=15)
-    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--variants", default="default,omp,workqueue,always,serial")
+    ap.add_argument("--compare-src", default=None, help="another meteornet checkout, run as variant 'compare'")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--peers", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -143,6 +159,10 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         ap.error(f"unknown variant(s) {unknown}; choose from {sorted(VARIANTS)}")
+    if args.compare_src and "compare" not in variants:
+        variants.append("compare")
+    if "compare" in variants and not (args.compare_src and os.path.isdir(os.path.join(args.compare_src, "src", "meteornet"))):
+        ap.error("variant 'compare' needs --compare-src DIR, a checkout holding src/meteornet")
     results: dict[str, dict[str, dict]] = {"idle": {}, "loaded": {}}
     for load in ("idle", "loaded"):
         procs = []
@@ -154,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.5)
         try:
             for i, v in enumerate(variants):
-                results[load][v] = _run_child(v, args.repeats, peers=(i == 0))
+                results[load][v] = _run_child(v, args.repeats, peers=(i == 0), compare_src=args.compare_src)
                 print(f"{load}: {v} done ({results[load][v]['_info']})", file=sys.stderr, flush=True)
         finally:
             for p in procs:

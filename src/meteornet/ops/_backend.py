@@ -11,11 +11,21 @@
   switch.
 
 Threads: the parallel Numba kernels use as many threads as ``torch.get_num_threads()``
-(so ``torch.set_num_threads`` governs both). Numba's OpenMP pool, like GNU OpenMP itself,
-is not fork-safe: a forked child of a process that has run a parallel kernel is aborted
-by Numba if it runs one too. The dispatch therefore switches to the serial twin of every
-kernel in such a child (e.g. ``DataLoader`` workers on Linux), and when torch is set to
-one thread.
+(so ``torch.set_num_threads`` governs both), on Numba's ``tbb`` threading layer (Intel
+oneTBB, the ``tbb`` package) where it loads, else on its ``workqueue`` layer; never on
+``omp``, the GNU OpenMP pool torch runs, unless the user asks for it with
+``NUMBA_THREADING_LAYER``. Why (``benchmarks/bench_contention.py``, 2 cores, 6 busy-loop
+processes competing): OpenMP threads busy-wait between parallel regions, and on a machine
+whose cores other processes hold a region then waits for descheduled threads: the kernels on
+``omp`` ran 10-50x slower than idle (a ball query of 2,048 centres in 16,384 points: 96 ms
+instead of 1.9 ms), on ``tbb`` 3.5-5x (the share of a core such a machine gives: one thread
+slows as much), while idle ``tbb`` is as fast as ``omp``. Calls below ``MIN_PARALLEL_WORK``
+run serially whatever the layer.
+
+The ``workqueue`` layer admits one caller at a time and no layer's pool survives a fork:
+the dispatch therefore runs the serial twin of every kernel in a second Python thread that
+calls while another is inside a parallel kernel, in a forked child of a process that has run
+one (e.g. ``DataLoader`` workers on Linux), and when torch is set to one thread.
 """
 
 from __future__ import annotations
@@ -32,16 +42,56 @@ from ._validate import check_choice
 
 BACKENDS = ("auto", "numba", "torch")
 
-#: Numba threading layer of the parallel kernels (unless NUMBA_THREADING_LAYER is set).
-#: ``omp``: GNU OpenMP, the pool torch already runs, so no second set of threads competes
-#: with torch's (measured with 2 busy processes on 2 cores, ``benchmarks/bench_contention.py``:
-#: ``workqueue`` was 1.2-3x slower than ``omp`` there, its threads competing with torch's).
-THREADING_LAYER = "omp"
+#: Numba threading layers tried in order (unless NUMBA_THREADING_LAYER is set): see the
+#: module doc. ``tbb`` needs the ``tbb`` package (installed with meteornet on x86-64).
+THREADING_LAYERS = ("tbb", "workqueue")
+
+
+def load_tbb() -> bool:
+    """Make oneTBB's library loadable for Numba's ``tbb`` layer; True if it is.
+
+    The ``tbb`` wheel puts ``libtbb.so.12`` in ``<prefix>/lib``, which is not on the
+    loader's path outside conda, so Numba's ``tbbpool`` fails to import and Numba silently
+    falls back to another layer. Loading the library first, by its full path and with
+    global symbols, lets ``tbbpool`` bind to it."""
+    import ctypes
+    import importlib
+    import importlib.metadata
+
+    try:
+        files = importlib.metadata.files("tbb") or []
+    except importlib.metadata.PackageNotFoundError:
+        files = []
+    names = ("libtbb.so.12", "libtbb.12.dylib", "tbb12.dll")
+    for f in files:
+        if f.name in names:
+            path = str(f.locate())
+            if os.path.exists(path):
+                if os.name == "nt":
+                    os.add_dll_directory(os.path.dirname(path))
+                try:
+                    ctypes.CDLL(path, mode=getattr(ctypes, "RTLD_GLOBAL", 0))
+                except OSError:
+                    continue
+                break
+    try:
+        importlib.import_module("numba.np.ufunc.tbbpool")
+    except ImportError:
+        return False
+    return True
+
+
+def threading_layer() -> str:
+    """The layer the kernels' first parallel launch asks Numba for (see module doc)."""
+    if os.environ.get("NUMBA_THREADING_LAYER"):
+        return os.environ["NUMBA_THREADING_LAYER"]
+    return "tbb" if load_tbb() else "workqueue"
+
 
 #: smallest amount of work (queries x candidates, or clouds x points x samples) for which the
 #: parallel kernel runs. Chosen from ``bench_contention.py``'s rows on the development machine:
-#: calls of 32 queries were as fast or faster serially, idle and loaded, and collapsed in
-#: parallel under load; calls of thousands of queries gain from threads on an idle machine.
+#: calls of 32 queries were as fast or faster serially, idle and loaded; calls of thousands of
+#: queries gain from threads on an idle machine.
 MIN_PARALLEL_WORK = {"fps": 1 << 20, "ball": 1 << 13, "knn": 1 << 13}
 
 
@@ -87,8 +137,8 @@ def parallel_slot(work: int = 1 << 30, min_work: int = 0):
     the process may run parallel kernels (:func:`use_parallel`), and no other thread of this
     process is inside one: a second thread runs the serial twin instead of waiting, so two
     threads never start two thread teams on the same cores (and Numba's ``workqueue`` layer,
-    which a user may pick with ``NUMBA_THREADING_LAYER``, is never entered twice: it aborts
-    the process on concurrent use)."""
+    the fallback when ``tbb`` does not load, is never entered twice: it aborts the process on
+    concurrent use)."""
     with keep_torch_threads():
         par = work >= min_work and use_parallel() and _parallel_lock.acquire(blocking=False)
         try:

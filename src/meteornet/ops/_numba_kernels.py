@@ -25,20 +25,18 @@ Kernels:
 from __future__ import annotations
 
 import math
-import os
 import warnings
 
 import numba as nb
 import numpy as np
 from numba.core.errors import NumbaPerformanceWarning
 
-from ._backend import THREADING_LAYER
+from ._backend import threading_layer
 
 # The threading layer, chosen before any kernel of this module runs (Numba fixes it at its
 # first launch; even the serial twins, compiled with parallel=True, launch it). A user's
-# NUMBA_THREADING_LAYER wins. See _backend.THREADING_LAYER for why.
-if not os.environ.get("NUMBA_THREADING_LAYER"):
-    nb.config.THREADING_LAYER = THREADING_LAYER
+# NUMBA_THREADING_LAYER wins. See _backend's module doc for why.
+nb.config.THREADING_LAYER = threading_layer()
 
 _JIT = dict(cache=True, nogil=True)
 # "parallel=True but nothing to parallelise" is intended for the serial twins below (the

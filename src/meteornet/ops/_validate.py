@@ -7,6 +7,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -38,9 +39,40 @@ def check_float(name: str, x: object, *, shape: Sequence[int | None], finite: bo
     for axis, (got, want) in enumerate(zip(x.shape, shape)):
         if want is not None and got != want:
             raise ValueError(f"{name} must have size {want} in dim {axis}, got shape {tuple(x.shape)}")
-    if finite and x.numel() and x.device.type != "meta" and not _TRUSTED.get() and not bool(torch.isfinite(x).all()):
+    if finite and x.numel() and x.device.type != "meta" and not _TRUSTED.get() and not all_finite(x):
         raise ValueError(f"{name} contains NaN or inf")
     return x
+
+
+#: dtypes NumPy reads without a copy
+_NUMPY_DTYPES = (torch.float16, torch.float32, torch.float64, torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8)
+
+
+def _as_numpy(x: Tensor):
+    """A NumPy view of a CPU tensor NumPy can read, else None."""
+    if x.device.type == "cpu" and x.dtype in _NUMPY_DTYPES and x.layout == torch.strided:
+        return x.detach().resolve_neg().resolve_conj().numpy()
+    return None
+
+
+def all_finite(x: Tensor) -> bool:
+    """No NaN or inf in ``x``. On CPU by NumPy, one thread: torch's reduction runs as an
+    OpenMP region above 32,768 elements, which on a machine whose cores other processes
+    hold waits for descheduled threads (measured 76 ms instead of 0.09 ms for 49,152 floats
+    with 6 busy processes on 2 cores; NumPy: 0.006 ms either way)."""
+    a = _as_numpy(x)
+    if a is not None:
+        return bool(np.isfinite(a).all())
+    return bool(torch.isfinite(x).all())
+
+
+def min_max(x: Tensor) -> tuple[int, int]:
+    """Smallest and largest value of a non-empty integer tensor (NumPy on CPU, as
+    :func:`all_finite`)."""
+    a = _as_numpy(x)
+    if a is not None:
+        return int(a.min()), int(a.max())
+    return int(x.min()), int(x.max())
 
 
 def check_int_tensor(name: str, x: object, *, shape: Sequence[int], low: int = 0, high: int | None = None) -> Tensor:
@@ -52,7 +84,7 @@ def check_int_tensor(name: str, x: object, *, shape: Sequence[int], low: int = 0
     if tuple(x.shape) != tuple(shape):
         raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
     if x.numel():
-        lo, hi = int(x.min()), int(x.max())
+        lo, hi = min_max(x)
         if lo < low:
             raise ValueError(f"{name} must be >= {low}, got a value of {lo}")
         if high is not None and hi > high:
