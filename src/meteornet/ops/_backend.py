@@ -6,9 +6,15 @@
 * ``"torch"``: pure PyTorch, chunked over queries so memory stays bounded. It runs on
   any device and is the CUDA path (no compile step at install). It computes exactly
   what the naive references compute.
-* ``"auto"`` (default): ``"numba"`` for CPU tensors, ``"torch"`` otherwise. Numba was
-  measured faster on CPU at every size, down to 32 points (README), so there is no size
-  switch.
+* ``"triton"``: the Triton GPU kernels of :mod:`meteornet.ops._triton_kernels` (FPS,
+  ball query, kNN) for CUDA tensors, with the ``[gpu]`` extra; float32 and lower precisions
+  (float64 runs the ``"torch"`` path). On CPU tensors only under Triton's interpreter
+  (``TRITON_INTERPRET=1``), which the tests use.
+* ``"auto"`` (default): ``"numba"`` for CPU tensors, ``"triton"`` for CUDA tensors when
+  triton is installed, ``"torch"`` otherwise; the environment variable
+  ``METEORNET_OPS_BACKEND`` replaces ``"auto"`` by a backend for every call that does not
+  name one (e.g. ``torch`` on a GPU, to compare). Numba was measured faster on CPU at every
+  size, down to 32 points (README), so there is no size switch.
 
 Threads: the parallel Numba kernels use as many threads as ``torch.get_num_threads()``
 (so ``torch.set_num_threads`` governs both), on Numba's ``tbb`` threading layer (Intel
@@ -18,8 +24,8 @@ oneTBB, the ``tbb`` package) where it loads, else on its ``workqueue`` layer; ne
 processes competing): OpenMP threads busy-wait between parallel regions, and on a machine
 whose cores other processes hold a region then waits for descheduled threads: the kernels on
 ``omp`` ran 10-50x slower than idle (a ball query of 2,048 centres in 16,384 points: 96 ms
-instead of 1.9 ms), on ``tbb`` 3.5-5x (the share of a core such a machine gives: one thread
-slows as much), while idle ``tbb`` is as fast as ``omp``. Calls below ``MIN_PARALLEL_WORK``
+instead of 1.9 ms), on ``tbb`` 3.0-5.2x (the peer libraries: 3.3-4.8x), while idle ``tbb``
+is as fast as ``omp``. Calls below ``MIN_PARALLEL_WORK``
 run serially whatever the layer.
 
 The ``workqueue`` layer admits one caller at a time and no layer's pool survives a fork:
@@ -40,7 +46,7 @@ from torch import Tensor
 
 from ._validate import check_choice
 
-BACKENDS = ("auto", "numba", "torch")
+BACKENDS = ("auto", "numba", "torch", "triton")
 
 #: Numba threading layers tried in order (unless NUMBA_THREADING_LAYER is set): see the
 #: module doc. ``tbb`` needs the ``tbb`` package (installed with meteornet on x86-64).
@@ -97,11 +103,36 @@ MIN_PARALLEL_WORK = {"fps": 1 << 20, "ball": 1 << 13, "knn": 1 << 13}
 
 def resolve(backend: str, device: torch.device) -> str:
     check_choice("backend", backend, BACKENDS)
+    if backend == "auto" and os.environ.get("METEORNET_OPS_BACKEND", "auto") != "auto":
+        backend = check_choice("METEORNET_OPS_BACKEND", os.environ["METEORNET_OPS_BACKEND"], BACKENDS)
     if backend == "auto":
-        return "numba" if device.type == "cpu" else "torch"
+        if device.type == "cpu":
+            return "numba"
+        return "triton" if device.type == "cuda" and triton_available() else "torch"
     if backend == "numba" and device.type != "cpu":
         raise ValueError(f"backend='numba' runs on CPU tensors only, got tensors on {device}")
+    if backend == "triton":
+        if not triton_available():
+            raise ValueError("backend='triton' needs the triton package: pip install 'meteornet[gpu]'")
+        if device.type == "cpu" and os.environ.get("TRITON_INTERPRET") != "1":
+            raise ValueError("backend='triton' runs on CUDA tensors, or on CPU tensors under Triton's "
+                             "interpreter (TRITON_INTERPRET=1, for tests)")
+        if device.type not in ("cpu", "cuda"):
+            raise ValueError(f"backend='triton' runs on CUDA tensors, got tensors on {device}")
     return backend
+
+
+_TRITON: bool | None = None
+
+
+def triton_available() -> bool:
+    """Whether ``triton`` imports (the ``[gpu]`` extra); checked once."""
+    global _TRITON
+    if _TRITON is None:
+        import importlib.util
+
+        _TRITON = importlib.util.find_spec("triton") is not None
+    return _TRITON
 
 
 _parallel_pid: int | None = None  # the process that started Numba's thread pool

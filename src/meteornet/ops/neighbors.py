@@ -230,7 +230,22 @@ def _run(q: _Query, backend: str) -> Neighbors:
     which = _backend.resolve(backend, q.points.device)
     if which == "numba":
         return _finish(q, *_numba(q))
+    if which == "triton" and q.points.dtype != torch.float64:
+        return _finish(q, *_triton(q))
     return _finish(q, *_dense(q, _backend.query_chunk(q.points.shape[0], q.points.shape[1], 3)))
+
+
+def _triton(q: _Query) -> tuple[Tensor, Tensor, Tensor]:
+    from . import _triton_kernels as TK
+
+    pts = q.points.detach().float().contiguous()
+    qry = q.query.detach().float().contiguous()
+    r2 = _squared_radii(q, torch.float32, pts.device).contiguous()
+    idx, count = TK.select(qry, q.qtime.contiguous(), q.qlen.contiguous(), pts, q.ptime.contiguous(),
+                           q.plen.contiguous(), r2, q.nsample, ball=True, nearest=q.by_dist)
+    with trusted_inputs():
+        d2 = _sqdist(gather(pts, idx), _query_at_points(qry, gather(q.ptime, idx)))
+    return idx, d2, count
 
 
 # --------------------------------------------------------------------------- public API
@@ -429,7 +444,19 @@ def knn(
     """
     k, qlen, plen = _parse_knn(query, points, k, query_lengths, point_lengths)
     which = _backend.resolve(backend, points.device)
-    if which == "torch":
+    if which == "triton" and points.dtype != torch.float64:
+        from . import _triton_kernels as TK
+
+        pts = points.detach().float().contiguous()
+        qry = query.detach().float().contiguous()
+        B, M = query.shape[:2]
+        zt = torch.zeros((1,), dtype=torch.long, device=pts.device)
+        idx, _ = TK.select(qry.unsqueeze(2), zt, qlen.contiguous(), pts, zt, plen.contiguous(),
+                           torch.zeros((1,), dtype=torch.float32, device=pts.device), k, ball=False, nearest=True)
+        with trusted_inputs():
+            d2 = _sqdist(gather(pts, idx), qry.unsqueeze(2))
+        return _knn_result(query, points, idx, d2, None if query_lengths is None else qlen)
+    if which in ("torch", "triton"):
         chunk = _backend.query_chunk(points.shape[0], points.shape[1], 3)
         return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, chunk),
                            None if query_lengths is None else qlen)

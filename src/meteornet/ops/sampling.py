@@ -107,7 +107,9 @@ def farthest_point_sample(
     which = _backend.resolve(backend, xyz.device)
     if xyz.shape[0] == 0:  # no cloud: no sample
         return torch.zeros((0, npoint), dtype=torch.long, device=xyz.device)
-    if which == "torch":
+    if which == "triton" and xyz.dtype != torch.float64:
+        return _fps_triton(xyz, npoint, lens, counts, starts, lex)
+    if which in ("torch", "triton"):
         return _fps_torch(xyz, npoint, lens, counts, starts, lex)
     from . import _numba_kernels as K
 
@@ -122,6 +124,23 @@ def farthest_point_sample(
         else:
             kernel = K.fps_batch if par else K.fps_batch_serial
             kernel(pts, lens.cpu().numpy(), counts.cpu().numpy(), starts_np, lex, out.numpy())
+    return _repeat_fill(out, counts, npoint)
+
+
+def _fps_triton(xyz, npoint, lens, counts, starts, lex):
+    from . import _triton_kernels as TK
+
+    B, N, _ = xyz.shape
+    x = xyz.detach().float().contiguous()
+    ar = torch.arange(N, device=x.device)
+    if lex:
+        rank = _lex_rank(x)
+        valid = ar.unsqueeze(0) < lens.unsqueeze(1)
+        starts = torch.argmin(torch.where(valid, rank, torch.full_like(rank, N)), dim=1)
+        rank = rank.to(torch.int32).contiguous()
+    else:
+        rank = torch.zeros((1,), dtype=torch.int32, device=x.device)
+    out = TK.fps(x, rank, lens.contiguous(), starts.long().contiguous(), npoint, lex)
     return _repeat_fill(out, counts, npoint)
 
 
