@@ -94,6 +94,43 @@ def time_interleaved(fns, repeats: int, min_seconds: float) -> list[float]:
     return [statistics.median(t) for t in ts]
 
 
+#: the paper's supplementary runtime table (GTX 1080 Ti, batch 1, 8192 points per frame)
+PAPER_SEQ_PER_S = {
+    ("meteornet_seg_m", "direct", 1, 2): 8.0, ("meteornet_seg_m", "chained", 1, 2): 4.1,
+    ("meteornet_seg_m", "direct", 1, 4): 4.3, ("meteornet_seg_m", "chained", 1, 4): 2.8,
+}
+
+
+def profile_train_step(model, pts, rgb, kw, device) -> tuple[float, float | None]:
+    """One forward + backward (cross-entropy to random labels) after a warm-up step, under
+    torch.profiler: its wall time in ms and, on CUDA, the share of it the GPU spent in
+    kernels (a share near 1: GPU-bound; far below: launch- or host-bound)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    model.train()
+
+    def step():
+        out = model(pts, rgb, **kw)
+        loss = torch.nn.functional.cross_entropy(out.flatten(0, -2), torch.zeros(out[..., 0].numel(), dtype=torch.long,
+                                                                                  device=out.device))
+        loss.backward()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+
+    step()
+    acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device.type == "cuda" else [])
+    with profile(activities=acts) as prof:
+        t0 = time.perf_counter()
+        step()
+        wall = time.perf_counter() - t0
+    model.eval()
+    model.zero_grad(set_to_none=True)
+    if device.type != "cuda":
+        return wall * 1e3, None
+    busy_us = sum(e.device_time for e in prof.events() if e.device_type.name == "CUDA")  # kernel time, microseconds
+    return wall * 1e3, busy_us / (wall * 1e6)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", default="meteornet_seg_m")
@@ -107,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
                     "(the original's is 32*T; 32 is direct grouping's)")
     ap.add_argument("--default-malloc", action="store_true", help="do not call meteornet.utils.tune_malloc()")
     ap.add_argument("--device", default="cpu", help="cpu (default) or cuda[:i]")
+    ap.add_argument("--npoints", default=None, help="centres per set-abstraction layer, e.g. 32,16,8,4 (tiny runs)")
+    ap.add_argument("--profile-train", action="store_true",
+                    help="also profile one training step per cell (CUDA): the share of its wall time in GPU kernels")
     args = ap.parse_args(argv)
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
@@ -118,17 +158,20 @@ def main(argv: list[str] | None = None) -> int:
     gen = torch.Generator().manual_seed(0)
     where = torch.cuda.get_device_name(device) if device.type == "cuda" else f"{torch.get_num_threads()} threads"
     print(f"{args.model}, {args.points} points per frame, torch {torch.__version__}, {where}, malloc tuned: {tuned}")
-    head = "| grouping | B | T | seq/s | ms / batch | vs direct | MLP GFLOP | fp32 floor ms | time / floor |"
+    head = "| grouping | B | T | seq/s | ms / batch | vs direct | MLP GFLOP | fp32 floor ms | time / floor | paper 1080 Ti seq/s | x paper |"
     if args.bf16:
         head += " bf16 seq/s | bf16 speed-up | bf16 max abs logit change |"
+    if args.profile_train:
+        head += " train step ms | share in GPU kernels |"
     variants = [("direct", {}), ("chained", {})]
     if args.chained_nsample:
         variants.append((f"chained, nsample {args.chained_nsample}", {"chained_nsample": args.chained_nsample}))
     rows: dict[str, list[str]] = {label: [] for label, _ in variants}
     for T in frames:
         radius = tuple(0.98 + 0.01 * i for i in range(max(T, 3)))
+        sizes = {"npoints": [int(v) for v in args.npoints.split(",")]} if args.npoints else {}
         models = [create_model(args.model, num_frames=T, radius=radius,
-                               grouping="chained" if label.startswith("chained") else "direct", **extra).eval().to(device)
+                               grouping="chained" if label.startswith("chained") else "direct", **sizes, **extra).eval().to(device)
                   for label, extra in variants]
         for B in batches:
             pts, rgb, flow = (x.to(device) for x in scene(gen, B, T, args.points))
@@ -160,11 +203,16 @@ def main(argv: list[str] | None = None) -> int:
                 sec = secs[i]
                 flops = count_flops(model, pts, rgb, **kws[i])
                 floor = flops / (args.gflops * 1e9)
+                paper = PAPER_SEQ_PER_S.get((args.model, label, B, T)) if args.points == 8192 else None
                 row = (f"| {label} | {B} | {T} | {B / sec:.2f} | {sec * 1e3:.0f} | {sec / secs[0]:.2f} | {flops / 1e9:.2f} | "
-                       f"{floor * 1e3:.1f} | {sec / floor:.1f} |")
+                       f"{floor * 1e3:.1f} | {sec / floor:.1f} | {paper or '-'} | "
+                       f"{f'{B / sec / paper:.1f}' if paper else '-'} |")
                 if args.bf16:
                     change = (runs16[i]().float() - runs[i]()).abs().max().item()
                     row += f" {B / secs16[i]:.2f} | {sec / secs16[i]:.2f} | {change:.3f} |"
+                if args.profile_train:
+                    step_ms, share = profile_train_step(model, pts, rgb, kws[i], device)
+                    row += f" {step_ms:.1f} | {'-' if share is None else f'{100 * share:.0f} %'} |"
                 rows[label].append(row)
             print(f"  timed B={B} T={T}", file=sys.stderr, flush=True)
     print(head)

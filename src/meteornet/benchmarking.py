@@ -317,9 +317,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, no torch-backend rows")
     ap.add_argument("--repeats", type=int, default=None, help="minimum calls per implementation")
     ap.add_argument("--markdown", default=None, help="also write the tables to this file")
+    ap.add_argument("--device", default="cpu",
+                    help="cpu (default: the CPU table), cuda[:i] (Triton vs pure torch vs PyTorch3D / torch-cluster), "
+                         "or cpu with --triton-rehearsal")
+    ap.add_argument("--triton-rehearsal", action="store_true",
+                    help="run the GPU table at a tiny size under Triton's interpreter (needs TRITON_INTERPRET=1)")
     args = ap.parse_args(argv)
     repeats = args.repeats or (5 if args.quick else 15)
     min_seconds = 0.3 if args.quick else 1.5
+    device = torch.device(args.device)
+    if device.type == "cuda" or args.triton_rehearsal:
+        import os
+
+        if device.type == "cuda" and not torch.cuda.is_available():
+            ap.error("--device cuda: torch.cuda.is_available() is False on this machine")
+        if args.triton_rehearsal and os.environ.get("TRITON_INTERPRET") != "1":
+            ap.error("--triton-rehearsal needs TRITON_INTERPRET=1 in the environment (set before Python starts)")
+        from .benchmarking_gpu import run
+
+        out = run(device, 2 if args.triton_rehearsal else repeats, tiny=args.triton_rehearsal)
+        _write(args.markdown, out)
+        return 0
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; medians of >= {repeats} round-robin calls", flush=True)
     out = []
     for title, rows in suite(quick=args.quick):
@@ -327,14 +345,18 @@ def main(argv: list[str] | None = None) -> int:
         table = render(title, rows)
         print(table + "\n", flush=True)
         out.append(table)
-    if args.markdown:
+    _write(args.markdown, out)
+    return 0
+
+
+def _write(markdown: str | None, tables: list[str]) -> None:
+    if markdown:
         from pathlib import Path
 
-        path = Path(args.markdown)
+        path = Path(markdown)
         tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text("\n\n".join(out) + "\n")
+        tmp.write_text("\n\n".join(tables) + "\n")
         tmp.replace(path)
-    return 0
 
 
 if __name__ == "__main__":

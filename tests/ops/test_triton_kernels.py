@@ -133,3 +133,20 @@ def test_environment_picks_the_backend_of_auto_calls(monkeypatch):
     monkeypatch.setenv("METEORNET_OPS_BACKEND", "cuda")
     with pytest.raises(ValueError, match="METEORNET_OPS_BACKEND"):
         _backend.resolve("auto", torch.device("cpu"))
+
+
+def test_gpu_ops_benchmark_rehearses_under_the_interpreter(tmp_path):
+    """``bench_ops.py --device cuda``'s table, run at a tiny size under the interpreter: every
+    Triton row identical to the CPU kernels (the script is ready for a GPU)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    md = tmp_path / "ops.md"
+    env = dict(os.environ, TRITON_INTERPRET="1")
+    res = subprocess.run([sys.executable, str(root / "benchmarks" / "bench_ops.py"), "--triton-rehearsal", "--markdown", str(md)],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = [line for line in md.read_text().splitlines() if line.startswith("| meteornet")]
+    assert len(rows) == 10 and all(line.endswith("| identical |") for line in rows), rows
