@@ -91,7 +91,10 @@ def threading_layer() -> str:
     """The layer the kernels' first parallel launch asks Numba for (see module doc)."""
     if os.environ.get("NUMBA_THREADING_LAYER"):
         return os.environ["NUMBA_THREADING_LAYER"]
-    return "tbb" if load_tbb() else "workqueue"
+    for layer in THREADING_LAYERS:
+        if layer != "tbb" or load_tbb():
+            return layer
+    return "workqueue"
 
 
 #: smallest amount of work (queries x candidates, or clouds x points x samples) for which the
