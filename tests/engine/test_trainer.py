@@ -187,6 +187,7 @@ def _env() -> dict:
     return {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
 
 
+@pytest.mark.slow
 def test_sigkill_mid_epoch_then_resume_matches_an_uninterrupted_run(tmp_path):
     subprocess.run(_train_cmd(tmp_path / "full"), check=True, env=_env(), capture_output=True, timeout=600)
     proc = subprocess.Popen(_train_cmd(tmp_path / "killed"), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -213,6 +214,7 @@ def test_sigkill_mid_epoch_then_resume_matches_an_uninterrupted_run(tmp_path):
     assert same_weights(weights(tmp_path / "full" / "last.pt"), weights(last)), f"resumed at (epoch, step in epoch, step) {where}"
 
 
+@pytest.mark.slow
 def test_torchrun_two_processes_match_one_process(tmp_path):
     """DDP (gloo, 2 CPU processes, batch 2 each, BatchNorm statistics over both) against one
     process with batch 4 on the same samples per step. They compute the same gradients up
@@ -295,6 +297,7 @@ def _same_state(a, b):
         assert oa.keys() == ob.keys() and all(torch.equal(oa[k][s], ob[k][s]) for k in oa for s in oa[k]), name
 
 
+@pytest.mark.slow
 def test_a_kill_after_any_write_resumes_to_the_uninterrupted_run(tmp_path, monkeypatch):
     """Kill the run right after each of its writes (config.yaml, last.pt / best.pt /
     history.csv of every epoch end, results.json), resume it, and compare with a run never
@@ -338,6 +341,7 @@ def test_a_kill_after_any_write_resumes_to_the_uninterrupted_run(tmp_path, monke
         _same_state(_run_state(folder), want)
 
 
+@pytest.mark.slow
 def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_130(tmp_path):
     """SIGINT to `meteornet train`: one line saying how to resume, exit code 130, a last.pt
     that a --resume run continues from to the weights of an uninterrupted run."""

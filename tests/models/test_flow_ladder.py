@@ -24,6 +24,7 @@ TINY_B = [*TINY, "data.params.num_points=256", "model.npoints=[128,32,8,4]", "da
           "train.epochs=6", "train.decay_samples=3200"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rung,extra", [("a", TINY), ("b", TINY_B)])
 def test_ladder_rung_learns(tmp_path, rung, extra):
     from meteornet.engine.trainer import fit

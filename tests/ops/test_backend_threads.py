@@ -1,3 +1,4 @@
+import pytest
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +20,7 @@ print(torch.get_num_threads())
 """
 
 
+@pytest.mark.slow
 def test_kernels_leave_torch_threads_alone():
     """Numba's OpenMP layer (shared libgomp) used to reset torch's thread count to
     NUMBA_NUM_THREADS when a cached kernel first ran: a one-thread run silently went on with

@@ -1,6 +1,7 @@
 """The numba kernels are compiled once per machine: a new process loads them from the
 on-disk cache instead of compiling again."""
 
+import pytest
 import subprocess
 import sys
 
@@ -31,6 +32,7 @@ def run() -> dict[str, tuple[int, int]]:
     return {name: (int(h), int(m)) for name, h, m in (line.split() for line in out.strip().splitlines())}
 
 
+@pytest.mark.slow
 def test_second_process_loads_compiled_kernels_from_cache():
     run()  # compiles (or loads) and writes the cache
     stats = run()

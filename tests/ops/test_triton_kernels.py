@@ -13,6 +13,8 @@ pytest.importorskip("triton")
 from meteornet import ops  # noqa: E402
 from meteornet.ops import _backend  # noqa: E402
 
+pytestmark = pytest.mark.slow  # every call runs in Triton's interpreter
+
 
 def _eq(a, b):
     return all(torch.equal(x, y) for x, y in zip(a, b))

@@ -8,17 +8,19 @@ from meteornet.data.toy import toy_splits
 from meteornet.reproduce.toy import ToyConfig, train_one
 
 
+@pytest.mark.slow
 def test_meteornet_toy_learns_the_task():
-    """A short training run: MeteorNet-toy separates all four speeds (paper: 100 / 100), at 1
-    and at 2 threads (float sums differ with the thread count: 20 epochs reached 94 % train
-    accuracy at 1 thread and 100 % at 2, so the budget is 25)."""
+    """The paper's property: MeteorNet-toy separates all four speeds (paper: 100 % train and
+    validation accuracy), at 1 and at 2 threads. Not a tuned budget: training runs until it
+    fits the training set (at most 80 epochs; it took 20-25 when measured, the float sums
+    differing with the thread count), then the validation set must be separated too."""
     train, val = toy_splits(0)
     threads = torch.get_num_threads()
     try:
         for n in (1, 2):
             torch.set_num_threads(n)
-            row = train_one("meteornet_toy", None, train, val, ToyConfig(epochs=25), seed=0)
-            assert row["train_acc"] >= 99.0 and row["val_acc"] >= 99.0, (n, row)
+            row = train_one("meteornet_toy", None, train, val, ToyConfig(epochs=80, until=100.0), seed=0)
+            assert row["train_acc"] == 100.0 and row["val_acc"] >= 99.0, (n, row)
     finally:
         torch.set_num_threads(threads)
 
@@ -35,6 +37,7 @@ def test_cli_writes_the_table(tmp_path, capsys):
     assert not list(out.glob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_finished_jobs_are_written_at_once_and_skipped_on_a_rerun(tmp_path, capsys, monkeypatch):
     """An interrupt loses only the job under way: each finished job is on disk, and a rerun
     with the same configuration reads it back instead of training it again."""

@@ -50,6 +50,9 @@ class ToyConfig:
     grids: tuple[float, ...] = GRIDS
     num_train: int = 2000
     num_val: int = 200
+    #: stop early once the training accuracy (%) reaches this, checked after every epoch
+    #: (None: always ``epochs`` epochs, as the table runs)
+    until: float | None = None
 
 
 def accuracy(model: torch.nn.Module, data: ToyParticles, batch: int = 500) -> float:
@@ -96,6 +99,8 @@ def _train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParti
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+        if cfg.until is not None and accuracy(model, train) >= cfg.until:
+            break
     seconds = time.perf_counter() - t0
     return {
         "model": name,
