@@ -9,8 +9,8 @@ mm, addmm; from torch.profiler, per forward); the time inside each geometric op 
 of the public ``meteornet.ops`` calls: FPS, neighbour search, IDW, gathers, chain_flow); and
 what is left (activation, pooling, concatenation, Python). Against it: the MLP floor (the
 nominal FLOPs of every linear layer at ``--gflops``, as bench_models.py counts them). This is
-the evidence behind the README's statements about the issue-3 goals (fp32 within 2x of the
-floor, bf16 3x faster than fp32, chained within 1.3x of direct).
+the evidence behind docs/benchmarks.md's statements about the speed goals (fp32 within 2x of
+the floor, bf16 3x faster than fp32, chained within 1.3x of direct).
 """
 
 from __future__ import annotations

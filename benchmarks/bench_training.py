@@ -4,7 +4,7 @@ For each run of a task's grid: build the model and data exactly as the preset sa
 (data generated and cached, Numba kernels loaded), then time ``--steps`` optimizer steps
 (data fetch from the cache + forward + loss + backward + Adam step), and print the median
 step time and the implied seconds per epoch beside the run, with the ratio to the task's
-first run. Run it on an otherwise idle machine; these are the figures the README quotes.
+first run. Run it on an otherwise idle machine; these are the figures docs/results.md quotes.
 
     python benchmarks/bench_training.py --task seg [--full] [--steps 10] [--runs LABEL ...]
 """

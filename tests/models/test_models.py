@@ -189,7 +189,7 @@ def test_seg_parameter_counts(size, paper):
     # BN (scale + shift per channel) and the classifier bias are the rest
     bn = sum(p.numel() for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d) for p in m.parameters())
     assert count_parameters(model) == weights + bn + 12
-    assert abs(count_parameters(model) - paper) / paper < 0.07  # README explains the 5% gap
+    assert abs(count_parameters(model) - paper) / paper < 0.07  # docs/models.md explains the 5% gap
 
 
 def test_pointnet2_seg_matches_seg_s_widths():

@@ -14,7 +14,7 @@
   triton is installed, ``"torch"`` otherwise; the environment variable
   ``METEORNET_OPS_BACKEND`` replaces ``"auto"`` by a backend for every call that does not
   name one (e.g. ``torch`` on a GPU, to compare). Numba was measured faster on CPU at every
-  size, down to 32 points (README), so there is no size switch.
+  size, down to 32 points (docs/ops.md), so there is no size switch.
 
 Threads: the parallel Numba kernels use as many threads as ``torch.get_num_threads()``
 (so ``torch.set_num_threads`` governs both), on Numba's ``tbb`` threading layer (Intel
