@@ -52,43 +52,19 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from .data.registry import build_dataset
-    from .engine.checkpoint import load_checkpoint
-    from .engine.trainer import (
-        _loader,
-        build_model,
-        check_flow_reference,
-        evaluate,
-        format_metric,
-        plain,
-        resolve_device,
-        scalar_metrics,
-    )
-    from .tasks import build_task
+    from .engine.run import load_run
+    from .engine.trainer import _loader, check_flow_reference, evaluate, format_metric, plain, scalar_metrics
     from .utils.atomic import atomic_write_text
-
-    from .utils.paths import need_dir, output_file
+    from .utils.paths import output_file
 
     if args.output:
         output_file(args.output, "--output", (".json",))  # refused before the evaluation, not after it
     if args.batch_size is not None and args.batch_size < 1:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
-    state = load_checkpoint(args.checkpoint)
-    cfg = state["config"]
-    if args.data_root:
-        if not cfg["data"].get("root"):
-            raise ValueError(f"--data-root does not apply: {args.checkpoint} was trained on generated data "
-                             f"({cfg['data']['name']}), which has no folder")
-        need_dir(args.data_root, "--data-root")
-        cfg["data"]["root"] = args.data_root
-    model = build_model(cfg)
-    load_checkpoint(args.checkpoint, model=model)
-    dev = resolve_device(args.device)
-    model.to(dev)
-    task = build_task(cfg)
-    task.load_state(state["extra"].get("task", {}))
+    run = load_run(args.checkpoint, args.device, data_root=args.data_root or None, data_root_name="--data-root")
+    cfg, model, task, dev = run.config, run.model, run.task, run.device
     split = args.split or cfg["eval"]["split"]
-    ds = build_dataset(cfg["data"], split, cfg["num_frames"])
+    ds = run.dataset(split)
     check_flow_reference(model, ds)
     metrics = evaluate(model, task, _loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev,
                        bf16=args.bf16)

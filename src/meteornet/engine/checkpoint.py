@@ -166,17 +166,21 @@ def load_checkpoint(
         if diffs:
             raise ValueError(f"checkpoint {path} was written for another configuration:\n  " + "\n  ".join(diffs))
     if model is not None:
-        missing, unexpected = [], []
-        own = model.state_dict()
-        for k, v in state["model"].items():
-            if k not in own:
-                unexpected.append(k)
-            elif own[k].shape != v.shape:
-                unexpected.append(f"{k} (shape {tuple(v.shape)} in the checkpoint, {tuple(own[k].shape)} here)")
-        missing = [k for k in own if k not in state["model"]]
-        if missing or unexpected:
-            raise ValueError(
-                f"checkpoint {path} does not fit this model: missing {missing[:5]}, unexpected {unexpected[:5]}"
-            )
-        model.load_state_dict(state["model"])
+        load_weights(model, state, path)
     return state
+
+
+def load_weights(model: torch.nn.Module, state: dict[str, Any], path: str | os.PathLike = "checkpoint") -> None:
+    """Load a checkpoint already read by :func:`load_checkpoint` into ``model``; raises
+    ``ValueError`` naming ``path`` and the keys when the weights do not fit."""
+    missing, unexpected = [], []
+    own = model.state_dict()
+    for k, v in state["model"].items():
+        if k not in own:
+            unexpected.append(k)
+        elif own[k].shape != v.shape:
+            unexpected.append(f"{k} (shape {tuple(v.shape)} in the checkpoint, {tuple(own[k].shape)} here)")
+    missing = [k for k in own if k not in state["model"]]
+    if missing or unexpected:
+        raise ValueError(f"checkpoint {path} does not fit this model: missing {missing[:5]}, unexpected {unexpected[:5]}")
+    model.load_state_dict(state["model"])

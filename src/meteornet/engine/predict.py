@@ -19,10 +19,8 @@ import numpy as np
 import torch
 
 from .. import ops
-from ..tasks import build_task
 from ..utils.atomic import atomic_savez
-from .checkpoint import load_checkpoint
-from .trainer import build_model, resolve_device
+from .run import load_run
 
 
 def read_frames(paths: list[str | os.PathLike], channels: int = 0) -> list[np.ndarray]:
@@ -72,13 +70,8 @@ class _Loaded:
     """A checkpoint's model (eval mode, on its device), task, config and points per frame."""
 
     def __init__(self, checkpoint: str | os.PathLike, device: str, num_points: int | None):
-        state = load_checkpoint(checkpoint)
-        self.config = state["config"]
-        self.model = build_model(self.config)
-        load_checkpoint(checkpoint, model=self.model)
-        self.device = resolve_device(device)
-        self.model.to(self.device).eval()
-        self.task = build_task(self.config)
+        run = load_run(checkpoint, device)
+        self.config, self.model, self.device, self.task = run.config, run.model, run.device, run.task
         self.num_frames = int(self.config["num_frames"])
         self.channels = _in_channels(self.model)
         self.num_points = num_points or _points_per_frame(self.config)
