@@ -58,6 +58,7 @@ def test_unknown_keys_are_named_with_a_suggestion():
     ],
 )
 def test_bad_values_are_refused(override, message):
+    """Each key's type, range or choices, checked once when the configuration is resolved."""
     with pytest.raises(ConfigError, match=message):
         resolve_config(preset="seg-synthetic-quick", overrides=[override])
 
@@ -88,3 +89,31 @@ def test_missing_file_and_bad_yaml(tmp_path):
 def test_presets_are_plain_yaml():
     p = read_preset("flow-synthetic-quick")
     assert p["model"]["name"] == "meteornet_flow" and p["task"] == "flow"
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("train.threads=abc", "train.threads must be an integer >= 1 or null, got 'abc'"),
+        ("train.deterministic=1", "train.deterministic must be true/false, got 1"),
+        ("train.bn_momentum=2", r"train.bn_momentum must be a number in \[0, 1\] or original, got 2"),
+        ("log.progress=sometimes", "log.progress must be true/false or auto, always or never"),
+        ("data.resample=never", r"data.resample must be 'epoch' \(a fresh point subset per epoch\) or 'fixed'"),
+        ("model.npointz=[8]", r"unknown config key 'model.npointz' for meteornet_seg_s \(did you mean model.npoints\?\)"),
+        ("model.name=meteornet_seg_x", r"model.name 'meteornet_seg_x' is not a registered model \(did you mean meteornet_seg_"),
+        ("train=3", "train must be a mapping, got 3"),
+    ],
+)
+def test_the_schema_names_key_and_expectation(override, message):
+    with pytest.raises(ConfigError, match=message):
+        resolve_config(preset="seg-synthetic-quick", overrides=[override])
+
+
+def test_typed_view_of_a_resolved_config():
+    from meteornet.config import DEFAULTS, RunConfig
+
+    cfg = resolve_config(preset="seg-synthetic-quick", overrides=["train.lr=0.01", "train.threads=2"])
+    typed = RunConfig.from_dict(cfg)
+    assert typed.train.lr == 0.01 and typed.train.threads == 2 and typed.data.name == cfg["data"]["name"]
+    assert typed.model == cfg["model"]
+    assert set(DEFAULTS["train"]) == {f for f in RunConfig().train.__dataclass_fields__}

@@ -17,6 +17,14 @@ A configuration has these sections (see ``DEFAULTS`` for every key)::
 Overrides are ``section.key=value`` with YAML values (``train.lr=1e-3``,
 ``model.npoints=[512,128,32,8]``, ``data.params.noise=0.0``). Unknown keys are errors
 that name the key and its closest valid spelling.
+
+The schema is typed: :class:`RunConfig` and its section dataclasses give every key's type,
+range or choices and default (``DEFAULTS`` is derived from them). :func:`resolve_config`
+checks a configuration against them once, at the entry (``model.*`` against the registered
+model's own options), and returns the plain dict that checkpoints store;
+``RunConfig.from_dict`` gives the same values as attributes. Dataclasses rather than
+OmegaConf: the checks need only the standard library, and the stored form stays a plain,
+``weights_only``-loadable dict.
 """
 
 from __future__ import annotations
@@ -24,58 +32,180 @@ from __future__ import annotations
 import copy
 import difflib
 import re
+import types
+from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 TASKS = ("cls", "seg", "flow")
 
-DEFAULTS: dict[str, Any] = {
-    "name": "run",
-    "task": None,
-    "seed": 0,
-    "num_frames": None,
-    "out_dir": "runs/{name}",
-    "model": {"name": None},
-    "data": {
-        "name": None,
-        "root": None,  # folder of a prepared real dataset
-        "train_size": None,  # generated datasets: sequences per split
-        "val_size": None,
-        "test_size": None,
-        "data_seed": 0,
-        "ignore_index": -1,  # seg: the label of points left out of the loss and the metrics  # which generated dataset (independent of the training seed)
-        "params": {},  # the dataset's own options (e.g. num_points, noise)
-        "clip_stride": 1,  # classification: training clips of num_frames frames at this stride (evaluation: every clip)
-        "augment": {},  # see meteornet.data.transforms.Augment
-        "cache": "memory",  # memory | none | a folder (items written once, read after)
-        "resample": "epoch",  # real datasets' training points: a fresh subset per epoch (the originals) | fixed
-    },
-    "train": {
-        "epochs": 10,
-        "batch_size": 8,
-        "lr": 1e-3,
-        "lr_decay": 0.7,
-        "decay_samples": 200_000,  # lr x lr_decay every this many training samples
-        "lr_min": 1e-5,
-        "bn_momentum": 0.1,  # BatchNorm momentum: a number, or "original" (0.5 halved every decay_samples, >= 0.01)
-        "weight_decay": 0.0,
-        "grad_clip": None,
-        "num_workers": 0,
-        "checkpoint_every": 0,  # also checkpoint every this many steps (0: at epoch ends only)
-        "eval_every": 1,  # epochs
-        "deterministic": False,
-        "threads": None,  # torch threads (None: leave as is)
-        "device": "auto",  # auto | cpu | cuda | cuda:N
-        "class_weights": "auto",  # seg: 1/log(1.2 + freq) from the training labels; or none
-        "init_from": None,  # a checkpoint whose model weights start this run (fine-tuning)
-        "sync_bn": True,  # under torchrun: BatchNorm statistics over all processes
-        "max_steps": None,  # stop after this many optimizer steps (tests, smoke runs)
-    },
-    "eval": {"split": "test", "batch_size": None,
-             "absent_classes": "predicted"},  # seg: classes absent from the truth: predicted -> 0 | all (the released Synthia eval) | skip
-    "log": {"progress": "auto", "tensorboard": "auto", "csv": True},
-}
+def _opt(default: Any = None, **check: Any) -> Any:
+    """A field with a default and the checks of :func:`_check_value` (``min``, ``gt``, ``max``)."""
+    if isinstance(default, (dict, list)):
+        return field(default_factory=lambda: copy.deepcopy(default), metadata=check)
+    return field(default=default, metadata=check)
+
+
+@dataclass
+class DataConfig:
+    name: str | None = None
+    root: str | None = None  # folder of a prepared real dataset
+    train_size: int | None = _opt(None, min=1)  # generated datasets: sequences per split
+    val_size: int | None = _opt(None, min=1)
+    test_size: int | None = _opt(None, min=1)
+    data_seed: int = 0  # which generated dataset (independent of the training seed)
+    ignore_index: int = -1  # seg: the label of points left out of the loss and the metrics
+    params: dict = _opt({})  # the dataset's own options (e.g. num_points, noise)
+    clip_stride: int = _opt(1, min=1)  # classification: training clips of num_frames frames at this stride
+    augment: dict = _opt({})  # see meteornet.data.transforms.Augment
+    cache: str = "memory"  # memory | none | a folder (items written once, read after)
+    # real datasets' training points: a fresh subset per epoch (the originals) | fixed
+    resample: Literal["epoch", "fixed"] = _opt("epoch", say="'epoch' (a fresh point subset per epoch) or 'fixed'")
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = _opt(10, min=1)
+    batch_size: int = _opt(8, min=1)
+    lr: float = _opt(1e-3, gt=0)
+    lr_decay: float = _opt(0.7, gt=0)
+    decay_samples: float = _opt(200_000, gt=0)  # lr x lr_decay every this many training samples
+    lr_min: float = _opt(1e-5, gt=0)
+    # BatchNorm momentum: a number, or "original" (0.5 halved every decay_samples, >= 0.01)
+    bn_momentum: float | Literal["original"] = _opt(0.1, min=0, max=1)
+    weight_decay: float = _opt(0.0, min=0)
+    grad_clip: float | None = _opt(None, gt=0)
+    num_workers: int = _opt(0, min=0)
+    checkpoint_every: int = _opt(0, min=0)  # also checkpoint every this many steps (0: at epoch ends only)
+    eval_every: int = _opt(1, min=1)  # epochs
+    deterministic: bool = False
+    threads: int | None = _opt(None, min=1)  # torch threads (None: leave as is)
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    class_weights: Literal["auto", "none"] = _opt("auto", say="'auto' or 'none'")  # seg: 1/log(1.2 + freq) from the training labels; or none
+    init_from: str | None = None  # a checkpoint whose model weights start this run (fine-tuning)
+    sync_bn: bool = True  # under torchrun: BatchNorm statistics over all processes
+    max_steps: int | None = _opt(None, min=1)  # stop after this many optimizer steps (tests, smoke runs)
+
+
+@dataclass
+class EvalConfig:
+    split: Literal["train", "val", "test"] = "test"
+    batch_size: int | None = _opt(None, min=1)
+    # seg: classes absent from the truth: predicted -> 0 | all (the released Synthia eval) | skip
+    absent_classes: Literal["predicted", "all", "skip"] = "predicted"
+
+
+@dataclass
+class LogConfig:
+    progress: bool | Literal["auto", "always", "never"] = "auto"
+    tensorboard: bool | Literal["auto"] = "auto"
+    csv: bool = True
+
+
+@dataclass
+class RunConfig:
+    """The typed schema of a run configuration. :func:`resolve_config` checks every key of
+    every section against it once (type, range, choices; unknown keys with the closest valid
+    spelling) and returns the plain dict that checkpoints store; ``RunConfig.from_dict(cfg)``
+    gives the same values as attributes. ``model`` is the network's own options, checked
+    against :func:`meteornet.models.model_defaults` of ``model.name``."""
+
+    name: str = "run"
+    task: str | None = None  # cls | seg | flow (checked by validate_config)
+    seed: int = 0
+    num_frames: int | None = _opt(None, min=1)  # given to the model (if it takes it) and the data
+    out_dir: str = "runs/{name}"
+    model: dict = _opt({"name": None})
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    @classmethod
+    def from_dict(cls, cfg: dict[str, Any]) -> "RunConfig":
+        check_schema(cfg)
+        return cls(**{k: _SECTIONS[k](**v) if k in _SECTIONS else v for k, v in cfg.items()})
+
+
+_SECTIONS = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "log": LogConfig}
+
+DEFAULTS: dict[str, Any] = asdict(RunConfig())
+
+
+def _type_name(hint: Any) -> str:
+    if get_origin(hint) is Literal:
+        return " or ".join(repr(a) for a in get_args(hint))
+    if get_origin(hint) in (Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(hint))
+    return {type(None): "null", int: "an integer", float: "a number", bool: "true/false", str: "a string",
+            dict: "a mapping", list: "a list"}.get(hint, str(hint))
+
+
+def _fits(value: Any, hint: Any) -> bool:
+    origin = get_origin(hint)
+    if origin is Literal:
+        return isinstance(value, str) and value in get_args(hint)
+    if origin in (Union, types.UnionType):
+        return any(_fits(value, a) for a in get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, hint)
+
+
+def _describe(hint: Any, check: dict) -> str:
+    """What a value must be, in words: "an integer >= 1", "a positive number", "train, val or test"."""
+    if get_origin(hint) is Literal:
+        c = [str(a) for a in get_args(hint)]
+        return c[0] if len(c) == 1 else ", ".join(c[:-1]) + " or " + c[-1]
+    if get_origin(hint) in (Union, types.UnionType):
+        return " or ".join(_describe(a, check) for a in get_args(hint) if a is not type(None)) + (
+            " or null" if type(None) in get_args(hint) else "")
+    if hint in (int, float):
+        word = "an integer" if hint is int else "a number"
+        if check.get("gt") == 0 and hint is float:
+            return "a positive number"
+        if "min" in check and "max" in check:
+            return f"{word} in [{check['min']}, {check['max']}]"
+        if "min" in check:
+            return f"{word} >= {check['min']}"
+        if "gt" in check:
+            return f"{word} > {check['gt']}"
+        return word
+    return _type_name(hint)
+
+
+def _check_value(path: str, value: Any, hint: Any, check: dict) -> None:
+    bad = not _fits(value, hint)
+    if not bad and isinstance(value, (int, float)) and not isinstance(value, bool):
+        bad = (("min" in check and value < check["min"]) or ("gt" in check and not value > check["gt"])
+               or ("max" in check and value > check["max"]))
+    if bad:
+        raise ConfigError(f"{path} must be {check.get('say') or _describe(hint, check)}, got {value!r}")
+
+
+def check_schema(cfg: dict[str, Any]) -> None:
+    """Every key of ``cfg`` against :class:`RunConfig` (see there); raises ConfigError naming
+    the key, what it must be and what it is."""
+    for cls, section, prefix in [(RunConfig, cfg, "")] + [(c, cfg.get(k, {}), f"{k}.") for k, c in _SECTIONS.items()]:
+        hints = get_type_hints(cls)
+        known = {f.name: f for f in fields(cls)}
+        if not isinstance(section, dict):
+            raise ConfigError(f"{prefix.rstrip('.')} must be a mapping, got {section!r}")
+        for k, v in section.items():
+            if k not in known:
+                close = difflib.get_close_matches(str(k), list(known), n=1)
+                raise ConfigError(f"unknown config key '{prefix}{k}'" + (f" (did you mean {prefix}{close[0]}?)" if close else ""))
+            if cls is RunConfig and k in _SECTIONS:
+                continue
+            _check_value(f"{prefix}{k}", v, hints[k], dict(known[k].metadata))
+
 
 PRESET_DIR = "presets"
 
@@ -197,6 +327,10 @@ def resolve_config(
 
 
 def validate_config(cfg: dict[str, Any]) -> None:
+    """The checks of a resolved configuration, once, at the entry: the schema
+    (:func:`check_schema`), then what a run needs (task, model, data, frames) and the model's
+    own options against its registered defaults."""
+    check_schema(cfg)
     if cfg["task"] not in TASKS:
         raise ConfigError(f"task must be one of {', '.join(TASKS)}, got {cfg['task']!r}")
     if not cfg["model"].get("name"):
@@ -206,29 +340,28 @@ def validate_config(cfg: dict[str, Any]) -> None:
     nf = cfg["num_frames"]
     if not isinstance(nf, int) or isinstance(nf, bool) or nf < 1:
         raise ConfigError(f"num_frames must be an integer >= 1, got {nf!r}")
-    t = cfg["train"]
-    for key in ("epochs", "batch_size"):
-        if not isinstance(t[key], int) or t[key] < 1:
-            raise ConfigError(f"train.{key} must be an integer >= 1, got {t[key]!r}")
-    for key in ("lr", "lr_decay", "decay_samples", "lr_min"):
-        if not isinstance(t[key], (int, float)) or t[key] <= 0:
-            raise ConfigError(f"train.{key} must be a positive number, got {t[key]!r}")
-    bm = t["bn_momentum"]
-    if bm != "original" and (isinstance(bm, bool) or not isinstance(bm, (int, float)) or not 0 <= bm <= 1):
-        raise ConfigError(f"train.bn_momentum must be a number in [0, 1] or 'original', got {bm!r}")
-    if not isinstance(t["num_workers"], int) or t["num_workers"] < 0:
-        raise ConfigError(f"train.num_workers must be an integer >= 0, got {t['num_workers']!r}")
-    if not isinstance(t["checkpoint_every"], int) or t["checkpoint_every"] < 0:
-        raise ConfigError(f"train.checkpoint_every must be an integer >= 0, got {t['checkpoint_every']!r}")
-    if t["class_weights"] not in ("auto", "none"):
-        raise ConfigError(f"train.class_weights must be 'auto' or 'none', got {t['class_weights']!r}")
-    if cfg["data"]["resample"] not in ("epoch", "fixed"):
-        raise ConfigError(f"data.resample must be 'epoch' (a fresh point subset per epoch) or 'fixed', "
-                          f"got {cfg['data']['resample']!r}")
-    if cfg["eval"]["absent_classes"] not in ("predicted", "all", "skip"):
-        raise ConfigError(f"eval.absent_classes must be predicted, all or skip, got {cfg['eval']['absent_classes']!r}")
-    if cfg["eval"]["split"] not in ("train", "val", "test"):
-        raise ConfigError(f"eval.split must be train, val or test, got {cfg['eval']['split']!r}")
+    _check_model_options(cfg["model"], cfg["task"])
+
+
+def _check_model_options(model: dict[str, Any], task: str) -> None:
+    """``model.*`` keys against the registered model's options (closest spelling named), after
+    the model's task against the configuration's."""
+    from .models.registry import list_models, model_defaults, model_info
+
+    name = model["name"]
+    if name not in list_models():
+        close = difflib.get_close_matches(str(name), list_models(), n=1)
+        raise ConfigError(f"model.name {name!r} is not a registered model" + (f" (did you mean {close[0]}?)" if close else "")
+                          + f"; available: {', '.join(list_models())}")
+    info = model_info(name)
+    if info.task != "toy" and info.task != task:
+        raise ConfigError(f"model {name} serves the {info.task} task; the configuration's task is {task}")
+    options = model_defaults(name)
+    for k in model:
+        if k != "name" and k not in options:
+            close = difflib.get_close_matches(str(k), list(options), n=1)
+            raise ConfigError(f"unknown config key 'model.{k}' for {name}" + (f" (did you mean model.{close[0]}?)" if close else "")
+                              + f"; options: {', '.join(sorted(options))}")
 
 
 def run_dir(cfg: dict[str, Any]) -> Path:

@@ -167,10 +167,10 @@ def test_build_model_checks_frames():
     cfg = tiny_config("seg", Path("unused"), "model.name=pointnet2_seg", "model.mlps=[[8,8],[8,16],[16,16],[16,16]]")
     with pytest.raises(ValueError, match="pointnet2_seg takes 1 frame"):
         build_model(cfg)
-    cfg = tiny_config("seg", Path("unused"), "model.name=meteornet_cls", "model.npoints=[32,16,8]",
-                      "model.mlps=[[8,8],[8,16],[16,16],[16,32]]")
+    # refused once, when the configuration is resolved
     with pytest.raises(ValueError, match="model meteornet_cls serves the cls task; the configuration's task is seg"):
-        build_model(cfg)
+        tiny_config("seg", Path("unused"), "model.name=meteornet_cls", "model.npoints=[32,16,8]",
+                    "model.mlps=[[8,8],[8,16],[16,16],[16,32]]")
 
 
 def _train_cmd(out: Path, *more: str) -> list[str]:
