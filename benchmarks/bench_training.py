@@ -20,7 +20,7 @@ import torch
 from meteornet.config import resolve_config
 from meteornet.data.registry import EpochItems, build_dataset
 from meteornet.data.transforms import Augment
-from meteornet.engine.trainer import EpochSampler, _loader, build_model
+from meteornet.engine.build import EpochSampler, build_model, make_loader
 from meteornet.reproduce.synthetic import GRIDS, PRESET
 from meteornet.tasks import build_task
 
@@ -38,16 +38,16 @@ def time_run(preset: str, overrides: list[str], steps: int) -> tuple[float, int]
     steps_per_epoch = len(sampler) // bs
     opt = torch.optim.Adam(model.parameters(), lr=cfg["train"]["lr"])
     model.train()
-    for _ in _loader(data, bs, sampler):  # one pass: every item generated and cached
+    for _ in make_loader(data, bs, sampler):  # one pass: every item generated and cached
         pass
     times = []
-    it = iter(_loader(data, bs, sampler))
+    it = iter(make_loader(data, bs, sampler))
     for k in range(steps + 2):
         t0 = time.perf_counter()
         try:
             batch = next(it)
         except StopIteration:
-            it = iter(_loader(data, bs, sampler))
+            it = iter(make_loader(data, bs, sampler))
             batch = next(it)
         loss = task.loss(task.forward(model, batch), batch)
         opt.zero_grad(set_to_none=True)

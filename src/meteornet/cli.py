@@ -53,7 +53,8 @@ def _train(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     from .engine.run import load_run
-    from .engine.trainer import _loader, check_flow_reference, evaluate, format_metric, plain, scalar_metrics
+    from .engine.build import check_flow_reference, make_loader
+    from .engine.trainer import evaluate, format_metric, plain, scalar_metrics
     from .utils.atomic import atomic_write_text
     from .utils.paths import output_file
 
@@ -66,7 +67,7 @@ def _eval(args: argparse.Namespace) -> int:
     split = args.split or cfg["eval"]["split"]
     ds = run.dataset(split)
     check_flow_reference(model, ds)
-    metrics = evaluate(model, task, _loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev,
+    metrics = evaluate(model, task, make_loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev,
                        bf16=args.bf16)
     protocol = getattr(ds, "protocol", None)
     print(f"{args.checkpoint} on {cfg['data']['name']} {split} ({len(ds)} samples)" + (f", protocol: {protocol}" if protocol else "")

@@ -46,7 +46,7 @@ def load_run(path: str | os.PathLike, device: str | torch.device = "cpu", *, dat
     runs trained on generated data, which have no folder; ``data_root_name`` names the
     argument in the messages, e.g. ``--data-root``)."""
     from ..tasks import build_task
-    from .trainer import build_model, resolve_device
+    from .build import build_model, resolve_device
 
     state = load_checkpoint(path)
     config = state["config"]

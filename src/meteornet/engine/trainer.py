@@ -27,17 +27,18 @@ import math
 import os
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, DistributedSampler
+from torch.utils.data import DataLoader
 
 from ..config import run_dir, to_yaml
 from ..data.registry import EpochItems, build_dataset
 from ..data.transforms import Augment
-from ..models import count_parameters, create_model, model_defaults, model_info
+from ..models import count_parameters
 from ..tasks import Task, build_task
 from ..utils.atomic import atomic_write_text
 from .checkpoint import load_checkpoint, save_checkpoint, set_rng_state
@@ -94,105 +95,18 @@ def plain(x: Any) -> Any:
     return x
 
 
-# ----------------------------------------------------------------------------- building
-
-
-def build_model(config: dict) -> nn.Module:
-    """``create_model(model.name, **rest)``, with the run's ``num_frames`` given to models
-    that take it (and checked against those that take a fixed number)."""
-    m = dict(config["model"])
-    name = m.pop("name")
-    defaults = model_defaults(name)
-    info = model_info(name)
-    if config.get("task") and info.task != "toy" and info.task != config["task"]:
-        raise ValueError(f"model {name} serves the {info.task} task; the configuration's task is {config['task']}")
-    T = config["num_frames"]
-    if "num_frames" in defaults:
-        if m.setdefault("num_frames", T) != T:
-            raise ValueError(f"model.num_frames={m['num_frames']} disagrees with num_frames={T}")
-    model = create_model(name, **m)
-    fixed = info.frames if info.frames is not None else getattr(model, "num_frames", None)
-    if fixed is not None and fixed != T:
-        raise ValueError(f"{name} takes {fixed} frame(s); set num_frames={fixed} (got {T})")
-    return model
-
-
-def check_flow_reference(model: nn.Module, dataset: torch.utils.data.Dataset) -> None:
-    """Refuse a scene-flow model whose reference frame is not the one the dataset's flow
-    belongs to (``model.reference`` vs the dataset's ``reference``): it would be trained or
-    scored against another frame's flow."""
-    want, have = getattr(dataset, "reference", None), getattr(model, "reference", None)
-    if want is not None and have is not None and want != have:
-        raise ValueError(f"{type(dataset).__name__}'s flow is that of its {want.replace('_', '-')} frame "
-                         f"(reference={want!r}), the model estimates it for its {have.replace('_', '-')} frame; "
-                         f"set model.reference={want}")
-
-
-class EpochSampler(DistributedSampler):
-    """A :class:`DistributedSampler` (one process: ``num_replicas=1``) that yields
-    ``(index, epoch)`` keys for :class:`meteornet.data.registry.EpochItems` and can skip
-    the first ``start`` samples of its epoch (resuming mid-epoch)."""
-
-    def __init__(self, dataset, num_replicas: int, rank: int, shuffle: bool, seed: int, drop_last: bool):
-        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last)
-        self.start = 0
-
-    def __iter__(self):
-        keys = [(int(i), self.epoch) for i in super().__iter__()]
-        return iter(keys[self.start :])
-
-    def __len__(self) -> int:
-        return self.num_samples - self.start
-
-
-def _collate(items: list[dict]) -> dict:
-    return torch.utils.data.default_collate(items)
-
-
-def _loader(dataset, batch_size: int, sampler=None, num_workers: int = 0, drop_last: bool = False) -> DataLoader:
-    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=num_workers,
-                      collate_fn=_collate, drop_last=drop_last, persistent_workers=num_workers > 0,
-                      generator=torch.Generator().manual_seed(0))  # never draws from the global RNG
-
-
-def _to(batch: dict, device: torch.device) -> dict:
-    return {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(name)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"train.device={name} but CUDA is not available")
-    return dev
-
-
-def lr_factor(step: int, config: dict, world_size: int = 1) -> float:
-    """The original schedule: lr x ``lr_decay`` every ``decay_samples`` training samples,
-    never below ``lr_min``."""
-    t = config["train"]
-    samples = step * t["batch_size"] * world_size
-    return max(t["lr_decay"] ** (samples // t["decay_samples"]), t["lr_min"] / t["lr"])
-
-
-def bn_momentum(step: int, config: dict, world_size: int = 1) -> float:
-    """BatchNorm momentum at ``step``: a number from ``train.bn_momentum`` as given, or
-    ``"original"``, the schedule of the original PointNet++ / FlowNet3D / MeteorNet code
-    (TF decay ``min(0.99, 1 - 0.5 * 0.5^(samples // decay_samples))``, i.e. a PyTorch
-    momentum of 0.5, halved every ``decay_samples`` training samples, never below 0.01)."""
-    t = config["train"]
-    m = t.get("bn_momentum", 0.1)
-    if m != "original":
-        return float(m)
-    samples = step * t["batch_size"] * world_size
-    return max(0.01, 0.5 * 0.5 ** (samples // t["decay_samples"]))
-
-
-def _set_bn_momentum(model: torch.nn.Module, momentum: float) -> None:
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-            m.momentum = momentum
+# building: see build.py (re-exported here for the callers that import it from this module)
+from .build import (  # noqa: E402
+    EpochSampler,
+    bn_momentum,
+    build_model,
+    check_flow_reference,
+    lr_factor,
+    make_loader,
+    resolve_device,
+    set_bn_momentum,
+    to_device,
+)
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -229,7 +143,7 @@ def evaluate(model: nn.Module, task: Task, loader, device: torch.device, progres
 
         it = tqdm(loader, desc="eval", leave=False, dynamic_ncols=True)
     for batch in it:
-        batch = _to(batch, device)
+        batch = to_device(batch, device)
         meter.update(task.forward(model, batch), batch)
     model.train(was)
     return meter.compute()
@@ -316,6 +230,99 @@ def _better(task: Task, new: float, old: float | None) -> bool:
     return new > old if task.higher_is_better else new < old
 
 
+@dataclass
+class Record:
+    """The resumable record of a run (stored in every checkpoint's ``extra``)."""
+
+    global_step: int = 0
+    history: list[dict] = field(default_factory=list)
+    best: float | None = None
+    best_epoch: int | None = None
+    running: list = field(default_factory=lambda: [0.0, 0])  # loss sum and steps of the current epoch
+
+
+@dataclass
+class Loop:
+    """What an epoch of training needs: the network (``net``: DDP-wrapped under torchrun),
+    its optimizer and schedule, the task, the loader and its sampler."""
+
+    config: dict
+    model: nn.Module
+    net: nn.Module
+    task: Task
+    optimizer: torch.optim.Optimizer
+    scheduler: Any
+    loader: DataLoader
+    sampler: EpochSampler
+    device: torch.device
+    world: int
+    distributed: bool
+    logger: Any
+    last: Path
+    steps_per_epoch: int
+    progress: bool
+    interrupts: Any
+    checkpoint: Any = None  # checkpoint(path, epoch, step_in_epoch)
+
+
+def train_one_epoch(loop: Loop, rec: Record, epoch: int, skip: int) -> tuple[bool, int]:
+    """Steps ``skip .. steps_per_epoch - 1`` of ``epoch`` (``skip`` > 0 when resuming mid-epoch).
+    Returns ``(stopped, steps done in the epoch)``; stopped: ``train.max_steps`` reached or an
+    interrupt asked for. Raises :class:`NonFiniteLossError` on a non-finite loss."""
+    t = loop.config["train"]
+    model, task, optimizer = loop.model, loop.task, loop.optimizer
+    it = iter(loop.loader)
+    bar = None
+    if loop.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=loop.steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
+    stopped, k = False, skip - 1
+    for k in range(skip, loop.steps_per_epoch):
+        batch = to_device(next(it), loop.device)
+        set_bn_momentum(model, bn_momentum(rec.global_step, loop.config, loop.world))
+        out = task.forward(loop.net, batch)
+        loss = task.loss(out, batch)
+        bad = (~torch.isfinite(loss.detach())).float().reshape(1)  # on the loss's device (NCCL needs CUDA tensors)
+        if loop.distributed:
+            torch.distributed.all_reduce(bad)
+        if bad.item():
+            loop.logger.close()
+            kept = f"the last good checkpoint {loop.last} is kept" if loop.last.exists() else "no checkpoint was written yet"
+            raise NonFiniteLossError(
+                f"loss is {loss.item()} at epoch {epoch + 1}, step {k + 1} (global step {rec.global_step + 1}); "
+                f"stopped without saving: {kept}. Lower train.lr or set train.grad_clip."
+            )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if t["grad_clip"]:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), float(t["grad_clip"]))
+        optimizer.step()
+        loop.scheduler.step()
+        rec.global_step += 1
+        rec.running[0] += float(loss.detach())
+        rec.running[1] += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{rec.running[0] / rec.running[1]:.4f}", lr=f"{optimizer.param_groups[0]['lr']:.2e}")
+        if rec.global_step % 50 == 0:
+            loop.logger.scalars("train", {"loss": float(loss.detach()), "lr": optimizer.param_groups[0]["lr"]}, rec.global_step)
+        if (t["max_steps"] is not None and rec.global_step >= t["max_steps"]) or loop.interrupts.asked:
+            stopped = True
+        if t["checkpoint_every"] and rec.global_step % t["checkpoint_every"] == 0 and k + 1 < loop.steps_per_epoch:
+            loop.checkpoint(loop.last, epoch, k + 1)
+        if stopped:
+            break
+    if bar is not None:
+        bar.close()
+    return stopped, k + 1
+
+
+def validate(model: nn.Module, task: Task, loader, device: torch.device) -> dict[str, float]:
+    """The scalar validation metrics of ``model`` (``task.main_metric`` among them)."""
+    return scalar_metrics(evaluate(model, task, loader, device))
+
+
 def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None = None) -> dict[str, Any]:
     """Train as ``config`` says (see :mod:`meteornet.config`); return the final results
     (also written to ``results.json``). ``resume=True`` continues from ``last.pt`` of the
@@ -373,12 +380,9 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     optimizer = torch.optim.Adam(model.parameters(), lr=t["lr"], weight_decay=t["weight_decay"])
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, config, world))
 
-    start_epoch, start_step, global_step = 0, 0, 0
-    history: list[dict] = []
-    best: float | None = None
-    best_epoch: int | None = None
+    start_epoch, start_step = 0, 0
+    rec = Record()
     carried_seconds = 0.0  # a resumed epoch's time before the interruption
-    running = [0.0, 0]
     if resume:
         if not last.exists():
             raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
@@ -386,12 +390,11 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         ex = state["extra"]
-        start_epoch, start_step, global_step = state["epoch"], ex["step_in_epoch"], state["step"]
-        history, best, running = ex["history"], ex["best"], ex["running"]
-        best_epoch = ex.get("best_epoch")
+        start_epoch, start_step = state["epoch"], ex["step_in_epoch"]
+        rec = Record(state["step"], ex["history"], ex["best"], ex.get("best_epoch"), ex["running"])
         carried_seconds = float(ex.get("epoch_seconds", 0.0))
-        if rank == 0 and best_epoch is not None and best_epoch == state["epoch"] and start_step == 0:
-            _restore_best(last, best_path, best_epoch)
+        if rank == 0 and rec.best_epoch is not None and rec.best_epoch == state["epoch"] and start_step == 0:
+            _restore_best(last, best_path, rec.best_epoch)
         task.load_state(ex["task"])
         if ex.get("world_size", 1) != world:
             raise ValueError(f"{last} was written by {ex.get('world_size', 1)} process(es); resume it with as many (now {world})")
@@ -412,107 +415,68 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     sampler = EpochSampler(train_set, world, rank, shuffle=True, seed=seed, drop_last=True)
     bs = t["batch_size"]
-    loader = _loader(train_set, bs, sampler, t["num_workers"], drop_last=True)
+    loader = make_loader(train_set, bs, sampler, t["num_workers"], drop_last=True)
     if len(sampler) < bs:
         raise ValueError(f"train.batch_size={bs} exceeds the {len(sampler)} training samples per process")
     steps_per_epoch = len(sampler) // bs
     eval_bs = config["eval"]["batch_size"] or bs
-    val_loader = _loader(val_set, eval_bs) if val_set is not None else None
+    val_loader = make_loader(val_set, eval_bs) if val_set is not None else None
     logger = _Logger(folder, config, rank)
-    if resume and history:
-        logger.history(history)  # a kill after last.pt but before history.csv: the record is last.pt's
+    if resume and rec.history:
+        logger.history(rec.history)  # a kill after last.pt but before history.csv: the record is last.pt's
     progress = _show_progress(config, rank)
     _print(rank, f"{config['model']['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
                  f"{steps_per_epoch} steps per epoch x {t['epochs']} epochs; device {device}, {world} process(es)")
 
+    epoch_t0 = [0.0]
+
     def checkpoint(path: Path, epoch: int, step_in_epoch: int) -> None:
         if rank == 0:
-            save_checkpoint(path, model=model, config=plain(config), epoch=epoch, step=global_step, optimizer=optimizer,
-                            scheduler=scheduler, extra={"step_in_epoch": step_in_epoch, "history": history, "best": best,
-                                                        "running": running, "task": task.state(), "world_size": world,
-                                                        "best_epoch": best_epoch,
+            save_checkpoint(path, model=model, config=plain(config), epoch=epoch, step=rec.global_step, optimizer=optimizer,
+                            scheduler=scheduler, extra={"step_in_epoch": step_in_epoch, "history": rec.history,
+                                                        "best": rec.best, "running": rec.running, "task": task.state(),
+                                                        "world_size": world, "best_epoch": rec.best_epoch,
                                                         # a mid-epoch checkpoint carries the epoch's time so far
-                                                        "epoch_seconds": (time.perf_counter() - t0) if step_in_epoch else 0.0})
+                                                        "epoch_seconds": (time.perf_counter() - epoch_t0[0]) if step_in_epoch else 0.0})
 
-    max_steps = t["max_steps"]
-    stopped = False
     interrupts = _Interrupts(active=not distributed)
+    loop = Loop(config, model, net, task, optimizer, scheduler, loader, sampler, device, world, distributed, logger, last,
+                steps_per_epoch, progress, interrupts, checkpoint)
     try:
         for epoch in range(start_epoch, t["epochs"]):
             sampler.set_epoch(epoch)
             skip = start_step if epoch == start_epoch else 0
             sampler.start = skip * bs
             if skip == 0:
-                running = [0.0, 0]
+                rec.running = [0.0, 0]
             net.train()
-            t0 = time.perf_counter() - (carried_seconds if epoch == start_epoch and skip else 0.0)
-            it = iter(loader)
-            bar = None
-            if progress:
-                from tqdm.auto import tqdm
-
-                bar = tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
-            for k in range(skip, steps_per_epoch):
-                batch = _to(next(it), device)
-                _set_bn_momentum(model, bn_momentum(global_step, config, world))
-                out = task.forward(net, batch)
-                loss = task.loss(out, batch)
-                bad = (~torch.isfinite(loss.detach())).float().reshape(1)  # on the loss's device (NCCL needs CUDA tensors)
-                if distributed:
-                    torch.distributed.all_reduce(bad)
-                if bad.item():
-                    logger.close()
-                    kept = f"the last good checkpoint {last} is kept" if last.exists() else "no checkpoint was written yet"
-                    raise NonFiniteLossError(
-                        f"loss is {loss.item()} at epoch {epoch + 1}, step {k + 1} (global step {global_step + 1}); "
-                        f"stopped without saving: {kept}. Lower train.lr or set train.grad_clip."
-                    )
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if t["grad_clip"]:
-                    torch.nn.utils.clip_grad_norm_(model.parameters(), float(t["grad_clip"]))
-                optimizer.step()
-                scheduler.step()
-                global_step += 1
-                running[0] += float(loss.detach())
-                running[1] += 1
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{running[0] / running[1]:.4f}", lr=f"{optimizer.param_groups[0]['lr']:.2e}")
-                if global_step % 50 == 0:
-                    logger.scalars("train", {"loss": float(loss.detach()), "lr": optimizer.param_groups[0]["lr"]}, global_step)
-                if (max_steps is not None and global_step >= max_steps) or interrupts.asked:
-                    stopped = True
-                if t["checkpoint_every"] and global_step % t["checkpoint_every"] == 0 and k + 1 < steps_per_epoch:
-                    checkpoint(last, epoch, k + 1)
-                if stopped:
-                    break
-            if bar is not None:
-                bar.close()
-            if stopped and k + 1 < steps_per_epoch:
-                checkpoint(last, epoch, k + 1)
+            epoch_t0[0] = time.perf_counter() - (carried_seconds if epoch == start_epoch and skip else 0.0)
+            stopped, done = train_one_epoch(loop, rec, epoch, skip)
+            if stopped and done < steps_per_epoch:
+                checkpoint(last, epoch, done)
                 break
-            seconds = time.perf_counter() - t0
-            row: dict[str, Any] = {"epoch": epoch + 1, "step": global_step, "train_loss": running[0] / max(running[1], 1),
+            seconds = time.perf_counter() - epoch_t0[0]
+            row: dict[str, Any] = {"epoch": epoch + 1, "step": rec.global_step,
+                                   "train_loss": rec.running[0] / max(rec.running[1], 1),
                                    "lr": optimizer.param_groups[0]["lr"], "seconds": round(seconds, 3)}
             is_best = False
             if val_loader is not None and ((epoch + 1) % t["eval_every"] == 0 or epoch + 1 == t["epochs"]):
-                metrics = scalar_metrics(evaluate(model, task, val_loader, device))
+                metrics = validate(model, task, val_loader, device)
                 row.update({f"val_{k}": v for k, v in metrics.items()})
-                logger.scalars("val", metrics, global_step)
-                if _better(task, metrics[task.main_metric], best):
-                    best, is_best = metrics[task.main_metric], True
-            logger.scalars("epoch", {"train_loss": row["train_loss"], "seconds": seconds}, global_step)
-            history.append(row)
+                logger.scalars("val", metrics, rec.global_step)
+                if _better(task, metrics[task.main_metric], rec.best):
+                    rec.best, is_best = metrics[task.main_metric], True
+            logger.scalars("epoch", {"train_loss": row["train_loss"], "seconds": seconds}, rec.global_step)
+            rec.history.append(row)
             if is_best or val_loader is None:
-                best_epoch = epoch + 1
+                rec.best_epoch = epoch + 1
             # last.pt is the record a resume starts from; best.pt and history.csv follow it and are
             # rebuilt from it on resume when a kill came between the writes (best.pt of the record's
             # own epoch is a copy of last.pt; history.csv is its history)
             checkpoint(last, epoch + 1, 0)
             if is_best or (val_loader is None and rank == 0):
                 checkpoint(best_path, epoch + 1, 0)
-            logger.history(history)
+            logger.history(rec.history)
             msg = f"epoch {epoch + 1}/{t['epochs']}: loss {row['train_loss']:.4f}, {seconds:.1f} s"
             if val_loader is not None and f"val_{task.main_metric}" in row:
                 msg += f", val {task.main_metric} {row[f'val_{task.main_metric}']:.4f}" + (" (best)" if is_best else "")
@@ -523,10 +487,11 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         interrupts.restore()
     logger.close()
     if interrupts.asked:
-        raise TrainingInterrupted(f"interrupted at step {global_step} ({len(history)} epoch(s) finished); {last} is "
+        raise TrainingInterrupted(f"interrupted at step {rec.global_step} ({len(rec.history)} epoch(s) finished); {last} is "
                                   "saved: continue with the same command and --resume")
 
-    results: dict[str, Any] = {"run": str(folder), "epochs_done": len(history), "steps": global_step,
+    history = rec.history
+    results: dict[str, Any] = {"run": str(folder), "epochs_done": len(history), "steps": rec.global_step,
                                "parameters": count_parameters(model),
                                "train_seconds": round(sum(r["seconds"] for r in history), 3),
                                "seconds_per_epoch": round(sum(r["seconds"] for r in history) / max(len(history), 1), 3)}
@@ -536,7 +501,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         final = build_model(config).to(device)
         load_checkpoint(ck, model=final, map_location=device)
         ds = build_dataset(config["data"], split, T)
-        metrics = evaluate(final, task, _loader(ds, eval_bs), device, progress=progress)
+        metrics = evaluate(final, task, make_loader(ds, eval_bs), device, progress=progress)
         results.update({"checkpoint": ck.name, "split": split, "metrics": plain(metrics)})
         if getattr(ds, "protocol", None):
             results["protocol"] = ds.protocol

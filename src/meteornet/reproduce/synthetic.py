@@ -37,7 +37,8 @@ from torch import nn
 
 from ..config import resolve_config
 from ..data.registry import build_dataset
-from ..engine.trainer import _loader, evaluate, fit, plain
+from ..engine.build import make_loader
+from ..engine.trainer import evaluate, fit, plain
 from ..tasks import build_task
 from ..utils.atomic import atomic_write_text
 
@@ -79,7 +80,7 @@ class ZeroFlow(nn.Module):
 def zero_flow_metrics(cfg: dict) -> dict:
     """The zero-flow baseline's metrics on the run's evaluation split."""
     ds = build_dataset(cfg["data"], cfg["eval"]["split"], cfg["num_frames"])
-    return plain(evaluate(ZeroFlow(), build_task(cfg), _loader(ds, 8), torch.device("cpu")))
+    return plain(evaluate(ZeroFlow(), build_task(cfg), make_loader(ds, 8), torch.device("cpu")))
 
 
 def _finished(folder: Path) -> dict | None:

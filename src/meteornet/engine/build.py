@@ -1,0 +1,112 @@
+"""Building a run from its configuration: the network, the data loaders and sampler, the
+device, the learning-rate and BatchNorm-momentum schedules. Used by :func:`fit`,
+:func:`meteornet.engine.run.load_run`, the CLI and the benchmarks."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, DistributedSampler
+
+from ..models import create_model, model_defaults, model_info
+
+
+def build_model(config: dict) -> nn.Module:
+    """``create_model(model.name, **rest)``, with the run's ``num_frames`` given to models
+    that take it (and checked against those that take a fixed number)."""
+    m = dict(config["model"])
+    name = m.pop("name")
+    defaults = model_defaults(name)
+    info = model_info(name)
+    if config.get("task") and info.task != "toy" and info.task != config["task"]:
+        raise ValueError(f"model {name} serves the {info.task} task; the configuration's task is {config['task']}")
+    T = config["num_frames"]
+    if "num_frames" in defaults:
+        if m.setdefault("num_frames", T) != T:
+            raise ValueError(f"model.num_frames={m['num_frames']} disagrees with num_frames={T}")
+    model = create_model(name, **m)
+    fixed = info.frames if info.frames is not None else getattr(model, "num_frames", None)
+    if fixed is not None and fixed != T:
+        raise ValueError(f"{name} takes {fixed} frame(s); set num_frames={fixed} (got {T})")
+    return model
+
+
+def check_flow_reference(model: nn.Module, dataset: torch.utils.data.Dataset) -> None:
+    """Refuse a scene-flow model whose reference frame is not the one the dataset's flow
+    belongs to (``model.reference`` vs the dataset's ``reference``): it would be trained or
+    scored against another frame's flow."""
+    want, have = getattr(dataset, "reference", None), getattr(model, "reference", None)
+    if want is not None and have is not None and want != have:
+        raise ValueError(f"{type(dataset).__name__}'s flow is that of its {want.replace('_', '-')} frame "
+                         f"(reference={want!r}), the model estimates it for its {have.replace('_', '-')} frame; "
+                         f"set model.reference={want}")
+
+
+class EpochSampler(DistributedSampler):
+    """A :class:`DistributedSampler` (one process: ``num_replicas=1``) that yields
+    ``(index, epoch)`` keys for :class:`meteornet.data.registry.EpochItems` and can skip
+    the first ``start`` samples of its epoch (resuming mid-epoch)."""
+
+    def __init__(self, dataset, num_replicas: int, rank: int, shuffle: bool, seed: int, drop_last: bool):
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last)
+        self.start = 0
+
+    def __iter__(self):
+        keys = [(int(i), self.epoch) for i in super().__iter__()]
+        return iter(keys[self.start :])
+
+    def __len__(self) -> int:
+        return self.num_samples - self.start
+
+
+def _collate(items: list[dict]) -> dict:
+    return torch.utils.data.default_collate(items)
+
+
+def make_loader(dataset, batch_size: int, sampler=None, num_workers: int = 0, drop_last: bool = False) -> DataLoader:
+    """A DataLoader of ``dataset`` that never draws from the global RNG (the order is the
+    sampler's)."""
+    return DataLoader(dataset, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=num_workers,
+                      collate_fn=_collate, drop_last=drop_last, persistent_workers=num_workers > 0,
+                      generator=torch.Generator().manual_seed(0))
+
+
+def to_device(batch: dict, device: torch.device) -> dict:
+    return {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` (CUDA if available), ``cpu``, ``cuda``, ``cuda:N``; refuses CUDA where there is none."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"train.device={name} but CUDA is not available")
+    return dev
+
+
+def lr_factor(step: int, config: dict, world_size: int = 1) -> float:
+    """The original schedule: lr x ``lr_decay`` every ``decay_samples`` training samples,
+    never below ``lr_min``."""
+    t = config["train"]
+    samples = step * t["batch_size"] * world_size
+    return max(t["lr_decay"] ** (samples // t["decay_samples"]), t["lr_min"] / t["lr"])
+
+
+def bn_momentum(step: int, config: dict, world_size: int = 1) -> float:
+    """BatchNorm momentum at ``step``: a number from ``train.bn_momentum`` as given, or
+    ``"original"``, the schedule of the original PointNet++ / FlowNet3D / MeteorNet code
+    (TF decay ``min(0.99, 1 - 0.5 * 0.5^(samples // decay_samples))``, i.e. a PyTorch
+    momentum of 0.5, halved every ``decay_samples`` training samples, never below 0.01)."""
+    t = config["train"]
+    m = t.get("bn_momentum", 0.1)
+    if m != "original":
+        return float(m)
+    samples = step * t["batch_size"] * world_size
+    return max(0.01, 0.5 * 0.5 ** (samples // t["decay_samples"]))
+
+
+def set_bn_momentum(model: torch.nn.Module, momentum: float) -> None:
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.momentum = momentum
