@@ -154,7 +154,7 @@ def test_flatten_roundtrip(gen):
 def test_bad_inputs(gen):
     xyz = cloud(gen, 1, 20)
     t = torch.zeros(1, 20, dtype=torch.long)
-    with pytest.raises(ValueError, match="radius must be non-decreasing"):
+    with pytest.raises(ValueError, match="radius must be positive and non-decreasing"):
         MeteorModule(4, [0.3, 0.2], 8, 0, (8,))
     with pytest.raises(ValueError, match="variant must be 'ind' or 'rel'"):
         MeteorModule(4, [0.3], 8, 0, (8,), variant="both")

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from ..nn import SampledSet, SetAbstraction
-from ..ops._validate import check_float
+from ..ops._validate import check_float, check_radii
 
 
 def param_dtype(module: nn.Module) -> torch.dtype | None:
@@ -51,13 +51,11 @@ def check_sequence(
 
 def radius_list(radius: Sequence[float], num_frames: int, name: str = "radius") -> list[float]:
     """A radius per |dt| < num_frames, from a list that must cover them all."""
-    radii = [float(r) for r in radius]
+    radii = check_radii(name, list(radius), non_decreasing=True)
     if len(radii) < num_frames:
         raise ValueError(
             f"{name} has {len(radii)} entries but {num_frames} frames need one per time offset 0..{num_frames - 1}"
         )
-    if any(r <= 0 for r in radii) or any(b < a for a, b in zip(radii, radii[1:])):
-        raise ValueError(f"{name} must be positive and non-decreasing, got {radii}")
     return radii[:num_frames]
 
 

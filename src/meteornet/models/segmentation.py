@@ -119,8 +119,7 @@ class MeteorNetSeg(nn.Module):
                     if backward_flow is None:
                         raise ValueError("grouping='chained' needs positions (B, T, N, T, 3) or backward_flow (B, T, N, 3)")
                     # layer 1 needs the positions of its FPS centres only: sample them, chain those alone
-                    first = self.layers[0]
-                    centres = ops.farthest_point_sample(xyz, first.npoint, lengths=n, start=first.fps_start)
+                    centres = self.layers[0].sample_centres(xyz, n)
                     orig = centres if flat.order is None else torch.gather(flat.order, 1, centres)
                     centre_pos = ops.chain_flow_at(points, backward_flow, orig, lengths=lengths)
                 else:

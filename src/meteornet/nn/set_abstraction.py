@@ -15,6 +15,7 @@ from ..ops._validate import (
     check_int_tensor,
     check_positive_int,
     check_radii,
+    is_scalar_radius,
 )
 from .mlp import SharedMLP, masked_max
 
@@ -206,11 +207,8 @@ class MeteorModule(nn.Module):
         self.variant, self.grouping, self.time_encoding = variant, grouping, time_encoding
         self.radius: float | list[float] | None = None
         if self.npoint is not None:
-            radii = check_radii("radius", radius)
-            if any(b < a for a, b in zip(radii, radii[1:])):
-                raise ValueError(f"radius must be non-decreasing in |t' - t| (paper Sec. 3.2), got {radii}")
-            scalar = not isinstance(radius, (list, tuple)) and not (isinstance(radius, Tensor) and radius.dim() == 1)
-            self.radius = radii[0] if scalar else radii
+            radii = check_radii("radius", radius, non_decreasing=True)
+            self.radius = radii[0] if is_scalar_radius(radius) else radii
             self.nsample = check_positive_int("nsample", nsample)
         self.in_channels = in_channels
         self.mode, self.fps_start = mode, fps_start
@@ -218,6 +216,12 @@ class MeteorModule(nn.Module):
         self.mlp = SharedMLP(width, mlp)
         self.out_channels = self.mlp.out_channels
         self.split_first = True  # evaluate the first layer by parts (see grouped_mlp)
+
+    def sample_centres(self, xyz: Tensor, lengths: Tensor | None = None) -> Tensor:
+        """This layer's FPS centres of ``xyz`` (B, N, 3): ``(B, npoint)`` indices, with its own
+        ``npoint`` and ``fps_start`` (a caller that needs them first, e.g. to chain the flow of
+        the centres alone, passes them back as ``centres=``)."""
+        return ops.farthest_point_sample(xyz, self.npoint, lengths=lengths, start=self.fps_start)
 
     def _time_feature(self, t_nbr: Tensor, t_centre: Tensor | None, dtype) -> Tensor:
         if self.time_encoding == "absolute" or t_centre is None:
@@ -256,7 +260,7 @@ class MeteorModule(nn.Module):
             pooled = _pool_all(self.mlp(torch.cat(parts, -1)), lengths)
             return SampledSet(xyz.new_zeros((B, 1, 3)), torch.zeros((B, 1), dtype=torch.long, device=xyz.device), pooled, None)
         if centres is None:
-            centres = ops.farthest_point_sample(xyz, self.npoint, lengths=lengths, start=self.fps_start)
+            centres = self.sample_centres(xyz, lengths)
         new_xyz = ops.gather(xyz, centres)  # (B, M, 3)
         new_time = ops.gather(time, centres)  # (B, M)
         if centre_positions is not None:

@@ -109,8 +109,14 @@ def check_positive_int(name: str, v: object) -> int:
     return int(v)
 
 
-def check_radii(name: str, radius: object) -> list[float]:
-    """A positive finite radius, or a non-empty sequence / 1-D tensor of them."""
+def is_scalar_radius(radius: object) -> bool:
+    """One radius for every time offset (a number or 0-d tensor), not a list indexed by |dt|."""
+    return not isinstance(radius, (list, tuple)) and not (isinstance(radius, Tensor) and radius.dim() == 1)
+
+
+def check_radii(name: str, radius: object, *, non_decreasing: bool = False) -> list[float]:
+    """A positive finite radius, or a non-empty sequence / 1-D tensor of them; with
+    ``non_decreasing``, a list must not shrink with |t' - t| (the paper's Sec. 3.2)."""
     if isinstance(radius, Tensor):
         if radius.dim() > 1:
             raise ValueError(f"{name} must be a scalar or 1-D, got shape {tuple(radius.shape)}")
@@ -130,6 +136,8 @@ def check_radii(name: str, radius: object) -> list[float]:
     for v in values:
         if not (v > 0 and v < float("inf")):
             raise ValueError(f"{name} must be positive and finite, got {v}")
+    if non_decreasing and any(b < a for a, b in zip(values, values[1:])):
+        raise ValueError(f"{name} must be positive and non-decreasing in |t' - t| (paper Sec. 3.2), got {values}")
     return values
 
 

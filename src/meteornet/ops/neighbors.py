@@ -16,6 +16,7 @@ from ._validate import (
     check_positive_int,
     check_radii,
     check_same_device,
+    is_scalar_radius,
     trusted_inputs,
 )
 from .gather import gather
@@ -97,7 +98,7 @@ def _parse(query, points, radius, nsample, query_time, point_time, query_lengths
         ptime = check_int_tensor("point_time", point_time, shape=(B, N), high=high)
         if query.dim() == 3:
             query = query.unsqueeze(2)
-        if _is_scalar(radius):  # one radius for every offset that can occur
+        if is_scalar_radius(radius):  # one radius for every offset that can occur
             span = max(int(ptime.max()) if ptime.numel() else 0, int(qtime.max()) if qtime.numel() else 0) + 1
             radii = radii * span
     else:
@@ -109,10 +110,6 @@ def _parse(query, points, radius, nsample, query_time, point_time, query_lengths
     qlen = qlen if qlen is not None else torch.full((B,), M, dtype=torch.long, device=dev)
     plen = plen if plen is not None else torch.full((B,), N, dtype=torch.long, device=dev)
     return _Query(query, points, qtime, ptime, qlen, plen, radii, nsample, by_dist)
-
-
-def _is_scalar(radius: object) -> bool:
-    return not isinstance(radius, (list, tuple)) and not (isinstance(radius, Tensor) and radius.dim() == 1)
 
 
 def _query_at_points(query: Tensor, time: Tensor) -> Tensor:
