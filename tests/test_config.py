@@ -117,3 +117,8 @@ def test_typed_view_of_a_resolved_config():
     assert typed.train.lr == 0.01 and typed.train.threads == 2 and typed.data.name == cfg["data"]["name"]
     assert typed.model == cfg["model"]
     assert set(DEFAULTS["train"]) == {f for f in RunConfig().train.__dataclass_fields__}
+
+
+def test_dataset_of_another_task_is_refused():
+    with pytest.raises(ConfigError, match="data.name synthetic_flow serves the flow task; the configuration's task is seg"):
+        resolve_config(preset="seg-synthetic-quick", overrides=["data.name=synthetic_flow"])

@@ -341,6 +341,11 @@ def validate_config(cfg: dict[str, Any]) -> None:
     if not isinstance(nf, int) or isinstance(nf, bool) or nf < 1:
         raise ConfigError(f"num_frames must be an integer >= 1, got {nf!r}")
     _check_model_options(cfg["model"], cfg["task"])
+    from .data.registry import DATASET_TASKS
+
+    serves = DATASET_TASKS.get(cfg["data"]["name"])
+    if serves is not None and serves != cfg["task"]:
+        raise ConfigError(f"data.name {cfg['data']['name']} serves the {serves} task; the configuration's task is {cfg['task']}")
 
 
 def _check_model_options(model: dict[str, Any], task: str) -> None:

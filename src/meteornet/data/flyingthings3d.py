@@ -48,6 +48,8 @@ import re
 from pathlib import Path
 
 import numpy as np
+from ..utils.paths import need_dir
+from .jobs import Summary, check_flow_file, run_jobs
 
 FOCAL = 1050.0
 CX, CY = 480.0, 270.0
@@ -208,7 +210,7 @@ def prepare_sample(raw: Path, split: str, letter: str, number: str, t: int, out:
     if mask_rule not in ("disparity", "flownet3d"):
         raise ValueError(f"mask_rule must be 'disparity' or 'flownet3d', got {mask_rule!r}")
     from ..utils.atomic import atomic_savez
-    from .msr_action import resample_indices
+    from .sampling import resample_indices
 
     vid = _Video(raw, split, letter, number)
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, ord(split[1]), ord(letter), int(number), t])))
@@ -263,3 +265,51 @@ def sample_list(raw: Path, split: str, count: int | None, seed: int) -> list[tup
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, ord(split[1])])))
     pick = np.sort(rng.choice(len(cands), count, replace=False))
     return [cands[i] for i in pick]
+
+
+# ----------------------------------------------------------------------------- prepare / check
+
+
+def prepare_flyingthings3d(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                           progress: bool | None = None, train_samples: int | None = 20000, test_samples: int | None = 2000,
+                           num_points: int = 8192, seed: int = 0, depth_cut: float = 35.0,
+                           occlusion_tol: float = 1.0, axes: str = "flownet3d", mask_rule: str = "disparity") -> Summary:
+    """Raw FlyingThings3D (``disparity/``, ``disparity_change/``, ``optical_flow/``; see
+    :mod:`meteornet.data.flyingthings3d`) -> ``out/train/<L>_<NNNN>_<t>.npz`` and
+    ``out/test/...``: ``train_samples`` / ``test_samples`` 4-frame sequences drawn from the
+    TRAIN / TEST videos (the paper: 20,000 / 2,000; None = all)."""
+    from .flyingthings3d import prepare_sample, sample_list
+
+    if axes not in ("flownet3d", "image"):
+        raise ValueError(f"axes must be 'flownet3d' (y up, FlowNet3D's files) or 'image' (y down), got {axes!r}")
+    if mask_rule not in ("disparity", "flownet3d"):
+        raise ValueError(f"mask_rule must be 'disparity' or 'flownet3d', got {mask_rule!r}")
+    raw, out = need_dir(raw, "raw folder"), Path(out)
+    if not (raw / "disparity").is_dir():
+        raise FileNotFoundError(f"{raw / 'disparity'} does not exist (expected the raw FlyingThings3D release under {raw})")
+    jobs = []
+    for split, count, sub in (("TRAIN", train_samples, "train"), ("TEST", test_samples, "test")):
+        for letter, number, t in sample_list(raw, split, count, seed):
+            dst = out / sub / f"{letter}_{number}_{t:04d}.npz"
+            jobs.append((f"{split}/{letter}/{number}/{t:04d}", dst, prepare_sample,
+                         (raw, split, letter, number, t, dst, num_points, seed, depth_cut, occlusion_tol, axes, mask_rule)))
+    if not jobs:
+        raise ValueError(f"{raw / 'disparity'} holds no TRAIN or TEST videos (<SPLIT>/<A|B|C>/<NNNN>/left/*.pfm)")
+    for sub in ("train", "test"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    return run_jobs(jobs, workers, progress)
+
+
+def check_flyingthings3d(root: str | os.PathLike) -> list[str]:
+    """Problems of a prepared multi-frame FlyingThings3D folder (``train/``, ``test/``)."""
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: folder does not exist"]
+    problems = []
+    for sub in ("train", "test"):
+        files = sorted((root / sub).glob("*.npz")) if (root / sub).is_dir() else []
+        if not files:
+            problems.append(f"{root / sub}: no samples (the {sub} split is empty)")
+        for f in files:
+            problems += check_flow_file(f)
+    return problems

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from ..utils.paths import need_dir
+from .jobs import Summary, run_jobs
 
 EARTH_RADIUS = 6378137.0  # the devkit's value (m)
 CLASS_IDS = {"Car": 1, "Pedestrian": 2, "Cyclist": 2}
@@ -309,7 +311,7 @@ class KITTISeg(torch.utils.data.Dataset):
 
     def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
         """Sample ``i`` with the point subsets of ``epoch`` (None: the fixed ones)."""
-        from .msr_action import point_rng, resample_indices
+        from .sampling import point_rng, resample_indices
 
         if not 0 <= i < len(self.files):
             raise IndexError(f"sample {i} out of range for {len(self.files)} samples")
@@ -331,3 +333,81 @@ class KITTISeg(torch.utils.data.Dataset):
 
     def describe(self) -> dict:
         return {"class": "KITTISeg", "root": str(self.root), "files": len(self.files), "num_points": self.num_points}
+
+
+# ----------------------------------------------------------------------------- prepare / check
+
+
+def prepare_kitti_seg(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                      progress: bool | None = None, num_frames: int = 1, fov: bool = True) -> Summary:
+    """``raw``: ``object/training/{velodyne,calib,label_2}`` (``image_2`` optional: its image
+    sizes bound the camera view), for ``num_frames > 1`` also ``devkit/mapping/
+    {train_mapping,train_rand}.txt`` and the raw drives ``raw/<date>/<drive>/
+    {velodyne_points,oxts}/data``, and optionally ``ImageSets/{train,val}.txt`` (copied to the
+    output). Writes ``<index>.npz`` per labelled frame (see
+    :func:`meteornet.data.kitti.prepare_frame`)."""
+    import shutil
+
+    from .kitti import prepare_frame, read_mapping
+
+    raw, out = need_dir(raw, "raw folder"), Path(out)
+    velo = raw / "object" / "training" / "velodyne"
+    if not velo.is_dir():
+        raise FileNotFoundError(f"{velo} does not exist (expected the KITTI object benchmark under {raw})")
+    mapping = read_mapping(raw / "devkit" / "mapping") if num_frames > 1 else None
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for f in sorted(velo.glob("*.bin")):
+        i = int(f.stem)
+        jobs.append((f.name, out / f"{f.stem}.npz", prepare_frame, (raw, i, out / f"{f.stem}.npz", num_frames, mapping, fov)))
+    if not jobs:
+        raise ValueError(f"{velo} holds no .bin files")
+    s = run_jobs(jobs, workers, progress)
+    for name in ("train.txt", "val.txt"):
+        src, dst = raw / "ImageSets" / name, out / "ImageSets" / name
+        if src.exists() and not dst.exists():
+            dst.parent.mkdir(exist_ok=True)
+            tmp = dst.with_name(f".{name}.tmp")
+            shutil.copyfile(src, tmp)
+            os.replace(tmp, dst)
+    return s
+
+
+def check_kitti_seg(root: str | os.PathLike) -> list[str]:
+    """Problems of a prepared KITTI segmentation folder, each naming its file."""
+    from .kitti import read_prepared, read_split
+
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: folder does not exist"]
+    files = sorted(f for f in root.glob("*.npz") if f.stem.isdigit())
+    if not files:
+        return [f"{root}: no prepared frames (<index>.npz)"]
+    problems, sizes = [], set()
+    for f in files:
+        try:
+            frames, labels = read_prepared(f)
+        except ValueError as e:
+            problems.append(str(e) if str(e).startswith(str(f)) else f"{f}: {e}")
+            continue
+        sizes.add(len(frames))
+        empty = [t for t, fr in enumerate(frames) if len(fr) == 0]
+        if empty:
+            problems.append(f"{f}: empty frame(s) {empty}")
+    if len(sizes) > 1:
+        problems.append(f"{root}: frames were prepared with different --frames ({sorted(sizes)} frames per file)")
+    names = {f.stem for f in files}
+    for split in ("train", "val"):
+        lst = root / "ImageSets" / f"{split}.txt"
+        if not lst.exists():
+            problems.append(f"{lst}: missing (the {split} split list)")
+            continue
+        try:
+            listed = read_split(lst)
+        except ValueError as e:
+            problems.append(str(e))
+            continue
+        missing = [n for n in listed if n not in names]
+        if missing:
+            problems.append(f"{lst}: {len(missing)} listed frame(s) are not prepared: {', '.join(missing[:5])}")
+    return problems

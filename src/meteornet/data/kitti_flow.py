@@ -43,6 +43,8 @@ import os
 from pathlib import Path
 
 import numpy as np
+from ..utils.paths import need_dir
+from .jobs import Summary, check_flow_file, run_jobs
 
 
 def read_raw_calib(path: Path) -> dict[str, np.ndarray]:
@@ -221,7 +223,7 @@ def prepare_sample(sceneflow: Path, raw: Path, index: int, date: str, drive: str
 
 def sample_jobs(sceneflow: str | os.PathLike, raw: str | os.PathLike, out: str | os.PathLike,
                 nearest: bool = False) -> tuple[list, list[tuple[str, str]]]:
-    """The jobs of :func:`meteornet.data.prepare.run_jobs` for every mapped sample, and the
+    """The jobs of :func:`meteornet.data.jobs.run_jobs` for every mapped sample, and the
     skipped (unmapped) ones."""
     sceneflow, raw, out = Path(sceneflow), Path(raw), Path(out)
     mapping = read_mapping(sceneflow / "devkit" / "mapping" / "train_mapping.txt")
@@ -234,3 +236,40 @@ def sample_jobs(sceneflow: str | os.PathLike, raw: str | os.PathLike, out: str |
         jobs.append((f"{i:06d}", out / f"{i:06d}.npz", prepare_sample, (sceneflow, raw, i, date, drive, frame,
                                                                       out / f"{i:06d}.npz", nearest)))
     return jobs, skipped
+
+
+# ----------------------------------------------------------------------------- prepare / check
+
+
+def check_kitti_meteornet(root: str | os.PathLike) -> list[str]:
+    """Problems of a folder of MeteorNet's multi-frame KITTI ``<id>.npz`` files."""
+    root = Path(root)
+    files = sorted(root.glob("*.npz")) if root.is_dir() else []
+    if not files:
+        return [f"{root}: no <id>.npz samples"]
+    problems = [p for f in files for p in check_flow_file(f)]
+    if len(files) <= 100:
+        problems.append(f"{root}: {len(files)} samples; the paper's split trains on the first 100 and tests on the rest")
+    return problems
+
+
+def prepare_kitti_flow(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                       progress: bool | None = None, kitti_raw: str | os.PathLike | None = None,
+                       nearest: bool = False) -> Summary:
+    """The KITTI scene flow 2015 release (``raw``) and the KITTI raw drives (``kitti_raw``) ->
+    MeteorNet's multi-frame ``out/<ID>.npz`` as ``gen_kitti_flow.py`` writes them (see
+    :mod:`meteornet.data.kitti_flow`); read by ``data.name: kitti_meteornet``."""
+    from .kitti_flow import sample_jobs
+
+    if kitti_raw is None:
+        raise ValueError("kitti_flow needs the KITTI raw drives too (--kitti-raw DIR with <date>/<drive>/velodyne_points)")
+    raw, kitti_raw, out = Path(raw), Path(kitti_raw), Path(out)
+    need_dir(raw, "scene flow release (devkit/, training/)")
+    need_dir(kitti_raw, "KITTI raw drives folder (<date>/...)")
+    jobs, skipped = sample_jobs(raw, kitti_raw, out, nearest)
+    if not jobs:
+        raise ValueError(f"{raw / 'devkit/mapping/train_mapping.txt'} maps no sample to the raw drives")
+    out.mkdir(parents=True, exist_ok=True)
+    s = run_jobs(jobs, workers, progress)
+    s.skipped += skipped
+    return s

@@ -30,6 +30,9 @@ import numpy as np
 import torch
 
 from .io import naming_file
+from ..utils.paths import need_dir
+from .jobs import Summary, run_jobs
+from .sampling import point_rng, resample_indices
 
 FOCAL = 280.0
 SCALE = 300.0
@@ -106,25 +109,6 @@ def read_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.n
             raise
 
 
-def point_rng(seed: int, sample: int, frame: int, epoch: int | None = None) -> np.random.Generator:
-    """The draw of one frame's point subset: a function of (seed, sample, frame), and of the
-    epoch for the training split's fresh subset per epoch (``epoch=None``: the fixed subset
-    that evaluation uses, the same on every read)."""
-    key = [seed, sample, frame] if epoch is None else [seed, sample, frame, epoch, 0xE9]
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(key)))
-
-
-def resample_indices(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
-    """k indices into n points: without replacement when n >= k, else every point
-    repeated as many whole times as fit plus a random remainder (the original loader)."""
-    if n == 0:
-        raise ValueError("cannot sample points from an empty frame")
-    if n >= k:
-        return rng.choice(n, k, replace=False)
-    reps = np.tile(np.arange(n), k // n)
-    return np.concatenate([reps, rng.choice(n, k - len(reps), replace=False)])
-
-
 class MSRAction3D(torch.utils.data.Dataset):
     """Clips of prepared MSRAction3D videos in ``root`` (see the module docstring).
 
@@ -194,3 +178,96 @@ class MSRAction3D(torch.utils.data.Dataset):
     def describe(self) -> dict:
         return {"root": str(self.root), "files": len(self.files), "num_frames": self.num_frames, "num_points": self.num_points,
                 "pad_short": self.pad_short}
+
+
+# ----------------------------------------------------------------------------- prepare / check
+
+
+def _msr_job(src: Path, dst: Path) -> None:
+    from .msr_action import video_to_points, write_video
+
+    frames = video_to_points(src)
+    if not any(len(f) for f in frames):
+        raise ValueError("every frame is empty (no pixel with depth > 0)")
+    write_video(dst, frames)
+
+
+def prepare_msr_action(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
+                       progress: bool | None = None) -> Summary:
+    from .msr_action import NAME
+
+    raw, out = Path(raw), Path(out)
+    if not raw.is_dir():
+        need_dir(raw, "raw folder")
+    files = sorted(raw.iterdir())
+    jobs, summary_skips = [], []
+    for f in files:
+        if f.suffix == ".bin" and NAME.match(f.name):
+            jobs.append((f.name, out / (f.stem + ".npz"), _msr_job, (f, out / (f.stem + ".npz"))))
+        elif f.is_file():
+            summary_skips.append((f.name, "not an MSRAction3D depth video (aXX_sYY_eZZ_sdepth.bin)"))
+    if not jobs:
+        raise ValueError(f"{raw} holds no MSRAction3D depth videos (aXX_sYY_eZZ_sdepth.bin)")
+    out.mkdir(parents=True, exist_ok=True)
+    s = run_jobs(jobs, workers, progress)
+    s.skipped = summary_skips + s.skipped
+    return s
+
+
+def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> list[str]:
+    """Problems of a prepared MSRAction3D folder, each naming its file (empty: all good)."""
+    from .msr_action import (
+        NAME,
+        NUM_CLASSES,
+        TEST_SUBJECTS,
+        TRAIN_SUBJECTS,
+        parse_name,
+        read_video,
+    )
+
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: folder does not exist"]
+    problems, pickled = [], []
+    seen: dict[str, set[int]] = {"train": set(), "test": set()}
+    files = sorted(f for f in root.iterdir() if f.suffix == ".npz" and not f.name.startswith("."))
+    if not files:
+        return [f"{root}: no prepared videos (aXX_sYY_eZZ_sdepth.npz)"]
+    for f in files:
+        if not NAME.match(f.name):
+            problems.append(f"{f.name}: not an MSRAction3D name (aXX_sYY_eZZ_sdepth.npz)")
+            continue
+        action, subject, _ = parse_name(f.name)
+        if not 1 <= action <= NUM_CLASSES:
+            problems.append(f"{f.name}: action {action} outside 1..{NUM_CLASSES}")
+        if subject not in TRAIN_SUBJECTS + TEST_SUBJECTS:
+            problems.append(f"{f.name}: subject {subject} outside 1..10")
+        try:
+            frames = read_video(f, allow_pickle)
+        except ValueError as e:
+            if "holds pickled frames" in str(e):  # the original code's format: the loader reads it when allowed
+                pickled.append(f.name)
+                seen["train" if subject in TRAIN_SUBJECTS else "test"].add(action)
+            else:
+                problems.append(f"{f.name}: {e}")
+            continue
+        if not frames:
+            problems.append(f"{f.name}: no frames")
+            continue
+        empty = [t for t, fr in enumerate(frames) if len(fr) == 0]
+        if empty:
+            problems.append(f"{f.name}: empty frame(s) {empty[:5]}")
+        if not all(np.isfinite(fr).all() for fr in frames):
+            problems.append(f"{f.name}: NaN or inf coordinates")
+        elif any(len(fr) and (fr[:, 2] <= 0).any() for fr in frames):
+            problems.append(f"{f.name}: points with depth <= 0")
+        seen["train" if subject in TRAIN_SUBJECTS else "test"].add(action)
+    for split, actions in seen.items():
+        missing = sorted(set(range(1, NUM_CLASSES + 1)) - actions)
+        if missing:
+            problems.append(f"{root}: the {split} split (subjects {'1-5' if split == 'train' else '6-10'}) has no video of action(s) {missing}")
+    if pickled:
+        problems.append(f"{root}: {len(pickled)} video(s) hold the original code's pickled point_clouds (e.g. {pickled[0]}): "
+                        "the loader reads them with data.params.allow_pickle=true, and `meteornet data check msr_action "
+                        f"{root} --allow-pickle` checks their contents (only for files you trust)")
+    return problems

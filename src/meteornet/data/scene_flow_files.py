@@ -36,7 +36,8 @@ import numpy as np
 import torch
 
 from .io import naming_file
-from .msr_action import point_rng, resample_indices
+from .sampling import point_rng, resample_indices
+from .jobs import check_flow_dataset
 
 
 def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -325,3 +326,44 @@ class HPLFlowNetFolders(_FlowFiles):
             raise ValueError(f"{d}: no point is left after the depth cut {self.depth_cut}")
         p1, p2 = p1[keep], p2[keep]
         return [p1, p2], p2 - p1, np.ones(len(p1), bool)
+
+
+# ----------------------------------------------------------------------------- prepare / check
+
+
+def check_flyingthings3d_flownet3d(root: str | os.PathLike) -> list[str]:
+    """Problems of FlowNet3D's FlyingThings3D folder (``TRAIN*.npz``, ``TEST*.npz``)."""
+    from .scene_flow_files import FlyingThings3DFlowNet3D
+
+    problems = []
+    for split in ("train", "test"):
+        try:
+            problems += check_flow_dataset(FlyingThings3DFlowNet3D(root, split))
+        except ValueError as e:
+            problems.append(f"{root}: the {split} split: {e}")
+    return problems
+
+
+def check_kitti_flownet3d(root: str | os.PathLike) -> list[str]:
+    """Problems of FlowNet3D's KITTI folder (``*.npz`` with ``pos1, pos2, gt``)."""
+    from .scene_flow_files import KITTIFlowNet3D
+
+    try:
+        return check_flow_dataset(KITTIFlowNet3D(root))
+    except ValueError as e:
+        return [f"{root}: {e}"]
+
+
+def check_hplflownet(root: str | os.PathLike) -> list[str]:
+    """Problems of HPLFlowNet-style folders (``<root>/{train,val}/<sample>/pc1.npy, pc2.npy``)."""
+    from .scene_flow_files import HPLFlowNetFolders
+
+    root = Path(root)
+    subs = [root / s for s in ("train", "val") if (root / s).is_dir()] or [root]
+    problems = []
+    for sub in subs:
+        try:
+            problems += check_flow_dataset(HPLFlowNetFolders(sub))
+        except ValueError as e:
+            problems.append(f"{sub}: {e}")
+    return problems

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from .generated import GeneratedSequences
+from .geometry import area, rotz, surface
 
 SHAPES = ("box", "cylinder", "sphere", "cone")
 
@@ -57,63 +58,6 @@ class FlowSceneConfig:
     parts: tuple[int, int] = (1, 1)
     part_scale: tuple[float, float] = (0.3, 0.7)
     terrain: float = 0.0
-
-
-def _rotz(a: np.ndarray) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    z, o = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
-def _surface(rng: np.random.Generator, shape: str, size: np.ndarray, n: int) -> np.ndarray:
-    """``n`` points uniformly on the surface of a primitive centred at the origin (body frame)."""
-    if shape == "box":
-        hx, hy, hz = size / 2
-        areas = np.array([hy * hz, hy * hz, hx * hz, hx * hz, hx * hy, hx * hy])
-        face = rng.choice(6, size=n, p=areas / areas.sum())
-        u, v = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
-        p = np.zeros((n, 3))
-        axis, sign = face // 2, np.where(face % 2 == 0, 1.0, -1.0)
-        half = np.array([hx, hy, hz])
-        for a in range(3):
-            sel = axis == a
-            others = [b for b in range(3) if b != a]
-            p[sel, a] = sign[sel] * half[a]
-            p[sel, others[0]] = u[sel] * half[others[0]]
-            p[sel, others[1]] = v[sel] * half[others[1]]
-        return p
-    if shape == "sphere":
-        d = rng.normal(size=(n, 3))
-        return d / np.linalg.norm(d, axis=1, keepdims=True) * size[0] / 2
-    r, h = size[0] / 2, size[2]
-    if shape == "cylinder":
-        side, cap = 2 * np.pi * r * h, np.pi * r * r
-        part = rng.choice(3, size=n, p=np.array([side, cap, cap]) / (side + 2 * cap))
-        ang = rng.uniform(0, 2 * np.pi, n)
-        rad = np.where(part == 0, r, r * np.sqrt(rng.uniform(0, 1, n)))
-        z = np.where(part == 0, rng.uniform(-h / 2, h / 2, n), np.where(part == 1, h / 2, -h / 2))
-        return np.stack([rad * np.cos(ang), rad * np.sin(ang), z], 1)
-    # cone: apex up, base disc at -h/2
-    slant = np.sqrt(r * r + h * h)
-    side, base = np.pi * r * slant, np.pi * r * r
-    part = rng.choice(2, size=n, p=np.array([side, base]) / (side + base))
-    ang = rng.uniform(0, 2 * np.pi, n)
-    s = np.sqrt(rng.uniform(0, 1, n))  # area-uniform along the slant
-    rad = np.where(part == 0, r * s, r * np.sqrt(rng.uniform(0, 1, n)))
-    z = np.where(part == 0, h / 2 - h * s, -h / 2)
-    return np.stack([rad * np.cos(ang), rad * np.sin(ang), z], 1)
-
-
-def _area(shape: str, size: np.ndarray) -> float:
-    if shape == "box":
-        x, y, z = size
-        return 2 * (x * y + y * z + x * z)
-    if shape == "sphere":
-        return np.pi * size[0] ** 2
-    r, h = size[0] / 2, size[2]
-    if shape == "cylinder":
-        return 2 * np.pi * r * h + 2 * np.pi * r * r
-    return np.pi * r * np.sqrt(r * r + h * h) + np.pi * r * r
 
 
 def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> dict[str, torch.Tensor]:
@@ -152,7 +96,7 @@ def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> d
     t = np.arange(T, dtype=np.float64)
     ref = T - 2
     centres = centre0[:, None] + vel[:, None] * t[None, :, None] + 0.5 * acc[:, None] * t[None, :, None] ** 2  # (K, T, 3)
-    rots = _rotz(yaw0[:, None] + yaw_rate[:, None] * t + 0.5 * yaw_acc[:, None] * t**2)  # (K, T, 3, 3)
+    rots = rotz(yaw0[:, None] + yaw_rate[:, None] * t + 0.5 * yaw_acc[:, None] * t**2)  # (K, T, 3, 3)
     # compound objects: part 0 is the primitive above, parts 1.. smaller primitives rigidly attached
     # at random points of its bounding box (corners and edges that make correspondences unambiguous)
     part_list = [[(shapes[k], sizes[k], np.zeros(3))] for k in range(K)]
@@ -166,7 +110,7 @@ def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> d
                 if ps == "sphere":
                     psize[2] = psize[0]
                 part_list[k].append((ps, psize, sizes[k] * rng.uniform(-0.5, 0.5, 3)))
-    part_areas = [np.array([_area(ps, pz) for ps, pz, _ in pl]) for pl in part_list]
+    part_areas = [np.array([area(ps, pz) for ps, pz, _ in pl]) for pl in part_list]
     areas = np.array([a.sum() for a in part_areas])
     # terrain: a height field fixed in the world, a sum of Gaussian bumps (one per 4 m^2)
     if cfg.terrain > 0:
@@ -185,16 +129,16 @@ def make_flow_sequence(seed: int, cfg: FlowSceneConfig = FlowSceneConfig()) -> d
 
     def sample_object(k: int, n: int) -> np.ndarray:
         if len(part_list[k]) == 1:
-            return _surface(rng, shapes[k], sizes[k], n)
+            return surface(rng, shapes[k], sizes[k], n)
         a = part_areas[k]
         cnt = rng.multinomial(n, a / a.sum())
-        return np.concatenate([_surface(rng, ps, pz, int(c)) + off for (ps, pz, off), c in zip(part_list[k], cnt)])
+        return np.concatenate([surface(rng, ps, pz, int(c)) + off for (ps, pz, off), c in zip(part_list[k], cnt)])
     # the sensor: at the origin in the reference frame, moving at a constant velocity and yaw rate
     e_speed, e_head = rng.uniform(0, cfg.ego_speed), rng.uniform(0, 2 * np.pi)
     e_vel = np.array([e_speed * np.cos(e_head), e_speed * np.sin(e_head), 0.0])
     e_yaw = rng.uniform(-cfg.ego_yaw, cfg.ego_yaw)
     e_pos = e_vel[None] * (t - ref)[:, None]  # (T, 3) sensor position in the world
-    e_rot = _rotz(e_yaw * (t - ref))  # (T, 3, 3) sensor -> world
+    e_rot = rotz(e_yaw * (t - ref))  # (T, 3, 3) sensor -> world
 
     def pose(k: int, f: int, b: np.ndarray) -> np.ndarray:  # body -> world
         return b @ rots[k, f].T + centres[k, f]

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from .generated import GeneratedSequences
-from .synthetic_flow import _rotz, _surface
+from .geometry import rotz, surface
 
 CLASSES = (
     "ground", "building", "pole", "vegetation",
@@ -74,13 +74,13 @@ class _Part:
         self.shape, self.size, self.offset = shape, np.asarray(size, dtype=np.float64), np.asarray(offset, dtype=np.float64)
 
     def area(self) -> float:
-        from .synthetic_flow import _area
+        from .geometry import area
 
         if self.shape == "blob":
             a, b, c = self.size
             p = 1.6075
             return 4 * np.pi * (((a * b) ** p + (a * c) ** p + (b * c) ** p) / 3) ** (1 / p)
-        return float(_area(self.shape, self.size))
+        return float(area(self.shape, self.size))
 
 
 class _Object:
@@ -95,7 +95,7 @@ class _Object:
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(rotation (3, 3), translation (3,)) at frame t."""
         c = self.centre + np.array([*(self.velocity * t), 0.0])
-        return _rotz(np.asarray(self.yaw + self.yaw_rate * t)), c
+        return rotz(np.asarray(self.yaw + self.yaw_rate * t)), c
 
     def sample_body(self, rng: np.random.Generator, n: int) -> np.ndarray:
         counts = rng.multinomial(n, self.areas / self.areas.sum())
@@ -106,7 +106,7 @@ class _Object:
             if part.shape == "blob":
                 pts = _bumpy_blob(rng, part.size, int(c), self.phases)
             else:
-                pts = _surface(rng, part.shape, part.size, int(c))
+                pts = surface(rng, part.shape, part.size, int(c))
             out.append(pts + part.offset)
         return np.concatenate(out) if out else np.zeros((0, 3))
 

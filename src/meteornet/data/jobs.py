@@ -1,0 +1,110 @@
+"""Running the jobs of ``meteornet data prepare``, and checks shared by the datasets' ``check``.
+
+:func:`run_jobs` runs one job per output file in a process pool, with a progress bar; an output
+that exists is skipped (so an interrupted run resumes), every output is written atomically by
+its job (a temporary file renamed into place: a kill never leaves a half-written file), and
+the :class:`Summary` lists what was written, skipped and why, and what failed and why.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Summary:
+    written: list[str] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+    failed: list[tuple[str, str]] = field(default_factory=list)
+
+    def report(self) -> str:
+        lines = [f"{len(self.written)} written, {len(self.skipped)} skipped, {len(self.failed)} failed"]
+        for name, why in self.skipped[:20]:
+            lines.append(f"  skipped {name}: {why}")
+        if len(self.skipped) > 20:
+            lines.append(f"  ... and {len(self.skipped) - 20} more skipped")
+        for name, why in self.failed:
+            lines.append(f"  FAILED {name}: {why}")
+        return "\n".join(lines)
+
+
+def _run_job(job: tuple[Callable, tuple]) -> str | None:
+    fn, args = job
+    try:
+        fn(*args)
+        return None
+    except Exception as e:  # noqa: BLE001 - reported per file in the summary
+        return f"{type(e).__name__}: {e}"
+
+
+def run_jobs(jobs: list[tuple[str, Path, Callable, tuple]], workers: int | None = None, progress: bool | None = None) -> Summary:
+    """jobs: ``(name, output path, function, args)``; an existing output is skipped."""
+    summary = Summary()
+    todo = []
+    for name, out, fn, args in jobs:
+        if out.exists():
+            summary.skipped.append((name, f"{out.name} exists"))
+        else:
+            todo.append((name, out, fn, args))
+    if progress is None:
+        progress = sys.stderr.isatty()
+    workers = workers if workers is not None else min(len(todo), os.cpu_count() or 1)
+    bar = None
+    if progress and todo:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(todo), desc="prepare", dynamic_ncols=True)
+    if workers <= 1 or len(todo) <= 1:
+        results = map(_run_job, [(fn, args) for _, _, fn, args in todo])
+        pairs = zip(todo, results)
+        for (name, _, _, _), err in pairs:
+            (summary.failed.append((name, err)) if err else summary.written.append(name))
+            if bar is not None:
+                bar.update(1)
+    else:
+        with ProcessPoolExecutor(workers) as pool:
+            for (name, _, _, _), err in zip(todo, pool.map(_run_job, [(fn, args) for _, _, fn, args in todo])):
+                (summary.failed.append((name, err)) if err else summary.written.append(name))
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    return summary
+
+
+def check_flow_file(f: Path, num_frames: int = 4) -> list[str]:
+    """Problems of one multi-frame scene-flow file (MeteorNet's ``.npz`` layout)."""
+    from .scene_flow_files import MultiFrameFiles
+
+    ds = MultiFrameFiles([f], 1, 0, num_frames)
+    try:
+        frames, flow, mask, backward = ds.read(0)
+    except ValueError as e:
+        return [str(e) if str(e).startswith(str(f)) else f"{f}: {e}"]
+    problems = []
+    if not mask.any():
+        problems.append(f"{f}: mask is all False (no valid reference point)")
+    if np.abs(flow).max() > 1e3:
+        problems.append(f"{f}: flow reaches {np.abs(flow).max():.3g} (broken disparity?)")
+    return problems
+
+
+def check_flow_dataset(ds) -> list[str]:
+    """Problems of every file of a scene-flow dataset object (``files``, ``read(i)``)."""
+    problems = []
+    for i, f in enumerate(ds.files):
+        try:
+            frames, flow, mask, *_ = ds.read(i)
+        except (ValueError, OSError) as e:
+            problems.append(str(e) if str(e).startswith(str(f)) else f"{f}: {e}")
+            continue
+        if not np.asarray(mask).any():
+            problems.append(f"{f}: no valid reference point (mask all False)")
+    return problems
