@@ -8,6 +8,7 @@ tables; ``bench`` the side-by-side benchmarks; ``info`` versions and backends. U
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import sys
 
@@ -25,7 +26,12 @@ def _info(_: argparse.Namespace) -> int:
     print(f"python {platform.python_version()}, torch {torch.__version__}, numpy {numpy.__version__}, numba {numba.__version__}")
     print(f"torch threads {torch.get_num_threads()}, numba threads {numba.config.NUMBA_NUM_THREADS}")
     print(f"CUDA available: {torch.cuda.is_available()}")
-    print("ops backends: numba (CPU tensors), torch (any device; used for CUDA)")
+    from .ops import _backend
+
+    cuda = "triton" if _backend.triton_available() else "torch (pip install 'meteornet[gpu]' for the Triton kernels)"
+    print(f"ops backends: numba on CPU tensors (threading layer {_backend.threading_layer()}), {cuda} on CUDA tensors")
+    if os.environ.get("METEORNET_OPS_BACKEND"):
+        print(f"METEORNET_OPS_BACKEND={os.environ['METEORNET_OPS_BACKEND']} replaces 'auto'")
     return 0
 
 
