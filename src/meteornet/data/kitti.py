@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from ..utils.paths import need_dir
 from .jobs import Summary, run_jobs
+from .params import known_params, need_root
 
 EARTH_RADIUS = 6378137.0  # the devkit's value (m)
 CLASS_IDS = {"Car": 1, "Pedestrian": 2, "Cyclist": 2}
@@ -411,3 +412,16 @@ def check_kitti_seg(root: str | os.PathLike) -> list[str]:
         if missing:
             problems.append(f"{lst}: {len(missing)} listed frame(s) are not prepared: {', '.join(missing[:5])}")
     return problems
+
+
+# ----------------------------------------------------------------------------- builder
+
+
+def build_kitti_seg(cfg: dict, split: str, num_frames: int):
+    """The ``kitti_seg`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
+    from .kitti import KITTISeg
+
+    if split == "test":
+        raise ValueError("kitti_seg has no test split with labels: evaluate on val (the paper's protocol)")
+    return KITTISeg(need_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), ignore_index=cfg.get("ignore_index", -1),
+                    **known_params(cfg, {"num_points", "split_file"}))

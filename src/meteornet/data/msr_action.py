@@ -33,6 +33,7 @@ from .io import naming_file
 from ..utils.paths import need_dir
 from .jobs import Summary, run_jobs
 from .sampling import point_rng, resample_indices
+from .params import known_params
 
 FOCAL = 280.0
 SCALE = 300.0
@@ -271,3 +272,18 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
                         "the loader reads them with data.params.allow_pickle=true, and `meteornet data check msr_action "
                         f"{root} --allow-pickle` checks their contents (only for files you trust)")
     return problems
+
+
+# ----------------------------------------------------------------------------- builder
+
+
+def build_msr_action(cfg: dict, split: str, num_frames: int):
+    """The ``msr_action`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
+    from .msr_action import MSRAction3D
+
+    if not cfg.get("root"):
+        raise ValueError("msr_action needs data.root: a folder made by `meteornet data prepare msr_action`")
+    params = known_params(cfg, {"num_points", "allow_pickle", "pad_short"})
+    if split not in ("train", "test"):
+        raise ValueError("msr_action has no validation split (subjects 1-5 train, 6-10 test)")
+    return MSRAction3D(cfg["root"], split, num_frames, seed=cfg.get("data_seed", 0), **params)

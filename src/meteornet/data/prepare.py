@@ -15,12 +15,25 @@ from .msr_action import check_msr_action, prepare_msr_action
 from .scene_flow_files import check_flyingthings3d_flownet3d, check_hplflownet, check_kitti_flownet3d
 from .synthia import check_synthia, prepare_synthia
 
-PREPARERS = {"msr_action": prepare_msr_action, "kitti_seg": prepare_kitti_seg, "flyingthings3d": prepare_flyingthings3d,
-             "synthia": prepare_synthia, "kitti_flow": prepare_kitti_flow}
-CHECKERS = {"msr_action": check_msr_action, "kitti_seg": check_kitti_seg, "flyingthings3d": check_flyingthings3d,
-            "kitti_meteornet": check_kitti_meteornet, "synthia": check_synthia,
-            "flyingthings3d_flownet3d": check_flyingthings3d_flownet3d, "kitti_flownet3d": check_kitti_flownet3d,
-            "hplflownet": check_hplflownet}
+def _tables() -> tuple[dict, dict]:
+    from .registry import DATASETS, PREPARE_ONLY, DatasetSpec
+
+    preparers, checkers = {}, {}
+    for name, spec in DATASETS.items():
+        if spec.prepare:
+            preparers[name] = spec.function(spec.prepare)
+        if spec.check:
+            checkers[name] = spec.function(spec.check)
+    for name, (module, prepare, check) in PREPARE_ONLY.items():
+        spec = DatasetSpec("", module, "")
+        preparers[name] = spec.function(prepare)
+        if check:
+            checkers[name] = spec.function(check)
+    return preparers, checkers
+
+
+#: ``meteornet data prepare NAME`` / ``check NAME``: from the registry's table
+PREPARERS, CHECKERS = _tables()
 
 __all__ = ["CHECKERS", "PREPARERS", "Summary", "check_flyingthings3d", "check_flyingthings3d_flownet3d", "check_hplflownet",
            "check_kitti_flownet3d", "check_kitti_meteornet", "check_kitti_seg", "check_msr_action", "check_synthia",

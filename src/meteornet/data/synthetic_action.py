@@ -24,6 +24,8 @@ import numpy as np
 import torch
 
 from .generated import GeneratedSequences
+from .params import dataclass_params, split_size
+from .wrappers import Clips, MemoryCache
 
 ACTIONS = (
     "raise_right_arm", "lower_right_arm", "raise_left_arm", "lower_left_arm",
@@ -190,3 +192,19 @@ class SyntheticAction(GeneratedSequences):
         label = int(self.labels[index])
         points = make_action_sequence(self.item_seed(index), label, self.config)
         return {"points": points, "label": torch.tensor(label)}
+
+
+# ----------------------------------------------------------------------------- builder
+
+
+def build_synthetic_action(cfg: dict, split: str, num_frames: int):
+    """The ``synthetic_action`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
+    from .synthetic_action import ActionConfig, SyntheticAction
+
+    params = dict(cfg.get("params", {}))
+    seq = dataclass_params(ActionConfig, params, cfg["name"])
+    if num_frames > seq.num_frames:
+        raise ValueError(f"clips of {num_frames} frames need sequences of at least as many; data.params.num_frames is {seq.num_frames}")
+    base = SyntheticAction(split, split_size(cfg, split), cfg.get("data_seed", 0), seq)
+    stride = cfg.get("clip_stride", 1) if split == "train" else 1  # evaluation: every clip, as the protocol
+    return Clips(MemoryCache(base), num_frames, stride)

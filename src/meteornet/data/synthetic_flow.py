@@ -35,6 +35,8 @@ import torch
 
 from .generated import GeneratedSequences
 from .geometry import area, rotz, surface
+from .params import dataclass_params, split_size
+from .wrappers import LastFrames
 
 SHAPES = ("box", "cylinder", "sphere", "cone")
 
@@ -224,3 +226,15 @@ class SyntheticFlow(GeneratedSequences):
         item = make_flow_sequence(self.item_seed(index), self.config)
         item.pop("body")
         return item
+
+
+# ----------------------------------------------------------------------------- builder
+
+
+def build_synthetic_flow(cfg: dict, split: str, num_frames: int):
+    """The ``synthetic_flow`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
+    from .synthetic_flow import FlowSceneConfig, SyntheticFlow
+
+    params = {"num_frames": num_frames, **cfg.get("params", {})}
+    ds = SyntheticFlow(split, split_size(cfg, split), cfg.get("data_seed", 0), dataclass_params(FlowSceneConfig, params, cfg["name"]))
+    return LastFrames(ds, num_frames)

@@ -40,6 +40,8 @@ import torch
 
 from .generated import GeneratedSequences
 from .geometry import rotz, surface
+from .params import dataclass_params, split_size
+from .wrappers import LastFrames
 
 CLASSES = (
     "ground", "building", "pole", "vegetation",
@@ -256,3 +258,15 @@ class SyntheticSeg(GeneratedSequences):
 
     def make(self, index: int) -> dict[str, torch.Tensor]:
         return make_seg_sequence(self.item_seed(index), self.config)
+
+
+# ----------------------------------------------------------------------------- builder
+
+
+def build_synthetic_seg(cfg: dict, split: str, num_frames: int):
+    """The ``synthetic_seg`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
+    from .synthetic_seg import SegSceneConfig, SyntheticSeg
+
+    params = {"num_frames": num_frames, **cfg.get("params", {})}
+    ds = SyntheticSeg(split, split_size(cfg, split), cfg.get("data_seed", 0), dataclass_params(SegSceneConfig, params, cfg["name"]))
+    return LastFrames(ds, num_frames)

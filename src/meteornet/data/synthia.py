@@ -52,6 +52,7 @@ import numpy as np
 import torch
 from ..utils.paths import need_dir
 from .jobs import Summary, run_jobs
+from .params import known_params, need_root
 
 VIEWS = ("Omni_B", "Omni_F", "Omni_L", "Omni_R")
 CAMERA = "Stereo_Left"
@@ -418,3 +419,14 @@ def check_synthia(root: str | os.PathLike, num_points: int | None = None) -> lis
         elif n != SPLIT_FRAMES[split]:
             print(f"note: {split} has {n} frames (the paper's full split: {SPLIT_FRAMES[split]})")
     return problems
+
+
+# ----------------------------------------------------------------------------- builder
+
+
+def build_synthia(cfg: dict, split: str, num_frames: int):
+    """The ``synthia`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
+    from .synthia import Synthia4D
+
+    return Synthia4D(need_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), ignore_index=cfg.get("ignore_index", -1),
+                     **known_params(cfg, {"num_points", "file_list", "flow_root", "rgb", "train_split"}))

@@ -1,0 +1,162 @@
+"""Dataset wrappers the registry and the engine put around a dataset: the last frames of
+generated sequences, every clip of action sequences, memory and disk caches, and the
+training view with per-epoch augmentation and resampling."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..utils.atomic import atomic_savez
+from .transforms import Augment, sample_rng
+
+
+class LastFrames(torch.utils.data.Dataset):
+    """The last ``num_frames`` frames of longer generated sequences: with
+    ``data.params.num_frames`` fixed, runs at 1, 2, 3 ... frames see the same scenes and
+    the same newest / reference frames, with more or less past (a fair comparison)."""
+
+    FRAME_KEYS = ("points", "features", "labels", "backward_flow", "instance", "object_id")
+
+    def __init__(self, dataset: torch.utils.data.Dataset, num_frames: int):
+        total = dataset.config.num_frames
+        if num_frames > total:
+            raise ValueError(f"num_frames={num_frames} exceeds the generated sequences' data.params.num_frames={total}")
+        self.dataset, self.num_frames, self.total = dataset, num_frames, total
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        item = self.dataset[i]
+        if self.num_frames == self.total:
+            return item
+        return {k: (v[self.total - self.num_frames :] if k in self.FRAME_KEYS else v) for k, v in item.items()}
+
+    def describe(self) -> dict:
+        return {**self.dataset.describe(), "last_frames": self.num_frames}
+
+    @property
+    def protocol(self) -> str | None:
+        return getattr(self.dataset, "protocol", None)
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("dataset", "num_frames", "total"):
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+
+class Clips(torch.utils.data.Dataset):
+    """Every clip of ``num_frames`` consecutive frames at ``stride`` of each sequence, as the
+    MSRAction3D protocol: item ``k`` is ``(sequence, start)`` of ``index_map[k]``, with the
+    sequence's ``sequence_id`` (for clip-averaged sequence prediction) and ``clip_start``."""
+
+    def __init__(self, sequences: torch.utils.data.Dataset, num_frames: int, stride: int = 1, lengths: list[int] | None = None):
+        if num_frames < 1 or stride < 1:
+            raise ValueError(f"clips need num_frames >= 1 and stride >= 1, got {num_frames}, {stride}")
+        self.sequences, self.num_frames, self.stride = sequences, num_frames, stride
+        if lengths is None:
+            T = sequences[0]["points"].shape[0]
+            lengths = [T] * len(sequences)
+        self.index_map = [(s, t) for s, L in enumerate(lengths) for t in range(0, max(L - num_frames, 0) + 1, stride)]
+
+    def __len__(self) -> int:
+        return len(self.index_map)
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        if not 0 <= k < len(self.index_map):
+            raise IndexError(f"clip {k} out of range for {len(self.index_map)} clips")
+        s, t = self.index_map[k]
+        item = self.sequences[s]
+        out = {key: v for key, v in item.items() if key != "points"}
+        out["points"] = item["points"][t : t + self.num_frames]
+        if out["points"].shape[0] < self.num_frames:  # a short sequence: repeat its last frame
+            pad = out["points"][-1:].expand(self.num_frames - out["points"].shape[0], -1, -1)
+            out["points"] = torch.cat([out["points"], pad])
+        out["clip_start"] = torch.tensor(t)
+        return out
+
+
+class MemoryCache(torch.utils.data.Dataset):
+    """Keeps every item made once in memory (each worker keeps its own)."""
+
+    def __init__(self, dataset: torch.utils.data.Dataset):
+        self.dataset, self._items = dataset, {}
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        if i not in self._items:
+            self._items[i] = self.dataset[i]
+        return self._items[i]
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("dataset", "_items"):
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+
+class DiskCache(torch.utils.data.Dataset):
+    """Writes every generated item once to ``root/<dataset hash>/<index>.npz`` (atomically)
+    and reads it afterwards. The hash covers the dataset's ``describe()`` (split, size, seed,
+    generator options), so another configuration never reads these files. A damaged file
+    raises an error that names it."""
+
+    def __init__(self, dataset: torch.utils.data.Dataset, root: str | os.PathLike):
+        self.dataset = dataset
+        desc = json.dumps({"class": type(dataset).__name__, **dataset.describe()}, sort_keys=True, default=str)
+        self.folder = Path(root) / f"{type(dataset).__name__.lower()}-{hashlib.sha1(desc.encode()).hexdigest()[:16]}"
+        self.folder.mkdir(parents=True, exist_ok=True)
+        meta = self.folder / "dataset.json"
+        if not meta.exists():
+            meta.write_text(desc)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        path = self.folder / f"{i:07d}.npz"
+        if path.exists():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    return {k: torch.from_numpy(z[k]) for k in z.files}
+            except Exception as e:  # noqa: BLE001 - zipfile / numpy raise many kinds
+                raise ValueError(f"cached sample {path} is damaged ({type(e).__name__}: {e}); delete it to regenerate") from None
+        item = self.dataset[i]
+        atomic_savez(path, durable=False, **{k: v.numpy() for k, v in item.items()})  # a cache: regenerated if lost
+        return item
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("dataset", "folder"):
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
+
+
+class EpochItems(torch.utils.data.Dataset):
+    """The training view of a dataset: key ``(index, epoch)`` (from
+    :class:`meteornet.engine.EpochSampler`) gets the item augmented with the draw of
+    ``(seed, epoch, index)``; a plain index gets the item unaugmented."""
+
+    def __init__(self, dataset: torch.utils.data.Dataset, augment: Augment | None, seed: int, resample: str = "epoch"):
+        if resample not in ("epoch", "fixed"):
+            raise ValueError(f"data.resample must be 'epoch' or 'fixed', got {resample!r}")
+        self.dataset, self.augment, self.seed = dataset, augment, seed
+        # real datasets draw a fresh point subset each epoch (get_epoch); generated ones are new scenes already
+        self._get_epoch = getattr(dataset, "get_epoch", None) if resample == "epoch" else None
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key) -> dict[str, torch.Tensor]:
+        index, epoch = key if isinstance(key, tuple) else (key, None)
+        item = self.dataset[index] if epoch is None or self._get_epoch is None else self._get_epoch(index, epoch)
+        if self.augment is not None and epoch is not None:
+            item = self.augment(item, sample_rng(self.seed, epoch, index))
+        return item
