@@ -183,6 +183,15 @@ def parallel_slot(work: int = 1 << 30, min_work: int = 0):
 
 
 @contextlib.contextmanager
+def choose_kernel(parallel, serial, work: int, op: str):
+    """The one launch rule of the ops: yields ``parallel`` when a call of ``work`` for ``op``
+    (a key of ``MIN_PARALLEL_WORK``) may run a parallel kernel (:func:`parallel_slot`), else
+    its serial twin ``serial``; torch's thread count is kept either way."""
+    with parallel_slot(work, MIN_PARALLEL_WORK[op]) as par:
+        yield parallel if par else serial
+
+
+@contextlib.contextmanager
 def keep_torch_threads():
     """Run Numba kernels without changing torch's thread count.
 

@@ -211,8 +211,7 @@ def _numba(q: _Query) -> tuple[Tensor, Tensor, Tensor]:
     idx_np, d2_np, cnt_np = idx.numpy(), d2.numpy(), count.numpy()
     max_cells = max(1 << 15, 8 * N)
     plen, qlen = q.plen.tolist(), q.qlen.tolist()
-    with _backend.parallel_slot(M * q.nsample * len(q.radii), _backend.MIN_PARALLEL_WORK["ball"]) as par:
-        kernel = K.ball_query_cloud if par else K.ball_query_cloud_serial
+    with _backend.choose_kernel(K.ball_query_cloud, K.ball_query_cloud_serial, M * q.nsample * len(q.radii), "ball") as kernel:
         for b in range(B):
             kernel(
                 pts[b], ptime[b], plen[b], qry[b], qtime[b], qlen[b],
@@ -468,8 +467,7 @@ def knn(
     idx_np, d2_np = idx.numpy(), d2.numpy()
     max_cells = max(1 << 12, 4 * points.shape[1])
     plen_l, qlen_l = plen.tolist(), qlen.tolist()
-    with _backend.parallel_slot(M * k, _backend.MIN_PARALLEL_WORK["knn"]) as par:
-        kernel = K.knn_cloud if par else K.knn_cloud_serial
+    with _backend.choose_kernel(K.knn_cloud, K.knn_cloud_serial, M * k, "knn") as kernel:
         for b in range(B):
             kernel(pts[b], plen_l[b], qry[b], qlen_l[b], k, KNN_POINTS_PER_CELL, max_cells, idx_np[b], d2_np[b])
     return _knn_result(query, points, idx, d2, None if query_lengths is None else qlen)

@@ -118,11 +118,10 @@ def farthest_point_sample(
     out = torch.zeros((B, npoint), dtype=torch.long)
     starts_np = (starts if starts is not None else torch.full((B,), -1, dtype=torch.long)).cpu().numpy()
     work = B * xyz.shape[1] * npoint
-    with _backend.parallel_slot(work if B > 1 else 0, _backend.MIN_PARALLEL_WORK["fps"]) as par:
+    with _backend.choose_kernel(K.fps_batch, K.fps_batch_serial, work if B > 1 else 0, "fps") as kernel:
         if B == 1:  # one cloud is sampled serially: no thread pool to launch
             K.fps_one(pts[0], int(lens[0]), int(counts[0]), int(starts_np[0]), lex, out.numpy()[0])
         else:
-            kernel = K.fps_batch if par else K.fps_batch_serial
             kernel(pts, lens.cpu().numpy(), counts.cpu().numpy(), starts_np, lex, out.numpy())
     return _repeat_fill(out, counts, npoint)
 
