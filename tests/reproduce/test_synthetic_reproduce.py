@@ -41,6 +41,7 @@ def test_zero_flow_row_is_the_mean_flow_norm_and_partial_reruns_keep_rows(tmp_pa
     assert "meteornet_direct_3f" not in table
     rows = list(csv.DictReader(open(out / "quick" / "flow_results.csv")))
     assert [r["run"] for r in rows] == ["zero_flow", "flownet3d_2f"]
+    assert [r["frames"] for r in rows] == ["-", "2"] and float(rows[0]["metric_epe"]) == pytest.approx(res["metrics"]["epe"])
     assert not list((out / "quick").glob("*.tmp"))
 
 

@@ -183,6 +183,23 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str) -> str:
     return out.getvalue()
 
 
+def results_csv(rows: list[tuple[str, dict]]) -> str:
+    """One line per run: run, frames, parameters, train_seconds, seconds_per_epoch, then every
+    scalar test metric in its own column (``metric_<name>``; per-class lists are left to
+    results.json)."""
+    keys: list[str] = []
+    for _, r in rows:
+        keys += [k for k, v in r["metrics"].items() if isinstance(v, (int, float)) and k not in keys]
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["run", "frames", "parameters", "train_seconds", "seconds_per_epoch", *(f"metric_{k}" for k in keys)])
+    for label, r in rows:
+        m = r["metrics"]
+        w.writerow([label, _frames(label), r["parameters"], r["train_seconds"], r["seconds_per_epoch"],
+                    *(repr(float(m[k])) if k in m else "" for k in keys)])
+    return buf.getvalue()
+
+
 def _frames(label: str) -> str:
     label = label.rsplit("_seed", 1)[0]
     return label.rsplit("_", 1)[-1].rstrip("f") if label[-1] == "f" else "-"
@@ -232,11 +249,6 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append((name, _run(task, name, [*overrides, *seed_override], preset, out, args.overrides)))
         table = _table(task, rows, preset) + _seed_summary(task, rows)
         atomic_write_text(out / f"{task}_table.md", table)
-        buf = io.StringIO()
-        w = csv.writer(buf)
-        w.writerow(["run", "parameters", "train_seconds", "seconds_per_epoch", "metrics"])
-        for label, r in rows:
-            w.writerow([label, r["parameters"], r["train_seconds"], r["seconds_per_epoch"], json.dumps(r["metrics"])])
-        atomic_write_text(out / f"{task}_results.csv", buf.getvalue())
+        atomic_write_text(out / f"{task}_results.csv", results_csv(rows))
         print(f"\n{table}\n({time.perf_counter() - t0:.0f} s for the {task} grid; written to {out})", flush=True)
     return 0
