@@ -35,7 +35,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from ..config import run_dir, to_yaml
+from ..config import RunConfig, run_dir, to_yaml
 from ..data.registry import EpochItems, build_dataset
 from ..data.transforms import Augment
 from ..models import count_parameters
@@ -269,14 +269,14 @@ def train_one_epoch(loop: Loop, rec: Record, epoch: int, skip: int) -> tuple[boo
     """Steps ``skip .. steps_per_epoch - 1`` of ``epoch`` (``skip`` > 0 when resuming mid-epoch).
     Returns ``(stopped, steps done in the epoch)``; stopped: ``train.max_steps`` reached or an
     interrupt asked for. Raises :class:`NonFiniteLossError` on a non-finite loss."""
-    t = loop.config["train"]
+    t = RunConfig.from_dict(loop.config).train
     model, task, optimizer = loop.model, loop.task, loop.optimizer
     it = iter(loop.loader)
     bar = None
     if loop.progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=loop.steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}/{t['epochs']}", dynamic_ncols=True)
+        bar = tqdm(total=loop.steps_per_epoch, initial=skip, desc=f"epoch {epoch + 1}/{t.epochs}", dynamic_ncols=True)
     stopped, k = False, skip - 1
     for k in range(skip, loop.steps_per_epoch):
         batch = to_device(next(it), loop.device)
@@ -295,8 +295,8 @@ def train_one_epoch(loop: Loop, rec: Record, epoch: int, skip: int) -> tuple[boo
             )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if t["grad_clip"]:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), float(t["grad_clip"]))
+        if t.grad_clip:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), float(t.grad_clip))
         optimizer.step()
         loop.scheduler.step()
         rec.global_step += 1
@@ -307,9 +307,9 @@ def train_one_epoch(loop: Loop, rec: Record, epoch: int, skip: int) -> tuple[boo
             bar.set_postfix(loss=f"{rec.running[0] / rec.running[1]:.4f}", lr=f"{optimizer.param_groups[0]['lr']:.2e}")
         if rec.global_step % 50 == 0:
             loop.logger.scalars("train", {"loss": float(loss.detach()), "lr": optimizer.param_groups[0]["lr"]}, rec.global_step)
-        if (t["max_steps"] is not None and rec.global_step >= t["max_steps"]) or loop.interrupts.asked:
+        if (t.max_steps is not None and rec.global_step >= t.max_steps) or loop.interrupts.asked:
             stopped = True
-        if t["checkpoint_every"] and rec.global_step % t["checkpoint_every"] == 0 and k + 1 < loop.steps_per_epoch:
+        if t.checkpoint_every and rec.global_step % t.checkpoint_every == 0 and k + 1 < loop.steps_per_epoch:
             loop.checkpoint(loop.last, epoch, k + 1)
         if stopped:
             break
@@ -341,12 +341,12 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
 def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> dict[str, Any]:
     rank, world, distributed = _dist()
     folder = Path(out_dir) if out_dir is not None else run_dir(config)
-    t = config["train"]
-    if t["threads"]:
-        torch.set_num_threads(int(t["threads"]))
-    if t["deterministic"]:
+    t = RunConfig.from_dict(config).train  # typed: checked once by resolve_config, read as attributes
+    if t.threads:
+        torch.set_num_threads(int(t.threads))
+    if t.deterministic:
         torch.use_deterministic_algorithms(True, warn_only=True)
-    device = resolve_device(t["device"])
+    device = resolve_device(t.device)
     if distributed and device.type == "cuda":
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
         torch.cuda.set_device(device)
@@ -366,7 +366,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     T = config["num_frames"]
     task = build_task(config)
     model = build_model(config).to(device)
-    if distributed and t["sync_bn"]:  # before the optimizer takes the parameters
+    if distributed and t.sync_bn:  # before the optimizer takes the parameters
         from ..nn.sync_bn import convert_batchnorm
 
         convert_batchnorm(model)
@@ -377,7 +377,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     for ds in (train_raw, val_set):
         if ds is not None:
             check_flow_reference(model, ds)
-    optimizer = torch.optim.Adam(model.parameters(), lr=t["lr"], weight_decay=t["weight_decay"])
+    optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, config, world))
 
     start_epoch, start_step = 0, 0
@@ -404,9 +404,9 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         _print(rank, f"resuming {folder} after {start_epoch} finished epoch(s), at step {start_step} of epoch "
                      f"{start_epoch + 1}")
     else:
-        if t["init_from"]:
-            load_checkpoint(t["init_from"], model=model, map_location=device)  # weights only; shapes must fit
-            _print(rank, f"initialised from {t['init_from']}")
+        if t.init_from:
+            load_checkpoint(t.init_from, model=model, map_location=device)  # weights only; shapes must fit
+            _print(rank, f"initialised from {t.init_from}")
         task.setup(model, train_raw, config)
         torch.manual_seed(seed + rank)  # dropout etc. differ per process; the weights are broadcast by DDP
 
@@ -414,8 +414,8 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     if distributed:
         net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     sampler = EpochSampler(train_set, world, rank, shuffle=True, seed=seed, drop_last=True)
-    bs = t["batch_size"]
-    loader = make_loader(train_set, bs, sampler, t["num_workers"], drop_last=True)
+    bs = t.batch_size
+    loader = make_loader(train_set, bs, sampler, t.num_workers, drop_last=True)
     if len(sampler) < bs:
         raise ValueError(f"train.batch_size={bs} exceeds the {len(sampler)} training samples per process")
     steps_per_epoch = len(sampler) // bs
@@ -426,7 +426,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         logger.history(rec.history)  # a kill after last.pt but before history.csv: the record is last.pt's
     progress = _show_progress(config, rank)
     _print(rank, f"{config['model']['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
-                 f"{steps_per_epoch} steps per epoch x {t['epochs']} epochs; device {device}, {world} process(es)")
+                 f"{steps_per_epoch} steps per epoch x {t.epochs} epochs; device {device}, {world} process(es)")
 
     epoch_t0 = [0.0]
 
@@ -443,7 +443,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     loop = Loop(config, model, net, task, optimizer, scheduler, loader, sampler, device, world, distributed, logger, last,
                 steps_per_epoch, progress, interrupts, checkpoint)
     try:
-        for epoch in range(start_epoch, t["epochs"]):
+        for epoch in range(start_epoch, t.epochs):
             sampler.set_epoch(epoch)
             skip = start_step if epoch == start_epoch else 0
             sampler.start = skip * bs
@@ -460,7 +460,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
                                    "train_loss": rec.running[0] / max(rec.running[1], 1),
                                    "lr": optimizer.param_groups[0]["lr"], "seconds": round(seconds, 3)}
             is_best = False
-            if val_loader is not None and ((epoch + 1) % t["eval_every"] == 0 or epoch + 1 == t["epochs"]):
+            if val_loader is not None and ((epoch + 1) % t.eval_every == 0 or epoch + 1 == t.epochs):
                 metrics = validate(model, task, val_loader, device)
                 row.update({f"val_{k}": v for k, v in metrics.items()})
                 logger.scalars("val", metrics, rec.global_step)
@@ -477,7 +477,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
             if is_best or (val_loader is None and rank == 0):
                 checkpoint(best_path, epoch + 1, 0)
             logger.history(rec.history)
-            msg = f"epoch {epoch + 1}/{t['epochs']}: loss {row['train_loss']:.4f}, {seconds:.1f} s"
+            msg = f"epoch {epoch + 1}/{t.epochs}: loss {row['train_loss']:.4f}, {seconds:.1f} s"
             if val_loader is not None and f"val_{task.main_metric}" in row:
                 msg += f", val {task.main_metric} {row[f'val_{task.main_metric}']:.4f}" + (" (best)" if is_best else "")
             _print(rank, msg)
