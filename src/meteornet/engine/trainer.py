@@ -167,15 +167,16 @@ class _Logger:
     def __init__(self, folder: Path, config: dict, rank: int):
         self.folder, self.rank = folder, rank
         self.tb = None
-        if rank == 0 and config["log"]["tensorboard"] in ("auto", True):
+        log = RunConfig.from_dict(config).log
+        if rank == 0 and log.tensorboard in ("auto", True):
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
                 self.tb = SummaryWriter(str(folder / "tb"))
             except ImportError:
-                if config["log"]["tensorboard"] is True:
+                if log.tensorboard is True:
                     raise ImportError("log.tensorboard=true needs the tensorboard package: pip install 'meteornet[log]'") from None
-        self.csv = bool(config["log"]["csv"])
+        self.csv = bool(log.csv)
 
     def scalars(self, prefix: str, values: dict[str, float], step: int) -> None:
         if self.tb is not None:
@@ -200,7 +201,7 @@ class _Logger:
 
 
 def _show_progress(config: dict, rank: int) -> bool:
-    p = config["log"]["progress"]
+    p = RunConfig.from_dict(config).log.progress
     if rank != 0 or p in (False, "never"):
         return False
     return p in (True, "always") or sys.stderr.isatty()
@@ -341,7 +342,8 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
 def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> dict[str, Any]:
     rank, world, distributed = _dist()
     folder = Path(out_dir) if out_dir is not None else run_dir(config)
-    t = RunConfig.from_dict(config).train  # typed: checked once by resolve_config, read as attributes
+    rc = RunConfig.from_dict(config)  # typed: checked once by resolve_config, read as attributes
+    t = rc.train
     if t.threads:
         torch.set_num_threads(int(t.threads))
     if t.deterministic:
@@ -350,7 +352,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     if distributed and device.type == "cuda":
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
         torch.cuda.set_device(device)
-    seed = int(config["seed"])
+    seed = int(rc.seed)
     torch.manual_seed(seed)
     last, best_path = folder / "last.pt", folder / "best.pt"
     # nothing is written before every check has passed: a refused --resume leaves the folder as it was
@@ -363,7 +365,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
             folder.mkdir(parents=True, exist_ok=True)
             atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
 
-    T = config["num_frames"]
+    T = rc.num_frames
     task = build_task(config)
     model = build_model(config).to(device)
     if distributed and t.sync_bn:  # before the optimizer takes the parameters
@@ -371,8 +373,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
 
         convert_batchnorm(model)
     train_raw = build_dataset(config["data"], "train", T)
-    train_set = EpochItems(train_raw, Augment.from_config(config["data"]["augment"]), seed,
-                           config["data"].get("resample", "epoch"))
+    train_set = EpochItems(train_raw, Augment.from_config(rc.data.augment), seed, rc.data.resample)
     val_set = build_dataset(config["data"], "val", T) if _has_split(config, "val") else None
     for ds in (train_raw, val_set):
         if ds is not None:
@@ -419,7 +420,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     if len(sampler) < bs:
         raise ValueError(f"train.batch_size={bs} exceeds the {len(sampler)} training samples per process")
     steps_per_epoch = len(sampler) // bs
-    eval_bs = config["eval"]["batch_size"] or bs
+    eval_bs = rc.eval.batch_size or bs
     val_loader = make_loader(val_set, eval_bs) if val_set is not None else None
     logger = _Logger(folder, config, rank)
     if resume and rec.history:
@@ -495,8 +496,8 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
                                "parameters": count_parameters(model),
                                "train_seconds": round(sum(r["seconds"] for r in history), 3),
                                "seconds_per_epoch": round(sum(r["seconds"] for r in history) / max(len(history), 1), 3)}
-    if _has_split(config, config["eval"]["split"]) and rank == 0:
-        split = config["eval"]["split"]
+    if _has_split(config, rc.eval.split) and rank == 0:
+        split = rc.eval.split
         ck = best_path if best_path.exists() else last
         final = build_model(config).to(device)
         load_checkpoint(ck, model=final, map_location=device)
