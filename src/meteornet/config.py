@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import functools
 import re
 import types
 from dataclasses import asdict, dataclass, field, fields
@@ -133,13 +134,14 @@ _SECTIONS = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "log"
 DEFAULTS: dict[str, Any] = asdict(RunConfig())
 
 
-def _type_name(hint: Any) -> str:
-    if get_origin(hint) is Literal:
-        return " or ".join(repr(a) for a in get_args(hint))
-    if get_origin(hint) in (Union, types.UnionType):
-        return " or ".join(_type_name(a) for a in get_args(hint))
-    return {type(None): "null", int: "an integer", float: "a number", bool: "true/false", str: "a string",
-            dict: "a mapping", list: "a list"}.get(hint, str(hint))
+_TYPE_NAMES = {type(None): "null", int: "an integer", float: "a number", bool: "true/false", str: "a string",
+               dict: "a mapping", list: "a list"}
+
+
+@functools.cache
+def _schema(cls: type) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A schema dataclass's resolved type hints and its fields by name (computed once)."""
+    return get_type_hints(cls), {f.name: f for f in fields(cls)}
 
 
 def _fits(value: Any, hint: Any) -> bool:
@@ -178,7 +180,7 @@ def _describe(hint: Any, check: dict) -> str:
         if "gt" in check:
             return f"{word} > {check['gt']}"
         return word
-    return _type_name(hint)
+    return _TYPE_NAMES.get(hint, str(hint))
 
 
 def _check_value(path: str, value: Any, hint: Any, check: dict) -> None:
@@ -194,8 +196,7 @@ def check_schema(cfg: dict[str, Any]) -> None:
     """Every key of ``cfg`` against :class:`RunConfig` (see there); raises ConfigError naming
     the key, what it must be and what it is."""
     for cls, section, prefix in [(RunConfig, cfg, "")] + [(c, cfg.get(k, {}), f"{k}.") for k, c in _SECTIONS.items()]:
-        hints = get_type_hints(cls)
-        known = {f.name: f for f in fields(cls)}
+        hints, known = _schema(cls)
         if not isinstance(section, dict):
             raise ConfigError(f"{prefix.rstrip('.')} must be a mapping, got {section!r}")
         for k, v in section.items():
@@ -351,16 +352,17 @@ def validate_config(cfg: dict[str, Any]) -> None:
 def _check_model_options(model: dict[str, Any], task: str) -> None:
     """``model.*`` keys against the registered model's options (closest spelling named), after
     the model's task against the configuration's."""
-    from .models.registry import list_models, model_defaults, model_info
+    from .models.registry import check_model_task, list_models, model_defaults
 
     name = model["name"]
     if name not in list_models():
         close = difflib.get_close_matches(str(name), list_models(), n=1)
         raise ConfigError(f"model.name {name!r} is not a registered model" + (f" (did you mean {close[0]}?)" if close else "")
                           + f"; available: {', '.join(list_models())}")
-    info = model_info(name)
-    if info.task != "toy" and info.task != task:
-        raise ConfigError(f"model {name} serves the {info.task} task; the configuration's task is {task}")
+    try:
+        check_model_task(name, task)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     options = model_defaults(name)
     for k in model:
         if k != "name" and k not in options:

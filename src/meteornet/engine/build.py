@@ -9,6 +9,7 @@ from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
 from ..models import create_model, model_defaults, model_info
+from ..models.registry import check_model_task
 
 
 def build_model(config: dict) -> nn.Module:
@@ -18,8 +19,8 @@ def build_model(config: dict) -> nn.Module:
     name = m.pop("name")
     defaults = model_defaults(name)
     info = model_info(name)
-    if config.get("task") and info.task != "toy" and info.task != config["task"]:
-        raise ValueError(f"model {name} serves the {info.task} task; the configuration's task is {config['task']}")
+    if config.get("task"):
+        check_model_task(name, config["task"])
     T = config["num_frames"]
     if "num_frames" in defaults:
         if m.setdefault("num_frames", T) != T:

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from ..config import RunConfig, run_dir, to_yaml
+from ..config import LogConfig, RunConfig, TrainConfig, run_dir, to_yaml
 from ..data.registry import EpochItems, build_dataset
 from ..data.transforms import Augment
 from ..models import count_parameters
@@ -164,10 +164,9 @@ def format_metric(key: str, value: float) -> str:
 
 
 class _Logger:
-    def __init__(self, folder: Path, config: dict, rank: int):
+    def __init__(self, folder: Path, log: LogConfig, rank: int):
         self.folder, self.rank = folder, rank
         self.tb = None
-        log = RunConfig.from_dict(config).log
         if rank == 0 and log.tensorboard in ("auto", True):
             try:
                 from torch.utils.tensorboard import SummaryWriter
@@ -200,8 +199,8 @@ class _Logger:
             self.tb.close()
 
 
-def _show_progress(config: dict, rank: int) -> bool:
-    p = RunConfig.from_dict(config).log.progress
+def _show_progress(log: LogConfig, rank: int) -> bool:
+    p = log.progress
     if rank != 0 or p in (False, "never"):
         return False
     return p in (True, "always") or sys.stderr.isatty()
@@ -248,6 +247,7 @@ class Loop:
     its optimizer and schedule, the task, the loader and its sampler."""
 
     config: dict
+    train: TrainConfig  # the typed view of config["train"]
     model: nn.Module
     net: nn.Module
     task: Task
@@ -270,7 +270,7 @@ def train_one_epoch(loop: Loop, rec: Record, epoch: int, skip: int) -> tuple[boo
     """Steps ``skip .. steps_per_epoch - 1`` of ``epoch`` (``skip`` > 0 when resuming mid-epoch).
     Returns ``(stopped, steps done in the epoch)``; stopped: ``train.max_steps`` reached or an
     interrupt asked for. Raises :class:`NonFiniteLossError` on a non-finite loss."""
-    t = RunConfig.from_dict(loop.config).train
+    t = loop.train
     model, task, optimizer = loop.model, loop.task, loop.optimizer
     it = iter(loop.loader)
     bar = None
@@ -342,7 +342,7 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
 def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> dict[str, Any]:
     rank, world, distributed = _dist()
     folder = Path(out_dir) if out_dir is not None else run_dir(config)
-    rc = RunConfig.from_dict(config)  # typed: checked once by resolve_config, read as attributes
+    rc = RunConfig.from_dict(config)  # the typed view of the run's configuration, made once per run
     t = rc.train
     if t.threads:
         torch.set_num_threads(int(t.threads))
@@ -422,10 +422,10 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     steps_per_epoch = len(sampler) // bs
     eval_bs = rc.eval.batch_size or bs
     val_loader = make_loader(val_set, eval_bs) if val_set is not None else None
-    logger = _Logger(folder, config, rank)
+    logger = _Logger(folder, rc.log, rank)
     if resume and rec.history:
         logger.history(rec.history)  # a kill after last.pt but before history.csv: the record is last.pt's
-    progress = _show_progress(config, rank)
+    progress = _show_progress(rc.log, rank)
     _print(rank, f"{config['model']['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
                  f"{steps_per_epoch} steps per epoch x {t.epochs} epochs; device {device}, {world} process(es)")
 
@@ -441,7 +441,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
                                                         "epoch_seconds": (time.perf_counter() - epoch_t0[0]) if step_in_epoch else 0.0})
 
     interrupts = _Interrupts(active=not distributed)
-    loop = Loop(config, model, net, task, optimizer, scheduler, loader, sampler, device, world, distributed, logger, last,
+    loop = Loop(config, t, model, net, task, optimizer, scheduler, loader, sampler, device, world, distributed, logger, last,
                 steps_per_epoch, progress, interrupts, checkpoint)
     try:
         for epoch in range(start_epoch, t.epochs):

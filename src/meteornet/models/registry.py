@@ -46,6 +46,13 @@ def model_info(name: str) -> ModelInfo:
     return _INFO[name]
 
 
+def check_model_task(name: str, task: str) -> None:
+    """Refuse a model registered for another task than ``task`` (toy models serve any)."""
+    info = model_info(name)
+    if info.task != "toy" and info.task != task:
+        raise ValueError(f"model {name} serves the {info.task} task; the configuration's task is {task}")
+
+
 def list_models(pattern: str = "*") -> list[str]:
     """Registered names matching a shell-style ``pattern``, sorted."""
     return sorted(n for n in _REGISTRY if fnmatch.fnmatchcase(n, pattern))

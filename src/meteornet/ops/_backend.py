@@ -48,11 +48,6 @@ from ._validate import check_choice
 
 BACKENDS = ("auto", "numba", "torch", "triton")
 
-#: Numba threading layers tried in order (unless NUMBA_THREADING_LAYER is set): see the
-#: module doc. ``tbb`` needs the ``tbb`` package (installed with meteornet on x86-64).
-THREADING_LAYERS = ("tbb", "workqueue")
-
-
 def load_tbb() -> bool:
     """Make oneTBB's library loadable for Numba's ``tbb`` layer; True if it is.
 
@@ -88,13 +83,12 @@ def load_tbb() -> bool:
 
 
 def threading_layer() -> str:
-    """The layer the kernels' first parallel launch asks Numba for (see module doc)."""
+    """The layer the kernels' first parallel launch asks Numba for (see module doc): a user's
+    ``NUMBA_THREADING_LAYER``, else ``tbb`` where oneTBB loads (the ``tbb`` package, installed
+    with meteornet on x86-64), else ``workqueue``."""
     if os.environ.get("NUMBA_THREADING_LAYER"):
         return os.environ["NUMBA_THREADING_LAYER"]
-    for layer in THREADING_LAYERS:
-        if layer != "tbb" or load_tbb():
-            return layer
-    return "workqueue"
+    return "tbb" if load_tbb() else "workqueue"
 
 
 #: smallest amount of work (queries x candidates, or clouds x points x samples) for which the

@@ -31,8 +31,30 @@ import triton.language as tl
 FPS_RESIDENT_MAX = 16384
 #: candidates per block of the selection scan
 SELECT_BLOCK = 256
-#: int64 key of "no candidate" (sorts after every real key)
-NO_KEY = (1 << 63) - 1
+#: launch options of every kernel: no multiply-add contracted into an FMA (see module doc)
+_LAUNCH = {"enable_fp_fusion": False}
+
+
+@triton.jit
+def _load_xyz(base, offs, mask):
+    """x, y, z of the points ``offs`` of a (N, 3) array at ``base`` (0 where masked)."""
+    return (tl.load(base + offs * 3 + 0, mask=mask, other=0.0), tl.load(base + offs * 3 + 1, mask=mask, other=0.0),
+            tl.load(base + offs * 3 + 2, mask=mask, other=0.0))
+
+
+@triton.jit
+def _load_point(base, i):
+    """x, y, z of point ``i`` (a scalar index) of a (N, 3) array at ``base``."""
+    return tl.load(base + i * 3 + 0), tl.load(base + i * 3 + 1), tl.load(base + i * 3 + 2)
+
+
+@triton.jit
+def _sqdist(px, py, pz, qx, qy, qz):
+    """The one squared-distance formula of the ops: x, then y, then z terms, summed in order."""
+    dx = px - qx
+    dy = py - qy
+    dz = pz - qz
+    return dx * dx + dy * dy + dz * dz
 
 
 @triton.jit
@@ -47,20 +69,13 @@ def _fps_kernel(xyz_ptr, rank_ptr, lens_ptr, starts_ptr, scratch_ptr, out_ptr, N
     if RESIDENT:
         offs = tl.arange(0, BLOCK)
         m = offs < n
-        px = tl.load(base + offs * 3 + 0, mask=m, other=0.0)
-        py = tl.load(base + offs * 3 + 1, mask=m, other=0.0)
-        pz = tl.load(base + offs * 3 + 2, mask=m, other=0.0)
+        px, py, pz = _load_xyz(base, offs, m)
         if LEX:
             rank = tl.load(rank_ptr + b * N + offs, mask=m, other=BIG)
         dist = tl.where(m, float("inf"), -float("inf"))
         for i in range(1, npoint):
-            cx = tl.load(base + cur * 3 + 0)
-            cy = tl.load(base + cur * 3 + 1)
-            cz = tl.load(base + cur * 3 + 2)
-            dx = px - cx
-            dy = py - cy
-            dz = pz - cz
-            dist = tl.minimum(dist, dx * dx + dy * dy + dz * dz)
+            cx, cy, cz = _load_point(base, cur)
+            dist = tl.minimum(dist, _sqdist(px, py, pz, cx, cy, cz))
             best = tl.max(dist, 0)
             if LEX:
                 key = tl.where(dist == best, rank, BIG)
@@ -71,23 +86,16 @@ def _fps_kernel(xyz_ptr, rank_ptr, lens_ptr, starts_ptr, scratch_ptr, out_ptr, N
     else:
         sbase = scratch_ptr + b * N
         for i in range(1, npoint):
-            cx = tl.load(base + cur * 3 + 0)
-            cy = tl.load(base + cur * 3 + 1)
-            cz = tl.load(base + cur * 3 + 2)
+            cx, cy, cz = _load_point(base, cur)
             best_d = -float("inf")
             best_i = cur * 0
             best_r = cur * 0 + BIG
             for s in range(0, N, BLOCK):
                 offs = s + tl.arange(0, BLOCK)
                 m = offs < N
-                px = tl.load(base + offs * 3 + 0, mask=m, other=0.0)
-                py = tl.load(base + offs * 3 + 1, mask=m, other=0.0)
-                pz = tl.load(base + offs * 3 + 2, mask=m, other=0.0)
-                dx = px - cx
-                dy = py - cy
-                dz = pz - cz
+                px, py, pz = _load_xyz(base, offs, m)
                 old = tl.load(sbase + offs, mask=m, other=-float("inf"))
-                d = tl.minimum(old, dx * dx + dy * dy + dz * dz)
+                d = tl.minimum(old, _sqdist(px, py, pz, cx, cy, cz))
                 tl.store(sbase + offs, d, mask=m)
                 cmax = tl.max(d, 0)
                 if LEX:
@@ -131,32 +139,21 @@ def _select_kernel(q_ptr, qt_ptr, qlen_ptr, p_ptr, pt_ptr, plen_ptr, r2_ptr, out
         if BALL:
             qt = tl.load(qt_ptr + row)
         qbase = q_ptr + row * Q * 3
-        qx0 = tl.load(qbase + 0)
-        qy0 = tl.load(qbase + 1)
-        qz0 = tl.load(qbase + 2)
+        qx, qy, qz = _load_point(qbase, 0)
         pbase = p_ptr + b * N * 3
         for s in range(0, N, BLOCK):
             offs = s + tl.arange(0, BLOCK)
             valid = offs < n
-            px = tl.load(pbase + offs * 3 + 0, mask=valid, other=0.0)
-            py = tl.load(pbase + offs * 3 + 1, mask=valid, other=0.0)
-            pz = tl.load(pbase + offs * 3 + 2, mask=valid, other=0.0)
-            if MULTI:
-                t = tl.load(pt_ptr + b * N + offs, mask=valid, other=0)
-                qx = tl.load(qbase + t * 3 + 0, mask=valid, other=0.0)
-                qy = tl.load(qbase + t * 3 + 1, mask=valid, other=0.0)
-                qz = tl.load(qbase + t * 3 + 2, mask=valid, other=0.0)
-            else:
-                qx = qx0
-                qy = qy0
-                qz = qz0
-            dx = px - qx
-            dy = py - qy
-            dz = pz - qz
-            d2 = dx * dx + dy * dy + dz * dz
-            inside = valid
+            px, py, pz = _load_xyz(pbase, offs, valid)
             if BALL:
                 t = tl.load(pt_ptr + b * N + offs, mask=valid, other=0)
+            if MULTI:  # the query's position in each candidate's frame (ball queries only)
+                tx, ty, tz = _load_xyz(qbase, t, valid)
+                d2 = _sqdist(px, py, pz, tx, ty, tz)
+            else:
+                d2 = _sqdist(px, py, pz, qx, qy, qz)
+            inside = valid
+            if BALL:
                 dt = tl.abs(t - qt)
                 r2 = tl.load(r2_ptr + tl.minimum(dt, R - 1), mask=valid, other=0.0)
                 inside = valid & (dt < R) & (d2 < r2)
@@ -182,10 +179,6 @@ def _select_kernel(q_ptr, qt_ptr, qlen_ptr, p_ptr, pt_ptr, plen_ptr, r2_ptr, out
     tl.store(out_cnt_ptr + row, cnt)
 
 
-def _launch_opts() -> dict:
-    return {"enable_fp_fusion": False}
-
-
 def fps(xyz, rank, lens, starts, npoint: int, lex: bool):
     """xyz (B, N, 3) float32 contiguous; rank (B, N) int32 (lexicographic rank, used when
     ``lex``); lens, starts (B,) int64. Returns (B, npoint) int64."""
@@ -199,7 +192,7 @@ def fps(xyz, rank, lens, starts, npoint: int, lex: bool):
         torch.arange(N, device=xyz.device) < lens.view(B, 1), float("inf"), -float("inf")).to(torch.float32).contiguous()
     warps = 4 if block <= 2048 else (8 if block <= 4096 else 16)
     _fps_kernel[(B,)](xyz, rank, lens, starts, scratch, out, N, npoint, LEX=lex, RESIDENT=resident, BLOCK=block,
-                      num_warps=warps, **_launch_opts())
+                      num_warps=warps, **_LAUNCH)
     return out
 
 
@@ -221,6 +214,6 @@ def select(query, qtime, qlen, points, ptime, plen, r2, k: int, *, ball: bool, n
         return idx, cnt
     R = int(r2.shape[0])
     _select_kernel[(B * M,)](query, qtime, qlen, points, ptime, plen, r2, idx, cnt, M, N, Q, R, k,
-                             BALL=ball, NEAREST=nearest, MULTI=Q > 1, KP=kp, BLOCK=block,
-                             num_warps=4, **_launch_opts())
+                             BALL=ball, NEAREST=nearest, MULTI=ball and Q > 1, KP=kp, BLOCK=block,
+                             num_warps=4, **_LAUNCH)
     return idx, cnt

@@ -25,6 +25,13 @@ def _lex_rank(xyz: Tensor) -> Tensor:
     return rank
 
 
+def _lex_starts(rank: Tensor, lens: Tensor) -> Tensor:
+    """(B,) the valid point of smallest lexicographic ``rank`` (B, N) of every cloud."""
+    N = rank.shape[1]
+    valid = torch.arange(N, device=rank.device).unsqueeze(0) < lens.unsqueeze(1)
+    return torch.argmin(torch.where(valid, rank, torch.full_like(rank, N)), dim=1)
+
+
 def _prepare(xyz, npoint, lengths, start, generator, allow_repeat):
     check_float("xyz", xyz, shape=(None, None, 3))
     npoint = check_positive_int("npoint", npoint)
@@ -129,13 +136,10 @@ def farthest_point_sample(
 def _fps_triton(xyz, npoint, lens, counts, starts, lex):
     from . import _triton_kernels as TK
 
-    B, N, _ = xyz.shape
     x = xyz.detach().float().contiguous()
-    ar = torch.arange(N, device=x.device)
     if lex:
         rank = _lex_rank(x)
-        valid = ar.unsqueeze(0) < lens.unsqueeze(1)
-        starts = torch.argmin(torch.where(valid, rank, torch.full_like(rank, N)), dim=1)
+        starts = _lex_starts(rank, lens)
         rank = rank.to(torch.int32).contiguous()
     else:
         rank = torch.zeros((1,), dtype=torch.int32, device=x.device)
@@ -155,7 +159,7 @@ def _fps_torch(xyz, npoint, lens, counts, starts, lex):
     rank = _lex_rank(x) if lex else ar.expand(B, N)
     big = torch.full_like(rank, N)
     if starts is None:
-        starts = torch.argmin(torch.where(valid, rank, big), dim=1)
+        starts = _lex_starts(rank, lens)
     mind = torch.full((B, N), float("inf"), dtype=x.dtype, device=dev)
     mind = torch.where(valid, mind, torch.full_like(mind, -float("inf")))
     out = torch.zeros((B, npoint), dtype=torch.long, device=dev)
