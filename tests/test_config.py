@@ -122,3 +122,22 @@ def test_typed_view_of_a_resolved_config():
 def test_dataset_of_another_task_is_refused():
     with pytest.raises(ConfigError, match="data.name synthetic_flow serves the flow task; the configuration's task is seg"):
         resolve_config(preset="seg-synthetic-quick", overrides=["data.name=synthetic_flow"])
+
+
+def test_a_stored_config_of_an_older_version_gets_the_new_keys_defaults():
+    """A checkpoint stores its resolved config as a dict; one written before a key existed
+    still loads (the key takes its default), while a key the schema does not know is named."""
+    import copy
+
+    from meteornet.config import as_run_config
+
+    cfg = resolve_config(preset="seg-synthetic-quick")
+    old = copy.deepcopy(cfg)
+    del old["train"]["class_weights"], old["eval"]["absent_classes"], old["log"]
+    rc = as_run_config(old)
+    assert rc.train.class_weights == DEFAULTS["train"]["class_weights"]
+    assert rc.eval.absent_classes == "predicted" and rc.log.csv is True
+    assert rc.train.lr == cfg["train"]["lr"] and as_run_config(rc) is rc
+    old["train"]["lr_sched"] = "cosine"
+    with pytest.raises(ConfigError, match="unknown config key 'train.lr_sched'"):
+        as_run_config(old)

@@ -69,14 +69,14 @@ def _eval(args: argparse.Namespace) -> int:
     if args.batch_size is not None and args.batch_size < 1:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
     run = load_run(args.checkpoint, args.device, data_root=args.data_root or None, data_root_name="--data-root")
-    cfg, model, task, dev = run.config, run.model, run.task, run.device
-    split = args.split or cfg["eval"]["split"]
+    cfg, model, task, dev = run.rc, run.model, run.task, run.device
+    split = args.split or cfg.eval.split
     ds = run.dataset(split)
     check_flow_reference(model, ds)
-    metrics = evaluate(model, task, make_loader(ds, args.batch_size or cfg["eval"]["batch_size"] or cfg["train"]["batch_size"]), dev,
+    metrics = evaluate(model, task, make_loader(ds, args.batch_size or cfg.eval.batch_size or cfg.train.batch_size), dev,
                        bf16=args.bf16)
     protocol = getattr(ds, "protocol", None)
-    print(f"{args.checkpoint} on {cfg['data']['name']} {split} ({len(ds)} samples)" + (f", protocol: {protocol}" if protocol else "")
+    print(f"{args.checkpoint} on {cfg.data.name} {split} ({len(ds)} samples)" + (f", protocol: {protocol}" if protocol else "")
           + (", bfloat16 autocast" if args.bf16 else "") + ":")
     for k, v in scalar_metrics(metrics).items():
         print(f"  {k:>14}: {format_metric(k, v)}")
@@ -108,13 +108,12 @@ def _data(args: argparse.Namespace) -> int:
     from .data.prepare import CHECKERS, PREPARERS
 
     if args.action == "export":
+        from .config import DataConfig
         from .data import export
         from .data.registry import build_dataset
 
-        params = {"num_points": args.points}
-        if args.dataset == "synthetic_action":
-            params["num_frames"] = args.frames
-        cfg = {"name": args.dataset, f"{args.split}_size": args.size, "params": params, "cache": "none", "data_seed": args.seed}
+        cfg = DataConfig(name=args.dataset, params={"num_points": args.points}, cache="none", data_seed=args.seed,
+                         **{f"{args.split}_size": args.size})
         if args.dataset == "synthetic_action":
             from .data.synthetic_action import ActionConfig, SyntheticAction
 

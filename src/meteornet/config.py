@@ -134,6 +134,15 @@ _SECTIONS = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "log"
 DEFAULTS: dict[str, Any] = asdict(RunConfig())
 
 
+def as_run_config(cfg: "RunConfig | dict[str, Any]") -> RunConfig:
+    """The typed view of a configuration: a :class:`RunConfig` as is; a dict (a resolved
+    configuration, or one a checkpoint stored, which may predate keys added since) over the
+    defaults, checked by :func:`check_schema`."""
+    if isinstance(cfg, RunConfig):
+        return cfg
+    return RunConfig.from_dict(_merge(DEFAULTS, cfg, "", strict=False))
+
+
 _TYPE_NAMES = {type(None): "null", int: "an integer", float: "a number", bool: "true/false", str: "a string",
                dict: "a mapping", list: "a list"}
 

@@ -134,7 +134,9 @@ class Segmentation(Task):
         self.class_weights: Tensor | None = None
 
     def setup(self, model, train_set, config):
-        if config["train"]["class_weights"] == "none" or train_set is None:
+        from .config import as_run_config
+
+        if as_run_config(config).train.class_weights == "none" or train_set is None:
             self.class_weights = None
             return
         counts = torch.zeros(self.num_classes, dtype=torch.float64)
@@ -226,18 +228,21 @@ class _FlowMeter(Meter):
         return scene_flow_metrics(torch.cat(self.pred), torch.cat(self.gt))
 
 
-def build_task(config: dict) -> Task:
-    task = config["task"]
+def build_task(config) -> Task:
+    """The task of a configuration (a :class:`meteornet.config.RunConfig` or its dict)."""
+    from .config import as_run_config
+
+    rc = as_run_config(config)
+    task = rc.task
     if task == "cls":
         return Classification()
     if task == "seg":
-        num_classes = config["model"].get("num_classes")
+        num_classes = rc.model.get("num_classes")
         if num_classes is None:
             from .models import model_defaults
 
-            num_classes = model_defaults(config["model"]["name"]).get("num_classes")
-        return Segmentation(int(num_classes), int(config["data"].get("ignore_index", -1)),
-                            config.get("eval", {}).get("absent_classes", "predicted"))
+            num_classes = model_defaults(rc.model["name"]).get("num_classes")
+        return Segmentation(int(num_classes), rc.data.ignore_index, rc.eval.absent_classes)
     if task == "flow":
         return SceneFlow()
     raise ValueError(f"unknown task {task!r}")

@@ -133,3 +133,27 @@ def test_resample_option_is_checked():
     assert resolve_config(preset="flow-synthetic-quick")["data"]["resample"] == "epoch"
     with pytest.raises(ConfigError, match="data.resample must be 'epoch'"):
         resolve_config(preset="flow-synthetic-quick", overrides=["data.resample=sometimes"])
+
+
+def test_a_registered_dataset_gets_its_typed_data_section():
+    from meteornet.config import DataConfig
+    from meteornet.data import registry
+
+    seen = []
+
+    @registry.register_dataset("my_test_seg", "seg", splits=("train", "test"))
+    def build(data, split, num_frames):
+        seen.append(data)
+        n = data.params["num_points"]
+        return torch.utils.data.TensorDataset(torch.zeros(getattr(data, f"{split}_size"), num_frames, n, 3))
+
+    try:
+        ds = build_dataset({"name": "my_test_seg", "train_size": 3, "params": {"num_points": 5}}, "train", 2)
+        assert len(ds) == 3 and ds[0][0].shape == (2, 5, 3)
+        assert isinstance(seen[0], DataConfig) and seen[0].data_seed == 0 and seen[0].cache == "memory"
+        assert registry.dataset_splits({"name": "my_test_seg"}) == ("train", "test")
+        with pytest.raises(ValueError, match="unknown config key 'data.trian_size'"):
+            build_dataset({"name": "my_test_seg", "trian_size": 3}, "train", 2)
+    finally:
+        for table in (registry.DATASETS, registry.DATASET_TASKS, registry.DATASET_SPLITS):
+            table.pop("my_test_seg", None)

@@ -17,6 +17,11 @@ per-point labels from 3D boxes, and OXTS poses for removing ego motion.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
+
 import os
 from pathlib import Path
 
@@ -417,11 +422,11 @@ def check_kitti_seg(root: str | os.PathLike) -> list[str]:
 # ----------------------------------------------------------------------------- builder
 
 
-def build_kitti_seg(cfg: dict, split: str, num_frames: int):
+def build_kitti_seg(cfg: "DataConfig", split: str, num_frames: int):
     """The ``kitti_seg`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .kitti import KITTISeg
 
     if split == "test":
         raise ValueError("kitti_seg has no test split with labels: evaluate on val (the paper's protocol)")
-    return KITTISeg(need_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), ignore_index=cfg.get("ignore_index", -1),
+    return KITTISeg(need_root(cfg), split, num_frames, seed=cfg.data_seed, ignore_index=cfg.ignore_index,
                     **known_params(cfg, {"num_points", "split_file"}))

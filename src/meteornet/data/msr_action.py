@@ -22,6 +22,11 @@ axis, one draw per clip, is ``data.augment: {scale: [0.9, 1.1]}``.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
+
 import os
 import re
 from pathlib import Path
@@ -277,13 +282,13 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
 # ----------------------------------------------------------------------------- builder
 
 
-def build_msr_action(cfg: dict, split: str, num_frames: int):
+def build_msr_action(cfg: "DataConfig", split: str, num_frames: int):
     """The ``msr_action`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .msr_action import MSRAction3D
 
-    if not cfg.get("root"):
+    if not cfg.root:
         raise ValueError("msr_action needs data.root: a folder made by `meteornet data prepare msr_action`")
     params = known_params(cfg, {"num_points", "allow_pickle", "pad_short"})
     if split not in ("train", "test"):
         raise ValueError("msr_action has no validation split (subjects 1-5 train, 6-10 test)")
-    return MSRAction3D(cfg["root"], split, num_frames, seed=cfg.get("data_seed", 0), **params)
+    return MSRAction3D(cfg.root, split, num_frames, seed=cfg.data_seed, **params)

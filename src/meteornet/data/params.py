@@ -4,13 +4,18 @@ prepared dataset. Every error names the key."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
+
 import dataclasses
 
 
-def split_size(cfg: dict, split: str) -> int:
-    n = cfg.get(f"{split}_size")
+def split_size(cfg: "DataConfig", split: str) -> int:
+    n = getattr(cfg, f"{split}_size")
     if not isinstance(n, int) or n < 1:
-        raise ValueError(f"data.{split}_size must be a positive integer for the generated dataset {cfg['name']}, got {n!r}")
+        raise ValueError(f"data.{split}_size must be a positive integer for the generated dataset {cfg.name}, got {n!r}")
     return n
 
 
@@ -22,15 +27,15 @@ def dataclass_params(cls, params: dict, name: str):
     return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items()})
 
 
-def known_params(cfg: dict, known: set[str]) -> dict:
-    params = dict(cfg.get("params", {}))
+def known_params(cfg: "DataConfig", known: set[str]) -> dict:
+    params = dict(cfg.params)
     unknown = sorted(set(params) - known)
     if unknown:
-        raise ValueError(f"data.params of {cfg['name']} has no option(s) {', '.join(unknown)}; options: {', '.join(sorted(known))}")
+        raise ValueError(f"data.params of {cfg.name} has no option(s) {', '.join(unknown)}; options: {', '.join(sorted(known))}")
     return params
 
 
-def need_root(cfg: dict) -> str:
-    if not cfg.get("root"):
-        raise ValueError(f"{cfg['name']} needs data.root: the folder of the released files")
-    return cfg["root"]
+def need_root(cfg: "DataConfig") -> str:
+    if not cfg.root:
+        raise ValueError(f"{cfg.name} needs data.root: the folder of the released files")
+    return cfg.root

@@ -15,19 +15,23 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
 
 from .wrappers import Clips, DiskCache, EpochItems, LastFrames, MemoryCache
 
 __all__ = ["DATASETS", "DATASET_SPLITS", "DATASET_TASKS", "Clips", "DatasetSpec", "DiskCache", "EpochItems", "LastFrames",
-           "MemoryCache", "build_dataset", "class_names", "dataset_splits", "list_datasets", "register_dataset"]
+           "MemoryCache", "build_dataset", "class_names", "data_config", "dataset_splits", "list_datasets", "register_dataset"]
 
 
 @dataclass(frozen=True)
 class DatasetSpec:
     """A dataset's entry: ``task`` it serves; ``module`` that owns it and ``builder``, the
-    function there (or a callable) ``builder(data_cfg, split, num_frames) -> Dataset``;
+    function there (or a callable) ``builder(data: DataConfig, split, num_frames) -> Dataset``;
     ``splits`` it has; ``prepare`` / ``check``: names of its functions in ``module`` for
     ``meteornet data prepare | check`` (None: none); ``classes``: the module attribute of its
     class names in label order."""
@@ -86,18 +90,28 @@ def class_names(name: str) -> tuple[str, ...] | None:
     return tuple(getattr(importlib.import_module(spec.module, __package__), spec.classes))
 
 
-def dataset_splits(cfg: dict) -> tuple[str, ...]:
+def data_config(cfg: DataConfig | dict) -> DataConfig:
+    """A ``data`` config section as a :class:`meteornet.config.DataConfig` (a dict: over the
+    defaults, its keys checked)."""
+    from ..config import DataConfig, as_run_config
+
+    return cfg if isinstance(cfg, DataConfig) else as_run_config({"data": cfg}).data
+
+
+def dataset_splits(cfg: DataConfig | dict) -> tuple[str, ...]:
     """The splits a real dataset's ``data`` section has (no "val": ``best.pt`` = ``last.pt``).
     Synthia trains on train + 05-FOG by default (the original's ``trainval_raw.txt``), so its
     validation split exists only with ``data.params.train_split: train``."""
-    if cfg.get("name") == "synthia":
-        held_out = (cfg.get("params") or {}).get("train_split", "trainval") == "train"
+    cfg = data_config(cfg)
+    if cfg.name == "synthia":
+        held_out = cfg.params.get("train_split", "trainval") == "train"
         return ("train", "val", "test") if held_out else ("train", "test")
-    return DATASET_SPLITS.get(cfg.get("name"), ("train", "val", "test"))
+    return DATASET_SPLITS.get(cfg.name, ("train", "val", "test"))
 
 
 def register_dataset(name: str, task: str, splits: tuple[str, ...] = ("train", "val", "test")):
-    """Decorator: ``@register_dataset("mine", "seg")`` on ``builder(data_cfg, split, num_frames)``."""
+    """Decorator: ``@register_dataset("mine", "seg")`` on ``builder(data: DataConfig, split, num_frames)``
+    (the ``data`` section, typed: ``data.params``, ``data.root``, ``data.data_seed``, ...)."""
 
     def deco(fn):
         DATASETS[name] = DatasetSpec(task, fn.__module__, fn, splits)
@@ -113,16 +127,18 @@ def list_datasets() -> list[str]:
     return sorted(DATASETS)
 
 
-def build_dataset(cfg: dict, split: str, num_frames: int) -> torch.utils.data.Dataset:
-    """The ``split`` of the dataset ``cfg["name"]`` (a ``data`` config section), cached as
-    ``cfg["cache"]`` says (``memory`` | ``none`` | a folder)."""
-    name = cfg.get("name")
+def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.utils.data.Dataset:
+    """The ``split`` of the dataset ``cfg.name`` (a ``data`` config section: a
+    :class:`meteornet.config.DataConfig` or its dict), cached as ``cfg.cache`` says
+    (``memory`` | ``none`` | a folder). The builder receives the ``DataConfig``."""
+    cfg = data_config(cfg)
+    name = cfg.name
     if name not in DATASETS:
         raise ValueError(f"unknown dataset {name!r}; available: {', '.join(list_datasets())}")
     spec = DATASETS[name]
     ds = spec.function(spec.builder)(cfg, split, num_frames)
-    cache = cfg.get("cache", "memory")
-    if isinstance(ds, Clips) or not hasattr(ds, "describe") or cache in (None, "none") or cfg.get("root"):
+    cache = cfg.cache
+    if isinstance(ds, Clips) or not hasattr(ds, "describe") or cache in (None, "none") or cfg.root:
         return ds
     if cache == "memory":
         return MemoryCache(ds)

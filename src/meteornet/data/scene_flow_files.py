@@ -29,6 +29,11 @@ fixed`` keeps one).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
+
 import os
 from pathlib import Path
 
@@ -373,40 +378,40 @@ def check_hplflownet(root: str | os.PathLike) -> list[str]:
 # ----------------------------------------------------------------------------- builder
 
 
-def build_flyingthings3d_flownet3d(cfg: dict, split: str, num_frames: int):
+def build_flyingthings3d_flownet3d(cfg: "DataConfig", split: str, num_frames: int):
     """The ``flyingthings3d_flownet3d`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .scene_flow_files import FlyingThings3DFlowNet3D
 
     if num_frames != 2:
         raise ValueError("FlowNet3D's FlyingThings3D files hold 2 frames: num_frames must be 2")
-    return FlyingThings3DFlowNet3D(need_root(cfg), split, seed=cfg.get("data_seed", 0), **known_params(cfg, {"num_points", "color", "skip_known_bad", "eval_sampling"}))
+    return FlyingThings3DFlowNet3D(need_root(cfg), split, seed=cfg.data_seed, **known_params(cfg, {"num_points", "color", "skip_known_bad", "eval_sampling"}))
 
 
-def build_kitti_flownet3d(cfg: dict, split: str, num_frames: int):
+def build_kitti_flownet3d(cfg: "DataConfig", split: str, num_frames: int):
     """The ``kitti_flownet3d`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .scene_flow_files import KITTIFlowNet3D
 
     if num_frames != 2:
         raise ValueError("FlowNet3D's KITTI files hold 2 frames: num_frames must be 2")
-    return KITTIFlowNet3D(need_root(cfg), split, seed=cfg.get("data_seed", 0), **known_params(cfg, {"num_points", "names"}))
+    return KITTIFlowNet3D(need_root(cfg), split, seed=cfg.data_seed, **known_params(cfg, {"num_points", "names"}))
 
 
-def build_kitti_meteornet(cfg: dict, split: str, num_frames: int):
+def build_kitti_meteornet(cfg: "DataConfig", split: str, num_frames: int):
     """The ``kitti_meteornet`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .scene_flow_files import KITTIMultiFrame
 
-    return KITTIMultiFrame(need_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0),
+    return KITTIMultiFrame(need_root(cfg), split, num_frames, seed=cfg.data_seed,
                            **known_params(cfg, {"num_points", "names", "num_train"}))
 
 
-def build_flyingthings3d_meteornet(cfg: dict, split: str, num_frames: int):
+def build_flyingthings3d_meteornet(cfg: "DataConfig", split: str, num_frames: int):
     """The ``flyingthings3d_meteornet`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .scene_flow_files import FlyingThings3DMultiFrame
 
-    return FlyingThings3DMultiFrame(need_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), **known_params(cfg, {"num_points"}))
+    return FlyingThings3DMultiFrame(need_root(cfg), split, num_frames, seed=cfg.data_seed, **known_params(cfg, {"num_points"}))
 
 
-def build_hplflownet(cfg: dict, split: str, num_frames: int):
+def build_hplflownet(cfg: "DataConfig", split: str, num_frames: int):
     """The ``hplflownet`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .scene_flow_files import HPLFlowNetFolders
 
@@ -414,5 +419,5 @@ def build_hplflownet(cfg: dict, split: str, num_frames: int):
         raise ValueError("HPLFlowNet-style folders hold 2 frames: num_frames must be 2")
     root = Path(need_root(cfg))
     sub = {"train": "train", "val": "val", "test": "val"}[split] if (root / "train").is_dir() else None
-    return HPLFlowNetFolders(root / sub if sub else root, seed=cfg.get("data_seed", 0),
+    return HPLFlowNetFolders(root / sub if sub else root, seed=cfg.data_seed,
                              **known_params(cfg, {"num_points", "depth_cut", "remove_ground"}))

@@ -18,6 +18,11 @@ Coordinates are in the units of the MSRAction3D loader (depth in millimetres / 3
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -197,14 +202,14 @@ class SyntheticAction(GeneratedSequences):
 # ----------------------------------------------------------------------------- builder
 
 
-def build_synthetic_action(cfg: dict, split: str, num_frames: int):
+def build_synthetic_action(cfg: "DataConfig", split: str, num_frames: int):
     """The ``synthetic_action`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .synthetic_action import ActionConfig, SyntheticAction
 
-    params = dict(cfg.get("params", {}))
-    seq = dataclass_params(ActionConfig, params, cfg["name"])
+    params = dict(cfg.params)
+    seq = dataclass_params(ActionConfig, params, cfg.name)
     if num_frames > seq.num_frames:
         raise ValueError(f"clips of {num_frames} frames need sequences of at least as many; data.params.num_frames is {seq.num_frames}")
-    base = SyntheticAction(split, split_size(cfg, split), cfg.get("data_seed", 0), seq)
-    stride = cfg.get("clip_stride", 1) if split == "train" else 1  # evaluation: every clip, as the protocol
+    base = SyntheticAction(split, split_size(cfg, split), cfg.data_seed, seq)
+    stride = cfg.clip_stride if split == "train" else 1  # evaluation: every clip, as the protocol
     return Clips(MemoryCache(base), num_frames, stride)

@@ -28,6 +28,11 @@ frames (the motion of the surface itself, not of the noise);
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,10 +236,10 @@ class SyntheticFlow(GeneratedSequences):
 # ----------------------------------------------------------------------------- builder
 
 
-def build_synthetic_flow(cfg: dict, split: str, num_frames: int):
+def build_synthetic_flow(cfg: "DataConfig", split: str, num_frames: int):
     """The ``synthetic_flow`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .synthetic_flow import FlowSceneConfig, SyntheticFlow
 
-    params = {"num_frames": num_frames, **cfg.get("params", {})}
-    ds = SyntheticFlow(split, split_size(cfg, split), cfg.get("data_seed", 0), dataclass_params(FlowSceneConfig, params, cfg["name"]))
+    params = {"num_frames": num_frames, **cfg.params}
+    ds = SyntheticFlow(split, split_size(cfg, split), cfg.data_seed, dataclass_params(FlowSceneConfig, params, cfg.name))
     return LastFrames(ds, num_frames)

@@ -33,6 +33,11 @@ grouping), ``instance (T, N)`` the object each point belongs to (-1 for the grou
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -263,10 +268,10 @@ class SyntheticSeg(GeneratedSequences):
 # ----------------------------------------------------------------------------- builder
 
 
-def build_synthetic_seg(cfg: dict, split: str, num_frames: int):
+def build_synthetic_seg(cfg: "DataConfig", split: str, num_frames: int):
     """The ``synthetic_seg`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .synthetic_seg import SegSceneConfig, SyntheticSeg
 
-    params = {"num_frames": num_frames, **cfg.get("params", {})}
-    ds = SyntheticSeg(split, split_size(cfg, split), cfg.get("data_seed", 0), dataclass_params(SegSceneConfig, params, cfg["name"]))
+    params = {"num_frames": num_frames, **cfg.params}
+    ds = SyntheticSeg(split, split_size(cfg, split), cfg.data_seed, dataclass_params(SegSceneConfig, params, cfg.name))
     return LastFrames(ds, num_frames)

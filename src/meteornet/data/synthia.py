@@ -44,6 +44,11 @@ grouping.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..config import DataConfig
+
 import os
 import re
 from pathlib import Path
@@ -424,9 +429,9 @@ def check_synthia(root: str | os.PathLike, num_points: int | None = None) -> lis
 # ----------------------------------------------------------------------------- builder
 
 
-def build_synthia(cfg: dict, split: str, num_frames: int):
+def build_synthia(cfg: "DataConfig", split: str, num_frames: int):
     """The ``synthia`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
     from .synthia import Synthia4D
 
-    return Synthia4D(need_root(cfg), split, num_frames, seed=cfg.get("data_seed", 0), ignore_index=cfg.get("ignore_index", -1),
+    return Synthia4D(need_root(cfg), split, num_frames, seed=cfg.data_seed, ignore_index=cfg.ignore_index,
                      **known_params(cfg, {"num_points", "file_list", "flow_root", "rgb", "train_split"}))

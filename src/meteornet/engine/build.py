@@ -8,20 +8,22 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
+from ..config import RunConfig, as_run_config
 from ..models import create_model, model_defaults, model_info
 from ..models.registry import check_model_task
 
 
-def build_model(config: dict) -> nn.Module:
+def build_model(config: RunConfig | dict) -> nn.Module:
     """``create_model(model.name, **rest)``, with the run's ``num_frames`` given to models
     that take it (and checked against those that take a fixed number)."""
-    m = dict(config["model"])
+    rc = as_run_config(config)
+    m = dict(rc.model)
     name = m.pop("name")
     defaults = model_defaults(name)
     info = model_info(name)
-    if config.get("task"):
-        check_model_task(name, config["task"])
-    T = config["num_frames"]
+    if rc.task:
+        check_model_task(name, rc.task)
+    T = rc.num_frames
     if "num_frames" in defaults:
         if m.setdefault("num_frames", T) != T:
             raise ValueError(f"model.num_frames={m['num_frames']} disagrees with num_frames={T}")
@@ -86,25 +88,24 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
-def lr_factor(step: int, config: dict, world_size: int = 1) -> float:
+def lr_factor(step: int, config: RunConfig | dict, world_size: int = 1) -> float:
     """The original schedule: lr x ``lr_decay`` every ``decay_samples`` training samples,
     never below ``lr_min``."""
-    t = config["train"]
-    samples = step * t["batch_size"] * world_size
-    return max(t["lr_decay"] ** (samples // t["decay_samples"]), t["lr_min"] / t["lr"])
+    t = as_run_config(config).train
+    samples = step * t.batch_size * world_size
+    return max(t.lr_decay ** (samples // t.decay_samples), t.lr_min / t.lr)
 
 
-def bn_momentum(step: int, config: dict, world_size: int = 1) -> float:
+def bn_momentum(step: int, config: RunConfig | dict, world_size: int = 1) -> float:
     """BatchNorm momentum at ``step``: a number from ``train.bn_momentum`` as given, or
     ``"original"``, the schedule of the original PointNet++ / FlowNet3D / MeteorNet code
     (TF decay ``min(0.99, 1 - 0.5 * 0.5^(samples // decay_samples))``, i.e. a PyTorch
     momentum of 0.5, halved every ``decay_samples`` training samples, never below 0.01)."""
-    t = config["train"]
-    m = t.get("bn_momentum", 0.1)
-    if m != "original":
-        return float(m)
-    samples = step * t["batch_size"] * world_size
-    return max(0.01, 0.5 * 0.5 ** (samples // t["decay_samples"]))
+    t = as_run_config(config).train
+    if t.bn_momentum != "original":
+        return float(t.bn_momentum)
+    samples = step * t.batch_size * world_size
+    return max(0.01, 0.5 * 0.5 ** (samples // t.decay_samples))
 
 
 def set_bn_momentum(model: torch.nn.Module, momentum: float) -> None:

@@ -12,6 +12,7 @@ nearest. Output: one ``.npz`` (written atomically) with the task's arrays.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from typing import Any
 
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from .. import ops
+from ..config import RunConfig
 from ..utils.atomic import atomic_savez
 from .run import load_run
 
@@ -51,14 +53,13 @@ def resample(n_in: int, n: int, rng: np.random.Generator) -> np.ndarray:
     return np.concatenate([np.arange(n_in), extra])
 
 
-def _points_per_frame(config: dict) -> int:
-    params = config["data"].get("params", {})
-    if "num_points" in params:
-        return int(params["num_points"])
+def _points_per_frame(rc: RunConfig) -> int:
+    if "num_points" in rc.data.params:
+        return int(rc.data.params["num_points"])
     from ..data import registry
 
-    ds = registry.build_dataset({**config["data"], "cache": "none", "train_size": 1, "val_size": 1, "test_size": 1},
-                                "test", config["num_frames"])
+    one = dataclasses.replace(rc.data, cache="none", train_size=1, val_size=1, test_size=1)
+    ds = registry.build_dataset(one, "test", rc.num_frames)
     return int(ds[0]["points"].shape[1])
 
 
@@ -71,10 +72,10 @@ class _Loaded:
 
     def __init__(self, checkpoint: str | os.PathLike, device: str, num_points: int | None):
         run = load_run(checkpoint, device)
-        self.config, self.model, self.device, self.task = run.config, run.model, run.device, run.task
-        self.num_frames = int(self.config["num_frames"])
+        self.rc, self.model, self.device, self.task = run.rc, run.model, run.device, run.task
+        self.num_frames = int(self.rc.num_frames)
         self.channels = _in_channels(self.model)
-        self.num_points = num_points or _points_per_frame(self.config)
+        self.num_points = num_points or _points_per_frame(self.rc)
         self.chained = getattr(self.model, "grouping", "direct") == "chained"
         self.path = str(checkpoint)
 
@@ -108,8 +109,8 @@ def _two_frame_flow(flow: _Loaded, newer: np.ndarray, older: np.ndarray, rng: np
 
 def _load_flow_model(checkpoint: str | os.PathLike, device: str) -> _Loaded:
     flow = _Loaded(checkpoint, device, None)
-    if flow.config["task"] != "flow" or flow.num_frames != 2:
-        raise ValueError(f"{checkpoint} is a {flow.config['task']} model on {flow.num_frames} frame(s); "
+    if flow.rc.task != "flow" or flow.num_frames != 2:
+        raise ValueError(f"{checkpoint} is a {flow.rc.task} model on {flow.num_frames} frame(s); "
                          "backward flow needs a two-frame scene-flow model (task flow, num_frames 2)")
     if flow.chained:
         raise ValueError(f"{checkpoint} uses chained-flow grouping itself; give a direct-grouping two-frame flow model")
@@ -200,7 +201,7 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         with torch.no_grad():
             flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
         result.update(flow=flow.cpu().numpy(), points=np.ascontiguousarray(frames[ref][:, :3]))
-    names = class_names(main.config["data"]["name"]) if main.task.name != "flow" else None
+    names = class_names(main.rc.data.name) if main.task.name != "flow" else None
     if names is not None:
         result["class_names"] = np.array(names)  # a unicode array: loads without pickle
     if ply:  # the newest frame (seg) or the reference frame (flow), for any point-cloud viewer

@@ -14,17 +14,21 @@ from typing import Any
 
 import torch
 
+from ..config import RunConfig, as_run_config
 from .checkpoint import load_checkpoint, load_weights
 
 
 @dataclass
 class Run:
     """A trained run loaded from its checkpoint: ``model`` in eval mode on ``device``,
-    its ``task`` (metrics, loss, saved state), its resolved ``config`` and the raw
-    checkpoint ``state`` (epoch, history, ...)."""
+    its ``task`` (metrics, loss, saved state), its resolved ``config`` (the stored dict)
+    with its typed view ``rc`` (a :class:`meteornet.config.RunConfig`: keys added since the
+    checkpoint was written take their defaults) and the raw checkpoint ``state`` (epoch,
+    history, ...)."""
 
     path: Path
     config: dict[str, Any]
+    rc: RunConfig
     model: torch.nn.Module
     task: Any
     device: torch.device
@@ -34,7 +38,7 @@ class Run:
         """The run's dataset split, as its configuration builds it."""
         from ..data.registry import build_dataset
 
-        return build_dataset(self.config["data"], split, self.config["num_frames"])
+        return build_dataset(self.rc.data, split, self.rc.num_frames)
 
 
 def load_run(path: str | os.PathLike, device: str | torch.device = "cpu", *, data_root: str | os.PathLike | None = None,
@@ -50,18 +54,19 @@ def load_run(path: str | os.PathLike, device: str | torch.device = "cpu", *, dat
 
     state = load_checkpoint(path)
     config = state["config"]
+    rc = as_run_config(config)
     if data_root is not None:
-        if not config["data"].get("root"):
+        if not rc.data.root:
             raise ValueError(f"{data_root_name} does not apply: {path} was trained on generated data "
-                             f"({config['data']['name']}), which has no folder")
+                             f"({rc.data.name}), which has no folder")
         from ..utils.paths import need_dir
 
         need_dir(data_root, data_root_name)
-        config["data"]["root"] = str(data_root)
-    model = build_model(config)
+        config["data"]["root"] = rc.data.root = str(data_root)
+    model = build_model(rc)
     load_weights(model, state, path)
     dev = device if isinstance(device, torch.device) else resolve_device(device)
     model.to(dev).eval()
-    task = build_task(config)
+    task = build_task(rc)
     task.load_state(state.get("extra", {}).get("task", {}))
-    return Run(Path(path), config, model, task, dev, state)
+    return Run(Path(path), config, rc, model, task, dev, state)

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from ..config import LogConfig, RunConfig, TrainConfig, run_dir, to_yaml
+from ..config import DataConfig, LogConfig, RunConfig, TrainConfig, run_dir, to_yaml
 from ..data.registry import EpochItems, build_dataset
 from ..data.transforms import Augment
 from ..models import count_parameters
@@ -246,8 +246,8 @@ class Loop:
     """What an epoch of training needs: the network (``net``: DDP-wrapped under torchrun),
     its optimizer and schedule, the task, the loader and its sampler."""
 
-    config: dict
-    train: TrainConfig  # the typed view of config["train"]
+    config: RunConfig
+    train: TrainConfig  # config.train
     model: nn.Module
     net: nn.Module
     task: Task
@@ -366,20 +366,20 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
             atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
 
     T = rc.num_frames
-    task = build_task(config)
-    model = build_model(config).to(device)
+    task = build_task(rc)
+    model = build_model(rc).to(device)
     if distributed and t.sync_bn:  # before the optimizer takes the parameters
         from ..nn.sync_bn import convert_batchnorm
 
         convert_batchnorm(model)
-    train_raw = build_dataset(config["data"], "train", T)
+    train_raw = build_dataset(rc.data, "train", T)
     train_set = EpochItems(train_raw, Augment.from_config(rc.data.augment), seed, rc.data.resample)
-    val_set = build_dataset(config["data"], "val", T) if _has_split(config, "val") else None
+    val_set = build_dataset(rc.data, "val", T) if _has_split(rc.data, "val") else None
     for ds in (train_raw, val_set):
         if ds is not None:
             check_flow_reference(model, ds)
     optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, config, world))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, rc, world))
 
     start_epoch, start_step = 0, 0
     rec = Record()
@@ -408,7 +408,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         if t.init_from:
             load_checkpoint(t.init_from, model=model, map_location=device)  # weights only; shapes must fit
             _print(rank, f"initialised from {t.init_from}")
-        task.setup(model, train_raw, config)
+        task.setup(model, train_raw, rc)
         torch.manual_seed(seed + rank)  # dropout etc. differ per process; the weights are broadcast by DDP
 
     net: nn.Module = model
@@ -426,7 +426,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     if resume and rec.history:
         logger.history(rec.history)  # a kill after last.pt but before history.csv: the record is last.pt's
     progress = _show_progress(rc.log, rank)
-    _print(rank, f"{config['model']['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
+    _print(rank, f"{rc.model['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
                  f"{steps_per_epoch} steps per epoch x {t.epochs} epochs; device {device}, {world} process(es)")
 
     epoch_t0 = [0.0]
@@ -441,7 +441,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
                                                         "epoch_seconds": (time.perf_counter() - epoch_t0[0]) if step_in_epoch else 0.0})
 
     interrupts = _Interrupts(active=not distributed)
-    loop = Loop(config, t, model, net, task, optimizer, scheduler, loader, sampler, device, world, distributed, logger, last,
+    loop = Loop(rc, t, model, net, task, optimizer, scheduler, loader, sampler, device, world, distributed, logger, last,
                 steps_per_epoch, progress, interrupts, checkpoint)
     try:
         for epoch in range(start_epoch, t.epochs):
@@ -496,12 +496,12 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
                                "parameters": count_parameters(model),
                                "train_seconds": round(sum(r["seconds"] for r in history), 3),
                                "seconds_per_epoch": round(sum(r["seconds"] for r in history) / max(len(history), 1), 3)}
-    if _has_split(config, rc.eval.split) and rank == 0:
+    if _has_split(rc.data, rc.eval.split) and rank == 0:
         split = rc.eval.split
         ck = best_path if best_path.exists() else last
-        final = build_model(config).to(device)
+        final = build_model(rc).to(device)
         load_checkpoint(ck, model=final, map_location=device)
-        ds = build_dataset(config["data"], split, T)
+        ds = build_dataset(rc.data, split, T)
         metrics = evaluate(final, task, make_loader(ds, eval_bs), device, progress=progress)
         results.update({"checkpoint": ck.name, "split": split, "metrics": plain(metrics)})
         if getattr(ds, "protocol", None):
@@ -531,11 +531,10 @@ def _restore_best(last: Path, best_path: Path, best_epoch: int) -> None:
     atomic_write(best_path, lambda f: f.write(data))
 
 
-def _has_split(config: dict, split: str) -> bool:
+def _has_split(data: DataConfig, split: str) -> bool:
     from ..data.registry import dataset_splits
 
-    d = config["data"]
-    if d.get("root"):
-        return split in dataset_splits(d)
-    return bool(d.get(f"{split}_size"))
+    if data.root:
+        return split in dataset_splits(data)
+    return bool(getattr(data, f"{split}_size"))
 

@@ -25,7 +25,7 @@ import json
 import time
 from pathlib import Path
 
-from ..config import resolve_config
+from ..config import as_run_config, resolve_config
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
 from .synthetic import zero_flow_metrics
@@ -62,7 +62,7 @@ def run_rung(rung: str, preset: str, out: Path, extra: list[str], margin: float)
     res = json.loads(done.read_text()) if done.exists() else fit(cfg, resume=(folder / "last.pt").exists())
     zero = zero_flow_metrics(cfg)
     epe, z = res["metrics"]["epe"], zero["epe"]
-    return {"rung": rung, "model": cfg["model"]["name"], "epe": epe, "zero_epe": z,
+    return {"rung": rung, "model": as_run_config(cfg).model["name"], "epe": epe, "zero_epe": z,
             "ratio": epe / z if z > 0 else float("inf"), "passed": epe <= margin * z, "train_seconds": res["train_seconds"],
             "metrics": res["metrics"]}
 

@@ -35,7 +35,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..config import resolve_config
+from ..config import RunConfig, as_run_config, resolve_config
 from ..data.registry import build_dataset
 from ..engine.build import make_loader
 from ..engine.trainer import evaluate, fit, plain
@@ -77,10 +77,11 @@ class ZeroFlow(nn.Module):
         return points.new_zeros(points.shape[0], points.shape[2], 3)
 
 
-def zero_flow_metrics(cfg: dict) -> dict:
+def zero_flow_metrics(cfg: RunConfig | dict) -> dict:
     """The zero-flow baseline's metrics on the run's evaluation split."""
-    ds = build_dataset(cfg["data"], cfg["eval"]["split"], cfg["num_frames"])
-    return plain(evaluate(ZeroFlow(), build_task(cfg), make_loader(ds, 8), torch.device("cpu")))
+    rc = as_run_config(cfg)
+    ds = build_dataset(rc.data, rc.eval.split, rc.num_frames)
+    return plain(evaluate(ZeroFlow(), build_task(rc), make_loader(ds, 8), torch.device("cpu")))
 
 
 def _finished(folder: Path) -> dict | None:
@@ -97,7 +98,7 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
         return done
     if label == "zero_flow":
         res = {"run": str(folder), "parameters": 0, "train_seconds": 0.0, "seconds_per_epoch": 0.0, "epochs_done": 0,
-               "split": cfg["eval"]["split"], "metrics": zero_flow_metrics(cfg)}
+               "split": as_run_config(cfg).eval.split, "metrics": zero_flow_metrics(cfg)}
         atomic_write_text(folder / "results.json", json.dumps(res, indent=2))
         return res
     return fit(cfg, resume=(folder / "last.pt").exists())
