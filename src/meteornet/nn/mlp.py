@@ -34,7 +34,9 @@ def linear_act(x: Tensor, weight: Tensor, bias: Tensor | None, relu: bool) -> Te
     linear + ReLU (1.7x faster in float32, 2.7x in bfloat16 than linear then relu_, at
     65536 x 32 -> 128 on this machine), honouring CPU autocast; elsewhere plain PyTorch."""
     global _FUSED
-    if x.device.type == "cpu" and not torch.is_grad_enabled() and bias is not None:
+    # (a traced graph gets plain linear + relu: Inductor fuses them itself and has no
+    # lowering of the oneDNN op for every input layout)
+    if x.device.type == "cpu" and not torch.is_grad_enabled() and bias is not None and not torch.compiler.is_compiling():
         if _FUSED is None:
             _FUSED = _has_fused_linear()
         dt = _autocast_cpu_dtype() or x.dtype
@@ -122,7 +124,8 @@ class SharedMLP(nn.Module):
         ``W' = W * g / sqrt(v + eps)``, ``b' = beta - m * g / sqrt(v + eps)`` (exact in
         eval mode, where BN is affine). Saves the BN pass over every activation. Cached
         until a parameter or buffer changes (their version counters)."""
-        cacheable = not torch.is_grad_enabled()  # folded weights with autograd history are rebuilt per call
+        # folded weights with autograd history are rebuilt per call; a traced graph folds them itself
+        cacheable = not torch.is_grad_enabled() and not torch.compiler.is_compiling()
         if cacheable:
             key = tuple((id(t), t._version) for t in (*self.parameters(), *self.buffers()))
             cache = self.__dict__.get("_fold_cache")

@@ -119,6 +119,13 @@ def resolve(backend: str, device: torch.device) -> str:
     return backend
 
 
+def check_backend(backend: str, device: torch.device) -> None:
+    """Refuse a bad ``backend`` before an op is called (eagerly; the op resolves it again
+    when it runs, which is where a traced graph checks it)."""
+    if not torch.compiler.is_compiling():
+        resolve(backend, device)
+
+
 _TRITON: bool | None = None
 
 

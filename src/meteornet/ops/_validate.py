@@ -19,12 +19,24 @@ def trusted_inputs() -> Iterator[None]:
     """Inside, ops skip their NaN/inf scans (one pass over every input tensor) and
     ``gather`` its index bounds (the indices come from the network's own ops). A network
     uses it after validating its own input, so that its layers do not scan the same data
-    again; shapes, dtypes and parameter ranges are still checked."""
+    again; shapes, dtypes and parameter ranges are still checked. A no-op while
+    ``torch.compile`` / ``torch.export`` trace (see :func:`checking_values`)."""
+    if torch.compiler.is_compiling():
+        yield
+        return
     token = _TRUSTED.set(True)
     try:
         yield
     finally:
         _TRUSTED.reset(token)
+
+
+def checking_values() -> bool:
+    """Whether Python-level checks of tensor *values* run here (NaN scans, index bounds):
+    not inside :func:`trusted_inputs`, and not while ``torch.compile`` / ``torch.export``
+    trace a graph, where values are unknown. Traced graphs keep the checks that matter:
+    the registered ops (``torch.ops.meteornet.*``) check their inputs' values when they run."""
+    return not torch.compiler.is_compiling() and not _TRUSTED.get()
 
 
 def check_float(name: str, x: object, *, shape: Sequence[int | None], finite: bool = True) -> Tensor:
@@ -39,9 +51,15 @@ def check_float(name: str, x: object, *, shape: Sequence[int | None], finite: bo
     for axis, (got, want) in enumerate(zip(x.shape, shape)):
         if want is not None and got != want:
             raise ValueError(f"{name} must have size {want} in dim {axis}, got shape {tuple(x.shape)}")
-    if finite and x.numel() and x.device.type != "meta" and not _TRUSTED.get() and not all_finite(x):
-        raise ValueError(f"{name} contains NaN or inf")
+    if finite:
+        check_finite(name, x)
     return x
+
+
+def check_finite(name: str, x: Tensor) -> None:
+    """No NaN or inf in ``x`` (skipped where :func:`checking_values` says so)."""
+    if x.numel() and x.device.type != "meta" and checking_values() and not all_finite(x):
+        raise ValueError(f"{name} contains NaN or inf")
 
 
 #: dtypes NumPy reads without a copy
@@ -75,29 +93,40 @@ def min_max(x: Tensor) -> tuple[int, int]:
     return int(x.min()), int(x.max())
 
 
-def check_int_tensor(name: str, x: object, *, shape: Sequence[int], low: int = 0, high: int | None = None) -> Tensor:
-    """Integer tensor of exactly ``shape`` with values in ``[low, high]``; returned as int64."""
+def check_int_tensor(name: str, x: object, *, shape: Sequence[int], low: int = 0, high: int | None = None,
+                     values: bool = True) -> Tensor:
+    """Integer tensor of exactly ``shape`` with values in ``[low, high]`` (the values only
+    with ``values``, see :func:`check_int_values`); returned as int64."""
     if not isinstance(x, Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     if x.is_floating_point() or x.is_complex() or x.dtype == torch.bool:
         raise TypeError(f"{name} must have an integer dtype, got {x.dtype}")
     if tuple(x.shape) != tuple(shape):
         raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(x.shape)}")
-    if x.numel():
+    if values:
+        check_int_values(name, x, low, high)
+    return x.long()
+
+
+def check_int_values(name: str, x: Tensor, low: int = 0, high: int | None = None) -> None:
+    """Every value of the integer tensor ``x`` in ``[low, high]`` (not while tracing)."""
+    if x.numel() and not torch.compiler.is_compiling():
         lo, hi = min_max(x)
         if lo < low:
             raise ValueError(f"{name} must be >= {low}, got a value of {lo}")
         if high is not None and hi > high:
             raise ValueError(f"{name} must be <= {high}, got a value of {hi}")
-    return x.long()
 
 
-def check_lengths(name: str, lengths: object, batch: int, size: int, device: torch.device) -> Tensor | None:
+def check_lengths(name: str, lengths: object, batch: int, size: int, device: torch.device,
+                  values: bool = True) -> Tensor | None:
+    """Optional ``(batch,)`` valid counts in ``[0, size]`` as int64 on ``device`` (a list
+    or tuple is accepted); ``values=False`` leaves the range to the op that reads them."""
     if lengths is None:
         return None
     if isinstance(lengths, (list, tuple)):
         lengths = torch.as_tensor(lengths)
-    out = check_int_tensor(name, lengths, shape=(batch,), low=0, high=size)
+    out = check_int_tensor(name, lengths, shape=(batch,), low=0, high=size, values=values)
     return out.to(device)
 
 

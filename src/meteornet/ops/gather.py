@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor
 
-from ._validate import _TRUSTED, check_lengths
+from ._validate import check_lengths, checking_values
 
 
 def gather(values: Tensor, idx: Tensor, lengths: Tensor | None = None) -> Tensor:
@@ -38,7 +38,7 @@ def gather(values: Tensor, idx: Tensor, lengths: Tensor | None = None) -> Tensor
         raise ValueError(f"values and idx must be on one device, got values on {values.device}, idx on {idx.device}")
     B, N = values.shape[:2]
     S = math.prod(idx.shape[1:])  # indices per cloud (reshape(B, -1) is ambiguous for B = 0)
-    if idx.numel() and not _TRUSTED.get():  # inside a network the indices come from its own ops
+    if idx.numel() and checking_values():  # inside a network the indices come from its own ops
         lo, hi = int(idx.min()), int(idx.max())
         if lo < 0 or hi >= N:
             bad = lo if lo < 0 else hi

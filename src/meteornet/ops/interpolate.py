@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ._validate import check_float, check_lengths, check_positive_int, check_same_device
+from ._validate import check_float, check_lengths, check_positive_int, check_same_device, checking_values
 from .neighbors import knn, knn_naive
 
 #: squared distance at or below which a query coincides with a point.
@@ -234,7 +234,7 @@ def chain_flow_at(
         raise ValueError(f"index must be an integer tensor of shape ({B}, M), got "
                          f"{tuple(index.shape) if isinstance(index, Tensor) else type(index).__name__}")
     index = index.long().to(points.device)
-    if index.numel() and (int(index.min()) < 0 or int(index.max()) >= T * N):
+    if index.numel() and checking_values() and (int(index.min()) < 0 or int(index.max()) >= T * N):
         raise ValueError(f"index holds values outside [0, {T * N}) (flat indices t * N + i)")
     if T == 0:  # no frame (and so no index): no position
         return points.new_zeros(B, index.shape[1], 0, 3)
@@ -253,13 +253,13 @@ def chain_flow_at(
     pos = [x] * T  # pos[s]: position in frame s (x where not yet defined)
     for u in range(T - 1, 0, -1):  # backward, frame u -> u-1
         nxt = x + own_b
-        if bool((tq > u).any()):
+        if torch.compiler.is_compiling() or bool((tq > u).any()):  # (a traced graph takes both branches)
             nxt = torch.where(tq > u, pos[u] + interp(pos[u], points[:, u], backward_flow[:, u], u), nxt)
         pos[u - 1] = torch.where(tq >= u, nxt, pos[u - 1])
     for u in range(T - 1):  # forward, frame u -> u+1
         if forward_flow is not None:
             nxt = x + own_f
-            if bool((tq < u).any()):
+            if torch.compiler.is_compiling() or bool((tq < u).any()):
                 nxt = torch.where(tq < u, pos[u] + interp(pos[u], points[:, u], forward_flow[:, u], u), nxt)
         else:
             src = points[:, u + 1] + backward_flow[:, u + 1]

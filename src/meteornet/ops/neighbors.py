@@ -10,8 +10,10 @@ from torch import Tensor
 from . import _backend
 from ._validate import (
     check_choice,
+    check_finite,
     check_float,
     check_int_tensor,
+    check_int_values,
     check_lengths,
     check_positive_int,
     check_radii,
@@ -73,13 +75,29 @@ class _Query(NamedTuple):
     by_dist: bool
 
 
-def _parse(query, points, radius, nsample, query_time, point_time, query_lengths, point_lengths, mode, temporal):
-    check_float("points", points, shape=(None, None, 3))
+class _Static(NamedTuple):
+    """A query's arguments after the checks that need no tensor values."""
+
+    query: Tensor  # (B, M, Q, 3)
+    points: Tensor
+    qtime: Tensor | None  # (B, M) int64, None: ball_query (every point in frame 0)
+    ptime: Tensor | None
+    qlen: Tensor | None
+    plen: Tensor | None
+    radii: list[float]
+    scalar: bool  # one radius for every time offset
+    nsample: int
+    by_dist: bool
+    high: int  # largest frame index allowed
+
+
+def _parse_static(query, points, radius, nsample, query_time, point_time, query_lengths, point_lengths, mode, temporal):
+    check_float("points", points, shape=(None, None, 3), finite=False)
     B, N, _ = points.shape
     if temporal and isinstance(query, Tensor) and query.dim() == 4:
-        check_float("query", query, shape=(B, None, None, 3))
+        check_float("query", query, shape=(B, None, None, 3), finite=False)
     else:
-        check_float("query", query, shape=(B, None, 3))
+        check_float("query", query, shape=(B, None, 3), finite=False)
     M = query.shape[1]
     check_same_device(query=query, points=points, query_time=query_time, point_time=point_time)
     if query.dtype != points.dtype:
@@ -90,26 +108,51 @@ def _parse(query, points, radius, nsample, query_time, point_time, query_lengths
     nsample = check_positive_int("nsample", nsample)
     by_dist = check_choice("mode", mode, BALL_MODES) == "nearest"
     dev = points.device
+    qtime = ptime = None
+    high = 0
     if temporal:
         if query_time is None or point_time is None:
             raise ValueError("spatiotemporal_ball_query needs query_time (B, M) and point_time (B, N)")
         high = query.shape[2] - 1 if query.dim() == 4 else MAX_FRAME  # chained: frames < T
-        qtime = check_int_tensor("query_time", query_time, shape=(B, M), high=high)
-        ptime = check_int_tensor("point_time", point_time, shape=(B, N), high=high)
-        if query.dim() == 3:
-            query = query.unsqueeze(2)
-        if is_scalar_radius(radius):  # one radius for every offset that can occur
+        qtime = check_int_tensor("query_time", query_time, shape=(B, M), high=high, values=False)
+        ptime = check_int_tensor("point_time", point_time, shape=(B, N), high=high, values=False)
+    if query.dim() == 3:
+        query = query.unsqueeze(2)
+    qlen = check_lengths("query_lengths", query_lengths, B, M, dev, values=False)
+    plen = check_lengths("point_lengths", point_lengths, B, N, dev, values=False)
+    return _Static(query, points, qtime, ptime, qlen, plen, radii, temporal and is_scalar_radius(radius), nsample, by_dist, high)
+
+
+def _parse_values(s: _Static) -> _Query:
+    """The checks of values (run by the op) and the query in full."""
+    query, points = s.query, s.points
+    B, M = query.shape[:2]
+    N = points.shape[1]
+    dev = points.device
+    check_finite("points", points)
+    check_finite("query", query)
+    radii = s.radii
+    if s.qtime is not None:
+        check_int_values("query_time", s.qtime, 0, s.high)
+        check_int_values("point_time", s.ptime, 0, s.high)
+        qtime, ptime = s.qtime, s.ptime
+        if s.scalar:  # one radius for every offset that can occur
             span = max(int(ptime.max()) if ptime.numel() else 0, int(qtime.max()) if qtime.numel() else 0) + 1
             radii = radii * span
     else:
         qtime = torch.zeros((B, M), dtype=torch.long, device=dev)
         ptime = torch.zeros((B, N), dtype=torch.long, device=dev)
-        query = query.unsqueeze(2)
-    qlen = check_lengths("query_lengths", query_lengths, B, M, dev)
-    plen = check_lengths("point_lengths", point_lengths, B, N, dev)
-    qlen = qlen if qlen is not None else torch.full((B,), M, dtype=torch.long, device=dev)
-    plen = plen if plen is not None else torch.full((B,), N, dtype=torch.long, device=dev)
-    return _Query(query, points, qtime, ptime, qlen, plen, radii, nsample, by_dist)
+    for name, lens, size in (("query_lengths", s.qlen, M), ("point_lengths", s.plen, N)):
+        if lens is not None:
+            check_int_values(name, lens, 0, size)
+    qlen = s.qlen if s.qlen is not None else torch.full((B,), M, dtype=torch.long, device=dev)
+    plen = s.plen if s.plen is not None else torch.full((B,), N, dtype=torch.long, device=dev)
+    return _Query(query, points, qtime, ptime, qlen, plen, radii, s.nsample, s.by_dist)
+
+
+def _parse(query, points, radius, nsample, query_time, point_time, query_lengths, point_lengths, mode, temporal):
+    return _parse_values(_parse_static(query, points, radius, nsample, query_time, point_time, query_lengths,
+                                       point_lengths, mode, temporal))
 
 
 def _query_at_points(query: Tensor, time: Tensor) -> Tensor:
@@ -220,15 +263,51 @@ def _numba(q: _Query) -> tuple[Tensor, Tensor, Tensor]:
     return idx, d2, count
 
 
-def _run(q: _Query, backend: str) -> Neighbors:
+def _search(q: _Query, backend: str) -> tuple[Tensor, Tensor, Tensor]:
     if q.points.shape[1] == 0:
         raise ValueError("points must hold at least one point (got N = 0)")
     which = _backend.resolve(backend, q.points.device)
     if which == "numba":
-        return _finish(q, *_numba(q))
-    if which == "triton" and q.points.dtype != torch.float64:
-        return _finish(q, *_triton(q))
-    return _finish(q, *_dense(q, _backend.query_chunk(q.points.shape[0], q.points.shape[1], 3)))
+        idx, d2, count = _numba(q)
+    elif which == "triton" and q.points.dtype != torch.float64:
+        idx, d2, count = _triton(q)
+    else:
+        idx, d2, count = _dense(q, _backend.query_chunk(q.points.shape[0], q.points.shape[1], 3))
+    return idx, d2.to(_backend.kernel_dtype(q.points.dtype)), count
+
+
+def _run(s: _Static, backend: str) -> Neighbors:
+    """Run the registered op on the statically checked query ``s``, then wrap its result."""
+    _backend.check_backend(backend, s.points.device)
+    idx, d2, count = torch.ops.meteornet.ball_query(
+        s.query.detach(), s.points.detach(), s.qtime, s.ptime, s.qlen, s.plen, s.radii, s.scalar, s.nsample, s.by_dist,
+        s.high, backend)
+    B, N = s.points.shape[:2]
+    q = _Query(s.query, s.points, s.qtime if s.qtime is not None else idx.new_zeros(B, s.query.shape[1]),
+               s.ptime if s.ptime is not None else idx.new_zeros(B, N), s.qlen, s.plen, s.radii, s.nsample, s.by_dist)
+    return _finish(q, idx, d2, count)
+
+
+@torch.library.custom_op("meteornet::ball_query", mutates_args=())
+def _ball_op(query: Tensor, points: Tensor, query_time: Tensor | None, point_time: Tensor | None,
+             query_lengths: Tensor | None, point_lengths: Tensor | None, radii: list[float], scalar_radius: bool,
+             nsample: int, nearest: bool, max_frame: int, backend: str) -> tuple[Tensor, Tensor, Tensor]:
+    """The registered op behind :func:`ball_query` and :func:`spatiotemporal_ball_query`
+    (``query (B, M, Q, 3)``; times None: one frame): checks the values, then runs the
+    device's kernel. Returns ``idx (B, M, K)``, ``dists2`` (float64 for float64 input,
+    else float32) and ``count (B, M)``."""
+    s = _Static(query, points, query_time, point_time, query_lengths, point_lengths, list(radii), scalar_radius, nsample,
+                nearest, max_frame)
+    return _search(_parse_values(s), backend)
+
+
+@_ball_op.register_fake
+def _(query, points, query_time, point_time, query_lengths, point_lengths, radii, scalar_radius, nsample, nearest,
+      max_frame, backend):
+    B, M = query.shape[:2]
+    return (query.new_empty((B, M, nsample), dtype=torch.long),
+            query.new_empty((B, M, nsample), dtype=_backend.kernel_dtype(points.dtype)),
+            query.new_empty((B, M), dtype=torch.long))
 
 
 def _triton(q: _Query) -> tuple[Tensor, Tensor, Tensor]:
@@ -276,8 +355,7 @@ def ball_query(
     Returns:
         :class:`Neighbors` ``(dists2, idx, count)``; padded slots repeat ``idx[..., 0]``.
     """
-    q = _parse(query, points, radius, nsample, None, None, query_lengths, point_lengths, mode, False)
-    return _run(q, backend)
+    return _run(_parse_static(query, points, radius, nsample, None, None, query_lengths, point_lengths, mode, False), backend)
 
 
 def spatiotemporal_ball_query(
@@ -319,8 +397,8 @@ def spatiotemporal_ball_query(
     Returns:
         :class:`Neighbors` ``(dists2, idx, count)``.
     """
-    q = _parse(query, points, radius, nsample, query_time, point_time, query_lengths, point_lengths, mode, True)
-    return _run(q, backend)
+    return _run(_parse_static(query, points, radius, nsample, query_time, point_time, query_lengths, point_lengths, mode, True),
+                backend)
 
 
 def ball_query_naive(
@@ -360,24 +438,42 @@ def spatiotemporal_ball_query_naive(
 # --------------------------------------------------------------------------- kNN
 
 
-def _parse_knn(query, points, k, query_lengths, point_lengths):
-    check_float("points", points, shape=(None, None, 3))
+def _parse_knn_static(query, points, k, query_lengths, point_lengths):
+    check_float("points", points, shape=(None, None, 3), finite=False)
     B, N, _ = points.shape
-    check_float("query", query, shape=(B, None, 3))
+    check_float("query", query, shape=(B, None, 3), finite=False)
     check_same_device(query=query, points=points)
     if query.dtype != points.dtype:
         raise TypeError(f"query and points must have one dtype, got {query.dtype} and {points.dtype}")
     k = check_positive_int("k", k)
     M = query.shape[1]
     dev = points.device
-    qlen = check_lengths("query_lengths", query_lengths, B, M, dev)
-    plen = check_lengths("point_lengths", point_lengths, B, N, dev)
+    qlen = check_lengths("query_lengths", query_lengths, B, M, dev, values=False)
+    plen = check_lengths("point_lengths", point_lengths, B, N, dev, values=False)
+    return k, qlen, plen
+
+
+def _parse_knn_values(query, points, k, qlen, plen):
+    """The checks of values (run by the op); returns the lengths in full."""
+    B, N, _ = points.shape
+    M = query.shape[1]
+    dev = points.device
+    check_finite("points", points)
+    check_finite("query", query)
+    for name, lens, size in (("query_lengths", qlen, M), ("point_lengths", plen, N)):
+        if lens is not None:
+            check_int_values(name, lens, 0, size)
     plen = plen if plen is not None else torch.full((B,), N, dtype=torch.long, device=dev)
     qlen = qlen if qlen is not None else torch.full((B,), M, dtype=torch.long, device=dev)
     if B and k > int(plen.min()):
         b = int(torch.argmin(plen))
         raise ValueError(f"k={k} exceeds the {int(plen[b])} points of cloud {b}")
-    return k, qlen, plen
+    return qlen, plen
+
+
+def _parse_knn(query, points, k, query_lengths, point_lengths):
+    k, qlen, plen = _parse_knn_static(query, points, k, query_lengths, point_lengths)
+    return (k, *_parse_knn_values(query, points, k, qlen, plen))
 
 
 def _knn_dense(query, points, k, qlen, plen, chunk) -> tuple[Tensor, Tensor]:
@@ -438,28 +534,39 @@ def knn(
         :class:`KNN` ``(dists2, idx)`` of shape ``(B, M, k)``, ascending by squared
         distance, ties broken by lower index.
     """
-    k, qlen, plen = _parse_knn(query, points, k, query_lengths, point_lengths)
+    k, qlen, plen = _parse_knn_static(query, points, k, query_lengths, point_lengths)
+    _backend.check_backend(backend, points.device)
+    idx, d2 = torch.ops.meteornet.knn(query.detach(), points.detach(), qlen, plen, k, backend)
+    return _knn_result(query, points, idx, d2, qlen)
+
+
+@torch.library.custom_op("meteornet::knn", mutates_args=())
+def _knn_op(query: Tensor, points: Tensor, query_lengths: Tensor | None, point_lengths: Tensor | None, k: int,
+            backend: str) -> tuple[Tensor, Tensor]:
+    """The registered op behind :func:`knn`: checks the values, then runs the device's
+    kernel. Returns ``idx (B, M, k)`` and ``dists2`` (float64 for float64 input, else
+    float32); padded query rows hold index 0."""
+    qlen, plen = _parse_knn_values(query, points, k, query_lengths, point_lengths)
     which = _backend.resolve(backend, points.device)
+    kd = _backend.kernel_dtype(points.dtype)
     if which == "triton" and points.dtype != torch.float64:
         from . import _triton_kernels as TK
 
-        pts = points.detach().float().contiguous()
-        qry = query.detach().float().contiguous()
-        B, M = query.shape[:2]
+        pts = points.float().contiguous()
+        qry = query.float().contiguous()
         zt = torch.zeros((1,), dtype=torch.long, device=pts.device)
         idx, _ = TK.select(qry.unsqueeze(2), zt, qlen.contiguous(), pts, zt, plen.contiguous(),
                            torch.zeros((1,), dtype=torch.float32, device=pts.device), k, ball=False, nearest=True)
         with trusted_inputs():
             d2 = _sqdist(gather(pts, idx), qry.unsqueeze(2))
-        return _knn_result(query, points, idx, d2, None if query_lengths is None else qlen)
+        return idx, d2
     if which in ("torch", "triton"):
         chunk = _backend.query_chunk(points.shape[0], points.shape[1], 3)
-        return _knn_result(query, points, *_knn_dense(query, points, k, qlen, plen, chunk),
-                           None if query_lengths is None else qlen)
+        idx, d2 = _knn_dense(query, points, k, qlen, plen, chunk)
+        return idx, d2.to(kd)
     from . import _numba_kernels as K
 
     B, M = query.shape[:2]
-    kd = _backend.kernel_dtype(points.dtype)
     pts = _backend.to_numpy(points, kd)
     qry = _backend.to_numpy(query, kd)
     idx = torch.empty((B, M, k), dtype=torch.long)
@@ -470,7 +577,13 @@ def knn(
     with _backend.choose_kernel(K.knn_cloud, K.knn_cloud_serial, M * k, "knn") as kernel:
         for b in range(B):
             kernel(pts[b], plen_l[b], qry[b], qlen_l[b], k, KNN_POINTS_PER_CELL, max_cells, idx_np[b], d2_np[b])
-    return _knn_result(query, points, idx, d2, None if query_lengths is None else qlen)
+    return idx, d2
+
+
+@_knn_op.register_fake
+def _(query, points, query_lengths, point_lengths, k, backend):
+    B, M = query.shape[:2]
+    return (query.new_empty((B, M, k), dtype=torch.long), query.new_empty((B, M, k), dtype=_backend.kernel_dtype(points.dtype)))
 
 
 #: target mean occupancy of the kNN grid (measured best of 1/2/4/8 in bench_ops.py).

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 from . import _backend
-from ._validate import check_float, check_lengths, check_positive_int
+from ._validate import check_finite, check_float, check_int_values, check_lengths, check_positive_int
 
 START_MODES = ("lexmin", "first", "random")
 
@@ -32,11 +32,41 @@ def _lex_starts(rank: Tensor, lens: Tensor) -> Tensor:
     return torch.argmin(torch.where(valid, rank, torch.full_like(rank, N)), dim=1)
 
 
-def _prepare(xyz, npoint, lengths, start, generator, allow_repeat):
-    check_float("xyz", xyz, shape=(None, None, 3))
+#: ``start`` codes of the registered op: an index >= 0, or one of these
+_LEXMIN, _RANDOM = -1, -2
+
+
+def _fps_static(xyz, npoint, lengths, start, generator):
+    """The checks that need no tensor values (they run while tracing too); ``start`` as
+    the op's code, with the uniform draw of ``"random"`` (float64 ``(B,)``)."""
+    check_float("xyz", xyz, shape=(None, None, 3), finite=False)
     npoint = check_positive_int("npoint", npoint)
     B, N, _ = xyz.shape
-    lengths = check_lengths("lengths", lengths, B, N, xyz.device)
+    lengths = check_lengths("lengths", lengths, B, N, xyz.device, values=False)
+    u = None
+    if isinstance(start, numbers.Integral) and not isinstance(start, bool):
+        if start < 0:
+            raise ValueError(f"start={start} is not a valid point index for every cloud")
+        code = int(start)
+    elif start == "first":
+        code = 0
+    elif start == "lexmin":
+        code = _LEXMIN
+    elif start == "random":
+        code = _RANDOM
+        u = torch.rand(B, generator=generator, dtype=torch.float64, device="cpu").to(xyz.device)
+    else:
+        raise ValueError(f"start must be one of {', '.join(map(repr, START_MODES))} or an int, got {start!r}")
+    return npoint, lengths, code, u
+
+
+def _fps_values(xyz, npoint, lengths, code, u, allow_repeat):
+    """The checks of values (run by the op): lengths, NaN, the start within every cloud;
+    returns ``(lens, counts, starts, lex)`` (``starts`` None: lexicographic start)."""
+    B, N, _ = xyz.shape
+    check_finite("xyz", xyz)
+    if lengths is not None:
+        check_int_values("lengths", lengths, 0, N)
     lens = lengths if lengths is not None else torch.full((B,), N, dtype=torch.long, device=xyz.device)
     if B and int(lens.min()) == 0:
         b = int(torch.nonzero(lens == 0)[0])
@@ -48,24 +78,19 @@ def _prepare(xyz, npoint, lengths, start, generator, allow_repeat):
             "pass allow_repeat=True to repeat the sampled sequence"
         )
     counts = torch.clamp(lens, max=npoint)
-    if isinstance(start, numbers.Integral) and not isinstance(start, bool):
-        if start < 0 or (B and start >= int(lens.min())):
-            raise ValueError(f"start={start} is not a valid point index for every cloud")
-        starts = torch.full((B,), int(start), dtype=torch.long, device=xyz.device)
-        lex = False
-    elif start == "first":
-        starts = torch.zeros(B, dtype=torch.long, device=xyz.device)
-        lex = False
-    elif start == "lexmin":
-        starts = None
-        lex = True
-    elif start == "random":
-        u = torch.rand(B, generator=generator, dtype=torch.float64, device="cpu").to(xyz.device)
+    lex, starts = code == _LEXMIN, None
+    if code >= 0:
+        if B and code >= int(lens.min()):
+            raise ValueError(f"start={code} is not a valid point index for every cloud")
+        starts = torch.full((B,), code, dtype=torch.long, device=xyz.device)
+    elif code == _RANDOM:
         starts = torch.minimum((u * lens).long(), lens - 1)
-        lex = False
-    else:
-        raise ValueError(f"start must be one of {', '.join(map(repr, START_MODES))} or an int, got {start!r}")
-    return npoint, lens, counts, starts, lex
+    return lens, counts, starts, lex
+
+
+def _prepare(xyz, npoint, lengths, start, generator, allow_repeat):
+    npoint, lengths, code, u = _fps_static(xyz, npoint, lengths, start, generator)
+    return (npoint, *_fps_values(xyz, npoint, lengths, code, u, allow_repeat))
 
 
 def _repeat_fill(out: Tensor, counts: Tensor, npoint: int) -> Tensor:
@@ -110,7 +135,18 @@ def farthest_point_sample(
     Returns:
         ``(B, S)`` int64 indices into dim 1 of ``xyz``.
     """
-    npoint, lens, counts, starts, lex = _prepare(xyz, npoint, lengths, start, generator, allow_repeat)
+    npoint, lengths, code, u = _fps_static(xyz, npoint, lengths, start, generator)
+    _backend.check_backend(backend, xyz.device)
+    return torch.ops.meteornet.farthest_point_sample(xyz.detach(), npoint, lengths, code, u, allow_repeat, backend)
+
+
+@torch.library.custom_op("meteornet::farthest_point_sample", mutates_args=())
+def _fps_op(xyz: Tensor, npoint: int, lengths: Tensor | None, start: int, random_u: Tensor | None,
+            allow_repeat: bool, backend: str) -> Tensor:
+    """The registered op behind :func:`farthest_point_sample` (``start``: an index, -1
+    lexicographic, -2 random from ``random_u``): checks the values, then runs the kernel of
+    the device (Numba on CPU; Triton, else chunked PyTorch, on CUDA)."""
+    lens, counts, starts, lex = _fps_values(xyz, npoint, lengths, start, random_u, allow_repeat)
     which = _backend.resolve(backend, xyz.device)
     if xyz.shape[0] == 0:  # no cloud: no sample
         return torch.zeros((0, npoint), dtype=torch.long, device=xyz.device)
@@ -131,6 +167,11 @@ def farthest_point_sample(
         else:
             kernel(pts, lens.cpu().numpy(), counts.cpu().numpy(), starts_np, lex, out.numpy())
     return _repeat_fill(out, counts, npoint)
+
+
+@_fps_op.register_fake
+def _(xyz, npoint, lengths, start, random_u, allow_repeat, backend):
+    return xyz.new_empty((xyz.shape[0], npoint), dtype=torch.long)
 
 
 def _fps_triton(xyz, npoint, lens, counts, starts, lex):
