@@ -150,7 +150,7 @@ class SceneFlowNet(nn.Module):
                 o = 1 - ref  # the frame the reference's points move towards
                 emb = self.embed(x2[:, ref], x2[:, o], f2[:, ref], f2[:, o])  # (B, M, e)
             else:
-                time = torch.arange(T, device=points.device).repeat_interleave(M).expand(B, T * M)
+                time = torch.arange(T, device=points.device).view(T, 1).expand(T, M).reshape(1, T * M).expand(B, T * M)
                 pos = None
                 if self.grouping == "chained":
                     pos = self._level2_positions(points, positions, backward_flow, l1.idx, l2.idx, B, T, N, M)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+from torch.fx.experimental.symbolic_shapes import statically_known_true
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -52,7 +53,9 @@ class FeaturePropagation(nn.Module):
             return ops.idw_interpolate(xyz, xyz_coarse, values, k, self.p, point_lengths=coarse_lengths)
 
         Cc, C1 = features_coarse.shape[-1], self.mlp.layers[0].out_features
-        if self.split_first and M < N and Cc >= C1:
+        # (statically_known_true: a graph traced for a dynamic number of points does not
+        # specialise on M < N; both branches give the same values up to rounding)
+        if self.split_first and not statically_known_true(M >= N) and Cc >= C1:
             # the first layer is linear and IDW weights sum to 1: project the M coarse
             # points, then interpolate the projections (N rows fewer to multiply)
             weight, bias = self.mlp.first_linear()

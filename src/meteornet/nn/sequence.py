@@ -38,7 +38,8 @@ def flatten_frames(points: Tensor, features: Tensor | None = None, lengths: Tens
         raise ValueError(f"points must hold at least one frame of at least one point, got shape {tuple(points.shape)}")
     if features is not None:
         check_float("features", features, shape=(B, T, N, None))
-    time = torch.arange(T, device=points.device).repeat_interleave(N).expand(B, T * N)
+    # (not repeat_interleave, whose ONNX translation fails for a symbolic N)
+    time = torch.arange(T, device=points.device).view(T, 1).expand(T, N).reshape(1, T * N).expand(B, T * N)
     xyz = points.reshape(B, T * N, 3)
     feats = None if features is None else features.reshape(B, T * N, -1)
     if lengths is None:

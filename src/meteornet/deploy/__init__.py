@@ -1,0 +1,134 @@
+"""Deployable networks: ``torch.export`` programs and ONNX files with the sampling and
+grouping inside the graph.
+
+The networks call the registered ops (``torch.ops.meteornet.*``), so ``torch.export``
+captures them whole; an ExportedProgram runs with ``torch.export.load(path).module()``
+wherever ``meteornet`` is importable (the ops' kernels live in it; no training code is
+used). :func:`export_onnx` translates the ops into standard ONNX operators
+(:mod:`meteornet.deploy.onnx_ops`), so stock ONNX Runtime runs the file with no
+custom-op library. Both take a dynamic batch size and number of points per frame; the
+number of frames and of feature channels is the network's own.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["Deployable", "example_inputs", "export_onnx", "export_program", "input_names", "load_program"]
+
+
+def _frames(model: nn.Module) -> int:
+    T = getattr(model, "num_frames", None)
+    if T is None:
+        from ..models.classification import PointNet2Cls
+        from ..models.segmentation import PointNet2Seg
+
+        T = 1 if isinstance(model, (PointNet2Cls, PointNet2Seg)) else 2
+    return int(T)
+
+
+def input_names(model: nn.Module) -> list[str]:
+    """The tensors an exported ``model`` takes, in order: ``points (B, T, N, 3)``, then
+    ``features (B, T, N, C)`` if it has input channels, then ``backward_flow (B, T, N, 3)``
+    if it groups by chained flow."""
+    names = ["points"]
+    if int(getattr(model, "in_channels", 0) or 0):
+        names.append("features")
+    if getattr(model, "grouping", "direct") == "chained":
+        names.append("backward_flow")
+    return names
+
+
+def example_inputs(model: nn.Module, num_points: int, batch: int = 2, seed: int = 0, extent: float = 2.0) -> dict[str, Tensor]:
+    """Random inputs of the shapes ``model`` takes (points uniform in a cube of side
+    ``extent`` metres, small flows)."""
+    g = torch.Generator().manual_seed(seed)
+    T, C = _frames(model), int(getattr(model, "in_channels", 0) or 0)
+    out = {"points": torch.rand(batch, T, num_points, 3, generator=g) * extent}
+    if "features" in input_names(model):
+        out["features"] = torch.rand(batch, T, num_points, C, generator=g)
+    if "backward_flow" in input_names(model):
+        out["backward_flow"] = torch.randn(batch, T, num_points, 3, generator=g) * 0.05
+    return out
+
+
+class Deployable(nn.Module):
+    """``model`` in eval mode, called with the tensors of :func:`input_names` by name."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model.eval()
+        self.names = input_names(model)
+
+    def forward(self, points: Tensor, features: Tensor | None = None, backward_flow: Tensor | None = None) -> Tensor:
+        extra = {} if backward_flow is None else {"backward_flow": backward_flow}
+        return self.model(points, features, **extra) if features is not None else self.model(points, **extra)
+
+
+def _check_inputs(model: nn.Module, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
+    want = input_names(model)
+    if sorted(inputs) != sorted(want):
+        raise ValueError(f"{type(model).__name__} takes inputs {', '.join(want)}; got {', '.join(sorted(inputs)) or 'none'}")
+    return {k: inputs[k] for k in want}
+
+
+def _dynamic(names: list[str], dynamic: bool):
+    if not dynamic:
+        return None
+    d = torch.export.Dim.AUTO
+    return {k: {0: d, 2: d} for k in names}
+
+
+def export_program(model: nn.Module, inputs: dict[str, Tensor], *, dynamic: bool = True) -> torch.export.ExportedProgram:
+    """``torch.export`` of ``model`` (eval mode) on example ``inputs``
+    (:func:`example_inputs`); ``dynamic``: batch size and points per frame symbolic (the
+    program's ``range_constraints`` say the sizes it accepts)."""
+    wrapped = Deployable(model)
+    kwargs = _check_inputs(model, inputs)
+    with torch.no_grad():
+        return torch.export.export(wrapped, (), kwargs, dynamic_shapes=_dynamic(wrapped.names, dynamic))
+
+
+def load_program(path: str | os.PathLike) -> torch.export.ExportedProgram:
+    """An ExportedProgram written by ``meteornet export --format torch-export``."""
+    from .. import ops  # noqa: F401 - the ops its graph calls
+
+    return torch.export.load(str(path))
+
+
+@dataclass
+class OnnxExport:
+    path: Path
+    size_bytes: int
+    inputs: list[str]
+
+
+def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.PathLike, *, dynamic: bool = True,
+                opset: int = 18) -> OnnxExport:
+    """An ONNX file of ``model`` with FPS, ball queries and kNN in standard operators
+    (see :mod:`meteornet.deploy.onnx_ops`), written atomically to ``path`` (weights
+    inside the file)."""
+    try:
+        import onnxscript  # noqa: F401
+    except ImportError:  # pragma: no cover - the deploy extra
+        raise ImportError("ONNX export needs onnx and onnxscript: pip install 'meteornet[deploy]'") from None
+    from ..utils.atomic import atomic_write
+    from .onnx_ops import translations
+
+    wrapped = Deployable(model)
+    kwargs = _check_inputs(model, inputs)
+    with torch.no_grad():
+        prog = torch.onnx.export(wrapped, (), kwargs=kwargs, dynamo=True, custom_translation_table=translations(), opset_version=opset,
+                                 input_names=wrapped.names, output_names=["output"],
+                                 dynamic_shapes=_dynamic(wrapped.names, dynamic), verbose=False)
+    import onnx
+
+    data = prog.model_proto.SerializeToString() if hasattr(prog, "model_proto") else onnx._serialize(prog.model_proto)
+    path = Path(path)
+    atomic_write(path, lambda f: f.write(data))
+    return OnnxExport(path, len(data), wrapped.names)

@@ -1,0 +1,215 @@
+"""The registered ops (``torch.ops.meteornet.*``) in standard ONNX operators, for
+``torch.onnx.export(..., custom_translation_table=ONNX_TRANSLATIONS)``.
+
+Each translation computes what the op's kernels compute, in the same float order, so that
+stock ONNX Runtime gives the same sampled indices and the same distances bit for bit:
+
+* farthest point sampling: an ONNX ``Loop`` of ``npoint - 1`` steps (``GatherElements`` of
+  the last pick, squared distances summed x, y, z, ``Min``, then ``ArgMax``; for the
+  lexicographic start and tie-break, ``ArgMin`` of the lexicographic rank among the
+  maxima, the rank from three stable ``TopK`` sorts);
+* ball query and the spatiotemporal ball query: a dense ``(B, M, N)`` distance block, the
+  radius of every pair's ``|t' - t|`` by ``Gather``, ``TopK`` of the masked distances
+  (``"nearest"``) or indices (``"first"``), padded as the kernels pad;
+* kNN: the dense block and ``TopK`` (ties by lower index, as the kernels).
+
+The graph does not check its input values (NaN, lengths) as the PyTorch ops do, and its
+memory grows with queries x points (one dense block per search).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import onnxscript
+from onnxscript import FLOAT, INT64
+from onnxscript import opset18 as op
+
+_TR = [0, 2, 1]
+
+
+def _ints(*v: int):
+    return op.Constant(value_ints=list(v))
+
+
+def _scalar(v: int):
+    return op.Constant(value_int=v)
+
+
+def _coords(x):
+    """(B, N, 3) -> three (B, N)."""
+    a, b, c = op.Split(x, num_outputs=3, axis=-1)
+    return op.Squeeze(a, _ints(-1)), op.Squeeze(b, _ints(-1)), op.Squeeze(c, _ints(-1))
+
+
+def _sq(dx, dy, dz):
+    return op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz))
+
+
+def _arange(n):
+    """0 .. n-1 for a 1-element int64 tensor ``n``."""
+    return op.Range(_scalar(0), op.Squeeze(n, _ints(0)), _scalar(1))
+
+
+@onnxscript.script()
+def _fps_loop_first(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64, steps: INT64) -> INT64:
+    cur = start
+    mind = mind0
+    out = start
+    for i in range(steps):
+        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
+        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
+        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
+        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
+        cur = op.ArgMax(mind, axis=1, keepdims=1)
+        out = op.Concat(out, cur, axis=1)
+    return out
+
+
+@onnxscript.script()
+def _fps_loop_lex(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64, steps: INT64, rank: INT64,
+                  big: INT64) -> INT64:
+    cur = start
+    mind = mind0
+    out = start
+    for i in range(steps):
+        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
+        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
+        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
+        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
+        best = op.ReduceMax(mind, op.Constant(value_ints=[1]), keepdims=1)
+        cur = op.ArgMin(op.Where(op.Equal(mind, best), rank, big), axis=1, keepdims=1)
+        out = op.Concat(out, cur, axis=1)
+    return out
+
+
+def _lex_rank(px, py, pz, BN, N):
+    """(B, N) rank of every point in (x, y, z) order, ties by index: three stable sorts
+    (``TopK`` puts equal values in index order), least significant key first."""
+    order = op.Expand(op.Unsqueeze(_arange(N), _ints(0)), BN)
+    for coord in (pz, py, px):
+        key = op.GatherElements(coord, order, axis=1)
+        _, perm = op.TopK(key, N, axis=1, largest=0, sorted=1)
+        order = op.GatherElements(order, perm, axis=1)
+    return op.ScatterElements(op.Expand(_scalar(0), BN), order, op.Expand(op.Unsqueeze(_arange(N), _ints(0)), BN), axis=1)
+
+
+def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, random_u=None, allow_repeat: bool = False,
+                          backend: str = "auto"):
+    px, py, pz = _coords(xyz)
+    shape = op.Shape(xyz)
+    B, N = op.Slice(shape, _ints(0), _ints(1)), op.Slice(shape, _ints(1), _ints(2))
+    BN = op.Concat(B, N, axis=0)
+    ar = op.Unsqueeze(_arange(N), _ints(0))  # (1, N)
+    lens = op.Expand(N, B) if lengths is None else lengths  # (B,)
+    valid = op.Less(ar, op.Unsqueeze(lens, _ints(1)))  # (B, N)
+    inf = op.CastLike(op.Constant(value_float=float("inf")), px)
+    mind0 = op.Where(valid, op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
+    steps = _scalar(npoint - 1)
+    if start == -1:  # lexicographic start and ties
+        rank = _lex_rank(px, py, pz, BN, N)
+        big = op.Expand(N, BN)
+        first = op.ArgMin(op.Where(valid, rank, big), axis=1, keepdims=1)
+        out = _fps_loop_lex(px, py, pz, mind0, first, steps, rank, big)
+    else:
+        if start == -2:  # random: min(floor(u * len), len - 1)
+            s = op.Cast(op.Mul(random_u, op.Cast(lens, to=11)), to=7)
+            s = op.Min(s, op.Sub(lens, _ints(1)))
+        else:
+            s = op.Expand(_ints(start), B)
+        out = _fps_loop_first(px, py, pz, mind0, op.Unsqueeze(s, _ints(1)), steps)
+    counts = op.Min(lens, _ints(npoint))  # clouds of fewer points cycle their sequence
+    j = op.Unsqueeze(op.Range(_scalar(0), _scalar(npoint), _scalar(1)), _ints(0))
+    return op.GatherElements(out, op.Mod(j, op.Unsqueeze(counts, _ints(1))), axis=1)
+
+
+def _pair_d2(query_xyz, points):
+    """query (B, M, 3), points (B, N, 3) -> (B, M, N) squared distances (points - query)."""
+    px, py, pz = op.Split(points, num_outputs=3, axis=-1)
+    qx, qy, qz = op.Split(query_xyz, num_outputs=3, axis=-1)
+    return _sq(op.Sub(op.Transpose(px, perm=_TR), qx), op.Sub(op.Transpose(py, perm=_TR), qy),
+               op.Sub(op.Transpose(pz, perm=_TR), qz))
+
+
+def _row_mask(M, qlen, shape_bm):
+    """(B, M, 1) True on real query rows."""
+    rows = op.Unsqueeze(_arange(M), _ints(0))
+    return op.Unsqueeze(op.Less(rows, op.Unsqueeze(qlen, _ints(1))), _ints(2))
+
+
+def ball_query(query, points, query_time=None, point_time=None, query_lengths=None, point_lengths=None,
+               radii=(1.0,), scalar_radius: bool = False, nsample: int = 1, nearest: bool = True, max_frame: int = 0,
+               backend: str = "auto"):
+    qs = op.Shape(query)  # (B, M, Q, 3)
+    Q = op.Slice(qs, _ints(2), _ints(3))
+    M = op.Slice(qs, _ints(1), _ints(2))
+    ps = op.Shape(points)
+    N = op.Slice(ps, _ints(1), _ints(2))
+    B = op.Slice(ps, _ints(0), _ints(1))
+    BMN = op.Concat(B, M, N, axis=0)
+    if point_time is None:  # one frame: the query's own position
+        d2 = _pair_d2(op.Squeeze(query, _ints(2)), points)
+    else:
+        # the query's position in every candidate's frame: (B, M, N) per coordinate
+        qx, qy, qz = op.Split(query, num_outputs=3, axis=-1)  # (B, M, Q, 1)
+        t = op.Expand(op.Unsqueeze(point_time, _ints(1)), BMN)
+        t = op.Where(op.Equal(Q, _ints(1)), op.Mul(t, _ints(0)), t)  # direct grouping: Q == 1
+        px, py, pz = _coords(points)
+        at = [op.GatherElements(op.Expand(op.Squeeze(c, _ints(3)), op.Concat(B, M, Q, axis=0)), t, axis=2)
+              for c in (qx, qy, qz)]
+        d2 = _sq(op.Sub(op.Unsqueeze(px, _ints(1)), at[0]), op.Sub(op.Unsqueeze(py, _ints(1)), at[1]),
+                 op.Sub(op.Unsqueeze(pz, _ints(1)), at[2]))
+    r2 = (np.asarray(radii, dtype=np.float32) * np.asarray(radii, dtype=np.float32)).astype(np.float32)
+    if point_time is None or scalar_radius:
+        inside = op.Less(d2, op.CastLike(op.Constant(value_float=float(r2[0])), d2))
+    else:
+        table = op.CastLike(op.Constant(value_floats=[*map(float, r2), float("-inf")]), d2)
+        dt = op.Abs(op.Sub(op.Unsqueeze(query_time, _ints(2)), op.Unsqueeze(point_time, _ints(1))))
+        inside = op.Less(d2, op.Gather(table, op.Min(dt, _ints(len(r2)))))
+    if point_lengths is not None:
+        cols = op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0))
+        inside = op.And(inside, op.Less(cols, op.Unsqueeze(op.Unsqueeze(point_lengths, _ints(1)), _ints(2))))
+    if query_lengths is not None:
+        inside = op.And(inside, _row_mask(M, query_lengths, None))
+    K = nsample
+    kk = op.Min(_ints(K), N)
+    if nearest:
+        key = op.Where(inside, d2, op.CastLike(op.Constant(value_float=float("inf")), d2))
+    else:
+        ar = op.Expand(op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0)), BMN)
+        key = op.Where(inside, ar, op.Expand(N, BMN))
+    _, take = op.TopK(key, kk, axis=2, largest=0, sorted=1)  # (B, M, min(K, N))
+    slot = op.Range(_scalar(0), _scalar(K), _scalar(1))  # (K,)
+    cols = op.Min(slot, op.Sub(kk, _ints(1)))
+    BMK = op.Concat(B, M, _ints(K), axis=0)
+    take = op.GatherElements(take, op.Expand(cols, BMK), axis=2)  # (B, M, K): columns past min(K, N) repeat
+    count = op.Min(op.ReduceSum(op.Cast(inside, to=7), _ints(2), keepdims=0), _ints(K))  # (B, M)
+    first = op.Slice(take, _ints(0), _ints(1), _ints(2))  # (B, M, 1)
+    pad = op.Where(op.Greater(op.Unsqueeze(count, _ints(2)), _ints(0)), first, op.Mul(first, _ints(0)))
+    idx = op.Where(op.Less(slot, op.Unsqueeze(count, _ints(2))), take, pad)
+    return idx, op.GatherElements(d2, idx, axis=2), count
+
+
+def knn(query, points, query_lengths=None, point_lengths=None, k: int = 1, backend: str = "auto"):
+    d2 = _pair_d2(query, points)  # (B, M, N)
+    ps = op.Shape(points)
+    N = op.Slice(ps, _ints(1), _ints(2))
+    if point_lengths is not None:
+        cols = op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0))
+        bad = op.Not(op.Less(cols, op.Unsqueeze(op.Unsqueeze(point_lengths, _ints(1)), _ints(2))))
+        d2 = op.Where(bad, op.CastLike(op.Constant(value_float=float("inf")), d2), d2)
+    vals, idx = op.TopK(d2, _ints(k), axis=-1, largest=0, sorted=1)
+    if query_lengths is not None:
+        M = op.Slice(op.Shape(query), _ints(1), _ints(2))
+        real = _row_mask(M, query_lengths, None)
+        idx = op.Where(real, idx, op.Mul(idx, _ints(0)))
+    return idx, vals
+
+
+def translations() -> dict:
+    """``custom_translation_table`` for ``torch.onnx.export``."""
+    import torch
+
+    from .. import ops  # noqa: F401 - registers the ops
+
+    m = torch.ops.meteornet
+    return {m.farthest_point_sample.default: farthest_point_sample, m.ball_query.default: ball_query, m.knn.default: knn}
