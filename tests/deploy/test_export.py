@@ -1,0 +1,132 @@
+"""Every network compiles whole (``torch.compile(fullgraph=True)``), exports with
+``torch.export`` (reloaded from its file) and to ONNX (run by stock ONNX Runtime), and the
+three give PyTorch's output on clouds of two sizes."""
+
+import numpy as np
+import pytest
+import torch
+
+from meteornet.deploy import example_inputs, export_onnx, export_program, input_names, load_program
+from meteornet.models import create_model
+
+#: (model, options, points per frame at export): the networks of the paper's three tasks and
+#: their baselines; chained grouping takes the backward flow as an input
+NETWORKS = {
+    "meteornet_cls": ("meteornet_cls", dict(num_frames=2, num_classes=5), 1024),
+    "meteornet_seg_s_direct": ("meteornet_seg_s", dict(num_frames=2, num_classes=4), 1100),
+    "meteornet_seg_s_chained": ("meteornet_seg_s", dict(num_frames=2, num_classes=4, grouping="chained"), 1100),
+    "meteornet_flow": ("meteornet_flow", dict(num_frames=3), 1100),
+    "pointnet2_seg": ("pointnet2_seg", dict(num_classes=4), 2048),
+    "flownet3d": ("flownet3d", dict(), 1100),
+}
+
+
+def _model(key):
+    name, kw, n = NETWORKS[key]
+    torch.manual_seed(0)
+    m = create_model(name, **kw)
+    # BatchNorm statistics away from the identity, so that folding them is exercised
+    for mod in m.modules():
+        if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
+            mod.running_mean.uniform_(-0.1, 0.1)
+            mod.running_var.uniform_(0.5, 1.5)
+    return m.eval(), n
+
+
+def _eager(m, inputs):
+    with torch.no_grad():
+        kw = dict(inputs)
+        pts, feats = kw.pop("points"), kw.pop("features", None)
+        return m(pts, feats, **kw) if feats is not None else m(pts, **kw)
+
+
+def _sizes(n):
+    return (n, n + 301)
+
+
+def test_input_names():
+    assert input_names(_model("meteornet_seg_s_chained")[0]) == ["points", "features", "backward_flow"]
+    assert input_names(create_model("flownet3d", in_channels=0)) == ["points"]
+    m, n = _model("pointnet2_seg")
+    with pytest.raises(ValueError, match="PointNet2Seg takes inputs points, features; got points"):
+        export_program(m, {"points": torch.rand(1, 1, n, 3)})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", list(NETWORKS))
+def test_torch_export_round_trip(key, tmp_path):
+    m, n = _model(key)
+    prog = export_program(m, example_inputs(m, n))
+    path = tmp_path / "net.pt2"
+    torch.export.save(prog, str(path))
+    loaded = load_program(path).module()
+    for size in _sizes(n):
+        for batch in (1, 2):
+            x = example_inputs(m, size, batch=batch, seed=size)
+            want = _eager(m, x)
+            got = loaded(**x)
+            assert got.shape == want.shape
+            torch.testing.assert_close(got, want, rtol=0, atol=1e-5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", list(NETWORKS))
+def test_onnx_runtime_equals_pytorch(key, tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    m, n = _model(key)
+    out = export_onnx(m, example_inputs(m, n), tmp_path / "net.onnx")
+    assert out.path.stat().st_size == out.size_bytes and out.inputs == input_names(m)
+    session = ort.InferenceSession(str(out.path), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == input_names(m)
+    for size in _sizes(n):
+        x = example_inputs(m, size, seed=size)
+        (got,) = session.run(None, {k: v.numpy() for k, v in x.items()})
+        np.testing.assert_allclose(got, _eager(m, x).numpy(), rtol=0, atol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", list(NETWORKS))
+def test_compile_fullgraph_equals_eager(key):
+    m, n = _model(key)
+    torch._dynamo.reset()
+    compiled = torch.compile(m, fullgraph=True)
+    for size in _sizes(n)[:1]:  # (a second size recompiles: dynamic sizes are torch.export's test)
+        x = example_inputs(m, size, seed=size)
+        want = _eager(m, x)
+        with torch.no_grad():
+            kw = dict(x)
+            pts, feats = kw.pop("points"), kw.pop("features", None)
+            got = compiled(pts, feats, **kw) if feats is not None else compiled(pts, **kw)
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend,dtype", [("aot_eager", torch.float32), ("inductor", torch.float64)])
+def test_a_compiled_training_step_equals_eager(backend, dtype):
+    """Loss and every gradient of one training step. Inductor in float64: in float32 its
+    reordered sums move near-ties of the max pools, which send a gradient to another
+    neighbour (a few per cent of layer 1's weight gradient; the loss agrees to 1e-6)."""
+    m, n = _model("meteornet_seg_s_direct")
+    m.train().to(dtype)
+    for mod in m.modules():  # the same loss needs the same dropout masks: none
+        if isinstance(mod, torch.nn.Dropout):
+            mod.p = 0.0
+    x = {k: v.to(dtype) for k, v in example_inputs(m, n, batch=2).items()}
+    labels = torch.randint(0, 4, (2, 2, n), generator=torch.Generator().manual_seed(0))
+
+    def step(model):
+        m.zero_grad()
+        out = model(x["points"], x["features"])
+        loss = torch.nn.functional.cross_entropy(out.reshape(-1, 4), labels.reshape(-1))
+        loss.backward()
+        return loss.detach(), [p.grad.clone() for p in m.parameters()]
+
+    state = {k: v.clone() for k, v in m.state_dict().items()}
+    want_loss, want_grads = step(m)
+    m.load_state_dict(state)
+    torch._dynamo.reset()
+    got_loss, got_grads = step(torch.compile(m, fullgraph=True, backend=backend))
+    torch.testing.assert_close(got_loss, want_loss, rtol=1e-6, atol=1e-6)
+    for g, w in zip(got_grads, want_grads):
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-6)

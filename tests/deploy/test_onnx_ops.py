@@ -1,0 +1,139 @@
+"""The ONNX translations of the registered ops against the ops themselves, in stock ONNX
+Runtime: sampled and grouped indices exactly, distances bit for bit, on random clouds of
+sizes the graph was not exported with."""
+
+import numpy as np
+import pytest
+import torch
+
+from meteornet import ops
+
+ort = pytest.importorskip("onnxruntime")
+pytest.importorskip("onnxscript")
+
+
+def _session(module, args, names, tmp_path):
+    from meteornet.deploy.onnx_ops import translations
+
+    d = torch.export.Dim.AUTO
+    prog = torch.onnx.export(module.eval(), args, dynamo=True, custom_translation_table=translations(), opset_version=18,
+                             input_names=names, dynamic_shapes=tuple({0: d, 1: d} for _ in args), verbose=False)
+    path = tmp_path / "op.onnx"
+    prog.save(str(path))
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
+def _same(got, want):
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g, w.numpy())
+
+
+class FPS(torch.nn.Module):
+    def __init__(self, **kw):
+        super().__init__()
+        self.kw = kw
+
+    def forward(self, x):
+        return ops.farthest_point_sample(x, 24, **self.kw)
+
+
+class FPSLengths(torch.nn.Module):
+    def forward(self, x, lens):
+        return ops.farthest_point_sample(x, 24, lengths=lens, allow_repeat=True)
+
+
+@pytest.mark.parametrize("kw", [{}, {"start": "first"}, {"start": 3}], ids=["lexmin", "first", "index"])
+def test_farthest_point_sample(kw, tmp_path):
+    s = _session(FPS(**kw), (torch.rand(2, 200, 3),), ["x"], tmp_path)
+    for B, N, seed in ((2, 200, 1), (3, 517, 2)):
+        x = torch.rand(B, N, 3, generator=torch.Generator().manual_seed(seed))
+        x[:, 5] = x[:, 9]  # duplicate points: ties
+        _same(s.run(None, {"x": x.numpy()}), [ops.farthest_point_sample(x, 24, **kw)])
+
+
+def test_farthest_point_sample_with_lengths_and_repeats(tmp_path):
+    s = _session(FPSLengths(), (torch.rand(2, 100, 3), torch.tensor([100, 60])), ["x", "lens"], tmp_path)
+    x = torch.rand(2, 300, 3)
+    for lens in ([300, 17], [40, 250]):
+        lens = torch.tensor(lens)
+        _same(s.run(None, {"x": x.numpy(), "lens": lens.numpy()}),
+              [ops.farthest_point_sample(x, 24, lengths=lens, allow_repeat=True)])
+
+
+class Ball(torch.nn.Module):
+    def __init__(self, mode, nsample=12, radius=0.25):
+        super().__init__()
+        self.mode, self.nsample, self.radius = mode, nsample, radius
+
+    def forward(self, q, x):
+        r = ops.ball_query(q, x, self.radius, self.nsample, mode=self.mode)
+        return r.idx, r.dists2, r.count
+
+
+@pytest.mark.parametrize("mode", ["nearest", "first"])
+def test_ball_query(mode, tmp_path):
+    s = _session(Ball(mode), (torch.rand(2, 30, 3), torch.rand(2, 200, 3)), ["q", "x"], tmp_path)
+    for B, M, N in ((2, 30, 200), (1, 77, 999), (2, 5, 8)):  # N = 8 < nsample: the slots past N repeat
+        x = torch.rand(B, N, 3)
+        q = torch.cat([x[:, : M // 2], torch.rand(B, M - M // 2, 3) * 1.5], dim=1)  # some queries far from all
+        r = ops.ball_query(q, x, 0.25, 12, mode=mode)
+        _same(s.run(None, {"q": q.numpy(), "x": x.numpy()}), [r.idx, r.dists2, r.count])
+
+
+class SpaceTime(torch.nn.Module):
+    def __init__(self, radius, mode="nearest"):
+        super().__init__()
+        self.radius, self.mode = radius, mode
+
+    def forward(self, q, x, qt, pt):
+        r = ops.spatiotemporal_ball_query(q, x, self.radius, 16, query_time=qt, point_time=pt, mode=self.mode)
+        return r.idx, r.dists2, r.count
+
+
+def _frames(B, T, n, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(B, T * n, 3, generator=g)
+    t = torch.arange(T).view(T, 1).expand(T, n).reshape(1, -1).expand(B, -1).contiguous()
+    return x, t
+
+
+@pytest.mark.parametrize("radius", [[0.2, 0.3], 0.25, [0.2, 0.25, 0.3, 0.35]], ids=["list", "scalar", "long-list"])
+def test_spatiotemporal_ball_query_direct(radius, tmp_path):
+    x, t = _frames(2, 3, 50)
+    s = _session(SpaceTime(radius), (x[:, ::5].contiguous(), x, t[:, ::5].contiguous(), t), ["q", "x", "qt", "pt"], tmp_path)
+    for B, T, n in ((2, 3, 50), (1, 3, 333)):
+        x, t = _frames(B, T, n, seed=n)
+        q, qt = x[:, ::7].contiguous(), t[:, ::7].contiguous()
+        r = ops.spatiotemporal_ball_query(q, x, radius, 16, query_time=qt, point_time=t)
+        _same(s.run(None, {"q": q.numpy(), "x": x.numpy(), "qt": qt.numpy(), "pt": t.numpy()}), [r.idx, r.dists2, r.count])
+
+
+def test_spatiotemporal_ball_query_chained(tmp_path):
+    T = 3
+    x, t = _frames(2, T, 40)
+    qpos = x[:, ::4].unsqueeze(2).expand(-1, -1, T, -1) + 0.05 * torch.randn(2, 30, T, 3)
+    s = _session(SpaceTime([0.3]), (qpos.contiguous(), x, t[:, ::4].contiguous(), t), ["q", "x", "qt", "pt"], tmp_path)
+    for n in (40, 211):
+        x, t = _frames(2, T, n, seed=n)
+        M = x[:, ::4].shape[1]
+        qpos = (x[:, ::4].unsqueeze(2).expand(-1, -1, T, -1) + 0.05 * torch.randn(2, M, T, 3)).contiguous()
+        qt = t[:, ::4].contiguous()
+        r = ops.spatiotemporal_ball_query(qpos, x, [0.3], 16, query_time=qt, point_time=t)
+        _same(s.run(None, {"q": qpos.numpy(), "x": x.numpy(), "qt": qt.numpy(), "pt": t.numpy()}),
+              [r.idx, r.dists2, r.count])
+
+
+class KNN(torch.nn.Module):
+    def forward(self, q, x):
+        r = ops.knn(q, x, 5)
+        return r.idx, r.dists2
+
+
+def test_knn(tmp_path):
+    s = _session(KNN(), (torch.rand(2, 30, 3), torch.rand(2, 200, 3)), ["q", "x"], tmp_path)
+    for B, M, N in ((2, 30, 200), (3, 101, 1234)):
+        x = torch.rand(B, N, 3)
+        x[:, 7] = x[:, 3]  # equal distances: ties by lower index
+        q = torch.rand(B, M, 3)
+        r = ops.knn(q, x, 5)
+        _same(s.run(None, {"q": q.numpy(), "x": x.numpy()}), [r.idx, r.dists2])
