@@ -88,6 +88,32 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from .deploy import export_checkpoint
+    from .utils.paths import need_file, output_file
+
+    need_file(args.checkpoint, "checkpoint")
+    output_file(args.output, "output", (".pt2",) if args.format == "torch-export" else (".onnx",))
+    if args.num_points is not None and args.num_points < 1:
+        raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
+    info = export_checkpoint(args.checkpoint, args.format, args.output, num_points=args.num_points,
+                             dynamic=not args.static, check=not args.no_check)
+    rng = info["accepts"]
+
+    def span(lo, hi):
+        return f"{lo}" if lo == hi else f"{lo} to {hi if hi is not None else 'any'}"
+
+    print(f"wrote {info['output']} ({info['bytes'] / 1e6:.1f} MB): {info['model']}, inputs {', '.join(info['inputs'])}; "
+          f"batch {span(*rng['batch'])}, points per frame {span(*rng['points'])}"
+          + (" (and at least what its sampling needs: the ops say so)" if rng["points"][1] is None else ""))
+    check = info.get("check")
+    if isinstance(check, dict):
+        print(f"check: {check['points']} points per frame, max |exported - PyTorch| = {check['max_abs_diff']:.2e}")
+    elif check:
+        print(f"check {check}")
+    return 0
+
+
 def _predict(args: argparse.Namespace) -> int:
     from .engine.predict import predict
     from .utils.paths import need_file, output_file
@@ -195,6 +221,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--flow-checkpoint", help="chained-flow models: a two-frame scene-flow checkpoint that estimates "
                                              "the backward flow instead (saved in the output as backward_flow_<t>)")
     p.add_argument("--device", default="auto")
+    x = sub.add_parser("export", help="a checkpoint's network as a torch.export program (.pt2) or an ONNX file, "
+                                      "sampling and grouping inside the graph")
+    x.add_argument("checkpoint")
+    x.add_argument("output", help="the file to write (.pt2 for torch-export, .onnx for onnx)")
+    x.add_argument("--format", required=True, choices=("torch-export", "onnx"))
+    x.add_argument("--num-points", type=int, help="points per frame of the example traced (default: as in training)")
+    x.add_argument("--static", action="store_true", help="fixed batch size 2 and points per frame (default: both dynamic)")
+    x.add_argument("--no-check", action="store_true", help="do not run the written file against PyTorch")
     sub.add_parser("presets", help="list the shipped training presets")
     d = sub.add_parser("data", help="prepare a real dataset from its raw files, or check a prepared folder")
     dsub = d.add_subparsers(dest="action", required=True)
@@ -282,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
             return _predict(args)
         if args.verb == "data":
             return _data(args)
+        if args.verb == "export":
+            return _export(args)
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as err:
         from .config import ConfigError
         from .engine.trainer import NonFiniteLossError

@@ -130,3 +130,36 @@ def test_a_compiled_training_step_equals_eager(backend, dtype):
     torch.testing.assert_close(got_loss, want_loss, rtol=1e-6, atol=1e-6)
     for g, w in zip(got_grads, want_grads):
         torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-6)
+
+
+def _checkpoint(tmp_path, chained=False):
+    from meteornet.config import resolve_config
+    from meteornet.engine.trainer import fit
+
+    over = ["train.epochs=1", "data.train_size=2", "data.val_size=1", "data.test_size=1", "data.params.num_points=600",
+            "train.batch_size=2", "log.progress=never", f"out_dir={tmp_path / 'run'}"]
+    fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
+    return tmp_path / "run" / "best.pt"
+
+
+@pytest.mark.slow
+def test_the_export_command_writes_and_checks_both_formats(tmp_path, capsys):
+    pytest.importorskip("onnxruntime")
+    from meteornet.cli import main
+
+    ckpt = _checkpoint(tmp_path)
+    capsys.readouterr()
+    assert main(["export", str(ckpt), str(tmp_path / "net.pt2"), "--format", "torch-export"]) == 0
+    out = capsys.readouterr().out
+    assert "wrote " in out and "meteornet_seg_s, inputs points;" in out and "batch 1 to any, points per frame 1 to any" in out
+    assert "check: 637 points per frame, max |exported - PyTorch| = 0.00e+00" in out
+    got = load_program(tmp_path / "net.pt2").module()(points=torch.rand(1, 3, 900, 3))
+    assert got.shape == (1, 3, 900, 8)
+    assert main(["export", str(ckpt), str(tmp_path / "net.onnx"), "--format", "onnx", "--num-points", "640"]) == 0
+    out = capsys.readouterr().out
+    assert "net.onnx" in out and "check: 677 points per frame" in out
+    # refused before any work: wrong suffix, missing checkpoint
+    assert main(["export", str(ckpt), str(tmp_path / "net.onnx"), "--format", "torch-export"]) == 1
+    assert "must end in .pt2" in capsys.readouterr().err
+    assert main(["export", str(tmp_path / "none.pt"), str(tmp_path / "x.pt2"), "--format", "torch-export"]) == 1
+    assert "does not exist" in capsys.readouterr().err

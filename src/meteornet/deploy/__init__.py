@@ -132,3 +132,83 @@ def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.Path
     path = Path(path)
     atomic_write(path, lambda f: f.write(data))
     return OnnxExport(path, len(data), wrapped.names)
+
+
+def size_ranges(program: torch.export.ExportedProgram) -> dict[str, tuple[int, int | None]]:
+    """The batch sizes and points per frame an ExportedProgram accepts: ``{"batch": (lo,
+    hi), "points": (lo, hi)}`` (``hi`` None: unbounded; a fixed size gives ``(n, n)``)."""
+    from torch.utils._sympy.numbers import IntInfinity
+
+    node = next(n for n in program.graph.nodes if n.op == "placeholder" and n.name == "points")
+    shape = node.meta["val"].shape
+    out = {}
+    for key, dim in (("batch", 0), ("points", 2)):
+        s = shape[dim]
+        if isinstance(s, int):
+            out[key] = (s, s)
+            continue
+        vr = program.range_constraints[s.node.expr]
+        hi = None if isinstance(vr.upper, IntInfinity) or vr.upper == float("inf") else int(vr.upper)
+        # torch.export bounds a traced size below by 2 (it specialises 0 and 1); a size of 1
+        # runs all the same (tested)
+        out[key] = (1 if int(vr.lower) == 2 else int(vr.lower), hi)
+    return out
+
+
+def _save_program(program: torch.export.ExportedProgram, path: Path) -> int:
+    import io
+
+    from ..utils.atomic import atomic_write
+
+    buf = io.BytesIO()
+    torch.export.save(program, buf)
+    data = buf.getvalue()
+    atomic_write(path, lambda f: f.write(data))
+    return len(data)
+
+
+FORMATS = ("torch-export", "onnx")
+
+
+def export_checkpoint(checkpoint: str | os.PathLike, fmt: str, output: str | os.PathLike, *, num_points: int | None = None,
+                      dynamic: bool = True, check: bool = True) -> dict:
+    """``meteornet export``: the network of a training checkpoint as an ExportedProgram
+    (``.pt2``) or an ONNX file, traced at ``num_points`` points per frame (default: as
+    trained); with ``check``, the written file is run on a cloud of another size and
+    compared with PyTorch. Returns what it wrote and measured."""
+    from ..engine.predict import _points_per_frame
+    from ..engine.run import load_run
+
+    if fmt not in FORMATS:
+        raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    run = load_run(checkpoint, "cpu")
+    model = run.model.float().eval()
+    n = num_points or _points_per_frame(run.rc)
+    inputs = example_inputs(model, n)
+    output = Path(output)
+    info: dict = {"checkpoint": str(checkpoint), "format": fmt, "output": str(output), "model": run.rc.model["name"],
+                  "inputs": input_names(model), "traced_points": n}
+    program = export_program(model, inputs, dynamic=dynamic)
+    info["accepts"] = size_ranges(program)
+    if fmt == "torch-export":
+        info["bytes"] = _save_program(program, output)
+    else:
+        info["bytes"] = export_onnx(model, inputs, output, dynamic=dynamic).size_bytes
+    if check:
+        lo, hi = info["accepts"]["points"]
+        m = n + 37 if dynamic and (hi is None or n + 37 <= hi) else n
+        x = example_inputs(model, m, batch=1, seed=1)
+        with torch.no_grad():
+            want = Deployable(model)(**x)
+        if fmt == "torch-export":
+            got = load_program(output).module()(**x)
+        else:
+            try:
+                import onnxruntime as ort
+            except ImportError:
+                info["check"] = "skipped: onnxruntime is not installed"
+                return info
+            session = ort.InferenceSession(str(output), providers=["CPUExecutionProvider"])
+            got = torch.from_numpy(session.run(None, {k: v.numpy() for k, v in x.items()})[0])
+        info["check"] = {"points": m, "max_abs_diff": float((got.detach() - want).abs().max())}
+    return info
