@@ -87,6 +87,7 @@ class TrainConfig:
     init_from: str | None = None  # a checkpoint whose model weights start this run (fine-tuning)
     sync_bn: bool = True  # under torchrun: BatchNorm statistics over all processes
     max_steps: int | None = _opt(None, min=1)  # stop after this many optimizer steps (tests, smoke runs)
+    compile: bool = False  # torch.compile the training step (a one-off 20-60 s on CPU; see docs/deploy.md)
 
 
 @dataclass

@@ -5,9 +5,9 @@ Each translation computes what the op's kernels compute, in the same float order
 stock ONNX Runtime gives the same sampled indices and the same distances bit for bit:
 
 * farthest point sampling: an ONNX ``Loop`` of ``npoint - 1`` steps (``GatherElements`` of
-  the last pick, squared distances summed x, y, z, ``Min``, then ``ArgMax``; for the
-  lexicographic start and tie-break, ``ArgMin`` of the lexicographic rank among the
-  maxima, the rank from three stable ``TopK`` sorts);
+  the last pick, squared distances summed x, y, z, ``Min``, then ``ArgMax``, whose first
+  maximum breaks ties by index; for the lexicographic start and tie-break, the same loop
+  on the cloud permuted into (x, y, z) order by three stable ``TopK`` sorts);
 * ball query and the spatiotemporal ball query: a dense ``(B, M, N)`` distance block, the
   radius of every pair's ``|t' - t|`` by ``Gather``, ``TopK`` of the masked distances
   (``"nearest"``) or indices (``"first"``), padded as the kernels pad;
@@ -23,6 +23,9 @@ import numpy as np
 import onnxscript
 from onnxscript import FLOAT, INT64
 from onnxscript import opset18 as op
+
+# the max_frame the ball-query op is given for direct grouping (chained grouping: frames - 1)
+from ..ops.neighbors import MAX_FRAME
 
 _TR = [0, 2, 1]
 
@@ -65,32 +68,15 @@ def _fps_loop_first(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64,
     return out
 
 
-@onnxscript.script()
-def _fps_loop_lex(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64, steps: INT64, rank: INT64,
-                  big: INT64) -> INT64:
-    cur = start
-    mind = mind0
-    out = start
-    for i in range(steps):
-        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
-        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
-        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
-        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
-        best = op.ReduceMax(mind, op.Constant(value_ints=[1]), keepdims=1)
-        cur = op.ArgMin(op.Where(op.Equal(mind, best), rank, big), axis=1, keepdims=1)
-        out = op.Concat(out, cur, axis=1)
-    return out
-
-
-def _lex_rank(px, py, pz, BN, N):
-    """(B, N) rank of every point in (x, y, z) order, ties by index: three stable sorts
+def _lex_order(px, py, pz, BN, N):
+    """(B, N) the points' indices in (x, y, z) order, ties by index: three stable sorts
     (``TopK`` puts equal values in index order), least significant key first."""
     order = op.Expand(op.Unsqueeze(_arange(N), _ints(0)), BN)
     for coord in (pz, py, px):
         key = op.GatherElements(coord, order, axis=1)
         _, perm = op.TopK(key, N, axis=1, largest=0, sorted=1)
         order = op.GatherElements(order, perm, axis=1)
-    return op.ScatterElements(op.Expand(_scalar(0), BN), order, op.Expand(op.Unsqueeze(_arange(N), _ints(0)), BN), axis=1)
+    return order
 
 
 def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, random_u=None, allow_repeat: bool = False,
@@ -105,11 +91,14 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
     inf = op.CastLike(op.Constant(value_float=float("inf")), px)
     mind0 = op.Where(valid, op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
     steps = _scalar(npoint - 1)
-    if start == -1:  # lexicographic start and ties
-        rank = _lex_rank(px, py, pz, BN, N)
-        big = op.Expand(N, BN)
-        first = op.ArgMin(op.Where(valid, rank, big), axis=1, keepdims=1)
-        out = _fps_loop_lex(px, py, pz, mind0, first, steps, rank, big)
+    if start == -1:
+        # lexicographic start and ties: sample the cloud permuted into (x, y, z) order, where
+        # ArgMax's first maximum is the lexicographically smallest, then map back
+        order = _lex_order(px, py, pz, BN, N)
+        qx, qy, qz, qvalid = (op.GatherElements(c, order, axis=1) for c in (px, py, pz, op.Cast(valid, to=7)))
+        qmind = op.Where(op.Cast(qvalid, to=9), op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
+        first = op.ArgMax(qvalid, axis=1, keepdims=1)  # the first valid point in that order
+        out = op.GatherElements(order, _fps_loop_first(qx, qy, qz, qmind, first, steps), axis=1)
     else:
         if start == -2:  # random: min(floor(u * len), len - 1)
             s = op.Cast(op.Mul(random_u, op.Cast(lens, to=11)), to=7)
@@ -146,13 +135,12 @@ def ball_query(query, points, query_time=None, point_time=None, query_lengths=No
     N = op.Slice(ps, _ints(1), _ints(2))
     B = op.Slice(ps, _ints(0), _ints(1))
     BMN = op.Concat(B, M, N, axis=0)
-    if point_time is None:  # one frame: the query's own position
+    if point_time is None or max_frame == MAX_FRAME:  # one frame, or direct grouping: the query's own position
         d2 = _pair_d2(op.Squeeze(query, _ints(2)), points)
     else:
-        # the query's position in every candidate's frame: (B, M, N) per coordinate
+        # chained grouping: the query's position in every candidate's frame, (B, M, N) per coordinate
         qx, qy, qz = op.Split(query, num_outputs=3, axis=-1)  # (B, M, Q, 1)
         t = op.Expand(op.Unsqueeze(point_time, _ints(1)), BMN)
-        t = op.Where(op.Equal(Q, _ints(1)), op.Mul(t, _ints(0)), t)  # direct grouping: Q == 1
         px, py, pz = _coords(points)
         at = [op.GatherElements(op.Expand(op.Squeeze(c, _ints(3)), op.Concat(B, M, Q, axis=0)), t, axis=2)
               for c in (qx, qy, qz)]

@@ -414,6 +414,8 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     net: nn.Module = model
     if distributed:
         net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    if t.compile:  # the training forward and backward through Inductor (validation and checkpoints use the module)
+        net = torch.compile(net, fullgraph=not distributed)
     sampler = EpochSampler(train_set, world, rank, shuffle=True, seed=seed, drop_last=True)
     bs = t.batch_size
     loader = make_loader(train_set, bs, sampler, t.num_workers, drop_last=True)
