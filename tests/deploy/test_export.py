@@ -57,6 +57,8 @@ def test_input_names():
 def test_torch_export_round_trip(key, tmp_path):
     m, n = _model(key)
     prog = export_program(m, example_inputs(m, n))
+    called = {str(node.target) for node in prog.graph.nodes if node.op == "call_function"}
+    assert {"meteornet.farthest_point_sample.default", "meteornet.ball_query.default"} <= called  # inside the graph
     path = tmp_path / "net.pt2"
     torch.export.save(prog, str(path))
     loaded = load_program(path).module()
@@ -77,6 +79,12 @@ def test_onnx_runtime_equals_pytorch(key, tmp_path):
     m, n = _model(key)
     out = export_onnx(m, example_inputs(m, n), tmp_path / "net.onnx")
     assert out.path.stat().st_size == out.size_bytes and out.inputs == input_names(m)
+    import onnx
+
+    graph = onnx.load(str(out.path))
+    assert {(o.domain, o.version) for o in graph.opset_import} == {("", 18)} and not graph.functions
+    kinds = {(node.domain, node.op_type) for node in graph.graph.node}
+    assert {("", "Loop"), ("", "TopK")} <= kinds and {d for d, _ in kinds} == {""}  # standard operators only
     session = ort.InferenceSession(str(out.path), providers=["CPUExecutionProvider"])
     assert [i.name for i in session.get_inputs()] == input_names(m)
     for size in _sizes(n):
