@@ -50,6 +50,7 @@ from ..nn import (
     SharedMLP,
 )
 from ..ops._validate import check_float, trusted_inputs
+from ..nn.set_abstraction import SampledSet
 from .common import check_sequence, param_dtype, radius_list
 from .registry import register_model
 
@@ -138,11 +139,24 @@ class SceneFlowNet(nn.Module):
         if backward_flow is not None:
             check_float("backward_flow", backward_flow, shape=(B, T, N, 3))
         with trusted_inputs():  # validated above: the layers skip their NaN scans
-            ref = self.reference_index(T)
-            xyz = points.reshape(B * T, N, 3)
             f0 = None if features is None else features.reshape(B * T, N, -1)
-            l1 = self.sa1(xyz, f0)  # per frame, shared weights: (B*T, 1024, ...)
-            l2 = self.sa2(l1.xyz, l1.features)  # (B*T, 256, ...)
+            l1, l2 = self.frame_levels(points.reshape(B * T, N, 3), f0)
+            return self.fuse(points, features, l1, l2, positions=positions, backward_flow=backward_flow)
+
+    def frame_levels(self, xyz: Tensor, features: Tensor | None) -> tuple[SampledSet, SampledSet]:
+        """The per-frame part of the network: SA1 and SA2 of frames ``xyz (F, N, 3)`` (every
+        frame alone, shared weights). A frame's levels depend on that frame only, so a
+        stream computes them once per frame (:mod:`meteornet.stream`)."""
+        l1 = self.sa1(xyz, features)  # (F, 1024, ...)
+        return l1, self.sa2(l1.xyz, l1.features)  # (F, 256, ...)
+
+    def fuse(self, points: Tensor, features: Tensor | None, l1: SampledSet, l2: SampledSet, *,
+             positions: Tensor | None = None, backward_flow: Tensor | None = None) -> Tensor:
+        """The rest of the network from the frames' levels (``frame_levels`` of the ``B * T``
+        frames, batch-major): the fusion of the frames, then the reference frame's layers."""
+        B, T, N = points.shape[:3]
+        with trusted_inputs():
+            ref = self.reference_index(T)
             M = l2.xyz.shape[1]
             x2 = l2.xyz.view(B, T, M, 3)
             f2 = l2.features.view(B, T, M, -1)

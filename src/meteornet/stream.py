@@ -1,0 +1,170 @@
+"""Streaming inference: push one frame, get the output of the window that ends with it.
+
+A network of ``T`` frames, fed a stream, sees windows that slide by one frame. What a stream
+reuses from one window to the next is what depends on one frame only:
+
+* **The scene-flow networks** (MeteorNet-flow, FlowNet3D: late fusion) process every frame
+  alone through their first two set-abstraction layers (sampling, neighbour search, MLPs:
+  :meth:`~meteornet.models.scene_flow.SceneFlowNet.frame_levels`), then fuse the frames. A
+  stream computes those levels once per frame, when the frame arrives, and keeps the last
+  ``T``; every window then runs only the fusion and the reference frame's layers
+  (:meth:`~meteornet.models.scene_flow.SceneFlowNet.fuse`).
+* **The early-fusion networks** (MeteorNet-seg, MeteorNet-cls, and the one-frame
+  PointNet++ baselines run per frame) sample their first layer's centres from the points of
+  all frames together (farthest point sampling over the union), so no layer's work depends on
+  one frame only: every window is recomputed in full.
+
+``mode="exact"`` (the only mode): the outputs equal those of the network run on each full
+window, up to float rounding (tested on 20-frame sequences, every window).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .ops._validate import check_float, trusted_inputs
+
+MODES = ("exact",)
+
+
+@dataclass
+class StreamOutput:
+    """The output of the window that ends with the frame just pushed: ``output`` as the
+    network gives it for batch 1 (segmentation: ``(T, N, classes)`` logits of every frame of
+    the window, ``labels (N,)`` of the newest; scene flow: ``(N, 3)`` flow of the reference
+    frame, ``reference`` its index in the window; classification: ``(classes,)`` logits),
+    ``frame``: how many frames were pushed before this one (its index in the stream),
+    ``timestamp`` as pushed."""
+
+    output: Tensor
+    frame: int
+    timestamp: float | None
+    labels: Tensor | None = None
+    reference: int | None = None
+
+
+def _as_tensor(x: Any, name: str, device: torch.device, dtype: torch.dtype) -> Tensor:
+    if isinstance(x, np.ndarray):
+        x = torch.from_numpy(np.ascontiguousarray(x))
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor or a NumPy array, got {type(x).__name__}")
+    return x.to(device=device, dtype=dtype)
+
+
+def _cat(sets: list):
+    """The per-frame levels of a window as one batch (frames in order)."""
+    from .nn.set_abstraction import SampledSet
+
+    return SampledSet(*[None if getattr(sets[0], k) is None else torch.cat([getattr(s, k) for s in sets])
+                        for k in SampledSet._fields])
+
+
+class Stream:
+    """Push frames of a sequence one by one into ``model`` (a network of ``model.num_frames``
+    frames, eval mode); :meth:`push` returns None until a window is full, then a
+    :class:`StreamOutput` per frame. See the module docstring for what is reused."""
+
+    def __init__(self, model: nn.Module, *, mode: str = "exact", device: str | torch.device | None = None):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        from .models.scene_flow import SceneFlowNet
+
+        self.model = model.eval()
+        self.mode = mode
+        self.device = torch.device(device) if device is not None else next(model.parameters()).device
+        self.dtype = next(model.parameters()).dtype
+        self.num_frames = int(getattr(model, "num_frames", 1) or 1)
+        self.channels = int(getattr(model, "in_channels", 0) or 0)
+        self.chained = getattr(model, "grouping", "direct") == "chained"
+        self.reuses = isinstance(model, SceneFlowNet)
+        T = self.num_frames
+        self._points: collections.deque = collections.deque(maxlen=T)
+        self._features: collections.deque = collections.deque(maxlen=T)
+        self._flow: collections.deque = collections.deque(maxlen=T)
+        self._levels: collections.deque = collections.deque(maxlen=T)
+        self.pushed = 0
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, device: str = "cpu", **kw) -> "Stream":
+        from .engine.run import load_run
+
+        return cls(load_run(path, device).model, **kw)
+
+    @property
+    def rule(self) -> str:
+        """What this stream reuses, in words."""
+        if self.reuses:
+            return (f"each frame's set-abstraction levels 1-2 once per frame (kept for {self.num_frames} frames); "
+                    "the fusion and the reference frame's layers per window")
+        return "nothing: the first layer samples the points of all frames together, so every window is recomputed"
+
+    def reset(self) -> None:
+        for q in (self._points, self._features, self._flow, self._levels):
+            q.clear()
+        self.pushed = 0
+
+    def push(self, points: Tensor | np.ndarray, *, features: Tensor | np.ndarray | None = None,
+             backward_flow: Tensor | np.ndarray | None = None, timestamp: float | None = None) -> StreamOutput | None:
+        """Add one frame: ``points (N, 3)`` (or ``(N, 3 + C)`` with the features in the last
+        columns), ``features (N, C)`` if the network takes them, ``backward_flow (N, 3)`` for
+        chained-flow grouping. Every frame of a window must have the same ``N``."""
+        x = _as_tensor(points, "points", self.device, self.dtype)
+        if x.dim() != 2 or x.shape[1] < 3:
+            raise ValueError(f"points must have shape (N, 3) or (N, 3 + C), got {tuple(x.shape)}")
+        if features is None and self.channels and x.shape[1] >= 3 + self.channels:
+            features = x[:, 3:3 + self.channels]
+        x = x[:, :3].contiguous()
+        check_float("points", x, shape=(None, 3))
+        if self._points and x.shape[0] != self._points[-1].shape[0]:
+            raise ValueError(f"frame {self.pushed} has {x.shape[0]} points, the previous frame {self._points[-1].shape[0]}: "
+                             "every frame of a window needs the same number (resample them first)")
+        f = None
+        if self.channels:
+            if features is None:
+                raise ValueError(f"the network takes {self.channels} feature channels per point: pass features (N, "
+                                 f"{self.channels}) or points (N, {3 + self.channels})")
+            f = _as_tensor(features, "features", self.device, self.dtype)
+            check_float("features", f, shape=(x.shape[0], self.channels))
+        b = None
+        if self.chained:
+            if backward_flow is None:
+                raise ValueError("chained-flow grouping needs the backward_flow (N, 3) of every frame")
+            b = _as_tensor(backward_flow, "backward_flow", self.device, self.dtype)
+            check_float("backward_flow", b, shape=(x.shape[0], 3))
+        frame = self.pushed
+        self.pushed += 1
+        self._points.append(x)
+        self._features.append(f)
+        self._flow.append(b)
+        if self.reuses:
+            with torch.no_grad(), trusted_inputs():
+                self._levels.append(self.model.frame_levels(x.unsqueeze(0), None if f is None else f.unsqueeze(0)))
+        if len(self._points) < self.num_frames:
+            return None
+        return self._window(frame, timestamp)
+
+    def _window(self, frame: int, timestamp: float | None) -> StreamOutput:
+        pts = torch.stack(list(self._points)).unsqueeze(0)  # (1, T, N, 3)
+        feats = torch.stack(list(self._features)).unsqueeze(0) if self.channels else None
+        extra = {}
+        if self.chained:
+            extra["backward_flow"] = torch.stack(list(self._flow)).unsqueeze(0)
+        with torch.no_grad():
+            if self.reuses:
+                l1, l2 = (_cat([levels[i] for levels in self._levels]) for i in (0, 1))
+                out = self.model.fuse(pts, feats, l1, l2, **extra)
+            else:
+                out = self.model(pts, feats, **extra) if feats is not None else self.model(pts, **extra)
+        out = out[0]
+        if out.dim() == 3:  # segmentation: (T, N, classes)
+            return StreamOutput(out, frame, timestamp, labels=out[-1].argmax(-1))
+        if out.dim() == 2 and out.shape[-1] == 3 and hasattr(self.model, "reference_index"):
+            return StreamOutput(out, frame, timestamp, reference=self.model.reference_index(self.num_frames))
+        return StreamOutput(out, frame, timestamp)
