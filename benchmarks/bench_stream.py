@@ -1,0 +1,77 @@
+"""Streaming inference: per-frame latency of ``meteornet.stream.Stream`` against running the
+network on every full window, side by side.
+
+    python benchmarks/bench_stream.py [--points 8192] [--frames 2 3 4] [--models meteornet_flow meteornet_seg_m]
+                                      [--pushes 12]
+
+For every model and number of frames T: a stream of ``--pushes`` frames after the first
+window is filled (the scene of ``bench_models.scene``, moving 0.3 m per frame), timed per
+push; the same windows recomputed in full (the network on the T frames), timed per window;
+the two alternate frame by frame, so the ratio compares like with like. Medians; the outputs
+are compared (max abs difference). Batch 1, CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_models import scene  # noqa: E402
+
+from meteornet.models import create_model  # noqa: E402
+from meteornet.stream import Stream  # noqa: E402
+from meteornet.utils import tune_malloc  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--points", type=int, default=8192)
+    ap.add_argument("--frames", type=int, nargs="+", default=[2, 3, 4])
+    ap.add_argument("--models", nargs="+", default=["meteornet_flow", "meteornet_seg_m"])
+    ap.add_argument("--pushes", type=int, default=12)
+    args = ap.parse_args(argv)
+    tune_malloc()
+    print(f"{args.points} points per frame, batch 1, CPU, {torch.get_num_threads()} threads, torch {torch.__version__}; "
+          f"medians over {args.pushes} frames")
+    print()
+    print("| model | T | stream ms / frame | recompute ms / frame | speed-up | frames / s (stream) | max abs diff |")
+    print("|---|---|---|---|---|---|---|")
+    for name in args.models:
+        for T in args.frames:
+            gen = torch.Generator().manual_seed(0)
+            pts, rgb, _ = scene(gen, 1, T + args.pushes, args.points)
+            model = create_model(name, num_frames=T).eval()
+            s = Stream(model)
+            feats = rgb[0] if getattr(model, "in_channels", 0) else None
+            t_stream, t_full, diff = [], [], 0.0
+            for i in range(T + args.pushes):
+                f = None if feats is None else feats[i]
+                t0 = time.perf_counter()
+                out = s.push(pts[0, i], features=f)
+                dt = time.perf_counter() - t0
+                if out is None:
+                    continue
+                window = pts[:, i - T + 1:i + 1]
+                t0 = time.perf_counter()
+                with torch.no_grad():
+                    full = model(window, None if feats is None else rgb[:, i - T + 1:i + 1])[0]
+                t_full.append(time.perf_counter() - t0)
+                if i >= T:  # the first window fills the stream's cache: its push is not a steady state
+                    t_stream.append(dt)
+                diff = max(diff, float((out.output - full).abs().max()))
+            a, b = statistics.median(t_stream), statistics.median(t_full)
+            print(f"| {name} | {T} | {a * 1e3:.1f} | {b * 1e3:.1f} | {b / a:.2f}x | {1 / a:.1f} | {diff:.1e} |")
+    print()
+    print("stream: Stream.push of one frame (the scene-flow networks: that frame's SA1-SA2 levels, then the window's "
+          "fusion and reference-frame layers; MeteorNet-seg: the whole window); recompute: the network on the window")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
