@@ -1,0 +1,228 @@
+"""Sequence sources: the frames of a recording, in order, with their timestamps.
+
+* :class:`FolderSource`: a folder of one file per frame (KITTI velodyne ``.bin``, ``.pcd``,
+  ``.ply``, ``.npy``, ``.npz``, ``.txt``), in name order; timestamps from a KITTI
+  ``times.txt`` (in the folder or its parent, one line per frame) when there is one.
+* :class:`BagSource`: ``sensor_msgs/PointCloud2`` messages of one topic of a ROS 1 bag
+  (``.bag``), a ROS 2 bag (its folder, SQLite3 or MCAP storage) or a bare MCAP file
+  (``.mcap``, ROS 2 CDR messages): read with the pure-Python ``rosbags`` and ``mcap``
+  libraries. Fields ``x``, ``y``, ``z`` and, when present, ``intensity``, of any numeric
+  type, at any offset and point step (padding), little or big endian; points with a NaN
+  coordinate (``is_dense: false`` clouds) are dropped. Timestamps: the message header's stamp.
+
+Every frame is a :class:`Frame`; :func:`open_source` picks the reader from the path.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+POINT_SUFFIXES = (".bin", ".pcd", ".ply", ".npy", ".npz", ".txt")
+POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
+#: sensor_msgs/PointField datatypes
+_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+@dataclass
+class Frame:
+    """One frame: ``points (N, 3)`` float32, ``intensity (N,)`` float32 or None, ``timestamp``
+    in seconds (None when the source has none), ``index`` in the source."""
+
+    points: np.ndarray
+    timestamp: float | None
+    index: int
+    intensity: np.ndarray | None = None
+
+
+class FolderSource:
+    """The point files of ``folder`` (suffixes :data:`POINT_SUFFIXES`, one kind per folder)
+    in name order."""
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise FileNotFoundError(f"{self.folder} is not a folder of point files")
+        files = sorted(p for p in self.folder.iterdir() if p.is_file() and p.suffix.lower() in POINT_SUFFIXES)
+        kinds = sorted({p.suffix.lower() for p in files})
+        if not files:
+            raise ValueError(f"{self.folder} holds no point files ({' '.join(POINT_SUFFIXES)})")
+        if len(kinds) > 1:
+            raise ValueError(f"{self.folder} mixes point files of kinds {', '.join(kinds)}: keep one kind per sequence")
+        self.files = files
+        self.times = self._times()
+
+    def _times(self) -> list[float] | None:
+        for f in (self.folder / "times.txt", self.folder.parent / "times.txt"):
+            if f.is_file():
+                t = np.loadtxt(f, ndmin=1)
+                if len(t) != len(self.files):
+                    raise ValueError(f"{f} has {len(t)} timestamps for the {len(self.files)} frames of {self.folder}")
+                return [float(x) for x in t]
+        return None
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __iter__(self) -> Iterator[Frame]:
+        from .data.io import read_points
+
+        for i, f in enumerate(self.files):
+            intensity = None
+            if f.suffix.lower() == ".bin":  # KITTI: x, y, z, reflectance
+                raw = read_points(f, channels=1)
+                pts, intensity = raw[:, :3], np.ascontiguousarray(raw[:, 3])
+            else:
+                pts = read_points(f)
+            if pts.ndim != 2:
+                raise ValueError(f"{f}: one frame (N, 3) per file expected, got shape {pts.shape}")
+            yield Frame(pts, None if self.times is None else self.times[i], i, intensity)
+
+
+def decode_pointcloud2(msg, where: str = "message") -> tuple[np.ndarray, np.ndarray | None]:
+    """``(points (N, 3) float32, intensity (N,) or None)`` of a ``sensor_msgs/PointCloud2``
+    (any object with its fields); errors name ``where``."""
+    fields = {f.name: f for f in msg.fields}
+    missing = [k for k in ("x", "y", "z") if k not in fields]
+    if missing:
+        raise ValueError(f"{where}: the PointCloud2 has no field {', '.join(missing)} (fields: {', '.join(fields) or 'none'})")
+    n = int(msg.width) * int(msg.height)
+    step = int(msg.point_step)
+    data = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, np.ndarray) else msg.data.tobytes(), dtype=np.uint8)
+    if n == 0:
+        return np.zeros((0, 3), dtype=np.float32), (np.zeros(0, np.float32) if "intensity" in fields else None)
+    if step <= 0:
+        raise ValueError(f"{where}: point_step is {step}")
+    if data.size < n * step:
+        raise ValueError(f"{where}: the PointCloud2 declares {n} points of {step} bytes ({n * step} bytes), "
+                         f"its data holds {data.size}")
+    order = ">" if msg.is_bigendian else "<"
+    names, formats, offsets = [], [], []
+    for k in ("x", "y", "z", "intensity"):
+        if k not in fields:
+            continue
+        f = fields[k]
+        if int(f.datatype) not in _DTYPES:
+            raise ValueError(f"{where}: field {k} has datatype {f.datatype}, not a sensor_msgs/PointField type (1-8)")
+        size = np.dtype(_DTYPES[int(f.datatype)]).itemsize
+        if int(f.offset) + size > step:
+            raise ValueError(f"{where}: field {k} at offset {f.offset} ({size} bytes) lies outside the point_step {step}")
+        names.append(k)
+        formats.append(order + _DTYPES[int(f.datatype)])
+        offsets.append(int(f.offset))
+    row = int(msg.row_step) if int(msg.row_step) else step * int(msg.width)
+    if int(msg.height) > 1 and row != step * int(msg.width):  # rows padded: take each row's points
+        rows = [data[r * row: r * row + step * int(msg.width)] for r in range(int(msg.height))]
+        data = np.concatenate(rows)
+    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step})
+    rec = data[: n * step].view(dt)
+    pts = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float32)
+    inten = rec["intensity"].astype(np.float32) if "intensity" in names else None
+    keep = np.isfinite(pts).all(axis=1)
+    if not keep.all():
+        pts = pts[keep]
+        inten = None if inten is None else inten[keep]
+    return np.ascontiguousarray(pts), inten
+
+
+def _stamp(msg, fallback_ns: int) -> float:
+    h = getattr(msg, "header", None)
+    st = getattr(h, "stamp", None)
+    if st is not None:
+        sec = getattr(st, "sec", None)
+        if sec is None:  # ROS 1 Time
+            sec, nsec = getattr(st, "secs", 0), getattr(st, "nsecs", 0)
+        else:
+            nsec = getattr(st, "nanosec", 0)
+        if sec or nsec:
+            return float(sec) + 1e-9 * float(nsec)
+    return fallback_ns * 1e-9
+
+
+class BagSource:
+    """The ``sensor_msgs/PointCloud2`` messages of ``topic`` (default: the only such topic)
+    in a ROS 1 bag, a ROS 2 bag folder or an MCAP file, in log-time order."""
+
+    def __init__(self, path: str | os.PathLike, topic: str | None = None):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise FileNotFoundError(f"{self.path} does not exist")
+        self.kind = "mcap" if self.path.is_file() and self.path.suffix.lower() == ".mcap" else "rosbags"
+        topics = self._topics()
+        clouds = sorted(t for t, ty in topics.items() if ty in POINTCLOUD2)
+        if topic is None:
+            if len(clouds) != 1:
+                raise ValueError(f"{self.path}: {'no' if not clouds else len(clouds)} sensor_msgs/PointCloud2 topics "
+                                 f"({', '.join(clouds) or 'topics present: ' + (', '.join(sorted(topics)) or 'none')}); "
+                                 "name one with topic=")
+            topic = clouds[0]
+        elif topic not in topics:
+            raise ValueError(f"{self.path} has no topic {topic!r}; topics present: "
+                             + (", ".join(f"{t} ({ty})" for t, ty in sorted(topics.items())) or "none"))
+        elif topics[topic] not in POINTCLOUD2:
+            raise ValueError(f"{self.path}: topic {topic} carries {topics[topic]}, not sensor_msgs/PointCloud2")
+        self.topic = topic
+
+    def _topics(self) -> dict[str, str]:
+        if self.kind == "mcap":
+            from mcap.reader import make_reader
+
+            with open(self.path, "rb") as f:
+                summary = make_reader(f).get_summary()
+            if summary is None:
+                raise ValueError(f"{self.path}: an MCAP file without a summary section (truncated?)")
+            return {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        from rosbags.highlevel import AnyReader
+
+        with AnyReader([self.path]) as reader:
+            return {c.topic: c.msgtype for c in reader.connections}
+
+    def _raw(self) -> Iterator[tuple[object, int]]:
+        if self.kind == "mcap":
+            from mcap.reader import make_reader
+            from rosbags.typesys import Stores, get_typestore
+
+            store = get_typestore(Stores.LATEST)
+            with open(self.path, "rb") as f:
+                for i, (_, channel, message) in enumerate(make_reader(f).iter_messages(topics=[self.topic])):
+                    if channel.message_encoding != "cdr":
+                        raise ValueError(f"{self.path}: message {i} of {self.topic} is {channel.message_encoding}-encoded; "
+                                         "ROS 2 CDR messages are read")
+                    try:
+                        msg = store.deserialize_cdr(message.data, "sensor_msgs/msg/PointCloud2")
+                    except Exception as e:  # noqa: BLE001 - any decoding failure, named
+                        raise ValueError(f"{self.path}: message {i} of {self.topic} is not a valid PointCloud2 ({e})") from None
+                    yield msg, message.log_time
+            return
+        from rosbags.highlevel import AnyReader
+
+        with AnyReader([self.path]) as reader:
+            conns = [c for c in reader.connections if c.topic == self.topic]
+            for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as e:  # noqa: BLE001
+                    raise ValueError(f"{self.path}: message {i} of {self.topic} is not a valid PointCloud2 ({e})") from None
+                yield msg, t
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i, (msg, t) in enumerate(self._raw()):
+            pts, inten = decode_pointcloud2(msg, f"{self.path}: message {i} of {self.topic}")
+            yield Frame(pts, _stamp(msg, t), i, inten)
+
+
+def open_source(path: str | os.PathLike, topic: str | None = None):
+    """A :class:`BagSource` for ``.bag`` / ``.mcap`` files and ROS 2 bag folders (with a
+    ``metadata.yaml``), else a :class:`FolderSource`."""
+    p = Path(path)
+    if p.is_file() and p.suffix.lower() in (".bag", ".mcap"):
+        return BagSource(p, topic)
+    if p.is_dir() and (p / "metadata.yaml").is_file():
+        return BagSource(p, topic)
+    if topic is not None:
+        raise ValueError(f"topic= applies to bags and MCAP files; {p} is read as a folder of point files")
+    return FolderSource(p)
