@@ -40,13 +40,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.points} points per frame, batch 1, CPU, {torch.get_num_threads()} threads, torch {torch.__version__}; "
           f"medians over {args.pushes} frames")
     print()
-    print("| model | T | stream ms / frame | recompute ms / frame | speed-up | frames / s (stream) | max abs diff |")
-    print("|---|---|---|---|---|---|---|")
+    print("| model | T | stream ms / frame | recompute ms / frame | speed-up | frames / s (stream) "
+          "| one frame's reusable levels; speed-up bound | max abs diff |")
+    print("|---|---|---|---|---|---|---|---|")
     for name in args.models:
         for T in args.frames:
             gen = torch.Generator().manual_seed(0)
             pts, rgb, _ = scene(gen, 1, T + args.pushes, args.points)
-            model = create_model(name, num_frames=T).eval()
+            kw = {}
+            if name.startswith("meteornet_seg") and T > 3:  # the released radii cover 3 frames: grow them by 0.01 per offset
+                kw["radius"] = tuple(0.98 + 0.01 * k for k in range(T))
+            model = create_model(name, num_frames=T, **kw).eval()
             s = Stream(model)
             feats = rgb[0] if getattr(model, "in_channels", 0) else None
             t_stream, t_full, diff = [], [], 0.0
@@ -66,10 +70,22 @@ def main(argv: list[str] | None = None) -> int:
                     t_stream.append(dt)
                 diff = max(diff, float((out.output - full).abs().max()))
             a, b = statistics.median(t_stream), statistics.median(t_full)
-            print(f"| {name} | {T} | {a * 1e3:.1f} | {b * 1e3:.1f} | {b / a:.2f}x | {1 / a:.1f} | {diff:.1e} |")
+            share = "-"
+            if s.reuses:  # the reusable part: one frame's levels, timed alone
+                levels = []
+                for i in range(args.pushes):
+                    f = None if feats is None else feats[i][None]
+                    t0 = time.perf_counter()
+                    with torch.no_grad():
+                        model.frame_levels(pts[:, i], f)
+                    levels.append(time.perf_counter() - t0)
+                lv = statistics.median(levels)
+                share = f"{lv * 1e3:.1f} ms; bound {b / max(b - (T - 1) * lv, 1e-9):.2f}x"
+            print(f"| {name} | {T} | {a * 1e3:.1f} | {b * 1e3:.1f} | {b / a:.2f}x | {1 / a:.1f} | {share} | {diff:.1e} |")
     print()
     print("stream: Stream.push of one frame (the scene-flow networks: that frame's SA1-SA2 levels, then the window's "
-          "fusion and reference-frame layers; MeteorNet-seg: the whole window); recompute: the network on the window")
+          "fusion and reference-frame layers; MeteorNet-seg: the whole window); recompute: the network on the window; bound: "
+          "recompute / (recompute - (T - 1) x one frame's levels), the most that reusing them can give")
     return 0
 
 
