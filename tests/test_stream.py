@@ -85,3 +85,42 @@ def test_bad_frames_are_named():
         chained.push(torch.rand(150, 3))
     with pytest.raises(ValueError, match="mode must be one of exact"):
         Stream(model, mode="fast")
+
+
+@pytest.mark.slow
+def test_predict_stream_from_a_ros2_bag(tmp_path, capsys):
+    pytest.importorskip("rosbags")
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from meteornet.cli import main
+    from meteornet.config import resolve_config
+    from meteornet.engine.trainer import fit
+
+    over = ["train.epochs=1", "data.train_size=2", "data.val_size=1", "data.test_size=1", "data.params.num_points=300",
+            "model.npoints=[128,64,16,8]", "train.batch_size=2", "log.progress=never", f"out_dir={tmp_path / 'run'}"]
+    fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    F = T["sensor_msgs/msg/PointField"]
+    fields = [F(name=k, offset=4 * i, datatype=7, count=1) for i, k in enumerate("xyz")]
+    g = np.random.default_rng(0)
+    with Writer(tmp_path / "bag", version=9) as w:
+        c = w.add_connection("/points", "sensor_msgs/msg/PointCloud2", typestore=store)
+        for i in range(6):
+            pts = (g.random((400 + 10 * i, 3)) * 8).astype("<f4")
+            msg = T["sensor_msgs/msg/PointCloud2"](
+                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=10 + i, nanosec=5), frame_id="l"),
+                height=1, width=len(pts), fields=fields, is_bigendian=False, point_step=12, row_step=12 * len(pts),
+                data=np.frombuffer(pts.tobytes(), np.uint8), is_dense=True)
+            w.write(c, (10 + i) * 10**9, store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2"))
+    out = tmp_path / "pred.npz"
+    assert main(["predict", "--stream", "--checkpoint", str(tmp_path / "run" / "best.pt"), "--input", str(tmp_path / "bag"),
+                 "--output", str(out)]) == 0
+    assert "4 windows" in capsys.readouterr().out  # 6 frames, windows of 3
+    z = np.load(out)
+    assert list(z["frames"]) == [2, 3, 4, 5] and z["timestamps"][0] == pytest.approx(12.000000005)
+    assert z["labels_5"].shape == (300,) and z["points_5"].shape == (300, 3)
+    assert main(["predict", "--stream", "--checkpoint", str(tmp_path / "run" / "best.pt"), "--input", str(tmp_path / "bag"),
+                 "--topic", "/none", "--output", str(out)]) == 1
+    assert "has no topic '/none'; topics present: /points (sensor_msgs/msg/PointCloud2)" in capsys.readouterr().err

@@ -118,6 +118,22 @@ def _predict(args: argparse.Namespace) -> int:
     from .engine.predict import predict
     from .utils.paths import need_file, output_file
 
+    if args.stream:
+        from .engine.predict import predict_stream
+
+        output_file(args.output, "--output", (".npz",))
+        if len(args.input) != 1:
+            raise ValueError("--stream reads one recording: --input FOLDER | FILE.bag | FILE.mcap | ROS2_BAG_FOLDER")
+        if args.backward_flow or args.flow_checkpoint:
+            raise ValueError("--stream takes no backward flow (direct-grouping models only)")
+        if args.num_points is not None and args.num_points < 1:
+            raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
+        r = predict_stream(args.checkpoint, args.input[0], args.output, topic=args.topic, num_points=args.num_points,
+                           device=args.device)
+        print(f"{r['windows']} windows -> {r['output']} (reused per frame: {r['rule']})")
+        return 0
+    if args.topic:
+        raise ValueError("--topic applies with --stream")
     output_file(args.output, "--output", (".npz", ".ply"))
     if args.num_points is not None and args.num_points < 1:
         raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
@@ -221,6 +237,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--flow-checkpoint", help="chained-flow models: a two-frame scene-flow checkpoint that estimates "
                                              "the backward flow instead (saved in the output as backward_flow_<t>)")
     p.add_argument("--device", default="auto")
+    p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
+                   "bag, an MCAP file): push its frames one by one, an output per window (.npz)")
+    p.add_argument("--topic", help="--stream from a bag / MCAP file: the sensor_msgs/PointCloud2 topic (default: the only one)")
     x = sub.add_parser("export", help="a checkpoint's network as a torch.export program (.pt2) or an ONNX file, "
                                       "sampling and grouping inside the graph")
     x.add_argument("checkpoint")

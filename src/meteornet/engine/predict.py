@@ -282,3 +282,65 @@ def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike
     if bar is not None:
         bar.close()
     return counts
+
+
+def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, output: str | os.PathLike, *,
+                   topic: str | None = None, num_points: int | None = None, device: str = "auto", seed: int = 0,
+                   limit: int | None = None) -> dict[str, Any]:
+    """``meteornet predict --stream``: push the frames of a recording (a folder of frames, a
+    ROS bag, an MCAP file: :func:`meteornet.sources.open_source`) one by one through
+    :class:`meteornet.stream.Stream` and write, for every full window, the output at the
+    points the network saw: segmentation ``labels_<i>`` / ``points_<i>`` (the newest frame),
+    scene flow ``flow_<i>`` / ``points_<i>`` (the reference frame), classification
+    ``logits_<i>``; ``frames`` and ``timestamps`` of those windows. Each frame is resampled
+    once to the network's points per frame. Direct-grouping networks only (a sensor gives no
+    backward flow)."""
+    from ..sources import open_source
+    from ..stream import Stream
+
+    main = _Loaded(checkpoint, device, num_points)
+    if main.chained:
+        raise ValueError(f"{checkpoint} uses chained-flow grouping, which needs every frame's backward flow; a recording "
+                         "gives points only: stream a direct-grouping model")
+    if main.channels > 1:
+        raise ValueError(f"{checkpoint} takes {main.channels} feature channels per point; a recording gives at most "
+                         "intensity (1 channel)")
+    src = open_source(source, topic)
+    stream = Stream(main.model, device=main.device)
+    rng = np.random.Generator(np.random.PCG64(seed))
+    result: dict[str, np.ndarray] = {}
+    frames, stamps = [], []
+    for fr in src:
+        if limit is not None and fr.index >= limit:
+            break
+        if len(fr.points) == 0:
+            raise ValueError(f"{source}: frame {fr.index} (timestamp {fr.timestamp}) holds no points")
+        if not np.isfinite(fr.points).all():
+            raise ValueError(f"{source}: frame {fr.index} holds NaN or inf coordinates")
+        pick = resample(len(fr.points), main.num_points, rng)
+        pts = fr.points[pick]
+        feats = None
+        if main.channels:
+            if fr.intensity is None:
+                raise ValueError(f"{checkpoint} takes 1 feature channel (intensity); frame {fr.index} of {source} has none")
+            feats = fr.intensity[pick, None]
+        out = stream.push(pts, features=feats, timestamp=fr.timestamp)
+        if out is None:
+            continue
+        i = fr.index
+        if out.labels is not None:
+            result[f"labels_{i}"] = out.labels.cpu().numpy()
+            result[f"points_{i}"] = pts
+        elif out.reference is not None:
+            result[f"flow_{i}"] = out.output.cpu().numpy()
+            result[f"points_{i}"] = stream._points[out.reference].cpu().numpy()
+        else:
+            result[f"logits_{i}"] = out.output.cpu().numpy()
+        frames.append(i)
+        stamps.append(np.nan if fr.timestamp is None else fr.timestamp)
+    if not frames:
+        raise ValueError(f"{source}: fewer frames than the {main.num_frames} of one window")
+    result["frames"] = np.array(frames)
+    result["timestamps"] = np.array(stamps, dtype=np.float64)
+    atomic_savez(output, **result)
+    return {"windows": len(frames), "output": str(output), "rule": stream.rule}
