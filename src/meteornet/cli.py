@@ -88,6 +88,24 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _show(args: argparse.Namespace) -> int:
+    from . import show
+    from .utils.paths import need_file, output_file
+
+    need_file(args.checkpoint, "--checkpoint")
+    out = output_file(args.output, "--output", (".rrd", ".png", ".gif"))
+    if args.count < 1:
+        raise ValueError(f"--count must be >= 1, got {args.count}")
+    frames, classes = show.sequence_from_run(args.checkpoint, split=args.split, index=args.index, count=args.count,
+                                             device=args.device)
+    if out.suffix.lower() == ".rrd":
+        show.write_rerun(frames, out, classes=classes)
+    else:
+        show.write_picture(frames, out, view=args.view, classes=classes)
+    print(f"wrote {out} ({len(frames)} frame(s))")
+    return 0
+
+
 def _export(args: argparse.Namespace) -> int:
     from .deploy import export_checkpoint
     from .utils.paths import need_file, output_file
@@ -240,6 +258,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
                    "bag, an MCAP file): push its frames one by one, an output per window (.npz)")
     p.add_argument("--topic", help="--stream from a bag / MCAP file: the sensor_msgs/PointCloud2 topic (default: the only one)")
+    w = sub.add_parser("show", help="pictures of a run's predictions on its data: a Rerun recording (.rrd) or PNG / GIF")
+    w.add_argument("--checkpoint", required=True)
+    w.add_argument("--output", required=True, help=".rrd (open with `rerun FILE`), .png (one sample) or .gif (every sample)")
+    w.add_argument("--split", default="test")
+    w.add_argument("--index", type=int, default=0, help="the first sample of the split")
+    w.add_argument("--count", type=int, default=4, help="consecutive samples, one frame each (seg: the newest frame; "
+                                                       "flow: the reference frame)")
+    w.add_argument("--view", choices=("bev", "perspective"), default="bev")
+    w.add_argument("--device", default="cpu")
     x = sub.add_parser("export", help="a checkpoint's network as a torch.export program (.pt2) or an ONNX file, "
                                       "sampling and grouping inside the graph")
     x.add_argument("checkpoint")
@@ -337,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
             return _data(args)
         if args.verb == "export":
             return _export(args)
+        if args.verb == "show":
+            return _show(args)
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as err:
         from .config import ConfigError
         from .engine.trainer import NonFiniteLossError

@@ -1,0 +1,56 @@
+"""Pictures: a Rerun recording read back with Rerun's own reader; PNG / GIF sizes and colours."""
+
+import numpy as np
+import pytest
+
+from meteornet.show import PALETTE, write_picture, write_rerun
+
+
+def _frames(n=3, points=200, seed=0):
+    g = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        p = g.random((points, 3)) * 10
+        lab = (p[:, 0] > 5).astype(int) + 2 * (p[:, 1] > 5)
+        out.append({"points": p, "labels": lab, "truth": np.roll(lab, 1), "flow": np.full((points, 3), 0.3),
+                    "timestamp": 0.1 * i})
+    return out
+
+
+def test_rerun_recording(tmp_path):
+    rr = pytest.importorskip("rerun")
+    path = write_rerun(_frames(), tmp_path / "seq.rrd", classes=["a", "b", "c", "d"])
+    store = rr.chunk.RrdReader(path).store()
+    entities = set(store.schema().entity_paths())
+    assert {"/world/prediction", "/world/truth", "/world/flow"} <= entities
+    rows = {}
+    for chunk in store.stream():
+        if not chunk.is_static and "frame" in chunk.timeline_names:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows == {"/world/prediction": 3, "/world/truth": 3, "/world/flow": 3}
+    assert "AnnotationContext" in str(store.schema())  # the class legend
+
+
+@pytest.mark.parametrize("view", ["bev", "perspective"])
+def test_png_has_the_size_and_the_class_colours(tmp_path, view):
+    from PIL import Image
+
+    path = write_picture(_frames(), tmp_path / "f.png", view=view, classes=["a", "b", "c", "d"], size=(800, 400))
+    img = np.asarray(Image.open(path).convert("RGB"))
+    assert img.shape == (400, 800, 3)
+    colours = {tuple(c) for c in img.reshape(-1, 3)}
+    for c in range(4):  # every class's colour is drawn
+        assert any(np.abs(np.array(px) - PALETTE[c].astype(int)).max() <= 8 for px in colours), f"class {c} missing"
+
+
+def test_gif_has_a_frame_per_sample_and_bad_input_is_named(tmp_path):
+    from PIL import Image
+
+    path = write_picture(_frames(4), tmp_path / "f.gif", size=(400, 200))
+    assert Image.open(path).n_frames == 4
+    with pytest.raises(ValueError, match="a picture is a .png .* or a .gif"):
+        write_picture(_frames(), tmp_path / "f.jpg")
+    bad = _frames(1)
+    bad[0]["labels"] = bad[0]["labels"][:5]
+    with pytest.raises(ValueError, match="frame 0: labels has 5 entries for 200 points"):
+        write_picture(bad, tmp_path / "g.png")
