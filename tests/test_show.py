@@ -54,3 +54,24 @@ def test_gif_has_a_frame_per_sample_and_bad_input_is_named(tmp_path):
     bad[0]["labels"] = bad[0]["labels"][:5]
     with pytest.raises(ValueError, match="frame 0: labels has 5 entries for 200 points"):
         write_picture(bad, tmp_path / "g.png")
+
+
+@pytest.mark.slow
+def test_the_show_command_draws_a_trained_run(tmp_path, capsys):
+    pytest.importorskip("rerun")
+    from PIL import Image
+
+    from meteornet.cli import main
+    from meteornet.config import resolve_config
+    from meteornet.engine.trainer import fit
+
+    over = ["train.epochs=1", "data.train_size=2", "data.val_size=1", "data.test_size=3", "data.params.num_points=300",
+            "model.npoints=[128,64,16,8]", "train.batch_size=2", "log.progress=never", f"out_dir={tmp_path / 'run'}"]
+    fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
+    ckpt = str(tmp_path / "run" / "best.pt")
+    assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "s.gif"), "--count", "3"]) == 0
+    assert Image.open(tmp_path / "s.gif").n_frames == 3
+    assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "s.rrd"), "--count", "2"]) == 0
+    assert "wrote" in capsys.readouterr().out and (tmp_path / "s.rrd").stat().st_size > 0
+    assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "s.png"), "--index", "2", "--count", "2"]) == 1
+    assert "--index 2 --count 2: the test split has 3 samples" in capsys.readouterr().err
