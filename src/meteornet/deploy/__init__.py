@@ -19,6 +19,9 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+if not hasattr(torch.export, "Dim") or not hasattr(torch.export.Dim, "AUTO"):  # pragma: no cover - old torch
+    raise ImportError(f"meteornet.deploy needs torch >= 2.6 (torch.export.Dim.AUTO); this is torch {torch.__version__}")
+
 __all__ = ["Deployable", "example_inputs", "export_onnx", "export_program", "input_names", "load_program"]
 
 
