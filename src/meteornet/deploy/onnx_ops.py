@@ -119,7 +119,7 @@ def _pair_d2(query_xyz, points):
                op.Sub(op.Transpose(pz, perm=_TR), qz))
 
 
-def _row_mask(M, qlen, shape_bm):
+def _row_mask(M, qlen):
     """(B, M, 1) True on real query rows."""
     rows = op.Unsqueeze(_arange(M), _ints(0))
     return op.Unsqueeze(op.Less(rows, op.Unsqueeze(qlen, _ints(1))), _ints(2))
@@ -157,7 +157,7 @@ def ball_query(query, points, query_time=None, point_time=None, query_lengths=No
         cols = op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0))
         inside = op.And(inside, op.Less(cols, op.Unsqueeze(op.Unsqueeze(point_lengths, _ints(1)), _ints(2))))
     if query_lengths is not None:
-        inside = op.And(inside, _row_mask(M, query_lengths, None))
+        inside = op.And(inside, _row_mask(M, query_lengths))
     K = nsample
     kk = op.Min(_ints(K), N)
     if nearest:
@@ -188,7 +188,7 @@ def knn(query, points, query_lengths=None, point_lengths=None, k: int = 1, backe
     vals, idx = op.TopK(d2, _ints(k), axis=-1, largest=0, sorted=1)
     if query_lengths is not None:
         M = op.Slice(op.Shape(query), _ints(1), _ints(2))
-        real = _row_mask(M, query_lengths, None)
+        real = _row_mask(M, query_lengths)
         idx = op.Where(real, idx, op.Mul(idx, _ints(0)))
     return idx, vals
 
