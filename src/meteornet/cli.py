@@ -32,6 +32,18 @@ def _info(_: argparse.Namespace) -> int:
     print(f"ops backends: numba on CPU tensors (threading layer {_backend.threading_layer()}), {cuda} on CUDA tensors")
     if os.environ.get("METEORNET_OPS_BACKEND"):
         print(f"METEORNET_OPS_BACKEND={os.environ['METEORNET_OPS_BACKEND']} replaces 'auto'")
+    from importlib import metadata
+
+    extras = {"deploy": ("onnx", "onnxscript", "onnxruntime"), "sensors": ("rosbags", "mcap"),
+              "show": ("rerun-sdk", "matplotlib", "pillow")}
+    for extra, pkgs in extras.items():
+        have = []
+        for pkg in pkgs:
+            try:
+                have.append(f"{pkg} {metadata.version(pkg)}")
+            except metadata.PackageNotFoundError:
+                have.append(f"{pkg} missing")
+        print(f"[{extra}]: " + ", ".join(have))
     return 0
 
 
