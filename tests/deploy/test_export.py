@@ -171,3 +171,23 @@ def test_the_export_command_writes_and_checks_both_formats(tmp_path, capsys):
     assert "must end in .pt2" in capsys.readouterr().err
     assert main(["export", str(tmp_path / "none.pt"), str(tmp_path / "x.pt2"), "--format", "torch-export"]) == 1
     assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_training_with_train_compile(tmp_path):
+    """``train.compile=true`` trains through torch.compile: the run completes, its loss is
+    finite, its checkpoint holds the module's own weights (no compile wrapper prefix) and
+    reloads into a fresh network."""
+    from meteornet.config import resolve_config
+    from meteornet.engine.run import load_run
+    from meteornet.engine.trainer import fit
+
+    over = ["train.epochs=1", "train.max_steps=2", "data.train_size=4", "data.val_size=1", "data.test_size=1",
+            "data.params.num_points=300", "model.npoints=[128,64,16,8]", "train.batch_size=2", "log.progress=never",
+            "train.compile=true", f"out_dir={tmp_path / 'run'}"]
+    res = fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
+    assert res["steps"] == 2 and np.isfinite(res["metrics"]["miou"])
+    state = torch.load(tmp_path / "run" / "last.pt", weights_only=True)["model"]
+    assert not any(k.startswith("_orig_mod.") for k in state)
+    run = load_run(tmp_path / "run" / "best.pt")
+    assert run.model(torch.rand(1, 3, 300, 3)).shape == (1, 3, 300, 8)
