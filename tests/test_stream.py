@@ -124,3 +124,16 @@ def test_predict_stream_from_a_ros2_bag(tmp_path, capsys):
     assert main(["predict", "--stream", "--checkpoint", str(tmp_path / "run" / "best.pt"), "--input", str(tmp_path / "bag"),
                  "--topic", "/none", "--output", str(out)]) == 1
     assert "has no topic '/none'; topics present: /points (sensor_msgs/msg/PointCloud2)" in capsys.readouterr().err
+
+
+def test_num_points_resamples_frames_of_varying_size():
+    model = create_model("meteornet_flow", num_frames=2, in_channels=0, **SMALL_FLOW).eval()
+    s = Stream(model, num_points=180, seed=3)
+    g = torch.Generator().manual_seed(0)
+    outs = [s.push(torch.rand(n, 3, generator=g) * 5) for n in (150, 400, 260)]
+    assert outs[0] is None and outs[1].output.shape == (180, 3) and outs[2].output.shape == (180, 3)
+    assert s._points[-1].shape == (180, 3)
+    with pytest.raises(ValueError, match="frame 3 holds no points"):
+        s.push(torch.zeros(0, 3))
+    with pytest.raises(ValueError, match="num_points must be a positive integer"):
+        Stream(model, num_points=0)

@@ -71,9 +71,17 @@ class Stream:
     frames, eval mode); :meth:`push` returns None until a window is full, then a
     :class:`StreamOutput` per frame. See the module docstring for what is reused."""
 
-    def __init__(self, model: nn.Module, *, mode: str = "exact", device: str | torch.device | None = None):
+    def __init__(self, model: nn.Module, *, mode: str = "exact", device: str | torch.device | None = None,
+                 num_points: int | None = None, seed: int = 0):
+        """``num_points``: resample every pushed frame once to this many points (a random
+        subset, or all points plus random repeats; seeded by ``seed``), so that frames of a
+        sensor, whose point counts vary, make windows; None: frames are taken as pushed."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+        if num_points is not None and (isinstance(num_points, bool) or not isinstance(num_points, int) or num_points < 1):
+            raise ValueError(f"num_points must be a positive integer or None, got {num_points!r}")
+        self.num_points = num_points
+        self._rng = np.random.Generator(np.random.PCG64(seed))
         from .models.scene_flow import SceneFlowNet
 
         self.model = model.eval()
@@ -120,11 +128,21 @@ class Stream:
             raise ValueError(f"points must have shape (N, 3) or (N, 3 + C), got {tuple(x.shape)}")
         if features is None and self.channels and x.shape[1] >= 3 + self.channels:
             features = x[:, 3:3 + self.channels]
+        if self.num_points is not None:
+            if x.shape[0] == 0:
+                raise ValueError(f"frame {self.pushed} holds no points")
+            from .engine.predict import resample
+
+            pick = torch.from_numpy(resample(x.shape[0], self.num_points, self._rng)).to(x.device)
+            x = x[pick]
+            features = None if features is None else _as_tensor(features, "features", self.device, self.dtype)[pick]
+            backward_flow = None if backward_flow is None else _as_tensor(backward_flow, "backward_flow", self.device,
+                                                                          self.dtype)[pick]
         x = x[:, :3].contiguous()
         check_float("points", x, shape=(None, 3))
         if self._points and x.shape[0] != self._points[-1].shape[0]:
             raise ValueError(f"frame {self.pushed} has {x.shape[0]} points, the previous frame {self._points[-1].shape[0]}: "
-                             "every frame of a window needs the same number (resample them first)")
+                             "every frame of a window needs the same number (Stream(..., num_points=n) resamples them)")
         f = None
         if self.channels:
             if features is None:
