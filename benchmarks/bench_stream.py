@@ -82,6 +82,17 @@ def main(argv: list[str] | None = None) -> int:
                 lv = statistics.median(levels)
                 share = f"{lv * 1e3:.1f} ms; bound {b / max(b - (T - 1) * lv, 1e-9):.2f}x"
             print(f"| {name} | {T} | {a * 1e3:.1f} | {b * 1e3:.1f} | {b / a:.2f}x | {1 / a:.1f} | {share} | {diff:.1e} |")
+            if name.startswith("meteornet_seg"):  # the approximate fast mode, timed the same way
+                sf, tf = Stream(model, mode="fast"), []
+                for i in range(T + args.pushes):
+                    f = None if feats is None else feats[i]
+                    t0 = time.perf_counter()
+                    out = sf.push(pts[0, i], features=f)
+                    if out is not None and i >= T:
+                        tf.append(time.perf_counter() - t0)
+                c = statistics.median(tf)
+                print(f"| {name} (fast mode) | {T} | {c * 1e3:.1f} | {b * 1e3:.1f} | {b / c:.2f}x | {1 / c:.1f} | "
+                      "approximate | - |")
     print()
     print("stream: Stream.push of one frame (the scene-flow networks: that frame's SA1-SA2 levels, then the window's "
           "fusion and reference-frame layers; MeteorNet-seg: the whole window); recompute: the network on the window; bound: "

@@ -83,8 +83,8 @@ def test_bad_frames_are_named():
     chained = Stream(create_model("meteornet_flow", num_frames=2, in_channels=0, grouping="chained", **SMALL_FLOW).eval())
     with pytest.raises(ValueError, match="chained-flow grouping needs the backward_flow"):
         chained.push(torch.rand(150, 3))
-    with pytest.raises(ValueError, match="mode must be one of exact"):
-        Stream(model, mode="fast")
+    with pytest.raises(ValueError, match="mode must be one of exact, fast"):
+        Stream(model, mode="approximate")
 
 
 @pytest.mark.slow
@@ -137,3 +137,27 @@ def test_num_points_resamples_frames_of_varying_size():
         s.push(torch.zeros(0, 3))
     with pytest.raises(ValueError, match="num_points must be a positive integer"):
         Stream(model, num_points=0)
+
+
+def test_fast_mode_with_one_frame_equals_exact():
+    """With T = 1 the per-frame first layer is the network's own: fast equals exact."""
+    torch.manual_seed(0)
+    model = create_model("meteornet_seg_s", num_frames=1, num_classes=4, in_channels=0, radius=(0.98,),
+                         npoints=(256, 64, 16, 8)).eval()
+    pts, _, _ = _sequence(4, 300)
+    exact, fast = Stream(model), Stream(model, mode="fast")
+    for p in pts:
+        a, b = exact.push(p), fast.push(p)
+        torch.testing.assert_close(b.output, a.output[-1], rtol=1e-5, atol=1e-5)
+        assert torch.equal(b.labels, a.labels)
+
+
+def test_fast_mode_outputs_the_newest_frame_and_is_refused_elsewhere():
+    model = create_model("meteornet_seg_s", num_frames=3, num_classes=4, in_channels=0, npoints=(255, 64, 16, 8)).eval()
+    pts, _, _ = _sequence(5, 200)
+    s = Stream(model, mode="fast")
+    outs = [s.push(p) for p in pts]
+    assert outs[:2] == [None, None] and all(o.output.shape == (200, 4) and o.labels.shape == (200,) for o in outs[2:])
+    assert "npoint / 3" in s.rule
+    with pytest.raises(ValueError, match="mode='fast' is for MeteorNet-seg with direct grouping"):
+        Stream(create_model("meteornet_flow", num_frames=2, in_channels=0, **SMALL_FLOW), mode="fast")

@@ -14,8 +14,14 @@ reuses from one window to the next is what depends on one frame only:
   all frames together (farthest point sampling over the union), so no layer's work depends on
   one frame only: every window is recomputed in full.
 
-``mode="exact"`` (the only mode): the outputs equal those of the network run on each full
-window, up to float rounding (tested on 20-frame sequences, every window).
+``mode="exact"``: the outputs equal those of the network run on each full window, up to
+float rounding (tested on 20-frame sequences, every window). ``mode="fast"`` (MeteorNet-seg,
+direct grouping): an approximation of the trained network that makes its first layer
+per-frame: each frame's ``npoint / T`` first-layer centres are sampled by FPS on that frame
+alone, and their Meteor features computed once, when the frame is the newest, from the frames
+up to it (so they never see later frames); layers 2-4 run per window on those cached
+centres, and the decoder for the newest frame's points only. Its output is the newest
+frame's ``(N, classes)`` logits; its accuracy is measured beside exact in docs/streaming.md.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from torch import Tensor, nn
 
 from .ops._validate import check_float, trusted_inputs
 
-MODES = ("exact",)
+MODES = ("exact", "fast")
 
 
 @dataclass
@@ -83,7 +89,11 @@ class Stream:
         self.num_points = num_points
         self._rng = np.random.Generator(np.random.PCG64(seed))
         from .models.scene_flow import SceneFlowNet
+        from .models.segmentation import MeteorNetSeg
 
+        if mode == "fast" and not (isinstance(model, MeteorNetSeg) and getattr(model, "grouping", "direct") == "direct"):
+            raise ValueError("mode='fast' is for MeteorNet-seg with direct grouping (the scene-flow networks reuse "
+                             "their per-frame levels in exact mode)")
         self.model = model.eval()
         self.mode = mode
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
@@ -108,6 +118,10 @@ class Stream:
     @property
     def rule(self) -> str:
         """What this stream reuses, in words."""
+        if self.mode == "fast":
+            return (f"each frame's first-layer centres (npoint / {self.num_frames} by FPS on that frame) and their "
+                    "Meteor features, computed once when the frame is the newest, from the frames up to it; layers "
+                    "2-4 and the decoder of the newest frame per window")
         if self.reuses:
             return (f"each frame's set-abstraction levels 1-2 once per frame (kept for {self.num_frames} frames); "
                     "the fusion and the reference frame's layers per window")
@@ -164,9 +178,59 @@ class Stream:
         if self.reuses:
             with torch.no_grad(), trusted_inputs():
                 self._levels.append(self.model.frame_levels(x.unsqueeze(0), None if f is None else f.unsqueeze(0)))
+        if self.mode == "fast":
+            with torch.no_grad(), trusted_inputs():
+                self._levels.append(self._first_layer_of_newest(frame))
         if len(self._points) < self.num_frames:
             return None
+        if self.mode == "fast":
+            with torch.no_grad(), trusted_inputs():
+                return self._fast_window(frame, timestamp)
         return self._window(frame, timestamp)
+
+    def _frames_so_far(self):
+        from .nn.sequence import flatten_frames
+
+        pts = torch.stack(list(self._points)).unsqueeze(0)
+        feats = torch.stack(list(self._features)).unsqueeze(0) if self.channels else None
+        return flatten_frames(pts, feats), pts.shape[1], pts.shape[2]
+
+    def _first_layer_of_newest(self, frame: int):
+        """Fast mode: the newest frame's first-layer centres and features, from the frames up
+        to it in the window; kept with the frame's number in the stream as its time."""
+        from . import ops
+        from .nn.set_abstraction import SampledSet
+
+        layer = self.model.layers[0]
+        flat, Ta, N = self._frames_so_far()
+        k = max(1, layer.npoint // self.num_frames)
+        if k > N:
+            raise ValueError(f"fast mode samples {k} first-layer centres per frame; frame {frame} has {N} points")
+        newest = flat.xyz[:, (Ta - 1) * N:]
+        centres = ops.farthest_point_sample(newest, k, start=layer.fps_start) + (Ta - 1) * N
+        out = layer(flat.xyz, flat.time, flat.features, centres=centres)
+        return SampledSet(out.xyz, out.time - (Ta - 1) + frame, out.features, None)
+
+    def _fast_window(self, frame: int, timestamp: float | None) -> StreamOutput:
+        from .nn.set_abstraction import SampledSet
+
+        m = self.model
+        first = frame - (self.num_frames - 1)
+        parts = list(self._levels)  # one set of centres per frame, oldest first: joined along the points
+        l0 = SampledSet(torch.cat([q.xyz for q in parts], 1), torch.cat([q.time for q in parts], 1) - first,
+                        torch.cat([q.features for q in parts], 1), None)
+        levels = [l0]
+        xyz, time, feats = l0.xyz, l0.time, l0.features
+        for layer in m.layers[1:]:
+            out = layer(xyz, time, feats)
+            levels.append(out)
+            xyz, time, feats = out.xyz, out.time, out.features
+        x = self._points[-1].unsqueeze(0)  # the newest frame's points: its time feature is 0
+        skip0 = x.new_zeros((1, x.shape[1], 1))
+        if self.channels:
+            skip0 = torch.cat([self._features[-1].unsqueeze(0), skip0], dim=-1)
+        logits = m.decoder(x, skip0, levels, None)[0]  # (N, classes)
+        return StreamOutput(logits, frame, timestamp, labels=logits.argmax(-1))
 
     def _window(self, frame: int, timestamp: float | None) -> StreamOutput:
         pts = torch.stack(list(self._points)).unsqueeze(0)  # (1, T, N, 3)
