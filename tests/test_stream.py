@@ -161,3 +161,19 @@ def test_fast_mode_outputs_the_newest_frame_and_is_refused_elsewhere():
     assert "npoint / 3" in s.rule
     with pytest.raises(ValueError, match="mode='fast' is for MeteorNet-seg with direct grouping"):
         Stream(create_model("meteornet_flow", num_frames=2, in_channels=0, **SMALL_FLOW), mode="fast")
+
+
+def test_timestamps_check_that_frames_are_evenly_spaced():
+    model = create_model("meteornet_flow", num_frames=2, in_channels=0, **SMALL_FLOW).eval()
+    s = Stream(model)
+    pts, _, _ = _sequence(7, 150)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for i in range(5):
+            s.push(pts[i], timestamp=0.1 * i)
+    with pytest.warns(UserWarning, match=r"frame 5 comes 0.300 s after the previous one, the stream's frames 0.100 s apart"):
+        s.push(pts[5], timestamp=0.7)
+    with pytest.raises(ValueError, match="frame 6: timestamp 0.5 is not after the previous frame's 0.7"):
+        s.push(pts[6], timestamp=0.5)

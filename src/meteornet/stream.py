@@ -131,6 +131,7 @@ class Stream:
         for q in (self._points, self._features, self._flow, self._levels):
             q.clear()
         self.pushed = 0
+        self._last_stamp, self._gaps = None, []
 
     def push(self, points: Tensor | np.ndarray, *, features: Tensor | np.ndarray | None = None,
              backward_flow: Tensor | np.ndarray | None = None, timestamp: float | None = None) -> StreamOutput | None:
@@ -171,6 +172,7 @@ class Stream:
             b = _as_tensor(backward_flow, "backward_flow", self.device, self.dtype)
             check_float("backward_flow", b, shape=(x.shape[0], 3))
         frame = self.pushed
+        self._check_spacing(frame, timestamp)
         self.pushed += 1
         self._points.append(x)
         self._features.append(f)
@@ -187,6 +189,29 @@ class Stream:
             with torch.no_grad(), trusted_inputs():
                 return self._fast_window(frame, timestamp)
         return self._window(frame, timestamp)
+
+    def _check_spacing(self, frame: int, timestamp: float | None) -> None:
+        """The networks' time feature is the frame offset (the paper's t), which assumes evenly
+        spaced frames: warn when a frame's gap to the previous one is off the stream's usual
+        gap by more than half (a dropped or late frame); refuse timestamps that go back."""
+        if timestamp is None:
+            return
+        t = float(timestamp)
+        last = getattr(self, "_last_stamp", None)
+        if last is not None and not t > last:
+            raise ValueError(f"frame {frame}: timestamp {t} is not after the previous frame's {last}")
+        self._last_stamp = t
+        if last is None:
+            return
+        gap = t - last
+        self._gaps = (getattr(self, "_gaps", []) + [gap])[-16:]
+        usual = float(np.median(self._gaps))
+        if len(self._gaps) >= 3 and abs(gap - usual) > 0.5 * usual:
+            import warnings
+
+            warnings.warn(f"frame {frame} comes {gap:.3f} s after the previous one, the stream's frames {usual:.3f} s "
+                          "apart: the network's time offsets count frames, so its windows assume evenly spaced frames "
+                          "(a frame dropped or late?)", stacklevel=3)
 
     def _frames_so_far(self):
         from .nn.sequence import flatten_frames
