@@ -174,10 +174,19 @@ def test_the_export_command_writes_and_checks_both_formats(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_training_with_train_compile(tmp_path):
+def test_training_with_train_compile(tmp_path, monkeypatch):
     """``train.compile=true`` trains through torch.compile: the run completes, its loss is
     finite, its checkpoint holds the module's own weights (no compile wrapper prefix) and
-    reloads into a fresh network."""
+    reloads into a fresh network. (The aot_eager backend: Inductor's training compile is
+    tested above; this is the trainer's use of it.)"""
+    real = torch.compile
+    calls = []
+
+    def compile_eagerly(model, **kw):
+        calls.append(kw)
+        return real(model, **{**kw, "backend": "aot_eager"})
+
+    monkeypatch.setattr(torch, "compile", compile_eagerly)
     from meteornet.config import resolve_config
     from meteornet.engine.run import load_run
     from meteornet.engine.trainer import fit
@@ -186,6 +195,7 @@ def test_training_with_train_compile(tmp_path):
             "data.params.num_points=300", "model.npoints=[128,64,16,8]", "train.batch_size=2", "log.progress=never",
             "train.compile=true", f"out_dir={tmp_path / 'run'}"]
     res = fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
+    assert calls == [{"fullgraph": True}]
     assert res["steps"] == 2 and np.isfinite(res["metrics"]["miou"])
     state = torch.load(tmp_path / "run" / "last.pt", weights_only=True)["model"]
     assert not any(k.startswith("_orig_mod.") for k in state)
