@@ -62,13 +62,10 @@ def test_the_show_command_draws_a_trained_run(tmp_path, capsys):
     from PIL import Image
 
     from meteornet.cli import main
-    from meteornet.config import resolve_config
-    from meteornet.engine.trainer import fit
 
-    over = ["train.epochs=1", "data.train_size=2", "data.val_size=1", "data.test_size=3", "data.params.num_points=300",
-            "model.npoints=[128,64,16,8]", "train.batch_size=2", "log.progress=never", f"out_dir={tmp_path / 'run'}"]
-    fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
-    ckpt = str(tmp_path / "run" / "best.pt")
+    from .engine.helpers import tiny_run
+
+    ckpt = str(tiny_run("seg", tmp_path / "run", "train.epochs=1", "data.test_size=3"))
     assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "s.gif"), "--count", "3"]) == 0
     assert Image.open(tmp_path / "s.gif").n_frames == 3
     assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "s.rrd"), "--count", "2"]) == 0

@@ -94,12 +94,10 @@ def test_predict_stream_from_a_ros2_bag(tmp_path, capsys):
     from rosbags.typesys import Stores, get_typestore
 
     from meteornet.cli import main
-    from meteornet.config import resolve_config
-    from meteornet.engine.trainer import fit
 
-    over = ["train.epochs=1", "data.train_size=2", "data.val_size=1", "data.test_size=1", "data.params.num_points=300",
-            "model.npoints=[128,64,16,8]", "train.batch_size=2", "log.progress=never", f"out_dir={tmp_path / 'run'}"]
-    fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
+    from .engine.helpers import tiny_run
+
+    ckpt = str(tiny_run("seg", tmp_path / "run", "train.epochs=1", "data.params.num_points=300"))
     store = get_typestore(Stores.ROS2_HUMBLE)
     T = store.types
     F = T["sensor_msgs/msg/PointField"]
@@ -115,13 +113,13 @@ def test_predict_stream_from_a_ros2_bag(tmp_path, capsys):
                 data=np.frombuffer(pts.tobytes(), np.uint8), is_dense=True)
             w.write(c, (10 + i) * 10**9, store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2"))
     out = tmp_path / "pred.npz"
-    assert main(["predict", "--stream", "--checkpoint", str(tmp_path / "run" / "best.pt"), "--input", str(tmp_path / "bag"),
+    assert main(["predict", "--stream", "--checkpoint", ckpt, "--input", str(tmp_path / "bag"),
                  "--output", str(out)]) == 0
     assert "4 windows" in capsys.readouterr().out  # 6 frames, windows of 3
     z = np.load(out)
     assert list(z["frames"]) == [2, 3, 4, 5] and z["timestamps"][0] == pytest.approx(12.000000005)
     assert z["labels_5"].shape == (300,) and z["points_5"].shape == (300, 3)
-    assert main(["predict", "--stream", "--checkpoint", str(tmp_path / "run" / "best.pt"), "--input", str(tmp_path / "bag"),
+    assert main(["predict", "--stream", "--checkpoint", ckpt, "--input", str(tmp_path / "bag"),
                  "--topic", "/none", "--output", str(out)]) == 1
     assert "has no topic '/none'; topics present: /points (sensor_msgs/msg/PointCloud2)" in capsys.readouterr().err
 

@@ -140,22 +140,14 @@ def test_a_compiled_training_step_equals_eager(backend, dtype):
         torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-6)
 
 
-def _checkpoint(tmp_path, chained=False):
-    from meteornet.config import resolve_config
-    from meteornet.engine.trainer import fit
-
-    over = ["train.epochs=1", "data.train_size=2", "data.val_size=1", "data.test_size=1", "data.params.num_points=600",
-            "train.batch_size=2", "log.progress=never", f"out_dir={tmp_path / 'run'}"]
-    fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
-    return tmp_path / "run" / "best.pt"
-
-
 @pytest.mark.slow
 def test_the_export_command_writes_and_checks_both_formats(tmp_path, capsys):
     pytest.importorskip("onnxruntime")
     from meteornet.cli import main
 
-    ckpt = _checkpoint(tmp_path)
+    from ..engine.helpers import tiny_run
+
+    ckpt = tiny_run("seg", tmp_path / "run", "train.epochs=1", "data.params.num_points=600")
     capsys.readouterr()
     assert main(["export", str(ckpt), str(tmp_path / "net.pt2"), "--format", "torch-export"]) == 0
     out = capsys.readouterr().out
@@ -187,14 +179,13 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
         return real(model, **{**kw, "backend": "aot_eager"})
 
     monkeypatch.setattr(torch, "compile", compile_eagerly)
-    from meteornet.config import resolve_config
     from meteornet.engine.run import load_run
     from meteornet.engine.trainer import fit
 
-    over = ["train.epochs=1", "train.max_steps=2", "data.train_size=4", "data.val_size=1", "data.test_size=1",
-            "data.params.num_points=300", "model.npoints=[128,64,16,8]", "train.batch_size=2", "log.progress=never",
-            "train.compile=true", f"out_dir={tmp_path / 'run'}"]
-    res = fit(resolve_config(preset="seg-synthetic-quick", overrides=over))
+    from ..engine.helpers import tiny_config
+
+    res = fit(tiny_config("seg", tmp_path / "run", "train.epochs=1", "train.max_steps=2", "data.params.num_points=300",
+                          "train.compile=true"))
     assert calls == [{"fullgraph": True}]
     assert res["steps"] == 2 and np.isfinite(res["metrics"]["miou"])
     state = torch.load(tmp_path / "run" / "last.pt", weights_only=True)["model"]

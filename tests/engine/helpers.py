@@ -30,6 +30,14 @@ def tiny_config(task: str, out: Path, *more: str) -> dict:
     return resolve_config(preset=TINY[task][0], overrides=[*tiny_overrides(task), f"out_dir={out}", *more])
 
 
+def tiny_run(task: str, out: Path, *more: str) -> Path:
+    """Train the tiny run of ``task`` into ``out`` (its options after ``more``); returns its best.pt."""
+    from meteornet.engine.trainer import fit
+
+    fit(tiny_config(task, out, *more))
+    return out / "best.pt"
+
+
 def weights(path: Path) -> dict[str, torch.Tensor]:
     return torch.load(path, weights_only=True)["model"]
 
