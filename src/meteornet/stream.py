@@ -98,7 +98,7 @@ class Stream:
         self.mode = mode
         self.device = torch.device(device) if device is not None else next(model.parameters()).device
         self.dtype = next(model.parameters()).dtype
-        self.num_frames = int(getattr(model, "num_frames", 1) or 1)
+        self.num_frames = int(model.num_frames)
         self.channels = int(getattr(model, "in_channels", 0) or 0)
         self.chained = getattr(model, "grouping", "direct") == "chained"
         self.reuses = isinstance(model, SceneFlowNet)

@@ -25,16 +25,6 @@ if not hasattr(torch.export, "Dim") or not hasattr(torch.export.Dim, "AUTO"):  #
 __all__ = ["Deployable", "example_inputs", "export_onnx", "export_program", "input_names", "load_program"]
 
 
-def _frames(model: nn.Module) -> int:
-    T = getattr(model, "num_frames", None)
-    if T is None:
-        from ..models.classification import PointNet2Cls
-        from ..models.segmentation import PointNet2Seg
-
-        T = 1 if isinstance(model, (PointNet2Cls, PointNet2Seg)) else 2
-    return int(T)
-
-
 def input_names(model: nn.Module) -> list[str]:
     """The tensors an exported ``model`` takes, in order: ``points (B, T, N, 3)``, then
     ``features (B, T, N, C)`` if it has input channels, then ``backward_flow (B, T, N, 3)``
@@ -51,7 +41,7 @@ def example_inputs(model: nn.Module, num_points: int, batch: int = 2, seed: int 
     """Random inputs of the shapes ``model`` takes (points uniform in a cube of side
     ``extent`` metres, small flows)."""
     g = torch.Generator().manual_seed(seed)
-    T, C = _frames(model), int(getattr(model, "in_channels", 0) or 0)
+    T, C = int(model.num_frames), int(getattr(model, "in_channels", 0) or 0)
     out = {"points": torch.rand(batch, T, num_points, 3, generator=g) * extent}
     if "features" in input_names(model):
         out["features"] = torch.rand(batch, T, num_points, C, generator=g)

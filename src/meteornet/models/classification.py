@@ -94,7 +94,7 @@ class PointNet2Cls(nn.Module):
         fps_start: str,
     ) -> None:
         super().__init__()
-        self.in_channels = in_channels
+        self.in_channels, self.num_frames = in_channels, 1  # one frame: the paper's baseline
         self.encoder = SetAbstractionStack(in_channels, npoints, nsample, radius, mlps, mode, fps_start)
         self.pool = SetAbstraction(None, None, None, self.encoder.out_channels[-1], mlps[-1])
         self.head = ClassifierHead(self.pool.out_channels, num_classes, dropout=dropout)

@@ -156,7 +156,7 @@ class PointNet2Seg(nn.Module):
         fps_start: str,
     ) -> None:
         super().__init__()
-        self.in_channels = in_channels
+        self.in_channels, self.num_frames = in_channels, 1  # one frame: the paper's baseline
         self.encoder = SetAbstractionStack(in_channels, npoints, nsample, radius, mlps, mode, fps_start)
         self.decoder = _Decoder(self.encoder.out_channels, in_channels, fp_mlps, num_classes, dropout)
 
