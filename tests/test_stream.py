@@ -175,3 +175,14 @@ def test_timestamps_check_that_frames_are_evenly_spaced():
         s.push(pts[5], timestamp=0.7)
     with pytest.raises(ValueError, match="frame 6: timestamp 0.5 is not after the previous frame's 0.7"):
         s.push(pts[6], timestamp=0.5)
+
+
+def test_outputs_carry_the_points_they_belong_to():
+    pts, _, _ = _sequence(3, 150)
+    flow = Stream(create_model("meteornet_flow", num_frames=3, in_channels=0, **SMALL_FLOW).eval())
+    out = [flow.push(p) for p in pts][-1]
+    assert out.reference == 1 and torch.equal(out.points, pts[1])
+    seg = Stream(create_model("meteornet_seg_s", num_frames=3, num_classes=4, in_channels=0,
+                              npoints=(255, 64, 16, 8)).eval(), num_points=120)
+    out = [seg.push(p) for p in pts][-1]
+    assert out.points.shape == (120, 3) and torch.equal(out.points, seg._points[-1])

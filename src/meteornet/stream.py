@@ -47,13 +47,16 @@ class StreamOutput:
     the window, ``labels (N,)`` of the newest; scene flow: ``(N, 3)`` flow of the reference
     frame, ``reference`` its index in the window; classification: ``(classes,)`` logits),
     ``frame``: how many frames were pushed before this one (its index in the stream),
-    ``timestamp`` as pushed."""
+    ``timestamp`` as pushed, ``points (N, 3)`` of the frame the per-point output belongs to
+    (the newest; scene flow: the reference frame), as the network saw them (after
+    ``num_points`` resampling)."""
 
     output: Tensor
     frame: int
     timestamp: float | None
     labels: Tensor | None = None
     reference: int | None = None
+    points: Tensor | None = None
 
 
 def _as_tensor(x: Any, name: str, device: torch.device, dtype: torch.dtype) -> Tensor:
@@ -107,7 +110,7 @@ class Stream:
         self._features: collections.deque = collections.deque(maxlen=T)
         self._flow: collections.deque = collections.deque(maxlen=T)
         self._levels: collections.deque = collections.deque(maxlen=T)
-        self.pushed = 0
+        self.reset()
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "cpu", **kw) -> "Stream":
@@ -197,14 +200,14 @@ class Stream:
         if timestamp is None:
             return
         t = float(timestamp)
-        last = getattr(self, "_last_stamp", None)
+        last = self._last_stamp
         if last is not None and not t > last:
             raise ValueError(f"frame {frame}: timestamp {t} is not after the previous frame's {last}")
         self._last_stamp = t
         if last is None:
             return
         gap = t - last
-        self._gaps = (getattr(self, "_gaps", []) + [gap])[-16:]
+        self._gaps = (self._gaps + [gap])[-16:]
         usual = float(np.median(self._gaps))
         if len(self._gaps) >= 3 and abs(gap - usual) > 0.5 * usual:
             import warnings
@@ -255,7 +258,7 @@ class Stream:
         if self.channels:
             skip0 = torch.cat([self._features[-1].unsqueeze(0), skip0], dim=-1)
         logits = m.decoder(x, skip0, levels, None)[0]  # (N, classes)
-        return StreamOutput(logits, frame, timestamp, labels=logits.argmax(-1))
+        return StreamOutput(logits, frame, timestamp, labels=logits.argmax(-1), points=self._points[-1])
 
     def _window(self, frame: int, timestamp: float | None) -> StreamOutput:
         pts = torch.stack(list(self._points)).unsqueeze(0)  # (1, T, N, 3)
@@ -271,7 +274,8 @@ class Stream:
                 out = self.model(pts, feats, **extra) if feats is not None else self.model(pts, **extra)
         out = out[0]
         if out.dim() == 3:  # segmentation: (T, N, classes)
-            return StreamOutput(out, frame, timestamp, labels=out[-1].argmax(-1))
+            return StreamOutput(out, frame, timestamp, labels=out[-1].argmax(-1), points=self._points[-1])
         if out.dim() == 2 and out.shape[-1] == 3 and hasattr(self.model, "reference_index"):
-            return StreamOutput(out, frame, timestamp, reference=self.model.reference_index(self.num_frames))
+            ref = self.model.reference_index(self.num_frames)
+            return StreamOutput(out, frame, timestamp, reference=ref, points=self._points[ref])
         return StreamOutput(out, frame, timestamp)

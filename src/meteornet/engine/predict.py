@@ -306,8 +306,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
         raise ValueError(f"{checkpoint} takes {main.channels} feature channels per point; a recording gives at most "
                          "intensity (1 channel)")
     src = open_source(source, topic)
-    stream = Stream(main.model, device=main.device)
-    rng = np.random.Generator(np.random.PCG64(seed))
+    stream = Stream(main.model, device=main.device, num_points=main.num_points, seed=seed)  # resamples each frame once
     result: dict[str, np.ndarray] = {}
     frames, stamps = [], []
     for fr in src:
@@ -317,23 +316,21 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
             raise ValueError(f"{source}: frame {fr.index} (timestamp {fr.timestamp}) holds no points")
         if not np.isfinite(fr.points).all():
             raise ValueError(f"{source}: frame {fr.index} holds NaN or inf coordinates")
-        pick = resample(len(fr.points), main.num_points, rng)
-        pts = fr.points[pick]
         feats = None
         if main.channels:
             if fr.intensity is None:
                 raise ValueError(f"{checkpoint} takes 1 feature channel (intensity); frame {fr.index} of {source} has none")
-            feats = fr.intensity[pick, None]
-        out = stream.push(pts, features=feats, timestamp=fr.timestamp)
+            feats = fr.intensity[:, None]
+        out = stream.push(fr.points, features=feats, timestamp=fr.timestamp)
         if out is None:
             continue
         i = fr.index
         if out.labels is not None:
             result[f"labels_{i}"] = out.labels.cpu().numpy()
-            result[f"points_{i}"] = pts
+            result[f"points_{i}"] = out.points.cpu().numpy()
         elif out.reference is not None:
             result[f"flow_{i}"] = out.output.cpu().numpy()
-            result[f"points_{i}"] = stream._points[out.reference].cpu().numpy()
+            result[f"points_{i}"] = out.points.cpu().numpy()
         else:
             result[f"logits_{i}"] = out.output.cpu().numpy()
         frames.append(i)
