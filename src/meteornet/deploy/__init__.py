@@ -102,10 +102,11 @@ class OnnxExport:
 
 
 def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.PathLike, *, dynamic: bool = True,
-                opset: int = 18) -> OnnxExport:
+                opset: int = 18, program: torch.export.ExportedProgram | None = None) -> OnnxExport:
     """An ONNX file of ``model`` with FPS, ball queries and kNN in standard operators
     (see :mod:`meteornet.deploy.onnx_ops`), written atomically to ``path`` (weights
-    inside the file)."""
+    inside the file). ``program``: the model's :func:`export_program` on ``inputs`` when the
+    caller has it already (else it is traced here)."""
     try:
         import onnxscript  # noqa: F401
     except ImportError:  # pragma: no cover - the deploy extra
@@ -113,18 +114,17 @@ def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.Path
     from ..utils.atomic import atomic_write
     from .onnx_ops import translations
 
-    wrapped = Deployable(model)
     kwargs = _check_inputs(model, inputs)
+    if program is None:
+        program = export_program(model, inputs, dynamic=dynamic)
+    names = list(kwargs)
     with torch.no_grad():
-        prog = torch.onnx.export(wrapped, (), kwargs=kwargs, dynamo=True, custom_translation_table=translations(), opset_version=opset,
-                                 input_names=wrapped.names, output_names=["output"],
-                                 dynamic_shapes=_dynamic(wrapped.names, dynamic), verbose=False)
-    import onnx
-
-    data = prog.model_proto.SerializeToString() if hasattr(prog, "model_proto") else onnx._serialize(prog.model_proto)
+        prog = torch.onnx.export(program, (), kwargs=kwargs, dynamo=True, custom_translation_table=translations(),
+                                 opset_version=opset, input_names=names, output_names=["output"], verbose=False)
+    data = prog.model_proto.SerializeToString()
     path = Path(path)
     atomic_write(path, lambda f: f.write(data))
-    return OnnxExport(path, len(data), wrapped.names)
+    return OnnxExport(path, len(data), names)
 
 
 def size_ranges(program: torch.export.ExportedProgram) -> dict[str, tuple[int, int | None]]:
@@ -186,7 +186,7 @@ def export_checkpoint(checkpoint: str | os.PathLike, fmt: str, output: str | os.
     if fmt == "torch-export":
         info["bytes"] = _save_program(program, output)
     else:
-        info["bytes"] = export_onnx(model, inputs, output, dynamic=dynamic).size_bytes
+        info["bytes"] = export_onnx(model, inputs, output, dynamic=dynamic, program=program).size_bytes
     if check:
         lo, hi = info["accepts"]["points"]
         m = n + 37 if dynamic and (hi is None or n + 37 <= hi) else n
