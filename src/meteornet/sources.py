@@ -92,7 +92,7 @@ def decode_pointcloud2(msg, where: str = "message") -> tuple[np.ndarray, np.ndar
         raise ValueError(f"{where}: the PointCloud2 has no field {', '.join(missing)} (fields: {', '.join(fields) or 'none'})")
     n = int(msg.width) * int(msg.height)
     step = int(msg.point_step)
-    data = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, np.ndarray) else msg.data.tobytes(), dtype=np.uint8)
+    data = np.frombuffer(msg.data, dtype=np.uint8)  # bytes or the decoder's uint8 array: no copy
     if n == 0:
         return np.zeros((0, 3), dtype=np.float32), (np.zeros(0, np.float32) if "intensity" in fields else None)
     if step <= 0:
