@@ -123,6 +123,16 @@ def _parse_static(query, points, radius, nsample, query_time, point_time, query_
     return _Static(query, points, qtime, ptime, qlen, plen, radii, temporal and is_scalar_radius(radius), nsample, by_dist, high)
 
 
+def _lengths_in_full(qlen: Tensor | None, plen: Tensor | None, B: int, M: int, N: int, dev) -> tuple[Tensor, Tensor]:
+    """Query and point lengths checked against ``M`` / ``N`` (the ops' value checks), a
+    missing one as all rows valid."""
+    for name, lens, size in (("query_lengths", qlen, M), ("point_lengths", plen, N)):
+        if lens is not None:
+            check_int_values(name, lens, 0, size)
+    return (qlen if qlen is not None else torch.full((B,), M, dtype=torch.long, device=dev),
+            plen if plen is not None else torch.full((B,), N, dtype=torch.long, device=dev))
+
+
 def _parse_values(s: _Static) -> _Query:
     """The checks of values (run by the op) and the query in full."""
     query, points = s.query, s.points
@@ -142,11 +152,7 @@ def _parse_values(s: _Static) -> _Query:
     else:
         qtime = torch.zeros((B, M), dtype=torch.long, device=dev)
         ptime = torch.zeros((B, N), dtype=torch.long, device=dev)
-    for name, lens, size in (("query_lengths", s.qlen, M), ("point_lengths", s.plen, N)):
-        if lens is not None:
-            check_int_values(name, lens, 0, size)
-    qlen = s.qlen if s.qlen is not None else torch.full((B,), M, dtype=torch.long, device=dev)
-    plen = s.plen if s.plen is not None else torch.full((B,), N, dtype=torch.long, device=dev)
+    qlen, plen = _lengths_in_full(s.qlen, s.plen, B, M, N, dev)
     return _Query(query, points, qtime, ptime, qlen, plen, radii, s.nsample, s.by_dist)
 
 
@@ -460,11 +466,7 @@ def _parse_knn_values(query, points, k, qlen, plen):
     dev = points.device
     check_finite("points", points)
     check_finite("query", query)
-    for name, lens, size in (("query_lengths", qlen, M), ("point_lengths", plen, N)):
-        if lens is not None:
-            check_int_values(name, lens, 0, size)
-    plen = plen if plen is not None else torch.full((B,), N, dtype=torch.long, device=dev)
-    qlen = qlen if qlen is not None else torch.full((B,), M, dtype=torch.long, device=dev)
+    qlen, plen = _lengths_in_full(qlen, plen, B, M, N, dev)
     if B and k > int(plen.min()):
         b = int(torch.argmin(plen))
         raise ValueError(f"k={k} exceeds the {int(plen[b])} points of cloud {b}")
