@@ -137,3 +137,22 @@ def test_knn(tmp_path):
         q = torch.rand(B, M, 3)
         r = ops.knn(q, x, 5)
         _same(s.run(None, {"q": q.numpy(), "x": x.numpy()}), [r.idx, r.dists2])
+
+
+class WithLengths(torch.nn.Module):
+    def forward(self, q, x, ql, pl):
+        b = ops.ball_query(q, x, 0.3, 8, query_lengths=ql, point_lengths=pl)
+        k = ops.knn(q, x, 4, query_lengths=ql, point_lengths=pl)
+        return b.idx, b.dists2, b.count, k.idx, k.dists2
+
+
+def test_ball_query_and_knn_with_lengths(tmp_path):
+    s = _session(WithLengths(), (torch.rand(2, 20, 3), torch.rand(2, 100, 3), torch.tensor([20, 7]), torch.tensor([100, 40])),
+                 ["q", "x", "ql", "pl"], tmp_path)
+    for M, N, ql, pl in ((20, 100, [20, 7], [100, 40]), (33, 250, [5, 33], [12, 250])):
+        q, x = torch.rand(2, M, 3), torch.rand(2, N, 3)
+        ql, pl = torch.tensor(ql), torch.tensor(pl)
+        b = ops.ball_query(q, x, 0.3, 8, query_lengths=ql, point_lengths=pl)
+        k = ops.knn(q, x, 4, query_lengths=ql, point_lengths=pl)
+        got = s.run(None, {"q": q.numpy(), "x": x.numpy(), "ql": ql.numpy(), "pl": pl.numpy()})
+        _same(got, [b.idx, b.dists2, b.count, k.idx, k.dists2])

@@ -119,6 +119,12 @@ def _pair_d2(query_xyz, points):
                op.Sub(op.Transpose(pz, perm=_TR), qz))
 
 
+def _col_mask(N, plen):
+    """(B, 1, N) True on real points."""
+    cols = op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0))
+    return op.Less(cols, op.Unsqueeze(op.Unsqueeze(plen, _ints(1)), _ints(2)))
+
+
 def _row_mask(M, qlen):
     """(B, M, 1) True on real query rows."""
     rows = op.Unsqueeze(_arange(M), _ints(0))
@@ -154,8 +160,7 @@ def ball_query(query, points, query_time=None, point_time=None, query_lengths=No
         dt = op.Abs(op.Sub(op.Unsqueeze(query_time, _ints(2)), op.Unsqueeze(point_time, _ints(1))))
         inside = op.Less(d2, op.Gather(table, op.Min(dt, _ints(len(r2)))))
     if point_lengths is not None:
-        cols = op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0))
-        inside = op.And(inside, op.Less(cols, op.Unsqueeze(op.Unsqueeze(point_lengths, _ints(1)), _ints(2))))
+        inside = op.And(inside, _col_mask(N, point_lengths))
     if query_lengths is not None:
         inside = op.And(inside, _row_mask(M, query_lengths))
     K = nsample
@@ -182,8 +187,7 @@ def knn(query, points, query_lengths=None, point_lengths=None, k: int = 1, backe
     ps = op.Shape(points)
     N = op.Slice(ps, _ints(1), _ints(2))
     if point_lengths is not None:
-        cols = op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0))
-        bad = op.Not(op.Less(cols, op.Unsqueeze(op.Unsqueeze(point_lengths, _ints(1)), _ints(2))))
+        bad = op.Not(_col_mask(N, point_lengths))
         d2 = op.Where(bad, op.CastLike(op.Constant(value_float=float("inf")), d2), d2)
     vals, idx = op.TopK(d2, _ints(k), axis=-1, largest=0, sorted=1)
     if query_lengths is not None:
