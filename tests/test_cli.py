@@ -27,6 +27,7 @@ def test_presets_are_listed(capsys):
     assert "flow-synthetic-quick" in out and "task=seg" in out
 
 
+@pytest.mark.isa
 def test_train_eval_predict_flow(tmp_path, capsys):
     out = _train(tmp_path, "flow")
     printed = capsys.readouterr().out

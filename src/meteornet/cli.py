@@ -29,7 +29,12 @@ def _info(_: argparse.Namespace) -> int:
     from .ops import _backend
 
     cuda = "triton" if _backend.triton_available() else "torch (pip install 'meteornet[gpu]' for the Triton kernels)"
-    print(f"ops backends: numba on CPU tensors (threading layer {_backend.threading_layer()}), {cuda} on CUDA tensors")
+    print(f"ops backends: numba on CPU tensors, {cuda} on CUDA tensors")
+    try:
+        layer, why = _backend.threading_report()
+        print(f"numba threading layer: {layer} ({why})")
+    except ValueError as err:
+        print(f"numba threading layer: refused: {err}")
     if os.environ.get("METEORNET_OPS_BACKEND"):
         print(f"METEORNET_OPS_BACKEND={os.environ['METEORNET_OPS_BACKEND']} replaces 'auto'")
     from importlib import metadata
@@ -70,6 +75,8 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    import torch
+
     from .engine.run import load_run
     from .engine.build import check_flow_reference, make_loader
     from .engine.trainer import evaluate, format_metric, plain, scalar_metrics
@@ -85,6 +92,12 @@ def _eval(args: argparse.Namespace) -> int:
     split = args.split or cfg.eval.split
     ds = run.dataset(split)
     check_flow_reference(model, ds)
+    if args.bf16 and dev.type == "cpu":
+        from .nn.mlp import fused_linear_available
+
+        if not fused_linear_available(torch.bfloat16):
+            print("meteornet eval: note: this CPU has no native bfloat16 kernels in oneDNN (they need AVX-512 or AMX): "
+                  "bfloat16 runs emulated, slower than float32 (measured 4-7x on AVX2)", file=sys.stderr)
     metrics = evaluate(model, task, make_loader(ds, args.batch_size or cfg.eval.batch_size or cfg.train.batch_size), dev,
                        bf16=args.bf16)
     protocol = getattr(ds, "protocol", None)

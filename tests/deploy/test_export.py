@@ -2,6 +2,8 @@
 ``torch.export`` (reloaded from its file) and to ONNX (run by stock ONNX Runtime), and the
 three give PyTorch's output on clouds of two sizes."""
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -53,6 +55,7 @@ def test_input_names():
 
 
 @pytest.mark.slow
+@pytest.mark.isa
 @pytest.mark.parametrize("key", list(NETWORKS))
 def test_torch_export_round_trip(key, tmp_path):
     m, n = _model(key)
@@ -72,6 +75,7 @@ def test_torch_export_round_trip(key, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.isa
 @pytest.mark.parametrize("key", list(NETWORKS))
 def test_onnx_runtime_equals_pytorch(key, tmp_path):
     ort = pytest.importorskip("onnxruntime")
@@ -141,6 +145,7 @@ def test_a_compiled_training_step_equals_eager(backend, dtype):
 
 
 @pytest.mark.slow
+@pytest.mark.isa
 def test_the_export_command_writes_and_checks_both_formats(tmp_path, capsys):
     pytest.importorskip("onnxruntime")
     from meteornet.cli import main
@@ -152,12 +157,16 @@ def test_the_export_command_writes_and_checks_both_formats(tmp_path, capsys):
     assert main(["export", str(ckpt), str(tmp_path / "net.pt2"), "--format", "torch-export"]) == 0
     out = capsys.readouterr().out
     assert "wrote " in out and "meteornet_seg_s, inputs points;" in out and "batch 1 to any, points per frame 1 to any" in out
-    assert "check: 637 points per frame, max |exported - PyTorch| = 0.00e+00" in out
+    check = re.search(r"check: 637 points per frame, max \|exported - PyTorch\| = (\S+)", out)
+    assert check is not None, out
+    assert float(check.group(1)) < 1e-5  # float32 rounding of two kernels' orders, not exact on every ISA
     got = load_program(tmp_path / "net.pt2").module()(points=torch.rand(1, 3, 900, 3))
     assert got.shape == (1, 3, 900, 8)
     assert main(["export", str(ckpt), str(tmp_path / "net.onnx"), "--format", "onnx", "--num-points", "640"]) == 0
     out = capsys.readouterr().out
     assert "net.onnx" in out and "check: 677 points per frame" in out
+    check = re.search(r"check: 677 points per frame, max \|exported - PyTorch\| = (\S+)", out)
+    assert check is not None and float(check.group(1)) < 1e-4, out
     # refused before any work: wrong suffix, missing checkpoint
     assert main(["export", str(ckpt), str(tmp_path / "net.onnx"), "--format", "torch-export"]) == 1
     assert "must end in .pt2" in capsys.readouterr().err

@@ -17,30 +17,46 @@ def _autocast_cpu_dtype() -> torch.dtype | None:
         return torch.get_autocast_cpu_dtype() if torch.is_autocast_cpu_enabled() else None
 
 
-def _has_fused_linear() -> bool:
+def _probe_fused_linear(dtype: torch.dtype) -> bool:
+    """Whether oneDNN's fused linear + ReLU runs, and is right, for ``dtype`` on this CPU.
+
+    oneDNN builds its inner-product primitive for the ISA it finds at run time: bfloat16 needs
+    AVX-512 (native or emulated with AVX512_CORE) or AMX, so on an AVX2-only CPU (or under
+    ``ONEDNN_MAX_CPU_ISA=AVX2``) the op raises "could not create a primitive descriptor" for
+    bfloat16 while float32 works. A tiny call of that dtype tells."""
     try:
-        x = torch.ones(2, 3)
-        y = torch.ops.mkldnn._linear_pointwise(x, torch.ones(4, 3), torch.zeros(4), "relu", [], "")
-        return bool(torch.equal(y, torch.full((2, 4), 3.0)))
-    except Exception:  # noqa: BLE001 - no oneDNN in this build
+        x = torch.ones(2, 3, dtype=dtype)
+        y = torch.ops.mkldnn._linear_pointwise(x, torch.ones(4, 3, dtype=dtype), torch.zeros(4, dtype=dtype),
+                                               "relu", [], "")
+        return bool(torch.equal(y.float(), torch.full((2, 4), 3.0)))
+    except Exception:  # noqa: BLE001 - no oneDNN in this build, or no kernel for this dtype on this ISA
         return False
 
 
-_FUSED = None
+_FUSED: dict[torch.dtype, bool] = {}
+
+
+def fused_linear_available(dtype: torch.dtype) -> bool:
+    """Whether :func:`linear_act` takes oneDNN's fused path for ``dtype`` on this CPU (probed
+    once per dtype and process; float32 and bfloat16 only)."""
+    if dtype not in (torch.float32, torch.bfloat16):
+        return False
+    if dtype not in _FUSED:
+        _FUSED[dtype] = _probe_fused_linear(dtype)
+    return _FUSED[dtype]
 
 
 def linear_act(x: Tensor, weight: Tensor, bias: Tensor | None, relu: bool) -> Tensor:
     """``relu(x @ W.T + b)`` for inference. On CPU without autograd it runs oneDNN's fused
     linear + ReLU (1.7x faster in float32, 2.7x in bfloat16 than linear then relu_, at
-    65536 x 32 -> 128 on this machine), honouring CPU autocast; elsewhere plain PyTorch."""
-    global _FUSED
+    65536 x 32 -> 128 on an AVX-512 machine), honouring CPU autocast, where oneDNN has that
+    kernel for the dtype on this CPU (:func:`fused_linear_available`: bfloat16 needs AVX-512
+    or AMX); elsewhere plain PyTorch, which autocast runs in bfloat16 on any CPU."""
     # (a traced graph gets plain linear + relu: Inductor fuses them itself and has no
     # lowering of the oneDNN op for every input layout)
     if x.device.type == "cpu" and not torch.is_grad_enabled() and bias is not None and not torch.compiler.is_compiling():
-        if _FUSED is None:
-            _FUSED = _has_fused_linear()
         dt = _autocast_cpu_dtype() or x.dtype
-        if _FUSED and dt in (torch.float32, torch.bfloat16):
+        if fused_linear_available(dt):
             x, weight, bias = x.to(dt).contiguous(), weight.to(dt), bias.to(dt)
             return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "relu" if relu else "none", [], "")
     y = F.linear(x, weight, bias)

@@ -82,13 +82,60 @@ def load_tbb() -> bool:
     return True
 
 
+#: the values of ``NUMBA_THREADING_LAYER`` Numba accepts: a layer by name, or a rule it picks by
+#: (``safe``: fork- and thread-safe, i.e. tbb; ``threadsafe``: tbb or omp; ``forksafe``: tbb, or
+#: omp where it is not GNU OpenMP, or workqueue; ``default``: Numba's priority order)
+NUMBA_LAYERS = ("tbb", "omp", "workqueue", "safe", "forksafe", "threadsafe", "default")
+_NEEDS_TBB = ("tbb", "safe")  # no other layer satisfies these
+_TBB_FIRST = ("tbb", "safe", "forksafe", "threadsafe", "default")  # rules that pick tbb when it loads
+
+
+def _layer_from_env() -> str | None:
+    raw = os.environ.get("NUMBA_THREADING_LAYER", "").strip()
+    if not raw:
+        return None
+    layer = raw.lower()
+    if layer not in NUMBA_LAYERS:
+        raise ValueError(f"NUMBA_THREADING_LAYER={raw!r} is not a threading layer Numba knows: use one of "
+                         f"{', '.join(NUMBA_LAYERS)}, or unset it (meteornet then runs tbb, else workqueue)")
+    return layer
+
+
 def threading_layer() -> str:
-    """The layer the kernels' first parallel launch asks Numba for (see module doc): a user's
-    ``NUMBA_THREADING_LAYER``, else ``tbb`` where oneTBB loads (the ``tbb`` package, installed
-    with meteornet on x86-64), else ``workqueue``."""
-    if os.environ.get("NUMBA_THREADING_LAYER"):
-        return os.environ["NUMBA_THREADING_LAYER"]
-    return "tbb" if load_tbb() else "workqueue"
+    """The layer (or rule) the kernels' first parallel launch asks Numba for (see module doc):
+    a user's ``NUMBA_THREADING_LAYER``, else ``tbb`` where oneTBB loads (the ``tbb`` package,
+    installed with meteornet on x86-64), else ``workqueue``.
+
+    Whenever the value lets Numba choose tbb, oneTBB's library is loaded first (Numba cannot
+    find the wheel's ``libtbb`` by itself outside conda); a value only tbb satisfies (``tbb``,
+    ``safe``) where oneTBB does not load, or a value Numba does not know, is refused here with
+    one line, before any kernel runs."""
+    layer = _layer_from_env()
+    if layer is None:
+        return "tbb" if load_tbb() else "workqueue"
+    if layer in _TBB_FIRST and not load_tbb() and layer in _NEEDS_TBB:
+        raise ValueError(f"NUMBA_THREADING_LAYER={layer} needs Intel oneTBB, which does not load here: "
+                         "pip install tbb (installed with meteornet on x86-64), or use omp or workqueue, or unset it")
+    return layer
+
+
+def threading_report() -> tuple[str, str]:
+    """``(layer in use, why)`` for ``meteornet info``: starts Numba's thread pool on the layer
+    :func:`threading_layer` chooses (as the first parallel kernel would) and reads which layer
+    Numba loaded."""
+    import numba
+
+    layer = threading_layer()
+    numba.config.THREADING_LAYER = layer
+    why = (f"NUMBA_THREADING_LAYER={layer} in the environment" if _layer_from_env() is not None else
+           "meteornet's default: oneTBB loads, from the tbb package" if layer == "tbb" else
+           "meteornet's default where oneTBB does not load: pip install tbb for it")
+    try:
+        numba.get_num_threads()  # launches the pool
+        used = numba.threading_layer()
+    except ValueError as err:
+        return "none", f"{why}: {str(err).splitlines()[0]}"
+    return used, why
 
 
 #: smallest amount of work (queries x candidates, or clouds x points x samples) for which the
@@ -156,7 +203,14 @@ def use_parallel() -> bool:
     want = min(want, numba.config.NUMBA_NUM_THREADS)
     if _parallel_pid is None:
         _parallel_pid = pid
-    if numba.get_num_threads() != want:
+    try:
+        have = numba.get_num_threads()  # the first call launches the threading layer
+    except ValueError as err:  # the layer asked for does not load here (e.g. omp without an OpenMP runtime)
+        lines = [ln for ln in str(err).splitlines() if ln.strip() and not ln.startswith("HINT")]
+        raise ValueError(f"Numba's threading layer {numba.config.THREADING_LAYER!r} does not load here "
+                         f"({'; '.join(lines)}): set NUMBA_THREADING_LAYER to one that does (tbb, workqueue), "
+                         "or unset it") from None
+    if have != want:
         numba.set_num_threads(want)
     return True
 
