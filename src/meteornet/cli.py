@@ -62,14 +62,25 @@ def _train(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
     if args.out:
         overrides.append(f"out_dir={args.out}")
+    if args.device:
+        overrides.append(f"train.device={args.device}")
     cfg = resolve_config(args.config, preset=args.preset, overrides=overrides)
-    import os
+    from .config import run_dir
 
     if int(os.environ.get("RANK", "0")) == 0:
-        from .config import run_dir
-
         shown = {**plain(cfg), "out_dir": str(run_dir(cfg))}  # the folder actually used, not its pattern
         print("# resolved configuration\n" + to_yaml(shown), flush=True)
+    if args.dry_run:
+        from .engine.build import build_model, resolve_device
+        from .models import count_parameters
+
+        resolve_device(cfg["train"]["device"], "--device" if args.device else "train.device")
+        model = build_model(cfg)
+        print(f"# model: {cfg['model']['name']}, {count_parameters(model):,} parameters")
+        for name, child in model.named_children():
+            print(f"  {name}: {type(child).__name__}, {count_parameters(child):,} parameters")
+        print(f"# dry run: nothing written (a real run writes {run_dir(cfg)})")
+        return 0
     fit(cfg, resume=args.resume)
     return 0
 
@@ -87,6 +98,14 @@ def _eval(args: argparse.Namespace) -> int:
         output_file(args.output, "--output", (".json",))  # refused before the evaluation, not after it
     if args.batch_size is not None and args.batch_size < 1:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    from pathlib import Path
+
+    from .engine.run_folder import RunFolderBusy, holder
+
+    who = holder(Path(args.checkpoint).parent)
+    if who is not None:
+        raise RunFolderBusy(f"{Path(args.checkpoint).parent} is being written by {who}: its checkpoints change while it "
+                            "trains; evaluate it when that run has ended")
     run = load_run(args.checkpoint, args.device, data_root=args.data_root or None, data_root_name="--data-root")
     cfg, model, task, dev = run.rc, run.model, run.task, run.device
     split = args.split or cfg.eval.split
@@ -106,8 +125,6 @@ def _eval(args: argparse.Namespace) -> int:
     for k, v in scalar_metrics(metrics).items():
         print(f"  {k:>14}: {format_metric(k, v)}")
     if args.output:
-        from pathlib import Path
-
         atomic_write_text(Path(args.output), json.dumps(plain({"checkpoint": str(args.checkpoint), "split": split, "protocol": protocol,
                                                                "bf16": args.bf16, "metrics": metrics}), indent=2))
     return 0
@@ -119,15 +136,20 @@ def _show(args: argparse.Namespace) -> int:
 
     need_file(args.checkpoint, "--checkpoint")
     out = output_file(args.output, "--output", (".rrd", ".png", ".gif"))
-    if args.count < 1:
-        raise ValueError(f"--count must be >= 1, got {args.count}")
-    frames, classes = show.sequence_from_run(args.checkpoint, split=args.split, index=args.index, count=args.count,
+    png = out.suffix.lower() == ".png"
+    count = args.count if args.count is not None else (1 if png else 4)
+    if count < 1:
+        raise ValueError(f"--count must be >= 1, got {count}")
+    if png and count > 1:
+        raise ValueError(f"--output {out}: a .png holds one sample; write a .gif or .rrd for --count {count}")
+    frames, classes = show.sequence_from_run(args.checkpoint, split=args.split, index=args.index, count=count,
                                              device=args.device)
     if out.suffix.lower() == ".rrd":
         show.write_rerun(frames, out, classes=classes)
     else:
         show.write_picture(frames, out, view=args.view, classes=classes)
-    print(f"wrote {out} ({len(frames)} frame(s))")
+    which = f"sample {args.index}" if count == 1 else f"samples {args.index} to {args.index + count - 1}, one frame each"
+    print(f"wrote {out} ({args.split} {which})")
     return 0
 
 
@@ -185,7 +207,13 @@ def _predict(args: argparse.Namespace) -> int:
 
     out = predict(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
                   backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint)
-    print(f"wrote {args.output}: " + ", ".join(f"{k} {tuple(v.shape)}" for k, v in out.items()))
+    if str(args.output).lower().endswith(".ply"):
+        flow = "flow" in out
+        n = len(out["points"] if flow else out["labels"])
+        print(f"wrote {args.output}: the {'reference' if flow else 'newest'} frame's {n} points, each with "
+              + ("its flow (flow_x, flow_y, flow_z)" if flow else "its predicted class (label; class names in the header)"))
+    else:
+        print(f"wrote {args.output}: " + ", ".join(f"{k} {tuple(v.shape)}" for k, v in out.items()))
     return 0
 
 
@@ -251,20 +279,26 @@ def _presets(_: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    from . import __version__
+
     ap = argparse.ArgumentParser(prog="meteornet", description="MeteorNet for dynamic 3D point cloud sequences.")
+    ap.add_argument("--version", action="version", version=f"meteornet {__version__}")
     sub = ap.add_subparsers(dest="verb", required=True)
     t = sub.add_parser("train", help="train a model from a YAML config or a shipped preset")
     t.add_argument("--config", help="YAML file (sections: task, model, data, train, eval, log)")
     t.add_argument("--preset", help="a shipped preset (see `meteornet presets`)")
     t.add_argument("--out", help="the run folder (default: runs/<name>)")
-    t.add_argument("--resume", action="store_true", help="continue the run in the folder from its last.pt")
+    t.add_argument("--resume", action="store_true", help="continue the run in the folder from its last.pt "
+                   "(only train.epochs, the device, workers, threads and logging may change)")
+    t.add_argument("--device", help="auto (default: CUDA if available), cpu, cuda or cuda:N (same as train.device=)")
+    t.add_argument("--dry-run", action="store_true", help="print the resolved configuration and the model, write nothing")
     t.add_argument("overrides", nargs="*", help="dotted overrides, e.g. train.epochs=20 model.npoints=[512,128,32,8]")
     e = sub.add_parser("eval", help="evaluate a checkpoint on a split of its dataset")
-    e.add_argument("--checkpoint", required=True)
-    e.add_argument("--split", choices=["train", "val", "test"])
-    e.add_argument("--batch-size", type=int)
+    e.add_argument("--checkpoint", required=True, help="a checkpoint of a run (e.g. runs/NAME/best.pt)")
+    e.add_argument("--split", choices=["train", "val", "test"], help="the split to evaluate (default: the run's eval.split)")
+    e.add_argument("--batch-size", type=int, help="samples per batch (default: the run's eval or training batch size)")
     e.add_argument("--data-root", help="a prepared real dataset folder, in place of the checkpoint's")
-    e.add_argument("--device", default="auto")
+    e.add_argument("--device", default="auto", help="auto (default: CUDA if available), cpu, cuda or cuda:N")
     e.add_argument("--output", help="also write the metrics to this JSON file")
     e.add_argument("--bf16", action="store_true", help="run the forward under bfloat16 autocast (to measure its accuracy change)")
     p = sub.add_parser("predict", help="run a checkpoint on point files (one per frame, oldest first)")
@@ -279,19 +313,19 @@ def main(argv: list[str] | None = None) -> int:
                         "first (.npy, or .npz with backward_flow); a scene-flow model needs none for its last frame")
     p.add_argument("--flow-checkpoint", help="chained-flow models: a two-frame scene-flow checkpoint that estimates "
                                              "the backward flow instead (saved in the output as backward_flow_<t>)")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--device", default="auto", help="auto (default: CUDA if available), cpu, cuda or cuda:N")
     p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
                    "bag, an MCAP file): push its frames one by one, an output per window (.npz)")
     p.add_argument("--topic", help="--stream from a bag / MCAP file: the sensor_msgs/PointCloud2 topic (default: the only one)")
     w = sub.add_parser("show", help="pictures of a run's predictions on its data: a Rerun recording (.rrd) or PNG / GIF")
     w.add_argument("--checkpoint", required=True)
     w.add_argument("--output", required=True, help=".rrd (open with `rerun FILE`), .png (one sample) or .gif (every sample)")
-    w.add_argument("--split", default="test")
+    w.add_argument("--split", default="test", choices=["train", "val", "test"], help="the split to draw (default: test)")
     w.add_argument("--index", type=int, default=0, help="the first sample of the split")
-    w.add_argument("--count", type=int, default=4, help="consecutive samples, one frame each (seg: the newest frame; "
-                                                       "flow: the reference frame)")
+    w.add_argument("--count", type=int, help="consecutive samples, one frame each (seg: the newest frame; flow: the "
+                                             "reference frame); default 4, and 1 for a .png, which holds one")
     w.add_argument("--view", choices=("bev", "perspective"), default="bev")
-    w.add_argument("--device", default="cpu")
+    w.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:N or auto")
     x = sub.add_parser("export", help="a checkpoint's network as a torch.export program (.pt2) or an ONNX file, "
                                       "sampling and grouping inside the graph")
     x.add_argument("checkpoint")
@@ -358,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("target", choices=["toy", "synthetic", "flow-ladder"])
     r.add_argument("rest", nargs=argparse.REMAINDER, help="options (see `meteornet reproduce toy --help`)")
     sub.add_parser("info", help="versions, threads and backends")
+    rn = sub.add_parser("runs", help="list the run folders below a folder: preset, model, epochs, best metric, status")
+    rn.add_argument("folder", nargs="?", default="runs", help="where to look (default: runs)")
     # dotted overrides may stand anywhere on the line, also after an option (argparse's
     # intermixed parsing does not support subcommands, so leftovers that are overrides join them)
     args, extra = ap.parse_known_args(argv)
@@ -371,36 +407,68 @@ def main(argv: list[str] | None = None) -> int:
 
         tune_malloc()
     try:
-        if args.verb == "train":
-            try:
-                return _train(args)
-            except KeyboardInterrupt as stop:  # TrainingInterrupted: last.pt saved; a second Ctrl-C: stopped at once
-                from .engine.trainer import TrainingInterrupted
+        return _dispatch(args)
+    except KeyboardInterrupt as stop:
+        from .engine.trainer import TrainingInterrupted
 
-                msg = str(stop) if isinstance(stop, TrainingInterrupted) else \
-                    "stopped at once; the last checkpoint written before is kept (resume with --resume)"
-                print(f"meteornet train: {msg}", file=sys.stderr)
-                return 130
-        if args.verb == "eval":
-            return _eval(args)
-        if args.verb == "predict":
-            return _predict(args)
-        if args.verb == "data":
-            return _data(args)
-        if args.verb == "export":
-            return _export(args)
-        if args.verb == "show":
-            return _show(args)
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as err:
+        if isinstance(stop, TrainingInterrupted):  # last.pt saved
+            msg = str(stop)
+        elif args.verb == "train":  # a second Ctrl-C: stopped at once
+            msg = "stopped at once; the last checkpoint written before is kept (resume with --resume)"
+        else:
+            msg = INTERRUPTED.get(args.verb, "interrupted; nothing is half-written")
+        print(f"meteornet {args.verb}: {msg}", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, OSError) as err:
         from .config import ConfigError
+        from .engine.run_folder import RunFolderBusy
         from .engine.trainer import NonFiniteLossError
 
-        if isinstance(err, (ConfigError, NonFiniteLossError, FileNotFoundError, FileExistsError)) or type(err) is ValueError:
+        if isinstance(err, OSError) and not isinstance(err, (FileNotFoundError, FileExistsError)):
+            # a path that cannot be written or read (permissions, a read-only or full disk)
+            where = f" {err.filename}" if getattr(err, "filename", None) else ""
+            print(f"meteornet {args.verb}: error: cannot use{where}: {err.strerror or err}", file=sys.stderr)
+            return 1
+        if isinstance(err, (ConfigError, NonFiniteLossError, RunFolderBusy, FileNotFoundError, FileExistsError)) or type(err) is ValueError:
             print(f"meteornet {args.verb}: error: {err}", file=sys.stderr)
             return 1
         raise
+
+
+#: what Ctrl-C leaves behind, per verb (every output is written atomically at its end)
+INTERRUPTED = {
+    "eval": "interrupted; nothing written",
+    "predict": "interrupted; no output written (outputs are written whole at the end)",
+    "export": "interrupted; nothing written (the file is written whole at the end)",
+    "show": "interrupted; nothing written",
+    "data": "interrupted; every file written so far is complete, none half-written: run the same command again "
+            "to go on (existing outputs are kept)",
+    "reproduce": "interrupted; every run and table written so far is complete, none half-written",
+    "bench": "interrupted",
+}
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    if getattr(args, "device", None) and args.verb in ("eval", "predict", "show", "train", "data"):
+        from .engine.build import resolve_device
+
+        resolve_device(args.device, "--device")  # refused by the option's name before any work
+    if args.verb == "train":
+        return _train(args)
+    if args.verb == "eval":
+        return _eval(args)
+    if args.verb == "predict":
+        return _predict(args)
+    if args.verb == "data":
+        return _data(args)
+    if args.verb == "export":
+        return _export(args)
+    if args.verb == "show":
+        return _show(args)
     if args.verb == "presets":
         return _presets(args)
+    if args.verb == "runs":
+        return _runs(args)
     if args.verb == "bench":
         from . import benchmarking
 
@@ -418,6 +486,26 @@ def main(argv: list[str] | None = None) -> int:
 
         return toy.main(args.rest)
     return _info(args)
+
+
+def _runs(args: argparse.Namespace) -> int:
+    from .engine.run_folder import find_runs
+    from .utils.paths import need_dir
+
+    need_dir(args.folder, "folder")
+    runs = find_runs(args.folder)
+    if not runs:
+        print(f"{args.folder}: no run folders (a run folder holds the config.yaml that meteornet train writes)")
+        return 0
+    rows = [("folder", "name", "model", "epochs", "best", "status")]
+    for r in runs:
+        best = "-" if r["best"] is None else f"{r['best_metric']} {r['best']:.4f}"
+        rows.append((r["folder"], str(r["name"]), str(r["model"]), f"{r['epochs_done']}/{r['epochs']}", best,
+                     r["status"] + (f" ({r['holder']})" if r["holder"] else "")))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
+    for row in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths)) + "  " + row[-1])
+    return 0
 
 
 if __name__ == "__main__":

@@ -362,5 +362,6 @@ def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_130(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "continue with the same command and --resume" in err
     assert (out / "last.pt").exists()
-    subprocess.run([*args, "--resume"], check=True, cwd=REPO, capture_output=True, timeout=300)
+    r = subprocess.run([*args, "--resume"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
     assert same_weights(weights(out / "last.pt"), weights(ref / "last.pt"))

@@ -78,13 +78,32 @@ def to_device(batch: dict, device: torch.device) -> dict:
     return {k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
 
 
-def resolve_device(name: str) -> torch.device:
-    """``auto`` (CUDA if available), ``cpu``, ``cuda``, ``cuda:N``; refuses CUDA where there is none."""
-    if name == "auto":
+def _said(what: str, value: object) -> str:
+    """How the user wrote it: ``--device gpu`` for an option, ``train.device=gpu`` for a key."""
+    return f"{what} {value}" if what.startswith("-") else f"{what}={value}"
+
+
+def resolve_device(name: str | torch.device, what: str = "train.device") -> torch.device:
+    """``auto`` (CUDA if available), ``cpu``, ``cuda``, ``cuda:N``; ValueError naming ``what``
+    (the option the user set) for a name that is not a device, and for CUDA where there is none."""
+    if isinstance(name, torch.device):
+        dev = name
+    elif name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(name)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"train.device={name} but CUDA is not available")
+    else:
+        try:
+            dev = torch.device(str(name).strip().lower())
+        except (RuntimeError, TypeError, ValueError):
+            dev = None
+        if dev is None or dev.type not in ("cpu", "cuda"):
+            raise ValueError(f"{_said(what, name)} is not a device meteornet runs on: use auto, cpu, cuda or cuda:N")
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            why = "this torch is a CPU build" if torch.version.cuda is None else "no CUDA device is visible"
+            raise ValueError(f"{_said(what, name)} asks for CUDA, which is not available here ({why}): use cpu or auto")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"{_said(what, name)}: this machine has {torch.cuda.device_count()} CUDA device(s), 0 to "
+                             f"{torch.cuda.device_count() - 1}")
     return dev
 
 

@@ -38,6 +38,8 @@ class Run:
         """The run's dataset split, as its configuration builds it."""
         from ..data.registry import build_dataset
 
+        if split not in ("train", "val", "test"):
+            raise ValueError(f"split {split!r} is not a split: use train, val or test")
         return build_dataset(self.rc.data, split, self.rc.num_frames)
 
 
@@ -65,7 +67,7 @@ def load_run(path: str | os.PathLike, device: str | torch.device = "cpu", *, dat
         config["data"]["root"] = rc.data.root = str(data_root)
     model = build_model(rc)
     load_weights(model, state, path)
-    dev = device if isinstance(device, torch.device) else resolve_device(device)
+    dev = resolve_device(device, "device")
     model.to(dev).eval()
     task = build_task(rc)
     task.load_state(state.get("extra", {}).get("task", {}))

@@ -41,10 +41,9 @@ from ..data.transforms import Augment
 from ..models import count_parameters
 from ..tasks import Task, build_task
 from ..utils.atomic import atomic_write_text
-from .checkpoint import load_checkpoint, save_checkpoint, set_rng_state
-
-#: configuration sections a resumed run must share with its checkpoint
-RESUME_KEYS = ("task", "seed", "num_frames", "model", "data")
+from ..utils.paths import check_writable
+from .checkpoint import load_checkpoint, load_weights, save_checkpoint, set_rng_state
+from .run_folder import RunFolderBusy, RunLock, check_resume, holder
 
 
 class NonFiniteLossError(RuntimeError):
@@ -332,16 +331,18 @@ def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None
     count and deterministic mode are restored when it returns or fails."""
     threads = torch.get_num_threads()
     det, warn_only = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    lock = RunLock(Path(out_dir) if out_dir is not None else run_dir(config))
     try:
-        return _fit(config, resume=resume, out_dir=out_dir)
+        return _fit(config, resume=resume, lock=lock)
     finally:
+        lock.release()
         torch.set_num_threads(threads)
         torch.use_deterministic_algorithms(det, warn_only=warn_only)
 
 
-def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> dict[str, Any]:
+def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
     rank, world, distributed = _dist()
-    folder = Path(out_dir) if out_dir is not None else run_dir(config)
+    folder = lock.folder
     rc = RunConfig.from_dict(config)  # the typed view of the run's configuration, made once per run
     t = rc.train
     if t.threads:
@@ -355,16 +356,13 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     seed = int(rc.seed)
     torch.manual_seed(seed)
     last, best_path = folder / "last.pt", folder / "best.pt"
-    # nothing is written before every check has passed: a refused --resume leaves the folder as it was
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"the run folder {folder} is a file; choose another --out (out_dir)")
     if rank == 0:
-        if not resume and last.exists():
-            raise FileExistsError(f"{folder} already holds a run (last.pt); pass --resume to continue it or choose another out_dir")
-        if resume and not last.exists():
-            raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
-        if not resume:
-            folder.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
+        _check_folder(folder, resume)
 
+    # nothing is written before the model and the data are built and every check has passed:
+    # a refused run leaves no folder, a refused --resume leaves the folder as it was
     T = rc.num_frames
     task = build_task(rc)
     model = build_model(rc).to(device)
@@ -378,27 +376,51 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     for ds in (train_raw, val_set):
         if ds is not None:
             check_flow_reference(model, ds)
+    sampler = EpochSampler(train_set, world, rank, shuffle=True, seed=seed, drop_last=True)
+    bs = t.batch_size
+    loader = make_loader(train_set, bs, sampler, t.num_workers, drop_last=True)
+    if len(sampler) < bs:
+        raise ValueError(f"train.batch_size={bs} exceeds the {len(sampler)} training samples per process")
+    steps_per_epoch = len(sampler) // bs
+    state: dict[str, Any] | None = None
+    if resume:  # every check of the checkpoint before anything is written
+        state, changes, stamp = _read_resume(last, config, device, world)
+        done = _finished(folder, state, rc)
+        if done is not None:
+            _print(rank, f"{folder} has finished its {state['epoch']} epoch(s): nothing to train, nothing rewritten "
+                         "(raise train.epochs to train on)")
+            return done
+    if rank == 0:
+        lock.acquire()  # held until fit returns; a second run, or a resume of a running one, stops here
+        _check_folder(folder, resume, locked=True)  # again, under the lock
+        if resume and _stamp(last) != stamp:  # another run wrote it between the checks and the lock
+            state, changes, stamp = _read_resume(last, config, device, world)
+        if not resume:
+            atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
     optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, rc, world))
 
     start_epoch, start_step = 0, 0
     rec = Record()
+    resumes: list[dict] = []  # the configuration changes of every resume: [{epoch, step, changes: {key: [old, new]}}]
     carried_seconds = 0.0  # a resumed epoch's time before the interruption
-    if resume:
-        if not last.exists():
-            raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
-        state = load_checkpoint(last, model=model, config=config, compare=RESUME_KEYS, map_location=device)
+    if state is not None:
+        load_weights(model, state, last)
+        ex = state["extra"]
+        resumes = list(ex.get("resumes", []))
+        if changes:
+            resumes.append({"epoch": state["epoch"], "step": state["step"],
+                            "changes": {k: [plain(a), plain(b)] for k, (a, b) in changes.items()}})
+            _print(rank, f"resuming with changes from epoch {state['epoch'] + 1}: "
+                         + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changes.items()))
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
-        ex = state["extra"]
         start_epoch, start_step = state["epoch"], ex["step_in_epoch"]
         rec = Record(state["step"], ex["history"], ex["best"], ex.get("best_epoch"), ex["running"])
         carried_seconds = float(ex.get("epoch_seconds", 0.0))
         if rank == 0 and rec.best_epoch is not None and rec.best_epoch == state["epoch"] and start_step == 0:
             _restore_best(last, best_path, rec.best_epoch)
         task.load_state(ex["task"])
-        if ex.get("world_size", 1) != world:
-            raise ValueError(f"{last} was written by {ex.get('world_size', 1)} process(es); resume it with as many (now {world})")
         set_rng_state(state["rng"])
         if rank == 0:
             atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))  # the checks passed
@@ -416,12 +438,6 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
         net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     if t.compile:  # the training forward and backward through Inductor (validation and checkpoints use the module)
         net = torch.compile(net, fullgraph=not distributed)
-    sampler = EpochSampler(train_set, world, rank, shuffle=True, seed=seed, drop_last=True)
-    bs = t.batch_size
-    loader = make_loader(train_set, bs, sampler, t.num_workers, drop_last=True)
-    if len(sampler) < bs:
-        raise ValueError(f"train.batch_size={bs} exceeds the {len(sampler)} training samples per process")
-    steps_per_epoch = len(sampler) // bs
     eval_bs = rc.eval.batch_size or bs
     val_loader = make_loader(val_set, eval_bs) if val_set is not None else None
     logger = _Logger(folder, rc.log, rank)
@@ -439,6 +455,7 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
                             scheduler=scheduler, extra={"step_in_epoch": step_in_epoch, "history": rec.history,
                                                         "best": rec.best, "running": rec.running, "task": task.state(),
                                                         "world_size": world, "best_epoch": rec.best_epoch,
+                                                        "resumes": resumes,
                                                         # a mid-epoch checkpoint carries the epoch's time so far
                                                         "epoch_seconds": (time.perf_counter() - epoch_t0[0]) if step_in_epoch else 0.0})
 
@@ -498,6 +515,8 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
                                "parameters": count_parameters(model),
                                "train_seconds": round(sum(r["seconds"] for r in history), 3),
                                "seconds_per_epoch": round(sum(r["seconds"] for r in history) / max(len(history), 1), 3)}
+    if resumes:
+        results["resumes"] = resumes
     if _has_split(rc.data, rc.eval.split) and rank == 0:
         split = rc.eval.split
         ck = best_path if best_path.exists() else last
@@ -516,6 +535,52 @@ def _fit(config: dict, *, resume: bool, out_dir: str | os.PathLike | None) -> di
     if distributed:
         torch.distributed.barrier()
     return results
+
+
+def _finished(folder: Path, state: dict, rc: RunConfig) -> dict[str, Any] | None:
+    """The results of a run whose checkpoint has done every epoch and whose results.json (where
+    the run writes one) is that checkpoint's; None when there is still something to do."""
+    if state["epoch"] < rc.train.epochs or state["extra"]["step_in_epoch"] != 0:
+        return None
+    if not _has_split(rc.data, rc.eval.split):
+        return {"run": str(folder), "epochs_done": state["epoch"]}
+    try:
+        results = json.loads((folder / "results.json").read_text())
+    except (OSError, ValueError):
+        return None  # killed before results.json: the resume evaluates and writes it
+    return results if results.get("epochs_done") == state["epoch"] else None
+
+
+def _stamp(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return st.st_mtime_ns, st.st_size
+
+
+def _read_resume(last: Path, config: dict, device: torch.device, world: int) -> tuple[dict, dict, tuple[int, int]]:
+    """The checkpoint a resume continues from, the configuration changes it makes (all of
+    them allowed: :func:`check_resume`) and the file's stamp; nothing is written."""
+    stamp = _stamp(last)
+    state = load_checkpoint(last, map_location=device)
+    changes = check_resume(last, state["config"], config)
+    if state["extra"].get("world_size", 1) != world:
+        raise ValueError(f"{last} was written by {state['extra'].get('world_size', 1)} process(es); resume it with as "
+                         f"many (now {world})")
+    return state, changes, stamp
+
+
+def _check_folder(folder: Path, resume: bool, locked: bool = False) -> None:
+    """The run folder is free (no live run holds it; ``locked``: this process holds it) and
+    holds a run exactly when resuming."""
+    if not locked:
+        check_writable(folder, "the run folder")
+    who = None if locked else holder(folder)
+    if who is not None:
+        raise RunFolderBusy(f"{folder} is in use by {who}: wait for that run to end, or choose another --out")
+    last = folder / "last.pt"
+    if not resume and last.exists():
+        raise FileExistsError(f"{folder} already holds a run (last.pt); pass --resume to continue it or choose another --out")
+    if resume and not last.exists():
+        raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
 
 
 def _restore_best(last: Path, best_path: Path, best_epoch: int) -> None:

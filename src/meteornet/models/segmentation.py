@@ -79,7 +79,11 @@ class MeteorNetSeg(nn.Module):
     ) -> None:
         super().__init__()
         if not (len(npoints) == len(radius_scale) == len(mlps) == len(fp_mlps)):
-            raise ValueError("MeteorNetSeg needs as many npoints, radius_scale, mlps and fp_mlps entries")
+            lens = {"npoints": len(npoints), "radius_scale": len(radius_scale), "mlps": len(mlps), "fp_mlps": len(fp_mlps)}
+            most = max(set(lens.values()), key=list(lens.values()).count)  # the length most of them have
+            odd = ", ".join(f"{k} has {v}" for k, v in lens.items() if v != most)
+            raise ValueError(f"MeteorNetSeg needs as many npoints, radius_scale, mlps and fp_mlps entries (one per level): "
+                             f"{most} entries needed, {odd}")
         if grouping not in ("direct", "chained"):
             raise ValueError(f"grouping must be 'direct' or 'chained', got {grouping!r}")
         self.num_frames, self.in_channels, self.grouping = num_frames, in_channels, grouping

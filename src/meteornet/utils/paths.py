@@ -38,4 +38,23 @@ def output_file(path: str | os.PathLike, what: str, suffixes: tuple[str, ...] | 
         raise ValueError(f"{what} {p} must end in {' or '.join(suffixes)}, got {p.suffix or 'no suffix'!r}")
     if p.parent.exists() and not p.parent.is_dir():
         raise ValueError(f"{what} {p}: {p.parent} is a file, not a folder")
+    check_writable(p.parent, f"{what} {p}")
     return p
+
+
+def check_writable(folder: str | os.PathLike, what: str) -> None:
+    """ValueError naming ``what`` when nothing can be written in ``folder`` (or, where it does
+    not exist yet, in the nearest folder above it that does): tried with a temporary file,
+    removed at once, because permissions alone do not tell (root, read-only mounts, /sys)."""
+    import tempfile
+
+    here = Path(folder) if str(folder) else Path(".")
+    while not here.exists() and here != here.parent:
+        here = here.parent
+    if not here.is_dir():
+        raise ValueError(f"{what}: {here} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=here):
+            pass
+    except OSError as e:
+        raise ValueError(f"{what}: cannot write in {here} ({e.strerror or e})") from None
