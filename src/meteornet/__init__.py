@@ -8,6 +8,12 @@ Tensor layout, everywhere in the package: channels-last.
   integer frame index ``(B, T * N)``.
 
 Layers: :mod:`meteornet.ops` (pure functions on tensors).
+
+Importing the package registers its ops with PyTorch (``torch.ops.meteornet.*``), so that a
+``torch.export`` program saved by :mod:`meteornet.deploy` loads with plain
+``torch.export.load(path)`` after ``import meteornet``.
 """
 
 __version__ = "0.1.0"
+
+from . import ops as _ops  # noqa: E402,F401 - registers torch.ops.meteornet.*

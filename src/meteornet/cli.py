@@ -260,6 +260,9 @@ def _data(args: argparse.Namespace) -> int:
     if args.allow_pickle and args.dataset != "msr_action":
         print(f"--allow-pickle applies to msr_action only, not {args.dataset}", file=sys.stderr)
         return 2
+    from .utils.paths import need_dir
+
+    need_dir(args.folder, "folder")
     problems = CHECKERS[args.dataset](args.folder, **({"allow_pickle": True} if args.allow_pickle else {}))
     for p in problems:
         print(p)

@@ -168,18 +168,38 @@ class BagSource:
         self.topic = topic
 
     def _topics(self) -> dict[str, str]:
-        if self.kind == "mcap":
-            from mcap.reader import make_reader
+        self._check_magic()
+        try:
+            if self.kind == "mcap":
+                from mcap.reader import make_reader
 
-            with open(self.path, "rb") as f:
-                summary = make_reader(f).get_summary()
-            if summary is None:
-                raise ValueError(f"{self.path}: an MCAP file without a summary section (truncated?)")
-            return {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-        from rosbags.highlevel import AnyReader
+                with open(self.path, "rb") as f:
+                    summary = make_reader(f).get_summary()
+                if summary is None:
+                    raise ValueError(f"{self.path}: an MCAP file without a summary section (truncated?)")
+                return {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+            from rosbags.highlevel import AnyReader
 
-        with AnyReader([self.path]) as reader:
-            return {c.topic: c.msgtype for c in reader.connections}
+            with AnyReader([self.path]) as reader:
+                return {c.topic: c.msgtype for c in reader.connections}
+        except ValueError:
+            raise
+        except Exception as e:  # noqa: BLE001 - the readers' own errors (truncated, damaged), named
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise ValueError(f"{self.path} cannot be read as {'an MCAP file' if self.kind == 'mcap' else 'a bag'} "
+                             f"({type(e).__name__}: {first})") from None
+
+    def _check_magic(self) -> None:
+        """A file whose first bytes are not its suffix's format is refused by name."""
+        if not self.path.is_file():
+            return
+        with open(self.path, "rb") as f:
+            head = f.read(13)
+        want = {".mcap": (b"\x89MCAP0\r\n", "an MCAP file"), ".bag": (b"#ROSBAG V2.0\n", "a ROS 1 bag (#ROSBAG V2.0)")}
+        magic, what = want.get(self.path.suffix.lower(), (b"", ""))
+        if magic and not head.startswith(magic):
+            seen = "it is empty" if not head else f"it starts with {head[:8]!r}"
+            raise ValueError(f"{self.path} is not {what}: {seen}")
 
     def _raw(self) -> Iterator[tuple[object, int]]:
         if self.kind == "mcap":

@@ -62,6 +62,23 @@ def _npz_first(z, keys: tuple[str, ...], p: Path) -> tuple[str, np.ndarray]:
     return key, z[key]
 
 
+#: first bytes of file formats a raw float32 ``.bin`` is not (a renamed file would read as points)
+OTHER_FORMATS = ((b"\x93NUMPY", "a NumPy .npy file"), (b"PK\x03\x04", "a zip archive (.npz?)"),
+                 (b"# .PCD", "a PCD file"), (b"VERSION ", "a PCD file"), (b"ply\n", "a PLY file"), (b"ply\r\n", "a PLY file"),
+                 (b"LASF", "a LAS file"), (b"\x89MCAP", "an MCAP file"), (b"#ROSBAG", "a ROS 1 bag"),
+                 (b"\x89PNG", "a PNG image"), (b"\x1f\x8b", "a gzip file"))
+
+
+def refuse_other_format(p: Path) -> None:
+    """ValueError when the raw ``.bin`` ``p`` starts with another format's magic bytes."""
+    with open(p, "rb") as f:
+        head = f.read(16)
+    for magic, what in OTHER_FORMATS:
+        if head.startswith(magic):
+            raise ValueError(f"{p}: a .bin is raw float32 points, but this file is {what} (its first bytes are "
+                             f"{magic!r}); give it its own suffix")
+
+
 def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
     p = Path(path)
     if channels < 0:
@@ -86,6 +103,7 @@ def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
                     if feats.shape[:-1] != arr.shape[:-1] or feats.ndim != arr.ndim:
                         raise ValueError(f"{p}: {fkey} {feats.shape} does not match {key} {arr.shape} point for point")
         elif ext == ".bin":
+            refuse_other_format(p)
             raw = np.fromfile(p, dtype="<f4")
             if raw.size % 4:
                 raise ValueError(f"{p}: a KITTI .bin holds float32 x4 per point; {raw.size} floats is not a multiple of 4")

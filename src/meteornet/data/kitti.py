@@ -37,7 +37,10 @@ CLASSES = ("background", "car", "pedestrian_or_cyclist")
 
 
 def read_velodyne(path: str | os.PathLike) -> np.ndarray:
+    from .io import refuse_other_format
+
     p = Path(path)
+    refuse_other_format(p)
     raw = np.fromfile(p, dtype="<f4")
     if raw.size % 4:
         raise ValueError(f"{p}: a Velodyne .bin holds float32 x4 per point; {raw.size} floats is not a multiple of 4")

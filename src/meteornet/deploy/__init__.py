@@ -3,8 +3,8 @@ grouping inside the graph.
 
 The networks call the registered ops (``torch.ops.meteornet.*``), so ``torch.export``
 captures them whole; an ExportedProgram runs with ``torch.export.load(path).module()``
-wherever ``meteornet`` is importable (the ops' kernels live in it; no training code is
-used). :func:`export_onnx` translates the ops into standard ONNX operators
+after ``import meteornet`` (which registers the ops; their kernels live in it; no training
+code is used), or with :func:`load_program`. :func:`export_onnx` translates the ops into standard ONNX operators
 (:mod:`meteornet.deploy.onnx_ops`), so stock ONNX Runtime runs the file with no
 custom-op library. Both take a dynamic batch size and number of points per frame; the
 number of frames and of feature channels is the network's own.
@@ -22,7 +22,15 @@ from torch import Tensor, nn
 if not hasattr(torch.export, "Dim") or not hasattr(torch.export.Dim, "AUTO"):  # pragma: no cover - old torch
     raise ImportError(f"meteornet.deploy needs torch >= 2.6 (torch.export.Dim.AUTO); this is torch {torch.__version__}")
 
-__all__ = ["Deployable", "example_inputs", "export_onnx", "export_program", "input_names", "load_program"]
+__all__ = ["Deployable", "OnnxModel", "example_inputs", "export_onnx", "export_program", "input_names", "load_program"]
+
+
+def __getattr__(name: str):
+    if name == "OnnxModel":  # onnxruntime is imported when it is used
+        from .onnx_model import OnnxModel
+
+        return OnnxModel
+    raise AttributeError(name)
 
 
 def input_names(model: nn.Module) -> list[str]:
@@ -121,7 +129,12 @@ def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.Path
     with torch.no_grad():
         prog = torch.onnx.export(program, (), kwargs=kwargs, dynamo=True, custom_translation_table=translations(),
                                  opset_version=opset, input_names=names, output_names=["output"], verbose=False)
-    data = prog.model_proto.SerializeToString()
+    from .onnx_model import add_metadata, metadata
+
+    # what OnnxModel checks before it runs the file (ONNX cannot refuse too few points itself)
+    proto = prog.model_proto  # (a fresh proto per access)
+    add_metadata(proto, metadata(model, names, int(kwargs["points"].shape[2])))
+    data = proto.SerializeToString()
     path = Path(path)
     atomic_write(path, lambda f: f.write(data))
     return OnnxExport(path, len(data), names)
@@ -197,11 +210,12 @@ def export_checkpoint(checkpoint: str | os.PathLike, fmt: str, output: str | os.
             got = load_program(output).module()(**x)
         else:
             try:
-                import onnxruntime as ort
+                import onnxruntime  # noqa: F401
             except ImportError:
                 info["check"] = "skipped: onnxruntime is not installed"
                 return info
-            session = ort.InferenceSession(str(output), providers=["CPUExecutionProvider"])
-            got = torch.from_numpy(session.run(None, {k: v.numpy() for k, v in x.items()})[0])
+            from .onnx_model import OnnxModel
+
+            got = torch.from_numpy(OnnxModel(output)(**x))
         info["check"] = {"points": m, "max_abs_diff": float((got.detach() - want).abs().max())}
     return info
