@@ -35,6 +35,12 @@ class Summary:
         return "\n".join(lines)
 
 
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_job(job: tuple[Callable, tuple]) -> str | None:
     fn, args = job
     try:
@@ -69,11 +75,20 @@ def run_jobs(jobs: list[tuple[str, Path, Callable, tuple]], workers: int | None 
             if bar is not None:
                 bar.update(1)
     else:
-        with ProcessPoolExecutor(workers) as pool:
+        # the workers ignore Ctrl-C: the main process takes it, cancels the jobs not started and
+        # lets the running ones finish their atomic writes (no worker prints a traceback)
+        pool = ProcessPoolExecutor(workers, initializer=_ignore_sigint)
+        try:
             for (name, _, _, _), err in zip(todo, pool.map(_run_job, [(fn, args) for _, _, fn, args in todo])):
                 (summary.failed.append((name, err)) if err else summary.written.append(name))
                 if bar is not None:
                     bar.update(1)
+        except KeyboardInterrupt:
+            pool.shutdown(wait=True, cancel_futures=True)
+            if bar is not None:
+                bar.close()
+            raise
+        pool.shutdown()
     if bar is not None:
         bar.close()
     return summary

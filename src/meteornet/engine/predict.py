@@ -292,7 +292,9 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     :class:`meteornet.stream.Stream` and write, for every full window, the output at the
     points the network saw: segmentation ``labels_<i>`` / ``points_<i>`` (the newest frame),
     scene flow ``flow_<i>`` / ``points_<i>`` (the reference frame), classification
-    ``logits_<i>``; ``frames`` and ``timestamps`` of those windows. Each frame is resampled
+    ``logits_<i>``; ``frames`` and ``timestamps`` of those windows (``time_source``: ``recording``,
+    or ``frame_index`` where the recording has no timestamps and ``timestamps`` holds the frame
+    indices; the returned ``note`` then says so). Each frame is resampled
     once to the network's points per frame. Direct-grouping networks only (a sensor gives no
     backward flow)."""
     from ..sources import open_source
@@ -334,10 +336,18 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
         else:
             result[f"logits_{i}"] = out.output.cpu().numpy()
         frames.append(i)
-        stamps.append(np.nan if fr.timestamp is None else fr.timestamp)
+        stamps.append(fr.timestamp)
     if not frames:
         raise ValueError(f"{source}: fewer frames than the {main.num_frames} of one window")
     result["frames"] = np.array(frames)
-    result["timestamps"] = np.array(stamps, dtype=np.float64)
+    note = None
+    if any(t is None for t in stamps):  # e.g. a folder of frames without times.txt
+        result["timestamps"] = np.array(frames, dtype=np.float64)
+        result["time_source"] = np.array("frame_index")
+        note = (f"{source} has no timestamps (a folder of frames needs a times.txt): the output's timestamps are frame "
+                "indices (time_source = 'frame_index')")
+    else:
+        result["timestamps"] = np.array(stamps, dtype=np.float64)
+        result["time_source"] = np.array("recording")
     atomic_savez(output, **result)
-    return {"windows": len(frames), "output": str(output), "rule": stream.rule}
+    return {"windows": len(frames), "output": str(output), "rule": stream.rule, "note": note}

@@ -18,6 +18,7 @@ import csv
 import io
 import json
 import statistics
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -65,21 +66,22 @@ def accuracy(model: torch.nn.Module, data: ToyParticles, batch: int = 500) -> fl
 
 
 def train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParticles, cfg: ToyConfig, seed: int,
-              log=None) -> dict:
+              log=None, on_epoch=None) -> dict:
     """Train and score one model (``ONE_THREAD`` models on one torch thread, then the
-    caller's thread count is restored)."""
+    caller's thread count is restored). ``on_epoch(epoch, loss)`` after every epoch (a
+    progress bar); ``log`` gets a line every quarter of the epochs otherwise."""
     if name in ONE_THREAD:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            return _train_one(name, grid, train, val, cfg, seed, log)
+            return _train_one(name, grid, train, val, cfg, seed, log, on_epoch)
         finally:
             torch.set_num_threads(threads)
-    return _train_one(name, grid, train, val, cfg, seed, log)
+    return _train_one(name, grid, train, val, cfg, seed, log, on_epoch)
 
 
 def _train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParticles, cfg: ToyConfig, seed: int,
-               log=None) -> dict:
+               log=None, on_epoch=None) -> dict:
     torch.manual_seed(seed)
     model = create_model(name, **({} if grid is None else {"grid": grid}))
     opt = torch.optim.Adam(model.parameters(), lr=LR[name])
@@ -87,10 +89,11 @@ def _train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParti
     t0 = time.perf_counter()
     every = max(1, cfg.epochs // 4)
     for epoch in range(cfg.epochs):
-        if log is not None and epoch and epoch % every == 0:
+        if log is not None and on_epoch is None and epoch and epoch % every == 0:
             log(f"  {name} grid {grid or '-'}: epoch {epoch}/{cfg.epochs} ({time.perf_counter() - t0:.0f} s)")
         model.train()
         order = torch.randperm(len(train), generator=gen)
+        total, steps = 0.0, 0
         for i in range(0, len(train), cfg.batch_size):
             idx = order[i : i + cfg.batch_size]
             loss = F.cross_entropy(model(train.points[idx]), train.labels[idx])
@@ -99,6 +102,9 @@ def _train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParti
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            total, steps = total + float(loss), steps + 1
+        if on_epoch is not None:
+            on_epoch(epoch + 1, total / max(steps, 1))
         if cfg.until is not None and accuracy(model, train) >= cfg.until:
             break
     seconds = time.perf_counter() - t0
@@ -121,7 +127,55 @@ def _job_key(cfg: ToyConfig, name: str, grid: float | None, seed: int) -> dict:
             "num_train": cfg.num_train, "num_val": cfg.num_val, "lr": LR[name], "meteornet": __version__}
 
 
-def run(cfg: ToyConfig, log=print, out: Path | None = None) -> list[dict]:
+class _Bars:
+    """tqdm bars: the jobs of the whole table (with its ETA) and the epochs of the job under way."""
+
+    def __init__(self, total: int):
+        from tqdm.auto import tqdm
+
+        self._tqdm = tqdm
+        self.jobs = tqdm(total=total, desc="toy table", unit="run", position=0, dynamic_ncols=True)
+        self.epochs = None
+
+    def start(self, desc: str, epochs: int) -> None:
+        self.epochs = self._tqdm(total=epochs, desc=f"  {desc}", unit="epoch", position=1, leave=False, dynamic_ncols=True)
+
+    def epoch(self, n: int, loss: float) -> None:
+        self.epochs.update(n - self.epochs.n)
+        self.epochs.set_postfix(loss=f"{loss:.3f}")
+
+    def done(self) -> None:
+        if self.epochs is not None:
+            self.epochs.close()
+            self.epochs = None
+        self.jobs.update(1)
+
+    def write(self, msg: str) -> None:
+        self._tqdm.write(msg)
+
+    def close(self) -> None:
+        if self.epochs is not None:
+            self.epochs.close()
+        self.jobs.close()
+
+
+def run(cfg: ToyConfig, log=print, out: Path | None = None, progress: bool = False) -> list[dict]:
+    """Every job of the table (``cfg.seeds`` x the models and grids); a job finished before
+    under the same settings (its file in ``out/jobs``) is read, not trained again.
+    ``progress``: tqdm bars (the table's jobs with an ETA, the epochs of the job under way),
+    with the result lines printed above them."""
+    n_jobs = len(cfg.seeds) * (1 + 2 * len(cfg.grids))
+    bars = _Bars(n_jobs) if progress else None
+    if bars is not None:
+        log = bars.write
+    try:
+        return _run(cfg, log, out, bars)
+    finally:
+        if bars is not None:
+            bars.close()
+
+
+def _run(cfg: ToyConfig, log, out: Path | None, bars) -> list[dict]:
     rows = []
     for seed in cfg.seeds:
         train, val = toy_splits(seed, cfg.num_train, cfg.num_val)
@@ -137,13 +191,18 @@ def run(cfg: ToyConfig, log=print, out: Path | None = None) -> list[dict]:
                     log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} finished before: train {row['train_acc']:6.2f} "
                         f"val {row['val_acc']:6.2f}")
             if row is None:
-                log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} training {cfg.epochs} epochs ...")
-                row = train_one(name, grid, train, val, cfg, seed, log)
+                if bars is None:
+                    log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} training {cfg.epochs} epochs ...")
+                else:
+                    bars.start(f"seed {seed} {name} grid {grid or '-'}", cfg.epochs)
+                row = train_one(name, grid, train, val, cfg, seed, log, None if bars is None else bars.epoch)
                 if path is not None:
                     path.parent.mkdir(parents=True, exist_ok=True)
                     _write_atomic(path, json.dumps({"key": key, "row": row}, indent=2) + "\n")
                 log(f"seed {seed} {name:14s} grid {grid or '-'!s:5s} train {row['train_acc']:6.2f} "
                     f"val {row['val_acc']:6.2f} ({row['seconds']:.1f} s)")
+            if bars is not None:
+                bars.done()
             rows.append(row)
     return rows
 
@@ -208,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=None, help="epochs per model (overrides the mode)")
     ap.add_argument("--grids", default=None, help="comma-separated grid sizes (default: the paper's six)")
     ap.add_argument("--out", default="runs/toy", help="output folder (default: runs/toy)")
+    ap.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
+                    help="progress bars (auto: when the terminal shows them; never: a line every quarter of the epochs)")
     args = ap.parse_args(argv)
     cfg = ToyConfig(seeds=(0, 1, 2), epochs=40) if args.full else ToyConfig()
     if args.seeds:
@@ -217,7 +278,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.grids:
         cfg.grids = tuple(float(g) for g in args.grids.split(","))
     t0 = time.perf_counter()
-    rows = run(cfg, log=lambda m: print(m, flush=True), out=Path(args.out))
+    bars = args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty())
+    rows = run(cfg, log=lambda m: print(m, flush=True), out=Path(args.out), progress=bars)
     print()
     print(table(rows, cfg.grids))
     save(rows, cfg, Path(args.out))

@@ -1,0 +1,109 @@
+"""Command-line interface: ``meteornet <verb> ...``.
+
+``train`` / ``eval`` / ``predict`` / ``show`` / ``export`` run the engine
+(:mod:`meteornet.cli.run_commands`); ``data``, ``presets``, ``runs`` and ``info`` the rest
+(:mod:`meteornet.cli.other_commands`); ``reproduce`` the paper's tables; ``bench`` the side-by-side
+benchmarks. :mod:`meteornet.cli.parser` builds the argument parser. Under
+``torchrun --nproc_per_node=N -m meteornet train ...`` training uses DDP.
+
+Every verb either works or stops with one line that names what is wrong (exit 1), and Ctrl-C
+stops it with one line saying what is kept (exit 130).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .parser import build_parser, parse
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = parse(build_parser(), argv)
+    if args.verb in ("bench", "reproduce", "train", "eval", "predict"):
+        from ..utils import tune_malloc
+
+        tune_malloc()
+    try:
+        return _dispatch(args)
+    except KeyboardInterrupt as stop:
+        from ..engine.trainer import TrainingInterrupted
+
+        if isinstance(stop, TrainingInterrupted):  # last.pt saved
+            msg = str(stop)
+        elif args.verb == "train":  # a second Ctrl-C: stopped at once
+            msg = "stopped at once; the last checkpoint written before is kept (resume with --resume)"
+        else:
+            msg = INTERRUPTED.get(args.verb, "interrupted; nothing is half-written")
+        print(f"meteornet {args.verb}: {msg}", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, OSError) as err:
+        from ..config import ConfigError
+        from ..engine.run_folder import RunFolderBusy
+        from ..engine.trainer import NonFiniteLossError
+
+        if isinstance(err, OSError) and not isinstance(err, (FileNotFoundError, FileExistsError)):
+            # a path that cannot be written or read (permissions, a read-only or full disk)
+            where = f" {err.filename}" if getattr(err, "filename", None) else ""
+            print(f"meteornet {args.verb}: error: cannot use{where}: {err.strerror or err}", file=sys.stderr)
+            return 1
+        if isinstance(err, (ConfigError, NonFiniteLossError, RunFolderBusy, FileNotFoundError, FileExistsError)) or type(err) is ValueError:
+            print(f"meteornet {args.verb}: error: {err}", file=sys.stderr)
+            return 1
+        raise
+
+
+#: what Ctrl-C leaves behind, per verb (every output is written atomically at its end)
+INTERRUPTED = {
+    "eval": "interrupted; nothing written",
+    "predict": "interrupted; no output written (outputs are written whole at the end)",
+    "export": "interrupted; nothing written (the file is written whole at the end)",
+    "show": "interrupted; nothing written",
+    "data": "interrupted; every file written so far is complete, none half-written: run the same command again "
+            "to go on (existing outputs are kept)",
+    "reproduce": "interrupted; every run and table written so far is complete, none half-written",
+    "bench": "interrupted",
+}
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    from . import other_commands, run_commands
+
+    if getattr(args, "device", None) and args.verb in ("eval", "predict", "show", "train", "data"):
+        from ..engine.build import resolve_device
+
+        resolve_device(args.device, "--device")  # refused by the option's name before any work
+    if args.verb == "train":
+        return run_commands.train(args)
+    if args.verb == "eval":
+        return run_commands.evaluate(args)
+    if args.verb == "predict":
+        return run_commands.predict(args)
+    if args.verb == "data":
+        return other_commands.data(args)
+    if args.verb == "export":
+        return run_commands.export(args)
+    if args.verb == "show":
+        return run_commands.show(args)
+    if args.verb == "presets":
+        return other_commands.presets(args)
+    if args.verb == "runs":
+        return other_commands.runs(args)
+    if args.verb == "bench":
+        from .. import benchmarking
+
+        return benchmarking.main(args.rest)
+    if args.verb == "reproduce":
+        if args.target == "synthetic":
+            from ..reproduce import synthetic
+
+            return synthetic.main(args.rest)
+        if args.target == "flow-ladder":
+            from ..reproduce import flow_ladder
+
+            return flow_ladder.main(args.rest)
+        from ..reproduce import toy
+
+        return toy.main(args.rest)
+    return other_commands.info(args)
