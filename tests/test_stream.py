@@ -119,9 +119,21 @@ def test_predict_stream_from_a_ros2_bag(tmp_path, capsys):
     z = np.load(out)
     assert list(z["frames"]) == [2, 3, 4, 5] and z["timestamps"][0] == pytest.approx(12.000000005)
     assert z["labels_5"].shape == (300,) and z["points_5"].shape == (300, 3)
+    assert str(z["time_source"]) == "recording"
     assert main(["predict", "--stream", "--checkpoint", ckpt, "--input", str(tmp_path / "bag"),
                  "--topic", "/none", "--output", str(out)]) == 1
     assert "has no topic '/none'; topics present: /points (sensor_msgs/msg/PointCloud2)" in capsys.readouterr().err
+    # a folder of frames without times.txt: frame indices as timestamps, flagged and said once
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(4):
+        np.save(frames / f"{i:06d}.npy", (g.random((350, 3)) * 8).astype(np.float32))
+    assert main(["predict", "--stream", "--checkpoint", ckpt, "--input", str(frames), "--output", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert err.count("has no timestamps") == 1 and "time_source = 'frame_index'" in err
+    z = np.load(out)
+    assert str(z["time_source"]) == "frame_index" and z["timestamps"].tolist() == [2.0, 3.0]
+    assert np.isfinite(z["timestamps"]).all()
 
 
 def test_num_points_resamples_frames_of_varying_size():

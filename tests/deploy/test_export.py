@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.deploy import example_inputs, export_onnx, export_program, input_names, load_program
+from meteornet.deploy import OnnxModel, example_inputs, export_onnx, export_program, input_names, load_program
 from meteornet.models import create_model
 
 #: (model, options, points per frame at export): the networks of the paper's three tasks and
@@ -95,6 +95,23 @@ def test_onnx_runtime_equals_pytorch(key, tmp_path):
         x = example_inputs(m, size, seed=size)
         (got,) = session.run(None, {k: v.numpy() for k, v in x.items()})
         np.testing.assert_allclose(got, _eager(m, x).numpy(), rtol=0, atol=1e-4)
+    # OnnxModel: the same outputs, and PyTorch's refusals, which the graph cannot make itself
+    model = OnnxModel(out.path)
+    np.testing.assert_array_equal(model(**x), got)
+    low = model.min_points
+    assert 1 <= low <= n
+    with torch.no_grad():
+        _eager(m, example_inputs(m, low, batch=1))  # PyTorch runs at the minimum
+        if low > 1:
+            with pytest.raises(ValueError):  # and refuses below it, as OnnxModel does
+                _eager(m, example_inputs(m, low - 1, batch=1))
+            with pytest.raises(ValueError, match=f"needs at least {low} points per frame"):
+                model(**example_inputs(m, low - 1, batch=1))
+    bad = dict(x, points=x["points"][..., :2])
+    with pytest.raises(ValueError, match=rf"points must be \(B, {m.num_frames}, N, 3\)"):
+        model(**bad)
+    with pytest.raises(ValueError, match="holds NaN or inf"):
+        model(**dict(x, points=torch.full_like(x["points"], float("nan"))))
 
 
 @pytest.mark.slow
@@ -201,3 +218,22 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
     assert not any(k.startswith("_orig_mod.") for k in state)
     run = load_run(tmp_path / "run" / "best.pt")
     assert run.model(torch.rand(1, 3, 300, 3)).shape == (1, 3, 300, 8)
+
+
+@pytest.mark.slow
+def test_a_program_loads_with_torch_export_load_after_import_meteornet(tmp_path):
+    """``import meteornet`` registers the ops, so plain ``torch.export.load`` resolves
+    ``torch.ops.meteornet.*`` in a fresh process (no meteornet.deploy import)."""
+    import subprocess
+    import sys
+
+    m, n = _model("meteornet_flow")
+    torch.export.save(export_program(m, example_inputs(m, n)), str(tmp_path / "net.pt2"))
+    x = example_inputs(m, n + 13, batch=1, seed=5)
+    torch.save(x, tmp_path / "x.pt")
+    code = ("import sys, torch, meteornet; p = torch.export.load(sys.argv[1]).module(); "
+            "x = torch.load(sys.argv[2]); torch.save(p(**x), sys.argv[3])")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "net.pt2"), str(tmp_path / "x.pt"),
+                        str(tmp_path / "y.pt")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    torch.testing.assert_close(torch.load(tmp_path / "y.pt"), _eager(m, x), rtol=0, atol=1e-5)

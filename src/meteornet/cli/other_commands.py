@@ -113,6 +113,11 @@ def runs(args: argparse.Namespace) -> int:
     from ..engine.run_folder import find_runs
     from ..utils.paths import need_dir
 
+    if args.folder is None:
+        args.folder = "runs"
+        if not os.path.isdir("runs"):
+            print("runs: no run folders yet (meteornet train writes them under runs/)")
+            return 0
     need_dir(args.folder, "folder")
     runs = find_runs(args.folder)
     if not runs:

@@ -122,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("rest", nargs=argparse.REMAINDER, help="options (see `meteornet reproduce toy --help`)")
     sub.add_parser("info", help="versions, threads and backends")
     rn = sub.add_parser("runs", help="list the run folders below a folder: preset, model, epochs, best metric, status")
-    rn.add_argument("folder", nargs="?", default="runs", help="where to look (default: runs)")
+    rn.add_argument("folder", nargs="?", help="where to look (default: runs)")
     return ap
 
 
