@@ -72,7 +72,7 @@ def evaluate(args: argparse.Namespace) -> int:
 
         if not fused_linear_available(torch.bfloat16):
             print("meteornet eval: note: this CPU has no native bfloat16 kernels in oneDNN (they need AVX-512 or AMX): "
-                  "bfloat16 runs emulated, slower than float32 (measured 4-7x on AVX2)", file=sys.stderr)
+                  "bfloat16 runs emulated, 7-9x slower than float32 (MeteorNet-seg-m, measured on an AVX2 CPU)", file=sys.stderr)
     metrics = run_evaluation(model, task, make_loader(ds, args.batch_size or cfg.eval.batch_size or cfg.train.batch_size), dev,
                        bf16=args.bf16)
     protocol = getattr(ds, "protocol", None)
