@@ -70,5 +70,11 @@ def test_the_show_command_draws_a_trained_run(tmp_path, capsys):
     assert Image.open(tmp_path / "s.gif").n_frames == 3
     assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "s.rrd"), "--count", "2"]) == 0
     assert "wrote" in capsys.readouterr().out and (tmp_path / "s.rrd").stat().st_size > 0
-    assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "s.png"), "--index", "2", "--count", "2"]) == 1
+    assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "s.gif"), "--index", "2", "--count", "2"]) == 1
     assert "--index 2 --count 2: the test split has 3 samples" in capsys.readouterr().err
+    # a .png holds one sample: the one --index names, and the message says which
+    assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "q.png"), "--index", "1"]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {tmp_path / 'q.png'} (test sample 1)"
+    assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "r.png"), "--count", "4"]) == 1
+    assert "a .png holds one sample; write a .gif or .rrd for --count 4" in capsys.readouterr().err
+    assert not (tmp_path / "r.png").exists()

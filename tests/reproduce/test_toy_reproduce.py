@@ -37,6 +37,17 @@ def test_cli_writes_the_table(tmp_path, capsys):
     assert not list(out.glob("*.tmp"))
 
 
+def test_progress_bars_show_the_table_and_the_epochs(tmp_path, capsys):
+    out = tmp_path / "toy"
+    assert main(["reproduce", "toy", "--grids", "10", "--epochs", "2", "--seeds", "0", "--out", str(out),
+                 "--progress", "always"]) == 0
+    cap = capsys.readouterr()
+    assert "toy table: 100%" in cap.err and "3/3" in cap.err  # the jobs of the table, with tqdm's ETA
+    assert "seed 0 faf_toy grid 10.0" in cap.err and "epoch" in cap.err and "loss=" in cap.err
+    assert any(ln.startswith("seed 0 meteornet_toy ") and " train " in ln for ln in cap.out.splitlines())  # results above the bars
+    assert "| grid size |" in cap.out
+
+
 @pytest.mark.slow
 def test_finished_jobs_are_written_at_once_and_skipped_on_a_rerun(tmp_path, capsys, monkeypatch):
     """An interrupt loses only the job under way: each finished job is on disk, and a rerun
