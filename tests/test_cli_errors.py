@@ -9,14 +9,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
-from meteornet.engine.checkpoint import save_checkpoint
-from meteornet.engine.trainer import build_model
-
-from .engine.helpers import TINY, tiny_config, tiny_overrides
+from .engine.helpers import TINY, tiny_overrides, untrained_checkpoint
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
@@ -37,17 +33,7 @@ def one_line(r: subprocess.CompletedProcess, rc: int = 1) -> str:
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
-    root = tmp_path_factory.mktemp("cli")
-    torch.manual_seed(0)
-    cfg = tiny_config("seg", root / "run")
-    path = root / "seg.pt"
-    save_checkpoint(path, model=build_model(cfg), config=cfg, epoch=1, step=0)
-    frames = []
-    for t in range(3):
-        f = root / f"f{t}.npy"
-        np.save(f, np.random.default_rng(t).uniform(-3, 3, (64, 3)).astype(np.float32))
-        frames.append(f)
-    return path, frames
+    return untrained_checkpoint(tmp_path_factory.mktemp("cli"))
 
 
 def test_devices_are_named_as_the_user_wrote_them(tmp_path, ckpt):

@@ -4,27 +4,16 @@ written, options that cannot apply, counts out of range."""
 
 import numpy as np
 import pytest
-import torch
 
 from meteornet.cli import main
-from meteornet.engine.checkpoint import save_checkpoint
-from meteornet.engine.trainer import build_model
 
-from .engine.helpers import tiny_config
+from .engine.helpers import untrained_checkpoint
 
 
 @pytest.fixture
 def ckpt(tmp_path):
-    torch.manual_seed(0)
-    cfg = tiny_config("seg", tmp_path / "run")
-    path = tmp_path / "seg.pt"
-    save_checkpoint(path, model=build_model(cfg), config=cfg, epoch=1, step=0)
-    frames = []
-    for t in range(3):
-        f = tmp_path / f"f{t}.npy"
-        np.save(f, np.random.default_rng(t).uniform(-3, 3, (64, 3)).astype(np.float32))
-        frames.append(str(f))
-    return path, frames
+    path, frames = untrained_checkpoint(tmp_path)
+    return path, [str(f) for f in frames]
 
 
 def _err(capsys):

@@ -44,3 +44,23 @@ def weights(path: Path) -> dict[str, torch.Tensor]:
 
 def same_weights(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def untrained_checkpoint(root: Path, frames: int = 3) -> tuple[Path, list[Path]]:
+    """A checkpoint of the tiny seg network with initial weights (enough for the command line's
+    checks) and ``frames`` point files of 64 points, in ``root``."""
+    import numpy as np
+
+    from meteornet.engine.checkpoint import save_checkpoint
+    from meteornet.engine.trainer import build_model
+
+    torch.manual_seed(0)
+    cfg = tiny_config("seg", root / "run")
+    path = root / "seg.pt"
+    save_checkpoint(path, model=build_model(cfg), config=cfg, epoch=1, step=0)
+    files = []
+    for t in range(frames):
+        f = root / f"f{t}.npy"
+        np.save(f, np.random.default_rng(t).uniform(-3, 3, (64, 3)).astype(np.float32))
+        files.append(f)
+    return path, files

@@ -74,36 +74,15 @@ def _dispatch(args: argparse.Namespace) -> int:
         from ..engine.build import resolve_device
 
         resolve_device(args.device, "--device")  # refused by the option's name before any work
-    if args.verb == "train":
-        return run_commands.train(args)
-    if args.verb == "eval":
-        return run_commands.evaluate(args)
-    if args.verb == "predict":
-        return run_commands.predict(args)
-    if args.verb == "data":
-        return other_commands.data(args)
-    if args.verb == "export":
-        return run_commands.export(args)
-    if args.verb == "show":
-        return run_commands.show(args)
-    if args.verb == "presets":
-        return other_commands.presets(args)
-    if args.verb == "runs":
-        return other_commands.runs(args)
+    verbs = {"train": run_commands.train, "eval": run_commands.evaluate, "predict": run_commands.predict,
+             "export": run_commands.export, "show": run_commands.show, "data": other_commands.data,
+             "presets": other_commands.presets, "runs": other_commands.runs, "info": other_commands.info}
+    if args.verb in verbs:
+        return verbs[args.verb](args)
     if args.verb == "bench":
         from .. import benchmarking
 
         return benchmarking.main(args.rest)
-    if args.verb == "reproduce":
-        if args.target == "synthetic":
-            from ..reproduce import synthetic
+    from ..reproduce import flow_ladder, synthetic, toy  # reproduce
 
-            return synthetic.main(args.rest)
-        if args.target == "flow-ladder":
-            from ..reproduce import flow_ladder
-
-            return flow_ladder.main(args.rest)
-        from ..reproduce import toy
-
-        return toy.main(args.rest)
-    return other_commands.info(args)
+    return {"synthetic": synthetic, "flow-ladder": flow_ladder, "toy": toy}[args.target].main(args.rest)

@@ -44,6 +44,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
                    "bag, an MCAP file): push its frames one by one, an output per window (.npz)")
     p.add_argument("--topic", help="--stream from a bag / MCAP file: the sensor_msgs/PointCloud2 topic (default: the only one)")
+    p.add_argument("--bin-fields", choices=("kitti", "nuscenes", "lyft", "xyz"),
+                   help="the columns of raw .bin frames: kitti (x, y, z, reflectance: the default), nuscenes / lyft "
+                        "(x, y, z, intensity, ring), xyz; without it nuScenes' LIDAR_TOP/*.pcd.bin are read as nuscenes "
+                        "and a file whose values do not fit KITTI's is refused, naming the layouts that fit")
+    p.add_argument("--metadata", help="--stream from an Ouster .pcap: its sensor metadata json (default: the one beside it)")
+    p.add_argument("--keep-invalid", action="store_true", help="--stream: keep points with NaN / inf coordinates or at the "
+                   "origin (a sensor's 'no return'), which are otherwise dropped and counted")
+    p.add_argument("--normalize-intensity", action="store_true", help="--stream: intensity divided by the sensor's range "
+                   "(e.g. 255), to 0..1 as KITTI's reflectance")
     w = sub.add_parser("show", help="pictures of a run's predictions on its data: a Rerun recording (.rrd) or PNG / GIF")
     w.add_argument("--checkpoint", required=True, help="a checkpoint of a seg or flow run (e.g. runs/NAME/best.pt)")
     w.add_argument("--output", required=True, help=".rrd (open with `rerun FILE`), .png (one sample) or .gif (every sample)")

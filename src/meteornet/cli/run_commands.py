@@ -140,21 +140,26 @@ def predict(args: argparse.Namespace) -> int:
     from ..utils.paths import need_file, output_file
 
     if args.stream:
-        from ..engine.predict import predict_stream
+        from ..engine.predict_stream import predict_stream
 
         output_file(args.output, "--output", (".npz",))
         if len(args.input) != 1:
-            raise ValueError("--stream reads one recording: --input FOLDER | FILE.bag | FILE.mcap | ROS2_BAG_FOLDER")
+            raise ValueError("--stream reads one recording: --input FOLDER | FILE.bag | FILE.mcap | ROS2_BAG_FOLDER | "
+                             "FILE.osf | FILE.pcap | ARGOVERSE2_LOG")
         if args.backward_flow or args.flow_checkpoint:
             raise ValueError("--stream takes no backward flow (direct-grouping models only)")
         if args.num_points is not None and args.num_points < 1:
             raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
         r = predict_stream(args.checkpoint, args.input[0], args.output, topic=args.topic, num_points=args.num_points,
-                           device=args.device)
-        if r.get("note"):
-            print(f"meteornet predict: note: {r['note']}", file=sys.stderr)
+                           device=args.device, layout=args.bin_fields, metadata=args.metadata,
+                           keep_invalid=args.keep_invalid, normalize_intensity=args.normalize_intensity)
+        for note in r.get("notes") or []:
+            print(f"meteornet predict: note: {note}", file=sys.stderr)
         print(f"{r['windows']} windows -> {r['output']} (reused per frame: {r['rule']})")
         return 0
+    for opt in ("metadata", "keep_invalid", "normalize_intensity"):
+        if getattr(args, opt):
+            raise ValueError(f"--{opt.replace('_', '-')} applies with --stream")
     if args.topic:
         raise ValueError("--topic applies with --stream")
     output_file(args.output, "--output", (".npz", ".ply"))
@@ -164,7 +169,7 @@ def predict(args: argparse.Namespace) -> int:
         need_file(f, "--input" if f in args.input else "--backward-flow")
 
     out = predict_files(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
-                  backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint)
+                        backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint, layout=args.bin_fields)
     if str(args.output).lower().endswith(".ply"):
         flow = "flow" in out
         n = len(out["points"] if flow else out["labels"])

@@ -3,7 +3,8 @@
 ``read_points(path)`` returns float32 xyz: ``(N, 3)`` for a frame, or ``(T, N, 3)`` when
 an ``.npy`` / ``.npz`` holds a whole sequence. Formats: ``.npy`` (``(N, >=3)`` or ``(T, N,
 >=3)``, the first three columns are xyz), ``.npz`` (key ``points``, else ``pc``, ``pos1``
-or ``points1``), KITTI Velodyne ``.bin`` (float32 x, y, z, reflectance), whitespace or
+or ``points1``), raw float32 ``.bin`` (KITTI's x, y, z, reflectance by default; nuScenes /
+Lyft's x, y, z, intensity, ring with ``layout="nuscenes"``: :mod:`meteornet.data.bin_layouts`), whitespace or
 comma separated ``.txt`` / ``.xyz`` / ``.csv``, and with the ``[io]`` extra ``.ply``
 (plyfile), ``.pcd`` (pypcd4) and ``.las`` (laspy, scaled coordinates).
 
@@ -79,7 +80,9 @@ def refuse_other_format(p: Path) -> None:
                              f"{magic!r}); give it its own suffix")
 
 
-def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
+def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None = None) -> np.ndarray:
+    """See the module doc; ``layout``: the columns of a raw ``.bin``
+    (:mod:`meteornet.data.bin_layouts`: kitti, the default, nuscenes, xyz)."""
     p = Path(path)
     if channels < 0:
         raise ValueError(f"channels must be >= 0, got {channels}")
@@ -103,11 +106,10 @@ def read_points(path: str | os.PathLike, channels: int = 0) -> np.ndarray:
                     if feats.shape[:-1] != arr.shape[:-1] or feats.ndim != arr.ndim:
                         raise ValueError(f"{p}: {fkey} {feats.shape} does not match {key} {arr.shape} point for point")
         elif ext == ".bin":
-            refuse_other_format(p)
-            raw = np.fromfile(p, dtype="<f4")
-            if raw.size % 4:
-                raise ValueError(f"{p}: a KITTI .bin holds float32 x4 per point; {raw.size} floats is not a multiple of 4")
-            arr = raw.reshape(-1, 4)
+            from .bin_layouts import read_bin
+
+            xyz, extra, _ = read_bin(p, layout)
+            arr = np.concatenate([xyz, *(c[:, None] for c in extra.values())], 1)
         elif ext in (".txt", ".xyz", ".csv"):
             arr = np.loadtxt(p, delimiter="," if ext == ".csv" else None, ndmin=2)
         elif ext == ".ply":

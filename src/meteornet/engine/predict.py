@@ -1,7 +1,7 @@
 """``meteornet predict``: run a trained checkpoint on point files a user brings.
 
 Input: one file per frame, oldest first (``.npy`` ``(N, 3+)``, ``.npz`` with ``points``,
-KITTI ``.bin`` float32 x4, ``.ply`` / ``.pcd`` / ``.las`` through :mod:`meteornet.data.io`
+raw ``.bin`` of a known layout (KITTI's float32 x4 by default), ``.ply`` / ``.pcd`` / ``.las`` through :mod:`meteornet.data.io`
 when available), or a single ``.npy`` / ``.npz`` holding a whole sequence ``(T, N, 3)``.
 Each frame is resampled to the checkpoint's points per frame (without replacement, or all
 points plus a random remainder when it has fewer, as the MSRAction3D loader), the model
@@ -25,13 +25,14 @@ from ..utils.atomic import atomic_savez
 from .run import load_run
 
 
-def read_frames(paths: list[str | os.PathLike], channels: int = 0) -> list[np.ndarray]:
-    """Frames ``(N_t, 3 + channels)`` float32 in the given order (see the module docstring)."""
+def read_frames(paths: list[str | os.PathLike], channels: int = 0, layout: str | None = None) -> list[np.ndarray]:
+    """Frames ``(N_t, 3 + channels)`` float32 in the given order (see the module docstring);
+    ``layout``: the columns of raw ``.bin`` files (:mod:`meteornet.data.bin_layouts`)."""
     from ..data.io import read_points
 
     frames: list[tuple[str, np.ndarray]] = []
     for p in paths:
-        arr = read_points(p, channels)
+        arr = read_points(p, channels, layout)
         if arr.ndim == 3:
             if len(paths) != 1:
                 raise ValueError(f"{p} holds a whole sequence {arr.shape}; give it alone, not with other files")
@@ -119,7 +120,7 @@ def _load_flow_model(checkpoint: str | os.PathLike, device: str) -> _Loaded:
 
 def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.PathLike, *, num_points: int | None = None,
             device: str = "auto", seed: int = 0, backward_flow: list[str] | None = None,
-            flow_checkpoint: str | os.PathLike | None = None) -> dict[str, Any]:
+            flow_checkpoint: str | os.PathLike | None = None, layout: str | None = None) -> dict[str, Any]:
     """Run ``checkpoint`` on the frames in ``inputs`` and write its predictions to ``output``.
 
     A model with ``in_channels = C > 0`` reads C feature channels per point from the frames
@@ -129,7 +130,8 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     inverse of what it predicts): either ``backward_flow`` files, one ``(N_t, 3)`` ``.npy`` /
     ``.npz`` (key ``backward_flow``) per such frame, oldest first, or ``flow_checkpoint``, a
     two-frame scene-flow model that estimates them (written to the output as
-    ``backward_flow_<t>``), as the paper does for Synthia."""
+    ``backward_flow_<t>``), as the paper does for Synthia. ``layout``: the columns of raw
+    ``.bin`` inputs (:mod:`meteornet.data.bin_layouts`)."""
     from pathlib import Path
 
     from ..data.io import read_vectors, write_ply
@@ -155,7 +157,7 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         if flow_checkpoint:
             flow_model = _load_flow_model(flow_checkpoint, device)
     channels = max(main.channels, flow_model.channels if flow_model else 0)
-    frames = read_frames(inputs, channels)
+    frames = read_frames(inputs, channels, layout)
     if len(frames) != T:
         raise ValueError(f"{checkpoint} was trained on {T} frame(s); got {len(frames)} frame(s) from {len(inputs)} file(s)")
     rng = np.random.Generator(np.random.PCG64(seed))
@@ -282,72 +284,3 @@ def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike
     if bar is not None:
         bar.close()
     return counts
-
-
-def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, output: str | os.PathLike, *,
-                   topic: str | None = None, num_points: int | None = None, device: str = "auto", seed: int = 0,
-                   limit: int | None = None) -> dict[str, Any]:
-    """``meteornet predict --stream``: push the frames of a recording (a folder of frames, a
-    ROS bag, an MCAP file: :func:`meteornet.sources.open_source`) one by one through
-    :class:`meteornet.stream.Stream` and write, for every full window, the output at the
-    points the network saw: segmentation ``labels_<i>`` / ``points_<i>`` (the newest frame),
-    scene flow ``flow_<i>`` / ``points_<i>`` (the reference frame), classification
-    ``logits_<i>``; ``frames`` and ``timestamps`` of those windows (``time_source``: ``recording``,
-    or ``frame_index`` where the recording has no timestamps and ``timestamps`` holds the frame
-    indices; the returned ``note`` then says so). Each frame is resampled
-    once to the network's points per frame. Direct-grouping networks only (a sensor gives no
-    backward flow)."""
-    from ..sources import open_source
-    from ..stream import Stream
-
-    main = _Loaded(checkpoint, device, num_points)
-    if main.chained:
-        raise ValueError(f"{checkpoint} uses chained-flow grouping, which needs every frame's backward flow; a recording "
-                         "gives points only: stream a direct-grouping model")
-    if main.channels > 1:
-        raise ValueError(f"{checkpoint} takes {main.channels} feature channels per point; a recording gives at most "
-                         "intensity (1 channel)")
-    src = open_source(source, topic)
-    stream = Stream(main.model, device=main.device, num_points=main.num_points, seed=seed)  # resamples each frame once
-    result: dict[str, np.ndarray] = {}
-    frames, stamps = [], []
-    for fr in src:
-        if limit is not None and fr.index >= limit:
-            break
-        if len(fr.points) == 0:
-            raise ValueError(f"{source}: frame {fr.index} (timestamp {fr.timestamp}) holds no points")
-        if not np.isfinite(fr.points).all():
-            raise ValueError(f"{source}: frame {fr.index} holds NaN or inf coordinates")
-        feats = None
-        if main.channels:
-            if fr.intensity is None:
-                raise ValueError(f"{checkpoint} takes 1 feature channel (intensity); frame {fr.index} of {source} has none")
-            feats = fr.intensity[:, None]
-        out = stream.push(fr.points, features=feats, timestamp=fr.timestamp)
-        if out is None:
-            continue
-        i = fr.index
-        if out.labels is not None:
-            result[f"labels_{i}"] = out.labels.cpu().numpy()
-            result[f"points_{i}"] = out.points.cpu().numpy()
-        elif out.reference is not None:
-            result[f"flow_{i}"] = out.output.cpu().numpy()
-            result[f"points_{i}"] = out.points.cpu().numpy()
-        else:
-            result[f"logits_{i}"] = out.output.cpu().numpy()
-        frames.append(i)
-        stamps.append(fr.timestamp)
-    if not frames:
-        raise ValueError(f"{source}: fewer frames than the {main.num_frames} of one window")
-    result["frames"] = np.array(frames)
-    note = None
-    if any(t is None for t in stamps):  # e.g. a folder of frames without times.txt
-        result["timestamps"] = np.array(frames, dtype=np.float64)
-        result["time_source"] = np.array("frame_index")
-        note = (f"{source} has no timestamps (a folder of frames needs a times.txt): the output's timestamps are frame "
-                "indices (time_source = 'frame_index')")
-    else:
-        result["timestamps"] = np.array(stamps, dtype=np.float64)
-        result["time_source"] = np.array("recording")
-    atomic_savez(output, **result)
-    return {"windows": len(frames), "output": str(output), "rule": stream.rule, "note": note}

@@ -1,91 +1,35 @@
-"""Sequence sources: the frames of a recording, in order, with their timestamps.
-
-* :class:`FolderSource`: a folder of one file per frame (KITTI velodyne ``.bin``, ``.pcd``,
-  ``.ply``, ``.npy``, ``.npz``, ``.txt``), in name order; timestamps from a KITTI
-  ``times.txt`` (in the folder or its parent, one line per frame) when there is one.
-* :class:`BagSource`: ``sensor_msgs/PointCloud2`` messages of one topic of a ROS 1 bag
-  (``.bag``), a ROS 2 bag (its folder, SQLite3 or MCAP storage) or a bare MCAP file
-  (``.mcap``, ROS 2 CDR messages): read with the pure-Python ``rosbags`` and ``mcap``
-  libraries. Fields ``x``, ``y``, ``z`` and, when present, ``intensity``, of any numeric
-  type, at any offset and point step (padding), little or big endian; points with a NaN
-  coordinate (``is_dense: false`` clouds) are dropped. Timestamps: the message header's stamp.
-
-Every frame is a :class:`Frame`; :func:`open_source` picks the reader from the path.
-"""
+"""ROS 1 / ROS 2 bags and MCAP files of ``sensor_msgs/PointCloud2`` (:class:`BagSource`),
+read with the pure-Python ``rosbags`` and ``mcap`` libraries (the ``[sensors]`` extra). Fields
+``x``, ``y``, ``z`` and, when present, ``intensity``, of any numeric type, at any offset and
+point step (padding), little or big endian. Timestamps: the message header's stamp."""
 
 from __future__ import annotations
 
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-POINT_SUFFIXES = (".bin", ".pcd", ".ply", ".npy", ".npz", ".txt")
+from . import Source, invalid_mask
+
 POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
 #: sensor_msgs/PointField datatypes
 _DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+#: message types of raw LiDAR packets (a driver turns them into PointCloud2)
+PACKET_TYPES = ("velodyne_msgs/msg/VelodyneScan", "velodyne_msgs/VelodyneScan", "pandar_msgs/msg/PandarScan",
+                "pandar_msgs/PandarScan", "nebula_msgs/msg/NebulaPackets", "ouster_sensor_msgs/msg/PacketMsg",
+                "ouster_msgs/msg/PacketMsg", "hesai_msgs/msg/PandarScan")
 
 
-@dataclass
-class Frame:
-    """One frame: ``points (N, 3)`` float32, ``intensity (N,)`` float32 or None, ``timestamp``
-    in seconds (None when the source has none), ``index`` in the source."""
-
-    points: np.ndarray
-    timestamp: float | None
-    index: int
-    intensity: np.ndarray | None = None
+def _is_packets(msgtype: str) -> bool:
+    return msgtype in PACKET_TYPES or msgtype.endswith(("Scan", "Packets", "PacketMsg")) and "sensor_msgs" not in msgtype
 
 
-class FolderSource:
-    """The point files of ``folder`` (suffixes :data:`POINT_SUFFIXES`, one kind per folder)
-    in name order."""
-
-    def __init__(self, folder: str | os.PathLike):
-        self.folder = Path(folder)
-        if not self.folder.is_dir():
-            raise FileNotFoundError(f"{self.folder} is not a folder of point files")
-        files = sorted(p for p in self.folder.iterdir() if p.is_file() and p.suffix.lower() in POINT_SUFFIXES)
-        kinds = sorted({p.suffix.lower() for p in files})
-        if not files:
-            raise ValueError(f"{self.folder} holds no point files ({' '.join(POINT_SUFFIXES)})")
-        if len(kinds) > 1:
-            raise ValueError(f"{self.folder} mixes point files of kinds {', '.join(kinds)}: keep one kind per sequence")
-        self.files = files
-        self.times = self._times()
-
-    def _times(self) -> list[float] | None:
-        for f in (self.folder / "times.txt", self.folder.parent / "times.txt"):
-            if f.is_file():
-                t = np.loadtxt(f, ndmin=1)
-                if len(t) != len(self.files):
-                    raise ValueError(f"{f} has {len(t)} timestamps for the {len(self.files)} frames of {self.folder}")
-                return [float(x) for x in t]
-        return None
-
-    def __len__(self) -> int:
-        return len(self.files)
-
-    def __iter__(self) -> Iterator[Frame]:
-        from .data.io import read_points
-
-        for i, f in enumerate(self.files):
-            intensity = None
-            if f.suffix.lower() == ".bin":  # KITTI: x, y, z, reflectance
-                raw = read_points(f, channels=1)
-                pts, intensity = raw[:, :3], np.ascontiguousarray(raw[:, 3])
-            else:
-                pts = read_points(f)
-            if pts.ndim != 2:
-                raise ValueError(f"{f}: one frame (N, 3) per file expected, got shape {pts.shape}")
-            yield Frame(pts, None if self.times is None else self.times[i], i, intensity)
-
-
-def decode_pointcloud2(msg, where: str = "message") -> tuple[np.ndarray, np.ndarray | None]:
+def decode_pointcloud2(msg, where: str = "message", keep_invalid: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
     """``(points (N, 3) float32, intensity (N,) or None)`` of a ``sensor_msgs/PointCloud2``
-    (any object with its fields); errors name ``where``."""
+    (any object with its fields); errors name ``where``. Invalid points (NaN or inf, or at the
+    origin: :func:`meteornet.sources.invalid_mask`) are dropped unless ``keep_invalid``."""
     fields = {f.name: f for f in msg.fields}
     missing = [k for k in ("x", "y", "z") if k not in fields]
     if missing:
@@ -122,7 +66,7 @@ def decode_pointcloud2(msg, where: str = "message") -> tuple[np.ndarray, np.ndar
     rec = data[: n * step].view(dt)
     pts = np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float32)
     inten = rec["intensity"].astype(np.float32) if "intensity" in names else None
-    keep = np.isfinite(pts).all(axis=1)
+    keep = ~invalid_mask(pts) if not keep_invalid else np.ones(len(pts), bool)
     if not keep.all():
         pts = pts[keep]
         inten = None if inten is None else inten[keep]
@@ -143,17 +87,28 @@ def _stamp(msg, fallback_ns: int) -> float:
     return fallback_ns * 1e-9
 
 
-class BagSource:
+class BagSource(Source):
     """The ``sensor_msgs/PointCloud2`` messages of ``topic`` (default: the only such topic)
-    in a ROS 1 bag, a ROS 2 bag folder or an MCAP file, in log-time order."""
+    in a ROS 1 bag, a ROS 2 bag folder or an MCAP file, in log-time order. A ROS 2 bag that
+    stores no message definitions (the Humble era and before) is read with rosbags' typestore
+    of its ``ros_distro`` (metadata.yaml), else Humble's; a topic of raw sensor packets is
+    refused, saying that the driver converts them to PointCloud2."""
 
-    def __init__(self, path: str | os.PathLike, topic: str | None = None):
+    def __init__(self, path: str | os.PathLike, topic: str | None = None, **kw):
+        super().__init__(**kw)
         self.path = Path(path)
         if not self.path.exists():
             raise FileNotFoundError(f"{self.path} does not exist")
         self.kind = "mcap" if self.path.is_file() and self.path.suffix.lower() == ".mcap" else "rosbags"
         topics = self._topics()
         clouds = sorted(t for t, ty in topics.items() if ty in POINTCLOUD2)
+        packets = sorted(t for t, ty in topics.items() if _is_packets(ty))
+        if topic is None and not clouds and packets:
+            topic = packets[0]
+        if topic in packets:
+            raise ValueError(f"{self.path}: topic {topic} carries {topics[topic]}: raw sensor packets, not points; "
+                             "convert them to sensor_msgs/PointCloud2 with the sensor's ROS driver (e.g. "
+                             "velodyne_pointcloud, nebula, ouster-ros) and record that topic")
         if topic is None:
             if len(clouds) != 1:
                 raise ValueError(f"{self.path}: {'no' if not clouds else len(clouds)} sensor_msgs/PointCloud2 topics "
@@ -178,9 +133,7 @@ class BagSource:
                 if summary is None:
                     raise ValueError(f"{self.path}: an MCAP file without a summary section (truncated?)")
                 return {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-            from rosbags.highlevel import AnyReader
-
-            with AnyReader([self.path]) as reader:
+            with self._reader() as reader:
                 return {c.topic: c.msgtype for c in reader.connections}
         except ValueError:
             raise
@@ -188,6 +141,29 @@ class BagSource:
             first = (str(e).strip().splitlines() or [type(e).__name__])[0]
             raise ValueError(f"{self.path} cannot be read as {'an MCAP file' if self.kind == 'mcap' else 'a bag'} "
                              f"({type(e).__name__}: {first})") from None
+
+    def _reader(self):
+        from rosbags.highlevel import AnyReader
+
+        return AnyReader([self.path], default_typestore=self._typestore())
+
+    def _typestore(self):
+        """rosbags' typestore for bags without message definitions: the bag's ROS 2
+        distribution (``ros_distro`` in metadata.yaml, rosbag2 >= Jazzy), else Humble's."""
+        from rosbags.typesys import Stores, get_typestore
+
+        distro = None
+        meta = self.path / "metadata.yaml" if self.path.is_dir() else None
+        if meta is not None and meta.is_file():
+            import yaml
+
+            try:
+                info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {})
+                distro = str(info.get("ros_distro") or "").upper() or None
+            except yaml.YAMLError:
+                distro = None
+        store = getattr(Stores, f"ROS2_{distro}", None) if distro else None
+        return get_typestore(store or Stores.ROS2_HUMBLE)
 
     def _check_magic(self) -> None:
         """A file whose first bytes are not its suffix's format is refused by name."""
@@ -218,9 +194,7 @@ class BagSource:
                         raise ValueError(f"{self.path}: message {i} of {self.topic} is not a valid PointCloud2 ({e})") from None
                     yield msg, message.log_time
             return
-        from rosbags.highlevel import AnyReader
-
-        with AnyReader([self.path]) as reader:
+        with self._reader() as reader:
             conns = [c for c in reader.connections if c.topic == self.topic]
             for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
                 try:
@@ -229,20 +203,7 @@ class BagSource:
                     raise ValueError(f"{self.path}: message {i} of {self.topic} is not a valid PointCloud2 ({e})") from None
                 yield msg, t
 
-    def __iter__(self) -> Iterator[Frame]:
+    def _frames(self) -> Iterator[tuple[np.ndarray, np.ndarray | None, float | None]]:
         for i, (msg, t) in enumerate(self._raw()):
-            pts, inten = decode_pointcloud2(msg, f"{self.path}: message {i} of {self.topic}")
-            yield Frame(pts, _stamp(msg, t), i, inten)
-
-
-def open_source(path: str | os.PathLike, topic: str | None = None):
-    """A :class:`BagSource` for ``.bag`` / ``.mcap`` files and ROS 2 bag folders (with a
-    ``metadata.yaml``), else a :class:`FolderSource`."""
-    p = Path(path)
-    if p.is_file() and p.suffix.lower() in (".bag", ".mcap"):
-        return BagSource(p, topic)
-    if p.is_dir() and (p / "metadata.yaml").is_file():
-        return BagSource(p, topic)
-    if topic is not None:
-        raise ValueError(f"topic= applies to bags and MCAP files; {p} is read as a folder of point files")
-    return FolderSource(p)
+            pts, inten = decode_pointcloud2(msg, f"{self.path}: message {i} of {self.topic}", keep_invalid=True)
+            yield pts, inten, _stamp(msg, t)

@@ -1,0 +1,123 @@
+"""``meteornet predict --stream``: a recording's frames pushed one by one through
+:class:`meteornet.stream.Stream`, an output per window, carried back to every point of the frame."""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch
+
+from .. import ops
+from ..utils.atomic import atomic_savez
+from .predict import _Loaded
+
+
+def _to_all_points(out, frame_points: np.ndarray, device: torch.device) -> np.ndarray:
+    """The window's per-point output at every point of its frame: segmentation labels of the
+    nearest point the network saw, scene flow by inverse-distance weighting of the 3 nearest
+    (as ``meteornet predict`` does)."""
+    q = torch.from_numpy(np.ascontiguousarray(frame_points, dtype=np.float32)).unsqueeze(0).to(device)
+    seen = out.points.unsqueeze(0).to(device)
+    with torch.no_grad():
+        if out.labels is not None:
+            nn1 = ops.knn(q, seen, 1).idx[0, :, 0]
+            return out.labels.to(device)[nn1].cpu().numpy()
+        flow = ops.idw_interpolate(q, seen, out.output.unsqueeze(0).to(device), k=min(3, seen.shape[1]))[0]
+    return flow.cpu().numpy().astype(np.float32)
+
+
+def _push(fr, stream, main, source, checkpoint, recent, result, frames, stamps) -> None:
+    """One frame into the stream; the window's output (if the window is full) into ``result``."""
+    if len(fr.points) == 0:
+        raise ValueError(f"{source}: frame {fr.index} (timestamp {fr.timestamp}) holds no valid points")
+    if not np.isfinite(fr.points).all():  # kept by keep_invalid=True: the network cannot take them
+        raise ValueError(f"{source}: frame {fr.index} holds NaN or inf coordinates (kept by keep_invalid)")
+    feats = None
+    if main.channels:
+        if fr.intensity is None:
+            raise ValueError(f"{checkpoint} takes 1 feature channel (intensity); frame {fr.index} of {source} has none")
+        feats = fr.intensity[:, None]
+    recent.append((fr.index, fr.points))
+    out = stream.push(fr.points, features=feats, timestamp=fr.timestamp)
+    if out is None:
+        return
+    i = fr.index
+    if out.labels is not None or out.reference is not None:
+        k = len(recent) - 1 if out.labels is not None else out.reference
+        idx, pts = recent[k]
+        key = "labels" if out.labels is not None else "flow"
+        result[f"{key}_{i}"] = _to_all_points(out, pts, main.device)
+        result[f"points_{i}"] = np.ascontiguousarray(pts)
+        if key == "flow":
+            result[f"reference_{i}"] = np.asarray(idx)
+    else:
+        result[f"logits_{i}"] = out.output.cpu().numpy()
+    frames.append(i)
+    stamps.append(fr.timestamp)
+
+
+def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, output: str | os.PathLike, *,
+                   topic: str | None = None, num_points: int | None = None, device: str = "auto", seed: int = 0,
+                   limit: int | None = None, layout: str | None = None, metadata: str | os.PathLike | None = None,
+                   keep_invalid: bool = False, normalize_intensity: bool = False) -> dict[str, Any]:
+    """Push the frames of a recording (:func:`meteornet.sources.open_source`: a folder of frames,
+    a ROS bag, an MCAP, OSF or pcap file, an Argoverse 2 log) one by one through
+    :class:`meteornet.stream.Stream` and write, for every full window, the output at *every*
+    point of the frame it belongs to (after the invalid-point policy): segmentation
+    ``labels_<i>`` / ``points_<i>`` (the newest frame; labels of the nearest point the network
+    saw), scene flow ``flow_<i>`` / ``points_<i>`` (the reference frame; 3-NN inverse-distance
+    weighting), classification ``logits_<i>``; ``class_names`` of a segmentation or
+    classification run; ``frames`` and ``timestamps`` of the windows (``time_source``:
+    ``recording``, or ``frame_index`` where the recording has no timestamps and ``timestamps``
+    holds the frame indices; the returned ``note`` then says so). Each frame is resampled once
+    to the network's points per frame. Direct-grouping networks only (a sensor gives no
+    backward flow). ``layout`` / ``metadata`` / ``keep_invalid`` / ``normalize_intensity``: see
+    :func:`meteornet.sources.open_source`."""
+    from ..data.registry import class_names
+    from ..sources import open_source
+    from ..stream import Stream
+
+    main = _Loaded(checkpoint, device, num_points)
+    if main.chained:
+        raise ValueError(f"{checkpoint} uses chained-flow grouping, which needs every frame's backward flow; a recording "
+                         "gives points only: stream a direct-grouping model")
+    if main.channels > 1:
+        raise ValueError(f"{checkpoint} takes {main.channels} feature channels per point; a recording gives at most "
+                         "intensity (1 channel)")
+    src = open_source(source, topic, layout=layout, metadata=metadata, keep_invalid=keep_invalid,
+                      normalize_intensity=normalize_intensity)
+    stream = Stream(main.model, device=main.device, num_points=main.num_points, seed=seed)  # resamples each frame once
+    result: dict[str, np.ndarray] = {}
+    frames, stamps = [], []
+    recent: deque = deque(maxlen=main.num_frames)  # (index, all points) of the window's frames
+    import warnings
+
+    from ..sources import InvalidPointsWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InvalidPointsWarning)  # said once, in the returned notes
+        for fr in src:
+            if limit is not None and fr.index >= limit:
+                break
+            _push(fr, stream, main, source, checkpoint, recent, result, frames, stamps)
+    if not frames:
+        raise ValueError(f"{source}: fewer frames than the {main.num_frames} of one window")
+    result["frames"] = np.array(frames)
+    notes = [n for n in (src.note(),) if n]
+    if any(t is None for t in stamps):  # e.g. a folder of frames without times.txt
+        result["timestamps"] = np.array(frames, dtype=np.float64)
+        result["time_source"] = np.array("frame_index")
+        notes.append(f"{source} has no timestamps (a folder of frames needs a times.txt): the output's timestamps are "
+                     "frame indices (time_source = 'frame_index')")
+    else:
+        result["timestamps"] = np.array(stamps, dtype=np.float64)
+        result["time_source"] = np.array("recording")
+    names = class_names(main.rc.data.name) if main.task.name != "flow" else None
+    if names is not None:
+        result["class_names"] = np.array(names)
+    atomic_savez(output, **result)
+    return {"windows": len(frames), "output": str(output), "rule": stream.rule, "note": "; ".join(notes) or None,
+            "notes": notes}

@@ -1,0 +1,295 @@
+"""Real sensor recordings (tests/data/real/, SOURCES.md there): each reader path on real files,
+and every defect these files showed, each a test on the file that showed it."""
+
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meteornet.data.bin_layouts import read_bin
+from meteornet.data.io import read_points
+from meteornet.sources import FolderSource, InvalidPointsWarning, open_source
+
+REAL = Path(__file__).resolve().parent / "data" / "real"
+OUSTER = REAL / "ouster_os0_10scans"
+MM = REAL / "mmdet3d"
+NUSC = MM / "nuscenes" / "samples" / "LIDAR_TOP" / "n015-2018-08-02-17-16-37+0800__LIDAR_TOP__1533201470948018.pcd.bin"
+LYFT = MM / "lyft" / "lidar" / "host-a017_lidar1_1236118886501000046.bin"
+KITTI = MM / "kitti" / "training" / "velodyne" / "000000.bin"
+SEMKITTI = MM / "semantickitti" / "sequences" / "00" / "velodyne" / "000000.bin"
+
+
+# ----------------------------------------------------------------------------- 1. .bin layouts
+
+def test_nuscenes_bin_is_read_with_its_five_columns_by_its_folder_convention():
+    xyz, extra, layout = read_bin(NUSC)
+    assert layout == "nuscenes" and xyz.shape == (100, 3)
+    assert extra["intensity"].max() == 234 and set(np.unique(extra["ring"])) <= set(range(32))
+    assert np.abs(xyz).max() < 30  # metres, not intensities read as z
+
+
+def test_a_nuscenes_bin_outside_its_folder_is_refused_with_the_layout_that_fits(tmp_path):
+    """The silent misread: 500 floats read as 125 KITTI points, z up to 234."""
+    copy = tmp_path / "frame.bin"
+    shutil.copy(NUSC, copy)
+    with pytest.raises(ValueError, match=r"read as kitti .* its values are not points: .* holds integers 1\.\.255 "
+                                         r".*it reads as nuscenes .*--bin-fields nuscenes"):
+        read_bin(copy)
+    xyz, extra, _ = read_bin(copy, "nuscenes")
+    np.testing.assert_array_equal(xyz, read_bin(NUSC)[0])
+    assert read_points(copy, layout="nuscenes").shape == (100, 3)
+
+
+def test_lyft_bin_needs_its_layout_and_says_so():
+    with pytest.raises(ValueError, match=r"25 floats is not a multiple of 4; it fits nuscenes \(5 floats\)"):
+        read_bin(LYFT)
+    xyz, extra, layout = read_bin(LYFT, "lyft")
+    assert layout == "nuscenes" and xyz.shape == (5, 3) and "ring" in extra
+
+
+@pytest.mark.parametrize("path,n", [(KITTI, 800), (SEMKITTI, 50)])
+def test_kitti_bins_read_as_kitti(path, n):
+    xyz, extra, layout = read_bin(path)
+    assert layout == "kitti" and xyz.shape == (n, 3) and 0 <= extra["intensity"].min() <= extra["intensity"].max() <= 1
+
+
+def test_an_unknown_layout_is_named():
+    with pytest.raises(ValueError, match="unknown .bin layout 'waymo': use one of kitti, nuscenes, xyz"):
+        read_bin(KITTI, "waymo")
+
+
+# ----------------------------------------------------------------------------- 2. ROS 2 bags without definitions
+
+def test_a_humble_bag_of_velodyne_packets_is_refused_by_name():
+    pytest.importorskip("rosbags")
+    with pytest.raises(ValueError, match=r"topic /velodyne_packets carries velodyne_msgs/msg/VelodyneScan: raw sensor "
+                                         r"packets, not points; convert them to sensor_msgs/PointCloud2"):
+        open_source(REAL / "nebula_vlp16_bag")
+
+
+def _ouster_frames():
+    return list(FolderSource(OUSTER / "velodyne"))
+
+
+def _cloud_msg(store, f, ros1=False):
+    """A sensor_msgs/PointCloud2 of a frame (x, y, z, intensity float32), stamped with its time."""
+    T = store.types
+    F = T["sensor_msgs/msg/PointField"]
+    fields = [F(name=k, offset=4 * i, datatype=7, count=1) for i, k in enumerate(("x", "y", "z", "intensity"))]
+    rec = np.concatenate([f.points, f.intensity[:, None]], 1).astype("<f4")
+    sec = int(f.timestamp)
+    hdr = dict(stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((f.timestamp - sec) * 1e9))),
+               frame_id="os_sensor", **({"seq": f.index} if ros1 else {}))
+    return T["sensor_msgs/msg/PointCloud2"](
+        header=T["std_msgs/msg/Header"](**hdr), height=1, width=len(rec), fields=fields, is_bigendian=False,
+        point_step=16, row_step=16 * len(rec), data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=True)
+
+
+def _write_ros2(path, frames, version, storage="SQLITE3"):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with Writer(path, version=max(version, 8), storage_plugin=getattr(StoragePlugin, storage)) as w:
+        c = w.add_connection("/os_cloud_node/points", "sensor_msgs/msg/PointCloud2", typestore=store)
+        for f in frames:
+            w.write(c, int(f.timestamp * 1e9), store.serialize_cdr(_cloud_msg(store, f), "sensor_msgs/msg/PointCloud2"))
+    if version == 5:
+        _as_humble_bag(path)
+
+
+def _as_humble_bag(path):
+    """Rewrite a version-8 SQLite3 bag as rosbag2 of the Humble era writes it (storage version 5,
+    database schema 3): no message definitions, no type hashes, as the real VLP-16 bag beside."""
+    import sqlite3
+
+    import yaml
+
+    db_path = next(path.glob("*.db3"))
+    with sqlite3.connect(db_path) as db:
+        db.execute("DROP TABLE message_definitions")
+        db.execute("ALTER TABLE topics DROP COLUMN type_description_hash")
+        db.execute("DELETE FROM schema")
+        db.execute("INSERT INTO schema VALUES (3, 'humble')")
+        db.execute("DELETE FROM metadata")
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["version"] = 5
+    for k in ("custom_data", "ros_distro"):
+        info.pop(k, None)
+    for t in info["topics_with_message_count"]:
+        t["topic_metadata"].pop("type_description_hash", None)
+        t["topic_metadata"]["offered_qos_profiles"] = ""
+    (path / "metadata.yaml").write_text(yaml.safe_dump(meta))
+
+
+@pytest.mark.parametrize("version,storage", [(5, "SQLITE3"), (9, "SQLITE3"), (9, "MCAP")])
+def test_the_ouster_sequence_through_ros2_bags_of_every_era(tmp_path, version, storage):
+    """Storage version 5 stores no message definitions (Humble and before): read with the
+    default typestore; the points and timestamps equal the folder's."""
+    pytest.importorskip("rosbags")
+    frames = _ouster_frames()
+    _write_ros2(tmp_path / "bag", frames, version, storage)
+    if version == 5:
+        import sqlite3
+
+        with sqlite3.connect(tmp_path / "bag" / "bag.db3") as db:
+            assert "message_definitions" not in {r[0] for r in db.execute("select name from sqlite_master")}
+    got = list(open_source(tmp_path / "bag"))
+    assert len(got) == 10
+    for a, b in zip(got, frames):
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.intensity, b.intensity)
+        assert a.timestamp == pytest.approx(b.timestamp, abs=1e-6)
+
+
+def test_the_ouster_sequence_through_a_ros1_bag_and_an_mcap_file(tmp_path):
+    pytest.importorskip("rosbags")
+    pytest.importorskip("mcap")
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    frames = _ouster_frames()
+    store = get_typestore(Stores.ROS1_NOETIC)
+    with Writer(tmp_path / "drive.bag") as w:
+        c = w.add_connection("/os_cloud_node/points", "sensor_msgs/msg/PointCloud2", typestore=store)
+        for f in frames:
+            w.write(c, int(f.timestamp * 1e9), store.serialize_ros1(_cloud_msg(store, f, ros1=True),
+                                                                    "sensor_msgs/msg/PointCloud2"))
+    _write_ros2(tmp_path / "ros2", frames, 9, "MCAP")
+    mcap = next((tmp_path / "ros2").glob("*.mcap"))
+    for path in (tmp_path / "drive.bag", mcap):
+        got = list(open_source(path))
+        assert len(got) == 10, path
+        for a, b in zip(got, frames):
+            np.testing.assert_array_equal(a.points, b.points)
+            assert a.timestamp == pytest.approx(b.timestamp, abs=1e-6)
+
+
+# ----------------------------------------------------------------------------- 3. invalid points, one policy
+
+def _organised_with_holes(tmp_path):
+    """An organised (H, W, 4) cloud from the Ouster scan with the holes a driver leaves: NaN
+    rows (a depth camera's) and points at the origin (a LiDAR's 'no return')."""
+    f = _ouster_frames()[0]
+    n = 40 * 38
+    arr = np.concatenate([f.points[:n], f.intensity[:n, None]], 1).reshape(40, 38, 4).copy()
+    arr[0, :10, :3] = np.nan
+    arr[5, :7, :3] = 0.0
+    return arr
+
+
+def test_invalid_points_are_dropped_counted_and_said_once(tmp_path):
+    arr = _organised_with_holes(tmp_path)
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    for i in range(3):
+        np.save(seq / f"{i:06d}.npy", arr)
+    src = open_source(seq)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        frames = list(src)
+    assert [f.dropped for f in frames] == [17, 17, 17] and all(len(f.points) == 40 * 38 - 17 for f in frames)
+    said = [w for w in caught if issubclass(w.category, InvalidPointsWarning)]
+    assert len(said) == 1 and "dropped 51 invalid points of 4,560" in str(said[0].message)
+    assert np.isfinite(frames[0].points).all() and not (frames[0].points == 0).all(1).any()
+    kept = list(open_source(seq, keep_invalid=True))
+    assert len(kept[0].points) == 40 * 38 and kept[0].dropped == 0
+
+
+# ----------------------------------------------------------------------------- 4-6. folders: times.txt, intensity, organised
+
+def test_times_txt_inside_the_frames_folder_is_not_a_frame(tmp_path):
+    seq = tmp_path / "velodyne"
+    shutil.copytree(OUSTER / "velodyne", seq)
+    shutil.copy(OUSTER / "times.txt", seq / "times.txt")
+    frames = list(open_source(seq))
+    assert len(frames) == 10
+    assert [f.timestamp for f in frames] == pytest.approx(np.loadtxt(OUSTER / "times.txt").tolist())
+    txt = tmp_path / "txt"
+    txt.mkdir()
+    for i, f in enumerate(frames[:3]):
+        np.savetxt(txt / f"{i:06d}.txt", np.concatenate([f.points, f.intensity[:, None]], 1))
+    (txt / "times.txt").write_text("0.0\n0.1\n0.2\n")
+    got = list(open_source(txt))
+    assert len(got) == 3 and [g.timestamp for g in got] == [0.0, 0.1, 0.2]
+
+
+def test_intensity_is_read_from_every_format_that_has_it(tmp_path):
+    pypcd4 = pytest.importorskip("pypcd4")
+    f = _ouster_frames()[0]
+    assert f.intensity is not None and f.intensity.max() > 1  # the Ouster's 0..255 reflectivity
+    pcd = tmp_path / "pcd"
+    pcd.mkdir()
+    pc = pypcd4.PointCloud.from_xyzi_points(np.concatenate([f.points, f.intensity[:, None]], 1))
+    pc.save(pcd / "000000.pcd")
+    npy = tmp_path / "npy"
+    npy.mkdir()
+    np.save(npy / "000000.npy", np.concatenate([f.points, f.intensity[:, None]], 1))
+    for folder in (pcd, npy):
+        (got,) = list(open_source(folder))
+        np.testing.assert_allclose(got.intensity, f.intensity)
+        (unit,) = list(open_source(folder, normalize_intensity=True))
+        np.testing.assert_allclose(unit.intensity, f.intensity / 255.0, rtol=1e-6)
+    (kitti,) = list(open_source(KITTI.parent, normalize_intensity=True))  # reflectance 0..1 stays
+    np.testing.assert_allclose(kitti.intensity, read_bin(KITTI)[1]["intensity"])
+
+
+def test_an_organised_cloud_is_flattened_and_a_bad_shape_quotes_the_file(tmp_path):
+    arr = _organised_with_holes(tmp_path)
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    np.save(seq / "000000.npy", arr)
+    (f,) = list(open_source(seq, keep_invalid=True))
+    np.testing.assert_array_equal(f.points, arr.reshape(-1, 4)[:, :3])
+    np.testing.assert_array_equal(f.intensity, arr.reshape(-1, 4)[:, 3])
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    np.save(bad / "000000.npy", np.zeros((64, 512, 2), np.float32))
+    with pytest.raises(ValueError, match=r"000000.npy: one frame of points \(N, 3\+\) or an organised cloud "
+                                         r"\(H, W, 3\+\) expected, got shape \(64, 512, 2\)"):
+        list(open_source(bad))
+
+
+# ----------------------------------------------------------------------------- 7. streams of real scans
+
+@pytest.fixture(scope="module")
+def seg_ckpt(tmp_path_factory):
+    from .engine.helpers import tiny_run
+
+    return tiny_run("seg", tmp_path_factory.mktemp("seg") / "run", "train.epochs=1", "data.params.num_points=300")
+
+
+def test_predict_stream_labels_every_point_of_every_ouster_frame(tmp_path, seg_ckpt, capsys):
+    from meteornet.cli import main
+    from meteornet.data.registry import class_names
+
+    out = tmp_path / "labels.npz"
+    assert main(["predict", "--stream", "--checkpoint", str(seg_ckpt), "--input", str(OUSTER / "velodyne"),
+                 "--output", str(out)]) == 0
+    assert "8 windows" in capsys.readouterr().out  # 10 scans, windows of 3
+    frames = _ouster_frames()
+    with np.load(out) as z:
+        assert list(z["frames"]) == list(range(2, 10)) and str(z["time_source"]) == "recording"
+        assert list(z["class_names"]) == list(class_names("synthetic_seg"))
+        for i in range(2, 10):  # every point of the scan, not the 300 the network saw
+            np.testing.assert_array_equal(z[f"points_{i}"], frames[i].points)
+            assert z[f"labels_{i}"].shape == (len(frames[i].points),)
+            assert z[f"labels_{i}"].min() >= 0 and z[f"labels_{i}"].max() < len(z["class_names"])
+        np.testing.assert_allclose(z["timestamps"], np.loadtxt(OUSTER / "times.txt")[2:])
+
+
+def test_a_dropped_scan_is_noticed_on_real_timestamps(tmp_path, seg_ckpt):
+    from meteornet.engine.run import load_run
+    from meteornet.stream import Stream
+
+    frames = [f for f in _ouster_frames() if f.index != 5]  # the scan at 6847.35 s lost
+    stream = Stream(load_run(seg_ckpt).model, num_points=300)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for f in frames:
+            stream.push(f.points, timestamp=f.timestamp)
+    gaps = [str(w.message) for w in caught if "after the previous one" in str(w.message)]
+    assert len(gaps) == 1 and "0.200 s after the previous one" in gaps[0]
