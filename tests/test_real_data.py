@@ -293,3 +293,75 @@ def test_a_dropped_scan_is_noticed_on_real_timestamps(tmp_path, seg_ckpt):
             stream.push(f.points, timestamp=f.timestamp)
     gaps = [str(w.message) for w in caught if "after the previous one" in str(w.message)]
     assert len(gaps) == 1 and "0.200 s after the previous one" in gaps[0]
+
+
+# ----------------------------------------------------------------------------- Argoverse 2: a real scene-flow pair
+
+AV2 = REAL / "av2_7fab2350"
+
+
+def test_argoverse2_log_through_open_source():
+    pytest.importorskip("pyarrow")
+    frames = list(open_source(AV2))
+    assert len(frames) == 2 and [len(f.points) for f in frames] == [24808, 24867]
+    assert frames[0].timestamp == pytest.approx(315966265.259836) and frames[1].timestamp - frames[0].timestamp == \
+        pytest.approx(0.100196, abs=1e-6)
+    assert 0 <= frames[0].intensity.min() and frames[0].intensity.max() <= 255
+
+
+def test_argoverse2_flow_pair_and_its_conventions():
+    """A static point's flow is ego1_SE3_ego0 @ p - p (the ego motion of ego_motion.npz, equal to
+    the city poses' to float32 rounding); the baselines rank as they must."""
+    pytest.importorskip("pyarrow")
+    from meteornet.data.argoverse2_flow import av2_flow_metrics, city_poses, read_av2_flow_pair
+
+    pair = read_av2_flow_pair(AV2)
+    assert pair.points1.shape == pair.flow.shape == (24808, 3) and pair.points2.shape == (24867, 3)
+    static_bg = (pair.classes == 0) & ~pair.dynamic
+    np.testing.assert_allclose(pair.flow[static_bg], pair.ego_flow()[static_bg], atol=1e-4)
+    poses = city_poses(AV2)
+    t0, t1 = pair.timestamps
+    np.testing.assert_allclose(np.linalg.inv(poses[t1]) @ poses[t0], pair.ego_motion, atol=2e-3)
+    assert av2_flow_metrics(pair.flow, pair)["epe3d"] == 0.0
+    zero, ego = av2_flow_metrics(np.zeros_like(pair.flow), pair), av2_flow_metrics(pair.ego_flow(), pair)
+    assert ego["epe_background_static"] < 1e-4 < zero["epe_background_static"]
+    assert ego["epe_three_way"] < zero["epe_three_way"] and ego["epe_foreground_dynamic"] > 0.3  # movers: ego can't know
+    m = pair.eval_mask()
+    assert zero["num_points"] == int(m.sum()) and not pair.is_ground[m].any() and np.abs(pair.points1[m, :2]).max() <= 50
+    assert zero["num_foreground_dynamic"] + zero["num_foreground_static"] + zero["num_background_static"] == \
+        zero["num_points"] - int((m & (pair.classes == 0) & pair.dynamic).sum())
+
+
+def _hpl_folder(root, pair, axes):
+    """The AV2 pair as an HPLFlowNet-style sample (pc2 = pc1 + flow), in ``axes``."""
+    p1, p2 = pair.points1, pair.points1 + pair.flow
+    if axes == "camera":  # x right = -y_ego, y down = -z_ego, z forward = x_ego
+        cam = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], np.float32)
+        p1, p2 = p1 @ cam.T, p2 @ cam.T
+    d = root / "000000"
+    d.mkdir(parents=True)
+    np.save(d / "pc1.npy", p1.astype(np.float32))
+    np.save(d / "pc2.npy", p2.astype(np.float32))
+    return root
+
+
+def test_hplflownet_depth_cut_knows_the_axes(tmp_path):
+    """The original cut keeps z < 35 in camera axes: on a 360-degree LiDAR pair, every point
+    behind the car survives it, and in ego axes (z up) every point does. data check names
+    both; axes=ego cuts on the horizontal range."""
+    pytest.importorskip("pyarrow")
+    from meteornet.data.argoverse2_flow import read_av2_flow_pair
+    from meteornet.data.scene_flow_files import HPLFlowNetFolders, check_hplflownet
+
+    pair = read_av2_flow_pair(AV2)
+    ego = _hpl_folder(tmp_path / "ego", pair, "ego")
+    cam = _hpl_folder(tmp_path / "cam", pair, "camera")
+    (problem,) = check_hplflownet(ego)
+    assert "spread least along z" in problem and "set data.params.axes=ego" in problem
+    (problem,) = check_hplflownet(cam)
+    assert "points lie behind the camera" in problem and "data.params.axes=ego" in problem
+    assert check_hplflownet(ego, axes="ego") == []
+    (p1, _), *_ = HPLFlowNetFolders(ego, axes="ego").read(0)
+    assert np.hypot(p1[:, 0], p1[:, 1]).max() < 35 and (p1[:, 0] < -10).any()  # every direction, not only ahead
+    (c1, _), *_ = HPLFlowNetFolders(cam).read(0)
+    assert (c1[:, 2] < -30).any()  # the original rule, kept as the default: the points behind survive

@@ -49,7 +49,7 @@ def test_truncated_bin_names_the_file(tmp_path):
         read_depth_bin(p)
 
 
-def test_prepare_check_load_and_train(tmp_path):
+def test_prepare_check_load_and_train(tmp_path, capsys):
     raw = make_raw(tmp_path / "raw")
     (raw / "a03_s02_e01_sdepth.bin").write_bytes(b"\x01\x00")  # a damaged video
     (raw / "readme.txt").write_text("not a video")
@@ -85,6 +85,11 @@ def test_prepare_check_load_and_train(tmp_path):
     assert rc == 0
     res = __import__("json").loads((run / "results.json").read_text())
     assert res["split"] == "test" and res["metrics"]["num_sequences"] == 20 and res["metrics"]["num_clips"] == 40
+    # MSRAction3D has no val split: a final evaluation on it is refused before training, naming the splits
+    assert main(["train", "--preset", "msr-action-4f", "--out", str(tmp_path / "r2"), f"data.root={out}",
+                 "eval.split=val"]) == 1
+    assert "eval.split=val, but msr_action has the splits train, test: set eval.split" in capsys.readouterr().err
+    assert not (tmp_path / "r2").exists()
 
 
 def test_videos_shorter_than_a_clip_give_no_clip_unless_padded(tmp_path):

@@ -66,8 +66,8 @@ def test_finished_jobs_are_written_at_once_and_skipped_on_a_rerun(tmp_path, caps
         return real(name, *a, **k)
 
     monkeypatch.setattr(toy, "train_one", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        main(args)
+    assert main(args) == 130  # Ctrl-C: one line, exit 130
+    assert "meteornet reproduce: interrupted; every run and table written so far is complete" in capsys.readouterr().err
     assert sorted(p.name for p in (out / "jobs").iterdir()) == ["faf_toy_grid10.0_seed0.json", "meteornet_toy_grid-_seed0.json"]
     monkeypatch.setattr(toy, "train_one", lambda name, *a, **k: calls.append(name) or real(name, *a, **k))
     calls.clear()

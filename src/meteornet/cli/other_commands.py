@@ -92,7 +92,13 @@ def data(args: argparse.Namespace) -> int:
     from ..utils.paths import need_dir
 
     need_dir(args.folder, "folder")
-    problems = CHECKERS[args.dataset](args.folder, **({"allow_pickle": True} if args.allow_pickle else {}))
+    if args.axes and args.dataset != "hplflownet":
+        print(f"--axes applies to hplflownet only, not {args.dataset}", file=sys.stderr)
+        return 2
+    kw = {"allow_pickle": True} if args.allow_pickle else {}
+    if args.axes:
+        kw["axes"] = args.axes
+    problems = CHECKERS[args.dataset](args.folder, **kw)
     for p in problems:
         print(p)
     print(f"{args.folder}: {'OK' if not problems else f'{len(problems)} problem(s)'}")

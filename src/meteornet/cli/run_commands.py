@@ -30,7 +30,11 @@ def train(args: argparse.Namespace) -> int:
         from ..engine.build import build_model, resolve_device
         from ..models import count_parameters
 
+        from ..config import as_run_config
+        from ..engine.trainer import check_eval_split
+
         resolve_device(cfg["train"]["device"], "--device" if args.device else "train.device")
+        check_eval_split(as_run_config(cfg))
         model = build_model(cfg)
         print(f"# model: {cfg['model']['name']}, {count_parameters(model):,} parameters")
         for name, child in model.named_children():

@@ -358,6 +358,7 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
     last, best_path = folder / "last.pt", folder / "best.pt"
     if folder.exists() and not folder.is_dir():
         raise ValueError(f"the run folder {folder} is a file; choose another --out (out_dir)")
+    check_eval_split(rc)
     if rank == 0:
         _check_folder(folder, resume)
 
@@ -596,6 +597,22 @@ def _restore_best(last: Path, best_path: Path, best_epoch: int) -> None:
             pass
     data = last.read_bytes()
     atomic_write(best_path, lambda f: f.write(data))
+
+
+def check_eval_split(rc: RunConfig) -> None:
+    """The split of the final evaluation exists: refused before training otherwise (it used
+    to skip the evaluation silently and write no results.json)."""
+    split = rc.eval.split
+    if _has_split(rc.data, split):
+        return
+    if rc.data.root:
+        from ..data.registry import dataset_splits
+
+        have = dataset_splits(rc.data)
+        raise ValueError(f"eval.split={split}, but {rc.data.name} has the splits {', '.join(have)}: set eval.split to "
+                         f"one of them")
+    raise ValueError(f"eval.split={split}, but the generated data has no {split} split (data.{split}_size is not set): "
+                     f"set data.{split}_size or eval.split")
 
 
 def _has_split(data: DataConfig, split: str) -> bool:
