@@ -118,7 +118,8 @@ def test_predict_stream_from_a_ros2_bag(tmp_path, capsys):
     assert "4 windows" in capsys.readouterr().out  # 6 frames, windows of 3
     z = np.load(out)
     assert list(z["frames"]) == [2, 3, 4, 5] and z["timestamps"][0] == pytest.approx(12.000000005)
-    assert z["labels_5"].shape == (300,) and z["points_5"].shape == (300, 3)
+    # every point of the newest frame (450), not only the 300 the network saw; the class names too
+    assert z["labels_5"].shape == (450,) and z["points_5"].shape == (450, 3) and "class_names" in z.files
     assert str(z["time_source"]) == "recording"
     assert main(["predict", "--stream", "--checkpoint", ckpt, "--input", str(tmp_path / "bag"),
                  "--topic", "/none", "--output", str(out)]) == 1
@@ -133,6 +134,7 @@ def test_predict_stream_from_a_ros2_bag(tmp_path, capsys):
     assert err.count("has no timestamps") == 1 and "time_source = 'frame_index'" in err
     z = np.load(out)
     assert str(z["time_source"]) == "frame_index" and z["timestamps"].tolist() == [2.0, 3.0]
+    assert z["labels_3"].shape == (350,)
     assert np.isfinite(z["timestamps"]).all()
 
 

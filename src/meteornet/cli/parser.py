@@ -57,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--checkpoint", required=True, help="a checkpoint of a seg or flow run (e.g. runs/NAME/best.pt)")
     w.add_argument("--output", required=True, help=".rrd (open with `rerun FILE`), .png (one sample) or .gif (every sample)")
     w.add_argument("--split", default="test", choices=["train", "val", "test"], help="the split to draw (default: test)")
+    w.add_argument("--input", help="draw a recording instead of the run's data (as predict --stream --input: a folder of "
+                   "frames, a bag, an MCAP / OSF / pcap file, an AV2 log); --index / --count then count its windows")
     w.add_argument("--index", type=int, default=0, help="the first sample of the split")
     w.add_argument("--count", type=int, help="consecutive samples, one frame each (seg: the newest frame; flow: the "
                                              "reference frame); default 4, and 1 for a .png, which holds one")

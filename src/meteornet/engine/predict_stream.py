@@ -59,7 +59,7 @@ def _push(fr, stream, main, source, checkpoint, recent, result, frames, stamps) 
     stamps.append(fr.timestamp)
 
 
-def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, output: str | os.PathLike, *,
+def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, output: str | os.PathLike | None, *,
                    topic: str | None = None, num_points: int | None = None, device: str = "auto", seed: int = 0,
                    limit: int | None = None, layout: str | None = None, metadata: str | os.PathLike | None = None,
                    keep_invalid: bool = False, normalize_intensity: bool = False) -> dict[str, Any]:
@@ -75,7 +75,8 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     holds the frame indices; the returned ``note`` then says so). Each frame is resampled once
     to the network's points per frame. Direct-grouping networks only (a sensor gives no
     backward flow). ``layout`` / ``metadata`` / ``keep_invalid`` / ``normalize_intensity``: see
-    :func:`meteornet.sources.open_source`."""
+    :func:`meteornet.sources.open_source`. ``output`` None: nothing written; the arrays are in
+    the returned ``result``."""
     from ..data.registry import class_names
     from ..sources import open_source
     from ..stream import Stream
@@ -118,6 +119,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     names = class_names(main.rc.data.name) if main.task.name != "flow" else None
     if names is not None:
         result["class_names"] = np.array(names)
-    atomic_savez(output, **result)
-    return {"windows": len(frames), "output": str(output), "rule": stream.rule, "note": "; ".join(notes) or None,
-            "notes": notes}
+    if output is not None:
+        atomic_savez(output, **result)
+    return {"windows": len(frames), "output": None if output is None else str(output), "rule": stream.rule,
+            "note": "; ".join(notes) or None, "notes": notes, "result": result}
