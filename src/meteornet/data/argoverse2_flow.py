@@ -23,6 +23,7 @@ import numpy as np
 
 EVAL_RANGE = 50.0  # metres in x and y (the challenge's evaluation mask)
 DYNAMIC_THRESHOLD = 0.05  # metres beyond the ego motion
+SWEEP_COLUMNS = ("x", "y", "z", "intensity")
 
 
 def _table(path: Path) -> dict[str, np.ndarray]:
@@ -37,6 +38,18 @@ def _table(path: Path) -> dict[str, np.ndarray]:
     except Exception as e:  # noqa: BLE001 - pyarrow's errors on a damaged file, named
         raise ValueError(f"{path} is not a readable feather file ({type(e).__name__}: {e})") from None
     return {c: t[c].to_numpy() for c in t.column_names}
+
+
+def read_sweep(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """``(points (N, 3) float32, intensity (N,) float32)`` of one AV2 LiDAR sweep file."""
+    p = Path(path)
+    table = _table(p)
+    missing = [c for c in SWEEP_COLUMNS if c not in table]
+    if missing:
+        raise ValueError(f"{p}: an Argoverse 2 sweep has columns {', '.join(SWEEP_COLUMNS)}; missing {', '.join(missing)} "
+                         f"(it has {', '.join(table)})")
+    pts = np.stack([table[c].astype(np.float32) for c in "xyz"], 1)
+    return pts, table["intensity"].astype(np.float32)
 
 
 def quaternion_matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
@@ -92,8 +105,6 @@ class AV2FlowPair:
 def read_av2_flow_pair(log: str | os.PathLike) -> AV2FlowPair:
     """The first two sweeps of an Argoverse 2 log folder with its ``flow_labels.feather`` (the
     flow of the first sweep) and its ego motion (``ego_motion.npz``, else from the city poses)."""
-    from ..sources.argoverse import read_sweep
-
     log = Path(log)
     lidar = log / "sensors" / "lidar"
     files = sorted((f for f in lidar.glob("*.feather") if f.stem.isdigit()), key=lambda f: int(f.stem))

@@ -31,6 +31,23 @@ ALIASES = {"lyft": "nuscenes", "semantickitti": "kitti", "xyzi": "kitti", "xyzir
 DEFAULT = "kitti"
 
 
+#: first bytes of file formats a raw float32 ``.bin`` is not (a renamed file would read as points)
+OTHER_FORMATS = ((b"\x93NUMPY", "a NumPy .npy file"), (b"PK\x03\x04", "a zip archive (.npz?)"),
+                 (b"# .PCD", "a PCD file"), (b"VERSION ", "a PCD file"), (b"ply\n", "a PLY file"), (b"ply\r\n", "a PLY file"),
+                 (b"LASF", "a LAS file"), (b"\x89MCAP", "an MCAP file"), (b"#ROSBAG", "a ROS 1 bag"),
+                 (b"\x89PNG", "a PNG image"), (b"\x1f\x8b", "a gzip file"))
+
+
+def refuse_other_format(p: Path) -> None:
+    """ValueError when the raw ``.bin`` ``p`` starts with another format's magic bytes."""
+    with open(p, "rb") as f:
+        head = f.read(16)
+    for magic, what in OTHER_FORMATS:
+        if head.startswith(magic):
+            raise ValueError(f"{p}: a .bin is raw float32 points, but this file is {what} (its first bytes are "
+                             f"{magic!r}); give it its own suffix")
+
+
 def layout_name(layout: str | None) -> str | None:
     """A layout's canonical name (aliases: lyft, semantickitti, xyzi, xyzir); None stays None."""
     if layout is None:
@@ -86,8 +103,6 @@ def read_bin(path: str | os.PathLike, layout: str | None = None) -> tuple[np.nda
     ``.bin``. ``layout`` None: the folder convention's, else KITTI's, checked for plausibility
     (a file that fits only other layouts is refused, naming them); a given layout is trusted
     (only its width is checked)."""
-    from .io import refuse_other_format
-
     p = Path(path)
     refuse_other_format(p)
     raw = np.fromfile(p, dtype="<f4")

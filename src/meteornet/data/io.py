@@ -63,23 +63,6 @@ def _npz_first(z, keys: tuple[str, ...], p: Path) -> tuple[str, np.ndarray]:
     return key, z[key]
 
 
-#: first bytes of file formats a raw float32 ``.bin`` is not (a renamed file would read as points)
-OTHER_FORMATS = ((b"\x93NUMPY", "a NumPy .npy file"), (b"PK\x03\x04", "a zip archive (.npz?)"),
-                 (b"# .PCD", "a PCD file"), (b"VERSION ", "a PCD file"), (b"ply\n", "a PLY file"), (b"ply\r\n", "a PLY file"),
-                 (b"LASF", "a LAS file"), (b"\x89MCAP", "an MCAP file"), (b"#ROSBAG", "a ROS 1 bag"),
-                 (b"\x89PNG", "a PNG image"), (b"\x1f\x8b", "a gzip file"))
-
-
-def refuse_other_format(p: Path) -> None:
-    """ValueError when the raw ``.bin`` ``p`` starts with another format's magic bytes."""
-    with open(p, "rb") as f:
-        head = f.read(16)
-    for magic, what in OTHER_FORMATS:
-        if head.startswith(magic):
-            raise ValueError(f"{p}: a .bin is raw float32 points, but this file is {what} (its first bytes are "
-                             f"{magic!r}); give it its own suffix")
-
-
 def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None = None) -> np.ndarray:
     """See the module doc; ``layout``: the columns of a raw ``.bin``
     (:mod:`meteornet.data.bin_layouts`: kitti, the default, nuscenes, xyz)."""

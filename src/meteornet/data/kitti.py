@@ -37,7 +37,7 @@ CLASSES = ("background", "car", "pedestrian_or_cyclist")
 
 
 def read_velodyne(path: str | os.PathLike) -> np.ndarray:
-    from .io import refuse_other_format
+    from .bin_layouts import refuse_other_format
 
     p = Path(path)
     refuse_other_format(p)

@@ -10,29 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.argoverse2_flow import read_sweep
 from . import Source
-
-COLUMNS = ("x", "y", "z", "intensity")
-
-
-def read_sweep(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """``(points (N, 3) float32, intensity (N,) float32)`` of one AV2 LiDAR sweep file."""
-    try:
-        import pyarrow.feather as feather
-    except ImportError:  # pragma: no cover - the [sensors] extra
-        raise ImportError("reading Argoverse 2 logs needs pyarrow: pip install 'meteornet[sensors]'") from None
-    p = Path(path)
-    try:
-        table = feather.read_table(p)
-    except Exception as e:  # noqa: BLE001 - pyarrow's errors on a damaged file, named
-        raise ValueError(f"{p} is not a readable feather file ({type(e).__name__}: {e})") from None
-    missing = [c for c in COLUMNS if c not in table.column_names]
-    if missing:
-        raise ValueError(f"{p}: an Argoverse 2 sweep has columns {', '.join(COLUMNS)}; missing {', '.join(missing)} "
-                         f"(it has {', '.join(table.column_names)})")
-    pts = np.stack([table[c].to_numpy().astype(np.float32) for c in "xyz"], 1)
-    return pts, table["intensity"].to_numpy().astype(np.float32)
-
 
 class Argoverse2Source(Source):
     """The LiDAR sweeps of an Argoverse 2 sensor log folder, in time order."""
