@@ -108,7 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         from meteornet.utils.atomic import atomic_write_text
 
-        atomic_write_text(Path(args.out), text + "\n")
+        head = ("# Scene flow on a real Argoverse 2 pair\n\n"
+                f"`python benchmarks/eval_av2_flow.py --checkpoint {ckpt}` (CPU, torch {torch.__version__}). What the rows "
+                "mean: docs/real_data.md.\n\n")
+        atomic_write_text(Path(args.out), head + text + "\n")
     return 0
 
 

@@ -365,3 +365,20 @@ def test_hplflownet_depth_cut_knows_the_axes(tmp_path):
     assert np.hypot(p1[:, 0], p1[:, 1]).max() < 35 and (p1[:, 0] < -10).any()  # every direction, not only ahead
     (c1, _), *_ = HPLFlowNetFolders(cam).read(0)
     assert (c1[:, 2] < -30).any()  # the original rule, kept as the default: the points behind survive
+
+
+def test_show_draws_a_recording_with_the_networks_labels(tmp_path, seg_ckpt, capsys):
+    pytest.importorskip("matplotlib")
+    from PIL import Image
+
+    from meteornet.cli import main
+
+    out = tmp_path / "ouster.png"
+    assert main(["show", "--checkpoint", str(seg_ckpt), "--input", str(OUSTER / "velodyne"), "--output", str(out),
+                 "--index", "5"]) == 0
+    assert "window 5, the network's output at every point of the frame" in capsys.readouterr().out
+    assert Image.open(out).size == (960, 480)
+    assert main(["show", "--checkpoint", str(seg_ckpt), "--input", str(OUSTER / "velodyne"), "--output",
+                 str(tmp_path / "x.gif"), "--index", "6", "--count", "3"]) == 1
+    err = capsys.readouterr().err
+    assert "--index 6 --count 3: " in err and "gives 8 windows" in err

@@ -102,15 +102,47 @@ def show(args: argparse.Namespace) -> int:
         raise ValueError(f"--count must be >= 1, got {count}")
     if png and count > 1:
         raise ValueError(f"--output {out}: a .png holds one sample; write a .gif or .rrd for --count {count}")
-    frames, classes = pictures.sequence_from_run(args.checkpoint, split=args.split, index=args.index, count=count,
-                                             device=args.device)
+    if args.input:
+        frames, classes = _recording_frames(args, count)
+    else:
+        frames, classes = pictures.sequence_from_run(args.checkpoint, split=args.split, index=args.index, count=count,
+                                                     device=args.device)
     if out.suffix.lower() == ".rrd":
         pictures.write_rerun(frames, out, classes=classes)
     else:
         pictures.write_picture(frames, out, view=args.view, classes=classes)
+    if args.input:
+        which = f"window {args.index}" if count == 1 else f"windows {args.index} to {args.index + count - 1}"
+        print(f"wrote {out} ({args.input}: {which}, the network's output at every point of the frame)")
+        return 0
     which = f"sample {args.index}" if count == 1 else f"samples {args.index} to {args.index + count - 1}, one frame each"
     print(f"wrote {out} ({args.split} {which})")
     return 0
+
+
+def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict], list[str] | None]:
+    """``show --input``: the windows ``--index`` .. ``--index + count - 1`` of a recording
+    streamed through the checkpoint's network (as ``predict --stream``), drawn at every point."""
+    import warnings
+
+    from ..engine.predict_stream import predict_stream
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the invalid-point note: predict --stream says it
+        r = predict_stream(args.checkpoint, args.input, None, device=args.device)
+    res = r["result"]
+    windows = [int(i) for i in res["frames"]]
+    if not 0 <= args.index < len(windows) or args.index + count > len(windows):
+        raise ValueError(f"--index {args.index} --count {count}: {args.input} gives {len(windows)} windows")
+    frames = []
+    for k in range(args.index, args.index + count):
+        i = windows[k]
+        key = "labels" if f"labels_{i}" in res else "flow"
+        if f"{key}_{i}" not in res:
+            raise ValueError(f"{args.checkpoint}: show draws segmentation and scene-flow networks")
+        frames.append({"points": res[f"points_{i}"], key: res[f"{key}_{i}"], "timestamp": float(res["timestamps"][k])})
+    classes = [str(c) for c in res["class_names"]] if "class_names" in res else None
+    return frames, classes
 
 
 def export(args: argparse.Namespace) -> int:
