@@ -382,3 +382,37 @@ def test_show_draws_a_recording_with_the_networks_labels(tmp_path, seg_ckpt, cap
                  str(tmp_path / "x.gif"), "--index", "6", "--count", "3"]) == 1
     err = capsys.readouterr().err
     assert "--index 6 --count 3: " in err and "gives 8 windows" in err
+
+
+def test_predict_leaves_invalid_points_out_and_keeps_every_row(tmp_path, seg_ckpt, capsys):
+    """The same policy in `meteornet predict`: the holes of an organised cloud stay out of the
+    network's input, and their rows get label -1, so the output still lines up with the file."""
+    from meteornet.cli import main
+
+    arr = _organised_with_holes(tmp_path)
+    files = []
+    for i in range(3):
+        np.save(tmp_path / f"f{i}.npy", arr.reshape(-1, 4)[:, :3])
+        files.append(str(tmp_path / f"f{i}.npy"))
+    assert main(["predict", "--checkpoint", str(seg_ckpt), "--input", *files, "--output", str(tmp_path / "p.npz")]) == 0
+    assert "51 invalid points (NaN, inf or at the origin" in capsys.readouterr().err
+    with np.load(tmp_path / "p.npz") as z:
+        labels = z["labels_2"]
+        bad = ~np.isfinite(arr.reshape(-1, 4)[:, :3]).all(1) | (arr.reshape(-1, 4)[:, :3] == 0).all(1)
+        assert labels.shape == (40 * 38,) and (labels[bad] == -1).all() and (labels[~bad] >= 0).all()
+        assert int(z["invalid_points"]) == 51
+
+
+def test_predict_reads_a_nuscenes_bin_with_its_layout(tmp_path, seg_ckpt, capsys):
+    from meteornet.cli import main
+
+    copies = []
+    for i in range(3):
+        shutil.copy(NUSC, tmp_path / f"{i}.bin")
+        copies.append(str(tmp_path / f"{i}.bin"))
+    assert main(["predict", "--checkpoint", str(seg_ckpt), "--input", *copies, "--output", str(tmp_path / "p.npz")]) == 1
+    assert "--bin-fields nuscenes" in capsys.readouterr().err
+    assert main(["predict", "--checkpoint", str(seg_ckpt), "--input", *copies, "--output", str(tmp_path / "p.npz"),
+                 "--bin-fields", "nuscenes"]) == 0
+    with np.load(tmp_path / "p.npz") as z:
+        assert z["points_0"].shape == (100, 3) and np.abs(z["points_0"]).max() < 30

@@ -206,6 +206,9 @@ def predict(args: argparse.Namespace) -> int:
 
     out = predict_files(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
                         backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint, layout=args.bin_fields)
+    if int(out.get("invalid_points", 0)):
+        print(f"meteornet predict: note: {int(out['invalid_points']):,} invalid points (NaN, inf or at the origin, a "
+              "sensor's 'no return') left out of the network's input; their labels are -1 (flow NaN)", file=sys.stderr)
     if str(args.output).lower().endswith(".ply"):
         flow = "flow" in out
         n = len(out["points"] if flow else out["labels"])

@@ -42,9 +42,17 @@ def read_frames(paths: list[str | os.PathLike], channels: int = 0, layout: str |
     for src, f in frames:
         if f.shape[0] == 0:
             raise ValueError(f"{src}: the frame holds no points")
-        if not np.isfinite(f).all():
-            raise ValueError(f"{src}: points contain NaN or inf")
+        if not valid_rows(f).any():
+            raise ValueError(f"{src}: the frame holds no valid point (every point is NaN, inf or at the origin)")
     return [f for _, f in frames]
+
+
+def valid_rows(f: np.ndarray) -> np.ndarray:
+    """The rows of a frame ``(N, 3 + C)`` the network takes: finite, and not at exactly the
+    origin (a sensor's "no return"); the policy of :mod:`meteornet.sources`."""
+    from ..sources import invalid_mask
+
+    return ~invalid_mask(f[:, :3]) & np.isfinite(f).all(axis=1)
 
 
 def resample(n_in: int, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -183,7 +191,14 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
                 bflow[t] = _two_frame_flow(flow_model, frames[t][:, :flow_model.channels + 3],
                                            frames[t - 1][:, :flow_model.channels + 3], frng)
                 result[f"backward_flow_{t}"] = bflow[t]
-    frames_main = [f[:, :3 + main.channels] for f in frames]
+    # invalid points (NaN, inf, at the origin) stay out of the network's input; their outputs are
+    # -1 (labels) or NaN (flow), so every output row still matches its input row
+    valid = [valid_rows(f[:, :3 + channels]) for f in frames]
+    dropped = int(sum((~v).sum() for v in valid))
+    result["invalid_points"] = np.asarray(dropped)
+    frames_main = [f[v, :3 + main.channels] for f, v in zip(frames, valid)]
+    if bflow is not None:
+        bflow = [b[v] for b, v in zip(bflow, valid)]
     out, pts = main.run(frames_main, rng, bflow)
     n = main.num_points
     if main.task.name == "cls":
@@ -191,18 +206,23 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         result.update(probabilities=prob.cpu().numpy(), label=np.asarray(int(prob.argmax())))
     elif main.task.name == "seg":
         prob = out.softmax(-1)[0]  # (T, n, K)
-        for t, f in enumerate(frames):
-            q = torch.from_numpy(np.ascontiguousarray(f[:, :3])).float().unsqueeze(0).to(main.device)
+        for t, (f, v) in enumerate(zip(frames, valid)):
+            q = torch.from_numpy(np.ascontiguousarray(f[v, :3])).float().unsqueeze(0).to(main.device)
             nn1 = ops.knn(q, pts[:, t], 1).idx[0, :, 0]
-            result[f"labels_{t}"] = prob[t].argmax(-1)[nn1].cpu().numpy()
+            labels = np.full(len(f), -1, dtype=np.int64)
+            labels[v] = prob[t].argmax(-1)[nn1].cpu().numpy()
+            result[f"labels_{t}"] = labels
             result[f"points_{t}"] = np.ascontiguousarray(f[:, :3])
         result["labels"] = result[f"labels_{T - 1}"]
     else:
         ref = main.model.reference_index(T) if hasattr(main.model, "reference_index") else T - 2
-        q = torch.from_numpy(np.ascontiguousarray(frames[ref][:, :3])).float().unsqueeze(0).to(main.device)
+        v = valid[ref]
+        q = torch.from_numpy(np.ascontiguousarray(frames[ref][v, :3])).float().unsqueeze(0).to(main.device)
         with torch.no_grad():
             flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
-        result.update(flow=flow.cpu().numpy(), points=np.ascontiguousarray(frames[ref][:, :3]))
+        full = np.full((len(frames[ref]), 3), np.nan, dtype=np.float32)
+        full[v] = flow.cpu().numpy()
+        result.update(flow=full, points=np.ascontiguousarray(frames[ref][:, :3]))
     names = class_names(main.rc.data.name) if main.task.name != "flow" else None
     if names is not None:
         result["class_names"] = np.array(names)  # a unicode array: loads without pickle
