@@ -60,7 +60,8 @@ def test_truncated_point_files_are_named(tmp_path):
         read_points(tmp_path / "cut.npz")
     pts.tofile(tmp_path / "a.bin")
     (tmp_path / "cut.bin").write_bytes((tmp_path / "a.bin").read_bytes()[:-6])
-    with pytest.raises(ValueError, match=r"cut.bin: a KITTI .bin holds float32 x4 per point"):
+    with pytest.raises(ValueError, match=r"cut.bin: a kitti .bin holds float32 x4 per point .* 198 floats is not a "
+                                         r"multiple of 4 \(truncated\?\)"):
         read_points(tmp_path / "cut.bin")
     pytest.importorskip("pypcd4")
     header = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 50\nHEIGHT 1\n"

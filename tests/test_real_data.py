@@ -43,7 +43,7 @@ def test_a_nuscenes_bin_outside_its_folder_is_refused_with_the_layout_that_fits(
 
 
 def test_lyft_bin_needs_its_layout_and_says_so():
-    with pytest.raises(ValueError, match=r"25 floats is not a multiple of 4; it fits nuscenes \(5 floats\)"):
+    with pytest.raises(ValueError, match=r"25 floats is not a multiple of 4 \(truncated\?\); it fits nuscenes \(5 floats\)"):
         read_bin(LYFT)
     xyz, extra, layout = read_bin(LYFT, "lyft")
     assert layout == "nuscenes" and xyz.shape == (5, 3) and "ring" in extra

@@ -114,7 +114,7 @@ def read_bin(path: str | os.PathLike, layout: str | None = None) -> tuple[np.nda
         others = [k for k in fits if implausible(raw.reshape(-1, len(LAYOUTS[k])), k) is None]
         hint = f"; it fits {', '.join(f'{k} ({len(LAYOUTS[k])} floats)' for k in others)}" if others else ""
         raise ValueError(f"{p}: a {name} .bin holds float32 x{width} per point ({', '.join(LAYOUTS[name])}); "
-                         f"{raw.size} floats is not a multiple of {width}{hint}: pass layout= (--bin-fields)")
+                         f"{raw.size} floats is not a multiple of {width} (truncated?){hint}: pass layout= (--bin-fields)")
     arr = raw.reshape(-1, width)
     if given is None and raw.size:
         why = implausible(arr, name)
