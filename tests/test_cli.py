@@ -69,9 +69,12 @@ def test_cli_errors_name_the_problem(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     out = _train(tmp_path, "cls")
     f = tmp_path / "frame.npy"
-    np.save(f, np.zeros((10, 3), np.float32))
+    np.save(f, np.random.default_rng(0).uniform(-1, 1, (10, 3)).astype(np.float32))
     assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", str(f), "--output", str(tmp_path / "x.npz")]) == 1
     assert "trained on 4 frame(s); got 1 frame(s)" in capsys.readouterr().err
+    np.save(f, np.zeros((10, 3), np.float32))  # every point at the origin: a sensor's "no return"
+    assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", str(f), "--output", str(tmp_path / "x.npz")]) == 1
+    assert "holds no valid point (every point is NaN, inf or at the origin)" in capsys.readouterr().err
     bad = tmp_path / "bad.bin"
     bad.write_bytes(np.zeros(7, np.float32).tobytes())
     assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", *[str(bad)] * 4, "--output", str(tmp_path / "y.npz")]) == 1
