@@ -125,7 +125,7 @@ def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict],
     streamed through the checkpoint's network (as ``predict --stream``), drawn at every point."""
     import warnings
 
-    from ..engine.predict_stream import predict_stream
+    from ..stream.predict import predict_stream
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the invalid-point note: predict --stream says it
@@ -176,7 +176,7 @@ def predict(args: argparse.Namespace) -> int:
     from ..utils.paths import need_file, output_file
 
     if args.stream:
-        from ..engine.predict_stream import predict_stream
+        from ..stream.predict import predict_stream
 
         output_file(args.output, "--output", (".npz",))
         if len(args.input) != 1:

@@ -25,7 +25,7 @@ def min_points_per_frame(model: nn.Module, limit: int) -> int:
     """The fewest points per frame (1 to ``limit``) the eval-mode ``model`` runs on, found by
     bisection on random clouds: below it a sampling or neighbour layer asks for more points
     than the frames hold. ``limit`` must run."""
-    from . import Deployable, example_inputs
+    from .inputs import Deployable, example_inputs
 
     net = Deployable(model).eval()
 

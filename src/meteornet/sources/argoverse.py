@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.argoverse2_flow import read_sweep
-from . import Source
+from .base import Source
 
 class Argoverse2Source(Source):
     """The LiDAR sweeps of an Argoverse 2 sensor log folder, in time order."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import Source, invalid_mask
+from .base import Source, invalid_mask
 
 POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
 #: sensor_msgs/PointField datatypes

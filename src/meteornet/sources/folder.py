@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import POINT_SUFFIXES, Source
+from .base import POINT_SUFFIXES, Source
 
 #: files of a KITTI-style sequence folder that are not frames
 NOT_FRAMES = ("times.txt", "calib.txt", "poses.txt")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import Source
+from .base import Source
 
 INSTALL = ("reading Ouster OSF / pcap files needs ouster-sdk: pip install 'meteornet[ouster]' (in an environment of its "
            "own: ouster-sdk pins rosbags==0.9.23, which the [sensors] extra excludes)")

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .ops._validate import check_float, trusted_inputs
+from ..ops._validate import check_float, trusted_inputs
 
 MODES = ("exact", "fast")
 
@@ -69,7 +69,7 @@ def _as_tensor(x: Any, name: str, device: torch.device, dtype: torch.dtype) -> T
 
 def _cat(sets: list):
     """The per-frame levels of a window as one batch (frames in order)."""
-    from .nn.set_abstraction import SampledSet
+    from ..nn.set_abstraction import SampledSet
 
     return SampledSet(*[None if getattr(sets[0], k) is None else torch.cat([getattr(s, k) for s in sets])
                         for k in SampledSet._fields])
@@ -91,8 +91,8 @@ class Stream:
             raise ValueError(f"num_points must be a positive integer or None, got {num_points!r}")
         self.num_points = num_points
         self._rng = np.random.Generator(np.random.PCG64(seed))
-        from .models.scene_flow import SceneFlowNet
-        from .models.segmentation import MeteorNetSeg
+        from ..models.scene_flow import SceneFlowNet
+        from ..models.segmentation import MeteorNetSeg
 
         if mode == "fast" and not (isinstance(model, MeteorNetSeg) and getattr(model, "grouping", "direct") == "direct"):
             raise ValueError("mode='fast' is for MeteorNet-seg with direct grouping (the scene-flow networks reuse "
@@ -114,7 +114,7 @@ class Stream:
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "cpu", **kw) -> "Stream":
-        from .engine.run import load_run
+        from ..engine.run import load_run
 
         return cls(load_run(path, device).model, **kw)
 
@@ -149,7 +149,7 @@ class Stream:
         if self.num_points is not None:
             if x.shape[0] == 0:
                 raise ValueError(f"frame {self.pushed} holds no points")
-            from .engine.predict import resample
+            from ..engine.predict import resample
 
             pick = torch.from_numpy(resample(x.shape[0], self.num_points, self._rng)).to(x.device)
             x = x[pick]
@@ -217,7 +217,7 @@ class Stream:
                           "(a frame dropped or late?)", stacklevel=3)
 
     def _frames_so_far(self):
-        from .nn.sequence import flatten_frames
+        from ..nn.sequence import flatten_frames
 
         pts = torch.stack(list(self._points)).unsqueeze(0)
         feats = torch.stack(list(self._features)).unsqueeze(0) if self.channels else None
@@ -226,8 +226,8 @@ class Stream:
     def _first_layer_of_newest(self, frame: int):
         """Fast mode: the newest frame's first-layer centres and features, from the frames up
         to it in the window; kept with the frame's number in the stream as its time."""
-        from . import ops
-        from .nn.set_abstraction import SampledSet
+        from .. import ops
+        from ..nn.set_abstraction import SampledSet
 
         layer = self.model.layers[0]
         flat, Ta, N = self._frames_so_far()
@@ -240,7 +240,7 @@ class Stream:
         return SampledSet(out.xyz, out.time - (Ta - 1) + frame, out.features, None)
 
     def _fast_window(self, frame: int, timestamp: float | None) -> StreamOutput:
-        from .nn.set_abstraction import SampledSet
+        from ..nn.set_abstraction import SampledSet
 
         m = self.model
         first = frame - (self.num_frames - 1)

@@ -11,8 +11,8 @@ import numpy as np
 import torch
 
 from .. import ops
+from ..engine.predict import _Loaded
 from ..utils.atomic import atomic_savez
-from .predict import _Loaded
 
 
 def _to_all_points(out, frame_points: np.ndarray, device: torch.device) -> np.ndarray:
@@ -79,7 +79,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     the returned ``result``."""
     from ..data.registry import class_names
     from ..sources import open_source
-    from ..stream import Stream
+    from . import Stream
 
     main = _Loaded(checkpoint, device, num_points)
     if main.chained:
