@@ -2,12 +2,12 @@
 
     python benchmarks/bench_ops.py [--quick] [--markdown FILE]
 
-Same as ``meteornet bench ops``; see :mod:`meteornet.benchmarking` for what is measured.
+Same as ``meteornet bench ops``; see :mod:`meteornet.bench` for what is measured.
 """
 
 import sys
 
-from meteornet.benchmarking import main
+from meteornet.bench import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -31,38 +31,20 @@ from __future__ import annotations
 
 import copy
 import difflib
-import functools
 import re
-import types
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal
+
+from .data.section import DataConfig
+from .utils.schema import ConfigError, check_section
+from .utils.schema import opt as _opt
+
+__all__ = ["ConfigError", "DataConfig", "EvalConfig", "LogConfig", "RunConfig", "TrainConfig", "as_run_config",
+           "check_schema", "resolve_config", "validate_config"]
 
 TASKS = ("cls", "seg", "flow")
-
-def _opt(default: Any = None, **check: Any) -> Any:
-    """A field with a default and the checks of :func:`_check_value` (``min``, ``gt``, ``max``)."""
-    if isinstance(default, (dict, list)):
-        return field(default_factory=lambda: copy.deepcopy(default), metadata=check)
-    return field(default=default, metadata=check)
-
-
-@dataclass
-class DataConfig:
-    name: str | None = None
-    root: str | None = None  # folder of a prepared real dataset
-    train_size: int | None = _opt(None, min=1)  # generated datasets: sequences per split
-    val_size: int | None = _opt(None, min=1)
-    test_size: int | None = _opt(None, min=1)
-    data_seed: int = 0  # which generated dataset (independent of the training seed)
-    ignore_index: int = -1  # seg: the label of points left out of the loss and the metrics
-    params: dict = _opt({})  # the dataset's own options (e.g. num_points, noise)
-    clip_stride: int = _opt(1, min=1)  # classification: training clips of num_frames frames at this stride
-    augment: dict = _opt({})  # see meteornet.data.transforms.Augment
-    cache: str = "memory"  # memory | none | a folder (items written once, read after)
-    # real datasets' training points: a fresh subset per epoch (the originals) | fixed
-    resample: Literal["epoch", "fixed"] = _opt("epoch", say="'epoch' (a fresh point subset per epoch) or 'fixed'")
 
 
 @dataclass
@@ -144,85 +126,15 @@ def as_run_config(cfg: "RunConfig | dict[str, Any]") -> RunConfig:
     return RunConfig.from_dict(_merge(DEFAULTS, cfg, "", strict=False))
 
 
-_TYPE_NAMES = {type(None): "null", int: "an integer", float: "a number", bool: "true/false", str: "a string",
-               dict: "a mapping", list: "a list"}
-
-
-@functools.cache
-def _schema(cls: type) -> tuple[dict[str, Any], dict[str, Any]]:
-    """A schema dataclass's resolved type hints and its fields by name (computed once)."""
-    return get_type_hints(cls), {f.name: f for f in fields(cls)}
-
-
-def _fits(value: Any, hint: Any) -> bool:
-    origin = get_origin(hint)
-    if origin is Literal:
-        return isinstance(value, str) and value in get_args(hint)
-    if origin in (Union, types.UnionType):
-        return any(_fits(value, a) for a in get_args(hint))
-    if hint is type(None):
-        return value is None
-    if hint is bool:
-        return isinstance(value, bool)
-    if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    if hint is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    return isinstance(value, hint)
-
-
-def _describe(hint: Any, check: dict) -> str:
-    """What a value must be, in words: "an integer >= 1", "a positive number", "train, val or test"."""
-    if get_origin(hint) is Literal:
-        c = [str(a) for a in get_args(hint)]
-        return c[0] if len(c) == 1 else ", ".join(c[:-1]) + " or " + c[-1]
-    if get_origin(hint) in (Union, types.UnionType):
-        return " or ".join(_describe(a, check) for a in get_args(hint) if a is not type(None)) + (
-            " or null" if type(None) in get_args(hint) else "")
-    if hint in (int, float):
-        word = "an integer" if hint is int else "a number"
-        if check.get("gt") == 0 and hint is float:
-            return "a positive number"
-        if "min" in check and "max" in check:
-            return f"{word} in [{check['min']}, {check['max']}]"
-        if "min" in check:
-            return f"{word} >= {check['min']}"
-        if "gt" in check:
-            return f"{word} > {check['gt']}"
-        return word
-    return _TYPE_NAMES.get(hint, str(hint))
-
-
-def _check_value(path: str, value: Any, hint: Any, check: dict) -> None:
-    bad = not _fits(value, hint)
-    if not bad and isinstance(value, (int, float)) and not isinstance(value, bool):
-        bad = (("min" in check and value < check["min"]) or ("gt" in check and not value > check["gt"])
-               or ("max" in check and value > check["max"]))
-    if bad:
-        raise ConfigError(f"{path} must be {check.get('say') or _describe(hint, check)}, got {value!r}")
-
-
 def check_schema(cfg: dict[str, Any]) -> None:
     """Every key of ``cfg`` against :class:`RunConfig` (see there); raises ConfigError naming
     the key, what it must be and what it is."""
-    for cls, section, prefix in [(RunConfig, cfg, "")] + [(c, cfg.get(k, {}), f"{k}.") for k, c in _SECTIONS.items()]:
-        hints, known = _schema(cls)
-        if not isinstance(section, dict):
-            raise ConfigError(f"{prefix.rstrip('.')} must be a mapping, got {section!r}")
-        for k, v in section.items():
-            if k not in known:
-                close = difflib.get_close_matches(str(k), list(known), n=1)
-                raise ConfigError(f"unknown config key '{prefix}{k}'" + (f" (did you mean {prefix}{close[0]}?)" if close else ""))
-            if cls is RunConfig and k in _SECTIONS:
-                continue
-            _check_value(f"{prefix}{k}", v, hints[k], dict(known[k].metadata))
+    check_section(RunConfig, cfg, "", skip=tuple(_SECTIONS))
+    for k, c in _SECTIONS.items():
+        check_section(c, cfg.get(k, {}), f"{k}.")
 
 
 PRESET_DIR = "presets"
-
-
-class ConfigError(ValueError):
-    """A configuration that cannot run: names the key and what is wrong."""
 
 
 def list_presets() -> list[str]:

@@ -80,9 +80,9 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.verb in verbs:
         return verbs[args.verb](args)
     if args.verb == "bench":
-        from .. import benchmarking
+        from .. import bench
 
-        return benchmarking.main(args.rest)
+        return bench.main(args.rest)
     from ..reproduce import flow_ladder, synthetic, toy  # reproduce
 
     return {"synthetic": synthetic, "flow-ladder": flow_ladder, "toy": toy}[args.target].main(args.rest)

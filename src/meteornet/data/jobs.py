@@ -94,23 +94,6 @@ def run_jobs(jobs: list[tuple[str, Path, Callable, tuple]], workers: int | None 
     return summary
 
 
-def check_flow_file(f: Path, num_frames: int = 4) -> list[str]:
-    """Problems of one multi-frame scene-flow file (MeteorNet's ``.npz`` layout)."""
-    from .scene_flow_files import MultiFrameFiles
-
-    ds = MultiFrameFiles([f], 1, 0, num_frames)
-    try:
-        frames, flow, mask, backward = ds.read(0)
-    except ValueError as e:
-        return [str(e) if str(e).startswith(str(f)) else f"{f}: {e}"]
-    problems = []
-    if not mask.any():
-        problems.append(f"{f}: mask is all False (no valid reference point)")
-    if np.abs(flow).max() > 1e3:
-        problems.append(f"{f}: flow reaches {np.abs(flow).max():.3g} (broken disparity?)")
-    return problems
-
-
 def check_flow_dataset(ds) -> list[str]:
     """Problems of every file of a scene-flow dataset object (``files``, ``read(i)``)."""
     problems = []

@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from ..config import DataConfig
+    from .section import DataConfig
 
 import dataclasses
 

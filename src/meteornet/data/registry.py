@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import torch
 
 if TYPE_CHECKING:
-    from ..config import DataConfig
+    from .section import DataConfig
 
 from .wrappers import Clips, DiskCache, EpochItems, LastFrames, MemoryCache
 
@@ -93,9 +93,9 @@ def class_names(name: str) -> tuple[str, ...] | None:
 def data_config(cfg: DataConfig | dict) -> DataConfig:
     """A ``data`` config section as a :class:`meteornet.config.DataConfig` (a dict: over the
     defaults, its keys checked)."""
-    from ..config import DataConfig, as_run_config
+    from .section import DataConfig
 
-    return cfg if isinstance(cfg, DataConfig) else as_run_config({"data": cfg}).data
+    return cfg if isinstance(cfg, DataConfig) else DataConfig.from_dict(cfg)
 
 
 def dataset_splits(cfg: DataConfig | dict) -> tuple[str, ...]:

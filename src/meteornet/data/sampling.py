@@ -23,3 +23,13 @@ def resample_indices(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
         return rng.choice(n, k, replace=False)
     reps = np.tile(np.arange(n), k // n)
     return np.concatenate([reps, rng.choice(n, k - len(reps), replace=False)])
+
+
+def resample(n_in: int, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` indices into ``n_in`` points: sorted, without replacement when there are enough;
+    else every point once and a random remainder (as ``meteornet predict`` and ``Stream`` resample a
+    frame a user brings)."""
+    if n_in >= n:
+        return np.sort(rng.choice(n_in, n, replace=False))
+    extra = rng.choice(n_in, n - n_in, replace=True)
+    return np.concatenate([np.arange(n_in), extra])

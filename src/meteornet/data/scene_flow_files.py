@@ -32,7 +32,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from ..config import DataConfig
+    from .section import DataConfig
 
 import os
 from pathlib import Path
@@ -380,6 +380,21 @@ class HPLFlowNetFolders(_FlowFiles):
 
 
 # ----------------------------------------------------------------------------- prepare / check
+
+
+def check_flow_file(f: Path, num_frames: int = 4) -> list[str]:
+    """Problems of one multi-frame scene-flow file (MeteorNet's ``.npz`` layout)."""
+    ds = MultiFrameFiles([f], 1, 0, num_frames)
+    try:
+        frames, flow, mask, backward = ds.read(0)
+    except ValueError as e:
+        return [str(e) if str(e).startswith(str(f)) else f"{f}: {e}"]
+    problems = []
+    if not mask.any():
+        problems.append(f"{f}: mask is all False (no valid reference point)")
+    if np.abs(flow).max() > 1e3:
+        problems.append(f"{f}: flow reaches {np.abs(flow).max():.3g} (broken disparity?)")
+    return problems
 
 
 def check_flyingthings3d_flownet3d(root: str | os.PathLike) -> list[str]:

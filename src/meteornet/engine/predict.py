@@ -21,6 +21,7 @@ import torch
 
 from .. import ops
 from ..config import RunConfig
+from ..data.sampling import resample
 from ..utils.atomic import atomic_savez
 from .run import load_run
 
@@ -53,13 +54,6 @@ def valid_rows(f: np.ndarray) -> np.ndarray:
     from ..sources import invalid_mask
 
     return ~invalid_mask(f[:, :3]) & np.isfinite(f).all(axis=1)
-
-
-def resample(n_in: int, n: int, rng: np.random.Generator) -> np.ndarray:
-    if n_in >= n:
-        return np.sort(rng.choice(n_in, n, replace=False))
-    extra = rng.choice(n_in, n - n_in, replace=True)
-    return np.concatenate([np.arange(n_in), extra])
 
 
 def _points_per_frame(rc: RunConfig) -> int:

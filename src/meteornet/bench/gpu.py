@@ -18,8 +18,8 @@ import time
 
 import torch
 
-from . import ops
-from .benchmarking import R, Row, _optional, _slab, render
+from .. import ops
+from .common import R, Row, _optional, _slab, render
 
 
 def _synced(fn, device: torch.device):

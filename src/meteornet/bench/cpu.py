@@ -11,76 +11,11 @@ pykdtree, SciPy, fpsample, and open3d / torch-cluster / PyTorch3D if present.
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import sys
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
-
 import numpy as np
 import torch
 
-from . import ops
-
-
-@dataclass
-class Row:
-    name: str
-    semantics: str
-    fn: Callable[[], object]
-    peer: bool = False
-    check: Callable[[object], str] | None = None
-    slow: bool = False  # timed on its own after the others (its memory traffic disturbs them)
-    times: list[float] = field(default_factory=list)
-    status: str = ""
-
-
-def _optional(module: str):
-    try:
-        return __import__(module, fromlist=["_"])
-    except Exception:  # noqa: BLE001 - any import failure means "not available"
-        return None
-
-
-def run_group(rows: list[Row], repeats: int, min_seconds: float) -> None:
-    for r in rows:  # warm-up (JIT, caches) and correctness
-        out = r.fn()
-        r.status = r.check(out) if r.check else ""
-    fast = [r for r in rows if not r.slow]
-    t_end = time.perf_counter() + min_seconds
-    i = 0
-    while i < repeats or time.perf_counter() < t_end:
-        for r in fast:
-            t0 = time.perf_counter()
-            r.fn()
-            r.times.append(time.perf_counter() - t0)
-        i += 1
-        if i >= 200:
-            break
-    for r in rows:
-        if r.slow:
-            for _ in range(3):
-                t0 = time.perf_counter()
-                r.fn()
-                r.times.append(time.perf_counter() - t0)
-
-
-def render(title: str, rows: list[Row]) -> str:
-    peers = [statistics.median(r.times) for r in rows if r.peer]
-    best_peer = min(peers) if peers else None
-    lines = [f"**{title}**", "", "| implementation | semantics | median ms | ratio to fastest peer | result |", "|---|---|---:|---:|---|"]
-    for r in rows:
-        med = statistics.median(r.times) * 1e3
-        name = r.name + (" (timed apart, 3 calls)" if r.slow else "")
-        ratio = f"{med / (best_peer * 1e3):.2f}" if best_peer else "-"
-        lines.append(f"| {name} | {r.semantics} | {med:.2f} | {ratio} | {r.status} |")
-    return "\n".join(lines)
-
-
-def _slab(gen: torch.Generator, n: int) -> torch.Tensor:
-    return torch.rand(1, n, 3, generator=gen) * torch.tensor([1.0, 1.0, 0.2])
-
+from .. import ops
+from .common import R, Row, _optional, _slab
 
 def _same_sets(ref_idx: torch.Tensor, ref_cnt: torch.Tensor):
     """Checker: fraction of rows whose neighbour set equals ours."""
@@ -134,9 +69,6 @@ def _kd_spatiotemporal(pts, ptime, centres, ctime, radii, k):
 
 
 N, S, K = 16384, 2048, 32
-R = 0.0458  # a ball of this radius holds ~30 of the slab's points on average
-
-
 class _Peers:
     def __init__(self) -> None:
         self.pykdtree = _optional("pykdtree.kdtree")
@@ -310,54 +242,3 @@ def suite(quick: bool = False, seed: int = 0) -> list[tuple[str, list[Row]]]:
         _knn_group(gen, peers, quick),
         _idw_group(gen, peers, quick),
     ]
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="meteornet bench ops", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repetitions, no torch-backend rows")
-    ap.add_argument("--repeats", type=int, default=None, help="minimum calls per implementation")
-    ap.add_argument("--markdown", default=None, help="also write the tables to this file")
-    ap.add_argument("--device", default="cpu",
-                    help="cpu (default: the CPU table), cuda[:i] (Triton vs pure torch vs PyTorch3D / torch-cluster), "
-                         "or cpu with --triton-rehearsal")
-    ap.add_argument("--triton-rehearsal", action="store_true",
-                    help="run the GPU table at a tiny size under Triton's interpreter (needs TRITON_INTERPRET=1)")
-    args = ap.parse_args(argv)
-    repeats = args.repeats or (5 if args.quick else 15)
-    min_seconds = 0.3 if args.quick else 1.5
-    device = torch.device(args.device)
-    if device.type == "cuda" or args.triton_rehearsal:
-        import os
-
-        if device.type == "cuda" and not torch.cuda.is_available():
-            ap.error("--device cuda: torch.cuda.is_available() is False on this machine")
-        if args.triton_rehearsal and os.environ.get("TRITON_INTERPRET") != "1":
-            ap.error("--triton-rehearsal needs TRITON_INTERPRET=1 in the environment (set before Python starts)")
-        from .benchmarking_gpu import run
-
-        out = run(device, 2 if args.triton_rehearsal else repeats, tiny=args.triton_rehearsal)
-        _write(args.markdown, out)
-        return 0
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; medians of >= {repeats} round-robin calls", flush=True)
-    out = []
-    for title, rows in suite(quick=args.quick):
-        run_group(rows, repeats, min_seconds)
-        table = render(title, rows)
-        print(table + "\n", flush=True)
-        out.append(table)
-    _write(args.markdown, out)
-    return 0
-
-
-def _write(markdown: str | None, tables: list[str]) -> None:
-    if markdown:
-        from pathlib import Path
-
-        path = Path(markdown)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text("\n\n".join(tables) + "\n")
-        tmp.replace(path)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,34 @@
+"""The ``data`` section of a run configuration (:class:`DataConfig`): data's own, so that a
+dataset builder receives it without importing the run's configuration."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+from ..utils.schema import check_section
+from ..utils.schema import opt as _opt
+
+
+@dataclass
+class DataConfig:
+    name: str | None = None
+    root: str | None = None  # folder of a prepared real dataset
+    train_size: int | None = _opt(None, min=1)  # generated datasets: sequences per split
+    val_size: int | None = _opt(None, min=1)
+    test_size: int | None = _opt(None, min=1)
+    data_seed: int = 0  # which generated dataset (independent of the training seed)
+    ignore_index: int = -1  # seg: the label of points left out of the loss and the metrics
+    params: dict = _opt({})  # the dataset's own options (e.g. num_points, noise)
+    clip_stride: int = _opt(1, min=1)  # classification: training clips of num_frames frames at this stride
+    augment: dict = _opt({})  # see meteornet.data.transforms.Augment
+    cache: str = "memory"  # memory | none | a folder (items written once, read after)
+    # real datasets' training points: a fresh subset per epoch (the originals) | fixed
+    resample: Literal["epoch", "fixed"] = _opt("epoch", say="'epoch' (a fresh point subset per epoch) or 'fixed'")
+
+    @classmethod
+    def from_dict(cls, section: dict[str, Any]) -> "DataConfig":
+        """A ``data`` section (a plain dict, as a checkpoint stores it) over the defaults,
+        every key checked (:func:`meteornet.utils.schema.check_section`)."""
+        check_section(cls, section, "data.")
+        return cls(**{**asdict(cls()), **section})
