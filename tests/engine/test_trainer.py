@@ -321,12 +321,16 @@ def test_a_kill_after_any_write_resumes_to_the_uninterrupted_run(tmp_path, monke
             return out
         return wrapped
 
+    import meteornet.engine.logs as logs
+
     monkeypatch.setattr(trainer, "save_checkpoint", counting(real_save))
     monkeypatch.setattr(trainer, "atomic_write_text", counting(real_text))
+    monkeypatch.setattr(logs, "atomic_write_text", counting(real_text))  # history.csv
     kill_at = 0
     fit(tiny_config("seg", tmp_path / "count", *more))
     sequence = list(writes)
     assert sequence[0] == "config.yaml" and sequence[-1] == "results.json" and "best.pt" in sequence
+    assert sequence.count("history.csv") == 3  # every write of the run is a kill point
     for kill_at in range(1, len(sequence) + 1):
         writes.clear()
         folder = tmp_path / f"kill{kill_at}"

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
-from ..config import RunConfig, as_run_config
+from ..config import DataConfig, RunConfig, as_run_config
 from ..models import create_model, model_defaults, model_info
 from ..models.registry import check_model_task
 
@@ -131,3 +131,27 @@ def set_bn_momentum(model: torch.nn.Module, momentum: float) -> None:
     for m in model.modules():
         if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
             m.momentum = momentum
+
+
+def check_eval_split(rc: RunConfig) -> None:
+    """The split of the final evaluation exists: refused before training otherwise (it used
+    to skip the evaluation silently and write no results.json)."""
+    split = rc.eval.split
+    if has_split(rc.data, split):
+        return
+    if rc.data.root:
+        from ..data.registry import dataset_splits
+
+        have = dataset_splits(rc.data)
+        raise ValueError(f"eval.split={split}, but {rc.data.name} has the splits {', '.join(have)}: set eval.split to "
+                         f"one of them")
+    raise ValueError(f"eval.split={split}, but the generated data has no {split} split (data.{split}_size is not set): "
+                     f"set data.{split}_size or eval.split")
+
+
+def has_split(data: DataConfig, split: str) -> bool:
+    from ..data.registry import dataset_splits
+
+    if data.root:
+        return split in dataset_splits(data)
+    return bool(getattr(data, f"{split}_size"))

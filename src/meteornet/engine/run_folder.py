@@ -19,6 +19,13 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from ..config import RunConfig
+from ..utils.paths import check_writable
+from .build import has_split
+from .checkpoint import load_checkpoint
+
 LOCK_NAME = ".lock"
 _WIN_OFFSET = 1 << 20  # Windows locks a byte range: one past the holder's record
 
@@ -264,3 +271,67 @@ def find_runs(root: str | os.PathLike) -> list[dict[str, Any]]:
         if s is not None:
             found.append(s)
     return found
+
+
+# ----------------------------------------------------------------------------- the steps of a run on its folder
+
+
+def finished_results(folder: Path, state: dict, rc: RunConfig) -> dict[str, Any] | None:
+    """The results of a run whose checkpoint has done every epoch and whose results.json (where
+    the run writes one) is that checkpoint's; None when there is still something to do."""
+    if state["epoch"] < rc.train.epochs or state["extra"]["step_in_epoch"] != 0:
+        return None
+    if not has_split(rc.data, rc.eval.split):
+        return {"run": str(folder), "epochs_done": state["epoch"]}
+    try:
+        results = json.loads((folder / "results.json").read_text())
+    except (OSError, ValueError):
+        return None  # killed before results.json: the resume evaluates and writes it
+    return results if results.get("epochs_done") == state["epoch"] else None
+
+
+def file_stamp(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return st.st_mtime_ns, st.st_size
+
+
+def read_resume(last: Path, config: dict, device: torch.device, world: int) -> tuple[dict, dict, tuple[int, int]]:
+    """The checkpoint a resume continues from, the configuration changes it makes (all of
+    them allowed: :func:`check_resume`) and the file's stamp; nothing is written."""
+    stamp = file_stamp(last)
+    state = load_checkpoint(last, map_location=device)
+    changes = check_resume(last, state["config"], config)
+    if state["extra"].get("world_size", 1) != world:
+        raise ValueError(f"{last} was written by {state['extra'].get('world_size', 1)} process(es); resume it with as "
+                         f"many (now {world})")
+    return state, changes, stamp
+
+
+def check_folder(folder: Path, resume: bool, locked: bool = False) -> None:
+    """The run folder is free (no live run holds it; ``locked``: this process holds it) and
+    holds a run exactly when resuming."""
+    if not locked:
+        check_writable(folder, "the run folder")
+    who = None if locked else holder(folder)
+    if who is not None:
+        raise RunFolderBusy(f"{folder} is in use by {who}: wait for that run to end, or choose another --out")
+    last = folder / "last.pt"
+    if not resume and last.exists():
+        raise FileExistsError(f"{folder} already holds a run (last.pt); pass --resume to continue it or choose another --out")
+    if resume and not last.exists():
+        raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
+
+
+def restore_best(last: Path, best_path: Path, best_epoch: int) -> None:
+    """After a kill between last.pt and best.pt of the best epoch: best.pt is that epoch's
+    state, which last.pt holds; copy it (atomically) unless best.pt already is it."""
+    from ..utils.atomic import atomic_write
+
+    if best_path.exists():
+        try:
+            if int(torch.load(best_path, map_location="cpu", weights_only=True)["epoch"]) == best_epoch:
+                return
+        except Exception:  # noqa: BLE001 - a damaged best.pt is rebuilt too
+            pass
+    data = last.read_bytes()
+    atomic_write(best_path, lambda f: f.write(data))

@@ -20,8 +20,6 @@ as one process with batch N * b.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import os
@@ -35,15 +33,16 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
-from ..config import DataConfig, LogConfig, RunConfig, TrainConfig, run_dir, to_yaml
+from ..config import RunConfig, TrainConfig, run_dir, to_yaml
 from ..data.registry import EpochItems, build_dataset
 from ..data.transforms import Augment
 from ..models import count_parameters
 from ..tasks import Task, build_task
 from ..utils.atomic import atomic_write_text
-from ..utils.paths import check_writable
 from .checkpoint import load_checkpoint, load_weights, save_checkpoint, set_rng_state
-from .run_folder import RunFolderBusy, RunLock, check_resume, holder
+from .evaluate import evaluate, format_metric, scalar_metrics, validate
+from .logs import Logger, print_rank, show_progress
+from .run_folder import RunLock, check_folder, file_stamp, finished_results, read_resume, restore_best
 
 
 class NonFiniteLossError(RuntimeError):
@@ -99,115 +98,15 @@ from .build import (  # noqa: E402
     EpochSampler,
     bn_momentum,
     build_model,
+    check_eval_split,
     check_flow_reference,
+    has_split,
     lr_factor,
     make_loader,
     resolve_device,
     set_bn_momentum,
     to_device,
 )
-
-
-# ----------------------------------------------------------------------------- evaluation
-
-
-class _Autocast:
-    """A task whose forward runs under bfloat16 autocast (outputs back in float32)."""
-
-    def __init__(self, task: Task, device: torch.device):
-        self._task, self._device = task, device
-
-    def forward(self, model: nn.Module, batch: dict) -> torch.Tensor:
-        with torch.autocast(self._device.type, dtype=torch.bfloat16):
-            return self._task.forward(model, batch).float()
-
-    def __getattr__(self, name: str):
-        return getattr(self._task, name)
-
-
-@torch.no_grad()
-def evaluate(model: nn.Module, task: Task, loader, device: torch.device, progress: bool = False,
-             bf16: bool = False) -> dict[str, Any]:
-    """The task's metrics of ``model`` (in eval mode) on every batch of ``loader``;
-    ``bf16``: the forward under bfloat16 autocast (AMX on recent Intel CPUs), outputs
-    cast back to float32 for the metrics."""
-    if bf16:
-        task = _Autocast(task, device)  # type: ignore[assignment]
-    was = model.training
-    model.eval()
-    meter = task.meter()
-    it = loader
-    if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(loader, desc="eval", leave=False, dynamic_ncols=True)
-    for batch in it:
-        batch = to_device(batch, device)
-        meter.update(task.forward(model, batch), batch)
-    model.train(was)
-    return meter.compute()
-
-
-def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float]:
-    return {k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
-
-
-def format_metric(key: str, value: float) -> str:
-    """A metric for printing: counts (``count``, ``num_*``) as integers, the rest to 4 places."""
-    if isinstance(value, int) or key == "count" or key.startswith("num_"):
-        return str(int(round(value)))
-    return f"{value:.4f}"
-
-
-# ----------------------------------------------------------------------------- logging
-
-
-class _Logger:
-    def __init__(self, folder: Path, log: LogConfig, rank: int):
-        self.folder, self.rank = folder, rank
-        self.tb = None
-        if rank == 0 and log.tensorboard in ("auto", True):
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-
-                self.tb = SummaryWriter(str(folder / "tb"))
-            except ImportError:
-                if log.tensorboard is True:
-                    raise ImportError("log.tensorboard=true needs the tensorboard package: pip install 'meteornet[log]'") from None
-        self.csv = bool(log.csv)
-
-    def scalars(self, prefix: str, values: dict[str, float], step: int) -> None:
-        if self.tb is not None:
-            for k, v in values.items():
-                self.tb.add_scalar(f"{prefix}/{k}", v, step)
-
-    def history(self, rows: list[dict]) -> None:
-        if self.rank != 0 or not self.csv or not rows:
-            return
-        keys: list[str] = []
-        for r in rows:
-            keys += [k for k in r if k not in keys]
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-        atomic_write_text(self.folder / "history.csv", buf.getvalue())
-
-    def close(self) -> None:
-        if self.tb is not None:
-            self.tb.close()
-
-
-def _show_progress(log: LogConfig, rank: int) -> bool:
-    p = log.progress
-    if rank != 0 or p in (False, "never"):
-        return False
-    return p in (True, "always") or sys.stderr.isatty()
-
-
-def _print(rank: int, *args) -> None:
-    if rank == 0:
-        print(*args, flush=True)
 
 
 # ----------------------------------------------------------------------------- fit
@@ -318,11 +217,6 @@ def train_one_epoch(loop: Loop, rec: Record, epoch: int, skip: int) -> tuple[boo
     return stopped, k + 1
 
 
-def validate(model: nn.Module, task: Task, loader, device: torch.device) -> dict[str, float]:
-    """The scalar validation metrics of ``model`` (``task.main_metric`` among them)."""
-    return scalar_metrics(evaluate(model, task, loader, device))
-
-
 def fit(config: dict, *, resume: bool = False, out_dir: str | os.PathLike | None = None) -> dict[str, Any]:
     """Train as ``config`` says (see :mod:`meteornet.config`); return the final results
     (also written to ``results.json``). ``resume=True`` continues from ``last.pt`` of the
@@ -360,7 +254,7 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
         raise ValueError(f"the run folder {folder} is a file; choose another --out (out_dir)")
     check_eval_split(rc)
     if rank == 0:
-        _check_folder(folder, resume)
+        check_folder(folder, resume)
 
     # nothing is written before the model and the data are built and every check has passed:
     # a refused run leaves no folder, a refused --resume leaves the folder as it was
@@ -373,7 +267,7 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
         convert_batchnorm(model)
     train_raw = build_dataset(rc.data, "train", T)
     train_set = EpochItems(train_raw, Augment.from_config(rc.data.augment), seed, rc.data.resample)
-    val_set = build_dataset(rc.data, "val", T) if _has_split(rc.data, "val") else None
+    val_set = build_dataset(rc.data, "val", T) if has_split(rc.data, "val") else None
     for ds in (train_raw, val_set):
         if ds is not None:
             check_flow_reference(model, ds)
@@ -385,17 +279,17 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
     steps_per_epoch = len(sampler) // bs
     state: dict[str, Any] | None = None
     if resume:  # every check of the checkpoint before anything is written
-        state, changes, stamp = _read_resume(last, config, device, world)
-        done = _finished(folder, state, rc)
+        state, changes, stamp = read_resume(last, config, device, world)
+        done = finished_results(folder, state, rc)
         if done is not None:
-            _print(rank, f"{folder} has finished its {state['epoch']} epoch(s): nothing to train, nothing rewritten "
+            print_rank(rank, f"{folder} has finished its {state['epoch']} epoch(s): nothing to train, nothing rewritten "
                          "(raise train.epochs to train on)")
             return done
     if rank == 0:
         lock.acquire()  # held until fit returns; a second run, or a resume of a running one, stops here
-        _check_folder(folder, resume, locked=True)  # again, under the lock
-        if resume and _stamp(last) != stamp:  # another run wrote it between the checks and the lock
-            state, changes, stamp = _read_resume(last, config, device, world)
+        check_folder(folder, resume, locked=True)  # again, under the lock
+        if resume and file_stamp(last) != stamp:  # another run wrote it between the checks and the lock
+            state, changes, stamp = read_resume(last, config, device, world)
         if not resume:
             atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
     optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
@@ -412,7 +306,7 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
         if changes:
             resumes.append({"epoch": state["epoch"], "step": state["step"],
                             "changes": {k: [plain(a), plain(b)] for k, (a, b) in changes.items()}})
-            _print(rank, f"resuming with changes from epoch {state['epoch'] + 1}: "
+            print_rank(rank, f"resuming with changes from epoch {state['epoch'] + 1}: "
                          + ", ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changes.items()))
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
@@ -420,17 +314,17 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
         rec = Record(state["step"], ex["history"], ex["best"], ex.get("best_epoch"), ex["running"])
         carried_seconds = float(ex.get("epoch_seconds", 0.0))
         if rank == 0 and rec.best_epoch is not None and rec.best_epoch == state["epoch"] and start_step == 0:
-            _restore_best(last, best_path, rec.best_epoch)
+            restore_best(last, best_path, rec.best_epoch)
         task.load_state(ex["task"])
         set_rng_state(state["rng"])
         if rank == 0:
             atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))  # the checks passed
-        _print(rank, f"resuming {folder} after {start_epoch} finished epoch(s), at step {start_step} of epoch "
+        print_rank(rank, f"resuming {folder} after {start_epoch} finished epoch(s), at step {start_step} of epoch "
                      f"{start_epoch + 1}")
     else:
         if t.init_from:
             load_checkpoint(t.init_from, model=model, map_location=device)  # weights only; shapes must fit
-            _print(rank, f"initialised from {t.init_from}")
+            print_rank(rank, f"initialised from {t.init_from}")
         task.setup(model, train_raw, rc)
         torch.manual_seed(seed + rank)  # dropout etc. differ per process; the weights are broadcast by DDP
 
@@ -441,11 +335,11 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
         net = torch.compile(net, fullgraph=not distributed)
     eval_bs = rc.eval.batch_size or bs
     val_loader = make_loader(val_set, eval_bs) if val_set is not None else None
-    logger = _Logger(folder, rc.log, rank)
+    logger = Logger(folder, rc.log, rank)
     if resume and rec.history:
         logger.history(rec.history)  # a kill after last.pt but before history.csv: the record is last.pt's
-    progress = _show_progress(rc.log, rank)
-    _print(rank, f"{rc.model['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
+    progress = show_progress(rc.log, rank)
+    print_rank(rank, f"{rc.model['name']}: {count_parameters(model):,} parameters; {len(train_raw)} training samples, "
                  f"{steps_per_epoch} steps per epoch x {t.epochs} epochs; device {device}, {world} process(es)")
 
     epoch_t0 = [0.0]
@@ -501,7 +395,7 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
             msg = f"epoch {epoch + 1}/{t.epochs}: loss {row['train_loss']:.4f}, {seconds:.1f} s"
             if val_loader is not None and f"val_{task.main_metric}" in row:
                 msg += f", val {task.main_metric} {row[f'val_{task.main_metric}']:.4f}" + (" (best)" if is_best else "")
-            _print(rank, msg)
+            print_rank(rank, msg)
             if stopped:
                 break
     finally:
@@ -518,7 +412,7 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
                                "seconds_per_epoch": round(sum(r["seconds"] for r in history) / max(len(history), 1), 3)}
     if resumes:
         results["resumes"] = resumes
-    if _has_split(rc.data, rc.eval.split) and rank == 0:
+    if has_split(rc.data, rc.eval.split) and rank == 0:
         split = rc.eval.split
         ck = best_path if best_path.exists() else last
         final = build_model(rc).to(device)
@@ -530,95 +424,11 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
             results["protocol"] = ds.protocol
         atomic_write_text(folder / "results.json", json.dumps(plain(results), indent=2, allow_nan=True))
         proto = f" (protocol: {ds.protocol})" if getattr(ds, "protocol", None) else ""
-        _print(rank, f"{split}{proto}: " + ", ".join(f"{k} {format_metric(k, v)}" for k, v in scalar_metrics(metrics).items()
+        print_rank(rank, f"{split}{proto}: " + ", ".join(f"{k} {format_metric(k, v)}" for k, v in scalar_metrics(metrics).items()
                                                    if k != "count"))
-    _print(rank, f"run folder: {folder}")
+    print_rank(rank, f"run folder: {folder}")
     if distributed:
         torch.distributed.barrier()
     return results
 
-
-def _finished(folder: Path, state: dict, rc: RunConfig) -> dict[str, Any] | None:
-    """The results of a run whose checkpoint has done every epoch and whose results.json (where
-    the run writes one) is that checkpoint's; None when there is still something to do."""
-    if state["epoch"] < rc.train.epochs or state["extra"]["step_in_epoch"] != 0:
-        return None
-    if not _has_split(rc.data, rc.eval.split):
-        return {"run": str(folder), "epochs_done": state["epoch"]}
-    try:
-        results = json.loads((folder / "results.json").read_text())
-    except (OSError, ValueError):
-        return None  # killed before results.json: the resume evaluates and writes it
-    return results if results.get("epochs_done") == state["epoch"] else None
-
-
-def _stamp(path: Path) -> tuple[int, int]:
-    st = path.stat()
-    return st.st_mtime_ns, st.st_size
-
-
-def _read_resume(last: Path, config: dict, device: torch.device, world: int) -> tuple[dict, dict, tuple[int, int]]:
-    """The checkpoint a resume continues from, the configuration changes it makes (all of
-    them allowed: :func:`check_resume`) and the file's stamp; nothing is written."""
-    stamp = _stamp(last)
-    state = load_checkpoint(last, map_location=device)
-    changes = check_resume(last, state["config"], config)
-    if state["extra"].get("world_size", 1) != world:
-        raise ValueError(f"{last} was written by {state['extra'].get('world_size', 1)} process(es); resume it with as "
-                         f"many (now {world})")
-    return state, changes, stamp
-
-
-def _check_folder(folder: Path, resume: bool, locked: bool = False) -> None:
-    """The run folder is free (no live run holds it; ``locked``: this process holds it) and
-    holds a run exactly when resuming."""
-    if not locked:
-        check_writable(folder, "the run folder")
-    who = None if locked else holder(folder)
-    if who is not None:
-        raise RunFolderBusy(f"{folder} is in use by {who}: wait for that run to end, or choose another --out")
-    last = folder / "last.pt"
-    if not resume and last.exists():
-        raise FileExistsError(f"{folder} already holds a run (last.pt); pass --resume to continue it or choose another --out")
-    if resume and not last.exists():
-        raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
-
-
-def _restore_best(last: Path, best_path: Path, best_epoch: int) -> None:
-    """After a kill between last.pt and best.pt of the best epoch: best.pt is that epoch's
-    state, which last.pt holds; copy it (atomically) unless best.pt already is it."""
-    from ..utils.atomic import atomic_write
-
-    if best_path.exists():
-        try:
-            if int(torch.load(best_path, map_location="cpu", weights_only=True)["epoch"]) == best_epoch:
-                return
-        except Exception:  # noqa: BLE001 - a damaged best.pt is rebuilt too
-            pass
-    data = last.read_bytes()
-    atomic_write(best_path, lambda f: f.write(data))
-
-
-def check_eval_split(rc: RunConfig) -> None:
-    """The split of the final evaluation exists: refused before training otherwise (it used
-    to skip the evaluation silently and write no results.json)."""
-    split = rc.eval.split
-    if _has_split(rc.data, split):
-        return
-    if rc.data.root:
-        from ..data.registry import dataset_splits
-
-        have = dataset_splits(rc.data)
-        raise ValueError(f"eval.split={split}, but {rc.data.name} has the splits {', '.join(have)}: set eval.split to "
-                         f"one of them")
-    raise ValueError(f"eval.split={split}, but the generated data has no {split} split (data.{split}_size is not set): "
-                     f"set data.{split}_size or eval.split")
-
-
-def _has_split(data: DataConfig, split: str) -> bool:
-    from ..data.registry import dataset_splits
-
-    if data.root:
-        return split in dataset_splits(data)
-    return bool(getattr(data, f"{split}_size"))
 
