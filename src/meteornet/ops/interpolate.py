@@ -10,7 +10,7 @@ from torch import Tensor
 
 from ._validate import check_float, check_lengths, check_positive_int, check_same_device, checking_values
 from .gather import gather
-from .neighbors import knn, knn_naive
+from .knn import knn, knn_naive
 
 #: squared distance at or below which a query coincides with a point.
 IDW_EPS = 1e-10
