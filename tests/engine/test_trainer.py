@@ -106,7 +106,9 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch
 
 
 def test_lr_schedule_is_the_originals():
-    cfg = {"train": {"batch_size": 8, "lr": 1e-3, "lr_decay": 0.7, "decay_samples": 200_000, "lr_min": 1e-5}}
+    from meteornet.config import TrainConfig
+
+    cfg = TrainConfig(batch_size=8, lr=1e-3, lr_decay=0.7, decay_samples=200_000, lr_min=1e-5)
     assert lr_factor(0, cfg) == 1.0
     assert lr_factor(24_999, cfg) == 1.0  # 199,992 samples
     assert lr_factor(25_000, cfg) == pytest.approx(0.7)
@@ -117,14 +119,16 @@ def test_lr_schedule_is_the_originals():
 
 def test_bn_momentum_schedule_is_the_originals():
     """TF bn_decay = min(0.99, 1 - 0.5 * 0.5^(samples // decay_step)); PyTorch momentum = 1 - decay."""
-    cfg = {"train": {"batch_size": 16, "decay_samples": 200_000, "bn_momentum": "original"}}
+    from meteornet.config import TrainConfig
+
+    cfg = TrainConfig(batch_size=16, decay_samples=200_000, bn_momentum="original")
     assert bn_momentum(0, cfg) == 0.5
     assert bn_momentum(12_499, cfg) == 0.5  # 199,984 samples
     assert bn_momentum(12_500, cfg) == 0.25
     assert bn_momentum(12_500 * 5, cfg) == pytest.approx(0.5**6)
     assert bn_momentum(10**7, cfg) == 0.01  # TF's clip at 0.99
     assert bn_momentum(6_250, cfg, world_size=2) == 0.25
-    assert bn_momentum(5, {"train": {"batch_size": 8, "decay_samples": 1, "bn_momentum": 0.3}}) == 0.3
+    assert bn_momentum(5, TrainConfig(batch_size=8, decay_samples=1, bn_momentum=0.3)) == 0.3
 
 
 def test_bn_momentum_reaches_every_batchnorm(tmp_path):

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
-from ..config import DataConfig, RunConfig, as_run_config
+from ..config import DataConfig, RunConfig, TrainConfig, as_run_config
 from ..models import create_model, model_defaults, model_info
 from ..models.registry import check_model_task
 
@@ -107,20 +107,21 @@ def resolve_device(name: str | torch.device, what: str = "train.device") -> torc
     return dev
 
 
-def lr_factor(step: int, config: RunConfig | dict, world_size: int = 1) -> float:
+def lr_factor(step: int, train: TrainConfig, world_size: int = 1) -> float:
     """The original schedule: lr x ``lr_decay`` every ``decay_samples`` training samples,
-    never below ``lr_min``."""
-    t = as_run_config(config).train
+    never below ``lr_min`` (``train``: the run's ``train`` section)."""
+    t = train
     samples = step * t.batch_size * world_size
     return max(t.lr_decay ** (samples // t.decay_samples), t.lr_min / t.lr)
 
 
-def bn_momentum(step: int, config: RunConfig | dict, world_size: int = 1) -> float:
+def bn_momentum(step: int, train: TrainConfig, world_size: int = 1) -> float:
     """BatchNorm momentum at ``step``: a number from ``train.bn_momentum`` as given, or
     ``"original"``, the schedule of the original PointNet++ / FlowNet3D / MeteorNet code
     (TF decay ``min(0.99, 1 - 0.5 * 0.5^(samples // decay_samples))``, i.e. a PyTorch
-    momentum of 0.5, halved every ``decay_samples`` training samples, never below 0.01)."""
-    t = as_run_config(config).train
+    momentum of 0.5, halved every ``decay_samples`` training samples, never below 0.01;
+    ``train``: the run's ``train`` section)."""
+    t = train
     if t.bn_momentum != "original":
         return float(t.bn_momentum)
     samples = step * t.batch_size * world_size

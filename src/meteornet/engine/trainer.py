@@ -179,7 +179,7 @@ def train_one_epoch(loop: Loop, rec: Record, epoch: int, skip: int) -> tuple[boo
     stopped, k = False, skip - 1
     for k in range(skip, loop.steps_per_epoch):
         batch = to_device(next(it), loop.device)
-        set_bn_momentum(model, bn_momentum(rec.global_step, loop.config, loop.world))
+        set_bn_momentum(model, bn_momentum(rec.global_step, loop.train, loop.world))
         out = task.forward(loop.net, batch)
         loss = task.loss(out, batch)
         bad = (~torch.isfinite(loss.detach())).float().reshape(1)  # on the loss's device (NCCL needs CUDA tensors)
@@ -293,7 +293,7 @@ def _fit(config: dict, *, resume: bool, lock: RunLock) -> dict[str, Any]:
         if not resume:
             atomic_write_text(folder / "config.yaml", to_yaml(plain(config)))
     optimizer = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, rc, world))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, t, world))
 
     start_epoch, start_step = 0, 0
     rec = Record()
