@@ -140,7 +140,8 @@ def _with_splits(root):
 
 
 def test_camera_view_keeps_only_points_the_labels_cover(tmp_path):
-    from meteornet.data.kitti import in_camera_view, png_size, read_calib
+    from meteornet.data.kitti import read_calib
+    from meteornet.data.kitti_prepare import in_camera_view, png_size
 
     (tmp_path / "c.txt").write_text(CALIB)
     calib = read_calib(tmp_path / "c.txt")

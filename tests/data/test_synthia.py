@@ -209,7 +209,7 @@ def test_a_partial_split_loads_with_a_warning_and_unlisted_frames_stay_out(tmp_p
 def test_prepare_thins_by_the_released_rate_before_fps(tmp_path, monkeypatch):
     """Default 1 in 16 (the released command's downsample_rate), ``--downsample`` changes it:
     the farthest point sampling sees len / rate points (never fewer than --points)."""
-    import meteornet.data.synthia as synthia
+    import meteornet.data.synthia_prepare as synthia
 
     raw = tmp_path / "raw"
     _sequence(raw, "SYNTHIA-SEQS-01-DAWN", [0])
