@@ -351,7 +351,8 @@ def test_hplflownet_depth_cut_knows_the_axes(tmp_path):
     both; axes=ego cuts on the horizontal range."""
     pytest.importorskip("pyarrow")
     from meteornet.data.argoverse2_flow import read_av2_flow_pair
-    from meteornet.data.scene_flow_files import HPLFlowNetFolders, check_hplflownet
+    from meteornet.data.flow_checks import check_hplflownet
+    from meteornet.data.hplflownet import HPLFlowNetFolders
 
     pair = read_av2_flow_pair(AV2)
     ego = _hpl_folder(tmp_path / "ego", pair, "ego")

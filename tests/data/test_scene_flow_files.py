@@ -3,9 +3,9 @@ import pytest
 import torch
 
 from meteornet.data.registry import build_dataset
+from meteornet.data.hplflownet import HPLFlowNetFolders
 from meteornet.data.scene_flow_files import (
     FlyingThings3DFlowNet3D,
-    HPLFlowNetFolders,
     KITTIFlowNet3D,
     KITTIMultiFrame,
 )

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 from ..utils.paths import need_dir
 from .jobs import Summary, run_jobs
-from .scene_flow_files import check_flow_file
+from .flow_checks import check_flow_file
 
 FOCAL = 1050.0
 CX, CY = 480.0, 270.0

@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 from ..utils.paths import need_dir
 from .jobs import Summary, run_jobs
-from .scene_flow_files import check_flow_file
+from .flow_checks import check_flow_file
 
 
 def read_raw_calib(path: Path) -> dict[str, np.ndarray]:

@@ -12,7 +12,7 @@ from .jobs import Summary, run_jobs
 from .kitti_prepare import check_kitti_seg, prepare_kitti_seg
 from .kitti_flow import check_kitti_meteornet, prepare_kitti_flow
 from .msr_action import check_msr_action, prepare_msr_action
-from .scene_flow_files import check_flyingthings3d_flownet3d, check_hplflownet, check_kitti_flownet3d
+from .flow_checks import check_flyingthings3d_flownet3d, check_hplflownet, check_kitti_flownet3d
 from .synthia_prepare import check_synthia, prepare_synthia
 
 def _tables() -> tuple[dict, dict]:

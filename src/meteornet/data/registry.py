@@ -67,9 +67,10 @@ DATASETS: dict[str, DatasetSpec] = {
     "kitti_meteornet": DatasetSpec("flow", _FLOW_FILES, "build_kitti_meteornet", ("train", "test"),
                                    check=".kitti_flow:check_kitti_meteornet"),
     "flyingthings3d_flownet3d": DatasetSpec("flow", _FLOW_FILES, "build_flyingthings3d_flownet3d", ("train", "test"),
-                                            check="check_flyingthings3d_flownet3d"),
-    "kitti_flownet3d": DatasetSpec("flow", _FLOW_FILES, "build_kitti_flownet3d", ("test",), check="check_kitti_flownet3d"),
-    "hplflownet": DatasetSpec("flow", _FLOW_FILES, "build_hplflownet", ("train", "test"), check="check_hplflownet"),
+                                            check=".flow_checks:check_flyingthings3d_flownet3d"),
+    "kitti_flownet3d": DatasetSpec("flow", _FLOW_FILES, "build_kitti_flownet3d", ("test",),
+                                   check=".flow_checks:check_kitti_flownet3d"),
+    "hplflownet": DatasetSpec("flow", ".hplflownet", "build_hplflownet", ("train", "test"), check=".flow_checks:check_hplflownet"),
 }
 #: raw datasets ``meteornet data prepare`` makes that are read under another name
 #: (FlyingThings3D -> flyingthings3d_meteornet, KITTI scene flow -> kitti_meteornet)
