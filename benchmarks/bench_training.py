@@ -17,7 +17,7 @@ import time
 
 import torch
 
-from meteornet.config import resolve_config
+from meteornet.config import as_run_config, resolve_config
 from meteornet.data.registry import EpochItems, build_dataset
 from meteornet.data.transforms import Augment
 from meteornet.engine.build import EpochSampler, build_model, make_loader
@@ -26,17 +26,17 @@ from meteornet.tasks import build_task
 
 
 def time_run(preset: str, overrides: list[str], steps: int) -> tuple[float, int]:
-    cfg = resolve_config(preset=preset, overrides=overrides)
+    rc = as_run_config(resolve_config(preset=preset, overrides=overrides))
     torch.manual_seed(0)
-    task = build_task(cfg)
-    model = build_model(cfg)
-    raw = build_dataset(cfg["data"], "train", cfg["num_frames"])
-    data = EpochItems(raw, Augment.from_config(cfg["data"]["augment"]), 0)
-    task.setup(model, raw, cfg)
-    bs = cfg["train"]["batch_size"]
+    task = build_task(rc)
+    model = build_model(rc)
+    raw = build_dataset(rc.data, "train", rc.num_frames)
+    data = EpochItems(raw, Augment.from_config(rc.data.augment), 0)
+    task.setup(model, raw, rc)
+    bs = rc.train.batch_size
     sampler = EpochSampler(data, 1, 0, shuffle=True, seed=0, drop_last=True)
     steps_per_epoch = len(sampler) // bs
-    opt = torch.optim.Adam(model.parameters(), lr=cfg["train"]["lr"])
+    opt = torch.optim.Adam(model.parameters(), lr=rc.train.lr)
     model.train()
     for _ in make_loader(data, bs, sampler):  # one pass: every item generated and cached
         pass

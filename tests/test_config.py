@@ -3,6 +3,7 @@ import pytest
 from meteornet.config import (
     DEFAULTS,
     ConfigError,
+    as_run_config,
     list_presets,
     parse_override,
     read_preset,
@@ -20,7 +21,7 @@ def test_every_preset_resolves_and_builds(tmp_path):
     for name in names:
         cfg = resolve_config(preset=name)
         assert cfg["name"] == name and cfg["task"] in ("cls", "seg", "flow")
-        assert build_model(cfg).config["name"] == cfg["model"]["name"]
+        assert build_model(as_run_config(cfg)).config["name"] == cfg["model"]["name"]
 
 
 def test_layers_merge_in_order(tmp_path):

@@ -4,6 +4,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from meteornet.config import as_run_config
 from meteornet.tasks import Classification, SceneFlow, Segmentation
 
 
@@ -27,12 +28,12 @@ def test_segmentation_loss_is_the_originals_weighted_mean():
 def test_class_weights_from_training_frequencies():
     task = Segmentation(num_classes=3)
     data = [{"labels": torch.tensor([[0, 0, 0, 1]])}, {"labels": torch.tensor([[0, 1, -1, -1]])}]
-    task.setup(None, data, {"train": {"class_weights": "auto"}})
+    task.setup(None, data, as_run_config({"train": {"class_weights": "auto"}}))
     freq = torch.tensor([4 / 6, 2 / 6, 0.0])
     assert torch.allclose(task.class_weights, (1 / torch.log(1.2 + freq)).float())
     with pytest.raises(ValueError, match=r"training sample 0 has labels outside \[0, 3\)"):
-        task.setup(None, [{"labels": torch.tensor([[0, 3]])}], {"train": {"class_weights": "auto"}})
-    task.setup(None, data, {"train": {"class_weights": "none"}})
+        task.setup(None, [{"labels": torch.tensor([[0, 3]])}], as_run_config({"train": {"class_weights": "auto"}}))
+    task.setup(None, data, as_run_config({"train": {"class_weights": "none"}}))
     assert task.class_weights is None
 
 

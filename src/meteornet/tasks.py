@@ -17,6 +17,11 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .config import RunConfig
+
 from typing import Any
 
 import torch
@@ -52,8 +57,9 @@ class Task:
     main_metric = ""
     higher_is_better = True
 
-    def setup(self, model: nn.Module, train_set: Any | None, config: dict) -> None:
-        """Called once before training (e.g. class weights from the training labels)."""
+    def setup(self, model: nn.Module, train_set: Any | None, rc: "RunConfig") -> None:
+        """Called once before training (e.g. class weights from the training labels); ``rc``:
+        the run's typed configuration."""
 
     def state(self) -> dict:
         return {}
@@ -133,10 +139,8 @@ class Segmentation(Task):
         self.num_classes, self.ignore_index, self.absent = num_classes, ignore_index, absent
         self.class_weights: Tensor | None = None
 
-    def setup(self, model, train_set, config):
-        from .config import as_run_config
-
-        if as_run_config(config).train.class_weights == "none" or train_set is None:
+    def setup(self, model, train_set, rc):
+        if rc.train.class_weights == "none" or train_set is None:
             self.class_weights = None
             return
         counts = torch.zeros(self.num_classes, dtype=torch.float64)
@@ -228,11 +232,13 @@ class _FlowMeter(Meter):
         return scene_flow_metrics(torch.cat(self.pred), torch.cat(self.gt))
 
 
-def build_task(config) -> Task:
-    """The task of a configuration (a :class:`meteornet.config.RunConfig` or its dict)."""
-    from .config import as_run_config
+def build_task(rc: "RunConfig") -> Task:
+    """The task of the run's typed configuration (:class:`meteornet.config.RunConfig`; a dict
+    becomes typed at its boundary: ``build_task(as_run_config(cfg))``)."""
+    from .config import RunConfig
 
-    rc = as_run_config(config)
+    if not isinstance(rc, RunConfig):
+        raise TypeError(f"build_task takes a RunConfig (as_run_config(cfg) of a dict), got {type(rc).__name__}")
     task = rc.task
     if task == "cls":
         return Classification()

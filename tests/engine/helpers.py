@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from meteornet.config import resolve_config
+from meteornet.config import as_run_config, resolve_config
 
 TINY = {
     "flow": ("flow-synthetic-quick", ["data.params.num_points=64", "model.npoints=[32,16,8,4]", "model.nsample=8",
@@ -57,7 +57,7 @@ def untrained_checkpoint(root: Path, frames: int = 3) -> tuple[Path, list[Path]]
     torch.manual_seed(0)
     cfg = tiny_config("seg", root / "run")
     path = root / "seg.pt"
-    save_checkpoint(path, model=build_model(cfg), config=cfg, epoch=1, step=0)
+    save_checkpoint(path, model=build_model(as_run_config(cfg)), config=cfg, epoch=1, step=0)
     files = []
     for t in range(frames):
         f = root / f"f{t}.npy"

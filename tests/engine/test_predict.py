@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 import torch
 
+from meteornet.config import as_run_config
+
 from meteornet.cli import main
 from meteornet.data.io import read_points, read_vectors
 from meteornet.engine.checkpoint import save_checkpoint
@@ -20,7 +22,7 @@ N = 64  # the tiny configs' points per frame: frames of exactly N points are fed
 def _checkpoint(tmp_path, task, name, *more):
     torch.manual_seed(0)
     cfg = tiny_config(task, tmp_path / name, *more)
-    model = build_model(cfg)
+    model = build_model(as_run_config(cfg))
     path = tmp_path / f"{name}.pt"
     save_checkpoint(path, model=model, config=cfg, epoch=1, step=0)
     return path, model.eval()

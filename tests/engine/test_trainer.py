@@ -12,6 +12,7 @@ import pytest
 import torch
 import yaml
 
+from meteornet.config import as_run_config
 from meteornet.engine import load_checkpoint
 from meteornet.engine.trainer import (
     EpochSampler,
@@ -163,14 +164,14 @@ def test_epoch_sampler_is_a_function_of_seed_and_epoch_and_skips():
 def test_build_model_checks_frames():
     cfg = tiny_config("flow", Path("unused"), "model.name=flownet3d")
     with pytest.raises(ValueError, match="flownet3d takes 2 frame"):
-        build_model(cfg)
+        build_model(as_run_config(cfg))
     cfg = tiny_config("seg", Path("unused"), "model.num_frames=2")
     with pytest.raises(ValueError, match="model.num_frames=2 disagrees with num_frames=3"):
-        build_model(cfg)
+        build_model(as_run_config(cfg))
     # the model's registered facts, not its name, say what it serves and how many frames it takes
     cfg = tiny_config("seg", Path("unused"), "model.name=pointnet2_seg", "model.mlps=[[8,8],[8,16],[16,16],[16,16]]")
     with pytest.raises(ValueError, match="pointnet2_seg takes 1 frame"):
-        build_model(cfg)
+        build_model(as_run_config(cfg))
     # refused once, when the configuration is resolved
     with pytest.raises(ValueError, match="model meteornet_cls serves the cls task; the configuration's task is seg"):
         tiny_config("seg", Path("unused"), "model.name=meteornet_cls", "model.npoints=[32,16,8]",
@@ -244,7 +245,7 @@ def test_torchrun_two_processes_match_one_process(tmp_path):
     w = {n: weights(tmp_path / n / "last.pt") for n in runs}
     state = torch.load(tmp_path / "single" / "last.pt", weights_only=True)
     torch.manual_seed(state["config"]["seed"])  # the initial weights, as fit builds them
-    w0 = build_model(state["config"]).state_dict()
+    w0 = build_model(as_run_config(state["config"])).state_dict()
 
     def delta(a, b):
         keys = [k for k in a if a[k].is_floating_point() and "running" not in k]

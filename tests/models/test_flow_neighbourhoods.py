@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from meteornet import ops
-from meteornet.config import resolve_config
+from meteornet.config import as_run_config, resolve_config
 from meteornet.data.registry import build_dataset
 from meteornet.engine.trainer import build_model
 from meteornet.nn import FlowEmbedding, MeteorModule, SetAbstraction, SetUpConv
@@ -51,7 +51,7 @@ def test_no_empty_neighbourhood_at_any_level(preset, model):
                                                    "data.cache=none"])
     ds = build_dataset(cfg["data"], "test", frames)
     points = torch.stack([ds[i]["points"] for i in range(4)])
-    net = build_model(cfg)
+    net = build_model(as_run_config(cfg))
     seen = counts_per_layer(net, points)
     assert {"sa1", "sa2", "sa3", "sa4", "embed", "up3", "up2", "up1"} <= set(seen)
     for name, cnt in seen.items():
@@ -72,5 +72,5 @@ def test_the_count_catches_radii_that_do_not_fit_the_data():
     cfg = resolve_config(preset="flow-synthetic-quick", overrides=["model.name=flownet3d", "num_frames=2",
                                                                    "data.test_size=8", "data.cache=none", *old])
     ds = build_dataset(cfg["data"], "test", 2)
-    seen = counts_per_layer(build_model(cfg), torch.stack([ds[i]["points"] for i in range(8)]))
+    seen = counts_per_layer(build_model(as_run_config(cfg)), torch.stack([ds[i]["points"] for i in range(8)]))
     assert (seen["sa3"] <= 1).double().mean() > 0.5 and (seen["sa4"] <= 1).all()

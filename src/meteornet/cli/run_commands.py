@@ -33,9 +33,10 @@ def train(args: argparse.Namespace) -> int:
         from ..config import as_run_config
         from ..engine.trainer import check_eval_split
 
-        resolve_device(cfg["train"]["device"], "--device" if args.device else "train.device")
-        check_eval_split(as_run_config(cfg))
-        model = build_model(cfg)
+        rc = as_run_config(cfg)
+        resolve_device(rc.train.device, "--device" if args.device else "train.device")
+        check_eval_split(rc)
+        model = build_model(rc)
         print(f"# model: {cfg['model']['name']}, {count_parameters(model):,} parameters")
         for name, child in model.named_children():
             print(f"  {name}: {type(child).__name__}, {count_parameters(child):,} parameters")

@@ -8,15 +8,18 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
-from ..config import DataConfig, RunConfig, TrainConfig, as_run_config
+from ..config import DataConfig, RunConfig, TrainConfig
 from ..models import create_model, model_defaults, model_info
 from ..models.registry import check_model_task
 
 
-def build_model(config: RunConfig | dict) -> nn.Module:
-    """``create_model(model.name, **rest)``, with the run's ``num_frames`` given to models
-    that take it (and checked against those that take a fixed number)."""
-    rc = as_run_config(config)
+def build_model(rc: RunConfig) -> nn.Module:
+    """``create_model(model.name, **rest)`` of the run's typed configuration, with its
+    ``num_frames`` given to models that take it (and checked against those that take a fixed
+    number). A configuration dict (config.yaml, a checkpoint's) becomes typed at that boundary:
+    ``build_model(as_run_config(cfg))``."""
+    if not isinstance(rc, RunConfig):
+        raise TypeError(f"build_model takes a RunConfig (as_run_config(cfg) of a dict), got {type(rc).__name__}")
     m = dict(rc.model)
     name = m.pop("name")
     defaults = model_defaults(name)
