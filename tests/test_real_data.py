@@ -75,16 +75,9 @@ def _ouster_frames():
 
 def _cloud_msg(store, f, ros1=False):
     """A sensor_msgs/PointCloud2 of a frame (x, y, z, intensity float32), stamped with its time."""
-    T = store.types
-    F = T["sensor_msgs/msg/PointField"]
-    fields = [F(name=k, offset=4 * i, datatype=7, count=1) for i, k in enumerate(("x", "y", "z", "intensity"))]
-    rec = np.concatenate([f.points, f.intensity[:, None]], 1).astype("<f4")
-    sec = int(f.timestamp)
-    hdr = dict(stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((f.timestamp - sec) * 1e9))),
-               frame_id="os_sensor", **({"seq": f.index} if ros1 else {}))
-    return T["sensor_msgs/msg/PointCloud2"](
-        header=T["std_msgs/msg/Header"](**hdr), height=1, width=len(rec), fields=fields, is_bigendian=False,
-        point_step=16, row_step=16 * len(rec), data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=True)
+    from .test_sources import _pointcloud2
+
+    return _pointcloud2(store, f.points, f.intensity, f.timestamp, ros1=ros1)
 
 
 def _write_ros2(path, frames, version, storage="SQLITE3"):

@@ -9,7 +9,7 @@ import sys
 
 
 def train(args: argparse.Namespace) -> int:
-    from ..config import resolve_config, to_yaml
+    from ..config import resolve_config, run_dir, to_yaml
     from ..engine.trainer import fit, plain
 
     if args.config is None and args.preset is None:
@@ -21,17 +21,13 @@ def train(args: argparse.Namespace) -> int:
     if args.device:
         overrides.append(f"train.device={args.device}")
     cfg = resolve_config(args.config, preset=args.preset, overrides=overrides)
-    from ..config import run_dir
-
     if int(os.environ.get("RANK", "0")) == 0:
         shown = {**plain(cfg), "out_dir": str(run_dir(cfg))}  # the folder actually used, not its pattern
         print("# resolved configuration\n" + to_yaml(shown), flush=True)
     if args.dry_run:
-        from ..engine.build import build_model, resolve_device
-        from ..models import count_parameters
-
         from ..config import as_run_config
-        from ..engine.trainer import check_eval_split
+        from ..engine.build import build_model, check_eval_split, resolve_device
+        from ..models import count_parameters
 
         rc = as_run_config(cfg)
         resolve_device(rc.train.device, "--device" if args.device else "train.device")
@@ -124,14 +120,9 @@ def show(args: argparse.Namespace) -> int:
 def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict], list[str] | None]:
     """``show --input``: the windows ``--index`` .. ``--index + count - 1`` of a recording
     streamed through the checkpoint's network (as ``predict --stream``), drawn at every point."""
-    import warnings
-
     from ..stream.predict import predict_stream
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the invalid-point note: predict --stream says it
-        r = predict_stream(args.checkpoint, args.input, None, device=args.device)
-    res = r["result"]
+    res = predict_stream(args.checkpoint, args.input, None, device=args.device)["result"]  # (its notes: predict --stream's)
     windows = [int(i) for i in res["frames"]]
     if not 0 <= args.index < len(windows) or args.index + count > len(windows):
         raise ValueError(f"--index {args.index} --count {count}: {args.input} gives {len(windows)} windows")

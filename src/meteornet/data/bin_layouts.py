@@ -98,6 +98,12 @@ def implausible(arr: np.ndarray, layout: str) -> str | None:
     return None
 
 
+def _layouts_that_fit(raw: np.ndarray, but: str) -> list[str]:
+    """The layouts other than ``but`` whose width divides the file and whose values are plausible."""
+    return [k for k, cols in LAYOUTS.items()
+            if k != but and raw.size % len(cols) == 0 and implausible(raw.reshape(-1, len(cols)), k) is None]
+
+
 def read_bin(path: str | os.PathLike, layout: str | None = None) -> tuple[np.ndarray, dict[str, np.ndarray], str]:
     """``(xyz (N, 3) float32, {column: (N,) float32} of the rest, layout used)`` of a raw
     ``.bin``. ``layout`` None: the folder convention's, else KITTI's, checked for plausibility
@@ -109,9 +115,8 @@ def read_bin(path: str | os.PathLike, layout: str | None = None) -> tuple[np.nda
     given = layout_name(layout)
     name = given or convention(p) or DEFAULT
     width = len(LAYOUTS[name])
-    fits = [k for k, cols in LAYOUTS.items() if raw.size % len(cols) == 0 and k != name]
     if raw.size % width:
-        others = [k for k in fits if implausible(raw.reshape(-1, len(LAYOUTS[k])), k) is None]
+        others = _layouts_that_fit(raw, but=name)
         hint = f"; it fits {', '.join(f'{k} ({len(LAYOUTS[k])} floats)' for k in others)}" if others else ""
         raise ValueError(f"{p}: a {name} .bin holds float32 x{width} per point ({', '.join(LAYOUTS[name])}); "
                          f"{raw.size} floats is not a multiple of {width} (truncated?){hint}: pass layout= (--bin-fields)")
@@ -119,7 +124,7 @@ def read_bin(path: str | os.PathLike, layout: str | None = None) -> tuple[np.nda
     if given is None and raw.size:
         why = implausible(arr, name)
         if why is not None:
-            others = [k for k in fits if implausible(raw.reshape(-1, len(LAYOUTS[k])), k) is None]
+            others = _layouts_that_fit(raw, but=name)
             hint = (f"; it reads as {' or '.join(others)} ({'; '.join(', '.join(LAYOUTS[k]) for k in others)})"
                     if others else "")
             raise ValueError(f"{p}: read as {name} ({', '.join(LAYOUTS[name])}: float32 x{width}) its values are not "

@@ -63,6 +63,27 @@ def _npz_first(z, keys: tuple[str, ...], p: Path) -> tuple[str, np.ndarray]:
     return key, z[key]
 
 
+def read_pcd(p: Path, intensity: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """xyz ``(N, 3)`` of a PCD file (its header's point count checked against its data) and, with
+    ``intensity``, its ``intensity`` / ``reflectivity`` / ``i`` field (None when it has none)."""
+    pc = _optional("pypcd4").PointCloud.from_path(p)
+    xyz = pc.numpy(("x", "y", "z"))
+    if len(xyz) != pc.metadata.points:
+        raise ValueError(f"{p}: its header says {pc.metadata.points} points, its data holds {len(xyz)} (truncated?)")
+    key = next((k for k in ("intensity", "reflectivity", "i") if k in pc.fields), None) if intensity else None
+    return xyz, None if key is None else pc.numpy((key,))[:, 0]
+
+
+def read_ply(p: Path, intensity: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """xyz ``(N, 3)`` of a PLY file's vertices and, with ``intensity``, their ``intensity`` /
+    ``reflectance`` / ``scalar_intensity`` property (None when they have none)."""
+    v = _optional("plyfile").PlyData.read(str(p))["vertex"]
+    xyz = np.stack([np.asarray(v[k], dtype=np.float64) for k in ("x", "y", "z")], 1)
+    props = [q.name for q in v.properties]
+    key = next((k for k in ("intensity", "reflectance", "scalar_intensity") if k in props), None) if intensity else None
+    return xyz, None if key is None else np.asarray(v[key], dtype=np.float32)
+
+
 def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None = None) -> np.ndarray:
     """See the module doc; ``layout``: the columns of a raw ``.bin``
     (:mod:`meteornet.data.bin_layouts`: kitti, the default, nuscenes, xyz)."""
@@ -96,16 +117,9 @@ def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None =
         elif ext in (".txt", ".xyz", ".csv"):
             arr = np.loadtxt(p, delimiter="," if ext == ".csv" else None, ndmin=2)
         elif ext == ".ply":
-            plyfile = _optional("plyfile")
-            v = plyfile.PlyData.read(str(p))["vertex"]
-            arr = np.stack([np.asarray(v[k], dtype=np.float64) for k in ("x", "y", "z")], 1)
+            arr, _ = read_ply(p)
         elif ext == ".pcd":
-            pypcd4 = _optional("pypcd4")
-            pc = pypcd4.PointCloud.from_path(p)
-            arr = pc.numpy(("x", "y", "z"))
-            if len(arr) != pc.metadata.points:
-                raise ValueError(f"{p}: its header says {pc.metadata.points} points, its data holds {len(arr)} "
-                                 "(truncated?)")
+            arr, _ = read_pcd(p)
         elif ext == ".las":
             laspy = _optional("laspy")
             las = laspy.read(str(p))

@@ -11,7 +11,6 @@ ONNX Runtime session with those checks - refuses what PyTorch refuses, by name.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -119,9 +118,3 @@ def add_metadata(proto, values: dict[str, str]) -> None:
     for k, v in [*keep, *values.items()]:
         entry = proto.metadata_props.add()
         entry.key, entry.value = k, v
-
-
-def read_metadata(path: str | os.PathLike) -> dict[str, str]:
-    import onnx
-
-    return {p.key: p.value for p in onnx.load(str(Path(path)), load_external_data=False).metadata_props}

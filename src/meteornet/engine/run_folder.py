@@ -83,6 +83,10 @@ def _read_record(path: Path) -> dict[str, Any]:
         return {}
 
 
+def _busy(folder: Path, who: str) -> RunFolderBusy:
+    return RunFolderBusy(f"{folder} is in use by {who}: wait for that run to end, or choose another --out")
+
+
 def holder(folder: str | os.PathLike) -> str | None:
     """Who holds ``folder``'s lock now (a description for messages), or None when no live
     process does. Writes nothing: a folder without a lock file is free."""
@@ -117,8 +121,7 @@ class RunLock:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
         if not _lock_fd(fd, shared=False):
             os.close(fd)
-            who = _describe(_read_record(path))
-            raise RunFolderBusy(f"{self.folder} is in use by {who}: wait for that run to end, or choose another --out")
+            raise _busy(self.folder, _describe(_read_record(path)))
         record = {"pid": os.getpid(), "host": socket.gethostname(), "command": self.command, "started": time.time()}
         os.ftruncate(fd, 0)
         os.lseek(fd, 0, os.SEEK_SET)
@@ -236,11 +239,14 @@ def run_status(folder: str | os.PathLike) -> dict[str, Any] | None:
                 rows = list(csv.DictReader(f))
         except (OSError, csv.Error):
             rows = []
+    from ..tasks import Classification, SceneFlow, Segmentation
+
     epochs = (cfg.get("train") or {}).get("epochs")
     task = cfg.get("task")
-    main = {"cls": "val_seq_acc", "seg": "val_miou", "flow": "val_epe"}.get(task)
+    kind = {c.name: c for c in (Classification, Segmentation, SceneFlow)}.get(task)
+    main = f"val_{kind.main_metric}" if kind is not None else None
     vals = [float(r[main]) for r in rows if main and r.get(main) not in (None, "")]
-    best = (min(vals) if task == "flow" else max(vals)) if vals else None
+    best = (max(vals) if kind.higher_is_better else min(vals)) if vals else None
     results = None
     if (folder / "results.json").is_file():
         try:
@@ -312,9 +318,9 @@ def check_folder(folder: Path, resume: bool, locked: bool = False) -> None:
     holds a run exactly when resuming."""
     if not locked:
         check_writable(folder, "the run folder")
-    who = None if locked else holder(folder)
-    if who is not None:
-        raise RunFolderBusy(f"{folder} is in use by {who}: wait for that run to end, or choose another --out")
+        who = holder(folder)
+        if who is not None:
+            raise _busy(folder, who)
     last = folder / "last.pt"
     if not resume and last.exists():
         raise FileExistsError(f"{folder} already holds a run (last.pt); pass --resume to continue it or choose another --out")

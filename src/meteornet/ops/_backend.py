@@ -113,7 +113,8 @@ def threading_layer() -> str:
     layer = _layer_from_env()
     if layer is None:
         return "tbb" if load_tbb() else "workqueue"
-    if layer in _TBB_FIRST and not load_tbb() and layer in _NEEDS_TBB:
+    tbb = load_tbb() if layer in _TBB_FIRST else None  # loaded whenever Numba may choose tbb
+    if tbb is False and layer in _NEEDS_TBB:
         raise ValueError(f"NUMBA_THREADING_LAYER={layer} needs Intel oneTBB, which does not load here: "
                          "pip install tbb (installed with meteornet on x86-64), or use omp or workqueue, or unset it")
     return layer

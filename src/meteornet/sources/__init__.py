@@ -23,7 +23,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from .argoverse import Argoverse2Source
+from .bags import POINTCLOUD2, BagSource, decode_pointcloud2
 from .base import POINT_SUFFIXES, Frame, InvalidPointsWarning, Source, invalid_mask
+from .folder import FolderSource
+from .ouster import OusterSource
+
 
 def open_source(path: str | os.PathLike, topic: str | None = None, *, layout: str | None = None,
                 metadata: str | os.PathLike | None = None, keep_invalid: bool = False,
@@ -33,11 +38,6 @@ def open_source(path: str | os.PathLike, topic: str | None = None, *, layout: st
     (``metadata``: the pcap's sensor json, default beside it), :class:`Argoverse2Source` for an
     Argoverse 2 log folder (``sensors/lidar/*.feather``), else :class:`FolderSource`
     (``layout``: the columns of its ``.bin`` frames)."""
-    from .argoverse import Argoverse2Source
-    from .bags import BagSource
-    from .folder import FolderSource
-    from .ouster import OusterSource
-
     p = Path(path)
     kw = {"keep_invalid": keep_invalid, "normalize_intensity": normalize_intensity}
     bag = (p.is_file() and p.suffix.lower() in (".bag", ".mcap")) or (p.is_dir() and (p / "metadata.yaml").is_file())
@@ -56,25 +56,5 @@ def open_source(path: str | os.PathLike, topic: str | None = None, *, layout: st
     return FolderSource(p, layout=layout, **kw)
 
 
-def __getattr__(name: str):  # the readers, imported when used
-    if name in ("BagSource", "decode_pointcloud2", "POINTCLOUD2"):
-        from . import bags
-
-        return getattr(bags, name)
-    if name == "FolderSource":
-        from .folder import FolderSource
-
-        return FolderSource
-    if name == "OusterSource":
-        from .ouster import OusterSource
-
-        return OusterSource
-    if name == "Argoverse2Source":
-        from .argoverse import Argoverse2Source
-
-        return Argoverse2Source
-    raise AttributeError(name)
-
-
-__all__ = ["Argoverse2Source", "BagSource", "FolderSource", "Frame", "InvalidPointsWarning", "OusterSource",
-           "POINT_SUFFIXES", "Source", "decode_pointcloud2", "invalid_mask", "open_source"]
+__all__ = ["POINTCLOUD2", "POINT_SUFFIXES", "Argoverse2Source", "BagSource", "FolderSource", "Frame",
+           "InvalidPointsWarning", "OusterSource", "Source", "decode_pointcloud2", "invalid_mask", "open_source"]

@@ -14,34 +14,24 @@ from .base import POINT_SUFFIXES, Source
 NOT_FRAMES = ("times.txt", "calib.txt", "poses.txt")
 
 
-def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarray | None, str | None]:
-    """``(points (N, 3), intensity (N,) or None, .bin layout or None)`` of one frame file,
-    invalid points included. An organised cloud ``(H, W, C >= 3)`` (a range image's points,
-    an organised depth camera cloud) is flattened row by row; its first three channels are
-    x, y, z and a fourth, if any, the intensity."""
-    from ..data.io import naming_file, _optional
+def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(points (N, 3), intensity (N,) or None)`` of one frame file, invalid points included.
+    An organised cloud ``(H, W, C >= 3)`` (a range image's points, an organised depth camera
+    cloud) is flattened row by row; its first three channels are x, y, z and a fourth, if any,
+    the intensity."""
+    from ..data.io import naming_file, read_pcd, read_ply
 
     ext = f.suffix.lower()
     with naming_file(f):
         if ext == ".bin":
             from ..data.bin_layouts import read_bin
 
-            xyz, extra, name = read_bin(f, layout)
-            return xyz, extra.get("intensity"), name
+            xyz, extra, _ = read_bin(f, layout)
+            return xyz, extra.get("intensity")
         if ext == ".pcd":
-            pc = _optional("pypcd4").PointCloud.from_path(f)
-            names = list(pc.fields)
-            xyz = pc.numpy(("x", "y", "z"))
-            if len(xyz) != pc.metadata.points:
-                raise ValueError(f"{f}: its header says {pc.metadata.points} points, its data holds {len(xyz)} (truncated?)")
-            key = next((k for k in ("intensity", "reflectivity", "i") if k in names), None)
-            return xyz, None if key is None else pc.numpy((key,))[:, 0], None
+            return read_pcd(f, intensity=True)
         if ext == ".ply":
-            v = _optional("plyfile").PlyData.read(str(f))["vertex"]
-            xyz = np.stack([np.asarray(v[k], dtype=np.float64) for k in ("x", "y", "z")], 1)
-            props = [p.name for p in v.properties]
-            key = next((k for k in ("intensity", "reflectance", "scalar_intensity") if k in props), None)
-            return xyz, None if key is None else np.asarray(v[key], dtype=np.float32), None
+            return read_ply(f, intensity=True)
         inten = None
         if ext == ".npy":
             arr = np.load(f, allow_pickle=False)
@@ -65,7 +55,7 @@ def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarr
         inten = arr[:, 3]
     if inten is not None and len(inten) != len(arr):
         raise ValueError(f"{f}: intensity has {len(inten)} values for {len(arr)} points")
-    return arr[:, :3], inten, None
+    return arr[:, :3], inten
 
 
 class FolderSource(Source):
@@ -115,5 +105,5 @@ class FolderSource(Source):
 
     def _frames(self) -> Iterator[tuple[np.ndarray, np.ndarray | None, float | None]]:
         for i, f in enumerate(self.files):
-            pts, inten, _ = read_frame(f, self.layout)
+            pts, inten = read_frame(f, self.layout)
             yield pts, inten, None if self.times is None else self.times[i]

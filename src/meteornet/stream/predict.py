@@ -29,34 +29,19 @@ def _to_all_points(out, frame_points: np.ndarray, device: torch.device) -> np.nd
     return flow.cpu().numpy().astype(np.float32)
 
 
-def _push(fr, stream, main, source, checkpoint, recent, result, frames, stamps) -> None:
-    """One frame into the stream; the window's output (if the window is full) into ``result``."""
-    if len(fr.points) == 0:
-        raise ValueError(f"{source}: frame {fr.index} (timestamp {fr.timestamp}) holds no valid points")
-    if not np.isfinite(fr.points).all():  # kept by keep_invalid=True: the network cannot take them
-        raise ValueError(f"{source}: frame {fr.index} holds NaN or inf coordinates (kept by keep_invalid)")
-    feats = None
-    if main.channels:
-        if fr.intensity is None:
-            raise ValueError(f"{checkpoint} takes 1 feature channel (intensity); frame {fr.index} of {source} has none")
-        feats = fr.intensity[:, None]
-    recent.append((fr.index, fr.points))
-    out = stream.push(fr.points, features=feats, timestamp=fr.timestamp)
-    if out is None:
-        return
-    i = fr.index
-    if out.labels is not None or out.reference is not None:
-        k = len(recent) - 1 if out.labels is not None else out.reference
-        idx, pts = recent[k]
-        key = "labels" if out.labels is not None else "flow"
-        result[f"{key}_{i}"] = _to_all_points(out, pts, main.device)
-        result[f"points_{i}"] = np.ascontiguousarray(pts)
-        if key == "flow":
-            result[f"reference_{i}"] = np.asarray(idx)
-    else:
-        result[f"logits_{i}"] = out.output.cpu().numpy()
-    frames.append(i)
-    stamps.append(fr.timestamp)
+def _quietly(src, limit: int | None):
+    """The frames of ``src`` (up to ``limit``) without its invalid-point warning, which
+    :func:`predict_stream` returns among its notes instead."""
+    import warnings
+
+    from ..sources import InvalidPointsWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InvalidPointsWarning)
+        for fr in src:
+            if limit is not None and fr.index >= limit:
+                return
+            yield fr
 
 
 def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, output: str | os.PathLike | None, *,
@@ -72,7 +57,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     weighting), classification ``logits_<i>``; ``class_names`` of a segmentation or
     classification run; ``frames`` and ``timestamps`` of the windows (``time_source``:
     ``recording``, or ``frame_index`` where the recording has no timestamps and ``timestamps``
-    holds the frame indices; the returned ``note`` then says so). Each frame is resampled once
+    holds the frame indices; the returned ``notes`` then say so). Each frame is resampled once
     to the network's points per frame. Direct-grouping networks only (a sensor gives no
     backward flow). ``layout`` / ``metadata`` / ``keep_invalid`` / ``normalize_intensity``: see
     :func:`meteornet.sources.open_source`. ``output`` None: nothing written; the arrays are in
@@ -94,20 +79,37 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     result: dict[str, np.ndarray] = {}
     frames, stamps = [], []
     recent: deque = deque(maxlen=main.num_frames)  # (index, all points) of the window's frames
-    import warnings
-
-    from ..sources import InvalidPointsWarning
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", InvalidPointsWarning)  # said once, in the returned notes
-        for fr in src:
-            if limit is not None and fr.index >= limit:
-                break
-            _push(fr, stream, main, source, checkpoint, recent, result, frames, stamps)
+    for fr in _quietly(src, limit):
+        if len(fr.points) == 0:
+            raise ValueError(f"{source}: frame {fr.index} (timestamp {fr.timestamp}) holds no valid points")
+        if not np.isfinite(fr.points).all():  # kept by keep_invalid=True: the network cannot take them
+            raise ValueError(f"{source}: frame {fr.index} holds NaN or inf coordinates (kept by keep_invalid)")
+        feats = None
+        if main.channels:
+            if fr.intensity is None:
+                raise ValueError(f"{checkpoint} takes 1 feature channel (intensity); frame {fr.index} of {source} has none")
+            feats = fr.intensity[:, None]
+        recent.append((fr.index, fr.points))
+        out = stream.push(fr.points, features=feats, timestamp=fr.timestamp)
+        if out is None:
+            continue
+        i = fr.index
+        if out.labels is not None or out.reference is not None:
+            k = len(recent) - 1 if out.labels is not None else out.reference
+            idx, pts = recent[k]
+            key = "labels" if out.labels is not None else "flow"
+            result[f"{key}_{i}"] = _to_all_points(out, pts, main.device)
+            result[f"points_{i}"] = np.ascontiguousarray(pts)
+            if key == "flow":
+                result[f"reference_{i}"] = np.asarray(idx)
+        else:
+            result[f"logits_{i}"] = out.output.cpu().numpy()
+        frames.append(i)
+        stamps.append(fr.timestamp)
     if not frames:
         raise ValueError(f"{source}: fewer frames than the {main.num_frames} of one window")
     result["frames"] = np.array(frames)
-    notes = [n for n in (src.note(),) if n]
+    notes = [n for n in (src.note(),) if n]  # the invalid points, said once
     if any(t is None for t in stamps):  # e.g. a folder of frames without times.txt
         result["timestamps"] = np.array(frames, dtype=np.float64)
         result["time_source"] = np.array("frame_index")
@@ -122,4 +124,4 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     if output is not None:
         atomic_savez(output, **result)
     return {"windows": len(frames), "output": None if output is None else str(output), "rule": stream.rule,
-            "note": "; ".join(notes) or None, "notes": notes, "result": result}
+            "notes": notes, "result": result}
