@@ -137,7 +137,7 @@ def ctrl_c(module: str, name: str, *args) -> subprocess.CompletedProcess:
 def test_ctrl_c_in_every_verb_is_one_line_and_exit_130(tmp_path, ckpt):
     path, frames = ckpt
     cases = [
-        ("meteornet.engine.trainer", "evaluate", ["eval", "--checkpoint", path, "--output", tmp_path / "m.json"],
+        ("meteornet.engine.evaluate", "evaluate", ["eval", "--checkpoint", path, "--output", tmp_path / "m.json"],
          "meteornet eval: interrupted; nothing written", tmp_path / "m.json"),
         ("meteornet.engine.predict", "predict", ["predict", "--checkpoint", path, "--input", *frames,
                                                  "--output", tmp_path / "p.npz"],

@@ -13,7 +13,7 @@ from meteornet.config import (
 
 
 def test_every_preset_resolves_and_builds(tmp_path):
-    from meteornet.engine.trainer import build_model
+    from meteornet.engine.build import build_model
 
     names = list_presets()
     for task in ("action", "seg", "flow"):

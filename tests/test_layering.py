@@ -124,3 +124,15 @@ def test_the_check_finds_circles_and_climbs():
     edges = {"meteornet.data.a": {"meteornet.config"}, "meteornet.config": {"meteornet.data.a"}}
     assert _circles(edges) == [["meteornet.config", "meteornet.data.a"]]
     assert LAYER[_room("meteornet.data.a")] < LAYER[_room("meteornet.config")]  # data -> config climbs
+
+
+#: modules that may be longer: the Numba kernels are one job (the CPU kernels of the ops)
+LONG_ALLOWED = {"ops/_numba_kernels.py"}
+MAX_LINES = 350
+
+
+def test_no_module_is_two_jobs_long():
+    """A module above ~350 lines has usually grown a second job: split it (docs/layout.md)."""
+    long = {str(p.relative_to(SRC)): n for p in SRC.rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > MAX_LINES and str(p.relative_to(SRC)) not in LONG_ALLOWED}
+    assert not long, f"modules above {MAX_LINES} lines: {long}"

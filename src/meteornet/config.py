@@ -293,8 +293,10 @@ def _check_model_options(model: dict[str, Any], task: str) -> None:
                               + f"; options: {', '.join(sorted(options))}")
 
 
-def run_dir(cfg: dict[str, Any]) -> Path:
-    return Path(str(cfg["out_dir"]).format(name=cfg["name"]))
+def run_dir(cfg: "RunConfig | dict[str, Any]") -> Path:
+    """The run folder a configuration names: ``out_dir`` with ``{name}`` filled in."""
+    out, name = (cfg.out_dir, cfg.name) if isinstance(cfg, RunConfig) else (cfg["out_dir"], cfg["name"])
+    return Path(str(out).format(name=name))
 
 
 def to_yaml(cfg: dict[str, Any]) -> str:

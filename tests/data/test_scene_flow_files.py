@@ -88,7 +88,7 @@ def test_data_check_accepts_the_released_kitti_files(tmp_path):
 
 
 def test_a_model_with_the_other_reference_frame_is_refused(tmp_path):
-    from meteornet.engine.trainer import check_flow_reference
+    from meteornet.engine.build import check_flow_reference
     from meteornet.models import create_model
 
     for i in range(2):

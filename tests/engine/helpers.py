@@ -52,7 +52,7 @@ def untrained_checkpoint(root: Path, frames: int = 3) -> tuple[Path, list[Path]]
     import numpy as np
 
     from meteornet.engine.checkpoint import save_checkpoint
-    from meteornet.engine.trainer import build_model
+    from meteornet.engine.build import build_model
 
     torch.manual_seed(0)
     cfg = tiny_config("seg", root / "run")

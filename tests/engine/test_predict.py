@@ -11,7 +11,7 @@ from meteornet.cli import main
 from meteornet.data.io import read_points, read_vectors
 from meteornet.engine.checkpoint import save_checkpoint
 from meteornet.engine.predict import predict
-from meteornet.engine.trainer import build_model
+from meteornet.engine.build import build_model
 from meteornet.ops import chain_flow
 
 from .helpers import tiny_config

@@ -15,7 +15,9 @@ import torch
 import yaml
 
 from meteornet.cli import main
-from meteornet.engine.run_folder import RunFolderBusy, RunLock, config_changes, find_runs, holder
+from meteornet.config import as_run_config
+from meteornet.engine.run_folder import RunFolderBusy, RunLock, config_changes, holder
+from meteornet.engine.runs import find_runs
 from meteornet.engine.trainer import fit
 
 from .helpers import TINY, tiny_config, tiny_overrides
@@ -137,9 +139,9 @@ def test_config_changes_fill_in_defaults():
     b = json.loads(json.dumps(a))
     assert "dropout" not in a["model"]  # a model option left at its registered default
     del b["train"]["lr_min"]  # a key a checkpoint may predate: its default
-    assert config_changes(b, a) == {}
+    assert config_changes(b, as_run_config(a)) == {}
     a["model"]["dropout"] = 0.1
-    assert config_changes(b, a) == {"model.dropout": (0.5, 0.1)}
+    assert config_changes(b, as_run_config(a)) == {"model.dropout": (0.5, 0.1)}
 
 
 def test_a_refused_run_writes_nothing(tmp_path, capsys):
@@ -179,3 +181,36 @@ def test_runs_lists_finished_and_interrupted_runs(tmp_path, capsys):
     assert any(ln.startswith(str(tmp_path / "b")) and "1/2" in ln and "interrupted" in ln for ln in out)
     assert main(["runs", str(tmp_path / "c")]) == 0 and "no run folders" in capsys.readouterr().out
     assert main(["runs", str(tmp_path / "none")]) == 1 and "does not exist" in capsys.readouterr().err
+
+
+def test_the_configuration_becomes_typed_once_per_run(tmp_path, monkeypatch):
+    """fit makes the typed RunConfig once and hands it down: no builder (task, model, data,
+    schedules, the run folder) types the dict again. A resume types one more: the checkpoint's
+    stored dict, at the disk boundary."""
+    from meteornet.config import RunConfig
+
+    real = RunConfig.from_dict.__func__
+    calls = []
+
+    def counting(cls, cfg):
+        calls.append(cfg)
+        return real(cls, cfg)
+
+    monkeypatch.setattr(RunConfig, "from_dict", classmethod(counting))
+    out = tmp_path / "run"
+    fit(tiny_config("seg", out, "train.epochs=1"))
+    assert len(calls) == 1
+    calls.clear()
+    fit(tiny_config("seg", out, "train.epochs=2"), resume=True)
+    assert len(calls) == 2
+    assert any(c["train"]["epochs"] == 1 for c in calls)  # the checkpoint's own configuration
+
+
+def test_fit_takes_the_typed_configuration_too(tmp_path):
+    cfg = tiny_config("seg", tmp_path / "dict", "train.epochs=1", "train.threads=1", "train.deterministic=true")
+    a = fit(cfg)
+    b = fit(as_run_config(tiny_config("seg", tmp_path / "typed", "train.epochs=1", "train.threads=1",
+                                      "train.deterministic=true")))
+    assert a["metrics"] == b["metrics"]
+    assert yaml.safe_load((tmp_path / "typed" / "config.yaml").read_text())["train"] == \
+        yaml.safe_load((tmp_path / "dict" / "config.yaml").read_text())["train"]

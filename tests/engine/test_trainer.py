@@ -14,14 +14,8 @@ import yaml
 
 from meteornet.config import as_run_config
 from meteornet.engine import load_checkpoint
-from meteornet.engine.trainer import (
-    EpochSampler,
-    NonFiniteLossError,
-    bn_momentum,
-    build_model,
-    fit,
-    lr_factor,
-)
+from meteornet.engine.build import EpochSampler, bn_momentum, build_model, lr_factor
+from meteornet.engine.trainer import NonFiniteLossError, fit
 from meteornet.tasks import SceneFlow
 
 from .helpers import same_weights, tiny_config, tiny_overrides, weights
@@ -308,13 +302,13 @@ def test_a_kill_after_any_write_resumes_to_the_uninterrupted_run(tmp_path, monke
     history.csv of every epoch end, results.json), resume it, and compare with a run never
     interrupted: the same files, weights, records and results. In particular a kill between
     last.pt and best.pt of a best epoch no longer loses best.pt."""
-    import meteornet.engine.trainer as trainer
+    import meteornet.engine.run_folder as run_folder
 
     more = ["train.epochs=3", "train.threads=1"]
     ref_dir = tmp_path / "ref"
     fit(tiny_config("seg", ref_dir, *more))
     want = _run_state(ref_dir)
-    real_save, real_text = trainer.save_checkpoint, trainer.atomic_write_text
+    real_save, real_text = run_folder.save_checkpoint, run_folder.atomic_write_text
     writes = []
 
     def counting(real):
@@ -326,11 +320,8 @@ def test_a_kill_after_any_write_resumes_to_the_uninterrupted_run(tmp_path, monke
             return out
         return wrapped
 
-    import meteornet.engine.logs as logs
-
-    monkeypatch.setattr(trainer, "save_checkpoint", counting(real_save))
-    monkeypatch.setattr(trainer, "atomic_write_text", counting(real_text))
-    monkeypatch.setattr(logs, "atomic_write_text", counting(real_text))  # history.csv
+    monkeypatch.setattr(run_folder, "save_checkpoint", counting(real_save))
+    monkeypatch.setattr(run_folder, "atomic_write_text", counting(real_text))  # config.yaml, history.csv, results.json
     kill_at = 0
     fit(tiny_config("seg", tmp_path / "count", *more))
     sequence = list(writes)

@@ -7,7 +7,7 @@ import torch
 from meteornet import ops
 from meteornet.config import as_run_config, resolve_config
 from meteornet.data.registry import build_dataset
-from meteornet.engine.trainer import build_model
+from meteornet.engine.build import build_model
 from meteornet.nn import FlowEmbedding, MeteorModule, SetAbstraction, SetUpConv
 
 

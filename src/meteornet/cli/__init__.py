@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, OSError) as err:
         from ..config import ConfigError
-        from ..engine.run_folder import RunFolderBusy
+        from ..engine.run_lock import RunFolderBusy
         from ..engine.trainer import NonFiniteLossError
 
         if isinstance(err, OSError) and not isinstance(err, (FileNotFoundError, FileExistsError)):

@@ -116,7 +116,7 @@ def presets(_: argparse.Namespace) -> int:
 
 
 def runs(args: argparse.Namespace) -> int:
-    from ..engine.run_folder import find_runs
+    from ..engine.runs import find_runs
     from ..utils.paths import need_dir
 
     if args.folder is None:

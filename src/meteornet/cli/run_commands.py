@@ -47,7 +47,8 @@ def evaluate(args: argparse.Namespace) -> int:
 
     from ..engine.run import load_run
     from ..engine.build import check_flow_reference, make_loader
-    from ..engine.trainer import evaluate as run_evaluation, format_metric, plain, scalar_metrics
+    from ..engine.evaluate import evaluate as run_evaluation, format_metric, scalar_metrics
+    from ..engine.trainer import plain
     from ..utils.atomic import atomic_write_text
     from ..utils.paths import output_file
 
@@ -57,7 +58,7 @@ def evaluate(args: argparse.Namespace) -> int:
         raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
     from pathlib import Path
 
-    from ..engine.run_folder import RunFolderBusy, holder
+    from ..engine.run_lock import RunFolderBusy, holder
 
     who = holder(Path(args.checkpoint).parent)
     if who is not None:

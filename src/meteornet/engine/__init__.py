@@ -11,7 +11,9 @@ from .checkpoint import (
     set_rng_state,
 )
 from .run import Run, load_run
-from .trainer import build_model, evaluate, fit
+from .build import build_model
+from .evaluate import evaluate
+from .trainer import fit
 
 __all__ = ["Run", "atomic_torch_save", "build_model", "evaluate", "fit", "load_checkpoint", "load_run", "load_weights",
            "rng_state", "save_checkpoint", "set_rng_state"]

@@ -1,148 +1,167 @@
-"""A run folder's lock, its status, and the configuration changes a resume may make.
+"""The folder one run trains into, as one object (:class:`RunFolder`): its lock, every write
+the run makes there, the checks before a run or a resume, and the configuration changes a
+resume may make.
 
-The lock is an OS advisory lock (``fcntl.flock`` on POSIX, ``msvcrt.locking`` on Windows) on
-``<folder>/.lock``, held by the process that trains into the folder for the life of the run.
-The operating system releases it when that process ends in any way, kill -9 included, so a
-crashed run never blocks the next one; the file stays (removing it would race with the next
-run taking it) and says which process held it last.
+A run folder holds ``config.yaml`` (the resolved configuration), ``last.pt`` (written at every
+epoch end and every ``train.checkpoint_every`` steps), ``best.pt`` (best validation
+``task.main_metric``), ``history.csv`` (one row per epoch), ``results.json`` (test metrics at
+the end), ``tb/`` (TensorBoard) when available, and ``.lock`` (:mod:`.run_lock`). Every file is
+written atomically, and ``last.pt`` is the record: ``best.pt`` and ``history.csv`` follow it and
+are rebuilt from it on resume when a kill came between the writes.
+
+A run's steps on its folder: :meth:`RunFolder.check` (before anything is built) ->
+:meth:`~RunFolder.read_resume` / :meth:`~RunFolder.finished` (a resume) -> :meth:`~RunFolder.open`
+(the lock; config.yaml of a new run) -> :meth:`~RunFolder.save` and
+:meth:`~RunFolder.write_history` at every epoch -> :meth:`~RunFolder.write_results` ->
+:meth:`~RunFolder.close`. Nothing is written before ``open``: a refused run leaves no folder, a
+refused resume leaves the folder as it was.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
-import socket
-import sys
-import time
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from ..config import RunConfig
+from ..config import RunConfig, as_run_config, to_yaml
+from ..models.registry import model_defaults
+from ..utils.atomic import atomic_write, atomic_write_text
 from ..utils.paths import check_writable
 from .build import has_split
-from .checkpoint import load_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint
+from .run_lock import RunFolderBusy, RunLock, busy, holder
 
-LOCK_NAME = ".lock"
-_WIN_OFFSET = 1 << 20  # Windows locks a byte range: one past the holder's record
-
-
-class RunFolderBusy(RuntimeError):
-    """Another live process holds the run folder's lock; ``str()`` names it."""
+__all__ = ["MAY_CHANGE_ON_RESUME", "RunFolder", "RunFolderBusy", "RunLock", "check_resume", "config_changes", "holder"]
 
 
-def _lock_fd(fd: int, shared: bool) -> bool:
-    """Try to take the lock on ``fd`` without waiting; True when taken."""
-    if os.name == "nt":  # pragma: no cover - exercised on Windows only
-        import msvcrt
+class RunFolder:
+    """The folder of one run (``path``), seen from the process of rank ``rank``: only rank 0
+    checks, locks and writes. ``csv``: whether history.csv is written (``log.csv``)."""
 
-        os.lseek(fd, _WIN_OFFSET, os.SEEK_SET)
-        try:
-            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
-        except OSError:
-            return False
-        return True
-    import fcntl
+    def __init__(self, path: str | os.PathLike, rank: int = 0, *, csv: bool = True, command: str | None = None):
+        self.path, self.rank, self.csv = Path(path), rank, csv
+        self.last, self.best = self.path / "last.pt", self.path / "best.pt"
+        self._lock = RunLock(self.path, command)
+        self._stamp: tuple[int, int] | None = None  # last.pt as read_resume read it
 
-    try:
-        fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return False
-    return True
+    # -- before anything is built
 
+    def check(self, resume: bool) -> None:
+        """The folder is a folder, free (no live run holds it), writable, and holds a run exactly
+        when resuming."""
+        if self.path.exists() and not self.path.is_dir():
+            raise ValueError(f"the run folder {self.path} is a file; choose another --out (out_dir)")
+        if self.rank == 0:
+            self._check(resume, locked=False)
 
-def _unlock_fd(fd: int) -> None:
-    if os.name == "nt":  # pragma: no cover
-        import msvcrt
+    def _check(self, resume: bool, locked: bool) -> None:
+        if not locked:
+            check_writable(self.path, "the run folder")
+            who = holder(self.path)
+            if who is not None:
+                raise busy(self.path, who)
+        if not resume and self.last.exists():
+            raise FileExistsError(f"{self.path} already holds a run (last.pt); pass --resume to continue it or choose "
+                                  "another --out")
+        if resume and not self.last.exists():
+            raise FileNotFoundError(f"--resume: {self.last} does not exist (nothing to resume in {self.path})")
 
-        os.lseek(fd, _WIN_OFFSET, os.SEEK_SET)
-        msvcrt.locking(fd, msvcrt.LK_UNLCK, 1)
-        return
-    import fcntl
+    def read_resume(self, config: RunConfig, device: torch.device, world: int) -> tuple[dict, dict]:
+        """The checkpoint a resume continues from and the configuration changes it makes (all of
+        them allowed: :func:`check_resume`); nothing is written."""
+        self._stamp = _stamp(self.last)
+        state = load_checkpoint(self.last, map_location=device)
+        changes = check_resume(self.last, state["config"], config)
+        if state["extra"].get("world_size", 1) != world:
+            raise ValueError(f"{self.last} was written by {state['extra'].get('world_size', 1)} process(es); resume it "
+                             f"with as many (now {world})")
+        return state, changes
 
-    fcntl.flock(fd, fcntl.LOCK_UN)
-
-
-def _describe(record: dict[str, Any]) -> str:
-    if not record:
-        return "another process"
-    host = record.get("host")
-    where = f" on {host}" if host and host != socket.gethostname() else ""
-    since = record.get("started")
-    when = f", since {time.strftime('%Y-%m-%d %H:%M:%S', time.localtime(since))}" if isinstance(since, (int, float)) else ""
-    return f"process {record.get('pid', '?')}{where} ({record.get('command', '?')}{when})"
-
-
-def _read_record(path: Path) -> dict[str, Any]:
-    try:
-        return json.loads(path.read_text() or "{}")
-    except (OSError, ValueError):
-        return {}
-
-
-def _busy(folder: Path, who: str) -> RunFolderBusy:
-    return RunFolderBusy(f"{folder} is in use by {who}: wait for that run to end, or choose another --out")
-
-
-def holder(folder: str | os.PathLike) -> str | None:
-    """Who holds ``folder``'s lock now (a description for messages), or None when no live
-    process does. Writes nothing: a folder without a lock file is free."""
-    path = Path(folder) / LOCK_NAME
-    if not path.is_file():
-        return None
-    try:
-        fd = os.open(path, os.O_RDONLY if os.name != "nt" else os.O_RDWR)
-    except OSError:
-        return None
-    try:
-        if _lock_fd(fd, shared=True):
-            _unlock_fd(fd)
+    def finished(self, state: dict, rc: RunConfig) -> dict[str, Any] | None:
+        """The results of a run whose checkpoint has done every epoch and whose results.json
+        (where the run writes one) is that checkpoint's; None when there is still something to do."""
+        if state["epoch"] < rc.train.epochs or state["extra"]["step_in_epoch"] != 0:
             return None
-    finally:
-        os.close(fd)
-    return _describe(_read_record(path))
+        if not has_split(rc.data, rc.eval.split):
+            return {"run": str(self.path), "epochs_done": state["epoch"]}
+        try:
+            results = json.loads((self.path / "results.json").read_text())
+        except (OSError, ValueError):
+            return None  # killed before results.json: the resume evaluates and writes it
+        return results if results.get("epochs_done") == state["epoch"] else None
 
+    # -- the run's life
 
-class RunLock:
-    """``with RunLock(folder, "meteornet train"):`` holds the folder for the life of a run;
-    raises :class:`RunFolderBusy` at once (never waits) when a live process holds it."""
+    def open(self, config: dict, rc: RunConfig, resume: bool, state: dict | None, changes: dict | None,
+             device: torch.device, world: int) -> tuple[dict | None, dict | None]:
+        """Take the lock (held until :meth:`close`; a second run, or a resume of a running one,
+        stops here), check the folder again under it, and write a new run's config.yaml. A resume
+        whose last.pt another run rewrote between the checks and the lock reads it again; returns
+        the (state, changes) to resume from."""
+        if self.rank != 0:
+            return state, changes
+        self._lock.acquire()
+        self._check(resume, locked=True)
+        if resume and _stamp(self.last) != self._stamp:
+            state, changes = self.read_resume(rc, device, world)
+        if not resume:
+            self.write_config(config)
+        return state, changes
 
-    def __init__(self, folder: str | os.PathLike, command: str | None = None):
-        self.folder = Path(folder)
-        self.command = command or " ".join(["meteornet", *sys.argv[1:]])
-        self._fd: int | None = None
+    def write_config(self, config: dict) -> None:
+        if self.rank == 0:
+            atomic_write_text(self.path / "config.yaml", to_yaml(config))
 
-    def acquire(self) -> "RunLock":
-        self.folder.mkdir(parents=True, exist_ok=True)
-        path = self.folder / LOCK_NAME
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-        if not _lock_fd(fd, shared=False):
-            os.close(fd)
-            raise _busy(self.folder, _describe(_read_record(path)))
-        record = {"pid": os.getpid(), "host": socket.gethostname(), "command": self.command, "started": time.time()}
-        os.ftruncate(fd, 0)
-        os.lseek(fd, 0, os.SEEK_SET)
-        os.write(fd, json.dumps(record).encode())
-        os.fsync(fd)
-        self._fd = fd
-        return self
+    def save(self, path: Path, **checkpoint: Any) -> None:
+        """``save_checkpoint(path, **checkpoint)`` (atomic) from rank 0."""
+        if self.rank == 0:
+            save_checkpoint(path, **checkpoint)
 
-    def release(self) -> None:
-        if self._fd is not None:
+    def write_history(self, rows: list[dict]) -> None:
+        """history.csv: one row per epoch (every key any row has)."""
+        if self.rank != 0 or not self.csv or not rows:
+            return
+        keys: list[str] = []
+        for r in rows:
+            keys += [k for k in r if k not in keys]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+        atomic_write_text(self.path / "history.csv", buf.getvalue())
+
+    def restore_best(self, best_epoch: int) -> None:
+        """After a kill between last.pt and best.pt of the best epoch: best.pt is that epoch's
+        state, which last.pt holds; copy it (atomically) unless best.pt already is it."""
+        if self.rank != 0:
+            return
+        if self.best.exists():
             try:
-                _unlock_fd(self._fd)
-            finally:
-                os.close(self._fd)
-                self._fd = None
+                if int(torch.load(self.best, map_location="cpu", weights_only=True)["epoch"]) == best_epoch:
+                    return
+            except Exception:  # noqa: BLE001 - a damaged best.pt is rebuilt too
+                pass
+        data = self.last.read_bytes()
+        atomic_write(self.best, lambda f: f.write(data))
 
-    def __enter__(self) -> "RunLock":
-        return self.acquire()
+    def write_results(self, results: dict) -> None:
+        if self.rank == 0:
+            atomic_write_text(self.path / "results.json", json.dumps(results, indent=2, allow_nan=True))
 
-    def __exit__(self, *exc: Any) -> None:
-        self.release()
+    def close(self) -> None:
+        """Release the lock (the OS does so too when the process ends in any way)."""
+        self._lock.release()
+
+
+def _stamp(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return st.st_mtime_ns, st.st_size
 
 
 # ----------------------------------------------------------------------------- resume changes
@@ -154,13 +173,9 @@ MAY_CHANGE_ON_RESUME = ("train.epochs", "train.max_steps", "train.num_workers", 
                         "data.root", "data.cache")
 
 
-def _effective(cfg: dict[str, Any]) -> dict[str, Any]:
-    """A configuration with every default filled in (keys added since a checkpoint was written
-    take their defaults; the model's options its registered defaults), flattened to dotted keys."""
-    from ..config import as_run_config
-    from ..models.registry import model_defaults
-
-    rc = as_run_config(cfg)
+def _effective(rc: RunConfig) -> dict[str, Any]:
+    """A typed configuration with every default filled in (the model's options their registered
+    defaults), flattened to dotted keys."""
     full = asdict(rc)
     name = full["model"].get("name")
     try:
@@ -181,10 +196,12 @@ def _effective(cfg: dict[str, Any]) -> dict[str, Any]:
     return flat
 
 
-def config_changes(stored: dict[str, Any], now: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
+def config_changes(stored: dict[str, Any], now: RunConfig) -> dict[str, tuple[Any, Any]]:
     """``{dotted key: (checkpoint's value, this run's value)}`` for every key that differs,
-    defaults filled in on both sides."""
-    a, b = _effective(stored), _effective(now)
+    defaults filled in on both sides: ``stored`` is the dict a checkpoint holds (typed here, at
+    the disk boundary: keys added since it was written take their defaults), ``now`` the run's
+    own :class:`RunConfig`."""
+    a, b = _effective(as_run_config(stored)), _effective(now)
     return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if _norm(a.get(k)) != _norm(b.get(k))}
 
 
@@ -202,7 +219,7 @@ def may_change(key: str) -> bool:
     return any(key == k or (k.endswith(".") and key.startswith(k)) for k in MAY_CHANGE_ON_RESUME)
 
 
-def check_resume(path: Path, stored: dict[str, Any], now: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
+def check_resume(path: Path, stored: dict[str, Any], now: RunConfig) -> dict[str, tuple[Any, Any]]:
     """The changes a resume of ``path`` makes (all of them keys that may change), or
     ValueError listing, as ``key: old -> new``, those that would make the record lie about
     the weights."""
@@ -214,130 +231,3 @@ def check_resume(path: Path, stored: dict[str, Any], now: dict[str, Any]) -> dic
                          f"(only {', '.join(k.rstrip('.') + ('*' if k.endswith('.') else '') for k in MAY_CHANGE_ON_RESUME)} "
                          f"may change). Differences:\n  {lines}")
     return changes
-
-
-# ----------------------------------------------------------------------------- status of run folders
-
-
-def run_status(folder: str | os.PathLike) -> dict[str, Any] | None:
-    """What a run folder holds, from its small files (config.yaml, history.csv, results.json and
-    the lock; checkpoints are not read): None when ``folder`` is not a run folder."""
-    import yaml
-
-    folder = Path(folder)
-    cfg_file = folder / "config.yaml"
-    if not cfg_file.is_file():
-        return None
-    try:
-        cfg = yaml.safe_load(cfg_file.read_text()) or {}
-    except (OSError, yaml.YAMLError):
-        cfg = {}
-    rows: list[dict[str, str]] = []
-    if (folder / "history.csv").is_file():
-        try:
-            with open(folder / "history.csv", newline="") as f:
-                rows = list(csv.DictReader(f))
-        except (OSError, csv.Error):
-            rows = []
-    from ..tasks import Classification, SceneFlow, Segmentation
-
-    epochs = (cfg.get("train") or {}).get("epochs")
-    task = cfg.get("task")
-    kind = {c.name: c for c in (Classification, Segmentation, SceneFlow)}.get(task)
-    main = f"val_{kind.main_metric}" if kind is not None else None
-    vals = [float(r[main]) for r in rows if main and r.get(main) not in (None, "")]
-    best = (max(vals) if kind.higher_is_better else min(vals)) if vals else None
-    results = None
-    if (folder / "results.json").is_file():
-        try:
-            results = json.loads((folder / "results.json").read_text())
-        except (OSError, ValueError):
-            results = None
-    who = holder(folder)
-    if who is not None:
-        status = "running"
-    elif results is not None and (epochs is None or len(rows) >= int(epochs) or results.get("epochs_done") == len(rows)):
-        status = "finished"
-    elif (folder / "last.pt").is_file():
-        status = "interrupted"
-    else:
-        status = "not started"
-    return {"folder": str(folder), "name": cfg.get("name"), "task": task, "model": (cfg.get("model") or {}).get("name"),
-            "epochs_done": len(rows), "epochs": epochs, "best_metric": (main[4:] if main else None), "best": best,
-            "status": status, "holder": who}
-
-
-def find_runs(root: str | os.PathLike) -> list[dict[str, Any]]:
-    """Every run folder at or below ``root`` (depth up to 3), by path."""
-    root = Path(root)
-    found = []
-    for cfg in sorted({*root.glob("config.yaml"), *root.glob("*/config.yaml"), *root.glob("*/*/config.yaml"),
-                       *root.glob("*/*/*/config.yaml")}):
-        s = run_status(cfg.parent)
-        if s is not None:
-            found.append(s)
-    return found
-
-
-# ----------------------------------------------------------------------------- the steps of a run on its folder
-
-
-def finished_results(folder: Path, state: dict, rc: RunConfig) -> dict[str, Any] | None:
-    """The results of a run whose checkpoint has done every epoch and whose results.json (where
-    the run writes one) is that checkpoint's; None when there is still something to do."""
-    if state["epoch"] < rc.train.epochs or state["extra"]["step_in_epoch"] != 0:
-        return None
-    if not has_split(rc.data, rc.eval.split):
-        return {"run": str(folder), "epochs_done": state["epoch"]}
-    try:
-        results = json.loads((folder / "results.json").read_text())
-    except (OSError, ValueError):
-        return None  # killed before results.json: the resume evaluates and writes it
-    return results if results.get("epochs_done") == state["epoch"] else None
-
-
-def file_stamp(path: Path) -> tuple[int, int]:
-    st = path.stat()
-    return st.st_mtime_ns, st.st_size
-
-
-def read_resume(last: Path, config: dict, device: torch.device, world: int) -> tuple[dict, dict, tuple[int, int]]:
-    """The checkpoint a resume continues from, the configuration changes it makes (all of
-    them allowed: :func:`check_resume`) and the file's stamp; nothing is written."""
-    stamp = file_stamp(last)
-    state = load_checkpoint(last, map_location=device)
-    changes = check_resume(last, state["config"], config)
-    if state["extra"].get("world_size", 1) != world:
-        raise ValueError(f"{last} was written by {state['extra'].get('world_size', 1)} process(es); resume it with as "
-                         f"many (now {world})")
-    return state, changes, stamp
-
-
-def check_folder(folder: Path, resume: bool, locked: bool = False) -> None:
-    """The run folder is free (no live run holds it; ``locked``: this process holds it) and
-    holds a run exactly when resuming."""
-    if not locked:
-        check_writable(folder, "the run folder")
-        who = holder(folder)
-        if who is not None:
-            raise _busy(folder, who)
-    last = folder / "last.pt"
-    if not resume and last.exists():
-        raise FileExistsError(f"{folder} already holds a run (last.pt); pass --resume to continue it or choose another --out")
-    if resume and not last.exists():
-        raise FileNotFoundError(f"--resume: {last} does not exist (nothing to resume in {folder})")
-
-
-def restore_best(last: Path, best_path: Path, best_epoch: int) -> None:
-    """After a kill between last.pt and best.pt of the best epoch: best.pt is that epoch's
-    state, which last.pt holds; copy it (atomically) unless best.pt already is it."""
-    from ..utils.atomic import atomic_write
-
-    if best_path.exists():
-        try:
-            if int(torch.load(best_path, map_location="cpu", weights_only=True)["epoch"]) == best_epoch:
-                return
-        except Exception:  # noqa: BLE001 - a damaged best.pt is rebuilt too
-            pass
-    data = last.read_bytes()
-    atomic_write(best_path, lambda f: f.write(data))

@@ -60,9 +60,10 @@ def run_rung(rung: str, preset: str, out: Path, extra: list[str], margin: float)
     cfg = rung_config(rung, preset, folder, extra)
     done = folder / "results.json"
     res = json.loads(done.read_text()) if done.exists() else fit(cfg, resume=(folder / "last.pt").exists())
-    zero = zero_flow_metrics(cfg)
+    rc = as_run_config(cfg)
+    zero = zero_flow_metrics(rc)
     epe, z = res["metrics"]["epe"], zero["epe"]
-    return {"rung": rung, "model": as_run_config(cfg).model["name"], "epe": epe, "zero_epe": z,
+    return {"rung": rung, "model": rc.model["name"], "epe": epe, "zero_epe": z,
             "ratio": epe / z if z > 0 else float("inf"), "passed": epe <= margin * z, "train_seconds": res["train_seconds"],
             "metrics": res["metrics"]}
 

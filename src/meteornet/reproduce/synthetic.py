@@ -38,7 +38,8 @@ from torch import nn
 from ..config import RunConfig, as_run_config, resolve_config
 from ..data.registry import build_dataset
 from ..engine.build import make_loader
-from ..engine.trainer import evaluate, fit, plain
+from ..engine.evaluate import evaluate
+from ..engine.trainer import fit, plain
 from ..tasks import build_task
 from ..utils.atomic import atomic_write_text
 
@@ -97,8 +98,9 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
     if done is not None:
         return done
     if label == "zero_flow":
+        rc = as_run_config(cfg)
         res = {"run": str(folder), "parameters": 0, "train_seconds": 0.0, "seconds_per_epoch": 0.0, "epochs_done": 0,
-               "split": as_run_config(cfg).eval.split, "metrics": zero_flow_metrics(cfg)}
+               "split": rc.eval.split, "metrics": zero_flow_metrics(rc)}
         atomic_write_text(folder / "results.json", json.dumps(res, indent=2))
         return res
     return fit(cfg, resume=(folder / "last.pt").exists())
