@@ -141,7 +141,7 @@ def test_config_changes_fill_in_defaults():
     del b["train"]["lr_min"]  # a key a checkpoint may predate: its default
     assert config_changes(b, as_run_config(a)) == {}
     a["model"]["dropout"] = 0.1
-    assert config_changes(b, as_run_config(a)) == {"model.dropout": (0.5, 0.1)}
+    assert config_changes(b, as_run_config(a)) == {"model.dropout": (None, 0.1)}  # None: the fidelity's default (0.5 for the package network)
 
 
 def test_a_refused_run_writes_nothing(tmp_path, capsys):

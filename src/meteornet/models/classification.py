@@ -5,11 +5,22 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import torch
 from torch import Tensor, nn
 
 from ..nn import MeteorModule, SetAbstraction, flatten_frames
 from ..ops._validate import trusted_inputs
-from .common import ClassifierHead, SetAbstractionStack, check_sequence, param_dtype, radius_list
+from .common import (
+    FIDELITIES,
+    RELEASED_BN_EPS,
+    ClassifierHead,
+    SetAbstractionStack,
+    check_sequence,
+    param_dtype,
+    radius_list,
+    resolve_rules,
+    time_channel,
+)
 from .registry import register_model
 
 
@@ -21,6 +32,7 @@ class MeteorNetCls(nn.Module):
     ``head="flatten"`` reproduces the original code instead, which skips the global
     layer and flattens the ``npoints[-1]`` layer-3 features into the FC layer; that head
     depends on the order of the sampled centres and is not order-invariant.
+    ``fidelity="original"`` builds the released network exactly (see :func:`meteornet_cls`).
 
     Shapes: points ``(B, T, N, 3)``, features ``(B, T, N, C)`` or None, lengths
     ``(B, T)`` -> logits ``(B, num_classes)``.
@@ -41,34 +53,45 @@ class MeteorNetCls(nn.Module):
         time_encoding: str,
         mode: str,
         fps_start: str,
+        fidelity: str = "package",
     ) -> None:
         super().__init__()
         if head not in ("global", "flatten"):
             raise ValueError(f"head must be 'global' or 'flatten', got {head!r}")
+        if fidelity not in FIDELITIES:
+            raise ValueError(f"fidelity must be 'package' or 'original', got {fidelity!r}")
         if len(mlps) != len(npoints) + 1 or len(radius_scale) != len(npoints):
             raise ValueError("MeteorNetCls needs one mlp per layer plus the global one, and one radius_scale per layer")
-        self.num_frames, self.in_channels, self.head_kind = num_frames, in_channels, head
+        self.num_frames, self.in_channels, self.head_kind, self.fidelity = num_frames, in_channels, head, fidelity
+        original = fidelity == "original"
+        # the released network: biases before BatchNorm, its epsilon, and the frame index also
+        # among the input features (the original's l0_points = [features, t])
+        style = {"mlp_bias": True, "bn_eps": RELEASED_BN_EPS} if original else {}
         radii = radius_list(radius, num_frames)
-        layers, c = [], in_channels
+        layers, c = [], in_channels + original
         for npoint, scale, mlp in zip(npoints, radius_scale, mlps):
             layers.append(
                 MeteorModule(npoint, [r * scale for r in radii], nsample, c, mlp,
-                             time_encoding=time_encoding, mode=mode, fps_start=fps_start)
+                             time_encoding=time_encoding, mode=mode, fps_start=fps_start, **style)
             )
             c = layers[-1].out_channels
         self.layers = nn.ModuleList(layers)
+        head_style = {"bias": True, "eps": RELEASED_BN_EPS} if original else {}
         if head == "global":
-            self.pool = MeteorModule(None, None, None, c, mlps[-1], time_encoding=time_encoding)
-            self.head = ClassifierHead(self.pool.out_channels, num_classes, dropout=dropout)
+            self.pool = MeteorModule(None, None, None, c, mlps[-1], time_encoding=time_encoding, **style)
+            self.head = ClassifierHead(self.pool.out_channels, num_classes, dropout=dropout, **head_style)
         else:
             self.pool = None
-            self.head = ClassifierHead(npoints[-1] * c, num_classes, dropout=dropout)
+            self.head = ClassifierHead(npoints[-1] * c, num_classes, dropout=dropout, **head_style)
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         check_sequence("MeteorNetCls", points, features, self.in_channels, self.num_frames, param_dtype(self))
         with trusted_inputs():  # validated above: the layers skip their NaN scans
             flat = flatten_frames(points, features, lengths)
             xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
+            if self.fidelity == "original":
+                t = time_channel(time, xyz.dtype)
+                feats = t if feats is None else torch.cat([feats, t], dim=-1)
             for layer in self.layers:
                 out = layer(xyz, time, feats, lengths=n)
                 xyz, time, feats, n = out.xyz, out.time, out.features, None
@@ -119,18 +142,29 @@ def meteornet_cls(
     radius: tuple | None = None,
     radius_scale: tuple = (1.0, 2.0, 4.0),
     mlps: tuple = _CLS_MLPS,
-    head: str = "global",
+    head: str | None = None,
     dropout: float = 0.5,
-    time_encoding: str = "relative",
-    mode: str = "nearest",
-    fps_start: str = "lexmin",
+    time_encoding: str | None = None,
+    mode: str | None = None,
+    fps_start: str | None = None,
+    fidelity: str = "package",
 ) -> MeteorNetCls:
     """MeteorNet-cls for MSRAction3D: radius ``linspace(0.5, 0.6, T)`` per |dt| (units of
-    depth / 300), x2 and x4 in layers 2-3; npoint 1024/512/128, nsample 32."""
+    depth / 300), x2 and x4 in layers 2-3; npoint 1024/512/128, nsample 32.
+
+    ``fidelity="package"``: head ``global``, time ``relative``, ball query ``nearest``, FPS
+    from the ``lexmin`` point. ``fidelity="original"``: exactly the released network
+    (``action_cls/model_cls_direct.py``): the flatten head, absolute time (also among the
+    input features), the ``first`` rules, biases before BatchNorm and its epsilon 1e-3
+    (docs/models.md); the options left unset follow the fidelity."""
+    rules = resolve_rules("meteornet_cls", fidelity,
+                          {"head": head, "time_encoding": time_encoding, "mode": mode, "fps_start": fps_start},
+                          {"head": "global", "time_encoding": "relative", "mode": "nearest", "fps_start": "lexmin"},
+                          {"head": "flatten", "time_encoding": "absolute", "mode": "first", "fps_start": "first"})
     if radius is None:
         radius = tuple(float(r) for r in np.linspace(0.5, 0.6, num_frames))
     return MeteorNetCls(num_classes, num_frames, in_channels, npoints, nsample, radius, radius_scale, mlps,
-                        head, dropout, time_encoding, mode, fps_start)
+                        rules["head"], dropout, rules["time_encoding"], rules["mode"], rules["fps_start"], fidelity)
 
 
 @register_model(task="cls", frames=1)

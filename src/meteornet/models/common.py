@@ -60,13 +60,15 @@ def radius_list(radius: Sequence[float], num_frames: int, name: str = "radius") 
 
 
 class ClassifierHead(nn.Module):
-    """``FC(512) -> BN -> ReLU -> Dropout -> FC(num_classes)`` (PointNet++ / MeteorNet-cls)."""
+    """``FC(512) -> BN -> ReLU -> Dropout -> FC(num_classes)`` (PointNet++ / MeteorNet-cls).
+    ``bias``: a bias before the BatchNorm too, ``eps``: its epsilon (the released code: True, 1e-3)."""
 
-    def __init__(self, in_channels: int, num_classes: int, hidden: int = 512, dropout: float = 0.5) -> None:
+    def __init__(self, in_channels: int, num_classes: int, hidden: int = 512, dropout: float = 0.5, *,
+                 bias: bool = False, eps: float = 1e-5) -> None:
         super().__init__()
         self.net = nn.Sequential(
-            nn.Linear(in_channels, hidden, bias=False),
-            nn.BatchNorm1d(hidden),
+            nn.Linear(in_channels, hidden, bias=bias),
+            nn.BatchNorm1d(hidden, eps=eps),
             nn.ReLU(inplace=True),
             nn.Dropout(dropout),
             nn.Linear(hidden, num_classes),
@@ -99,3 +101,33 @@ class SetAbstractionStack(nn.Module):
             levels.append(out)
             xyz, features, n = out.xyz, out.features, None
         return levels
+
+
+#: what ``fidelity`` may be: the package's network, or exactly the authors' released one
+FIDELITIES = ("package", "original")
+#: the released TensorFlow code's BatchNorm epsilon (``tf.contrib.layers.batch_norm``'s default)
+RELEASED_BN_EPS = 1e-3
+
+
+def resolve_rules(name: str, fidelity: str, given: dict, package: dict, original: dict) -> dict:
+    """The options of ``given`` left at None take the value of the chosen ``fidelity``
+    (``package`` or ``original``: the released code's); an option given that the released
+    network does not have is refused under ``fidelity="original"``."""
+    if fidelity not in FIDELITIES:
+        raise ValueError(f"{name}: fidelity must be 'package' or 'original', got {fidelity!r}")
+    rules = original if fidelity == "original" else package
+    out = {}
+    for key, value in given.items():
+        if value is None:
+            out[key] = rules[key]
+        elif fidelity == "original" and value != rules[key]:
+            raise ValueError(f"{name}: fidelity='original' builds the released network, whose {key} is {rules[key]!r}; "
+                             f"leave {key} unset, or choose {key}={value!r} with fidelity='package'")
+        else:
+            out[key] = value
+    return out
+
+
+def time_channel(time: Tensor, dtype: torch.dtype) -> Tensor:
+    """A frame index ``(B, N)`` as a feature channel ``(B, N, 1)`` of ``dtype``."""
+    return time.to(dtype).unsqueeze(-1)

@@ -9,8 +9,17 @@ from torch import Tensor, nn
 
 from .. import ops
 from ..nn import FeaturePropagation, MeteorModule, flatten_frames, unflatten_frames
-from ..ops._validate import check_float, trusted_inputs
-from .common import SetAbstractionStack, check_sequence, param_dtype, radius_list
+from ..ops._validate import check_float, check_int_tensor, trusted_inputs
+from .common import (
+    FIDELITIES,
+    RELEASED_BN_EPS,
+    SetAbstractionStack,
+    check_sequence,
+    param_dtype,
+    radius_list,
+    resolve_rules,
+    time_channel,
+)
 from .registry import register_model
 
 
@@ -18,17 +27,18 @@ class _Decoder(nn.Module):
     """Feature propagation from the coarsest level back to the input points, with skips,
     then dropout and a per-point linear classifier."""
 
-    def __init__(self, level_channels: Sequence[int], in_skip: int, fp_mlps: Sequence[Sequence[int]], num_classes: int, dropout: float):
+    def __init__(self, level_channels: Sequence[int], in_skip: int, fp_mlps: Sequence[Sequence[int]], num_classes: int,
+                 dropout: float, **style):
         super().__init__()
         # level_channels: channels of levels 1..L; fp i goes from level L-i to level L-i-1
         L = len(level_channels)
         fps, c = [], level_channels[-1]
         for i, mlp in enumerate(fp_mlps):
             skip = level_channels[L - 2 - i] if i < L - 1 else in_skip
-            fps.append(FeaturePropagation(c + skip, mlp))
+            fps.append(FeaturePropagation(c + skip, mlp, **style))
             c = fps[-1].out_channels
         self.fps = nn.ModuleList(fps)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
         self.classifier = nn.Linear(c, num_classes)
 
     def forward(self, xyz0: Tensor, skip0: Tensor | None, levels: list, lengths0: Tensor | None) -> Tensor:
@@ -55,6 +65,13 @@ class MeteorNetSeg(nn.Module):
     :func:`meteornet.ops.chain_flow`). The last skip carries the input features and the
     frame index (``t - (T - 1)``: 0 for the newest frame), as the original's ``l0_points``.
 
+    ``fidelity="original"`` builds the released network exactly
+    (``semantic_seg_synthia/models/model_part_seg_meteor_*.py``): biases before BatchNorm and its
+    epsilon 1e-3, the absolute frame index ``t`` among the input features of layer 1 and in
+    the last skip (the released loader puts the newest frame first: ``t = 0``), no dropout
+    before the classifier; the rules ``time_encoding="absolute"``, ``mode="first"``,
+    ``fps_start="first"`` come from the builders (:func:`meteornet_seg_m`).
+
     Shapes: points ``(B, T, N, 3)``, features ``(B, T, N, C)``, lengths ``(B, T)`` ->
     logits ``(B, T, N, num_classes)`` (zeros at padded points).
     """
@@ -76,8 +93,11 @@ class MeteorNetSeg(nn.Module):
         time_encoding: str,
         mode: str,
         fps_start: str,
+        fidelity: str = "package",
     ) -> None:
         super().__init__()
+        if fidelity not in FIDELITIES:
+            raise ValueError(f"fidelity must be 'package' or 'original', got {fidelity!r}")
         if not (len(npoints) == len(radius_scale) == len(mlps) == len(fp_mlps)):
             lens = {"npoints": len(npoints), "radius_scale": len(radius_scale), "mlps": len(mlps), "fp_mlps": len(fp_mlps)}
             most = max(set(lens.values()), key=list(lens.values()).count)  # the length most of them have
@@ -86,19 +106,22 @@ class MeteorNetSeg(nn.Module):
                              f"{most} entries needed, {odd}")
         if grouping not in ("direct", "chained"):
             raise ValueError(f"grouping must be 'direct' or 'chained', got {grouping!r}")
-        self.num_frames, self.in_channels, self.grouping = num_frames, in_channels, grouping
+        self.num_frames, self.in_channels, self.grouping, self.fidelity = num_frames, in_channels, grouping, fidelity
+        original = fidelity == "original"
+        style = {"mlp_bias": True, "bn_eps": RELEASED_BN_EPS} if original else {}
         radii = radius_list(radius, num_frames)
-        layers, c = [], in_channels
+        layers, c = [], in_channels + original  # the released layer 1 also takes t among its features
         for i, (npoint, scale, mlp) in enumerate(zip(npoints, radius_scale, mlps)):
             chained = grouping == "chained" and i == 0
             ns = (chained_nsample or nsample * num_frames) if chained else nsample
             layers.append(
                 MeteorModule(npoint, [r * scale for r in radii], ns, c, mlp, grouping="chained" if chained else "direct",
-                             time_encoding=time_encoding, mode=mode, fps_start=fps_start)
+                             time_encoding=time_encoding, mode=mode, fps_start=fps_start, **style)
             )
             c = layers[-1].out_channels
         self.layers = nn.ModuleList(layers)
-        self.decoder = _Decoder([m.out_channels for m in layers], in_channels + 1, fp_mlps, num_classes, dropout)
+        self.decoder = _Decoder([m.out_channels for m in layers], in_channels + 1, fp_mlps, num_classes,
+                                0.0 if original else dropout, **style)
 
     def forward(
         self,
@@ -114,10 +137,26 @@ class MeteorNetSeg(nn.Module):
             check_float("positions", positions, shape=(B, T, N, T, 3))
         if backward_flow is not None:
             check_float("backward_flow", backward_flow, shape=(B, T, N, 3))
+        # the released network: its loader puts the newest frame first; the package's convention
+        # (every loader, predict, the metrics) is oldest first, so the frames are turned round
+        # here and back at the end: the layers see exactly the released order
+        flip = self.fidelity == "original"
+        seq, seq_feats, seq_lengths, seq_pos = points, features, lengths, positions
+        if flip:
+            seq = points.flip(1)
+            seq_feats = None if features is None else features.flip(1)
+            seq_lengths = None if lengths is None else check_int_tensor("lengths", lengths, shape=(B, T), low=1, high=N).flip(1)
+            seq_pos = None if positions is None else positions.flip(1).flip(3)
         with trusted_inputs():  # validated above: the layers skip their NaN scans
-            flat = flatten_frames(points, features, lengths)
+            flat = flatten_frames(seq, seq_feats, seq_lengths)
             pos = centres = centre_pos = None
             xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
+            # the last skip: the input features and the frame index (the released network: t as
+            # it is, also among layer 1's features; the package: t - (T - 1), 0 for the newest frame)
+            tfeat = time_channel(flat.time if self.fidelity == "original" else flat.time - (T - 1), points.dtype)
+            skip0 = tfeat if flat.features is None else torch.cat([flat.features, tfeat], dim=-1)
+            if self.fidelity == "original":
+                feats = skip0
             if self.grouping == "chained":
                 if positions is None:
                     if backward_flow is None:
@@ -125,10 +164,13 @@ class MeteorNetSeg(nn.Module):
                     # layer 1 needs the positions of its FPS centres only: sample them, chain those alone
                     centres = self.layers[0].sample_centres(xyz, n)
                     orig = centres if flat.order is None else torch.gather(flat.order, 1, centres)
-                    centre_pos = ops.chain_flow_at(points, backward_flow, orig, lengths=lengths)
+                    if flip:  # flat index t * N + i of the turned frames -> that of the input's
+                        orig = (T - 1 - orig // N) * N + orig % N
+                    centre_pos = ops.chain_flow_at(points, backward_flow, orig, lengths=lengths)  # the input's frames
+                    if flip:
+                        centre_pos = centre_pos.flip(2)
                 else:
-                    check_float("positions", positions, shape=(B, T, N, T, 3))
-                    pos = positions.reshape(B, T * N, T, 3)
+                    pos = seq_pos.reshape(B, T * N, T, 3)
                     if flat.order is not None:
                         pos = torch.gather(pos, 1, flat.order.view(B, -1, 1, 1).expand(-1, -1, T, 3))
             levels = []
@@ -136,10 +178,8 @@ class MeteorNetSeg(nn.Module):
                 out = layer(xyz, time, feats, positions=pos, lengths=n, centres=centres, centre_positions=centre_pos)
                 levels.append(out)
                 xyz, time, feats, n, pos, centres, centre_pos = out.xyz, out.time, out.features, None, None, None, None
-            tfeat = (flat.time - (T - 1)).to(points.dtype).unsqueeze(-1)
-            skip0 = tfeat if flat.features is None else torch.cat([flat.features, tfeat], dim=-1)
-            logits = self.decoder(flat.xyz, skip0, levels, flat.lengths)
-            return unflatten_frames(logits, flat, T, N)
+            logits = unflatten_frames(self.decoder(flat.xyz, skip0, levels, flat.lengths), flat, T, N)
+            return logits.flip(1) if flip else logits
 
 
 class PointNet2Seg(nn.Module):
@@ -196,23 +236,31 @@ def _seg_builder(size: str):
         radius_scale: tuple = (1.0, 2.0, 4.0, 8.0),
         mlps: tuple | None = None,
         fp_mlps: tuple = _FP_MLPS,
-        dropout: float = 0.5,
+        dropout: float | None = None,
         grouping: str = "direct",
         chained_nsample: int | None = None,
-        time_encoding: str = "relative",
-        mode: str = "nearest",
-        fps_start: str = "lexmin",
+        time_encoding: str | None = None,
+        mode: str | None = None,
+        fps_start: str | None = None,
+        fidelity: str = "package",
     ) -> MeteorNetSeg:
+        rules = resolve_rules(f"meteornet_seg_{size}", fidelity,
+                              {"dropout": dropout, "time_encoding": time_encoding, "mode": mode, "fps_start": fps_start},
+                              {"dropout": 0.5, "time_encoding": "relative", "mode": "nearest", "fps_start": "lexmin"},
+                              {"dropout": 0.0, "time_encoding": "absolute", "mode": "first", "fps_start": "first"})
         return _seg(size, num_classes=num_classes, num_frames=num_frames, in_channels=in_channels, npoints=npoints,
                     nsample=nsample, radius=radius, radius_scale=radius_scale, mlps=mlps, fp_mlps=fp_mlps,
-                    dropout=dropout, grouping=grouping, chained_nsample=chained_nsample,
-                    time_encoding=time_encoding, mode=mode, fps_start=fps_start)
+                    grouping=grouping, chained_nsample=chained_nsample, fidelity=fidelity, **rules)
 
     build.__name__ = f"meteornet_seg_{size}"
     build.__qualname__ = build.__name__
     build.__doc__ = (
         f"MeteorNet-seg-{size} for Synthia 4D (12 classes, RGB input): npoint 2048/512/128/64, nsample 32, radius "
-        f"[0.98, 0.99, 1.0] m per |dt|, x2/x4/x8 after; mlps {list(map(list, _SEG_MLPS[size]))}; FP {list(map(list, _FP_MLPS))}."
+        f"[0.98, 0.99, 1.0] m per |dt|, x2/x4/x8 after; mlps {list(map(list, _SEG_MLPS[size]))}; FP {list(map(list, _FP_MLPS))}.\n\n"
+        "``fidelity='package'``: dropout 0.5 before the classifier, relative time, ball query ``nearest``, FPS from "
+        "the ``lexmin`` point. ``fidelity='original'``: exactly the released network (no dropout, absolute time, also "
+        "among the input features, the ``first`` rules, biases before BatchNorm, epsilon 1e-3: docs/models.md); the "
+        "options left unset follow the fidelity."
     )
     return register_model(build, task="seg")
 

@@ -68,16 +68,21 @@ class SharedMLP(nn.Module):
 
     Each layer is ``Linear -> BatchNorm -> ReLU`` (the 1x1 convolutions of PointNet++ and
     MeteorNet). With ``bn=True`` the linear layers carry no bias (BatchNorm's shift
-    replaces it); statistics are taken over all leading dimensions.
+    replaces it) unless ``bias=True``; statistics are taken over all leading dimensions.
 
     Args:
         in_channels: ``C_in``.
         widths: output width of every layer; ``C_out = widths[-1]``.
         bn: BatchNorm after every linear layer.
         last_act: apply BatchNorm and ReLU after the last layer too.
+        bias: a bias in every linear layer, also before BatchNorm (the released TensorFlow
+            code's ``tf_util.conv2d``; it cancels in training mode and folds into BatchNorm's
+            statistics). Default: only where no BatchNorm follows.
+        eps: BatchNorm's epsilon (PyTorch's 1e-5; the released code's ``tf.contrib`` 1e-3).
     """
 
-    def __init__(self, in_channels: int, widths: Sequence[int], *, bn: bool = True, last_act: bool = True) -> None:
+    def __init__(self, in_channels: int, widths: Sequence[int], *, bn: bool = True, last_act: bool = True,
+                 bias: bool = False, eps: float = 1e-5) -> None:
         super().__init__()
         if in_channels < 1 or not widths or any(w < 1 for w in widths):
             raise ValueError(f"SharedMLP needs in_channels >= 1 and positive widths, got {in_channels}, {list(widths)}")
@@ -87,10 +92,10 @@ class SharedMLP(nn.Module):
         c = in_channels
         for i, w in enumerate(widths):
             act = last_act or i < len(widths) - 1
-            layers.append(nn.Linear(c, w, bias=not (bn and act)))
+            layers.append(nn.Linear(c, w, bias=bias or not (bn and act)))
             if act:
                 if bn:
-                    layers.append(nn.BatchNorm1d(w))
+                    layers.append(nn.BatchNorm1d(w, eps=eps))
                 layers.append(nn.ReLU(inplace=True))
             c = w
         self.layers = nn.Sequential(*layers)

@@ -23,13 +23,15 @@ class FeaturePropagation(nn.Module):
         xyz ``(B, N, 3)`` fine points, xyz_coarse ``(B, M, 3)``, features ``(B, N, C_skip)``
         or None, features_coarse ``(B, M, C)`` -> ``(B, N, mlp[-1])``. ``in_channels`` is
         ``C + C_skip``. A single coarse point (after global pooling) is broadcast.
+        ``mlp_bias``, ``bn_eps``: the MLP's (:class:`SharedMLP`: ``bias``, ``eps``).
     """
 
-    def __init__(self, in_channels: int, mlp: Sequence[int], *, k: int = 3, p: float = 2.0) -> None:
+    def __init__(self, in_channels: int, mlp: Sequence[int], *, k: int = 3, p: float = 2.0, mlp_bias: bool = False,
+                 bn_eps: float = 1e-5) -> None:
         super().__init__()
         self.k, self.p = check_positive_int("k", k), p
         self.in_channels = in_channels
-        self.mlp = SharedMLP(in_channels, mlp)
+        self.mlp = SharedMLP(in_channels, mlp, bias=mlp_bias, eps=bn_eps)
         self.out_channels = self.mlp.out_channels
         self.split_first = True  # project coarse features before interpolating them
 

@@ -172,7 +172,8 @@ class MeteorModule(nn.Module):
 
     The MLP input is ``[x_j - x_i, t' - t, f_j (, f_i)]``; ``time_encoding="absolute"``
     feeds ``t'`` instead of ``t' - t``, as the original code did. ``npoint=None`` pools
-    all points into one (``[x_j, t', f_j]``), for the end of a classifier.
+    all points into one (``[x_j, t', f_j]``), for the end of a classifier. ``mlp_bias`` and
+    ``bn_eps`` are the MLP's (:class:`SharedMLP`: ``bias``, ``eps``).
 
     Shapes:
         xyz ``(B, N, 3)``, time ``(B, N)`` int frame indices, features ``(B, N, C)`` or
@@ -195,6 +196,8 @@ class MeteorModule(nn.Module):
         time_encoding: str = "relative",
         mode: str = "nearest",
         fps_start: str = "lexmin",
+        mlp_bias: bool = False,
+        bn_eps: float = 1e-5,
     ) -> None:
         super().__init__()
         if variant not in ("ind", "rel"):
@@ -213,7 +216,7 @@ class MeteorModule(nn.Module):
         self.in_channels = in_channels
         self.mode, self.fps_start = mode, fps_start
         width = 3 + 1 + in_channels + (in_channels if variant == "rel" else 0)
-        self.mlp = SharedMLP(width, mlp)
+        self.mlp = SharedMLP(width, mlp, bias=mlp_bias, eps=bn_eps)
         self.out_channels = self.mlp.out_channels
         self.split_first = True  # evaluate the first layer by parts (see grouped_mlp)
 
