@@ -83,6 +83,6 @@ def _dispatch(args: argparse.Namespace) -> int:
         from .. import bench
 
         return bench.main(args.rest)
-    from ..reproduce import flow_ladder, synthetic, toy  # reproduce
+    from ..reproduce import flow_ladder, paper, synthetic, toy  # reproduce
 
-    return {"synthetic": synthetic, "flow-ladder": flow_ladder, "toy": toy}[args.target].main(args.rest)
+    return {"synthetic": synthetic, "flow-ladder": flow_ladder, "toy": toy, "paper": paper}[args.target].main(args.rest)

@@ -130,8 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("target", choices=["ops"])
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (see `meteornet bench ops --help`)")
     r = sub.add_parser("reproduce", help="reproduce a table (toy: grids versus point clouds; synthetic: the three tasks; "
-                       "flow-ladder: does a scene-flow network learn)")
-    r.add_argument("target", choices=["toy", "synthetic", "flow-ladder"])
+                       "flow-ladder: does a scene-flow network learn; paper: the paper's tables on the real datasets)")
+    r.add_argument("target", choices=["toy", "synthetic", "flow-ladder", "paper"])
     r.add_argument("rest", nargs=argparse.REMAINDER, help="options (see `meteornet reproduce toy --help`)")
     sub.add_parser("info", help="versions, threads and backends")
     rn = sub.add_parser("runs", help="list the run folders below a folder: preset, model, epochs, best metric, status")
