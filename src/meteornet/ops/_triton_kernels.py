@@ -14,7 +14,9 @@ Kernels:
 
 * ``_fps_kernel``: one program per cloud, the whole sampling loop inside the kernel. Clouds of
   up to ``FPS_RESIDENT_MAX`` points keep coordinates and distances in registers for all
-  iterations; larger clouds stream them in blocks with the distances in a scratch buffer.
+  iterations; larger clouds stream them in blocks with the distances in a scratch buffer. A tie
+  goes to the smaller index; the lexicographic rule runs the same kernel on the cloud sorted
+  lexicographically (no rank array held per point).
 * ``_select_kernel``: one program per query row, a scan of the candidates in blocks that keeps
   the ``K`` smallest keys ``(squared distance bits << 32) | index`` (nearest mode and kNN) or
   ``index`` (first mode) by sorting; a block none of whose candidates beats the current
@@ -58,30 +60,22 @@ def _sqdist(px, py, pz, qx, qy, qz):
 
 
 @triton.jit
-def _fps_kernel(xyz_ptr, rank_ptr, lens_ptr, starts_ptr, scratch_ptr, out_ptr, N, npoint,
-                LEX: tl.constexpr, RESIDENT: tl.constexpr, BLOCK: tl.constexpr):
+def _fps_kernel(xyz_ptr, lens_ptr, starts_ptr, scratch_ptr, out_ptr, N, npoint,
+                RESIDENT: tl.constexpr, BLOCK: tl.constexpr):
     b = tl.program_id(0).to(tl.int64)
     n = tl.load(lens_ptr + b).to(tl.int32)
     cur = tl.load(starts_ptr + b).to(tl.int32)
     base = xyz_ptr + b * N * 3
     tl.store(out_ptr + b * npoint, cur.to(tl.int64))
-    BIG: tl.constexpr = 2147483647
     if RESIDENT:
         offs = tl.arange(0, BLOCK)
         m = offs < n
         px, py, pz = _load_xyz(base, offs, m)
-        if LEX:
-            rank = tl.load(rank_ptr + b * N + offs, mask=m, other=BIG)
         dist = tl.where(m, float("inf"), -float("inf"))
         for i in range(1, npoint):
             cx, cy, cz = _load_point(base, cur)
             dist = tl.minimum(dist, _sqdist(px, py, pz, cx, cy, cz))
-            best = tl.max(dist, 0)
-            if LEX:
-                key = tl.where(dist == best, rank, BIG)
-                cur = tl.argmin(key, 0).to(tl.int32)
-            else:
-                cur = tl.argmax(dist, 0, tie_break_left=True).to(tl.int32)
+            cur = tl.argmax(dist, 0, tie_break_left=True).to(tl.int32)
             tl.store(out_ptr + b * npoint + i, cur.to(tl.int64))
     else:
         sbase = scratch_ptr + b * N
@@ -89,7 +83,6 @@ def _fps_kernel(xyz_ptr, rank_ptr, lens_ptr, starts_ptr, scratch_ptr, out_ptr, N
             cx, cy, cz = _load_point(base, cur)
             best_d = -float("inf")
             best_i = cur * 0
-            best_r = cur * 0 + BIG
             for s in range(0, N, BLOCK):
                 offs = s + tl.arange(0, BLOCK)
                 m = offs < N
@@ -98,16 +91,8 @@ def _fps_kernel(xyz_ptr, rank_ptr, lens_ptr, starts_ptr, scratch_ptr, out_ptr, N
                 d = tl.minimum(old, _sqdist(px, py, pz, cx, cy, cz))
                 tl.store(sbase + offs, d, mask=m)
                 cmax = tl.max(d, 0)
-                if LEX:
-                    rank = tl.load(rank_ptr + b * N + offs, mask=m, other=BIG)
-                    key = tl.where(d == cmax, rank, BIG)
-                    j = tl.argmin(key, 0).to(tl.int32)
-                    crank = tl.min(key, 0)
-                    take = (cmax > best_d) | ((cmax == best_d) & (crank < best_r))
-                    best_r = tl.where(take, crank, best_r)
-                else:
-                    j = tl.argmax(d, 0, tie_break_left=True).to(tl.int32)
-                    take = cmax > best_d
+                j = tl.argmax(d, 0, tie_break_left=True).to(tl.int32)
+                take = cmax > best_d  # ties: the earlier block, i.e. the smaller index
                 best_i = tl.where(take, s + j, best_i)
                 best_d = tl.where(take, cmax, best_d)
             cur = best_i
@@ -179,9 +164,11 @@ def _select_kernel(q_ptr, qt_ptr, qlen_ptr, p_ptr, pt_ptr, plen_ptr, r2_ptr, out
     tl.store(out_cnt_ptr + row, cnt)
 
 
-def fps(xyz, rank, lens, starts, npoint: int, lex: bool):
-    """xyz (B, N, 3) float32 contiguous; rank (B, N) int32 (lexicographic rank, used when
-    ``lex``); lens, starts (B,) int64. Returns (B, npoint) int64."""
+def fps(xyz, lens, starts, npoint: int):
+    """xyz (B, N, 3) float32 contiguous, the valid points first; lens, starts (B,) int64.
+    Returns (B, npoint) int64; a tie of distances goes to the smaller index (the
+    lexicographic rule is this one on the cloud sorted lexicographically: see
+    :func:`meteornet.ops.sampling._fps_triton`)."""
     import torch
 
     B, N, _ = xyz.shape
@@ -191,7 +178,7 @@ def fps(xyz, rank, lens, starts, npoint: int, lex: bool):
     scratch = xyz.new_empty((1,)) if resident else torch.where(
         torch.arange(N, device=xyz.device) < lens.view(B, 1), float("inf"), -float("inf")).to(torch.float32).contiguous()
     warps = 4 if block <= 2048 else (8 if block <= 4096 else 16)
-    _fps_kernel[(B,)](xyz, rank, lens, starts, scratch, out, N, npoint, LEX=lex, RESIDENT=resident, BLOCK=block,
+    _fps_kernel[(B,)](xyz, lens, starts, scratch, out, N, npoint, RESIDENT=resident, BLOCK=block,
                       num_warps=warps, **_LAUNCH)
     return out
 

@@ -178,14 +178,19 @@ def _fps_triton(xyz, npoint, lens, counts, starts, lex):
     from . import _triton_kernels as TK
 
     x = xyz.detach().float().contiguous()
-    if lex:
-        rank = _lex_rank(x)
-        starts = _lex_starts(rank, lens)
-        rank = rank.to(torch.int32).contiguous()
-    else:
-        rank = torch.zeros((1,), dtype=torch.int32, device=x.device)
-    out = TK.fps(x, rank, lens.contiguous(), starts.long().contiguous(), npoint, lex)
-    return _repeat_fill(out, counts, npoint)
+    if not lex:
+        return _repeat_fill(TK.fps(x, lens.contiguous(), starts.long().contiguous(), npoint), counts, npoint)
+    # the lexicographic tie rule = the kernel's smaller-index rule on the valid points sorted
+    # lexicographically (then the padding): the same distances, in an order where index is rank
+    B, N, _ = x.shape
+    rank = _lex_rank(x)
+    starts = _lex_starts(rank, lens)
+    ar = torch.arange(N, device=x.device).expand(B, N)
+    order = torch.argsort(torch.where(ar < lens.view(B, 1), rank, N + ar), dim=1)
+    inv = torch.empty_like(order).scatter_(1, order, ar.contiguous())
+    xs = x.gather(1, order.unsqueeze(-1).expand(B, N, 3)).contiguous()
+    out = TK.fps(xs, lens.contiguous(), inv.gather(1, starts.view(B, 1)).view(B).contiguous(), npoint)
+    return _repeat_fill(order.gather(1, out), counts, npoint)
 
 
 def _fps_torch(xyz, npoint, lens, counts, starts, lex):
