@@ -164,6 +164,19 @@ def _select_kernel(q_ptr, qt_ptr, qlen_ptr, p_ptr, pt_ptr, plen_ptr, r2_ptr, out
     tl.store(out_cnt_ptr + row, cnt)
 
 
+def fps_launch(n: int) -> tuple[bool, int, int]:
+    """(resident, BLOCK, num_warps) of the FPS kernel for clouds of ``n`` points."""
+    resident = n <= FPS_RESIDENT_MAX
+    block = triton.next_power_of_2(max(n, 16)) if resident else 1024
+    return resident, block, 4 if block <= 2048 else (8 if block <= 4096 else 16)
+
+
+def select_launch(k: int, n: int) -> tuple[int, int, int]:
+    """(KP, BLOCK, num_warps) of the selection kernel for ``k`` neighbours among ``n`` points."""
+    kp = triton.next_power_of_2(max(k, 1))
+    return kp, max(kp, min(SELECT_BLOCK, triton.next_power_of_2(max(n, 1)))), 4
+
+
 def fps(xyz, lens, starts, npoint: int):
     """xyz (B, N, 3) float32 contiguous, the valid points first; lens, starts (B,) int64.
     Returns (B, npoint) int64; a tie of distances goes to the smaller index (the
@@ -173,11 +186,9 @@ def fps(xyz, lens, starts, npoint: int):
 
     B, N, _ = xyz.shape
     out = torch.zeros((B, npoint), dtype=torch.long, device=xyz.device)
-    resident = N <= FPS_RESIDENT_MAX
-    block = triton.next_power_of_2(max(N, 16)) if resident else 1024
+    resident, block, warps = fps_launch(N)
     scratch = xyz.new_empty((1,)) if resident else torch.where(
         torch.arange(N, device=xyz.device) < lens.view(B, 1), float("inf"), -float("inf")).to(torch.float32).contiguous()
-    warps = 4 if block <= 2048 else (8 if block <= 4096 else 16)
     _fps_kernel[(B,)](xyz, lens, starts, scratch, out, N, npoint, RESIDENT=resident, BLOCK=block,
                       num_warps=warps, **_LAUNCH)
     return out
@@ -193,8 +204,7 @@ def select(query, qtime, qlen, points, ptime, plen, r2, k: int, *, ball: bool, n
 
     B, M, Q, _ = query.shape
     N = points.shape[1]
-    kp = triton.next_power_of_2(max(k, 1))
-    block = max(kp, min(SELECT_BLOCK, triton.next_power_of_2(max(N, 1))))
+    kp, block, warps = select_launch(k, N)
     idx = torch.empty((B, M, k), dtype=torch.long, device=points.device)
     cnt = torch.empty((B, M), dtype=torch.long, device=points.device)
     if B * M == 0:
@@ -202,5 +212,5 @@ def select(query, qtime, qlen, points, ptime, plen, r2, k: int, *, ball: bool, n
     R = int(r2.shape[0])
     _select_kernel[(B * M,)](query, qtime, qlen, points, ptime, plen, r2, idx, cnt, M, N, Q, R, k,
                              BALL=ball, NEAREST=nearest, MULTI=ball and Q > 1, KP=kp, BLOCK=block,
-                             num_warps=4, **_LAUNCH)
+                             num_warps=warps, **_LAUNCH)
     return idx, cnt
