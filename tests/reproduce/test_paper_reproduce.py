@@ -10,7 +10,6 @@ import pytest
 from meteornet.cli import main
 from meteornet.reproduce.paper_tables import TABLES
 
-pytestmark = pytest.mark.slow
 SMALL = ["data.params.num_points=48", "eval.batch_size=64", "train.threads=1"]
 CLS, SEG = [*SMALL, "model.npoints=[32,16,8]"], [*SMALL, "model.npoints=[32,16,8,4]"]
 
@@ -105,6 +104,7 @@ def _check_table(out, name, capsys):
     assert "quick (2 training steps per row" in md and md in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_action_and_segmentation_tables_on_prepared_folders(tmp_path, capsys):
     out = tmp_path / "paper"
     msr = _msr(tmp_path / "msr")
@@ -133,6 +133,7 @@ def test_action_and_segmentation_tables_on_prepared_folders(tmp_path, capsys):
     assert "== kitti-seg: pointnet2_1f" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_scene_flow_tables_fine_tune_the_flyingthings3d_runs(tmp_path, capsys):
     out = tmp_path / "paper"
     kitti = _kitti_flow(tmp_path / "kitti_flow")
