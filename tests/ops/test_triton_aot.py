@@ -3,6 +3,7 @@ machine without one: Triton's compiler, then the ``ptxas`` of its wheel with ``-
 configuration must compile, and none may spill registers to local memory but the one known
 below (docs/ops.md, "The Triton kernels on real GPUs")."""
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -11,9 +12,12 @@ from pathlib import Path
 
 import pytest
 
-triton = pytest.importorskip("triton")
-pytestmark = pytest.mark.slow  # compiles some 40 kernels (a minute on 2 cores)
-PTXAS = Path(triton.__file__).parent / "backends" / "nvidia" / "bin" / "ptxas-blackwell"
+# found, not imported: triton reads TRITON_INTERPRET when it is imported, and the interpreter
+# tests (test_triton_kernels.py) set it before they import it in this process
+SPEC = importlib.util.find_spec("triton")
+pytestmark = [pytest.mark.slow,  # compiles some 40 kernels (a minute on 2 cores)
+              pytest.mark.skipif(SPEC is None, reason="triton is not installed (the [gpu] extra)")]
+PTXAS = Path(SPEC.origin).parent / "backends" / "nvidia" / "bin" / "ptxas-blackwell" if SPEC else Path("-")
 SCRIPT = Path(__file__).parents[2] / "benchmarks" / "triton_registers.py"
 #: FPS with every point of a 16,384-point cloud resident: 4 live float32 per point (x, y, z and
 #: the running distance) are 65,536 registers, an SM's whole register file, so 16 warps hold
