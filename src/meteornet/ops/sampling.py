@@ -181,15 +181,13 @@ def _fps_triton(xyz, npoint, lens, counts, starts, lex):
     if not lex:
         return _repeat_fill(TK.fps(x, lens.contiguous(), starts.long().contiguous(), npoint), counts, npoint)
     # the lexicographic tie rule = the kernel's smaller-index rule on the valid points sorted
-    # lexicographically (then the padding): the same distances, in an order where index is rank
+    # lexicographically (then the padding): the same distances, in an order where index is rank,
+    # and the lexicographic start (the valid point of smallest rank) is position 0
     B, N, _ = x.shape
-    rank = _lex_rank(x)
-    starts = _lex_starts(rank, lens)
     ar = torch.arange(N, device=x.device).expand(B, N)
-    order = torch.argsort(torch.where(ar < lens.view(B, 1), rank, N + ar), dim=1)
-    inv = torch.empty_like(order).scatter_(1, order, ar.contiguous())
+    order = torch.argsort(torch.where(ar < lens.view(B, 1), _lex_rank(x), N + ar), dim=1)
     xs = x.gather(1, order.unsqueeze(-1).expand(B, N, 3)).contiguous()
-    out = TK.fps(xs, lens.contiguous(), inv.gather(1, starts.view(B, 1)).view(B).contiguous(), npoint)
+    out = TK.fps(xs, lens.contiguous(), torch.zeros(B, dtype=torch.long, device=x.device), npoint)
     return _repeat_fill(order.gather(1, out), counts, npoint)
 
 

@@ -60,15 +60,9 @@ def split_sizes(table: Table, root: Path) -> dict[str, int]:
     if table.name == "kitti-seg":
         from ..data.kitti import read_split
 
-        out = {}
-        for split in ("train", "val"):
-            listing = root / "ImageSets" / f"{split}.txt"
-            if not listing.is_file():
-                raise FileNotFoundError(f"{listing} is missing: the KITTI folder needs the Frustum PointNet split lists "
-                                        "ImageSets/train.txt and ImageSets/val.txt (as `meteornet data prepare kitti_seg` "
-                                        "writes them)")
-            out[split] = sum(1 for n in read_split(listing) if (root / f"{n}.npz").is_file())
-        return out
+        # check_kitti_seg, which runs first, refuses a folder without both lists
+        return {split: sum(1 for n in read_split(root / "ImageSets" / f"{split}.txt") if (root / f"{n}.npz").is_file())
+                for split in ("train", "val")}
     if table.name == "flyingthings3d":
         return {s: len(list((root / s).glob("*.npz"))) if (root / s).is_dir() else 0 for s in ("train", "test")}
     return {"all": len(list(root.glob("*.npz")))}

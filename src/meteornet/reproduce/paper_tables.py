@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..metrics.flow import FLOW_THRESHOLDS
+
 
 @dataclass(frozen=True)
 class Column:
@@ -100,7 +102,7 @@ TABLES: dict[str, Table] = {t.name: t for t in (
     Table("kitti-flow", "Table 6: scene flow on KITTI after fine-tuning the FlyingThings3D runs, EPE mean and std (m), and "
           "the supplementary's outlier ratios (%, EPE above 0.3 .. 1.0 m)", "kitti_meteornet",
           (Column("mean", "epe", percent=False), Column("std", "epe_std", percent=False),
-           *(Column(f">{t:.1f} m", f"outlier@{t:g}") for t in (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0))),
+           *(Column(f">{t:.1f} m", f"outlier@{t:g}") for t in FLOW_THRESHOLDS)),
           (Row("flownet3d_2f", "FlowNet3D", 2, _KITTI, ("model.name=flownet3d", "num_frames=2"),
                (0.287, 0.250, 6.88, 4.28, 2.19, 1.31, 1.02, 0.77, 0.59, 0.54), init_from="flownet3d_2f"),
            Row("meteornet_direct_3f", "MeteorNet-flow (direct)", 3, _KITTI, (),
