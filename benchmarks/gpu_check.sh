@@ -61,6 +61,27 @@ for B, N, S, K in sizes:
 print("all identical" if not bad else f"{bad} DIFFER")
 sys.exit(1 if bad else 0)
 PY
+if [ "$rehearsal" = 0 ]; then  # FPS at 16,384 points: the dispatch's kernel beside the one that spills
+python - <<'PY' | tee "$out/fps16k.txt"
+import statistics, torch
+from meteornet import ops
+from meteornet.ops import _triton_kernels as TK
+p = torch.rand(1, 16384, 3, generator=torch.Generator().manual_seed(0)).cuda()
+ref = None
+for label, cmax in (("coordinates read each iteration (the dispatch)", TK.FPS_COORDS_RESIDENT_MAX),
+                    ("coordinates in registers (spills 152-164 B)", 16384)):
+    TK.FPS_COORDS_RESIDENT_MAX = cmax
+    out = ops.farthest_point_sample(p, 2048, backend="triton")
+    ref = out if ref is None else ref
+    ms = []
+    for _ in range(20):
+        a, b = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+        a.record(); ops.farthest_point_sample(p, 2048, backend="triton"); b.record(); torch.cuda.synchronize()
+        ms.append(a.elapsed_time(b))
+    print(f"FPS 16,384 -> 2,048, {label}: median {statistics.median(ms):.3f} ms over 20; "
+          f"{'same samples' if torch.equal(out, ref) else 'SAMPLES DIFFER'}")
+PY
+fi
 python benchmarks/bench_ops.py "${ops_args[@]}" --markdown "$out/ops.md"
 python benchmarks/bench_models.py --device "$dev" "${model_args[@]}" | tee "$out/models.md"
-echo "wrote $out/exactness.txt, $out/ops.md, $out/models.md"
+echo "wrote $out/exactness.txt, $out/ops.md, $out/models.md (and $out/fps16k.txt on a GPU)"

@@ -35,7 +35,7 @@ from meteornet.ops import _triton_kernels as TK  # noqa: E402
 PTXAS = os.path.join(os.path.dirname(triton.__file__), "backends", "nvidia", "bin", "ptxas-blackwell")
 REGISTERS_PER_SM = 65536
 FPS_SIG = {"xyz_ptr": "*fp32", "lens_ptr": "*i64", "starts_ptr": "*i64", "scratch_ptr": "*fp32", "out_ptr": "*i64",
-           "N": "i32", "npoint": "i32", "RESIDENT": "constexpr", "BLOCK": "constexpr"}
+           "N": "i32", "npoint": "i32", "RESIDENT": "constexpr", "BLOCK": "constexpr", "RELOAD": "constexpr"}
 SELECT_SIG = {"q_ptr": "*fp32", "qt_ptr": "*i64", "qlen_ptr": "*i64", "p_ptr": "*fp32", "pt_ptr": "*i64", "plen_ptr": "*i64",
               "r2_ptr": "*fp32", "out_idx_ptr": "*i64", "out_cnt_ptr": "*i64", "M": "i32", "N": "i32", "Q": "i32", "R": "i32",
               "K": "i32", "BALL": "constexpr", "NEAREST": "constexpr", "MULTI": "constexpr", "KP": "constexpr",
@@ -48,10 +48,10 @@ def configurations(all_blocks: bool = False, select_k: tuple[int, ...] = tuple(1
     """Every launch of the dispatch (see the module doc), from its own launch rules (the
     selection kernel for the neighbour counts ``select_k``)."""
     out = []
-    for n in sorted({TK.fps_launch(1 << e)[1:] + (TK.fps_launch(1 << e)[0],) for e in range(0, 16)}):
-        block, warps, resident = n
-        out.append({"kernel": "fps", "what": f"{'resident' if resident else 'streamed'}, block {block}",
-                    "consts": {"RESIDENT": resident, "BLOCK": block}, "warps": warps})
+    for resident, reload, block, warps in sorted({TK.fps_launch(1 << e) for e in range(0, 16)}, key=lambda c: (c[2], c[0])):
+        kind = "streamed" if not resident else ("distances resident" if reload else "resident")
+        out.append({"kernel": "fps", "what": f"{kind}, block {block}",
+                    "consts": {"RESIDENT": resident, "RELOAD": reload, "BLOCK": block}, "warps": warps})
     sizes = [1 << e for e in range(0, 9)] if all_blocks else [256]
     for mode, (ball, nearest, multi) in MODES.items():
         seen = set()

@@ -1,7 +1,7 @@
 """The Triton kernels compiled ahead of time for real NVIDIA GPUs (sm_80, sm_89, sm_90) on a
 machine without one: Triton's compiler, then the ``ptxas`` of its wheel with ``-v``. Every
-configuration must compile, and none may spill registers to local memory but the one known
-below (docs/ops.md, "The Triton kernels on real GPUs")."""
+configuration must compile, and none may spill registers to local memory
+(docs/ops.md, "The Triton kernels on real GPUs")."""
 
 import importlib.util
 import json
@@ -19,10 +19,6 @@ pytestmark = [pytest.mark.slow,  # compiles some 40 kernels (a minute on 2 cores
               pytest.mark.skipif(SPEC is None, reason="triton is not installed (the [gpu] extra)")]
 PTXAS = Path(SPEC.origin).parent / "backends" / "nvidia" / "bin" / "ptxas-blackwell" if SPEC else Path("-")
 SCRIPT = Path(__file__).parents[2] / "benchmarks" / "triton_registers.py"
-#: FPS with every point of a 16,384-point cloud resident: 4 live float32 per point (x, y, z and
-#: the running distance) are 65,536 registers, an SM's whole register file, so 16 warps hold
-#: 128 each and spill the rest
-KNOWN_SPILL = {(arch, "fps", "resident, block 16384") for arch in ("sm_80", "sm_89", "sm_90")}
 
 
 def _compile(*args):
@@ -39,10 +35,11 @@ def test_every_kernel_configuration_compiles_for_real_gpus_without_spilling():
     # lists k = 1 .. 128, all of them without a spill)
     rows = _compile("--arch", "80", "89", "90", "--select-k") + _compile("--arch", "90", "--select-k", "64")
     fps_blocks = {r["what"] for r in rows if r["kernel"] == "fps"}
-    assert fps_blocks == {f"resident, block {1 << e}" for e in range(4, 15)} | {"streamed, block 1024"}
+    assert fps_blocks == ({f"resident, block {1 << e}" for e in range(4, 14)} | {"distances resident, block 16384"}
+                          | {"streamed, block 1024"})
     assert len([r for r in rows if r["kernel"] == "select"]) == 5
     spilled = {(r["arch"], r["kernel"], r["what"]) for r in rows if r["spill_stores"] or r["spill_loads"]}
-    assert spilled == KNOWN_SPILL, sorted(spilled ^ KNOWN_SPILL)
+    assert not spilled, sorted(spilled)
     for r in rows:
         threads = 32 * r["warps"]
         assert 0 < r["registers"] <= min(255, 65536 // threads), r  # a block of this size can launch

@@ -53,6 +53,22 @@ def test_fps_streaming_path_and_repeat(monkeypatch):
             assert torch.equal(got, want)
 
 
+def test_fps_distances_resident_path(monkeypatch):
+    """Clouds above FPS_COORDS_RESIDENT_MAX keep only their distances in registers and read the
+    coordinates again each iteration: the same samples."""
+    from meteornet.ops import _triton_kernels as TK
+
+    monkeypatch.setattr(TK, "FPS_COORDS_RESIDENT_MAX", 32)
+    assert TK.fps_launch(60)[:3] == (True, True, 64) and TK.fps_launch(32)[:3] == (True, False, 32)
+    for grid in (False, True):
+        p = _cloud(6, N=60, grid=grid)
+        lens = torch.tensor([60, 41])
+        for start in ("lexmin", "first", 3):
+            got = ops.farthest_point_sample(p, 25, lengths=lens, start=start, backend="triton")
+            want = ops.farthest_point_sample_naive(p, 25, lengths=lens, start=start)
+            assert torch.equal(got, want), (grid, start)
+
+
 def test_fps_half_precision_input():
     p = _cloud(3).half()
     assert torch.equal(ops.farthest_point_sample(p, 10, backend="triton"), ops.farthest_point_sample_naive(p, 10))

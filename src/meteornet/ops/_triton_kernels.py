@@ -13,8 +13,9 @@ ties included.
 Kernels:
 
 * ``_fps_kernel``: one program per cloud, the whole sampling loop inside the kernel. Clouds of
-  up to ``FPS_RESIDENT_MAX`` points keep coordinates and distances in registers for all
-  iterations; larger clouds stream them in blocks with the distances in a scratch buffer. A tie
+  up to ``FPS_COORDS_RESIDENT_MAX`` points keep coordinates and distances in registers for all
+  iterations, up to ``FPS_RESIDENT_MAX`` the distances only (the coordinates are read again
+  each iteration, from L1 / L2: holding them too would spill); larger clouds stream them in blocks with the distances in a scratch buffer. A tie
   goes to the smaller index; the lexicographic rule runs the same kernel on the cloud sorted
   lexicographically (no rank array held per point).
 * ``_select_kernel``: one program per query row, a scan of the candidates in blocks that keeps
@@ -29,8 +30,11 @@ from __future__ import annotations
 import triton
 import triton.language as tl
 
-#: clouds of at most this many points are sampled with everything in registers
+#: clouds of at most this many points are sampled with their running distances in registers
 FPS_RESIDENT_MAX = 16384
+#: ... and, up to this many, their coordinates too (4 live float32 per point; above it they would
+#: take an SM's whole register file and spill, so the coordinates are read again each iteration)
+FPS_COORDS_RESIDENT_MAX = 8192
 #: candidates per block of the selection scan
 SELECT_BLOCK = 256
 #: launch options of every kernel: no multiply-add contracted into an FMA (see module doc)
@@ -61,7 +65,7 @@ def _sqdist(px, py, pz, qx, qy, qz):
 
 @triton.jit
 def _fps_kernel(xyz_ptr, lens_ptr, starts_ptr, scratch_ptr, out_ptr, N, npoint,
-                RESIDENT: tl.constexpr, BLOCK: tl.constexpr):
+                RESIDENT: tl.constexpr, BLOCK: tl.constexpr, RELOAD: tl.constexpr):
     b = tl.program_id(0).to(tl.int64)
     n = tl.load(lens_ptr + b).to(tl.int32)
     cur = tl.load(starts_ptr + b).to(tl.int32)
@@ -74,6 +78,8 @@ def _fps_kernel(xyz_ptr, lens_ptr, starts_ptr, scratch_ptr, out_ptr, N, npoint,
         dist = tl.where(m, float("inf"), -float("inf"))
         for i in range(1, npoint):
             cx, cy, cz = _load_point(base, cur)
+            if RELOAD:  # only the distances live in registers; the coordinates come from L1 / L2
+                px, py, pz = _load_xyz(base, offs, m)
             dist = tl.minimum(dist, _sqdist(px, py, pz, cx, cy, cz))
             cur = tl.argmax(dist, 0, tie_break_left=True).to(tl.int32)
             tl.store(out_ptr + b * npoint + i, cur.to(tl.int64))
@@ -164,11 +170,12 @@ def _select_kernel(q_ptr, qt_ptr, qlen_ptr, p_ptr, pt_ptr, plen_ptr, r2_ptr, out
     tl.store(out_cnt_ptr + row, cnt)
 
 
-def fps_launch(n: int) -> tuple[bool, int, int]:
-    """(resident, BLOCK, num_warps) of the FPS kernel for clouds of ``n`` points."""
+def fps_launch(n: int) -> tuple[bool, bool, int, int]:
+    """(RESIDENT, RELOAD, BLOCK, num_warps) of the FPS kernel for clouds of ``n`` points."""
     resident = n <= FPS_RESIDENT_MAX
     block = triton.next_power_of_2(max(n, 16)) if resident else 1024
-    return resident, block, 4 if block <= 2048 else (8 if block <= 4096 else 16)
+    reload = resident and block > FPS_COORDS_RESIDENT_MAX
+    return resident, reload, block, 4 if block <= 2048 else (8 if block <= 4096 else 16)
 
 
 def select_launch(k: int, n: int) -> tuple[int, int, int]:
@@ -186,11 +193,11 @@ def fps(xyz, lens, starts, npoint: int):
 
     B, N, _ = xyz.shape
     out = torch.zeros((B, npoint), dtype=torch.long, device=xyz.device)
-    resident, block, warps = fps_launch(N)
+    resident, reload, block, warps = fps_launch(N)
     scratch = xyz.new_empty((1,)) if resident else torch.where(
         torch.arange(N, device=xyz.device) < lens.view(B, 1), float("inf"), -float("inf")).to(torch.float32).contiguous()
-    _fps_kernel[(B,)](xyz, lens, starts, scratch, out, N, npoint, RESIDENT=resident, BLOCK=block,
-                      num_warps=warps, **_LAUNCH)
+    _fps_kernel[(B,)](xyz, lens, starts, scratch, out, N, npoint, RESIDENT=resident, RELOAD=reload,
+                      BLOCK=block, num_warps=warps, **_LAUNCH)
     return out
 
 
