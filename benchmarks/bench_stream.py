@@ -1,8 +1,14 @@
 """Streaming inference: per-frame latency of ``meteornet.stream.Stream`` against running the
 network on every full window, side by side.
 
-    python benchmarks/bench_stream.py [--points 8192] [--frames 2 3 4] [--models meteornet_flow meteornet_seg_m]
-                                      [--pushes 12]
+    python benchmarks/bench_stream.py [--points 8192] [--frames 2 3 4] [--pushes 12]
+                                      [--models meteornet_flow meteornet_seg_m meteornet_seg_m:causal ...]
+
+(``NAME:causal``: the causal MeteorNet-seg, ``causal=True``, whose stream computes each frame's
+levels once and decodes the newest frame only: its output is compared with the newest frame's
+of the recomputed window. ``NAME:causal3``: the same with 3x the centres of every layer, i.e.
+as many per frame as the joint network has over 3 frames: the density the
+``seg-synthetic-causal-quick`` preset trains with.)
 
 For every model and number of frames T: a stream of ``--pushes`` frames after the first
 window is filled (the scene of ``bench_models.scene``, moving 0.3 m per frame), timed per
@@ -33,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", type=int, default=8192)
     ap.add_argument("--frames", type=int, nargs="+", default=[2, 3, 4])
-    ap.add_argument("--models", nargs="+", default=["meteornet_flow", "meteornet_seg_m"])
+    ap.add_argument("--models", nargs="+", default=["meteornet_flow", "meteornet_seg_m", "meteornet_seg_m:causal",
+                                                         "meteornet_seg_m:causal3"])
     ap.add_argument("--pushes", type=int, default=12)
     args = ap.parse_args(argv)
     tune_malloc()
@@ -43,13 +50,20 @@ def main(argv: list[str] | None = None) -> int:
     print("| model | T | stream ms / frame | recompute ms / frame | speed-up | frames / s (stream) "
           "| one frame's reusable levels; speed-up bound | max abs diff |")
     print("|---|---|---|---|---|---|---|---|")
-    for name in args.models:
+    for spec in args.models:
+        name, _, variant = spec.partition(":")
         for T in args.frames:
             gen = torch.Generator().manual_seed(0)
             pts, rgb, _ = scene(gen, 1, T + args.pushes, args.points)
             kw = {}
             if name.startswith("meteornet_seg") and T > 3:  # the released radii cover 3 frames: grow them by 0.01 per offset
                 kw["radius"] = tuple(0.98 + 0.01 * k for k in range(T))
+            if variant:
+                if not variant.startswith("causal"):
+                    raise SystemExit(f"unknown variant {variant!r}: causal or causalK (K times the centres)")
+                kw["causal"] = True
+                if variant[6:]:
+                    kw["npoints"] = tuple(int(variant[6:]) * n for n in (2048, 512, 128, 64))
             model = create_model(name, num_frames=T, **kw).eval()
             s = Stream(model)
             feats = rgb[0] if getattr(model, "in_channels", 0) else None
@@ -68,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                 t_full.append(time.perf_counter() - t0)
                 if i >= T:  # the first window fills the stream's cache: its push is not a steady state
                     t_stream.append(dt)
-                diff = max(diff, float((out.output - full).abs().max()))
+                diff = max(diff, float((out.output - (full[-1] if s.causal else full)).abs().max()))
             a, b = statistics.median(t_stream), statistics.median(t_full)
             share = "-"
             if s.reuses:  # the reusable part: one frame's levels, timed alone
@@ -81,8 +95,8 @@ def main(argv: list[str] | None = None) -> int:
                     levels.append(time.perf_counter() - t0)
                 lv = statistics.median(levels)
                 share = f"{lv * 1e3:.1f} ms; bound {b / max(b - (T - 1) * lv, 1e-9):.2f}x"
-            print(f"| {name} | {T} | {a * 1e3:.1f} | {b * 1e3:.1f} | {b / a:.2f}x | {1 / a:.1f} | {share} | {diff:.1e} |")
-            if name.startswith("meteornet_seg"):  # the approximate fast mode, timed the same way
+            print(f"| {spec} | {T} | {a * 1e3:.1f} | {b * 1e3:.1f} | {b / a:.2f}x | {1 / a:.1f} | {share} | {diff:.1e} |")
+            if name.startswith("meteornet_seg") and not variant:  # the approximate fast mode, timed the same way
                 sf, tf = Stream(model, mode="fast"), []
                 for i in range(T + args.pushes):
                     f = None if feats is None else feats[i]
@@ -95,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
                       "approximate | - |")
     print()
     print("stream: Stream.push of one frame (the scene-flow networks: that frame's SA1-SA2 levels, then the window's "
-          "fusion and reference-frame layers; MeteorNet-seg: the whole window); recompute: the network on the window; bound: "
+          "fusion and reference-frame layers; MeteorNet-seg: the whole window; :causal: that frame's levels from the kept ones "
+          "and its decoder); recompute: the network on the window; bound: "
           "recompute / (recompute - (T - 1) x one frame's levels), the most that reusing them can give")
     return 0
 

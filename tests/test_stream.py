@@ -200,3 +200,30 @@ def test_outputs_carry_the_points_they_belong_to():
                               npoints=(255, 64, 16, 8)).eval(), num_points=120)
     out = [seg.push(p) for p in pts][-1]
     assert out.points.shape == (120, 3) and torch.equal(out.points, seg._points[-1])
+
+
+CAUSAL = dict(num_frames=3, num_classes=4, in_channels=2, npoints=(96, 48, 24, 12), causal=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("history", [(2, 0, 0, 0), (1, 1, 0, 0), (0, 1, 0, 1)])
+def test_the_causal_seg_stream_computes_each_frame_once_and_equals_recomputation(history):
+    """causal=True: every window of a 20-frame stream gives the newest frame's logits of the
+    network run on the window, each frame's levels computed once, from the kept ones."""
+    torch.manual_seed(0)
+    model = create_model("meteornet_seg_s", history=history, **CAUSAL).eval()
+    pts, feats, _ = _sequence(20, 200, 2)
+    s = Stream(model)
+    assert s.causal and "once per frame" in s.rule
+    for i in range(20):
+        got = s.push(pts[i], features=feats[i])
+        if i < 2:
+            assert got is None
+            continue
+        want = _full(model, pts[i - 2:i + 1], feats[i - 2:i + 1], None, False)[-1]
+        assert got.output.shape == (200, 4)
+        torch.testing.assert_close(got.output, want, rtol=1e-5, atol=1e-5)
+        assert torch.equal(got.labels, want.argmax(-1))
+    assert len(s._levels) == 3  # the levels of the window's frames, kept
+    with pytest.raises(ValueError, match="exact mode already computes each frame once"):
+        Stream(model, mode="fast")

@@ -288,3 +288,90 @@ def test_chain_flow_of_no_frame_is_empty():
     pts = torch.rand(2, 0, 5, 3)
     assert ops.chain_flow(pts, pts).shape == (2, 0, 5, 0, 3)
     assert ops.chain_flow_at(pts, pts, torch.zeros(2, 0, dtype=torch.long)).shape == (2, 0, 0, 3)
+
+
+def _causal_seg(**kw):
+    from meteornet.models import create_model
+
+    torch.manual_seed(0)
+    return create_model("meteornet_seg_s", **{**dict(num_frames=3, num_classes=4, in_channels=2, npoints=(96, 48, 24, 12),
+                                                     causal=True), **kw}).eval()
+
+
+def _frames(B=2, T=3, N=120, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(B, T, N, 3, generator=g) * 3, torch.rand(B, T, N, 2, generator=g)
+
+
+def test_causal_seg_layers_sample_each_frame_and_reach_back_history_frames():
+    m = _causal_seg(history=(1, 1, 0, 0))
+    assert [lay.npoint for lay in m.layers] == [32, 16, 8, 4]  # npoints // T per frame
+    assert [len(lay.radius) for lay in m.layers] == [2, 2, 1, 1]  # offsets 0 .. history[l]
+    assert _causal_seg().history == (2, 0, 0, 0)  # the default: the spatiotemporal first layer
+    pts, feats = _frames()
+    with torch.no_grad():
+        whole = m(pts, feats)
+        # causal: a change of frame 2 leaves the outputs of frames 0 and 1 as they were
+        later = pts.clone()
+        later[:, 2] += torch.rand(later[:, 2].shape) * 0.5
+        changed = m(later, feats)
+        assert torch.equal(changed[:, :2], whole[:, :2]) and not torch.allclose(changed[:, 2], whole[:, 2])
+        # frame 2 reaches back sum(history) = 2 frames: frame 0 matters to it, through frame 1's level 1
+        earlier = pts.clone()
+        earlier[:, 0] += 0.3
+        assert not torch.allclose(m(earlier, feats)[:, 2], whole[:, 2])
+        # permuting the points within each frame permutes the logits alike
+        perm = torch.randperm(120, generator=torch.Generator().manual_seed(3))
+        permuted = m(pts[:, :, perm], feats[:, :, perm])
+    torch.testing.assert_close(permuted, whole[:, :, perm], rtol=1e-5, atol=1e-5)
+    assert whole.shape == (2, 3, 120, 4)
+
+
+def test_causal_seg_beyond_the_reach_a_frame_does_not_matter():
+    m = _causal_seg(history=(1, 0, 0, 0))  # frame t sees t - 1 and t only
+    pts, feats = _frames()
+    with torch.no_grad():
+        whole = m(pts, feats)
+        far = pts.clone()
+        far[:, 0] += 0.3
+        moved = m(far, feats)
+    assert torch.equal(moved[:, 2], whole[:, 2]) and not torch.allclose(moved[:, 1], whole[:, 1])
+    # the same frame alone as the last of a shorter window: the same output (no later frame, no earlier than t - 1)
+    m2 = _causal_seg(history=(1, 0, 0, 0), num_frames=2, npoints=(64, 32, 16, 8))  # the same centres per frame
+    m2.load_state_dict(m.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(m2(pts[:, 1:], feats[:, 1:])[:, 1], whole[:, 2], rtol=1e-5, atol=1e-5)
+
+
+def test_causal_seg_with_ragged_frames_zeros_the_padding_and_trains():
+    m = _causal_seg().train()
+    pts, feats = _frames(N=100, seed=2)
+    lengths = torch.tensor([[100, 40, 20], [70, 100, 100]])  # a frame of 20 points: fewer than its 32 centres
+    out = m(pts, feats, lengths)
+    assert out[0, 2, 20:].abs().max() == 0 and out[0, 1, 40:].abs().max() == 0
+    out.sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in m.parameters() if p.requires_grad)
+    # the padding is not seen: the valid points alone give the same logits
+    m.eval()
+    with torch.no_grad():
+        full = m(pts, feats, lengths)
+        pts2 = pts.clone()
+        pts2[0, 1, 40:] = 50.0
+        torch.testing.assert_close(m(pts2, feats, lengths), full)
+
+
+def test_causal_seg_refusals_name_the_conflict():
+    from meteornet.models import create_model
+
+    with pytest.raises(ValueError, match="use grouping='direct'"):
+        create_model("meteornet_seg_s", causal=True, grouping="chained")
+    with pytest.raises(ValueError, match="fidelity='original' needs causal=False"):
+        create_model("meteornet_seg_s", causal=True, fidelity="original")
+    with pytest.raises(ValueError, match=r"history \[2, 1, 0, 0\] reaches 3 frames back, more than a window of 3"):
+        create_model("meteornet_seg_s", causal=True, history=(2, 1, 0, 0))
+    with pytest.raises(ValueError, match="one non-negative integer per level"):
+        create_model("meteornet_seg_s", causal=True, history=(2, 0))
+    with pytest.raises(ValueError, match="it needs causal=True"):
+        create_model("meteornet_seg_s", history=(2, 0, 0, 0))
+    with pytest.raises(ValueError, match="fewer than the 3 frames"):
+        create_model("meteornet_seg_s", causal=True, npoints=(96, 32, 16, 2))

@@ -10,6 +10,7 @@ from torch import Tensor, nn
 from .. import ops
 from ..nn import FeaturePropagation, MeteorModule, flatten_frames, unflatten_frames
 from ..ops._validate import check_float, check_int_tensor, trusted_inputs
+from .causal import CausalSegMixin, check_history
 from .common import (
     FIDELITIES,
     RELEASED_BN_EPS,
@@ -53,7 +54,7 @@ class _Decoder(nn.Module):
         return self.classifier(self.dropout(feats))
 
 
-class MeteorNetSeg(nn.Module):
+class MeteorNetSeg(CausalSegMixin, nn.Module):
     """MeteorNet-seg (paper Sec. 5.2 and supplementary): four Meteor-ind modules on the
     points of all frames (early fusion), four feature-propagation layers with skips, and
     per-point logits for every point of every frame.
@@ -64,6 +65,17 @@ class MeteorNetSeg(nn.Module):
     3)`` or ``backward_flow (B, T, N, 3)`` (chained on the fly by
     :func:`meteornet.ops.chain_flow`). The last skip carries the input features and the
     frame index (``t - (T - 1)``: 0 for the newest frame), as the original's ``l0_points``.
+
+    ``causal=True`` (package fidelity, direct grouping: the variant for streaming): every
+    layer samples its centres in each frame on its own (``npoints[l] // T`` per frame, FPS on
+    that frame's points of the level below), and a centre of frame ``t`` groups the points of
+    frames ``t - history[l] .. t`` only (signed offsets, past frames only, radius ``r(t -
+    t')``); the decoder propagates each frame's levels back to that frame's points. A frame's
+    levels depend on it and the frames before it, never on later ones; with ``sum(history) <=
+    T - 1`` the newest frame's output depends on the window's frames alone, and a stream
+    computes each frame's levels once, when it arrives (:meth:`causal_levels`). ``history``
+    defaults to ``(T - 1, 0, 0, 0)``: the Meteor module's spatiotemporal grouping in layer 1, as
+    the paper's, then per-frame set abstraction.
 
     ``fidelity="original"`` builds the released network exactly
     (``semantic_seg_synthia/models/model_part_seg_meteor_*.py``): biases before BatchNorm and its
@@ -94,8 +106,21 @@ class MeteorNetSeg(nn.Module):
         mode: str,
         fps_start: str,
         fidelity: str = "package",
+        causal: bool = False,
+        history: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
+        if history is not None and not causal:
+            raise ValueError("history is the reach of the causal network's layers: it needs causal=True")
+        if causal:
+            if grouping != "direct":
+                raise ValueError("causal=True samples and groups each frame's centres among past frames: its layers "
+                                 "have no chained-flow grouping, use grouping='direct'")
+            if fidelity != "package":
+                raise ValueError("causal=True is a package variant: the released network samples all frames together "
+                                 "(fidelity='original' needs causal=False)")
+            history = check_history(history, npoints, num_frames)
+        self.causal, self.history = causal, (tuple(history) if causal else None)
         if fidelity not in FIDELITIES:
             raise ValueError(f"fidelity must be 'package' or 'original', got {fidelity!r}")
         if not (len(npoints) == len(radius_scale) == len(mlps) == len(fp_mlps)):
@@ -114,13 +139,18 @@ class MeteorNetSeg(nn.Module):
         for i, (npoint, scale, mlp) in enumerate(zip(npoints, radius_scale, mlps)):
             chained = grouping == "chained" and i == 0
             ns = (chained_nsample or nsample * num_frames) if chained else nsample
+            rs = [r * scale for r in radii]
+            if causal:  # one frame's centres, its own and history[i] past frames' points
+                npoint, rs = npoint // num_frames, rs[:history[i] + 1]
             layers.append(
-                MeteorModule(npoint, [r * scale for r in radii], ns, c, mlp, grouping="chained" if chained else "direct",
+                MeteorModule(npoint, rs, ns, c, mlp, grouping="chained" if chained else "direct",
                              time_encoding=time_encoding, mode=mode, fps_start=fps_start, **style)
             )
             c = layers[-1].out_channels
         self.layers = nn.ModuleList(layers)
-        self.decoder = _Decoder([m.out_channels for m in layers], in_channels + 1, fp_mlps, num_classes,
+        # the last skip: the input features and the frame index (causal: the features alone, each
+        # frame decoded as the newest of its own past)
+        self.decoder = _Decoder([m.out_channels for m in layers], in_channels + (not causal), fp_mlps, num_classes,
                                 0.0 if original else dropout, **style)
 
     def forward(
@@ -133,6 +163,11 @@ class MeteorNetSeg(nn.Module):
         backward_flow: Tensor | None = None,
     ) -> Tensor:
         B, T, N = check_sequence("MeteorNetSeg", points, features, self.in_channels, self.num_frames, param_dtype(self))
+        if self.causal:
+            if lengths is not None:
+                lengths = check_int_tensor("lengths", lengths, shape=(B, T), low=1, high=N).to(points.device)
+            with trusted_inputs():
+                return self._causal_forward(points, features, lengths)
         if positions is not None:
             check_float("positions", positions, shape=(B, T, N, T, 3))
         if backward_flow is not None:
@@ -243,6 +278,8 @@ def _seg_builder(size: str):
         mode: str | None = None,
         fps_start: str | None = None,
         fidelity: str = "package",
+        causal: bool = False,
+        history: tuple | None = None,
     ) -> MeteorNetSeg:
         rules = resolve_rules(f"meteornet_seg_{size}", fidelity,
                               {"dropout": dropout, "time_encoding": time_encoding, "mode": mode, "fps_start": fps_start},
@@ -250,7 +287,8 @@ def _seg_builder(size: str):
                               {"dropout": 0.0, "time_encoding": "absolute", "mode": "first", "fps_start": "first"})
         return _seg(size, num_classes=num_classes, num_frames=num_frames, in_channels=in_channels, npoints=npoints,
                     nsample=nsample, radius=radius, radius_scale=radius_scale, mlps=mlps, fp_mlps=fp_mlps,
-                    grouping=grouping, chained_nsample=chained_nsample, fidelity=fidelity, **rules)
+                    grouping=grouping, chained_nsample=chained_nsample, fidelity=fidelity, causal=causal,
+                    history=history, **rules)
 
     build.__name__ = f"meteornet_seg_{size}"
     build.__qualname__ = build.__name__
@@ -260,7 +298,8 @@ def _seg_builder(size: str):
         "``fidelity='package'``: dropout 0.5 before the classifier, relative time, ball query ``nearest``, FPS from "
         "the ``lexmin`` point. ``fidelity='original'``: exactly the released network (no dropout, absolute time, also "
         "among the input features, the ``first`` rules, biases before BatchNorm, epsilon 1e-3: docs/models.md); the "
-        "options left unset follow the fidelity."
+        "options left unset follow the fidelity. ``causal=True``: every layer samples each frame on its own and "
+        "groups past frames only (exact streaming computes each frame once: docs/streaming.md)."
     )
     return register_model(build, task="seg")
 

@@ -9,6 +9,12 @@ reuses from one window to the next is what depends on one frame only:
   stream computes those levels once per frame, when the frame arrives, and keeps the last
   ``T``; every window then runs only the fusion and the reference frame's layers
   (:meth:`~meteornet.models.scene_flow.SceneFlowNet.fuse`).
+* **The causal MeteorNet-seg** (``causal=True``) samples every layer's centres in each frame
+  on its own and groups past frames only
+  (:meth:`~meteornet.models.segmentation.MeteorNetSeg.causal_levels`): a stream computes the
+  newest frame's levels once, from the kept levels of the frames before it, and decodes that
+  frame alone; nothing of a window is recomputed. ``output`` is the newest frame's ``(N,
+  classes)`` logits, equal to the newest frame's of the network run on the window.
 * **The early-fusion networks** (MeteorNet-seg, MeteorNet-cls, and the one-frame
   PointNet++ baselines run per frame) sample their first layer's centres from the points of
   all frames together (farthest point sampling over the union), so no layer's work depends on
@@ -44,7 +50,8 @@ MODES = ("exact", "fast")
 class StreamOutput:
     """The output of the window that ends with the frame just pushed: ``output`` as the
     network gives it for batch 1 (segmentation: ``(T, N, classes)`` logits of every frame of
-    the window, ``labels (N,)`` of the newest; scene flow: ``(N, 3)`` flow of the reference
+    the window, ``labels (N,)`` of the newest; the causal MeteorNet-seg and fast mode: the
+    newest frame's ``(N, classes)``; scene flow: ``(N, 3)`` flow of the reference
     frame, ``reference`` its index in the window; classification: ``(classes,)`` logits),
     ``frame``: how many frames were pushed before this one (its index in the stream),
     ``timestamp`` as pushed, ``points (N, 3)`` of the frame the per-point output belongs to
@@ -105,6 +112,10 @@ class Stream:
         self.channels = int(getattr(model, "in_channels", 0) or 0)
         self.chained = getattr(model, "grouping", "direct") == "chained"
         self.reuses = isinstance(model, SceneFlowNet)
+        self.causal = isinstance(model, MeteorNetSeg) and getattr(model, "causal", False)
+        if mode == "fast" and self.causal:
+            raise ValueError("mode='fast' approximates a joint-sampling MeteorNet-seg; this network is causal, and "
+                             "exact mode already computes each frame once")
         T = self.num_frames
         self._points: collections.deque = collections.deque(maxlen=T)
         self._features: collections.deque = collections.deque(maxlen=T)
@@ -125,6 +136,9 @@ class Stream:
             return (f"each frame's first-layer centres (npoint / {self.num_frames} by FPS on that frame) and their "
                     "Meteor features, computed once when the frame is the newest, from the frames up to it; layers "
                     "2-4 and the decoder of the newest frame per window")
+        if self.causal:
+            return ("each frame's levels once per frame, from the kept levels of the frames before it (causal: "
+                    "every layer samples that frame and groups past frames only); the decoder of that frame alone")
         if self.reuses:
             return (f"each frame's set-abstraction levels 1-2 once per frame (kept for {self.num_frames} frames); "
                     "the fusion and the reference frame's layers per window")
@@ -186,8 +200,16 @@ class Stream:
         if self.mode == "fast":
             with torch.no_grad(), trusted_inputs():
                 self._levels.append(self._first_layer_of_newest(frame))
+        if self.causal:
+            with torch.no_grad(), trusted_inputs():
+                self._levels.append(self.model.causal_levels(x.unsqueeze(0), None if f is None else f.unsqueeze(0),
+                                                             None, list(self._levels)))
         if len(self._points) < self.num_frames:
             return None
+        if self.causal:
+            with torch.no_grad(), trusted_inputs():
+                logits = self.model.decode_levels(self._levels[-1])[0]  # (N, classes)
+            return StreamOutput(logits, frame, timestamp, labels=logits.argmax(-1), points=self._points[-1])
         if self.mode == "fast":
             with torch.no_grad(), trusted_inputs():
                 return self._fast_window(frame, timestamp)
@@ -239,6 +261,15 @@ class Stream:
         out = layer(flat.xyz, flat.time, flat.features, centres=centres)
         return SampledSet(out.xyz, out.time - (Ta - 1) + frame, out.features, None)
 
+    def _newest_from_levels(self, frame: int, timestamp: float | None, levels: list) -> StreamOutput:
+        """The newest frame's logits from a window's levels (its time feature is 0)."""
+        x = self._points[-1].unsqueeze(0)
+        skip0 = x.new_zeros((1, x.shape[1], 1))
+        if self.channels:
+            skip0 = torch.cat([self._features[-1].unsqueeze(0), skip0], dim=-1)
+        logits = self.model.decoder(x, skip0, levels, None)[0]  # (N, classes)
+        return StreamOutput(logits, frame, timestamp, labels=logits.argmax(-1), points=self._points[-1])
+
     def _fast_window(self, frame: int, timestamp: float | None) -> StreamOutput:
         from ..nn.set_abstraction import SampledSet
 
@@ -253,12 +284,7 @@ class Stream:
             out = layer(xyz, time, feats)
             levels.append(out)
             xyz, time, feats = out.xyz, out.time, out.features
-        x = self._points[-1].unsqueeze(0)  # the newest frame's points: its time feature is 0
-        skip0 = x.new_zeros((1, x.shape[1], 1))
-        if self.channels:
-            skip0 = torch.cat([self._features[-1].unsqueeze(0), skip0], dim=-1)
-        logits = m.decoder(x, skip0, levels, None)[0]  # (N, classes)
-        return StreamOutput(logits, frame, timestamp, labels=logits.argmax(-1), points=self._points[-1])
+        return self._newest_from_levels(frame, timestamp, levels)
 
     def _window(self, frame: int, timestamp: float | None) -> StreamOutput:
         pts = torch.stack(list(self._points)).unsqueeze(0)  # (1, T, N, 3)

@@ -1,0 +1,147 @@
+"""Where ONNX Runtime's time goes in a MeteorNet forward: every sampling and neighbour-search op
+the network calls, exported alone at the size the network calls it with and timed in ONNX
+Runtime beside the op's own kernel; the rest of the graph is the whole minus those.
+
+    python benchmarks/profile_onnx.py [--model meteornet_seg_m] [--frames 2] [--points 8192 16384]
+                                      [--repeats 5]
+
+The calls are captured from one eager forward (a ``TorchDispatchMode`` that records every
+``torch.ops.meteornet.*`` call with its arguments); each is wrapped in a module that makes only
+that call, exported with the package's ONNX translations (``meteornet.deploy.onnx_ops``), and
+run by ONNX Runtime's CPU provider on the captured inputs; outputs are checked equal to the
+kernel's. Medians of ``--repeats`` round-robin calls. The whole network is timed the same way
+(eager and ``meteornet.deploy.export_onnx``'s file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torch.utils._python_dispatch import TorchDispatchMode
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_models import scene  # noqa: E402
+
+from meteornet.deploy import export_onnx  # noqa: E402
+from meteornet.models import create_model  # noqa: E402
+from meteornet.utils import tune_malloc  # noqa: E402
+
+
+class _Record(TorchDispatchMode):
+    def __init__(self):
+        super().__init__()
+        self.calls = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func.namespace == "meteornet":
+            self.calls.append((func, args, kwargs or {}))
+        return func(*args, **(kwargs or {}))
+
+
+class _One(torch.nn.Module):
+    """One captured op call; its tensor arguments are the inputs."""
+
+    def __init__(self, func, args, kwargs):
+        super().__init__()
+        self.func, self.args, self.kwargs = func, args, kwargs
+
+    def forward(self, *tensors):
+        it = iter(tensors)
+        args = [next(it) if isinstance(a, torch.Tensor) else a for a in self.args]
+        return self.func(*args, **self.kwargs)
+
+
+def _median(fns: dict, repeats: int) -> dict[str, float]:
+    times = collections.defaultdict(list)
+    for _ in range(repeats):
+        for k, f in fns.items():
+            t0 = time.perf_counter()
+            f()
+            times[k].append(time.perf_counter() - t0)
+    return {k: 1e3 * statistics.median(v) for k, v in times.items()}
+
+
+def _ort_session(path):
+    import onnxruntime as ort
+
+    return ort.InferenceSession(str(path), ort.SessionOptions(), providers=["CPUExecutionProvider"])
+
+
+def _op_in_onnx(func, args, kwargs, folder: Path, i: int):
+    from meteornet.deploy.onnx_ops import translations
+
+    tensors = tuple(a for a in args if isinstance(a, torch.Tensor))
+    mod = _One(func, args, kwargs)
+    prog = torch.export.export(mod, tensors)
+    onnx_prog = torch.onnx.export(prog, tensors, dynamo=True, custom_translation_table=translations(), opset_version=18,
+                                  verbose=False)
+    path = folder / f"op{i}.onnx"
+    onnx_prog.save(str(path))
+    sess = _ort_session(path)
+    names = [x.name for x in sess.get_inputs()]
+    feed = {n: t.numpy() for n, t in zip(names, tensors)}
+    return sess, feed
+
+
+def _describe(func, args) -> str:
+    name = func._schema.name.split("::")[-1]
+    shapes = [tuple(a.shape) for a in args if isinstance(a, torch.Tensor)]
+    scalars = [a for a in args if isinstance(a, (int, float)) and not isinstance(a, bool)]
+    return f"{name} {' '.join('x'.join(map(str, s)) for s in shapes[:2])} {scalars[:2]}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", default="meteornet_seg_m")
+    ap.add_argument("--frames", type=int, default=2)
+    ap.add_argument("--points", type=int, nargs="+", default=[8192, 16384])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+    tune_malloc()
+    import onnxruntime as ort
+
+    print(f"{args.model}, {args.frames} frames, batch 1, CPU, torch {torch.__version__}, onnxruntime {ort.__version__}, "
+          f"{torch.get_num_threads()} threads; medians of {args.repeats} round-robin calls")
+    for n in args.points:
+        pts, rgb, _ = scene(torch.Generator().manual_seed(0), 1, args.frames, n)
+        model = create_model(args.model, num_frames=args.frames).eval()
+        inputs = {"points": pts, "features": rgb} if int(getattr(model, "in_channels", 0) or 0) else {"points": pts}
+        rec = _Record()
+        with torch.no_grad(), rec:
+            model(**inputs)
+        rows = []
+        with tempfile.TemporaryDirectory() as d, torch.no_grad():
+            whole = export_onnx(model, inputs, Path(d) / "net.onnx")
+            wsess = _ort_session(whole.path)
+            wfeed = {k: v.numpy() for k, v in inputs.items()}
+            med = _median({"eager": lambda: model(**inputs), "onnx": lambda: wsess.run(None, wfeed)}, args.repeats)
+            for i, (func, a, kw) in enumerate(rec.calls):
+                sess, feed = _op_in_onnx(func, a, kw, Path(d), i)
+                want = func(*a, **kw)
+                got = sess.run(None, feed)
+                want = want if isinstance(want, (tuple, list)) else (want,)
+                same = all(torch.equal(torch.from_numpy(g), w) for g, w in zip(got, want) if w.dtype == torch.long)
+                m = _median({"k": lambda: func(*a, **kw), "o": lambda: sess.run(None, feed)}, args.repeats)
+                rows.append((_describe(func, a), m["k"], m["o"], same))
+        ops_k, ops_o = sum(r[1] for r in rows), sum(r[2] for r in rows)
+        print(f"\n### {args.frames} x {n:,} points: eager {med['eager']:.1f} ms, ONNX Runtime {med['onnx']:.1f} ms "
+              f"({med['onnx'] / med['eager']:.1f}x eager's time)\n")
+        print("| op call (inputs; first scalars) | kernel ms | ONNX Runtime ms | ratio | same indices |")
+        print("|---|---|---|---|---|")
+        for desc, k, o, same in rows:
+            print(f"| {desc} | {k:.2f} | {o:.2f} | {o / max(k, 1e-6):.1f}x | {'yes' if same else 'NO'} |")
+        print(f"| all sampling and search ops | {ops_k:.1f} | {ops_o:.1f} | {ops_o / max(ops_k, 1e-6):.1f}x | |")
+        rest_k, rest_o = med["eager"] - ops_k, med["onnx"] - ops_o
+        print(f"| the rest of the graph (whole - ops) | {rest_k:.1f} | {rest_o:.1f} | {rest_o / max(rest_k, 1e-6):.1f}x | |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
