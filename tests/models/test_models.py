@@ -375,3 +375,5 @@ def test_causal_seg_refusals_name_the_conflict():
         create_model("meteornet_seg_s", history=(2, 0, 0, 0))
     with pytest.raises(ValueError, match="fewer than the 3 frames"):
         create_model("meteornet_seg_s", causal=True, npoints=(96, 32, 16, 2))
+    with pytest.raises(ValueError, match="use time_encoding='relative'"):
+        create_model("meteornet_seg_s", causal=True, time_encoding="absolute")

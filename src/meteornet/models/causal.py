@@ -78,10 +78,42 @@ class CausalSegMixin:
         return logits
 
     def _causal_forward(self, points: Tensor, features: Tensor | None, lengths: Tensor | None) -> Tensor:
-        past, out = [], []
-        for t in range(points.shape[1]):
-            levels = self.causal_levels(points[:, t], None if features is None else features[:, t],
-                                        None if lengths is None else lengths[:, t], past)
-            out.append(self.decode_levels(levels))
-            past.append(levels)
-        return torch.stack(out, 1)
+        """All frames of a batch at once, each layer one call over ``B * T`` candidate sets (frame
+        t's: frames t - history .. t that the window holds, valid points first): the same
+        outputs as :meth:`causal_levels` frame by frame, and BatchNorm's training statistics are
+        those of all frames together, as its running statistics are (normalised frame by frame
+        in training, a network's frames with and without history would meet running statistics
+        of their mixture at evaluation)."""
+        B, T, N, _ = points.shape
+        dev = points.device
+        xyz, feats, lens = points, features, lengths  # level i of every frame: (B, T, n, .), lens (B, T) or None
+        levels = []
+        for i, layer in enumerate(self.layers):
+            h, n = self.history[i], xyz.shape[2]
+            frame = torch.arange(T, device=dev).view(T, 1) - h + torch.arange(h + 1, device=dev).view(1, h + 1)
+            have = (frame >= 0).view(1, T, h + 1)  # slot s of frame t holds frame t - h + s
+            frame = frame.clamp(min=0)
+            slot_len = (lens[:, frame] if lens is not None else torch.full((B, T, h + 1), n, device=dev)) * have
+            valid = (torch.arange(n, device=dev).view(1, 1, 1, n) < slot_len.unsqueeze(-1)).reshape(B * T, (h + 1) * n)
+            order = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices  # valid first, order kept
+            pick = lambda x: torch.gather(x.reshape(B * T, (h + 1) * n, -1), 1,  # noqa: E731
+                                          order.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+            cand = pick(xyz[:, frame])
+            cfeat = None if feats is None else pick(feats[:, frame])
+            ctime = torch.gather(torch.arange(h + 1, device=dev).repeat_interleave(n).expand(B * T, -1), 1, order)
+            own_len = None if lens is None else lens.reshape(B * T)
+            centres = ops.farthest_point_sample(xyz.reshape(B * T, n, 3), layer.npoint, lengths=own_len,
+                                                start=layer.fps_start, allow_repeat=True)
+            centres = centres + slot_len[..., :h].sum(-1).reshape(B * T, 1)
+            total = slot_len.sum(-1).reshape(B * T)
+            padded = lens is not None or h > 0
+            out = layer(cand, ctime, cfeat, lengths=total if padded else None, centres=centres)
+            k = out.xyz.shape[1]
+            xyz, feats, lens = out.xyz.view(B, T, k, 3), out.features.view(B, T, k, -1), None
+            levels.append(SampledSet(out.xyz, None, out.features, None))
+        x0 = points.reshape(B * T, N, 3)
+        logits = self.decoder(x0, None if features is None else features.reshape(B * T, N, -1), levels, None)
+        if lengths is not None:
+            valid = torch.arange(N, device=dev).view(1, N) < lengths.reshape(B * T, 1)
+            logits = logits * valid.unsqueeze(-1).to(logits.dtype)
+        return logits.view(B, T, N, -1)

@@ -119,6 +119,9 @@ class MeteorNetSeg(CausalSegMixin, nn.Module):
             if fidelity != "package":
                 raise ValueError("causal=True is a package variant: the released network samples all frames together "
                                  "(fidelity='original' needs causal=False)")
+            if time_encoding != "relative":
+                raise ValueError("causal=True feeds each neighbour's offset t' - t (a frame's levels are the same in "
+                                 "every window): use time_encoding='relative'")
             history = check_history(history, npoints, num_frames)
         self.causal, self.history = causal, (tuple(history) if causal else None)
         if fidelity not in FIDELITIES:
