@@ -94,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     ms = lambda v: f"{statistics.mean(v):.1f} ({sd(v):.1f})"  # noqa: E731
     w = streamed[next(iter(PRESETS))][0][0]
     lines.append(f"seeds {', '.join(map(str, args.seeds))}; the embedded synthetic_seg data; the presets' budget (8 "
-                 "epochs); mean (spread = sample standard deviation over seeds). Test split: every frame of the 48 "
-                 f"test windows. Newest frame: the test scenes as {args.frames_per_sequence}-frame sequences, the "
+                 "epochs); mean (spread = sample standard deviation over seeds). Test split: the newest frame of each of the "
+                 f"48 test samples (the task's metric). Newest frame: the test scenes as {args.frames_per_sequence}-frame sequences, the "
                  f"newest frame of each of their {w} windows (what a stream outputs)")
     lines.append("")
     lines.append("| network | test mIoU % per seed | test mIoU % | test mAcc % | newest-frame mIoU % per seed | "

@@ -377,3 +377,41 @@ def test_causal_seg_refusals_name_the_conflict():
         create_model("meteornet_seg_s", causal=True, npoints=(96, 32, 16, 2))
     with pytest.raises(ValueError, match="use time_encoding='relative'"):
         create_model("meteornet_seg_s", causal=True, time_encoding="absolute")
+
+
+@pytest.mark.slow
+def test_causal_seg_learns_motion_from_its_past_frames_in_seconds():
+    """Two boxes per scene, one still, one moving 0.6 m per frame (fresh surface samples every
+    frame); the label is 'moving'. Frame 0 has no past, so it cannot know (about half right);
+    the newest frame, with two past frames, must (and must beat frame 0 by far). Evaluated in
+    eval mode, where BatchNorm's running statistics serve every frame."""
+    from meteornet.models import create_model
+
+    g = torch.Generator().manual_seed(0)
+
+    def batch(B, N=96, T=3):
+        pts, lab = [], []
+        for _ in range(B):
+            c = torch.rand(2, 3, generator=g) * torch.tensor([6.0, 6.0, 0.0])
+            v = torch.tensor([0.6, 0.0, 0.0]) * (1 if torch.rand((), generator=g) < 0.5 else -1)
+            moving = torch.rand(N, generator=g) < 0.5
+            frames = [torch.rand(N, 3, generator=g) * torch.tensor([2.0, 1.0, 1.0])
+                      + torch.where(moving[:, None], c[1] + v * t, c[0]) for t in range(T)]
+            pts.append(torch.stack(frames))
+            lab.append(moving.long().expand(T, N))
+        return torch.stack(pts), torch.stack(lab)
+
+    torch.manual_seed(0)
+    m = create_model("meteornet_seg_s", num_frames=3, num_classes=2, in_channels=0, npoints=(72, 24, 12, 6), causal=True)
+    opt = torch.optim.Adam(m.parameters(), 2e-3)
+    for _ in range(60):
+        x, y = batch(6)
+        loss = torch.nn.functional.cross_entropy(m(x).reshape(-1, 2), y.reshape(-1))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    m.eval()
+    x, y = batch(16)
+    with torch.no_grad():
+        acc = (m(x).argmax(-1) == y).float().mean((0, 2))  # per frame
+    assert acc[2] > 0.88 and acc[2] - acc[0] > 0.25, acc  # measured: 0.51 / 0.79 / 0.93 for frames 0 / 1 / 2

@@ -2,8 +2,8 @@
 # on its own and groups past frames only: layer 1 reaches 2 frames back, layers 2-4 stay in their
 # frame), the network whose stream computes each frame once (docs/streaming.md). Same data, epochs
 # and seed as seg-synthetic-quick; npoints // 3 = 512 / 128 / 32 / 16 centres per frame, as many
-# per frame as seg-synthetic-quick has over its 3 frames (a third as many learn far less: 36.6 %
-# test mIoU against 53.6 % at seed 0).
+# per frame as seg-synthetic-quick has over its 3 frames. Test mIoU 60.5 % over seeds 0-2 against
+# seg-synthetic-quick's 55.1 % (docs/streaming.md).
 name: seg-synthetic-causal-quick
 task: seg
 seed: 0
