@@ -10,7 +10,6 @@ import torch
 from torch import Tensor
 
 from .. import ops
-from ..nn import flatten_frames
 from ..nn.set_abstraction import SampledSet
 
 
@@ -29,6 +28,39 @@ def check_history(history: Sequence[int] | None, npoints: Sequence[int], num_fra
     return history
 
 
+def _layer_on_slots(layer, own_xyz: Tensor, own_len: Tensor | None, slots_xyz: Tensor, slots_feat: Tensor | None,
+                    slot_len: Tensor | None):
+    """One causal layer for ``B'`` frames at once: each frame's centres sampled in its own points
+    (``own_xyz (B', n, 3)``, ``own_len (B',)`` or None) and grouped among its candidate slots
+    ``slots_xyz (B', S, n, 3)`` (oldest first, the frame itself last; ``slot_len (B', S)`` valid
+    points per slot, 0 for a slot before the window, or None: every slot full), packed valid first.
+    The neighbours' time is the slot index, the centres' ``S - 1``: offsets ``t' - t <= 0``."""
+    Bp, S, n, _ = slots_xyz.shape
+    dev = slots_xyz.device
+    centres = ops.farthest_point_sample(own_xyz, layer.npoint, lengths=own_len, start=layer.fps_start, allow_repeat=True)
+    time = torch.arange(S, device=dev).repeat_interleave(n).expand(Bp, -1)
+    xyz, feats = slots_xyz.reshape(Bp, S * n, 3), None if slots_feat is None else slots_feat.reshape(Bp, S * n, -1)
+    total = None
+    if slot_len is not None:
+        valid = (torch.arange(n, device=dev).view(1, 1, n) < slot_len.unsqueeze(-1)).reshape(Bp, S * n)
+        order = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices  # valid first, order kept
+        pick = lambda x: torch.gather(x, 1, order.view(Bp, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))  # noqa: E731
+        xyz, time, feats = pick(xyz), pick(time), None if feats is None else pick(feats)
+        centres = centres + slot_len[:, :-1].sum(-1, keepdim=True)
+        total = slot_len.sum(-1)
+    else:
+        centres = centres + (S - 1) * n
+    return layer(xyz, time, feats, lengths=total, centres=centres)
+
+
+def _zero_padding(logits: Tensor, lengths: Tensor | None) -> Tensor:
+    """``logits (B', N, C)`` with the points at or past ``lengths (B',)`` set to zero."""
+    if lengths is None:
+        return logits
+    valid = torch.arange(logits.shape[1], device=logits.device).view(1, -1) < lengths.view(-1, 1)
+    return logits * valid.unsqueeze(-1).to(logits.dtype)
+
+
 class CausalSegMixin:
     """The causal network's per-frame forward (``self.layers``, ``self.decoder``, ``self.history``)."""
 
@@ -45,25 +77,13 @@ class CausalSegMixin:
         for i, layer in enumerate(self.layers):
             h = min(self.history[i], len(past))
             srcs = [p[i] for p in past[len(past) - h:]] + [levels[i]]
-            own = levels[i]
-            own_len = own.idx if i == 0 else None
-            centres = ops.farthest_point_sample(own.xyz, layer.npoint, lengths=own_len, start=layer.fps_start,
-                                                allow_repeat=True)
-            if i == 0 and any(sv.idx is not None for sv in srcs):  # ragged frames: valid points first
-                M = own.xyz.shape[1]
-                lens = torch.stack([sv.idx if sv.idx is not None else torch.full((B,), M, device=points.device)
-                                    for sv in srcs], 1)
-                flat = flatten_frames(torch.stack([sv.xyz for sv in srcs], 1),
-                                      None if features is None else torch.stack([sv.features for sv in srcs], 1), lens)
-                xyz, time, feats, n = flat.xyz, flat.time, flat.features, flat.lengths
-                centres = centres + (lens[:, :-1].sum(1, keepdim=True) if h else 0)
-            else:
-                k = [sv.xyz.shape[1] for sv in srcs]
-                xyz = torch.cat([sv.xyz for sv in srcs], 1)
-                time = torch.cat([torch.full((B, m), j, dtype=torch.long, device=points.device) for j, m in enumerate(k)], 1)
-                feats = None if srcs[0].features is None else torch.cat([sv.features for sv in srcs], 1)
-                n, centres = None, centres + sum(k[:-1])
-            out = layer(xyz, time, feats, lengths=n, centres=centres)
+            slot_len = None
+            if i == 0 and any(sv.idx is not None for sv in srcs):  # ragged frames
+                slot_len = torch.stack([sv.idx if sv.idx is not None else torch.full((B,), N, device=points.device)
+                                        for sv in srcs], 1)
+            feats = None if srcs[0].features is None else torch.stack([sv.features for sv in srcs], 1)
+            out = _layer_on_slots(layer, levels[i].xyz, levels[i].idx if i == 0 else None,
+                                  torch.stack([sv.xyz for sv in srcs], 1), feats, slot_len)
             levels.append(SampledSet(out.xyz, torch.zeros_like(out.time), out.features, None))
         return levels
 
@@ -71,11 +91,7 @@ class CausalSegMixin:
         """``causal=True``: one frame's logits ``(B, N, classes)`` from its levels
         (:meth:`causal_levels`); padded points get zeros."""
         x = levels[0]
-        logits = self.decoder(x.xyz, x.features, levels[1:], None)
-        if x.idx is not None:
-            valid = torch.arange(x.xyz.shape[1], device=x.xyz.device).view(1, -1) < x.idx.view(-1, 1)
-            logits = logits * valid.unsqueeze(-1).to(logits.dtype)
-        return logits
+        return _zero_padding(self.decoder(x.xyz, x.features, levels[1:], None), x.idx)
 
     def _causal_forward(self, points: Tensor, features: Tensor | None, lengths: Tensor | None) -> Tensor:
         """All frames of a batch at once, each layer one call over ``B * T`` candidate sets (frame
@@ -93,27 +109,16 @@ class CausalSegMixin:
             frame = torch.arange(T, device=dev).view(T, 1) - h + torch.arange(h + 1, device=dev).view(1, h + 1)
             have = (frame >= 0).view(1, T, h + 1)  # slot s of frame t holds frame t - h + s
             frame = frame.clamp(min=0)
-            slot_len = (lens[:, frame] if lens is not None else torch.full((B, T, h + 1), n, device=dev)) * have
-            valid = (torch.arange(n, device=dev).view(1, 1, 1, n) < slot_len.unsqueeze(-1)).reshape(B * T, (h + 1) * n)
-            order = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices  # valid first, order kept
-            pick = lambda x: torch.gather(x.reshape(B * T, (h + 1) * n, -1), 1,  # noqa: E731
-                                          order.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
-            cand = pick(xyz[:, frame])
-            cfeat = None if feats is None else pick(feats[:, frame])
-            ctime = torch.gather(torch.arange(h + 1, device=dev).repeat_interleave(n).expand(B * T, -1), 1, order)
-            own_len = None if lens is None else lens.reshape(B * T)
-            centres = ops.farthest_point_sample(xyz.reshape(B * T, n, 3), layer.npoint, lengths=own_len,
-                                                start=layer.fps_start, allow_repeat=True)
-            centres = centres + slot_len[..., :h].sum(-1).reshape(B * T, 1)
-            total = slot_len.sum(-1).reshape(B * T)
-            padded = lens is not None or h > 0
-            out = layer(cand, ctime, cfeat, lengths=total if padded else None, centres=centres)
+            slot_len = None
+            if lens is not None or h > 0:
+                slot_len = (lens[:, frame] if lens is not None else torch.full((B, T, h + 1), n, device=dev)) * have
+                slot_len = slot_len.reshape(B * T, h + 1)
+            out = _layer_on_slots(layer, xyz.reshape(B * T, n, 3), None if lens is None else lens.reshape(B * T),
+                                  xyz[:, frame].reshape(B * T, h + 1, n, 3),
+                                  None if feats is None else feats[:, frame].reshape(B * T, h + 1, n, -1), slot_len)
             k = out.xyz.shape[1]
             xyz, feats, lens = out.xyz.view(B, T, k, 3), out.features.view(B, T, k, -1), None
             levels.append(SampledSet(out.xyz, None, out.features, None))
-        x0 = points.reshape(B * T, N, 3)
-        logits = self.decoder(x0, None if features is None else features.reshape(B * T, N, -1), levels, None)
-        if lengths is not None:
-            valid = torch.arange(N, device=dev).view(1, N) < lengths.reshape(B * T, 1)
-            logits = logits * valid.unsqueeze(-1).to(logits.dtype)
-        return logits.view(B, T, N, -1)
+        logits = self.decoder(points.reshape(B * T, N, 3), None if features is None else features.reshape(B * T, N, -1),
+                              levels, None)
+        return _zero_padding(logits, None if lengths is None else lengths.reshape(B * T)).view(B, T, N, -1)

@@ -123,7 +123,7 @@ class MeteorNetSeg(CausalSegMixin, nn.Module):
                 raise ValueError("causal=True feeds each neighbour's offset t' - t (a frame's levels are the same in "
                                  "every window): use time_encoding='relative'")
             history = check_history(history, npoints, num_frames)
-        self.causal, self.history = causal, (tuple(history) if causal else None)
+        self.causal, self.history = causal, (history if causal else None)
         if fidelity not in FIDELITIES:
             raise ValueError(f"fidelity must be 'package' or 'original', got {fidelity!r}")
         if not (len(npoints) == len(radius_scale) == len(mlps) == len(fp_mlps)):

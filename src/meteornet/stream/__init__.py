@@ -261,15 +261,6 @@ class Stream:
         out = layer(flat.xyz, flat.time, flat.features, centres=centres)
         return SampledSet(out.xyz, out.time - (Ta - 1) + frame, out.features, None)
 
-    def _newest_from_levels(self, frame: int, timestamp: float | None, levels: list) -> StreamOutput:
-        """The newest frame's logits from a window's levels (its time feature is 0)."""
-        x = self._points[-1].unsqueeze(0)
-        skip0 = x.new_zeros((1, x.shape[1], 1))
-        if self.channels:
-            skip0 = torch.cat([self._features[-1].unsqueeze(0), skip0], dim=-1)
-        logits = self.model.decoder(x, skip0, levels, None)[0]  # (N, classes)
-        return StreamOutput(logits, frame, timestamp, labels=logits.argmax(-1), points=self._points[-1])
-
     def _fast_window(self, frame: int, timestamp: float | None) -> StreamOutput:
         from ..nn.set_abstraction import SampledSet
 
@@ -284,7 +275,12 @@ class Stream:
             out = layer(xyz, time, feats)
             levels.append(out)
             xyz, time, feats = out.xyz, out.time, out.features
-        return self._newest_from_levels(frame, timestamp, levels)
+        x = self._points[-1].unsqueeze(0)  # the newest frame's points: its time feature is 0
+        skip0 = x.new_zeros((1, x.shape[1], 1))
+        if self.channels:
+            skip0 = torch.cat([self._features[-1].unsqueeze(0), skip0], dim=-1)
+        logits = m.decoder(x, skip0, levels, None)[0]  # (N, classes)
+        return StreamOutput(logits, frame, timestamp, labels=logits.argmax(-1), points=self._points[-1])
 
     def _window(self, frame: int, timestamp: float | None) -> StreamOutput:
         pts = torch.stack(list(self._points)).unsqueeze(0)  # (1, T, N, 3)
