@@ -3,13 +3,15 @@
 training step eager vs compiled.
 
     python benchmarks/bench_deploy.py [--model meteornet_seg_m] [--frames 2] [--points 8192] [--repeats 11]
-                                      [--skip-train] [--threads N]
+                                      [--skip-train] [--threads N] [--onnx-before]
 
 The scene is ``bench_models.scene`` (a 40 m lidar-like slab with boxes, RGB features). The
 variants are timed round-robin (one call of each in turn, ``--repeats`` rounds, after two
 warm-up calls each), so the ratios compare like with like on a noisy machine; medians are
 reported. The outputs of every variant are compared with eager (max abs difference), and
-the ONNX file's size is printed. Compile and export times are one-off costs, shown apart.
+the ONNX file's size is printed. Compile and export times are one-off costs, shown apart. ``--onnx-before`` adds a second
+ONNX file made with the exporter's own translation of ``embedding_bag`` (a ``Loop`` over the
+bags, which the package's translation replaces by one scatter) to the same round robin.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument("--threads", type=int, help="torch threads (default: as is)")
     ap.add_argument("--skip-train", action="store_true")
+    ap.add_argument("--onnx-before", action="store_true", help="also time the graph with the exporter's embedding_bag")
     args = ap.parse_args(argv)
     tune_malloc()
     if args.threads:
@@ -74,8 +77,10 @@ def main(argv: list[str] | None = None) -> int:
         compiled(**inputs)
         one_off["torch.compile (first call)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    program = export_program(model, inputs).module()
+    ep = export_program(model, inputs)
+    program = ep.module()
     one_off["torch.export"] = time.perf_counter() - t0
+    before = None
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         onnx_file = export_onnx(model, inputs, Path(d) / "net.onnx")
@@ -86,6 +91,14 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         session = ort.InferenceSession(str(onnx_file.path), opts, providers=["CPUExecutionProvider"])
         one_off["ONNX Runtime session"] = time.perf_counter() - t0
+        if args.onnx_before:
+            from meteornet.deploy.onnx_ops import translations
+
+            table = {k: v for k, v in translations().items() if k is not torch.ops.aten.embedding_bag.padding_idx}
+            old = torch.onnx.export(ep, (), kwargs=inputs, dynamo=True, custom_translation_table=table, opset_version=18,
+                                    verbose=False)
+            old.save(str(Path(d) / "before.onnx"))
+            before = ort.InferenceSession(str(Path(d) / "before.onnx"), opts, providers=["CPUExecutionProvider"])
     feed = {k: v.numpy() for k, v in inputs.items()}
 
     def eager():
@@ -104,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         return torch.from_numpy(session.run(None, feed)[0])
 
     fns = {"eager": eager, "torch.compile": comp, "torch.export": exported, "ONNX Runtime": onnx}
+    if before is not None:
+        fns["ONNX Runtime, exporter's embedding_bag"] = lambda: torch.from_numpy(before.run(None, feed)[0])
     diffs = {k: float((f() - ref).abs().max()) for k, f in fns.items()}
     med = _round_robin(fns, args.repeats)
     print(f"{args.model}, {args.frames} frames x {args.points} points, batch 1, CPU, torch {torch.__version__}, "

@@ -89,6 +89,8 @@ def test_onnx_runtime_equals_pytorch(key, tmp_path):
     assert {(o.domain, o.version) for o in graph.opset_import} == {("", 18)} and not graph.functions
     kinds = {(node.domain, node.op_type) for node in graph.graph.node}
     assert {("", "Loop"), ("", "TopK")} <= kinds and {d for d, _ in kinds} == {""}  # standard operators only
+    # no loop over points or bags: the only Loops are FPS's, and no sequence is built
+    assert not {k for _, k in kinds} & {"SequenceInsert", "SequenceEmpty", "ConcatFromSequence"}
     session = ort.InferenceSession(str(out.path), providers=["CPUExecutionProvider"])
     assert [i.name for i in session.get_inputs()] == input_names(m)
     for size in _sizes(n):

@@ -156,3 +156,33 @@ def test_ball_query_and_knn_with_lengths(tmp_path):
         k = ops.knn(q, x, 4, query_lengths=ql, point_lengths=pl)
         got = s.run(None, {"q": q.numpy(), "x": x.numpy(), "ql": ql.numpy(), "pl": pl.numpy()})
         _same(got, [b.idx, b.dists2, b.count, k.idx, k.dists2])
+
+
+class Bags(torch.nn.Module):
+    def __init__(self, include_last_offset=False):
+        super().__init__()
+        self.last = include_last_offset
+
+    def forward(self, weight, idx, offsets, w):
+        return torch.nn.functional.embedding_bag(idx, weight, offsets, mode="sum", per_sample_weights=w,
+                                                 include_last_offset=self.last)
+
+
+@pytest.mark.parametrize("last", [False, True], ids=["offsets", "include_last_offset"])
+def test_weighted_embedding_bag_sum_is_one_scatter_not_a_loop(last, tmp_path):
+    import onnx
+
+    g = torch.Generator().manual_seed(0)
+    args = (torch.randn(40, 8), torch.randint(0, 40, (30,)), torch.tensor([0, 4, 4, 11, 29] + ([30] if last else [])),
+            torch.rand(30))
+    s = _session(Bags(last), args, ["weight", "idx", "offsets", "w"], tmp_path)
+    kinds = {n.op_type for n in onnx.load(str(tmp_path / "op.onnx")).graph.node}
+    assert "Loop" not in kinds and "SequenceInsert" not in kinds and "ScatterElements" in kinds
+    for L, rows, starts in ((30, 40, [0, 4, 4, 11, 29]), (200, 7, [0, 0, 50, 51, 51, 199, 200]), (1, 3, [0])):
+        weight, idx, w = torch.randn(rows, 5, generator=g), torch.randint(0, rows, (L,), generator=g), torch.rand(L, generator=g)
+        offsets = torch.tensor(starts + ([L] if last and starts[-1] != L else []))  # empty bags, an empty last bag
+        want = torch.nn.functional.embedding_bag(idx, weight, offsets, mode="sum", per_sample_weights=w,
+                                                 include_last_offset=last)
+        got = s.run(None, {"weight": weight.numpy(), "idx": idx.numpy(), "offsets": offsets.numpy(), "w": w.numpy()})[0]
+        assert got.shape == tuple(want.shape)
+        np.testing.assert_allclose(got, want.numpy(), rtol=1e-6, atol=1e-6)

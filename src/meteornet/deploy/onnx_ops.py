@@ -11,7 +11,11 @@ stock ONNX Runtime gives the same sampled indices and the same distances bit for
 * ball query and the spatiotemporal ball query: a dense ``(B, M, N)`` distance block, the
   radius of every pair's ``|t' - t|`` by ``Gather``, ``TopK`` of the masked distances
   (``"nearest"``) or indices (``"first"``), padded as the kernels pad;
-* kNN: the dense block and ``TopK`` (ties by lower index, as the kernels).
+* kNN: the dense block and ``TopK`` (ties by lower index, as the kernels);
+* the weighted gather-sum of feature propagation (``embedding_bag``, mode sum): one
+  ``Gather`` of the rows and one ``ScatterElements`` add into the bags (the exporter's own
+  translation loops over the bags one by one: 16,384 ``Loop`` steps with a
+  ``SequenceInsert`` each at seg-m's last layer on 2 x 8,192 points).
 
 The graph does not check its input values (NaN, lengths) as the PyTorch ops do, and its
 memory grows with queries x points (one dense block per search).
@@ -197,6 +201,36 @@ def knn(query, points, query_lengths=None, point_lengths=None, k: int = 1, backe
     return idx, vals
 
 
+def embedding_bag(weight, indices, offsets, scale_grad_by_freq: bool = False, mode: int = 0, sparse: bool = False,
+                  per_sample_weights=None, include_last_offset: bool = False, padding_idx=None):
+    """``aten.embedding_bag.padding_idx`` in mode sum without a padding index, vectorised: each
+    index's bag is the count of bag starts at or before it (a scatter of ones at the starts
+    and a cumulative sum), the weighted rows are added into their bags by one scatter. Other
+    modes go to the exporter's own translation. Returns the op's four outputs; the last three
+    hold zeros of their shapes, as the exporter's (the network reads the first only)."""
+    from onnxscript.function_libs.torch_lib.ops.core import aten_embedding_bag_padding_idx
+
+    if mode != 0 or padding_idx not in (None, -1):
+        return aten_embedding_bag_padding_idx(weight, indices, offsets, scale_grad_by_freq, mode, sparse,
+                                              per_sample_weights, include_last_offset, padding_idx)
+    rows = op.Gather(weight, indices, axis=0)  # (L, C)
+    if per_sample_weights is not None:
+        rows = op.Mul(rows, op.Unsqueeze(per_sample_weights, _ints(1)))
+    L = op.Shape(indices)
+    starts = op.Slice(offsets, _ints(0), _ints(-1)) if include_last_offset else offsets
+    nb = op.Shape(starts)
+    # marks[s] += 1 for every bag start after the first (starts may repeat: empty bags; may be L)
+    marks = op.ScatterElements(op.Expand(_ints(0), op.Add(L, _ints(1))), op.Slice(starts, _ints(1), op.Shape(starts)),
+                               op.Expand(_ints(1), op.Sub(nb, _ints(1))), axis=0, reduction="add")
+    bag = op.Slice(op.CumSum(marks, _scalar(0)), _ints(0), L)  # (L,) the bag of each index
+    C = op.Shape(weight, start=1, end=2)
+    LC = op.Concat(L, C, axis=0)
+    out = op.ScatterElements(op.Expand(op.CastLike(op.Constant(value_float=0.0), weight), op.Concat(nb, C, axis=0)),
+                             op.Expand(op.Unsqueeze(bag, _ints(1)), LC), rows, axis=0, reduction="add")
+    zeros = op.Expand(_ints(0), nb)
+    return out, op.Expand(_ints(0), op.Constant(value_ints=[0])), zeros, zeros
+
+
 def translations() -> dict:
     """``custom_translation_table`` for ``torch.onnx.export``."""
     import torch
@@ -204,4 +238,5 @@ def translations() -> dict:
     from .. import ops  # noqa: F401 - registers the ops
 
     m = torch.ops.meteornet
-    return {m.farthest_point_sample.default: farthest_point_sample, m.ball_query.default: ball_query, m.knn.default: knn}
+    return {m.farthest_point_sample.default: farthest_point_sample, m.ball_query.default: ball_query, m.knn.default: knn,
+            torch.ops.aten.embedding_bag.padding_idx: embedding_bag}

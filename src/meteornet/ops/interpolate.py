@@ -9,7 +9,6 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ._validate import check_float, check_lengths, check_positive_int, check_same_device, checking_values
-from .gather import gather
 from .knn import knn, knn_naive
 
 #: squared distance at or below which a query coincides with a point.
@@ -48,8 +47,6 @@ def _interp(found, values: Tensor, p: float, eps: float) -> Tensor:
     M, k = found.idx.shape[1:]
     if B * M == 0:  # no query: embedding_bag refuses an empty bag list
         return values.new_zeros(B, M, C) + 0 * values.sum()
-    if torch.onnx.is_in_onnx_export():  # the ONNX translation of embedding_bag loops over the bags
-        return (gather(values, found.idx) * w.unsqueeze(-1)).sum(dim=2)
     flat = found.idx
     if B > 1:
         flat = flat + (torch.arange(B, device=flat.device) * N).view(B, 1, 1)
