@@ -1,0 +1,90 @@
+"""Spinning multi-beam LiDAR sensors: the beam elevations, columns per revolution and spin
+rate of real units, and the ray each (ring, column) fires.
+
+Conventions (those of KITTI's Velodyne frame): x forward, y left, z up, metres. Ring 0 is
+the highest beam, rings go down in elevation order. A revolution starts at azimuth 0
+(straight ahead, +x) and the head spins clockwise seen from above, as Velodyne and Ouster
+heads do: column ``c`` fires at azimuth ``-360 c / columns`` degrees, at time
+``c / (columns * rate_hz)`` after the revolution starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A spinning LiDAR. ``elevations_deg``: one per ring, ring 0 highest; ``columns``:
+    firings per ring and revolution; ``range_noise``: sigma of the Gaussian range error (m);
+    ``detect_range``: where a surface of albedo 1 seen head-on is detected half the time
+    (returns fade as albedo x cos(incidence) / range^2; see :mod:`.raycast`)."""
+
+    name: str
+    elevations_deg: tuple[float, ...]
+    columns: int
+    rate_hz: float = 10.0
+    min_range: float = 0.9
+    max_range: float = 120.0
+    range_noise: float = 0.02
+    detect_range: float = 90.0
+    height: float = 1.73  # mounting height above the road (KITTI's Velodyne)
+
+    def __post_init__(self):
+        el = np.asarray(self.elevations_deg, dtype=np.float64)
+        if el.ndim != 1 or len(el) == 0 or not np.isfinite(el).all():
+            raise ValueError(f"sensor {self.name!r}: elevations_deg must be a non-empty list of finite angles")
+        if np.any(np.diff(el) >= 0):
+            raise ValueError(f"sensor {self.name!r}: elevations_deg must fall strictly from ring 0 (highest) down")
+        if self.columns < 1 or self.rate_hz <= 0 or not 0 <= self.min_range < self.max_range:
+            raise ValueError(f"sensor {self.name!r}: needs columns >= 1, rate_hz > 0 and 0 <= min_range < max_range")
+
+    @property
+    def rings(self) -> int:
+        return len(self.elevations_deg)
+
+    def azimuths(self) -> np.ndarray:
+        """(columns,) radians of each column: 0, -2 pi / C, ... (clockwise)."""
+        return -2.0 * np.pi * np.arange(self.columns) / self.columns
+
+    def column_times(self) -> np.ndarray:
+        """(columns,) seconds after the revolution's start at which each column fires."""
+        return np.arange(self.columns) / (self.columns * self.rate_hz)
+
+    def directions(self) -> np.ndarray:
+        """(rings, columns, 3) unit ray directions in the sensor frame."""
+        el = np.deg2rad(np.asarray(self.elevations_deg, dtype=np.float64))[:, None]
+        az = self.azimuths()[None, :]
+        return np.stack(np.broadcast_arrays(np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)), axis=-1)
+
+
+def _hdl64_elevations() -> tuple[float, ...]:
+    # the HDL-64E S2's two blocks of 32 lasers (nominal; each unit is calibrated): the upper from
+    # +2.0 to -8.33 degrees in steps of 1/3, the lower from -8.83 to -24.33 in steps of 1/2
+    upper = 2.0 - np.arange(32) / 3.0
+    lower = -8.83 - 0.5 * np.arange(32)
+    return tuple(float(round(v, 4)) for v in np.concatenate([upper, lower]))
+
+
+#: the sensors of :func:`sensor`
+SENSORS = {
+    # Velodyne HDL-64E (KITTI's): 64 rings, ~1.3 M points/s at 10 Hz -> 2,083 columns (0.1728 deg)
+    "hdl64": Sensor("hdl64", _hdl64_elevations(), columns=2083, max_range=120.0, detect_range=90.0),
+    # Velodyne VLP-16: 16 rings from +15 to -15 degrees in steps of 2, 0.2 deg at 10 Hz
+    "vlp16": Sensor("vlp16", tuple(float(v) for v in range(15, -16, -2)), columns=1800, max_range=100.0,
+                    range_noise=0.03, detect_range=70.0),
+    # Ouster-like 128 rings spaced uniformly over the OS-1-128's field of view (+20.95 to -21.82
+    # degrees in the recording's metadata), 1,024 columns at 10 Hz (its 1024x10 mode)
+    "os128": Sensor("os128", tuple(float(round(v, 4)) for v in np.linspace(20.95, -21.82, 128)), columns=1024,
+                    max_range=120.0, range_noise=0.015, detect_range=80.0),
+}
+
+
+def sensor(name: str) -> Sensor:
+    """A sensor of :data:`SENSORS` by name (``hdl64``, ``vlp16``, ``os128``)."""
+    try:
+        return SENSORS[name]
+    except KeyError:
+        raise ValueError(f"unknown LiDAR sensor {name!r}; known: {', '.join(SENSORS)}") from None
