@@ -3,7 +3,7 @@ the network calls, exported alone at the size the network calls it with and time
 Runtime beside the op's own kernel; the rest of the graph is the whole minus those.
 
     python benchmarks/profile_onnx.py [--model meteornet_seg_m] [--frames 2] [--points 8192 16384]
-                                      [--repeats 5]
+                                      [--repeats 5] [--grid-only]
 
 The calls are captured from one eager forward (a ``TorchDispatchMode`` that records every
 ``torch.ops.meteornet.*`` call with its arguments); each is wrapped in a module that makes only
@@ -11,6 +11,13 @@ that call, exported with the package's ONNX translations (``meteornet.deploy.onn
 run by ONNX Runtime's CPU provider on the captured inputs; outputs are checked equal to the
 kernel's. Medians of ``--repeats`` round-robin calls. The whole network is timed the same way
 (eager and ``meteornet.deploy.export_onnx``'s file).
+
+Last, what a uniform grid in the graph could save the first layer's ball query (2,048 centres,
+radius 0.98 m, cells of the radius, the 27 cells around each centre): the candidates per
+centre (mean, max) against the dense block's N, on the benchmark scene and on a simulated
+HDL-64E street sweep (two frames subsampled to the same size; needs the ``lidar`` extra). A
+graph has static shapes per node, so its candidate block is padded to the largest count:
+per centre (max) or per cell (27 x the fullest cell).
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
@@ -97,13 +105,54 @@ def _describe(func, args) -> str:
     return f"{name} {' '.join('x'.join(map(str, s)) for s in shapes[:2])} {scalars[:2]}"
 
 
+def _grid_row(name: str, pts: np.ndarray, centres: int, r: float) -> str:
+    """Candidates of a cell-of-radius grid (27 cells per centre) for FPS centres of ``pts``."""
+    from meteornet import ops
+
+    q = pts[ops.farthest_point_sample(torch.from_numpy(pts)[None].float(), centres)[0].numpy()]
+    lo = pts.min(0)
+    cells = np.floor((pts - lo) / r).astype(np.int64)
+    keys, counts = np.unique(cells, axis=0, return_counts=True)
+    table = {tuple(k): c for k, c in zip(keys.tolist(), counts.tolist())}
+    qc = np.floor((q - lo) / r).astype(np.int64)
+    cand = np.zeros(len(q), np.int64)
+    for o in np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3):
+        cand += np.array([table.get(tuple(c), 0) for c in (qc + o).tolist()])
+    N = len(pts)
+    return (f"| {name} | {N:,} | {counts.max()} | {cand.mean():.0f} ({cand.mean() / N:.1%}) | {cand.max()} "
+            f"({cand.max() / N:.1%}) | {27 * counts.max():,} ({27 * counts.max() / N:.0%}) |")
+
+
+def grid_table(frames: int, sizes: list[int]) -> None:
+    print("\n### A grid for the first ball query (2,048 centres, radius 0.98 m, 27 cells each)\n")
+    print("| cloud | N | fullest cell | candidates per centre, mean | max | 27 x fullest cell |")
+    print("|---|---|---|---|---|---|")
+    for n in sizes:
+        pts, _, _ = scene(torch.Generator().manual_seed(0), 1, frames, n)
+        print(_grid_row(f"benchmark scene {frames} x {n:,}", pts.reshape(-1, 3).numpy(), 2048, 0.98))
+    try:
+        from meteornet.data.lidar_sim import sensor, street, sweep
+    except ImportError:  # pragma: no cover - the lidar extra
+        print("(the HDL-64E rows need the lidar extra: pip install 'meteornet[lidar]')")
+        return
+    sc, rng = street(np.random.default_rng(0)), np.random.default_rng(0)
+    sweeps = [sweep(sc, sensor("hdl64"), f, slices=1)["points"] for f in range(frames)]
+    for n in sizes:
+        sub = np.concatenate([f[rng.choice(len(f), n, replace=False)] for f in sweeps])
+        print(_grid_row(f"HDL-64E street sweeps {frames} x {n:,}", sub, 2048, 0.98))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", default="meteornet_seg_m")
     ap.add_argument("--frames", type=int, default=2)
     ap.add_argument("--points", type=int, nargs="+", default=[8192, 16384])
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--grid-only", action="store_true", help="only the grid table")
     args = ap.parse_args(argv)
+    if args.grid_only:
+        grid_table(args.frames, args.points)
+        return 0
     tune_malloc()
     import onnxruntime as ort
 
@@ -140,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| all sampling and search ops | {ops_k:.1f} | {ops_o:.1f} | {ops_o / max(ops_k, 1e-6):.1f}x | |")
         rest_k, rest_o = med["eager"] - ops_k, med["onnx"] - ops_o
         print(f"| the rest of the graph (whole - ops) | {rest_k:.1f} | {rest_o:.1f} | {rest_o / max(rest_k, 1e-6):.1f}x | |")
+    grid_table(args.frames, args.points)
     return 0
 
 

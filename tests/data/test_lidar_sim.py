@@ -131,7 +131,7 @@ def test_embree_and_the_numpy_intersector_find_the_same_hits():
 def _scene_of(parts_and_motion, **ego):
     from meteornet.data.lidar_sim.scene import Scene, _actor, _part
 
-    actors = [_actor([_part(m, label, 0.5) for m, label in parts], i, start, speed, yaw_rate)
+    actors = [_actor([_part((m.vertices, m.faces), label, 0.5) for m, label in parts], i, start, speed, yaw_rate)
               for i, (parts, start, speed, yaw_rate) in enumerate(parts_and_motion)]
     return Scene(actors, **ego)
 
@@ -193,3 +193,19 @@ def test_a_street_sweep_has_its_classes_and_is_deterministic():
     assert 10_000 < len(a["points"]) < 16 * 1800  # some rays find nothing (the sky) or fade
     moving = np.linalg.norm(a["flow_static_ego"], axis=1) > 0.05
     assert moving.any() and set(np.unique(a["label"][moving])) <= {CLASSES.index(c) for c in ("car", "pedestrian", "bicycle")}
+
+
+def test_casting_into_several_meshes_takes_the_nearest_hit_as_their_union_does():
+    from meteornet.data.lidar_sim.raycast import Target
+
+    a = trimesh.util.concatenate([_box((1, 2, 2), (5.5, 0, 0)), _box((0.2, 80, 40), (20.1, 0, 0))])
+    b = trimesh.util.concatenate([_box((1, 1, 3), (8.0, 1.0, 0)), _box((2, 2, 2), (-6, -3, 0))])
+    sen = Sensor("s", (6.0, 0.0, -6.0), columns=360, min_range=0.1)
+    whole = cast(trimesh.util.concatenate([a, b]), sen, noise=False, dropout=False)
+    parts = cast([Target(a), b], sen, noise=False, dropout=False)
+    for key in ("ring", "column"):
+        np.testing.assert_array_equal(getattr(parts, key), getattr(whole, key))
+    # the same box (12 triangles each; a ray along a face's diagonal may take either triangle)
+    np.testing.assert_array_equal(parts.face // 12, whole.face // 12)
+    np.testing.assert_allclose(parts.points, whole.points, atol=1e-5)
+    assert (parts.face >= len(a.faces)).any() and (parts.face < len(a.faces)).any()  # both meshes seen

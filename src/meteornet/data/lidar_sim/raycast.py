@@ -44,6 +44,38 @@ def _intersector(mesh, which: str):
     return RayMeshIntersector(mesh)
 
 
+class Target:
+    """A mesh and its ray intersector (the BVH), built once and cast into many times."""
+
+    def __init__(self, mesh, which: str = "auto"):
+        self.mesh = mesh
+        self.rays = _intersector(mesh, engine() if which == "auto" else which)
+
+    def first_hits(self, origins: np.ndarray, dirs: np.ndarray):
+        """(face, ray, location, distance) of every ray that hits, ordered by ray."""
+        tri, ray, loc = self.rays.intersects_id(origins, dirs, multiple_hits=False, return_locations=True)
+        order = np.argsort(ray, kind="stable")
+        tri, ray, loc = tri[order], ray[order], loc[order]
+        return tri, ray, loc, np.linalg.norm(loc - origins[ray], axis=1)
+
+
+def _nearest(targets: list[Target], origins, dirs):
+    """First hits over several meshes: the nearest per ray; faces numbered over the meshes in
+    order (the first mesh's faces, then the second's, ...)."""
+    tri, ray, loc, dist, base = [], [], [], [], 0
+    for t in targets:
+        a, b, c, d = t.first_hits(origins, dirs)
+        tri.append(a + base), ray.append(b), loc.append(c), dist.append(d)
+        base += len(t.mesh.faces)
+    tri, ray, loc, dist = (np.concatenate(x) for x in (tri, ray, loc, dist))
+    if len(targets) > 1:  # per ray, the hit of least distance
+        order = np.lexsort((dist, ray))
+        tri, ray, loc, dist = tri[order], ray[order], loc[order], dist[order]
+        first = np.r_[True, ray[1:] != ray[:-1]]
+        tri, ray, loc, dist = tri[first], ray[first], loc[first], dist[first]
+    return tri, ray, loc, dist, base
+
+
 @dataclass
 class Scan:
     """One revolution's returns, in the sensor frame at each point's firing time."""
@@ -71,9 +103,11 @@ def _poses(pose, columns: int) -> np.ndarray:
     return p
 
 
-def cast(mesh, sensor: Sensor, pose=None, *, albedo=None, rng: np.random.Generator | None = None,
+def cast(target, sensor: Sensor, pose=None, *, albedo=None, rng: np.random.Generator | None = None,
          noise: bool = True, dropout: bool = True, which: str = "auto", columns: slice | None = None) -> Scan:
-    """The returns of one revolution of ``sensor`` in ``mesh`` (a ``trimesh.Trimesh``).
+    """The returns of one revolution of ``sensor`` in ``target``: a ``trimesh.Trimesh``, a
+    :class:`Target` (its intersector kept for the next call) or a list of them (the nearest hit
+    over all; faces numbered over the list in order, and ``albedo`` so).
 
     ``pose``: the sensor-to-world 4x4 matrix, or one per column for a sensor moving during the
     sweep (each column then fires from its own pose: the rolling-shutter distortion of real
@@ -82,7 +116,8 @@ def cast(mesh, sensor: Sensor, pose=None, *, albedo=None, rng: np.random.Generat
     ``columns``: cast only these columns of the revolution (a ``slice``; ``pose`` then has one
     matrix per selected column, or one for all)."""
     rng = np.random.default_rng(0) if rng is None else rng
-    nf = len(mesh.faces)
+    targets = [t if isinstance(t, Target) else Target(t, which) for t in (target if isinstance(target, list) else [target])]
+    nf = sum(len(t.mesh.faces) for t in targets)
     alb = np.full(nf, 0.5) if albedo is None else np.asarray(albedo, dtype=np.float64)
     if alb.shape != (nf,) or not np.all((alb >= 0) & (alb <= 1)):
         raise ValueError(f"albedo must hold one value in [0, 1] per face ({nf}), got shape {alb.shape}")
@@ -94,12 +129,8 @@ def cast(mesh, sensor: Sensor, pose=None, *, albedo=None, rng: np.random.Generat
     local = sensor.directions()[:, cols]  # (R, C, 3)
     dirs = np.einsum("cij,rcj->rci", poses[:, :3, :3], local).reshape(-1, 3)
     origins = np.broadcast_to(poses[None, :, :3, 3], (R, C, 3)).reshape(-1, 3)
-    tri, ray, loc = _intersector(mesh, engine() if which == "auto" else which).intersects_id(
-        origins, dirs, multiple_hits=False, return_locations=True)
-    order = np.argsort(ray, kind="stable")
-    tri, ray, loc = tri[order], ray[order], loc[order]
-    true_range = np.linalg.norm(loc - origins[ray], axis=1)
-    normals = mesh.face_normals[tri]
+    tri, ray, loc, true_range, _ = _nearest(targets, origins, dirs)
+    normals = np.concatenate([t.mesh.face_normals for t in targets])[tri]
     cos_inc = np.clip(np.abs(np.einsum("ij,ij->i", normals, dirs[ray])), 0.0, 1.0)
     a = alb[tri]
     keep = (true_range >= sensor.min_range) & (true_range <= sensor.max_range)

@@ -15,6 +15,7 @@ in the class set of SYNTHIA (:data:`CLASSES`), sizes and speeds of real ones.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,7 +75,10 @@ class Scene:
     _offsets: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
+        # static actors first: their mesh (and its ray index) is built once for all times
+        self.actors = [a for a in self.actors if not a.moving] + [a for a in self.actors if a.moving]
         self._offsets = np.cumsum([0] + [len(a.faces) for a in self.actors])
+        self._static_target = None
 
     def sensor_pose(self, t) -> np.ndarray:
         """(..., 4, 4) sensor-to-world at ``t`` (the sensor ``sensor_height`` above the ego's origin)."""
@@ -82,18 +86,35 @@ class Scene:
         p[..., :3, 3] += p[..., :3, 2] * self.sensor_height
         return p
 
-    def mesh_at(self, t: float):
-        """``(trimesh.Trimesh, face_actor, albedo)`` of the whole scene at time ``t``."""
+    def mesh_at(self, t: float, which: str = "all"):
+        """``(trimesh.Trimesh, face_actor, albedo)`` of the scene at time ``t``: ``which`` actors,
+        "all", "static" or "moving" (faces in actor order; static actors come first)."""
         import trimesh
 
+        chosen = {"all": self.actors, "static": [a for a in self.actors if not a.moving],
+                  "moving": [a for a in self.actors if a.moving]}[which]
+        if not chosen:
+            return None, np.zeros(0, np.int64), np.zeros(0)
         verts, faces, base = [], [], 0
-        for a in self.actors:
+        for a in chosen:
             P = a.pose(t) if a.moving else a.pose(0.0)
             verts.append(a.vertices @ P[:3, :3].T + P[:3, 3])
             faces.append(a.faces + base)
             base += len(a.vertices)
         mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
-        return mesh, self.face_actor(), np.concatenate([a.albedo for a in self.actors])
+        first = 0 if which != "moving" else len(self.actors) - len(chosen)
+        actor = np.repeat(np.arange(first, first + len(chosen)), [len(a.faces) for a in chosen])
+        return mesh, actor, np.concatenate([a.albedo for a in chosen])
+
+    def targets_at(self, t: float) -> list:
+        """Ray targets of the scene at ``t``: the static mesh (built once) and the moving one;
+        their faces in the order of :meth:`face_labels`."""
+        from .raycast import Target
+
+        if self._static_target is None and any(not a.moving for a in self.actors):
+            self._static_target = Target(self.mesh_at(0.0, "static")[0])
+        moving = self.mesh_at(t, "moving")[0]
+        return [x for x in (self._static_target, None if moving is None else Target(moving)) if x is not None]
 
     def face_actor(self) -> np.ndarray:
         return np.repeat(np.arange(len(self.actors)), np.diff(self._offsets))
@@ -124,8 +145,10 @@ class Scene:
 # ---------------------------------------------------------------- building blocks
 
 
-def _part(mesh, label: str, albedo: float):
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces), C[label], albedo
+def _part(prim, label: str, albedo: float):
+    """A part of an actor: a primitive's ``(vertices, faces)``, its class and albedo."""
+    vertices, faces = prim
+    return np.asarray(vertices, dtype=np.float64), np.asarray(faces), C[label], albedo
 
 
 def _actor(parts, instance: int, start=(0.0, 0.0, 0.0, 0.0), speed=0.0, yaw_rate=0.0) -> Actor:
@@ -140,14 +163,37 @@ def _actor(parts, instance: int, start=(0.0, 0.0, 0.0, 0.0), speed=0.0, yaw_rate
                  tuple(float(s) for s in start), float(speed), float(yaw_rate))
 
 
+@functools.lru_cache(maxsize=None)
+def _template(kind: str, detail: int):
+    """Unit primitives made once by trimesh: a box of side 1, a cylinder of radius 1 and height 1
+    (``detail`` sections), an icosphere of radius 1 (``detail`` subdivisions); centred at 0."""
+    import trimesh
+
+    m = {"box": lambda: trimesh.creation.box((1.0, 1.0, 1.0)),
+         "cylinder": lambda: trimesh.creation.cylinder(1.0, 1.0, sections=detail),
+         "sphere": lambda: trimesh.creation.icosphere(detail, 1.0)}[kind]()
+    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+    v.flags.writeable = f.flags.writeable = False
+    return v, f
+
+
 def _box(size, centre):
-    import trimesh
+    v, f = _template("box", 0)
+    return v * np.asarray(size, dtype=np.float64) + np.asarray(centre, dtype=np.float64), f
 
-    return trimesh.creation.box(size, trimesh.transformations.translation_matrix(centre))
+
+def _cyl(radius, height, centre, sections=10, axis="z"):
+    """A cylinder along ``axis`` ("z", or "y" for wheels)."""
+    v, f = _template("cylinder", sections)
+    v = v * np.array([radius, radius, height])
+    if axis == "y":
+        v = v[:, [0, 2, 1]] * np.array([1.0, -1.0, 1.0])  # z -> y, keeping the faces' orientation
+    return v + np.asarray(centre, dtype=np.float64), f
 
 
-def _cyl(radius, height, centre, sections=10):
-    import trimesh
-
-    return trimesh.creation.cylinder(radius, height, sections=sections,
-                                     transform=trimesh.transformations.translation_matrix(centre))
+def _ico(radius, centre, subdivisions=1, rng=None, bump=0.0):
+    v, f = _template("sphere", subdivisions)
+    v = v * radius
+    if bump:
+        v = v * (1 + bump * rng.uniform(-1, 1, (len(v), 1)))
+    return v + np.asarray(centre, dtype=np.float64), f

@@ -45,13 +45,13 @@ def sweep(scene: Scene, sensor: Sensor, frame: int, *, slices: int = 16, rng: np
     bounds = np.linspace(0, sensor.columns, slices + 1).round().astype(int)
     labels, instances = scene.face_labels(), scene.face_instances()
     actor_of_face = scene.face_actor()
+    albedo = np.concatenate([a.albedo for a in scene.actors])
     parts = []
     for k in range(slices):
         lo, hi = bounds[k], bounds[k + 1]
         t = frame * period + (0.0 if slices == 1 else (lo + hi) / 2 / sensor.columns * period)
-        mesh, _, albedo = scene.mesh_at(t)
-        s = cast(mesh, sensor, scene.sensor_pose(t), albedo=albedo, rng=rng, noise=noise, dropout=dropout,
-                 columns=slice(lo, hi))
+        s = cast(scene.targets_at(t), sensor, scene.sensor_pose(t), albedo=albedo, rng=rng, noise=noise,
+                 dropout=dropout, columns=slice(lo, hi))
         parts.append((t, s))
     t = np.concatenate([np.full(len(s), tk) for tk, s in parts])
     face = np.concatenate([s.face for _, s in parts])

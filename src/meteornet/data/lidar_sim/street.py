@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import Actor, Scene, _actor, _box, _cyl, _part
+from .scene import Actor, Scene, _actor, _box, _cyl, _ico, _part
 
 
 @dataclass(frozen=True)
@@ -36,17 +36,8 @@ def _car(rng):
              _part(_box((L * 0.5, W - 0.12, 0.55), (-0.1 * L, 0, 1.05 + 0.275)), "car", 0.08)]  # glass cabin
     for sx in (-0.32, 0.32):
         for sy in (-1, 1):
-            w = _cyl(0.33, 0.22, (0, 0, 0), sections=12)
-            w.apply_transform(_rot_x(np.pi / 2))
-            w.apply_translation((sx * L, sy * (W / 2 - 0.1), 0.33))
-            parts.append(_part(w, "car", 0.05))
+            parts.append(_part(_cyl(0.33, 0.22, (sx * L, sy * (W / 2 - 0.1), 0.33), sections=12, axis="y"), "car", 0.05))
     return parts
-
-
-def _rot_x(a):
-    import trimesh
-
-    return trimesh.transformations.rotation_matrix(a, [1, 0, 0])
 
 
 def _person(rng):
@@ -61,23 +52,10 @@ def _person(rng):
 def _cyclist(rng):
     parts = [_part(_box((1.1, 0.06, 0.5), (0, 0, 0.6)), "bicycle", 0.4)]
     for sx in (-0.55, 0.55):
-        w = _cyl(0.34, 0.04, (0, 0, 0), sections=16)
-        w.apply_transform(_rot_x(np.pi / 2))
-        w.apply_translation((sx, 0, 0.34))
-        parts.append(_part(w, "bicycle", 0.1))
+        parts.append(_part(_cyl(0.34, 0.04, (sx, 0, 0.34), sections=16, axis="y"), "bicycle", 0.1))
     parts += [_part(_cyl(0.18, 0.65, (0, 0, 1.2)), "bicycle", rng.uniform(0.25, 0.6)),  # the rider
               _part(_ico(0.11, (0.1, 0, 1.65)), "bicycle", 0.4)]
     return parts
-
-
-def _ico(radius, centre, subdivisions=1, rng=None, bump=0.0):
-    import trimesh
-
-    m = trimesh.creation.icosphere(subdivisions, radius)
-    if bump:
-        m.vertices = m.vertices * (1 + bump * rng.uniform(-1, 1, (len(m.vertices), 1)))
-    m.apply_translation(centre)
-    return m
 
 
 def _tree(rng):
