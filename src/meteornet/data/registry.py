@@ -58,6 +58,8 @@ DATASETS: dict[str, DatasetSpec] = {
     "synthetic_flow": DatasetSpec("flow", ".synthetic_flow", "build_synthetic_flow"),
     "synthetic_seg": DatasetSpec("seg", ".synthetic_seg", "build_synthetic_seg", classes="CLASSES"),
     "synthetic_action": DatasetSpec("cls", ".synthetic_action", "build_synthetic_action", classes="ACTIONS"),
+    "lidar_seg": DatasetSpec("seg", ".lidar_seq", "build_lidar_seg", classes="CLASSES"),
+    "lidar_flow": DatasetSpec("flow", ".lidar_seq", "build_lidar_flow"),
     "msr_action": DatasetSpec("cls", ".msr_action", "build_msr_action", ("train", "test"), "prepare_msr_action", "check_msr_action"),
     "synthia": DatasetSpec("seg", ".synthia", "build_synthia", prepare=".synthia_prepare:prepare_synthia",
                            check=".synthia_prepare:check_synthia", classes="CLASSES"),

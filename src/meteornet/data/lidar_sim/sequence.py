@@ -37,7 +37,9 @@ def _to_sensor(poses: np.ndarray, world: np.ndarray) -> np.ndarray:
 def sweep(scene: Scene, sensor: Sensor, frame: int, *, slices: int = 16, rng: np.random.Generator | None = None,
           noise: bool = True, dropout: bool = True) -> dict[str, np.ndarray]:
     """One revolution: ``points (n, 3)`` float32, ``intensity``, ``ring``, ``label``, ``instance``,
-    ``time`` (s), ``flow``, ``flow_static_ego``, ``backward_flow`` (n, 3) float32 each."""
+    ``time`` (s), ``flow``, ``flow_static_ego``, ``backward_flow`` (n, 3) float32 each, and the
+    surface point hit in the world at ``time`` and one revolution later and earlier:
+    ``world``, ``world_next``, ``world_prev`` (n, 3) float64."""
     if slices < 1 or slices > sensor.columns:
         raise ValueError(f"slices must be 1 to the sensor's {sensor.columns} columns, got {slices}")
     rng = np.random.default_rng(frame) if rng is None else rng
@@ -68,4 +70,5 @@ def sweep(scene: Scene, sensor: Sensor, frame: int, *, slices: int = 16, rng: np
         "flow": (_to_sensor(scene.sensor_pose(t + period), nxt) - own).astype(np.float32),
         "flow_static_ego": (_to_sensor(here, nxt) - own).astype(np.float32),
         "backward_flow": (_to_sensor(scene.sensor_pose(t - period), prv) - own).astype(np.float32),
+        "world": world, "world_next": nxt, "world_prev": prv,
     }

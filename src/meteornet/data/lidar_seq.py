@@ -1,0 +1,169 @@
+"""Generated LiDAR sequences: street scenes swept by a simulated spinning LiDAR
+(:mod:`meteornet.data.lidar_sim`), for segmentation (``lidar_seg``) and scene flow
+(``lidar_flow``).
+
+Item ``i`` of a split is one street drawn from a seed derived from ``(seed, split, i)`` and
+``num_frames`` consecutive sweeps of it (frame ``T-1`` the newest). Each frame keeps the
+returns within ``max_range`` metres (horizontal) of the sensor and draws ``num_points`` of them
+at random (with replacement only if fewer returned). Features: the intensity ``(T, N, 1)``.
+
+``lidar_seg`` (SYNTHIA's 12 classes, :data:`CLASSES`): ``points (T, N, 3)``, ``features``,
+``labels (T, N)``, ``instance (T, N)``, ``backward_flow (T, N, 3)``. With ``ego_motion:
+remove`` (the default, as the KITTI segmentation loader does with its poses) every frame is
+moved into the newest frame's sensor coordinates by the sensor pose at each frame's start, so
+static things stand still across frames; the skew of the rolling shutter within a frame stays,
+as it does with real per-frame poses. ``keep``: each point in the sensor frame at its own
+firing time. ``backward_flow``: where each point's surface point was one revolution earlier,
+in the coordinates of the previous frame's cloud, minus the point (noise-free; what
+chained-flow grouping follows).
+
+``lidar_flow``: ``points (T, N, 3)`` each frame in its own sensor coordinates (ego motion
+kept: the scene-flow presets' and KITTI's convention), ``features``, ``flow (N, 3)`` of the
+reference frame ``T-2``'s points to where their surface points are one revolution later, in
+the sensor coordinates then; ``mask (N,)`` False where that position leaves ``max_range``;
+``ego_flow (N, 3)`` the flow the ego motion alone would give (a static world);
+``moving (N,)`` True on points of moving objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from .generated import GeneratedSequences
+from .lidar_sim.scene import CLASSES
+from .params import dataclass_params, split_size
+from .wrappers import LastFrames
+
+if TYPE_CHECKING:
+    from .section import DataConfig
+
+__all__ = ["CLASSES", "LidarSceneConfig", "LidarSequences", "build_lidar_flow", "build_lidar_seg", "make_lidar_sequence"]
+
+
+@dataclass(frozen=True)
+class LidarSceneConfig:
+    num_frames: int = 3
+    num_points: int = 8192
+    sensor: str = "hdl64"
+    max_range: float = 35.0
+    slices: int = 16
+    ego_motion: str = "remove"  # lidar_seg: remove | keep (lidar_flow always keeps it)
+    ego_speed: tuple[float, float] = (5.0, 15.0)
+    noise: bool = True
+
+
+def _apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """4x4 (or (n, 4, 4)) transforms applied to points (n, 3)."""
+    if T.ndim == 2:
+        return x @ T[:3, :3].T + T[:3, 3]
+    return np.einsum("nij,nj->ni", T[:, :3, :3], x) + T[:, :3, 3]
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(T)
+    R = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = R
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", R, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), task: str = "seg") -> dict[str, torch.Tensor]:
+    """One item of ``lidar_seg`` (``task="seg"``) or ``lidar_flow`` (``"flow"``) from ``seed``."""
+    from .lidar_sim import StreetConfig, sensor, street, sweep
+
+    if cfg.ego_motion not in ("remove", "keep"):
+        raise ValueError(f"data.params.ego_motion must be 'remove' or 'keep', got {cfg.ego_motion!r}")
+    rng = np.random.default_rng(seed)
+    scene = street(rng, StreetConfig(ego_speed=tuple(cfg.ego_speed)))
+    sen = sensor(cfg.sensor)
+    period = 1.0 / sen.rate_hz
+    T, N = cfg.num_frames, cfg.num_points
+    frame_pose = scene.sensor_pose(np.arange(T) * period)  # (T, 4, 4) at each frame's start
+    common = _inv(frame_pose[T - 1])
+    out = {k: [] for k in ("points", "features", "labels", "instance", "backward_flow")}
+    for f in range(T):
+        sw = sweep(scene, sen, f, slices=cfg.slices, rng=rng, noise=cfg.noise)
+        near = np.nonzero(np.hypot(sw["points"][:, 0], sw["points"][:, 1]) <= cfg.max_range)[0]
+        if len(near) == 0:
+            raise ValueError(f"sweep {f} of scene seed {seed} has no return within max_range={cfg.max_range} m")
+        pick = rng.choice(near, N, replace=len(near) < N)
+        t = sw["time"][pick]
+        own = _inv(scene.sensor_pose(t))  # world -> the sensor at each point's time
+        obs = sw["points"][pick].astype(np.float64)
+        clean = _apply(own, sw["world"][pick])
+        prev = _apply(_inv(scene.sensor_pose(t - period)), sw["world_prev"][pick])
+        if task == "seg" and cfg.ego_motion == "remove":
+            to_c = common @ frame_pose[f]  # this frame's sensor (at its start) -> the newest frame's
+            prev_c = common @ (frame_pose[f - 1] if f else scene.sensor_pose(-period))
+            obs, clean, prev = _apply(to_c, obs), _apply(to_c, clean), _apply(prev_c, prev)
+        out["points"].append(obs)
+        out["features"].append(sw["intensity"][pick, None])
+        out["labels"].append(sw["label"][pick])
+        out["instance"].append(sw["instance"][pick])
+        out["backward_flow"].append(prev - clean)
+        if task == "flow" and f == T - 2:
+            nxt_pose = _inv(scene.sensor_pose(t + period))
+            target = _apply(nxt_pose, sw["world_next"][pick])
+            flow = {"flow": target - clean, "ego_flow": _apply(nxt_pose, sw["world"][pick]) - clean,
+                    "mask": np.hypot(target[:, 0], target[:, 1]) <= cfg.max_range,
+                    "moving": np.linalg.norm(sw["world_next"][pick] - sw["world"][pick], axis=1) > 1e-6}
+    item = {"points": torch.from_numpy(np.stack(out["points"]).astype(np.float32)),
+            "features": torch.from_numpy(np.stack(out["features"]).astype(np.float32))}
+    if task == "seg":
+        item.update(labels=torch.from_numpy(np.stack(out["labels"]).astype(np.int64)),
+                    instance=torch.from_numpy(np.stack(out["instance"]).astype(np.int64)),
+                    backward_flow=torch.from_numpy(np.stack(out["backward_flow"]).astype(np.float32)))
+    else:
+        item.update(flow=torch.from_numpy(flow["flow"].astype(np.float32)), mask=torch.from_numpy(flow["mask"]),
+                    ego_flow=torch.from_numpy(flow["ego_flow"].astype(np.float32)), moving=torch.from_numpy(flow["moving"]))
+    return item
+
+
+class LidarSequences(GeneratedSequences):
+    """``split`` in {"train", "val", "test"}; item ``i``: :func:`make_lidar_sequence` of a
+    seed derived from ``(seed, split, i)``; ``task`` "seg" or "flow"."""
+
+    classes = CLASSES
+
+    def __init__(self, split: str, num_sequences: int, seed: int = 0, config: LidarSceneConfig = LidarSceneConfig(),
+                 task: str = "seg"):
+        self.task = task
+        super().__init__(split, num_sequences, seed, config)
+
+    def check(self, num_sequences: int, config: LidarSceneConfig) -> None:
+        super().check(num_sequences, config)
+        from .lidar_sim import sensor
+
+        sensor(config.sensor)  # refuses unknown names, listing the known
+        least = 2 if self.task == "flow" else 1
+        if config.num_frames < least or config.num_points < 1 or config.max_range <= 0:
+            raise ValueError(f"lidar_{self.task} needs num_frames >= {least}, num_points >= 1 and max_range > 0, got "
+                             f"{config.num_frames}, {config.num_points}, {config.max_range}")
+
+    def make(self, index: int) -> dict[str, torch.Tensor]:
+        return make_lidar_sequence(self.item_seed(index), self.config, self.task)
+
+    def describe(self) -> dict:
+        return {**super().describe(), "task": self.task}
+
+
+def _build(cfg: "DataConfig", split: str, num_frames: int, task: str):
+    params = {"num_frames": num_frames, **cfg.params}
+    ds = LidarSequences(split, split_size(cfg, split), cfg.data_seed, dataclass_params(LidarSceneConfig, params, cfg.name),
+                        task)
+    return LastFrames(ds, num_frames)
+
+
+def build_lidar_seg(cfg: "DataConfig", split: str, num_frames: int):
+    """The ``lidar_seg`` dataset of a ``data`` config section."""
+    return _build(cfg, split, num_frames, "seg")
+
+
+def build_lidar_flow(cfg: "DataConfig", split: str, num_frames: int):
+    """The ``lidar_flow`` dataset of a ``data`` config section."""
+    return _build(cfg, split, num_frames, "flow")

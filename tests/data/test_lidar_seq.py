@@ -1,0 +1,68 @@
+"""The generated LiDAR datasets: shapes, determinism, the coordinate conventions (ego motion
+removed or kept) and the flows against the scene's own motion."""
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("trimesh")
+
+from meteornet.data.lidar_seq import CLASSES, LidarSceneConfig, LidarSequences, make_lidar_sequence  # noqa: E402
+from meteornet.data.lidar_sim import street  # noqa: E402
+from meteornet.data.registry import build_dataset, class_names  # noqa: E402
+
+SMALL = dict(sensor="vlp16", num_points=1024, slices=4)
+STATIC = [CLASSES.index(c) for c in ("building", "road", "sidewalk", "fence", "vegetation", "pole", "traffic_sign",
+                                     "lanemarking", "traffic_light")]
+
+
+def test_lidar_seg_items_are_deterministic_and_static_things_stand_still():
+    cfg = LidarSceneConfig(num_frames=3, **SMALL)
+    a, b = make_lidar_sequence(11, cfg), make_lidar_sequence(11, cfg)
+    assert a.keys() == b.keys() == {"points", "features", "labels", "instance", "backward_flow"}
+    for k in a:
+        assert torch.equal(a[k], b[k])
+    assert a["points"].shape == (3, 1024, 3) and a["features"].shape == (3, 1024, 1) and a["labels"].shape == (3, 1024)
+    assert a["labels"].dtype == torch.int64 and 0 <= a["labels"].min() and a["labels"].max() < 12
+    rng = torch.hypot(a["points"][..., 0], a["points"][..., 1]).amax(dim=1)  # cropped in each frame's own sensor frame
+    assert rng[-1] <= 35.0 + 0.1 and (rng[:-1] <= 35.0 + 2 * 1.5 + 0.1).all()
+    assert (a["features"] >= 0).all() and (a["features"] <= 1).all()
+    static = torch.isin(a["labels"], torch.tensor(STATIC))
+    # ego motion removed: static things have no backward flow; every frame in the newest's coordinates
+    assert a["backward_flow"][static].abs().max() < 1e-4
+    # ego motion kept: a static point moved back by the ego's own displacement in one revolution
+    keep = make_lidar_sequence(11, LidarSceneConfig(num_frames=3, ego_motion="keep", **SMALL))
+    speed = street(np.random.default_rng(11)).ego_speed
+    bf = keep["backward_flow"][torch.isin(keep["labels"], torch.tensor(STATIC))]
+    np.testing.assert_allclose(bf[:, 0].numpy(), speed * 0.1, atol=1e-3)  # 10 Hz, heading +x, no yaw
+    np.testing.assert_allclose(bf[:, 1:].numpy(), 0.0, atol=1e-3)
+    with pytest.raises(ValueError, match="ego_motion must be 'remove' or 'keep'"):
+        make_lidar_sequence(1, LidarSceneConfig(ego_motion="world", **SMALL))
+
+
+def test_lidar_flow_items_separate_ego_motion_from_object_motion():
+    it = make_lidar_sequence(5, LidarSceneConfig(num_frames=3, **SMALL), task="flow")
+    assert it.keys() == {"points", "features", "flow", "mask", "ego_flow", "moving"}
+    assert it["flow"].shape == (1024, 3) and it["mask"].dtype == torch.bool and it["moving"].dtype == torch.bool
+    own = it["flow"] - it["ego_flow"]
+    static = ~it["moving"]
+    assert static.any() and own[static].abs().max() < 1e-4  # static: exactly the ego motion's flow
+    speed = street(np.random.default_rng(5)).ego_speed
+    np.testing.assert_allclose(it["ego_flow"][static, 0].numpy(), -speed * 0.1, atol=1e-3)
+    if it["moving"].any():  # pedestrians 0.9-1.7 m/s, cyclists 3-7, cars up to 17: 0.09 to 1.7 m per revolution
+        step = own[it["moving"]].norm(dim=-1)
+        assert step.min() > 0.05 and step.max() < 1.8
+
+
+def test_lidar_datasets_in_the_registry():
+    assert class_names("lidar_seg") == CLASSES and len(CLASSES) == 12
+    ds = build_dataset({"name": "lidar_seg", "train_size": 2, "val_size": 1, "test_size": 1, "cache": "none",
+                        "params": {"num_frames": 3, **SMALL}}, "val", 2)
+    item = ds[0]
+    assert item["points"].shape == (2, 1024, 3) and int(item["sequence_id"]) == 0
+    full = LidarSequences("val", 1, 0, LidarSceneConfig(num_frames=3, **SMALL))[0]
+    assert torch.equal(item["points"], full["points"][1:])  # the last frames of the same sweeps
+    with pytest.raises(ValueError, match="unknown LiDAR sensor 'hdl65'"):
+        LidarSequences("train", 1, 0, LidarSceneConfig(sensor="hdl65"))
+    with pytest.raises(ValueError, match="lidar_flow needs num_frames >= 2"):
+        LidarSequences("train", 1, 0, LidarSceneConfig(num_frames=1), task="flow")
