@@ -65,6 +65,17 @@ def data(args: argparse.Namespace) -> int:
             files = export.export_flow(build_dataset(cfg, args.split, args.frames), args.out, args.split)
         print(f"wrote {len(files)} files to {args.out}")
         return 0
+    if args.action == "generate":
+        import time
+
+        from ..data.lidar_files import generate_lidar
+
+        t0 = time.perf_counter()
+        s = generate_lidar(args.out, args.sensor, args.frames, args.seed, args.slices)
+        dt = time.perf_counter() - t0
+        print(f"wrote {s['frames']} {args.sensor} frames ({min(s['points']):,}-{max(s['points']):,} points each) as "
+              f"{s['files']} files to {args.out} in {dt:.1f} s ({s['frames'] / dt:.2f} frames/s)")
+        return 0
     if args.action == "flow":
         from ..engine.predict import backward_flow_synthia
 
