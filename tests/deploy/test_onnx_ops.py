@@ -177,7 +177,7 @@ def test_weighted_embedding_bag_sum_is_one_scatter_not_a_loop(last, tmp_path):
             torch.rand(30))
     s = _session(Bags(last), args, ["weight", "idx", "offsets", "w"], tmp_path)
     kinds = {n.op_type for n in onnx.load(str(tmp_path / "op.onnx")).graph.node}
-    assert "Loop" not in kinds and "SequenceInsert" not in kinds and "ScatterElements" in kinds
+    assert "Loop" not in kinds and "SequenceInsert" not in kinds and "ScatterND" in kinds
     for L, rows, starts in ((30, 40, [0, 4, 4, 11, 29]), (200, 7, [0, 0, 50, 51, 51, 199, 200]), (1, 3, [0])):
         weight, idx, w = torch.randn(rows, 5, generator=g), torch.randint(0, rows, (L,), generator=g), torch.rand(L, generator=g)
         offsets = torch.tensor(starts + ([L] if last and starts[-1] != L else []))  # empty bags, an empty last bag

@@ -13,7 +13,7 @@ stock ONNX Runtime gives the same sampled indices and the same distances bit for
   (``"nearest"``) or indices (``"first"``), padded as the kernels pad;
 * kNN: the dense block and ``TopK`` (ties by lower index, as the kernels);
 * the weighted gather-sum of feature propagation (``embedding_bag``, mode sum): one
-  ``Gather`` of the rows and one ``ScatterElements`` add into the bags (the exporter's own
+  ``Gather`` of the rows and one ``ScatterND`` add into the bags (the exporter's own
   translation loops over the bags one by one: 16,384 ``Loop`` steps with a
   ``SequenceInsert`` each at seg-m's last layer on 2 x 8,192 points).
 
@@ -205,7 +205,7 @@ def embedding_bag(weight, indices, offsets, scale_grad_by_freq: bool = False, mo
                   per_sample_weights=None, include_last_offset: bool = False, padding_idx=None):
     """``aten.embedding_bag.padding_idx`` in mode sum without a padding index, vectorised: each
     index's bag is the count of bag starts at or before it (a scatter of ones at the starts
-    and a cumulative sum), the weighted rows are added into their bags by one scatter. Other
+    and a cumulative sum), the weighted rows are added into their bags by one ``ScatterND``. Other
     modes go to the exporter's own translation. Returns the op's four outputs; the last three
     hold zeros of their shapes, as the exporter's (the network reads the first only)."""
     from onnxscript.function_libs.torch_lib.ops.core import aten_embedding_bag_padding_idx
@@ -224,9 +224,8 @@ def embedding_bag(weight, indices, offsets, scale_grad_by_freq: bool = False, mo
                                op.Expand(_ints(1), op.Sub(nb, _ints(1))), axis=0, reduction="add")
     bag = op.Slice(op.CumSum(marks, _scalar(0)), _ints(0), L)  # (L,) the bag of each index
     C = op.Shape(weight, start=1, end=2)
-    LC = op.Concat(L, C, axis=0)
-    out = op.ScatterElements(op.Expand(op.CastLike(op.Constant(value_float=0.0), weight), op.Concat(nb, C, axis=0)),
-                             op.Expand(op.Unsqueeze(bag, _ints(1)), LC), rows, axis=0, reduction="add")
+    out = op.ScatterND(op.Expand(op.CastLike(op.Constant(value_float=0.0), weight), op.Concat(nb, C, axis=0)),
+                       op.Unsqueeze(bag, _ints(1)), rows, reduction="add")  # row i of rows into bag[i]
     zeros = op.Expand(_ints(0), nb)
     return out, op.Expand(_ints(0), op.Constant(value_ints=[0])), zeros, zeros
 
