@@ -30,6 +30,10 @@ def planar_pose(x: float, y: float, z: float, yaw: float, speed: float, yaw_rate
     """(..., 4, 4) body-to-world poses at times ``t`` of a body starting at (x, y, z) with heading
     ``yaw`` that moves at ``speed`` m/s along its heading while turning at ``yaw_rate`` rad/s."""
     t = np.asarray(t, dtype=np.float64)
+    if t.size > 64:  # per-point times take few values (one per azimuth slice): compute each once
+        u, inv = np.unique(t, return_inverse=True)
+        if len(u) < t.size // 4:
+            return planar_pose(x, y, z, yaw, speed, yaw_rate, u)[inv.reshape(t.shape)]
     h = yaw + yaw_rate * t
     if abs(yaw_rate) < 1e-9:
         dx, dy = speed * t * np.cos(yaw), speed * t * np.sin(yaw)
