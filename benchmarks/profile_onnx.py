@@ -3,7 +3,7 @@ the network calls, exported alone at the size the network calls it with and time
 Runtime beside the op's own kernel; the rest of the graph is the whole minus those.
 
     python benchmarks/profile_onnx.py [--model meteornet_seg_m] [--frames 2] [--points 8192 16384]
-                                      [--repeats 5] [--grid-only]
+                                      [--repeats 5] [--grid-only] [--chunks-only]
 
 The calls are captured from one eager forward (a ``TorchDispatchMode`` that records every
 ``torch.ops.meteornet.*`` call with its arguments); each is wrapped in a module that makes only
@@ -18,6 +18,10 @@ centre (mean, max) against the dense block's N, on the benchmark scene and on a 
 HDL-64E street sweep (two frames subsampled to the same size; needs the ``lidar`` extra). A
 graph has static shapes per node, so its candidate block is padded to the largest count:
 per centre (max) or per cell (27 x the fullest cell).
+
+``--chunks-only``: does cutting a dense block into query chunks help ONNX Runtime (each chunk's
+block in cache)? The last propagation's 3-NN (16,384 queries x 2,048 points) as one graph that
+computes the block whole or in 4 .. 256 static query slices, each followed by its ``TopK``.
 """
 
 from __future__ import annotations
@@ -142,6 +146,49 @@ def grid_table(frames: int, sizes: list[int]) -> None:
         print(_grid_row(f"HDL-64E street sweeps {frames} x {n:,}", sub, 2048, 0.98))
 
 
+def _knn_graph(M: int, N: int, chunks: int, k: int = 3):
+    from onnx import TensorProto as TP
+    from onnx import helper as h
+
+    c = M // chunks
+    inits = [h.make_tensor("ax1", TP.INT64, [1], [1]), h.make_tensor("K", TP.INT64, [1], [k])]
+    nodes = [h.make_node("Split", ["p"], ["px", "py", "pz"], axis=2, num_outputs=3)]
+    nodes += [h.make_node("Transpose", [f"p{a}"], [f"pt{a}"], perm=[0, 2, 1]) for a in "xyz"]
+    outs = []
+    for i in range(chunks):
+        inits += [h.make_tensor(f"s{i}", TP.INT64, [1], [i * c]), h.make_tensor(f"e{i}", TP.INT64, [1], [(i + 1) * c])]
+        nodes += [h.make_node("Slice", ["q", f"s{i}", f"e{i}", "ax1"], [f"q{i}"]),
+                  h.make_node("Split", [f"q{i}"], [f"q{i}x", f"q{i}y", f"q{i}z"], axis=2, num_outputs=3)]
+        for a in "xyz":
+            nodes += [h.make_node("Sub", [f"pt{a}", f"q{i}{a}"], [f"d{i}{a}"]),
+                      h.make_node("Mul", [f"d{i}{a}", f"d{i}{a}"], [f"m{i}{a}"])]
+        nodes += [h.make_node("Add", [f"m{i}x", f"m{i}y"], [f"a{i}"]), h.make_node("Add", [f"a{i}", f"m{i}z"], [f"d{i}"]),
+                  h.make_node("TopK", [f"d{i}", "K"], [f"v{i}", f"i{i}"], axis=-1, largest=0, sorted=1)]
+        outs.append(f"i{i}")
+    nodes.append(h.make_node("Concat", outs, ["idx"], axis=1))
+    g = h.make_graph(nodes, "knn", [h.make_tensor_value_info("q", TP.FLOAT, [1, M, 3]),
+                                    h.make_tensor_value_info("p", TP.FLOAT, [1, N, 3])],
+                     [h.make_tensor_value_info("idx", TP.INT64, None)], inits)
+    return h.make_model(g, opset_imports=[h.make_opsetid("", 18)])
+
+
+def chunk_table(repeats: int, M: int = 16384, N: int = 2048) -> None:
+    import onnxruntime as ort
+
+    gen = torch.Generator().manual_seed(0)
+    feed = {"q": torch.rand(1, M, 3, generator=gen).numpy(), "p": torch.rand(1, N, 3, generator=gen).numpy()}
+    sessions = {c: ort.InferenceSession(_knn_graph(M, N, c).SerializeToString(), providers=["CPUExecutionProvider"])
+                for c in (1, 4, 16, 64, 256)}
+    ref = sessions[1].run(None, feed)[0]
+    same = {c: bool((s.run(None, feed)[0] == ref).all()) for c, s in sessions.items()}
+    med = _median({c: (lambda s=s: s.run(None, feed)) for c, s in sessions.items()}, repeats)
+    print(f"\n### A dense 3-NN block, {M:,} queries x {N:,} points, whole or in query chunks\n")
+    print("| chunks | ms | ns per pair | same indices |")
+    print("|---|---|---|---|")
+    for c, ms in med.items():
+        print(f"| {c} | {ms:.1f} | {ms * 1e6 / (M * N):.1f} | {'yes' if same[c] else 'NO'} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", default="meteornet_seg_m")
@@ -149,7 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--points", type=int, nargs="+", default=[8192, 16384])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--grid-only", action="store_true", help="only the grid table")
+    ap.add_argument("--chunks-only", action="store_true", help="only the dense block in query chunks")
     args = ap.parse_args(argv)
+    if args.chunks_only:
+        chunk_table(args.repeats)
+        return 0
     if args.grid_only:
         grid_table(args.frames, args.points)
         return 0
