@@ -66,3 +66,5 @@ def test_lidar_datasets_in_the_registry():
         LidarSequences("train", 1, 0, LidarSceneConfig(sensor="hdl65"))
     with pytest.raises(ValueError, match="lidar_flow needs num_frames >= 2"):
         LidarSequences("train", 1, 0, LidarSceneConfig(num_frames=1), task="flow")
+    with pytest.raises(ValueError, match="task must be 'seg' or 'flow'"):
+        make_lidar_sequence(0, LidarSceneConfig(num_frames=1, **SMALL), task="flow")

@@ -53,7 +53,7 @@ def generate_lidar(out: str | os.PathLike, sensor: str = "hdl64", frames: int = 
     scene = street(rng, StreetConfig(ego_speed=tuple(ego_speed)))
     period = 1.0 / sen.rate_hz
     things = np.array([c in THINGS for c in CLASSES])
-    sweeps, written = [], 0
+    window, counts, written = [], [], 0  # the last 4 frames' points and flow, for the multi-frame samples
     for f in range(frames):
         sw = sweep(scene, sen, f, slices=slices, rng=rng)
         scan = np.concatenate([sw["points"], sw["intensity"][:, None]], axis=1).astype(np.float32)
@@ -64,12 +64,14 @@ def generate_lidar(out: str | os.PathLike, sensor: str = "hdl64", frames: int = 
         atomic_savez(out / "flow" / f"{f:06d}.npz", flow=sw["flow"], flow_static_ego=sw["flow_static_ego"],
                      backward_flow=sw["backward_flow"])
         written += 3
-        sweeps.append((sw["points"].astype(np.float64), sw["flow"]))
-    for f0 in range(frames - 3):
-        pts = {f"points{k + 1}": sweeps[f0 + k][0] for k in range(4)}
-        flow = sweeps[f0][1].astype(np.float64)
-        atomic_savez(out / "kitti_meteornet" / f"{f0:06d}.npz", **pts, flow=flow, mask=np.ones(len(flow), bool))
-        written += 1
+        counts.append(len(scan))
+        window = [*window[-3:], (sw["points"].astype(np.float64), sw["flow"])]
+        if len(window) == 4:
+            f0 = f - 3
+            pts = {f"points{k + 1}": window[k][0] for k in range(4)}
+            flow = window[0][1].astype(np.float64)
+            atomic_savez(out / "kitti_meteornet" / f"{f0:06d}.npz", **pts, flow=flow, mask=np.ones(len(flow), bool))
+            written += 1
     poses = scene.sensor_pose(np.arange(frames) * period)
     atomic_write_text(out / "poses.txt", "".join(" ".join(f"{v:.9e}" for v in p[:3].reshape(-1)) + "\n" for p in poses))
     atomic_write_text(out / "times.txt", "".join(f"{f * period:.6f}\n" for f in range(frames)))
@@ -77,4 +79,4 @@ def generate_lidar(out: str | os.PathLike, sensor: str = "hdl64", frames: int = 
             "frames": frames, "slices": slices, "classes": list(CLASSES), "things": list(THINGS),
             "axes": "sensor: x forward, y left, z up (metres)", "ego_speed": scene.ego_speed}
     atomic_write_text(out / "meta.json", json.dumps(meta, indent=1) + "\n")
-    return {"frames": frames, "points": [len(p) for p, _ in sweeps], "files": written + 3, "out": str(out)}
+    return {"frames": frames, "points": counts, "files": written + 3, "out": str(out)}

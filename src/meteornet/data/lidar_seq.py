@@ -78,6 +78,9 @@ def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), t
 
     if cfg.ego_motion not in ("remove", "keep"):
         raise ValueError(f"data.params.ego_motion must be 'remove' or 'keep', got {cfg.ego_motion!r}")
+    if task not in ("seg", "flow") or (task == "flow" and cfg.num_frames < 2):
+        raise ValueError(f"task must be 'seg' or 'flow' (flow with num_frames >= 2), got {task!r} with "
+                         f"num_frames={cfg.num_frames}")
     rng = np.random.default_rng(seed)
     scene = street(rng, StreetConfig(ego_speed=tuple(cfg.ego_speed)))
     sen = sensor(cfg.sensor)
