@@ -56,25 +56,10 @@ class LidarSceneConfig:
     noise: bool = True
 
 
-def _apply(T: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """4x4 (or (n, 4, 4)) transforms applied to points (n, 3)."""
-    if T.ndim == 2:
-        return x @ T[:3, :3].T + T[:3, 3]
-    return np.einsum("nij,nj->ni", T[:, :3, :3], x) + T[:, :3, 3]
-
-
-def _inv(T: np.ndarray) -> np.ndarray:
-    out = np.zeros_like(T)
-    R = np.swapaxes(T[..., :3, :3], -1, -2)
-    out[..., :3, :3] = R
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", R, T[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
 def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), task: str = "seg") -> dict[str, torch.Tensor]:
     """One item of ``lidar_seg`` (``task="seg"``) or ``lidar_flow`` (``"flow"``) from ``seed``."""
     from .lidar_sim import StreetConfig, sensor, street, sweep
+    from .lidar_sim.scene import to_frame, transform
 
     if cfg.ego_motion not in ("remove", "keep"):
         raise ValueError(f"data.params.ego_motion must be 'remove' or 'keep', got {cfg.ego_motion!r}")
@@ -87,7 +72,7 @@ def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), t
     period = 1.0 / sen.rate_hz
     T, N = cfg.num_frames, cfg.num_points
     frame_pose = scene.sensor_pose(np.arange(T) * period)  # (T, 4, 4) at each frame's start
-    common = _inv(frame_pose[T - 1])
+    common = np.linalg.inv(frame_pose[T - 1])
     out = {k: [] for k in ("points", "features", "labels", "instance", "backward_flow")}
     for f in range(T):
         sw = sweep(scene, sen, f, slices=cfg.slices, rng=rng, noise=cfg.noise)
@@ -95,26 +80,24 @@ def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), t
         if len(near) == 0:
             raise ValueError(f"sweep {f} of scene seed {seed} has no return within max_range={cfg.max_range} m")
         pick = rng.choice(near, N, replace=len(near) < N)
-        t = sw["time"][pick]
-        own = _inv(scene.sensor_pose(t))  # world -> the sensor at each point's time
+        t, world = sw["time"][pick], sw["world"][pick]
         obs = sw["points"][pick].astype(np.float64)
-        clean = _apply(own, sw["world"][pick])
-        prev = _apply(_inv(scene.sensor_pose(t - period)), sw["world_prev"][pick])
+        clean = to_frame(scene.sensor_pose(t), world)  # the point without noise, in the sensor at its time
+        prev = clean + sw["backward_flow"][pick]  # its surface point a revolution earlier, in the sensor then
         if task == "seg" and cfg.ego_motion == "remove":
             to_c = common @ frame_pose[f]  # this frame's sensor (at its start) -> the newest frame's
             prev_c = common @ (frame_pose[f - 1] if f else scene.sensor_pose(-period))
-            obs, clean, prev = _apply(to_c, obs), _apply(to_c, clean), _apply(prev_c, prev)
+            obs, clean, prev = transform(to_c, obs), transform(to_c, clean), transform(prev_c, prev)
         out["points"].append(obs)
         out["features"].append(sw["intensity"][pick, None])
         out["labels"].append(sw["label"][pick])
         out["instance"].append(sw["instance"][pick])
         out["backward_flow"].append(prev - clean)
         if task == "flow" and f == T - 2:
-            nxt_pose = _inv(scene.sensor_pose(t + period))
-            target = _apply(nxt_pose, sw["world_next"][pick])
-            flow = {"flow": target - clean, "ego_flow": _apply(nxt_pose, sw["world"][pick]) - clean,
+            target = clean + sw["flow"][pick]
+            flow = {"flow": sw["flow"][pick], "ego_flow": to_frame(scene.sensor_pose(t + period), world) - clean,
                     "mask": np.hypot(target[:, 0], target[:, 1]) <= cfg.max_range,
-                    "moving": np.linalg.norm(sw["world_next"][pick] - sw["world"][pick], axis=1) > 1e-6}
+                    "moving": np.linalg.norm(sw["flow_static_ego"][pick], axis=1) > 1e-6}
     item = {"points": torch.from_numpy(np.stack(out["points"]).astype(np.float32)),
             "features": torch.from_numpy(np.stack(out["features"]).astype(np.float32))}
     if task == "seg":

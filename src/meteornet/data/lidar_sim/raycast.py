@@ -73,7 +73,7 @@ def _nearest(targets: list[Target], origins, dirs):
         tri, ray, loc, dist = tri[order], ray[order], loc[order], dist[order]
         first = np.r_[True, ray[1:] != ray[:-1]]
         tri, ray, loc, dist = tri[first], ray[first], loc[first], dist[first]
-    return tri, ray, loc, dist, base
+    return tri, ray, loc, dist
 
 
 @dataclass
@@ -129,7 +129,7 @@ def cast(target, sensor: Sensor, pose=None, *, albedo=None, rng: np.random.Gener
     local = sensor.directions()[:, cols]  # (R, C, 3)
     dirs = np.einsum("cij,rcj->rci", poses[:, :3, :3], local).reshape(-1, 3)
     origins = np.broadcast_to(poses[None, :, :3, 3], (R, C, 3)).reshape(-1, 3)
-    tri, ray, loc, true_range, _ = _nearest(targets, origins, dirs)
+    tri, ray, loc, true_range = _nearest(targets, origins, dirs)
     normals = np.concatenate([t.mesh.face_normals for t in targets])[tri]
     cos_inc = np.clip(np.abs(np.einsum("ij,ij->i", normals, dirs[ray])), 0.0, 1.0)
     a = alb[tri]

@@ -4,8 +4,8 @@ A scene is a list of :class:`Actor` s, each a mesh in its own body frame with a 
 instance id, an albedo and a planar motion (speed along its heading, yaw rate: constant, so
 a straight line or a circular arc), plus an ego vehicle that carries the sensor with the same
 kind of motion. :meth:`Scene.mesh_at` places every actor at time ``t``; the face-to-actor map
-gives each return its class and instance, :meth:`Scene.pose_at` the motion of the surface
-point it hit (so exact scene flow for every point, occluded or not).
+gives each return its class and instance, :meth:`Scene.move` the motion of the surface point
+it hit (so exact scene flow for every point, occluded or not).
 
 :func:`street` draws a street from a seed: a two-lane road along x with lane markings, raised
 sidewalks, fences, buildings with facade relief (recessed windows, balconies), poles, traffic
@@ -45,6 +45,20 @@ def planar_pose(x: float, y: float, z: float, yaw: float, speed: float, yaw_rate
     out[..., 2, 2] = out[..., 3, 3] = 1.0
     out[..., 0, 3], out[..., 1, 3], out[..., 2, 3] = x + dx, y + dy, z
     return out
+
+
+def transform(T: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """A 4x4 rigid transform, or one (n, 4, 4) per point, applied to points ``x`` (n, 3)."""
+    if T.ndim == 2:
+        return x @ T[:3, :3].T + T[:3, 3]
+    return np.einsum("nij,nj->ni", T[:, :3, :3], x) + T[:, :3, 3]
+
+
+def to_frame(poses: np.ndarray, world: np.ndarray) -> np.ndarray:
+    """World points (n, 3) in the frames of the rigid ``poses`` (frame-to-world; one 4x4 or (n, 4, 4))."""
+    if poses.ndim == 2:
+        return (world - poses[:3, 3]) @ poses[:3, :3]
+    return np.einsum("nji,nj->ni", poses[:, :3, :3], world - poses[:, :3, 3])
 
 
 @dataclass
@@ -91,24 +105,21 @@ class Scene:
         return p
 
     def mesh_at(self, t: float, which: str = "all"):
-        """``(trimesh.Trimesh, face_actor, albedo)`` of the scene at time ``t``: ``which`` actors,
-        "all", "static" or "moving" (faces in actor order; static actors come first)."""
+        """The ``trimesh.Trimesh`` of ``which`` actors ("all", "static" or "moving") at time ``t``
+        (faces in actor order; static actors come first), or None when there are none."""
         import trimesh
 
         chosen = {"all": self.actors, "static": [a for a in self.actors if not a.moving],
                   "moving": [a for a in self.actors if a.moving]}[which]
         if not chosen:
-            return None, np.zeros(0, np.int64), np.zeros(0)
+            return None
         verts, faces, base = [], [], 0
         for a in chosen:
             P = a.pose(t) if a.moving else a.pose(0.0)
             verts.append(a.vertices @ P[:3, :3].T + P[:3, 3])
             faces.append(a.faces + base)
             base += len(a.vertices)
-        mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
-        first = 0 if which != "moving" else len(self.actors) - len(chosen)
-        actor = np.repeat(np.arange(first, first + len(chosen)), [len(a.faces) for a in chosen])
-        return mesh, actor, np.concatenate([a.albedo for a in chosen])
+        return trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
 
     def targets_at(self, t: float) -> list:
         """Ray targets of the scene at ``t``: the static mesh (built once) and the moving one;
@@ -116,8 +127,8 @@ class Scene:
         from .raycast import Target
 
         if self._static_target is None and any(not a.moving for a in self.actors):
-            self._static_target = Target(self.mesh_at(0.0, "static")[0])
-        moving = self.mesh_at(t, "moving")[0]
+            self._static_target = Target(self.mesh_at(0.0, "static"))
+        moving = self.mesh_at(t, "moving")
         return [x for x in (self._static_target, None if moving is None else Target(moving)) if x is not None]
 
     def face_actor(self) -> np.ndarray:

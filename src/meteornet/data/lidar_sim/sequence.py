@@ -25,21 +25,15 @@ from __future__ import annotations
 import numpy as np
 
 from .raycast import cast
-from .scene import Scene
+from .scene import Scene, to_frame
 from .sensors import Sensor
-
-
-def _to_sensor(poses: np.ndarray, world: np.ndarray) -> np.ndarray:
-    """world (n, 3) into the frames of ``poses`` (n, 4, 4) sensor-to-world."""
-    return np.einsum("nji,nj->ni", poses[:, :3, :3], world - poses[:, :3, 3])
 
 
 def sweep(scene: Scene, sensor: Sensor, frame: int, *, slices: int = 16, rng: np.random.Generator | None = None,
           noise: bool = True, dropout: bool = True) -> dict[str, np.ndarray]:
     """One revolution: ``points (n, 3)`` float32, ``intensity``, ``ring``, ``label``, ``instance``,
-    ``time`` (s), ``flow``, ``flow_static_ego``, ``backward_flow`` (n, 3) float32 each, and the
-    surface point hit in the world at ``time`` and one revolution later and earlier:
-    ``world``, ``world_next``, ``world_prev`` (n, 3) float64."""
+    ``time`` (s), ``flow``, ``flow_static_ego``, ``backward_flow`` (n, 3) float32 each, and
+    ``world`` (n, 3) float64, the surface point hit, in the world at ``time``."""
     if slices < 1 or slices > sensor.columns:
         raise ValueError(f"slices must be 1 to the sensor's {sensor.columns} columns, got {slices}")
     rng = np.random.default_rng(frame) if rng is None else rng
@@ -60,15 +54,15 @@ def sweep(scene: Scene, sensor: Sensor, frame: int, *, slices: int = 16, rng: np
     world = np.concatenate([s.world for _, s in parts])
     actor = actor_of_face[face]
     here = scene.sensor_pose(t)
-    own = _to_sensor(here, world)
+    own = to_frame(here, world)
     nxt = scene.move(actor, world, t, t + period)
     prv = scene.move(actor, world, t, t - period)
     cat = lambda key: np.concatenate([getattr(s, key) for _, s in parts])  # noqa: E731
     return {
         "points": cat("points"), "intensity": cat("intensity"), "ring": cat("ring"),
         "label": labels[face], "instance": instances[face], "time": t,
-        "flow": (_to_sensor(scene.sensor_pose(t + period), nxt) - own).astype(np.float32),
-        "flow_static_ego": (_to_sensor(here, nxt) - own).astype(np.float32),
-        "backward_flow": (_to_sensor(scene.sensor_pose(t - period), prv) - own).astype(np.float32),
-        "world": world, "world_next": nxt, "world_prev": prv,
+        "flow": (to_frame(scene.sensor_pose(t + period), nxt) - own).astype(np.float32),
+        "flow_static_ego": (to_frame(here, nxt) - own).astype(np.float32),
+        "backward_flow": (to_frame(scene.sensor_pose(t - period), prv) - own).astype(np.float32),
+        "world": world,
     }
