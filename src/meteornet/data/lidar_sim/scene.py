@@ -8,7 +8,7 @@ gives each return its class and instance, :meth:`Scene.move` the motion of the s
 it hit (so exact scene flow for every point, occluded or not).
 
 :func:`street` draws a street from a seed: a two-lane road along x with lane markings, raised
-sidewalks, fences, buildings with facade relief (recessed windows, balconies), poles, traffic
+sidewalks, fences, buildings with facade relief (cornices, pilasters, balconies) and dark windows, poles, traffic
 signs and lights, trees, parked and moving cars, cyclists, standing and walking pedestrians,
 in the class set of SYNTHIA (:data:`CLASSES`), sizes and speeds of real ones.
 """
