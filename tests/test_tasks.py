@@ -82,6 +82,25 @@ def test_flow_meter_matches_the_metric_on_all_points():
     assert m.compute() == scene_flow_metrics(torch.cat(preds), torch.cat(gts))
 
 
+def test_flow_meter_scores_moving_points_apart_where_the_data_mark_them():
+    torch.manual_seed(2)
+    m = SceneFlow().meter()
+    err_moving, err_static, acc = [], [], []
+    for _ in range(3):
+        p, g = torch.randn(2, 40, 3), torch.randn(2, 40, 3)
+        k, mov = torch.rand(2, 40) > 0.2, torch.rand(2, 40) > 0.6
+        m.update(p, {"flow": g, "mask": k, "moving": mov})
+        e, n = (p - g).norm(dim=-1).double(), g.norm(dim=-1).double()
+        err_moving.append(e[k & mov]), err_static.append(e[k & ~mov])
+        acc.append(((e < 0.1) | (e < 0.1 * n))[k & mov])
+    out = m.compute()
+    em, es = torch.cat(err_moving), torch.cat(err_static)
+    assert out["count_moving"] == em.numel() and out["count"] == em.numel() + es.numel()
+    assert out["epe_moving"] == pytest.approx(float(em.mean())) and out["epe_static"] == pytest.approx(float(es.mean()))
+    assert out["acc_relaxed_moving"] == pytest.approx(float(torch.cat(acc).double().mean()))
+    assert out["epe"] == pytest.approx(float(torch.cat([em, es]).mean()))
+
+
 def test_classification_sequence_accuracy_sums_clip_softmax():
     task = Classification()
     m = task.meter()

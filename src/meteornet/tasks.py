@@ -220,16 +220,29 @@ class SceneFlow(Task):
 
 
 class _FlowMeter(Meter):
+    """Metrics over the valid points; where the batches mark points of moving objects
+    (``moving``, e.g. ``lidar_flow``), also ``epe_moving``, ``acc_strict_moving``,
+    ``acc_relaxed_moving``, ``count_moving`` over those and ``epe_static`` over the others."""
+
     def __init__(self):
-        self.pred, self.gt = [], []
+        self.pred, self.gt, self.moving = [], [], []
 
     def update(self, out, batch):
         m = batch["mask"].bool()
         self.pred.append(out.detach()[m].double().cpu())
         self.gt.append(batch["flow"][m].double().cpu())
+        if "moving" in batch:
+            self.moving.append(batch["moving"].bool()[m].cpu())
 
     def compute(self):
-        return scene_flow_metrics(torch.cat(self.pred), torch.cat(self.gt))
+        pred, gt = torch.cat(self.pred), torch.cat(self.gt)
+        out = scene_flow_metrics(pred, gt)
+        if self.moving and len(self.moving) == len(self.pred):
+            mov = torch.cat(self.moving)
+            on = scene_flow_metrics(pred, gt, mov)
+            out.update(epe_moving=on["epe"], acc_strict_moving=on["acc_strict"], acc_relaxed_moving=on["acc_relaxed"],
+                       count_moving=on["count"], epe_static=scene_flow_metrics(pred, gt, ~mov)["epe"])
+        return out
 
 
 def build_task(rc: "RunConfig") -> Task:

@@ -42,13 +42,17 @@ def test_lidar_seg_items_are_deterministic_and_static_things_stand_still():
 
 def test_lidar_flow_items_separate_ego_motion_from_object_motion():
     it = make_lidar_sequence(5, LidarSceneConfig(num_frames=3, **SMALL), task="flow")
-    assert it.keys() == {"points", "features", "flow", "mask", "ego_flow", "moving"}
+    assert it.keys() == {"points", "features", "flow", "mask", "ego_flow", "moving", "backward_flow"}
     assert it["flow"].shape == (1024, 3) and it["mask"].dtype == torch.bool and it["moving"].dtype == torch.bool
     own = it["flow"] - it["ego_flow"]
     static = ~it["moving"]
     assert static.any() and own[static].abs().max() < 1e-4  # static: exactly the ego motion's flow
     speed = street(np.random.default_rng(5)).ego_speed
     np.testing.assert_allclose(it["ego_flow"][static, 0].numpy(), -speed * 0.1, atol=1e-3)
+    # chained grouping's backward flow, into the previous frame's own coordinates: the reverse of
+    # the target's convention, so a static point of the reference frame moves back by +v dt
+    assert it["backward_flow"].shape == (3, 1024, 3)
+    np.testing.assert_allclose(it["backward_flow"][1][static, 0].numpy(), speed * 0.1, atol=1e-3)
     if it["moving"].any():  # pedestrians 0.9-1.7 m/s, cyclists 3-7, cars up to 17: 0.09 to 1.7 m per revolution
         step = own[it["moving"]].norm(dim=-1)
         assert step.min() > 0.05 and step.max() < 1.8

@@ -32,6 +32,20 @@ def test_last_frames_keep_the_same_reference_frame():
         build_dataset(cfg, "train", 5)
 
 
+def test_runs_of_fewer_frames_share_the_disk_cache_of_the_whole_sequences(tmp_path):
+    cfg = {"name": "synthetic_flow", "train_size": 2, "params": {"num_frames": 4, "num_points": 64}, "cache": str(tmp_path)}
+    four = build_dataset(cfg, "train", 4)
+    first = four[1]
+    (folder,) = list(tmp_path.iterdir())
+    assert sorted(f.name for f in folder.glob("*.npz")) == ["0000001.npz"]
+    two = build_dataset(cfg, "train", 2)
+    assert list(tmp_path.iterdir()) == [folder]  # the same folder: nothing generated again
+    item = two[1]
+    assert torch.equal(item["points"], first["points"][2:]) and torch.equal(item["flow"], first["flow"])
+    assert sorted(f.name for f in folder.glob("*.npz")) == ["0000001.npz"]
+    assert torch.equal(build_dataset({**cfg, "cache": "memory"}, "train", 3)[1]["points"], first["points"][1:])
+
+
 def test_clips_cover_every_window():
     seqs = [{"points": torch.arange(6 * 2 * 3).float().view(6, 2, 3) + 100 * s, "label": torch.tensor(s),
              "sequence_id": torch.tensor(s)} for s in range(3)]

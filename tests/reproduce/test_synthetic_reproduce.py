@@ -71,3 +71,52 @@ def test_repeated_seed_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["reproduce", "synthetic", "--task", "flow", "--seeds", "1", "1", "--out", str(tmp_path)])
     assert e.value.code == 2 and "repeats a seed: 1 1" in capsys.readouterr().err
+
+
+LIDAR_TINY = ["data.train_size=2", "data.val_size=1", "data.test_size=2", "data.params.num_points=128",
+              "data.params.sensor=vlp16", "model.npoints=[64,16,8,4]", "train.epochs=1", "train.batch_size=2",
+              "train.threads=1"]
+
+
+def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tmp_path, capsys):
+    pytest.importorskip("trimesh")
+    out = tmp_path / "lidar"
+    argv = ["reproduce", "synthetic", "--data", "lidar", "--task", "flow", "--jobs", "2", "--out", str(out), *LIDAR_TINY,
+            "--runs", "zero_flow", "ego_flow", "meteornet_chained_3f"]
+    assert main(argv) == 0
+    assert "5 items of 4 frames ready in" in capsys.readouterr().out
+    quick = out / "quick"
+    cache = quick / "data-cache"
+    files = sorted(p.name for p in cache.rglob("*.npz"))
+    assert len(files) == 5  # 2 + 1 + 2 items, made once, shared by every run
+    ego = json.loads((quick / "flow" / "ego_flow" / "results.json").read_text())["metrics"]
+    zero = json.loads((quick / "flow" / "zero_flow" / "results.json").read_text())["metrics"]
+    # the ego-motion baseline is exact on static points and errs on moving ones by their own motion
+    assert ego["epe_static"] < 1e-4 and ego["count_moving"] >= 0
+    cfg = resolve_config(preset="lidar-flow-quick", overrides=[*LIDAR_TINY, "num_frames=2", f"data.cache={cache}"])
+    ds = build_dataset(cfg["data"], "test", 2)
+    own = torch.cat([(s["flow"] - s["ego_flow"])[s["mask"]].double().norm(dim=-1) for s in (ds[i] for i in range(len(ds)))])
+    assert ego["epe"] == pytest.approx(own.mean().item(), rel=1e-6, abs=1e-7)
+    assert zero["epe"] > ego["epe"]  # the ego moves 5-15 m/s: zero flow is far worse
+    table = (quick / "flow_table.md").read_text()
+    assert "EPE moving m" in table and "--data lidar" in table
+    assert [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| ") and "_" in line.split(" | ")[0]] \
+        == ["| zero_flow", "| ego_flow", "| meteornet_chained_3f"]
+    # a second call (another run) reads the cache: nothing generated again
+    assert main([*argv[:-3], "flownet3d_2f"]) == 0
+    assert sorted(p.name for p in cache.rglob("*.npz")) == files
+    with pytest.raises(SystemExit):
+        main(["reproduce", "synthetic", "--data", "lidar", "--task", "action", "--out", str(out)])
+    assert "no action sequences" in capsys.readouterr().err
+
+
+def test_lidar_seg_grid_names_the_lidar_classes(tmp_path):
+    pytest.importorskip("trimesh")
+    from meteornet.data.lidar_seq import CLASSES
+
+    out = tmp_path / "lidar"
+    assert main(["reproduce", "synthetic", "--data", "lidar", "--task", "seg", "--jobs", "1", "--out", str(out),
+                 *LIDAR_TINY, "data.params.num_frames=2", "--runs", "meteornet_chained_2f"]) == 0
+    table = (out / "quick" / "seg_table.md").read_text()
+    assert "| run | frames | params | mIoU % | mAcc % | " + " | ".join(CLASSES) + " |" in table
+    assert "| meteornet_chained_2f | 2 |" in table and "--data lidar" in table

@@ -22,7 +22,8 @@ kept: the scene-flow presets' and KITTI's convention), ``features``, ``flow (N, 
 reference frame ``T-2``'s points to where their surface points are one revolution later, in
 the sensor coordinates then; ``mask (N,)`` False where that position leaves ``max_range``;
 ``ego_flow (N, 3)`` the flow the ego motion alone would give (a static world);
-``moving (N,)`` True on points of moving objects.
+``moving (N,)`` True on points of moving objects; ``backward_flow (T, N, 3)`` as in
+``lidar_seg``, each frame's into the previous frame's own coordinates (chained-flow grouping).
 """
 
 from __future__ import annotations
@@ -105,7 +106,8 @@ def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), t
                     instance=torch.from_numpy(np.stack(out["instance"]).astype(np.int64)),
                     backward_flow=torch.from_numpy(np.stack(out["backward_flow"]).astype(np.float32)))
     else:
-        item.update(flow=torch.from_numpy(flow["flow"].astype(np.float32)), mask=torch.from_numpy(flow["mask"]),
+        item.update(backward_flow=torch.from_numpy(np.stack(out["backward_flow"]).astype(np.float32)),
+                    flow=torch.from_numpy(flow["flow"].astype(np.float32)), mask=torch.from_numpy(flow["mask"]),
                     ego_flow=torch.from_numpy(flow["ego_flow"].astype(np.float32)), moving=torch.from_numpy(flow["moving"]))
     return item
 

@@ -145,6 +145,11 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
     cache = cfg.cache
     if isinstance(ds, Clips) or not hasattr(ds, "describe") or cache in (None, "none") or cfg.root:
         return ds
-    if cache == "memory":
-        return MemoryCache(ds)
-    return DiskCache(ds, cache)
+    # the cache holds the generated sequences whole, so that runs of fewer frames
+    # (LastFrames of the same sequences) share it instead of generating them again
+    last = ds.num_frames if isinstance(ds, LastFrames) else None
+    inner = ds.dataset if last is not None else ds
+    if not hasattr(inner, "describe"):
+        inner, last = ds, None
+    cached = MemoryCache(inner) if cache == "memory" else DiskCache(inner, cache)
+    return cached if last is None else LastFrames(cached, last)

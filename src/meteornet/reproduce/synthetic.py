@@ -13,6 +13,12 @@ seed and schedule and is evaluated on the test split with its best-validation ch
 * flow: zero flow, FlowNet3D (2 frames), MeteorNet-flow at 3 / 4 frames with direct and
   with chained-flow grouping, EPE / accuracy / outliers on the reference frame.
 
+With ``--data lidar`` the seg and flow grids run on the ray-cast LiDAR streets instead
+(``lidar-seg`` / ``lidar-flow`` presets, ``-quick`` variants; docs/lidar_sim.md), the flow
+grid adds the ego-motion-only baseline (``ego_flow``: the flow of a static world under the
+true ego motion) and its table the EPE and accuracy on points of moving objects; the
+generated items are made once, in ``--jobs`` processes, into ``OUT/data-cache``.
+
 The generated sequences have the preset's ``data.params.num_frames`` frames and a run of T
 frames sees their last T, so all runs of a task are scored on the same frames. Runs are
 kept in ``OUT/<task>/<run>/``: a finished run is read back, an interrupted one resumed.
@@ -28,6 +34,7 @@ import argparse
 import csv
 import io
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -36,7 +43,7 @@ import torch
 from torch import nn
 
 from ..config import RunConfig, as_run_config, resolve_config
-from ..data.registry import build_dataset
+from ..data.registry import build_dataset, class_names
 from ..engine.build import make_loader
 from ..engine.evaluate import evaluate
 from ..engine.trainer import fit, plain
@@ -69,6 +76,16 @@ GRIDS: dict[str, list[tuple[str, list[str]]]] = {
     ],
 }
 PRESET = {"action": "action-synthetic", "seg": "seg-synthetic", "flow": "flow-synthetic"}
+LIDAR_PRESET = {"seg": "lidar-seg", "flow": "lidar-flow"}
+BASELINES = ("zero_flow", "ego_flow")  # evaluated, never trained: one row whatever the seeds
+
+
+def grid(task: str, data: str = "synthetic") -> list[tuple[str, list[str]]]:
+    """The runs of ``task``'s table on ``data`` (synthetic | lidar)."""
+    runs = list(GRIDS[task])
+    if data == "lidar" and task == "flow":
+        runs.insert(1, ("ego_flow", ["num_frames=2"]))
+    return runs
 
 
 class ZeroFlow(nn.Module):
@@ -85,6 +102,19 @@ def zero_flow_metrics(cfg: RunConfig | dict) -> dict:
     return plain(evaluate(ZeroFlow(), build_task(rc), make_loader(ds, 8), torch.device("cpu")))
 
 
+def ego_flow_metrics(cfg: RunConfig | dict) -> dict:
+    """The ego-motion-only baseline's metrics: every point predicted to move as a static world
+    would under the true ego motion (the item's ``ego_flow``)."""
+    rc = as_run_config(cfg)
+    ds = build_dataset(rc.data, rc.eval.split, rc.num_frames)
+    meter = build_task(rc).meter()
+    for batch in make_loader(ds, 8):
+        if "ego_flow" not in batch:
+            raise ValueError(f"the ego-flow baseline needs the items' ego_flow, which {rc.data.name} does not provide")
+        meter.update(batch["ego_flow"], batch)
+    return plain(meter.compute())
+
+
 def _finished(folder: Path) -> dict | None:
     """The results of a finished run of the grid (its ``results.json``), or None."""
     done = folder / "results.json"
@@ -97,10 +127,11 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
     done = _finished(folder)
     if done is not None:
         return done
-    if label == "zero_flow":
+    if label in BASELINES:
         rc = as_run_config(cfg)
+        metrics = zero_flow_metrics(rc) if label == "zero_flow" else ego_flow_metrics(rc)
         res = {"run": str(folder), "parameters": 0, "train_seconds": 0.0, "seconds_per_epoch": 0.0, "epochs_done": 0,
-               "split": rc.eval.split, "metrics": zero_flow_metrics(rc)}
+               "split": rc.eval.split, "metrics": metrics}
         atomic_write_text(folder / "results.json", json.dumps(res, indent=2))
         return res
     return fit(cfg, resume=(folder / "last.pt").exists())
@@ -112,6 +143,9 @@ SUMMARY = {"action": [("clip acc %", "clip_acc", True), ("sequence acc %", "seq_
                     ("Acc(0.1/10%) %", "acc_relaxed", True), ("outliers >0.3 m %", "outlier@0.3", True)]}
 
 
+MOVING = [("EPE moving m", "epe_moving", False), ("Acc(0.1/10%) moving %", "acc_relaxed_moving", True)]
+
+
 def _seed_summary(task: str, rows: list[tuple[str, dict]]) -> str:
     """Mean +- sample standard deviation over the seeds of each run with more than one."""
     groups: dict[str, list[dict]] = {}
@@ -121,7 +155,7 @@ def _seed_summary(task: str, rows: list[tuple[str, dict]]) -> str:
     groups = {k: v for k, v in groups.items() if len(v) > 1}
     if not groups:
         return ""
-    cols = SUMMARY[task]
+    cols = SUMMARY[task] + (MOVING if all("epe_moving" in r["metrics"] for v in groups.values() for r in v) else [])
     out = io.StringIO()
     out.write("\nMean +- sample standard deviation over seeds:\n\n")
     out.write("| run | seeds | " + " | ".join(c[0] for c in cols) + " | median train s |\n")
@@ -156,9 +190,9 @@ def _fmt(v, pct: bool = False) -> str:
     return f"{100 * v:.1f}" if pct else f"{v:.3f}"
 
 
-def _table(task: str, rows: list[tuple[str, dict]], preset: str) -> str:
+def _table(task: str, rows: list[tuple[str, dict]], preset: str, classes: list[str] | None = None, command: str = "") -> str:
     out = io.StringIO()
-    out.write(f"Test split of `{preset}` (commands: `meteornet reproduce synthetic --task {task}`).\n\n")
+    out.write(f"Test split of `{preset}` (commands: `meteornet reproduce synthetic --task {task}{command}`).\n\n")
     if task == "action":
         out.write("| run | frames | params | clip acc % | sequence acc % | train s | median s / epoch |\n|---|---|---|---|---|---|---|\n")
         for label, r in rows:
@@ -166,8 +200,7 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str) -> str:
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['clip_acc'], True)} | {_fmt(m['seq_acc'], True)} | "
                       f"{r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     elif task == "seg":
-        from ..data.synthetic_seg import CLASSES
-
+        CLASSES = list(classes or [])
         out.write("| run | frames | params | mIoU % | mAcc % | " + " | ".join(CLASSES) + " | train s | median s / epoch |\n")
         out.write("|---" * (7 + len(CLASSES)) + "|\n")
         for label, r in rows:
@@ -176,13 +209,17 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str) -> str:
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['miou'], True)} | {_fmt(m['macc'], True)} | "
                       f"{ious} | {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     else:
+        moving = bool(rows) and all("epe_moving" in r["metrics"] for _, r in rows)
+        extra = " EPE moving m | Acc(0.1/10%) moving % | EPE static m |" if moving else ""
         out.write("| run | frames | params | EPE m | EPE std | Acc(0.05/5%) % | Acc(0.1/10%) % | outliers >0.3 m % | "
-                  "outliers >1 m % | train s | median s / epoch |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+                  f"outliers >1 m % |{extra} train s | median s / epoch |\n" + "|---" * (11 + 3 * moving) + "|\n")
         for label, r in rows:
             m = r["metrics"]
+            mv = (f" {_fmt(m['epe_moving'])} | {_fmt(m['acc_relaxed_moving'], True)} | {_fmt(m['epe_static'])} |"
+                  if moving else "")
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['epe'])} | {_fmt(m['epe_std'])} | "
                       f"{_fmt(m['acc_strict'], True)} | {_fmt(m['acc_relaxed'], True)} | {_fmt(m['outlier@0.3'], True)} | "
-                      f"{_fmt(m['outlier_1m'], True)} | {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
+                      f"{_fmt(m['outlier_1m'], True)} |{mv} {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     return out.getvalue()
 
 
@@ -203,6 +240,21 @@ def results_csv(rows: list[tuple[str, dict]]) -> str:
     return buf.getvalue()
 
 
+def _prefilled(preset: str, out: Path, overrides: list[str], jobs: int) -> list[str]:
+    """The overrides with the data cache in ``out/data-cache`` (unless they name one), after
+    generating every item of the preset's data there in ``jobs`` processes."""
+    from .prefill import prefill
+
+    if not any(o.startswith("data.cache=") for o in overrides):
+        overrides = [*overrides, f"data.cache={out / 'data-cache'}"]
+    rc = as_run_config(resolve_config(preset=preset, overrides=overrides))
+    total = int(rc.data.params.get("num_frames", rc.num_frames))
+    n, secs = prefill(rc.data, total, jobs)
+    print(f"== {rc.data.name}: {n} items of {total} frames ready in {rc.data.cache} ({secs:.0f} s, {jobs} processes)",
+          flush=True)
+    return overrides
+
+
 def _frames(label: str) -> str:
     label = label.rsplit("_seed", 1)[0]
     return label.rsplit("_", 1)[-1].rstrip("f") if label[-1] == "f" else "-"
@@ -219,25 +271,36 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, metavar="K",
                     help="train every run once per training seed K (folders <run>_seed<K>); the table adds the "
                     "mean and standard deviation over the seeds. Default: the preset's seed, folder <run>")
-    ap.add_argument("--out", default="runs/synthetic", help="output folder (default: runs/synthetic)")
+    ap.add_argument("--data", choices=("synthetic", "lidar"), default="synthetic",
+                    help="synthetic: the embedded generators (default); lidar: the ray-cast LiDAR streets (seg, flow)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="--data lidar: processes that generate the items before the runs (default: the CPU count)")
+    ap.add_argument("--out", help="output folder (default: runs/synthetic, or runs/lidar with --data lidar)")
     ap.add_argument("overrides", nargs="*", help="dotted overrides applied to every run, e.g. train.epochs=2")
     args = ap.parse_intermixed_args(argv)
     if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
         ap.error(f"--seeds repeats a seed: {' '.join(map(str, args.seeds))}")
-    out = Path(args.out) / ("full" if args.full else "quick")
-    tasks = list(GRIDS) if args.task == "all" else [args.task]
+    if args.data == "lidar" and args.task == "action":
+        ap.error("--data lidar has the seg and flow grids (no action sequences)")
+    if args.jobs < 1:
+        ap.error(f"--jobs must be >= 1, got {args.jobs}")
+    out = Path(args.out or f"runs/{args.data}") / ("full" if args.full else "quick")
+    tasks = ([t for t in GRIDS if args.data == "synthetic" or t in LIDAR_PRESET] if args.task == "all" else [args.task])
     if args.runs:
-        known = {label for t in tasks for label, _ in GRIDS[t]}
+        known = {label for t in tasks for label, _ in grid(t, args.data)}
         unknown = [r for r in args.runs if r not in known]
         if unknown:
             ap.error(f"unknown run(s) {', '.join(unknown)} for --task {args.task}; the runs are: {', '.join(sorted(known))}")
     for task in tasks:
-        preset = PRESET[task] + ("" if args.full else "-quick")
+        preset = (PRESET if args.data == "synthetic" else LIDAR_PRESET)[task] + ("" if args.full else "-quick")
+        extra = list(args.overrides)
+        if args.data == "lidar":
+            extra = _prefilled(preset, out, extra, args.jobs)
         rows = []
         t0 = time.perf_counter()
-        for label, overrides in GRIDS[task]:
-            # zero flow does not train: one row whatever the seeds
-            seeded = [(label, [])] if args.seeds is None or label == "zero_flow" else \
+        for label, overrides in grid(task, args.data):
+            # the baselines do not train: one row whatever the seeds
+            seeded = [(label, [])] if args.seeds is None or label in BASELINES else \
                 [(f"{label}_seed{k}", [f"seed={k}"]) for k in args.seeds]
             if args.runs and label not in args.runs:
                 # not asked for: its finished results (if any) still go in the table, so a
@@ -249,8 +312,11 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             for name, seed_override in seeded:
                 print(f"== {task}: {name}", flush=True)
-                rows.append((name, _run(task, name, [*overrides, *seed_override], preset, out, args.overrides)))
-        table = _table(task, rows, preset) + _seed_summary(task, rows)
+                rows.append((name, _run(task, name, [*overrides, *seed_override], preset, out, extra)))
+        rc = as_run_config(resolve_config(preset=preset, overrides=extra))
+        command = "" if args.data == "synthetic" else " --data lidar" + (" --full" if args.full else "")
+        table = _table(task, rows, preset, class_names(rc.data.name) if task == "seg" else None, command) \
+            + _seed_summary(task, rows)
         atomic_write_text(out / f"{task}_table.md", table)
         atomic_write_text(out / f"{task}_results.csv", results_csv(rows))
         print(f"\n{table}\n({time.perf_counter() - t0:.0f} s for the {task} grid; written to {out})", flush=True)
