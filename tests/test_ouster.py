@@ -57,3 +57,13 @@ def test_predict_stream_on_the_osf(tmp_path, capsys):
     assert "8 windows" in cap.out and cap.err.count("dropped 102,484 invalid points") == 1
     with np.load(tmp_path / "o.npz") as z:
         assert z["labels_9"].shape == z["points_9"].shape[:1] and str(z["time_source"]) == "recording"
+
+
+def test_the_decoded_scan_of_the_realism_comparison_equals_the_pcap():
+    with pytest.warns(UserWarning, match="dropped 23,425 invalid points"):
+        (scan,) = list(open_source(PCAP))
+    with np.load(REAL / "ouster_os1_128_pcap" / "first_scan_decoded.npz") as z:
+        xyz, refl = z["xyz_0"].astype(np.float32), z["reflectivity_0"]
+    assert xyz.shape == scan.points.shape
+    np.testing.assert_allclose(xyz, scan.points, rtol=2.0**-11, atol=1e-3)  # float16: 11 bits of mantissa
+    np.testing.assert_array_equal(refl.astype(np.float32), scan.intensity)
