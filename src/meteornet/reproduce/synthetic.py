@@ -200,9 +200,9 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str, classes: list[s
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['clip_acc'], True)} | {_fmt(m['seq_acc'], True)} | "
                       f"{r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     elif task == "seg":
-        CLASSES = list(classes or [])
-        out.write("| run | frames | params | mIoU % | mAcc % | " + " | ".join(CLASSES) + " | train s | median s / epoch |\n")
-        out.write("|---" * (7 + len(CLASSES)) + "|\n")
+        names = list(classes or [])
+        out.write("| run | frames | params | mIoU % | mAcc % | " + " | ".join(names) + " | train s | median s / epoch |\n")
+        out.write("|---" * (7 + len(names)) + "|\n")
         for label, r in rows:
             m = r["metrics"]
             ious = " | ".join(_fmt(v, True) for v in m["iou"])
