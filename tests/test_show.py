@@ -78,3 +78,38 @@ def test_the_show_command_draws_a_trained_run(tmp_path, capsys):
     assert main(["show", "--checkpoint", ckpt, "--output", str(tmp_path / "r.png"), "--count", "4"]) == 1
     assert "a .png holds one sample; write a .gif or .rrd for --count 4" in capsys.readouterr().err
     assert not (tmp_path / "r.png").exists()
+
+
+def test_clouds_side_by_side_and_the_show_command_without_a_checkpoint(tmp_path, capsys):
+    from PIL import Image
+
+    from meteornet.cli import main
+    from meteornet.show import write_clouds
+
+    g = np.random.default_rng(1)
+    a, b = g.normal(0, 20, (3000, 3)), g.normal(0, 5, (500, 3))
+    write_clouds([("a", a), ("b", b)], tmp_path / "c.png", extent=30, panel=(300, 200))
+    assert Image.open(tmp_path / "c.png").size == (600, 200)
+    with pytest.raises(ValueError, match="points must have shape"):
+        write_clouds([("a", a[:, :2])], tmp_path / "d.png")
+    with pytest.raises(ValueError, match="writes a .png"):
+        write_clouds([("a", a)], tmp_path / "d.gif")
+    assert not (tmp_path / "d.png").exists() and not (tmp_path / "d.gif").exists()
+    # recordings side by side: two folders of KITTI-style frames
+    for name, pts in (("one", a), ("two", b)):
+        (tmp_path / name).mkdir()
+        for k in range(2):
+            np.hstack([pts + k, np.zeros((len(pts), 1))]).astype(np.float32).tofile(tmp_path / name / f"{k:06d}.bin")
+    out = tmp_path / "s.png"
+    assert main(["show", "--input", str(tmp_path / "one"), "--input", str(tmp_path / "two"), "--index", "1",
+                 "--extent", "40", "--output", str(out)]) == 0
+    assert "frame 1 of" in capsys.readouterr().out and Image.open(out).size == (1120, 560)
+    assert main(["show", "--input", str(tmp_path / "one"), "--index", "2", "--output", str(tmp_path / "t.png")]) == 1
+    assert f"--index 2: {tmp_path / 'one'} has fewer frames" in capsys.readouterr().err
+    assert main(["show", "--output", str(tmp_path / "t.png")]) == 1
+    assert "show needs --checkpoint (a run's predictions) or --input" in capsys.readouterr().err
+    assert main(["show", "--input", str(tmp_path / "one"), "--output", str(tmp_path / "t.gif")]) == 1
+    assert "--output" in capsys.readouterr().err
+    assert main(["show", "--input", str(tmp_path / "one"), "--extent", "0", "--output", str(tmp_path / "t.png")]) == 1
+    assert "--extent must be > 0 metres, got 0.0" in capsys.readouterr().err
+    assert not (tmp_path / "t.png").exists() and not (tmp_path / "t.gif").exists()

@@ -206,3 +206,42 @@ def sequence_from_run(checkpoint: str | os.PathLike, *, split: str = "test", ind
             raise ValueError(f"{checkpoint}: show draws segmentation and scene-flow runs; this one is {run.task.name}")
     names = class_names(run.rc.data.name) if run.task.name == "seg" else None
     return frames, None if names is None else list(names)
+
+
+def write_clouds(clouds: list[tuple[str, np.ndarray]], path: str | os.PathLike, *, extent: float | None = None,
+                 panel: tuple[int, int] = (560, 560)) -> Path:
+    """A ``.png`` of point clouds side by side from above (x right, y up), each ``(title,
+    points (N, 3))`` coloured by height (its own 2nd-98th percentile), within ``extent`` metres
+    of the origin in x and y (default: all points)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not clouds:
+        raise ValueError("no clouds to draw")
+    path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"{path}: write_clouds writes a .png")
+    _check([{"points": np.asarray(p)} for _, p in clouds])
+    fig = plt.figure(figsize=(panel[0] * len(clouds) / 100, panel[1] / 100), dpi=100)
+    for j, (title, p) in enumerate(clouds):
+        p = np.asarray(p, dtype=np.float64)
+        if extent is not None:
+            p = p[(np.abs(p[:, 0]) <= extent) & (np.abs(p[:, 1]) <= extent)]
+        ax = fig.add_subplot(1, len(clouds), j + 1)
+        lo, hi = np.percentile(p[:, 2], [2, 98]) if len(p) else (0.0, 1.0)
+        order = np.argsort(p[:, 2])  # higher points drawn last
+        ax.scatter(p[order, 0], p[order, 1], c=np.clip(p[order, 2], lo, hi), cmap="viridis", s=0.3, linewidths=0)
+        if extent is not None:
+            ax.set_xlim(-extent, extent), ax.set_ylim(-extent, extent)
+        ax.set_aspect("equal")
+        ax.set_title(f"{title}: {len(p):,} points", fontsize=9)
+        ax.tick_params(labelsize=6)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    fig.savefig(tmp, format="png")
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path

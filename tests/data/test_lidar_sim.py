@@ -69,7 +69,7 @@ def test_the_real_sensor_tables():
     vlp = sensor("vlp16")
     assert vlp.elevations_deg == tuple(float(v) for v in range(15, -16, -2))
     assert sensor("os128").rings == 128
-    with pytest.raises(ValueError, match="unknown LiDAR sensor 'hdl32'; known: hdl64, vlp16, os128"):
+    with pytest.raises(ValueError, match="unknown LiDAR sensor 'hdl32'; known: hdl64, vlp16, os128, av2"):
         sensor("hdl32")
     with pytest.raises(ValueError, match="must fall strictly"):
         Sensor("bad", (0.0, 1.0), columns=10)

@@ -53,12 +53,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "origin (a sensor's 'no return'), which are otherwise dropped and counted")
     p.add_argument("--normalize-intensity", action="store_true", help="--stream: intensity divided by the sensor's range "
                    "(e.g. 255), to 0..1 as KITTI's reflectance")
-    w = sub.add_parser("show", help="pictures of a run's predictions on its data: a Rerun recording (.rrd) or PNG / GIF")
-    w.add_argument("--checkpoint", required=True, help="a checkpoint of a seg or flow run (e.g. runs/NAME/best.pt)")
+    w = sub.add_parser("show", help="pictures of a run's predictions on its data (a Rerun recording .rrd, or PNG / GIF), "
+                                    "or of recordings side by side")
+    w.add_argument("--checkpoint", help="a checkpoint of a seg or flow run (e.g. runs/NAME/best.pt); without one, "
+                                        "show draws the frame --index of every --input side by side from above (.png)")
     w.add_argument("--output", required=True, help=".rrd (open with `rerun FILE`), .png (one sample) or .gif (every sample)")
     w.add_argument("--split", default="test", choices=["train", "val", "test"], help="the split to draw (default: test)")
-    w.add_argument("--input", help="draw a recording instead of the run's data (as predict --stream --input: a folder of "
-                   "frames, a bag, an MCAP / OSF / pcap file, an AV2 log); --index / --count then count its windows")
+    w.add_argument("--input", action="append", help="draw a recording instead of the run's data (as predict --stream "
+                   "--input: a folder of frames, a bag, an MCAP / OSF / pcap file, an AV2 log); --index / --count then "
+                   "count its windows. Without --checkpoint: repeat it to draw several recordings side by side")
+    w.add_argument("--extent", type=float, help="without --checkpoint: draw the points within this many metres of the "
+                   "sensor in x and y (default: all)")
     w.add_argument("--index", type=int, default=0, help="the first sample of the split")
     w.add_argument("--count", type=int, help="consecutive samples, one frame each (seg: the newest frame; flow: the "
                                              "reference frame); default 4, and 1 for a .png, which holds one")

@@ -92,6 +92,12 @@ def show(args: argparse.Namespace) -> int:
     from .. import show as pictures
     from ..utils.paths import need_file, output_file
 
+    if args.checkpoint is None:
+        return _show_recordings(args)
+    if args.input and len(args.input) > 1:
+        raise ValueError(f"--checkpoint draws one --input, got {len(args.input)}")
+    if args.extent is not None:
+        raise ValueError("--extent applies without --checkpoint (recordings side by side)")
     need_file(args.checkpoint, "--checkpoint")
     out = output_file(args.output, "--output", (".rrd", ".png", ".gif"))
     png = out.suffix.lower() == ".png"
@@ -111,10 +117,38 @@ def show(args: argparse.Namespace) -> int:
         pictures.write_picture(frames, out, view=args.view, classes=classes)
     if args.input:
         which = f"window {args.index}" if count == 1 else f"windows {args.index} to {args.index + count - 1}"
-        print(f"wrote {out} ({args.input}: {which}, the network's output at every point of the frame)")
+        print(f"wrote {out} ({args.input[0]}: {which}, the network's output at every point of the frame)")
         return 0
     which = f"sample {args.index}" if count == 1 else f"samples {args.index} to {args.index + count - 1}, one frame each"
     print(f"wrote {out} ({args.split} {which})")
+    return 0
+
+
+def _show_recordings(args: argparse.Namespace) -> int:
+    """``show`` without a checkpoint: frame ``--index`` of every ``--input``, side by side from
+    above, coloured by height."""
+    from ..show import write_clouds
+    from ..sources import open_source
+    from ..utils.paths import output_file
+
+    if not args.input:
+        raise ValueError("show needs --checkpoint (a run's predictions) or --input (recordings to draw)")
+    out = output_file(args.output, "--output", (".png",))
+    if args.count not in (None, 1):
+        raise ValueError("--count applies with --checkpoint; without one show draws one frame of each --input")
+    if args.extent is not None and not args.extent > 0:
+        raise ValueError(f"--extent must be > 0 metres, got {args.extent}")
+    if args.index < 0:
+        raise ValueError(f"--index must be >= 0, got {args.index}")
+    clouds = []
+    for path in args.input:
+        src = open_source(path)
+        frame = next((f for i, f in enumerate(src) if i == args.index), None)
+        if frame is None:
+            raise ValueError(f"--index {args.index}: {path} has fewer frames")
+        clouds.append((str(path), frame.points))
+    write_clouds(clouds, out, extent=args.extent)
+    print(f"wrote {out} (frame {args.index} of {', '.join(args.input)}, from above, coloured by height)")
     return 0
 
 
@@ -123,10 +157,10 @@ def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict],
     streamed through the checkpoint's network (as ``predict --stream``), drawn at every point."""
     from ..stream.predict import predict_stream
 
-    res = predict_stream(args.checkpoint, args.input, None, device=args.device)["result"]  # (its notes: predict --stream's)
+    res = predict_stream(args.checkpoint, args.input[0], None, device=args.device)["result"]  # (its notes: predict --stream's)
     windows = [int(i) for i in res["frames"]]
     if not 0 <= args.index < len(windows) or args.index + count > len(windows):
-        raise ValueError(f"--index {args.index} --count {count}: {args.input} gives {len(windows)} windows")
+        raise ValueError(f"--index {args.index} --count {count}: {args.input[0]} gives {len(windows)} windows")
     frames = []
     for k in range(args.index, args.index + count):
         i = windows[k]

@@ -2,11 +2,13 @@
 (x forward, y left, z up from the ground; metres).
 
 Layout across the street (y): two 3.5 m lanes at y = -1.75 (the ego's, heading +x) and
-+1.75 (oncoming), parking strips out to |y| = 5, raised sidewalks (0.15 m) from 5 to 8 m,
-fences on some stretches at 8.3 m, buildings from 9 m out. Sizes and speeds: cars 3.9-4.9 m
++1.75 (oncoming), parking strips out to |y| = 5, raised sidewalks (0.15 m) 3-5.5 m wide on each
+side, fences on some stretches, buildings 0-4 m behind the sidewalk. Cross streets (0-2): a
+10 m road with sidewalks across the street out to |y| = 70 m, lined with buildings, where the
+street's buildings and sidewalks stop; some carry a car driving away from the crossing. Sizes and speeds: cars 3.9-4.9 m
 long, 5-15 m/s in the lanes; cyclists 3-7 m/s near the lane edge; pedestrians 1.55-1.9 m tall
 walking 0.9-1.7 m/s along the sidewalks (40 % stand); the ego drives 5-15 m/s. Albedos: asphalt
-0.12, markings 0.8, sign plates 0.9 (retro-reflective), glass and tyres 0.05-0.1 (few returns).
+0.2 (aged asphalt in the near infrared), markings 0.8, sign plates 0.9 (retro-reflective), glass and tyres 0.05-0.1 (few returns).
 """
 
 from __future__ import annotations
@@ -27,6 +29,9 @@ class StreetConfig:
     pedestrians_per_100m: tuple[int, int] = (6, 14)
     walking_share: float = 0.6
     cyclists_per_100m: tuple[int, int] = (1, 4)
+    sidewalk: tuple[float, float] = (3.0, 5.5)  # width (m) of each side's sidewalk
+    setback: tuple[float, float] = (0.0, 4.0)  # from the sidewalk to the buildings (m)
+    cross_streets: tuple[int, int] = (0, 2)  # how many, both ends included
 
 
 def _car(rng):
@@ -85,6 +90,49 @@ def _building(rng, length, depth, facing):
     return parts
 
 
+def _spans(lo: float, hi: float, gaps: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """``[lo, hi]`` without the ``gaps`` (sorted, disjoint)."""
+    out, a = [], lo
+    for g0, g1 in gaps:
+        if g0 > a:
+            out.append((a, g0))
+        a = max(a, g1)
+    return out + ([(a, hi)] if a < hi else [])
+
+
+def _cross_streets(rng, cfg: StreetConfig, L: float, add) -> list[tuple[float, float]]:
+    """Cross streets (road, sidewalks, buildings along them, maybe a car driving away); returns
+    the spans of x they take from the street's buildings and sidewalks."""
+    n = int(rng.integers(cfg.cross_streets[0], cfg.cross_streets[1] + 1))
+    centres: list[float] = []
+    for _ in range(20 * n):  # at least 40 m apart, 20 m from the ends
+        if len(centres) == n:
+            break
+        c = float(rng.uniform(-L / 2 + 20, L / 2 - 20))
+        if all(abs(c - o) >= 40 for o in centres):
+            centres.append(c)
+    gaps = []
+    far, width = 70.0, 10.0
+    for c in sorted(centres):
+        half = width / 2 + 3.0  # road and a 3 m sidewalk on each side
+        gaps.append((c - half, c + half))
+        for s in (-1, 1):
+            add([_part(_box((width, far - 5.0, 0.1), (c, s * (5.0 + far) / 2, -0.05)), "road", 0.2)])
+            add([_part(_box((3.0, far - 5.0, 0.15), (c + e * (width / 2 + 1.5), s * (5.0 + far) / 2, 0.075)), "sidewalk", 0.35)
+                 for e in (-1, 1)])
+            for e in (-1, 1):  # buildings along the cross street, facades towards it
+                y = 9.0 + rng.uniform(0, 6)
+                while y < far:
+                    blen, depth = rng.uniform(10, 30), rng.uniform(8, 14)
+                    if rng.random() < 0.85:
+                        add(_building(rng, blen, depth, -e),
+                            (c + e * (half + rng.uniform(0, 3) + depth / 2), s * (y + blen / 2), 0.0, np.pi / 2))
+                    y += blen + rng.uniform(0, 4)
+            if rng.random() < 0.5:  # a car on the cross street, driving away from the crossing
+                add(_car(rng), (c - s * 1.75, s * rng.uniform(14, 40), 0.0, s * np.pi / 2), rng.uniform(5, 12))
+    return gaps
+
+
 def street(rng: np.random.Generator, cfg: StreetConfig = StreetConfig()) -> Scene:
     """A street scene drawn from ``rng``: static stuff, traffic and the ego's motion."""
     L = cfg.length
@@ -94,20 +142,28 @@ def street(rng: np.random.Generator, cfg: StreetConfig = StreetConfig()) -> Scen
     def add(parts, start=(0.0, 0.0, 0.0, 0.0), speed=0.0, yaw_rate=0.0):
         actors.append(_actor(parts, len(actors), start, speed, yaw_rate))
 
-    add([_part(_box((L, 10.0, 0.1), (0, 0, -0.05)), "road", 0.12)])
+    add([_part(_box((L, 10.0, 0.1), (0, 0, -0.05)), "road", 0.2)])
     marks = [_part(_box((3.0, 0.15, 0.01), (x, 0, 0.005)), "lanemarking", 0.8) for x in np.arange(-L / 2, L / 2, 9.0)]
     marks += [_part(_box((L, 0.15, 0.01), (0, s * 3.5, 0.005)), "lanemarking", 0.8) for s in (-1, 1)]
     add(marks)
+    gaps = _cross_streets(rng, cfg, L, add)
     for s in (-1, 1):
-        add([_part(_box((L, 3.0, 0.15), (0, s * 6.5, 0.075)), "sidewalk", 0.35)])
+        walk = float(rng.uniform(*cfg.sidewalk))
+        front = 5.0 + walk + float(rng.uniform(*cfg.setback))  # |y| of the facades
+        for a, b in _spans(-L / 2, L / 2, gaps):
+            add([_part(_box((b - a, walk, 0.15), ((a + b) / 2, s * (5.0 + walk / 2), 0.075)), "sidewalk", 0.35)])
         x = -L / 2
-        while x < L / 2:  # buildings with gaps, fences in some gaps
+        while x < L / 2:  # buildings with gaps, fences in some gaps; none across a cross street
             blen = rng.uniform(10, 30)
             depth = rng.uniform(8, 14)
+            hit = [g for g in gaps if x < g[1] and x + blen > g[0]]
+            if hit:
+                x = hit[0][1]
+                continue
             if rng.random() < 0.8:
-                add(_building(rng, blen, depth, s), (x + blen / 2, s * (9.0 + depth / 2), 0.0, 0.0))
+                add(_building(rng, blen, depth, s), (x + blen / 2, s * (front + depth / 2), 0.0, 0.0))
             elif rng.random() < 0.7:
-                add([_part(_box((blen, 0.05, 1.1), (0, 0, 0.7)), "fence", 0.4)], (x + blen / 2, s * 8.3, 0.0, 0.0))
+                add([_part(_box((blen, 0.05, 1.1), (0, 0, 0.7)), "fence", 0.4)], (x + blen / 2, s * (front - 0.7), 0.0, 0.0))
             x += blen + rng.uniform(0, 4)
         for x in np.arange(-L / 2 + rng.uniform(0, 10), L / 2, 25.0):  # street lights
             h = rng.uniform(4.5, 7.0)
