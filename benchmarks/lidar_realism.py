@@ -80,9 +80,7 @@ def simulated(name: str, seeds: list[int], ego_speed=(5.0, 15.0)) -> tuple[list[
         st = sweep_statistics(sw["points"], ring=sw["ring"], num_rings=sen.rings, flow=sw["flow"], ego_flow=ego_flow,
                               ground=np.isin(sw["label"], ground))
         st["returns of rays %"] = 100.0 * len(sw["points"]) / (sen.rings * sen.columns)
-        pose = scene.sensor_pose(np.array([1.0 / sen.rate_hz]))[0]
-        st["ego speed m/s"] = float(np.linalg.norm(scene.sensor_pose(np.array([2.0 / sen.rate_hz]))[0][:3, 3] - pose[:3, 3])
-                                    * sen.rate_hz)
+        st["ego speed m/s"] = float(scene.ego_speed)
         rows.append(st)
         first = sw["points"] if first is None else first
     return rows, first

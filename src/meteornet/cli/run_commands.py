@@ -127,6 +127,8 @@ def show(args: argparse.Namespace) -> int:
 def _show_recordings(args: argparse.Namespace) -> int:
     """``show`` without a checkpoint: frame ``--index`` of every ``--input``, side by side from
     above, coloured by height."""
+    import itertools
+
     from ..show import write_clouds
     from ..sources import open_source
     from ..utils.paths import output_file
@@ -143,7 +145,7 @@ def _show_recordings(args: argparse.Namespace) -> int:
     clouds = []
     for path in args.input:
         src = open_source(path)
-        frame = next((f for i, f in enumerate(src) if i == args.index), None)
+        frame = next(itertools.islice(src, args.index, None), None)
         if frame is None:
             raise ValueError(f"--index {args.index}: {path} has fewer frames")
         clouds.append((str(path), frame.points))
