@@ -99,7 +99,8 @@ def test_onnx_runtime_equals_pytorch(key, tmp_path):
         np.testing.assert_allclose(got, _eager(m, x).numpy(), rtol=0, atol=1e-4)
     # OnnxModel: the same outputs, and PyTorch's refusals, which the graph cannot make itself
     model = OnnxModel(out.path)
-    np.testing.assert_array_equal(model(**x), got)
+    # a second session of the same file: ONNX Runtime may split a reduction differently (1 ulp seen)
+    np.testing.assert_allclose(model(**x), got, rtol=0, atol=1e-6)
     low = model.min_points
     assert 1 <= low <= n
     with torch.no_grad():
