@@ -195,6 +195,39 @@ def test_a_street_sweep_has_its_classes_and_is_deterministic():
     assert moving.any() and set(np.unique(a["label"][moving])) <= {CLASSES.index(c) for c in ("car", "pedestrian", "bicycle")}
 
 
+def _footprint(actor):
+    """The (x0, x1, y0, y1) of a static actor's vertices below 0.5 m (facade relief at the foot only)."""
+    from meteornet.data.lidar_sim.scene import planar_pose, transform
+
+    v = transform(planar_pose(*actor.start, 0.0, 0.0, 0.0), actor.vertices)
+    v = v[v[:, 2] < 0.5] if (v[:, 2] < 0.5).any() else v
+    return v[:, 0].min(), v[:, 0].max(), v[:, 1].min(), v[:, 1].max()
+
+
+def _overlap(a, b, tol):
+    return min(a[1], b[1]) - max(a[0], b[0]) > tol and min(a[3], b[3]) - max(a[2], b[2]) > tol
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cross_streets_are_clear_and_no_building_stands_in_another(seed):
+    from meteornet.data.lidar_sim import CLASSES, StreetConfig, street
+
+    scene = street(np.random.default_rng(seed), StreetConfig(cross_streets=(2, 2)))
+    static = [a for a in scene.actors if not a.moving]
+    kind = [{CLASSES[k] for k in np.unique(a.labels)} for a in static]
+    foot = [_footprint(a) for a in static]
+    crossings = [f for f, k in zip(foot, kind) if k == {"road"} and f[1] - f[0] < 11]  # the 10 m cross roads
+    assert len(crossings) == 4  # two streets, a half on each side
+    for f, k in zip(foot, kind):  # lights, trees, signs and parked cars stand clear of the crossings
+        if k & {"pole", "vegetation", "traffic_sign", "traffic_light", "car"}:
+            assert not any(_overlap(f, c, 0.0) for c in crossings), (k, f)
+    buildings = [f for f, k in zip(foot, kind) if k == {"building"}]
+    ground = [f for f, k in zip(foot, kind) if k & {"road", "sidewalk"}]
+    for i, f in enumerate(buildings):  # 0.3 m: the pilasters of a facade at the sidewalk's edge
+        assert not any(_overlap(f, g, 0.35) for g in buildings[i + 1:]), f
+        assert not any(_overlap(f, g, 0.35) for g in ground), f
+
+
 def test_casting_into_several_meshes_takes_the_nearest_hit_as_their_union_does():
     from meteornet.data.lidar_sim.raycast import Target
 

@@ -3,9 +3,10 @@
 
 Layout across the street (y): two 3.5 m lanes at y = -1.75 (the ego's, heading +x) and
 +1.75 (oncoming), parking strips out to |y| = 5, raised sidewalks (0.15 m) 3-5.5 m wide on each
-side, fences on some stretches, buildings 0-4 m behind the sidewalk. Cross streets (0-2): a
-10 m road with sidewalks across the street out to |y| = 70 m, lined with buildings, where the
-street's buildings and sidewalks stop; some carry a car driving away from the crossing. Sizes and speeds: cars 3.9-4.9 m
+side, fences on some stretches, buildings 0-4 m behind the sidewalk. Cross streets (0-2, at least
+60 m apart): a 10 m road with 3 m sidewalks across the street out to |y| = 70 m, where the street's
+buildings, sidewalks, parking, lights, trees and signs stop; lined with buildings that begin behind
+the street's corner blocks; some carry a car driving away from the crossing. Sizes and speeds: cars 3.9-4.9 m
 long, 5-15 m/s in the lanes; cyclists 3-7 m/s near the lane edge; pedestrians 1.55-1.9 m tall
 walking 0.9-1.7 m/s along the sidewalks (40 % stand); the ego drives 5-15 m/s. Albedos: asphalt
 0.2 (aged asphalt in the near infrared), markings 0.8, sign plates 0.9 (retro-reflective), glass and tyres 0.05-0.1 (few returns).
@@ -100,16 +101,22 @@ def _spans(lo: float, hi: float, gaps: list[tuple[float, float]]) -> list[tuple[
     return out + ([(a, hi)] if a < hi else [])
 
 
-def _cross_streets(rng, cfg: StreetConfig, L: float, add) -> list[tuple[float, float]]:
+def _clear(x: float, gaps: list[tuple[float, float]], margin: float = 1.0) -> bool:
+    """Whether street furniture at ``x`` stands clear of every cross street's span."""
+    return all(not g0 - margin < x < g1 + margin for g0, g1 in gaps)
+
+
+def _cross_streets(rng, cfg: StreetConfig, L: float, add, fronts: dict[int, float]) -> list[tuple[float, float]]:
     """Cross streets (road, sidewalks, buildings along them, maybe a car driving away); returns
-    the spans of x they take from the street's buildings and sidewalks."""
+    the spans of x they take from the street's buildings and sidewalks. Their buildings begin
+    behind the deepest corner block of the street's side (``fronts``: |y| of its facades)."""
     n = int(rng.integers(cfg.cross_streets[0], cfg.cross_streets[1] + 1))
     centres: list[float] = []
-    for _ in range(20 * n):  # at least 40 m apart, 20 m from the ends
+    for _ in range(20 * n):  # at least 60 m apart (their buildings reach 25 m each way), 20 m from the ends
         if len(centres) == n:
             break
         c = float(rng.uniform(-L / 2 + 20, L / 2 - 20))
-        if all(abs(c - o) >= 40 for o in centres):
+        if all(abs(c - o) >= 60 for o in centres):
             centres.append(c)
     gaps = []
     far, width = 70.0, 10.0
@@ -121,7 +128,7 @@ def _cross_streets(rng, cfg: StreetConfig, L: float, add) -> list[tuple[float, f
             add([_part(_box((3.0, far - 5.0, 0.15), (c + e * (width / 2 + 1.5), s * (5.0 + far) / 2, 0.075)), "sidewalk", 0.35)
                  for e in (-1, 1)])
             for e in (-1, 1):  # buildings along the cross street, facades towards it
-                y = 9.0 + rng.uniform(0, 6)
+                y = fronts[s] + 14.0 + rng.uniform(0, 4)  # the street's blocks are at most 14 m deep
                 while y < far:
                     blen, depth = rng.uniform(10, 30), rng.uniform(8, 14)
                     if rng.random() < 0.85:
@@ -146,10 +153,11 @@ def street(rng: np.random.Generator, cfg: StreetConfig = StreetConfig()) -> Scen
     marks = [_part(_box((3.0, 0.15, 0.01), (x, 0, 0.005)), "lanemarking", 0.8) for x in np.arange(-L / 2, L / 2, 9.0)]
     marks += [_part(_box((L, 0.15, 0.01), (0, s * 3.5, 0.005)), "lanemarking", 0.8) for s in (-1, 1)]
     add(marks)
-    gaps = _cross_streets(rng, cfg, L, add)
+    walks = {s: float(rng.uniform(*cfg.sidewalk)) for s in (-1, 1)}
+    fronts = {s: 5.0 + walks[s] + float(rng.uniform(*cfg.setback)) for s in (-1, 1)}  # |y| of the facades
+    gaps = _cross_streets(rng, cfg, L, add, fronts)
     for s in (-1, 1):
-        walk = float(rng.uniform(*cfg.sidewalk))
-        front = 5.0 + walk + float(rng.uniform(*cfg.setback))  # |y| of the facades
+        walk, front = walks[s], fronts[s]
         for a, b in _spans(-L / 2, L / 2, gaps):
             add([_part(_box((b - a, walk, 0.15), ((a + b) / 2, s * (5.0 + walk / 2), 0.075)), "sidewalk", 0.35)])
         x = -L / 2
@@ -167,16 +175,21 @@ def street(rng: np.random.Generator, cfg: StreetConfig = StreetConfig()) -> Scen
             x += blen + rng.uniform(0, 4)
         for x in np.arange(-L / 2 + rng.uniform(0, 10), L / 2, 25.0):  # street lights
             h = rng.uniform(4.5, 7.0)
-            add([_part(_cyl(0.1, h, (0, 0, h / 2)), "pole", 0.4)], (x, s * 5.4, 0.15, 0.0))
+            if _clear(x, gaps):
+                add([_part(_cyl(0.1, h, (0, 0, h / 2)), "pole", 0.4)], (x, s * 5.4, 0.15, 0.0))
         for x in rng.uniform(-L / 2, L / 2, rng.integers(4, 9)):
-            add(_tree(rng), (x, s * 5.9, 0.15, 0.0))
+            tree = _tree(rng)
+            if _clear(x, gaps, 2.6):  # the widest crown
+                add(tree, (x, s * 5.9, 0.15, 0.0))
         for x in rng.uniform(-L / 2, L / 2, rng.integers(1, 4)):
-            add([_part(_cyl(0.04, 2.3, (0, 0, 1.15)), "pole", 0.4),
-                 _part(_box((0.04, 0.6, 0.6), (0, 0, 2.5)), "traffic_sign", 0.9)], (x, s * 5.3, 0.15, 0.0))
+            if _clear(x, gaps):
+                add([_part(_cyl(0.04, 2.3, (0, 0, 1.15)), "pole", 0.4),
+                     _part(_box((0.04, 0.6, 0.6), (0, 0, 2.5)), "traffic_sign", 0.9)], (x, s * 5.3, 0.15, 0.0))
         if rng.random() < 0.5:
             x = rng.uniform(-L / 4, L / 4)
-            add([_part(_cyl(0.08, 3.4, (0, 0, 1.7)), "pole", 0.4),
-                 _part(_box((0.3, 0.3, 0.9), (0, 0, 3.8)), "traffic_light", 0.2)], (x, s * 5.3, 0.15, 0.0))
+            if _clear(x, gaps):
+                add([_part(_cyl(0.08, 3.4, (0, 0, 1.7)), "pole", 0.4),
+                     _part(_box((0.3, 0.3, 0.9), (0, 0, 3.8)), "traffic_light", 0.2)], (x, s * 5.3, 0.15, 0.0))
     per = L / 100.0
     for _ in range(int(rng.integers(*cfg.cars_per_100m) * per)):
         x = rng.uniform(-L / 2 + 3, L / 2 - 3)
@@ -187,8 +200,9 @@ def street(rng: np.random.Generator, cfg: StreetConfig = StreetConfig()) -> Scen
             elif abs(x - ego_x) > 12:  # in the ego's lane: near its speed, never reaching it within seconds
                 add(_car(rng), (x, -1.75, 0.0, 0.0), max(0.0, ego + rng.uniform(-2, 2)))
         else:
-            s = rng.choice((-1, 1))
-            add(_car(rng), (x, s * 4.1, 0.0, rng.choice((0.0, np.pi)) + rng.normal(0, 0.05)))
+            s, car, yaw = rng.choice((-1, 1)), _car(rng), rng.choice((0.0, np.pi)) + rng.normal(0, 0.05)
+            if _clear(x, gaps, 2.5):  # half a car's length
+                add(car, (x, s * 4.1, 0.0, yaw))
     for _ in range(int(rng.integers(*cfg.pedestrians_per_100m) * per)):
         s, x = rng.choice((-1, 1)), rng.uniform(-L / 2, L / 2)
         y = s * rng.uniform(5.8, 7.6)
