@@ -72,3 +72,19 @@ def test_lidar_datasets_in_the_registry():
         LidarSequences("train", 1, 0, LidarSceneConfig(num_frames=1), task="flow")
     with pytest.raises(ValueError, match="task must be 'seg' or 'flow'"):
         make_lidar_sequence(0, LidarSceneConfig(num_frames=1, **SMALL), task="flow")
+
+
+def test_ground_removal_keeps_the_returns_off_the_road():
+    from meteornet.data.lidar_seq import GROUND_CUT
+
+    cfg = LidarSceneConfig(num_frames=3, ground="remove", **SMALL)
+    it = make_lidar_sequence(5, cfg, task="flow")
+    height = street(np.random.default_rng(5)).sensor_height
+    assert (it["points"][..., 2] >= GROUND_CUT - height - 1e-5).all()  # every frame, in its own sensor frame
+    whole = make_lidar_sequence(5, LidarSceneConfig(num_frames=3, **SMALL), task="flow")
+    assert (whole["points"][..., 2] < GROUND_CUT - height).float().mean() > 0.3  # the road is most of a sweep
+    assert it["moving"].float().mean() > whole["moving"].float().mean()  # what is left moves more often
+    own = it["flow"] - it["ego_flow"]
+    assert own[~it["moving"]].abs().max() < 1e-4  # the ground truth as before
+    with pytest.raises(ValueError, match="ground must be 'remove' or 'keep'"):
+        LidarSequences("train", 1, 0, LidarSceneConfig(ground="cut"), task="flow")

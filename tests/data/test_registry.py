@@ -1,3 +1,6 @@
+import inspect
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -101,6 +104,18 @@ def test_disk_cache_writes_once_and_names_a_damaged_file(tmp_path):
     files[0].write_bytes(b"PK\x03\x04 damaged")
     with pytest.raises(ValueError, match=r"cached sample .*0000001\.npz is damaged"):
         DiskCache(ds, tmp_path)[1]
+
+
+def test_a_disk_cache_of_another_generator_version_is_not_read(tmp_path, monkeypatch):
+    code = tmp_path / "generator.py"
+    code.write_text("# version 1\n")
+    ds = SyntheticFlow("val", 2, config=FlowSceneConfig(num_frames=2, num_points=50))
+    assert ds.generator_files() == [Path(inspect.getfile(SyntheticFlow))]
+    monkeypatch.setattr(SyntheticFlow, "generator_files", lambda self: [code])
+    first = DiskCache(ds, tmp_path / "cache")
+    assert DiskCache(ds, tmp_path / "cache").folder == first.folder  # the same code: the same files
+    code.write_text("# version 2\n")  # the generator changed: a new folder, the old items never read
+    assert DiskCache(ds, tmp_path / "cache").folder != first.folder
 
 
 def _real_datasets(tmp_path):

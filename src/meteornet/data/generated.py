@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -44,5 +47,15 @@ class GeneratedSequences(torch.utils.data.Dataset):
         item["sequence_id"] = torch.tensor(index)
         return item
 
+    def generator_files(self) -> list[Path]:
+        """The source files whose code makes the items (subclasses add the modules they call)."""
+        return [Path(inspect.getfile(type(self)))]
+
     def describe(self) -> dict:
-        return {"split": self.split, "num_sequences": self.num_sequences, "seed": self.seed, **asdict(self.config)}
+        """What the items depend on: split, size, seed, options and a fingerprint of the
+        generator's code (so a disk cache made by another version is never read back)."""
+        digest = hashlib.sha1()
+        for f in sorted(self.generator_files()):
+            digest.update(f.read_bytes())
+        return {"split": self.split, "num_sequences": self.num_sequences, "seed": self.seed, **asdict(self.config),
+                "generator": digest.hexdigest()[:12]}

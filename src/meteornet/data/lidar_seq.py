@@ -24,11 +24,16 @@ the sensor coordinates then; ``mask (N,)`` False where that position leaves ``ma
 ``ego_flow (N, 3)`` the flow the ego motion alone would give (a static world);
 ``moving (N,)`` True on points of moving objects; ``backward_flow (T, N, 3)`` as in
 ``lidar_seg``, each frame's into the previous frame's own coordinates (chained-flow grouping).
+
+``ground: remove`` keeps only the returns measured at least :data:`GROUND_CUT` above the road
+(before drawing the ``num_points``): the KITTI scene-flow protocol (FlowNet3D, HPLFlowNet) and
+the Argoverse 2 challenge evaluate the points off the ground, whose flow a local match can see.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -41,6 +46,11 @@ from .wrappers import LastFrames
 
 if TYPE_CHECKING:
     from .section import DataConfig
+
+#: ``ground: remove`` keeps the returns at least this high (m) above the road, measured in the
+#: sensor frame: the KITTI scene-flow protocol drops y < -1.4 m under its 1.65 m camera (0.25 m);
+#: 0.3 m also clears the 0.15 m sidewalks under the range noise
+GROUND_CUT = 0.3
 
 __all__ = ["CLASSES", "LidarSceneConfig", "LidarSequences", "build_lidar_flow", "build_lidar_seg", "make_lidar_sequence"]
 
@@ -55,6 +65,7 @@ class LidarSceneConfig:
     ego_motion: str = "remove"  # lidar_seg: remove | keep (lidar_flow always keeps it)
     ego_speed: tuple[float, float] = (5.0, 15.0)
     noise: bool = True
+    ground: str = "keep"  # keep | remove: drop returns below GROUND_CUT above the road (the scene-flow protocols)
 
 
 def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), task: str = "seg") -> dict[str, torch.Tensor]:
@@ -64,6 +75,8 @@ def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), t
 
     if cfg.ego_motion not in ("remove", "keep"):
         raise ValueError(f"data.params.ego_motion must be 'remove' or 'keep', got {cfg.ego_motion!r}")
+    if cfg.ground not in ("remove", "keep"):
+        raise ValueError(f"data.params.ground must be 'remove' or 'keep', got {cfg.ground!r}")
     if task not in ("seg", "flow") or (task == "flow" and cfg.num_frames < 2):
         raise ValueError(f"task must be 'seg' or 'flow' (flow with num_frames >= 2), got {task!r} with "
                          f"num_frames={cfg.num_frames}")
@@ -77,9 +90,13 @@ def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), t
     out = {k: [] for k in ("points", "features", "labels", "instance", "backward_flow")}
     for f in range(T):
         sw = sweep(scene, sen, f, slices=cfg.slices, rng=rng, noise=cfg.noise)
-        near = np.nonzero(np.hypot(sw["points"][:, 0], sw["points"][:, 1]) <= cfg.max_range)[0]
+        keep = np.hypot(sw["points"][:, 0], sw["points"][:, 1]) <= cfg.max_range
+        if cfg.ground == "remove":  # measured height, as a height threshold on real sweeps
+            keep &= sw["points"][:, 2] >= GROUND_CUT - scene.sensor_height
+        near = np.nonzero(keep)[0]
         if len(near) == 0:
-            raise ValueError(f"sweep {f} of scene seed {seed} has no return within max_range={cfg.max_range} m")
+            raise ValueError(f"sweep {f} of scene seed {seed} has no return within max_range={cfg.max_range} m"
+                             + (" above the ground" if cfg.ground == "remove" else ""))
         pick = rng.choice(near, N, replace=len(near) < N)
         t, world = sw["time"][pick], sw["world"][pick]
         obs = sw["points"][pick].astype(np.float64)
@@ -128,6 +145,9 @@ class LidarSequences(GeneratedSequences):
         from .lidar_sim import sensor
 
         sensor(config.sensor)  # refuses unknown names, listing the known
+        for key, allowed in (("ego_motion", ("remove", "keep")), ("ground", ("remove", "keep"))):
+            if getattr(config, key) not in allowed:
+                raise ValueError(f"data.params.{key} must be 'remove' or 'keep', got {getattr(config, key)!r}")
         least = 2 if self.task == "flow" else 1
         if config.num_frames < least or config.num_points < 1 or config.max_range <= 0:
             raise ValueError(f"lidar_{self.task} needs num_frames >= {least}, num_points >= 1 and max_range > 0, got "
@@ -135,6 +155,11 @@ class LidarSequences(GeneratedSequences):
 
     def make(self, index: int) -> dict[str, torch.Tensor]:
         return make_lidar_sequence(self.item_seed(index), self.config, self.task)
+
+    def generator_files(self) -> list[Path]:
+        from . import lidar_sim
+
+        return [*super().generator_files(), *sorted(Path(lidar_sim.__file__).parent.glob("*.py"))]
 
     def describe(self) -> dict:
         return {**super().describe(), "task": self.task}

@@ -1,11 +1,13 @@
 # Scene flow on the ray-cast LiDAR streets (lidar_flow, docs/lidar_sim.md): a Velodyne HDL-64E at
 # 10 Hz with its rolling shutter, each frame in its own sensor coordinates (the ego motion kept, as
-# KITTI's scene flow), 1,024 of the returns within 35 m per frame, intensity as the feature; the
-# flow of frame T-2's points one revolution on. The radii follow the rule of
-# meteornet.data.flow_stats on these sweeps (median distance to the half-full ball's farthest
-# point: 1.5 / 2.8 / 4.3 / 10 m with 512 / 128 / 32 / 16 centres); width 0.25 for CPU speed, the
-# same for FlowNet3D. MeteorNet-flow, direct grouping, 3 frames; items of 4 frames (about 3.5 s
-# each to ray-cast: give data.cache a folder, as reproduce synthetic --data lidar does).
+# KITTI's scene flow), the ground removed as the KITTI scene-flow protocol and Argoverse 2's
+# evaluation remove it (returns under 0.3 m above the road dropped), 1,024 of the other returns
+# within 35 m per frame, intensity as the feature; the flow of frame T-2's points one revolution
+# on. The radii follow the rule of meteornet.data.flow_stats on these sweeps (median distance to
+# the half-full ball's farthest point: 0.88 / 1.9 / 3.8 / 10 m with 512 / 128 / 32 / 16 centres);
+# width 0.25 for CPU speed, the same for FlowNet3D; lr x0.7 every 10 epochs. MeteorNet-flow,
+# direct grouping, 3 frames; items of 4 frames (about 3 s each to ray-cast: give data.cache a
+# folder, as reproduce synthetic --data lidar does).
 name: lidar-flow-quick
 task: flow
 seed: 0
@@ -14,17 +16,18 @@ model:
   name: meteornet_flow
   in_channels: 1
   npoints: [512, 128, 32, 16]
-  sa_radius: [1.5, 2.8, 4.3, 10.0]
+  sa_radius: [0.88, 1.9, 3.8, 10.0]
   width: 0.25
 data:
   name: lidar_flow
   train_size: 320
   val_size: 24
   test_size: 48
-  params: {num_frames: 4, num_points: 1024, sensor: hdl64, max_range: 35.0}
+  params: {num_frames: 4, num_points: 1024, sensor: hdl64, max_range: 35.0, ground: remove}
   augment: {rotate_z: 180}
 train:
-  epochs: 12
+  epochs: 40
   batch_size: 8
   lr: 3.0e-3
+  decay_samples: 3200
 eval: {split: test}
