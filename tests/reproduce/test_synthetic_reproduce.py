@@ -1,6 +1,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -82,7 +83,7 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     pytest.importorskip("trimesh")
     out = tmp_path / "lidar"
     argv = ["reproduce", "synthetic", "--data", "lidar", "--task", "flow", "--jobs", "2", "--out", str(out), *LIDAR_TINY,
-            "--runs", "zero_flow", "ego_flow", "meteornet_chained_3f"]
+            "--runs", "zero_flow", "mean_flow", "ego_flow", "meteornet_chained_3f"]
     assert main(argv) == 0
     assert "5 items of 4 frames ready in" in capsys.readouterr().out
     quick = out / "quick"
@@ -98,12 +99,20 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     own = torch.cat([(s["flow"] - s["ego_flow"])[s["mask"]].double().norm(dim=-1) for s in (ds[i] for i in range(len(ds)))])
     assert ego["epe"] == pytest.approx(own.mean().item(), rel=1e-6, abs=1e-7)
     assert zero["epe"] > ego["epe"]  # the ego moves 5-15 m/s: zero flow is far worse
+    # the mean-flow baseline: the training split's mean flow vector, predicted everywhere
+    mean = json.loads((quick / "flow" / "mean_flow" / "results.json").read_text())["metrics"]
+    train = build_dataset(cfg["data"], "train", 2)
+    want = torch.cat([s["flow"][s["mask"]].double() for s in (train[i] for i in range(len(train)))]).mean(0)
+    np.testing.assert_allclose(mean["mean_flow"], want.numpy(), rtol=1e-5, atol=1e-6)
+    err = torch.cat([(s["flow"][s["mask"]].double() - want).norm(dim=-1) for s in (ds[i] for i in range(len(ds)))])
+    assert mean["epe"] == pytest.approx(err.mean().item(), rel=1e-5)
+    assert want[0] < -0.3  # the ego drives +x at 5-15 m/s: static points flow back by 0.5-1.5 m
     table = (quick / "flow_table.md").read_text()
     assert "EPE moving m" in table and "--data lidar" in table
     assert [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| ") and "_" in line.split(" | ")[0]] \
-        == ["| zero_flow", "| ego_flow", "| meteornet_chained_3f"]
+        == ["| zero_flow", "| mean_flow", "| ego_flow", "| meteornet_chained_3f"]
     # a second call (another run) reads the cache: nothing generated again
-    assert main([*argv[:-3], "flownet3d_2f"]) == 0
+    assert main([*argv[:-4], "flownet3d_2f"]) == 0
     assert sorted(p.name for p in cache.rglob("*.npz")) == files
     with pytest.raises(SystemExit):
         main(["reproduce", "synthetic", "--data", "lidar", "--task", "action", "--out", str(out)])

@@ -5,7 +5,8 @@
 # within 35 m per frame, intensity as the feature; the flow of frame T-2's points one revolution
 # on. The radii follow the rule of meteornet.data.flow_stats on these sweeps (median distance to
 # the half-full ball's farthest point: 0.88 / 1.9 / 3.8 / 10 m with 512 / 128 / 32 / 16 centres);
-# width 0.25 for CPU speed, the same for FlowNet3D; lr x0.7 every 10 epochs. MeteorNet-flow,
+# width 0.25 for CPU speed, the same for FlowNet3D; lr x0.7 every 10 epochs; a yaw jitter of
+# +-10 degrees only (the sensor faces the way the car drives, as the KITTI presets). MeteorNet-flow,
 # direct grouping, 3 frames; items of 4 frames (about 3 s each to ray-cast: give data.cache a
 # folder, as reproduce synthetic --data lidar does).
 name: lidar-flow-quick
@@ -24,7 +25,7 @@ data:
   val_size: 24
   test_size: 48
   params: {num_frames: 4, num_points: 1024, sensor: hdl64, max_range: 35.0, ground: remove}
-  augment: {rotate_z: 180}
+  augment: {rotate_z: 10}  # driving data: the sensor faces the way the car drives (as the KITTI presets)
 train:
   epochs: 40
   batch_size: 8

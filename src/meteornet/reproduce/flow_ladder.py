@@ -28,7 +28,7 @@ from pathlib import Path
 from ..config import as_run_config, resolve_config
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
-from .synthetic import zero_flow_metrics
+from .flow_baselines import zero_flow_metrics
 
 #: data.params overrides of every rung (on top of the preset's own data.params)
 RUNGS: dict[str, dict] = {

@@ -15,8 +15,9 @@ seed and schedule and is evaluated on the test split with its best-validation ch
 
 With ``--data lidar`` the seg and flow grids run on the ray-cast LiDAR streets instead
 (``lidar-seg`` / ``lidar-flow`` presets, ``-quick`` variants; docs/lidar_sim.md), the flow
-grid adds the ego-motion-only baseline (``ego_flow``: the flow of a static world under the
-true ego motion) and its table the EPE and accuracy on points of moving objects; the
+grid adds two baselines (:mod:`.flow_baselines`: ``mean_flow``, the training split's mean flow
+vector everywhere, and ``ego_flow``, the flow of a static world under the true ego motion) and
+its table the EPE and accuracy on points of moving objects; the
 generated items are made once, in ``--jobs`` processes, into ``OUT/data-cache``.
 
 The generated sequences have the preset's ``data.params.num_frames`` frames and a run of T
@@ -39,16 +40,11 @@ import statistics
 import time
 from pathlib import Path
 
-import torch
-from torch import nn
-
-from ..config import RunConfig, as_run_config, resolve_config
-from ..data.registry import build_dataset, class_names
-from ..engine.build import make_loader
-from ..engine.evaluate import evaluate
-from ..engine.trainer import fit, plain
-from ..tasks import build_task
+from ..config import as_run_config, resolve_config
+from ..data.registry import class_names
+from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
+from .flow_baselines import BASELINES
 
 GRIDS: dict[str, list[tuple[str, list[str]]]] = {
     "action": [
@@ -77,42 +73,14 @@ GRIDS: dict[str, list[tuple[str, list[str]]]] = {
 }
 PRESET = {"action": "action-synthetic", "seg": "seg-synthetic", "flow": "flow-synthetic"}
 LIDAR_PRESET = {"seg": "lidar-seg", "flow": "lidar-flow"}
-BASELINES = ("zero_flow", "ego_flow")  # evaluated, never trained: one row whatever the seeds
 
 
 def grid(task: str, data: str = "synthetic") -> list[tuple[str, list[str]]]:
     """The runs of ``task``'s table on ``data`` (synthetic | lidar)."""
     runs = list(GRIDS[task])
-    if data == "lidar" and task == "flow":
-        runs.insert(1, ("ego_flow", ["num_frames=2"]))
+    if data == "lidar" and task == "flow":  # driving data: the prior of the drive, and the oracle odometry
+        runs[1:1] = [("mean_flow", ["num_frames=2"]), ("ego_flow", ["num_frames=2"])]
     return runs
-
-
-class ZeroFlow(nn.Module):
-    """The zero-motion baseline: flow 0 for every point of the reference frame."""
-
-    def forward(self, points, features=None):
-        return points.new_zeros(points.shape[0], points.shape[2], 3)
-
-
-def zero_flow_metrics(cfg: RunConfig | dict) -> dict:
-    """The zero-flow baseline's metrics on the run's evaluation split."""
-    rc = as_run_config(cfg)
-    ds = build_dataset(rc.data, rc.eval.split, rc.num_frames)
-    return plain(evaluate(ZeroFlow(), build_task(rc), make_loader(ds, 8), torch.device("cpu")))
-
-
-def ego_flow_metrics(cfg: RunConfig | dict) -> dict:
-    """The ego-motion-only baseline's metrics: every point predicted to move as a static world
-    would under the true ego motion (the item's ``ego_flow``)."""
-    rc = as_run_config(cfg)
-    ds = build_dataset(rc.data, rc.eval.split, rc.num_frames)
-    meter = build_task(rc).meter()
-    for batch in make_loader(ds, 8):
-        if "ego_flow" not in batch:
-            raise ValueError(f"the ego-flow baseline needs the items' ego_flow, which {rc.data.name} does not provide")
-        meter.update(batch["ego_flow"], batch)
-    return plain(meter.compute())
 
 
 def _finished(folder: Path) -> dict | None:
@@ -129,7 +97,7 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
         return done
     if label in BASELINES:
         rc = as_run_config(cfg)
-        metrics = zero_flow_metrics(rc) if label == "zero_flow" else ego_flow_metrics(rc)
+        metrics = BASELINES[label](rc)
         res = {"run": str(folder), "parameters": 0, "train_seconds": 0.0, "seconds_per_epoch": 0.0, "epochs_done": 0,
                "split": rc.eval.split, "metrics": metrics}
         atomic_write_text(folder / "results.json", json.dumps(res, indent=2))

@@ -1,0 +1,79 @@
+"""The scene-flow baselines of the grids, evaluated, never trained:
+
+* ``zero_flow``: every point stays where it is (EPE = the mean flow norm);
+* ``mean_flow``: every point moves by the mean flow of the training split's valid points (one
+  vector for all scenes; on driving data that is about the mean ego displacement, a prior a
+  network trained with yaw augmentation cannot use);
+* ``ego_flow``: every point moves as a static world would under the true ego motion (the items'
+  ``ego_flow``: an oracle odometry; its error is the moving objects' own motion).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ..config import RunConfig, as_run_config
+from ..data.registry import build_dataset
+from ..engine.build import make_loader
+from ..engine.evaluate import evaluate
+from ..engine.trainer import plain
+from ..tasks import build_task
+
+
+class ConstantFlow(nn.Module):
+    """Predicts the same flow vector (zero by default) for every point of the reference frame."""
+
+    def __init__(self, flow=(0.0, 0.0, 0.0)):
+        super().__init__()
+        self.register_buffer("flow", torch.as_tensor(flow, dtype=torch.float32).reshape(3))
+
+    def forward(self, points, features=None):
+        return self.flow.to(points.dtype).expand(points.shape[0], points.shape[2], 3)
+
+
+def _test_loader(rc: RunConfig):
+    return make_loader(build_dataset(rc.data, rc.eval.split, rc.num_frames), 8)
+
+
+def zero_flow_metrics(cfg: RunConfig | dict) -> dict:
+    """The zero-flow baseline's metrics on the run's evaluation split."""
+    rc = as_run_config(cfg)
+    return plain(evaluate(ConstantFlow(), build_task(rc), _test_loader(rc), torch.device("cpu")))
+
+
+def mean_training_flow(cfg: RunConfig | dict) -> torch.Tensor:
+    """The mean flow vector (3,) over the valid points of the training split, unaugmented."""
+    rc = as_run_config(cfg)
+    total, count = torch.zeros(3, dtype=torch.float64), 0
+    for batch in make_loader(build_dataset(rc.data, "train", rc.num_frames), 8):
+        valid = batch["mask"].bool()
+        total += batch["flow"][valid].double().sum(0)
+        count += int(valid.sum())
+    if count == 0:
+        raise ValueError(f"the training split of {rc.data.name} has no valid flow point to average")
+    return (total / count).float()
+
+
+def mean_flow_metrics(cfg: RunConfig | dict) -> dict:
+    """The mean-flow baseline's metrics on the evaluation split, and the vector it predicts."""
+    rc = as_run_config(cfg)
+    mean = mean_training_flow(rc)
+    out = plain(evaluate(ConstantFlow(mean), build_task(rc), _test_loader(rc), torch.device("cpu")))
+    return {**out, "mean_flow": [float(v) for v in mean]}
+
+
+def ego_flow_metrics(cfg: RunConfig | dict) -> dict:
+    """The ego-motion-only baseline's metrics: every point predicted to move as a static world
+    would under the true ego motion (the item's ``ego_flow``)."""
+    rc = as_run_config(cfg)
+    meter = build_task(rc).meter()
+    for batch in _test_loader(rc):
+        if "ego_flow" not in batch:
+            raise ValueError(f"the ego-flow baseline needs the items' ego_flow, which {rc.data.name} does not provide")
+        meter.update(batch["ego_flow"], batch)
+    return plain(meter.compute())
+
+
+#: name -> the function that scores it
+BASELINES = {"zero_flow": zero_flow_metrics, "mean_flow": mean_flow_metrics, "ego_flow": ego_flow_metrics}
