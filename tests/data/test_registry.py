@@ -110,7 +110,9 @@ def test_a_disk_cache_of_another_generator_version_is_not_read(tmp_path, monkeyp
     code = tmp_path / "generator.py"
     code.write_text("# version 1\n")
     ds = SyntheticFlow("val", 2, config=FlowSceneConfig(num_frames=2, num_points=50))
-    assert ds.generator_files() == [Path(inspect.getfile(SyntheticFlow))]
+    import meteornet.data.geometry as geometry
+
+    assert ds.generator_files() == [Path(inspect.getfile(SyntheticFlow)), Path(geometry.__file__)]  # its helpers too
     monkeypatch.setattr(SyntheticFlow, "generator_files", lambda self: [code])
     first = DiskCache(ds, tmp_path / "cache")
     assert DiskCache(ds, tmp_path / "cache").folder == first.folder  # the same code: the same files

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib
 import inspect
 from dataclasses import asdict
 from pathlib import Path
@@ -47,9 +48,13 @@ class GeneratedSequences(torch.utils.data.Dataset):
         item["sequence_id"] = torch.tensor(index)
         return item
 
+    #: modules besides the class's own whose code shapes the items (their files join the fingerprint)
+    generator_modules: ClassVar[tuple[str, ...]] = ()
+
     def generator_files(self) -> list[Path]:
-        """The source files whose code makes the items (subclasses add the modules they call)."""
-        return [Path(inspect.getfile(type(self)))]
+        """The source files whose code makes the items: the class's module and ``generator_modules``."""
+        return [Path(inspect.getfile(type(self))), *(Path(inspect.getfile(importlib.import_module(m)))
+                                                      for m in self.generator_modules)]
 
     def describe(self) -> dict:
         """What the items depend on: split, size, seed, options and a fingerprint of the

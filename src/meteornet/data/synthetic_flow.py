@@ -217,6 +217,8 @@ class SyntheticFlow(GeneratedSequences):
     seed derived from ``(seed, split, i)``, with a ``sequence_id``. Items are made on
     demand (a few ms each) and never cached."""
 
+    generator_modules = ("meteornet.data.geometry",)
+
     protocol = "synthetic (every frame sampled anew, exact surface motion, mask = stays in view)"
 
     def __init__(self, split: str, num_sequences: int, seed: int = 0, config: FlowSceneConfig = FlowSceneConfig()):

@@ -251,6 +251,8 @@ class SyntheticSeg(GeneratedSequences):
     """``split`` in {"train", "val", "test"}; item ``i`` is ``make_seg_sequence`` of a seed
     derived from ``(seed, split, i)``, with a ``sequence_id``; made on demand."""
 
+    generator_modules = ("meteornet.data.geometry",)
+
     classes = CLASSES
 
     def __init__(self, split: str, num_sequences: int, seed: int = 0, config: SegSceneConfig = SegSceneConfig()):
