@@ -88,3 +88,30 @@ def test_ground_removal_keeps_the_returns_off_the_road():
     assert own[~it["moving"]].abs().max() < 1e-4  # the ground truth as before
     with pytest.raises(ValueError, match="ground must be 'remove' or 'keep'"):
         LidarSequences("train", 1, 0, LidarSceneConfig(ground="cut"), task="flow")
+
+
+def test_ego_shift_makes_a_drive_at_another_speed():
+    from meteornet.data.transforms import Augment
+
+    def item(speed):  # one street, driven at exactly this speed
+        return make_lidar_sequence(3, LidarSceneConfig(num_frames=3, ego_speed=(speed, speed), noise=False, **SMALL), "flow")
+
+    base, faster = item(8.0), item(9.0)  # 1 m/s more: 0.1 m further per revolution
+    aug = Augment(ego_shift=0.3)
+    rng = np.random.default_rng(0)
+    delta = np.random.default_rng(0).uniform(-0.3, 0.3)
+    out = aug(base, rng)
+    # frames move against their step from the reference (T-2); the flow by -delta, backward flows by +delta
+    shift = torch.tensor([1.0, 0.0, -1.0], dtype=torch.float64)[:, None] * delta
+    np.testing.assert_allclose(out["points"][..., 0].double(), base["points"][..., 0].double() + shift, atol=1e-5)
+    np.testing.assert_allclose(out["points"][..., 1:], base["points"][..., 1:], atol=0)
+    np.testing.assert_allclose(out["flow"][:, 0].double(), base["flow"][:, 0].double() - delta, atol=1e-5)
+    np.testing.assert_allclose(out["backward_flow"][..., 0].double(), base["backward_flow"][..., 0].double() + delta, atol=1e-5)
+    # static things now move as in a drive delta / 0.1 s faster: the 9 m/s drive's static flow is 0.1 m
+    # further back than the 8 m/s one's, the augmented one delta further back
+    want = faster["flow"][~faster["moving"], 0].double().mean() + 0.1 - delta
+    np.testing.assert_allclose(out["flow"][~base["moving"], 0].double(), want, atol=1e-3)
+    with pytest.raises(ValueError, match="ego_shift needs scene-flow items"):
+        aug({"points": base["points"]}, rng)
+    with pytest.raises(ValueError, match="ego_shift must be >= 0"):
+        Augment(ego_shift=-1)

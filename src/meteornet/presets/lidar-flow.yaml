@@ -18,7 +18,7 @@ data:
   val_size: 48
   test_size: 96
   params: {num_frames: 4, num_points: 2048, sensor: hdl64, max_range: 35.0, ground: remove}
-  augment: {rotate_z: 10}  # driving data: the sensor faces the way the car drives (as the KITTI presets)
+  augment: {rotate_z: 10, ego_shift: 0.3}  # the sensor faces the way the car drives; +-3 m/s of ego speed
 train:
   epochs: 40
   batch_size: 8
