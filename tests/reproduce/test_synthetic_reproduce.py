@@ -44,6 +44,16 @@ def test_zero_flow_row_is_the_mean_flow_norm_and_partial_reruns_keep_rows(tmp_pa
     assert [r["run"] for r in rows] == ["zero_flow", "flownet3d_2f"]
     assert [r["frames"] for r in rows] == ["-", "2"] and float(rows[0]["metric_epe"]) == pytest.approx(res["metrics"]["epe"])
     assert not list((out / "quick").glob("*.tmp"))
+    # a finished row of other settings (here: other data) is refused by name, never shown as this grid's
+    other = [o for o in TINY if not o.startswith("data.params.num_points")] + ["data.params.num_points=96"]
+    for run in ("zero_flow", "flownet3d_2f"):
+        capsys.readouterr()
+        assert main(["reproduce", "synthetic", "--task", "flow", "--runs", run, "--out", str(out), *other]) != 0
+        assert (f"{run} holds a finished run of other settings (data.params.num_points: 128 there, 96 now)"
+                in capsys.readouterr().err)
+    # what a resume may change (here: threads) is no reason
+    assert main(["reproduce", "synthetic", "--task", "flow", "--runs", "zero_flow", "--out", str(out), *TINY,
+                 "train.threads=2"]) == 0
 
 
 def test_seeds_train_each_run_once_per_seed_and_summarise(tmp_path, capsys):

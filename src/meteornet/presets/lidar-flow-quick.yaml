@@ -5,13 +5,13 @@
 # within 35 m per frame, intensity as the feature; the flow of frame T-2's points one revolution
 # on. The radii follow the rule of meteornet.data.flow_stats on these sweeps (median distance to
 # the half-full ball's farthest point: 0.88 / 1.9 / 3.8 / 10 m with 512 / 128 / 32 / 16 centres);
-# width 0.25 for CPU speed, the same for FlowNet3D; lr x0.7 every 10 epochs; a yaw jitter of
-# +-10 degrees only (the sensor faces the way the car drives, as the KITTI presets) and the ego
-# driving up to 0.3 m further or shorter per frame (augment.ego_shift: without it the networks
-# learn each training street's speed by heart, and their validation EPE rises after 5 epochs
-# while the training loss keeps falling). MeteorNet-flow,
+# width 0.25 for CPU speed, the same for FlowNet3D. 1,280 training streets seen 10 times
+# (1,600 steps, lr x0.7 every 400): 320 streets seen 40 times are learnt by heart (training loss
+# falling, validation EPE not). A yaw jitter of +-10 degrees only (the sensor faces the way the car
+# drives, as the KITTI presets) and the ego driving up to 0.3 m further or shorter per frame
+# (augment.ego_shift), so that no street's speed can be learnt by heart either. MeteorNet-flow,
 # direct grouping, 3 frames; items of 4 frames (about 3 s each to ray-cast: give data.cache a
-# folder, as reproduce synthetic --data lidar does).
+# folder, as reproduce synthetic --data lidar does, which makes them in parallel).
 name: lidar-flow-quick
 task: flow
 seed: 0
@@ -24,13 +24,13 @@ model:
   width: 0.25
 data:
   name: lidar_flow
-  train_size: 320
-  val_size: 24
+  train_size: 1280
+  val_size: 48
   test_size: 48
   params: {num_frames: 4, num_points: 1024, sensor: hdl64, max_range: 35.0, ground: remove}
   augment: {rotate_z: 10, ego_shift: 0.3}  # the sensor faces the way the car drives; +-3 m/s of ego speed
 train:
-  epochs: 40
+  epochs: 10
   batch_size: 8
   lr: 3.0e-3
   decay_samples: 3200

@@ -22,7 +22,8 @@ generated items are made once, in ``--jobs`` processes, into ``OUT/data-cache``.
 
 The generated sequences have the preset's ``data.params.num_frames`` frames and a run of T
 frames sees their last T, so all runs of a task are scored on the same frames. Runs are
-kept in ``OUT/<task>/<run>/``: a finished run is read back, an interrupted one resumed.
+kept in ``OUT/<task>/<run>/``: a finished run is read back (refused, naming the differences,
+if it was made with other settings), an interrupted one resumed.
 With ``--seeds 0 1 2`` every run trains once per seed (the training seed: initial weights,
 shuffling and augmentation; the data stay the same) in ``OUT/<task>/<run>_seed<k>/``, and
 the table adds each run's mean and sample standard deviation over its seeds.
@@ -40,8 +41,11 @@ import statistics
 import time
 from pathlib import Path
 
-from ..config import as_run_config, resolve_config
+import yaml
+
+from ..config import as_run_config, resolve_config, to_yaml
 from ..data.registry import class_names
+from ..engine.run_folder import MAY_CHANGE_ON_RESUME, config_changes
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
 from .flow_baselines import BASELINES
@@ -89,17 +93,39 @@ def _finished(folder: Path) -> dict | None:
     return json.loads(done.read_text()) if done.exists() else None
 
 
+def _check_same(folder: Path, cfg: dict) -> None:
+    """Refuse a finished run whose stored configuration differs from this grid's (a newer
+    preset, other overrides) in anything but what a resume may change: its row would be stale."""
+    stored = folder / "config.yaml"
+    if not stored.exists():
+        return
+    changes = {k: v for k, v in config_changes(yaml.safe_load(stored.read_text()), as_run_config(cfg)).items()
+               if not k.startswith(MAY_CHANGE_ON_RESUME)}
+    if changes:
+        flat = []
+        for k, (a, b) in changes.items():  # a dict section (data.params): its keys that differ
+            if isinstance(a, dict) and isinstance(b, dict):
+                flat += [(f"{k}.{j}", a.get(j), b.get(j)) for j in sorted(set(a) | set(b)) if a.get(j) != b.get(j)]
+            else:
+                flat.append((k, a, b))
+        said = "; ".join(f"{k}: {a!r} there, {b!r} now" for k, a, b in flat[:6])
+        raise ValueError(f"{folder} holds a finished run of other settings ({said}): delete it, or give "
+                         "another --out, to run it with these")
+
+
 def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, extra: list[str]) -> dict:
     folder = out / task / label
     cfg = resolve_config(preset=preset, overrides=[*overrides, *extra, f"name={label}", f"out_dir={folder}"])
     done = _finished(folder)
     if done is not None:
+        _check_same(folder, cfg)
         return done
     if label in BASELINES:
         rc = as_run_config(cfg)
         metrics = BASELINES[label](rc)
         res = {"run": str(folder), "parameters": 0, "train_seconds": 0.0, "seconds_per_epoch": 0.0, "epochs_done": 0,
                "split": rc.eval.split, "metrics": metrics}
+        atomic_write_text(folder / "config.yaml", to_yaml(cfg))  # what it was scored on, checked when read back
         atomic_write_text(folder / "results.json", json.dumps(res, indent=2))
         return res
     return fit(cfg, resume=(folder / "last.pt").exists())
