@@ -107,6 +107,7 @@ def test_ego_shift_makes_a_drive_at_another_speed():
     np.testing.assert_allclose(out["points"][..., 1:], base["points"][..., 1:], atol=0)
     np.testing.assert_allclose(out["flow"][:, 0].double(), base["flow"][:, 0].double() - delta, atol=1e-5)
     np.testing.assert_allclose(out["backward_flow"][..., 0].double(), base["backward_flow"][..., 0].double() + delta, atol=1e-5)
+    np.testing.assert_allclose(out["ego_flow"][:, 0].double(), base["ego_flow"][:, 0].double() - delta, atol=1e-5)
     # static things now move as in a drive delta / 0.1 s faster: the 9 m/s drive's static flow is 0.1 m
     # further back than the 8 m/s one's, the augmented one delta further back
     want = faster["flow"][~faster["moving"], 0].double().mean() + 0.1 - delta

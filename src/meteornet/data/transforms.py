@@ -4,15 +4,16 @@
 draws one linear map ``A`` per sequence (a rotation about the vertical axis by
 ``U(-rotate_z, rotate_z)`` degrees, a scale ``U(*scale)`` per axis or for all, a mirror of
 x with probability 1/2) and applies it to ``points`` and to every displacement
-(``flow``, ``backward_flow``); a linear map carries displacements exactly as it carries
+(``flow``, ``backward_flow``, ``ego_flow``); a linear map carries displacements exactly as it carries
 positions, so the augmented flow is the flow of the augmented points. ``jitter`` adds
 Gaussian noise to the observed points only.
 
 ``ego_shift=d`` (scene flow on driving data: each frame in its own sensor coordinates, x the
 way the sensor drives, time forward, the flow that of frame T-2 to T-1) makes the ego drive
 ``U(-d, d)`` metres further per frame than it did: frame k moves by ``-(k - (T-2)) * delta``
-along x, the flow by ``-delta`` and every backward flow by ``+delta``, so static things look as
-they would from a drive at another speed (everything else keeps its own motion). It stops a
+along x, the flow (and ``ego_flow``) by ``-delta`` and every backward flow by ``+delta``, so
+static things look as they would from a drive at another speed (everything else keeps its own
+motion). It stops a
 network from learning each training street's speed by heart; the scan rings stay centred where
 the sensor really was. The random draw is a function of ``(seed, epoch, index)`` alone, so the
 same sample gets the same augmentation in any worker and after a resume.
@@ -26,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-VECTOR_KEYS = ("flow", "backward_flow")
+VECTOR_KEYS = ("flow", "backward_flow", "ego_flow")
 
 
 class Augment:
@@ -86,6 +87,8 @@ class Augment:
             steps = torch.arange(T, dtype=torch.float64) - (T - 2)  # frames after the flow's reference
             moved["points"][..., 0] -= steps[:, None] * delta
             moved["flow"][..., 0] -= delta
+            if "ego_flow" in moved:  # what the shifted drive alone would give
+                moved["ego_flow"][..., 0] -= delta
             if "backward_flow" in moved:
                 moved["backward_flow"][..., 0] += delta
         out["points"] = (moved["points"] @ A.T).to(pts.dtype)
