@@ -37,7 +37,7 @@ from .build import has_split
 from .checkpoint import load_checkpoint, save_checkpoint
 from .run_lock import RunFolderBusy, RunLock, busy, holder
 
-__all__ = ["MAY_CHANGE_ON_RESUME", "RunFolder", "RunFolderBusy", "RunLock", "check_resume", "config_changes", "holder"]
+__all__ = ["MAY_CHANGE_ON_RESUME", "RunFolder", "RunFolderBusy", "RunLock", "check_resume", "config_changes", "holder", "may_change"]
 
 
 class RunFolder:
@@ -216,6 +216,7 @@ def _norm(x: Any) -> Any:
 
 
 def may_change(key: str) -> bool:
+    """Whether ``key`` (dotted) is one a resume, or a finished run read back, may differ in."""
     return any(key == k or (k.endswith(".") and key.startswith(k)) for k in MAY_CHANGE_ON_RESUME)
 
 

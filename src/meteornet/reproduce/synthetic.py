@@ -45,7 +45,7 @@ import yaml
 
 from ..config import as_run_config, resolve_config, to_yaml
 from ..data.registry import class_names
-from ..engine.run_folder import MAY_CHANGE_ON_RESUME, config_changes
+from ..engine.run_folder import config_changes, may_change
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
 from .flow_baselines import BASELINES
@@ -100,7 +100,7 @@ def _check_same(folder: Path, cfg: dict) -> None:
     if not stored.exists():
         return
     changes = {k: v for k, v in config_changes(yaml.safe_load(stored.read_text()), as_run_config(cfg)).items()
-               if not k.startswith(MAY_CHANGE_ON_RESUME)}
+               if not may_change(k)}
     if changes:
         flat = []
         for k, (a, b) in changes.items():  # a dict section (data.params): its keys that differ
