@@ -70,8 +70,10 @@ def test_lidar_datasets_in_the_registry():
         LidarSequences("train", 1, 0, LidarSceneConfig(sensor="hdl65"))
     with pytest.raises(ValueError, match="lidar_flow needs num_frames >= 2"):
         LidarSequences("train", 1, 0, LidarSceneConfig(num_frames=1), task="flow")
-    with pytest.raises(ValueError, match="task must be 'seg' or 'flow'"):
+    with pytest.raises(ValueError, match="lidar_flow needs num_frames >= 2"):
         make_lidar_sequence(0, LidarSceneConfig(num_frames=1, **SMALL), task="flow")
+    with pytest.raises(ValueError, match="task must be 'seg' or 'flow'"):
+        make_lidar_sequence(0, LidarSceneConfig(num_frames=2, **SMALL), task="depth")
 
 
 def test_ground_removal_keeps_the_returns_off_the_road():
@@ -116,3 +118,37 @@ def test_ego_shift_makes_a_drive_at_another_speed():
         aug({"points": base["points"]}, rng)
     with pytest.raises(ValueError, match="ego_shift must be >= 0"):
         Augment(ego_shift=-1)
+
+
+def test_a_pool_of_returns_is_read_as_a_fixed_subset_in_evaluation_and_a_fresh_one_per_epoch():
+    from meteornet.data.wrappers import EpochItems, PointSubsets
+
+    small = {**SMALL, "num_points": 256}
+    data = {"name": "lidar_flow", "train_size": 1, "val_size": 2, "test_size": 1, "cache": "memory",
+            "params": {"num_frames": 3, "pool": 1024, **small}}
+    ds = build_dataset(data, "val", 3)
+    assert isinstance(ds, PointSubsets)
+    pool = LidarSequences("val", 2, 0, LidarSceneConfig(num_frames=3, pool=1024, **small), task="flow")[1]
+    assert pool["points"].shape == (3, 1024, 3)  # the item keeps the pool
+    a = ds[1]
+    assert a.keys() == pool.keys() | {"sequence_id"} and a["points"].shape == (3, 256, 3) and a["flow"].shape == (256, 3)
+    for k in a:
+        assert torch.equal(a[k], ds[1][k])  # evaluation: the same subset on every read
+    for t in range(3):  # distinct returns of the same frame of the pool, their per-point keys with them
+        d, j = torch.cdist(a["points"][t].double(), pool["points"][t].double()).min(dim=1)
+        assert d.max() == 0 and len(j.unique()) == 256
+        for k in ("features", "backward_flow"):
+            assert torch.equal(a[k][t], pool[k][t][j])
+        if t == 1:  # frame T-2: the flow's reference
+            for k in ("flow", "ego_flow", "mask", "moving"):
+                assert torch.equal(a[k], pool[k][j])
+    e0, e1 = ds.get_epoch(1, 0), ds.get_epoch(1, 1)
+    assert torch.equal(e0["points"], ds.get_epoch(1, 0)["points"])  # an epoch's draw is reproducible
+    assert not torch.equal(e0["points"], e1["points"]) and not torch.equal(e0["points"], a["points"])
+    train_view = EpochItems(ds, None, seed=0)  # the trainer's view reads a fresh subset per epoch
+    assert torch.equal(train_view[(1, 1)]["points"], e1["points"]) and torch.equal(train_view[1]["points"], a["points"])
+    two = build_dataset(data, "val", 2)  # a run of fewer frames: the same subsets of the frames it shares
+    assert torch.equal(two[1]["points"], a["points"][1:]) and torch.equal(two[1]["flow"], a["flow"])
+    assert not isinstance(build_dataset({**data, "params": {"num_frames": 3, **small}}, "val", 3), PointSubsets)
+    with pytest.raises(ValueError, match=r"pool \(200\) must be 0 or at least num_points \(256\)"):
+        build_dataset({**data, "params": {"num_frames": 3, "pool": 200, **small}}, "val", 3)

@@ -6,6 +6,10 @@ Item ``i`` of a split is one street drawn from a seed derived from ``(seed, spli
 ``num_frames`` consecutive sweeps of it (frame ``T-1`` the newest). Each frame keeps the
 returns within ``max_range`` metres (horizontal) of the sensor and draws ``num_points`` of them
 at random (with replacement only if fewer returned). Features: the intensity ``(T, N, 1)``.
+With ``pool`` (> ``num_points``) an item keeps ``pool`` returns per frame and the dataset reads
+``num_points`` of them (:class:`meteornet.data.wrappers.PointSubsets`): the same subset in
+evaluation, a fresh one every epoch in training, as the real datasets' loaders draw a fresh
+subset of a whole sweep (``data.resample: epoch``, FlowNet3D's and MeteorNet's loaders).
 
 ``lidar_seg`` (SYNTHIA's 12 classes, :data:`CLASSES`): ``points (T, N, 3)``, ``features``,
 ``labels (T, N)``, ``instance (T, N)``, ``backward_flow (T, N, 3)``. With ``ego_motion:
@@ -52,7 +56,8 @@ if TYPE_CHECKING:
 #: 0.3 m also clears the 0.15 m sidewalks under the range noise
 GROUND_CUT = 0.3
 
-__all__ = ["CLASSES", "LidarSceneConfig", "LidarSequences", "build_lidar_flow", "build_lidar_seg", "make_lidar_sequence"]
+__all__ = ["CLASSES", "LidarSceneConfig", "LidarSequences", "build_lidar_flow", "build_lidar_seg", "check_config",
+           "make_lidar_sequence"]
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,22 @@ class LidarSceneConfig:
     ego_speed: tuple[float, float] = (5.0, 15.0)
     noise: bool = True
     ground: str = "keep"  # keep | remove: drop returns below GROUND_CUT above the road (the scene-flow protocols)
+    pool: int = 0  # returns kept per frame in an item, num_points of them read (0: num_points, read all)
+
+
+def check_config(cfg: LidarSceneConfig, task: str) -> None:
+    """Refuse options no item can be made with, naming the option."""
+    for key, allowed in (("ego_motion", ("remove", "keep")), ("ground", ("remove", "keep"))):
+        if getattr(cfg, key) not in allowed:
+            raise ValueError(f"data.params.{key} must be 'remove' or 'keep', got {getattr(cfg, key)!r}")
+    if task not in ("seg", "flow"):
+        raise ValueError(f"task must be 'seg' or 'flow', got {task!r}")
+    least = 2 if task == "flow" else 1
+    if cfg.num_frames < least or cfg.num_points < 1 or cfg.max_range <= 0:
+        raise ValueError(f"lidar_{task} needs num_frames >= {least}, num_points >= 1 and max_range > 0, got "
+                         f"{cfg.num_frames}, {cfg.num_points}, {cfg.max_range}")
+    if cfg.pool and cfg.pool < cfg.num_points:
+        raise ValueError(f"data.params.pool ({cfg.pool}) must be 0 or at least num_points ({cfg.num_points})")
 
 
 def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), task: str = "seg") -> dict[str, torch.Tensor]:
@@ -73,18 +94,12 @@ def make_lidar_sequence(seed: int, cfg: LidarSceneConfig = LidarSceneConfig(), t
     from .lidar_sim import StreetConfig, sensor, street, sweep
     from .lidar_sim.scene import to_frame, transform
 
-    if cfg.ego_motion not in ("remove", "keep"):
-        raise ValueError(f"data.params.ego_motion must be 'remove' or 'keep', got {cfg.ego_motion!r}")
-    if cfg.ground not in ("remove", "keep"):
-        raise ValueError(f"data.params.ground must be 'remove' or 'keep', got {cfg.ground!r}")
-    if task not in ("seg", "flow") or (task == "flow" and cfg.num_frames < 2):
-        raise ValueError(f"task must be 'seg' or 'flow' (flow with num_frames >= 2), got {task!r} with "
-                         f"num_frames={cfg.num_frames}")
+    check_config(cfg, task)
     rng = np.random.default_rng(seed)
     scene = street(rng, StreetConfig(ego_speed=tuple(cfg.ego_speed)))
     sen = sensor(cfg.sensor)
     period = 1.0 / sen.rate_hz
-    T, N = cfg.num_frames, cfg.num_points
+    T, N = cfg.num_frames, cfg.pool or cfg.num_points
     frame_pose = scene.sensor_pose(np.arange(T) * period)  # (T, 4, 4) at each frame's start
     common = np.linalg.inv(frame_pose[T - 1])
     out = {k: [] for k in ("points", "features", "labels", "instance", "backward_flow")}
@@ -145,13 +160,12 @@ class LidarSequences(GeneratedSequences):
         from .lidar_sim import sensor
 
         sensor(config.sensor)  # refuses unknown names, listing the known
-        for key, allowed in (("ego_motion", ("remove", "keep")), ("ground", ("remove", "keep"))):
-            if getattr(config, key) not in allowed:
-                raise ValueError(f"data.params.{key} must be 'remove' or 'keep', got {getattr(config, key)!r}")
-        least = 2 if self.task == "flow" else 1
-        if config.num_frames < least or config.num_points < 1 or config.max_range <= 0:
-            raise ValueError(f"lidar_{self.task} needs num_frames >= {least}, num_points >= 1 and max_range > 0, got "
-                             f"{config.num_frames}, {config.num_points}, {config.max_range}")
+        check_config(config, self.task)
+
+    @property
+    def draw_points(self) -> int | None:
+        """Points per frame to read of each item's ``pool`` (None: read them all)."""
+        return self.config.num_points if self.config.pool > self.config.num_points else None
 
     def make(self, index: int) -> dict[str, torch.Tensor]:
         return make_lidar_sequence(self.item_seed(index), self.config, self.task)

@@ -22,10 +22,11 @@ import torch
 if TYPE_CHECKING:
     from .section import DataConfig
 
-from .wrappers import Clips, DiskCache, EpochItems, LastFrames, MemoryCache
+from .wrappers import Clips, DiskCache, EpochItems, LastFrames, MemoryCache, PointSubsets
 
 __all__ = ["DATASETS", "DATASET_SPLITS", "DATASET_TASKS", "Clips", "DatasetSpec", "DiskCache", "EpochItems", "LastFrames",
-           "MemoryCache", "build_dataset", "class_names", "data_config", "dataset_splits", "list_datasets", "register_dataset"]
+           "MemoryCache", "PointSubsets", "build_dataset", "class_names", "data_config", "dataset_splits", "list_datasets",
+           "register_dataset"]
 
 
 @dataclass(frozen=True)
@@ -141,9 +142,14 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
     if name not in DATASETS:
         raise ValueError(f"unknown dataset {name!r}; available: {', '.join(list_datasets())}")
     spec = DATASETS[name]
-    ds = spec.function(spec.builder)(cfg, split, num_frames)
-    cache = cfg.cache
-    if isinstance(ds, Clips) or not hasattr(ds, "describe") or cache in (None, "none") or cfg.root:
+    ds = _cached(spec.function(spec.builder)(cfg, split, num_frames), cfg.cache, cfg.root)
+    # items that hold a pool of points per frame (generated ``pool``): draw num_points of them
+    draw = getattr(ds, "draw_points", None)
+    return ds if draw is None else PointSubsets(ds, draw, cfg.data_seed)
+
+
+def _cached(ds: torch.utils.data.Dataset, cache: str | None, root) -> torch.utils.data.Dataset:
+    if isinstance(ds, Clips) or not hasattr(ds, "describe") or cache in (None, "none") or root:
         return ds
     # the cache holds the generated sequences whole, so that runs of fewer frames
     # (LastFrames of the same sequences) share it instead of generating them again

@@ -160,3 +160,60 @@ class EpochItems(torch.utils.data.Dataset):
         if self.augment is not None and epoch is not None:
             item = self.augment(item, sample_rng(self.seed, epoch, index))
         return item
+
+
+class PointSubsets(torch.utils.data.Dataset):
+    """``num_points`` of the points of every frame of items that hold more (a generated dataset's
+    ``pool``): the same subset on every plain read (evaluation), a fresh one per epoch through
+    :meth:`get_epoch` (training, ``data.resample: epoch``), as the real datasets' loaders draw
+    from a whole sweep. A frame's draw is a function of (seed, item, frame, epoch), with the frame
+    counted in the whole generated sequence, so runs of fewer frames see the same subsets of the
+    frames they share. Per-point keys of the flow's reference frame (``T-2``) follow its subset."""
+
+    FRAME_KEYS = LastFrames.FRAME_KEYS
+    REFERENCE_KEYS = ("flow", "mask", "ego_flow", "moving")
+
+    def __init__(self, dataset: torch.utils.data.Dataset, num_points: int, seed: int):
+        if num_points < 1:
+            raise ValueError(f"num_points must be >= 1, got {num_points}")
+        self.dataset, self.num_points, self.seed = dataset, num_points, seed
+        # frames the wrapped view drops from the front of the generated sequences (LastFrames)
+        self.offset = dataset.total - dataset.num_frames if isinstance(dataset, LastFrames) else 0
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return self.get_epoch(i, None)
+
+    def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        """Item ``i`` with the subsets of ``epoch`` (None: the fixed ones)."""
+        from .sampling import point_rng
+
+        item = self.dataset[i]
+        T, P = item["points"].shape[:2]
+        if P < self.num_points:
+            raise ValueError(f"item {i} holds {P} points per frame, fewer than the {self.num_points} to draw")
+        picks = torch.stack([torch.from_numpy(np.sort(point_rng(self.seed, i, self.offset + t, epoch).choice(
+            P, self.num_points, replace=False))) for t in range(T)])
+        out = {}
+        for k, v in item.items():
+            if k in self.FRAME_KEYS:
+                out[k] = torch.stack([v[t, picks[t]] for t in range(T)])
+            elif k in self.REFERENCE_KEYS:
+                if T < 2:
+                    raise ValueError(f"item {i} has {k!r} of frame T-2 but only {T} frame(s)")
+                out[k] = v[picks[T - 2]]
+            else:
+                if v.ndim and v.shape[0] == P:
+                    raise ValueError(f"PointSubsets does not know which frame the per-point key {k!r} belongs to")
+                out[k] = v
+        return out
+
+    def describe(self) -> dict:
+        return {**self.dataset.describe(), "subset_points": self.num_points}
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("dataset", "num_points", "seed", "offset"):
+            raise AttributeError(name)
+        return getattr(self.dataset, name)
