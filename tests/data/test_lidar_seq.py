@@ -150,5 +150,8 @@ def test_a_pool_of_returns_is_read_as_a_fixed_subset_in_evaluation_and_a_fresh_o
     two = build_dataset(data, "val", 2)  # a run of fewer frames: the same subsets of the frames it shares
     assert torch.equal(two[1]["points"], a["points"][1:]) and torch.equal(two[1]["flow"], a["flow"])
     assert not isinstance(build_dataset({**data, "params": {"num_frames": 3, **small}}, "val", 3), PointSubsets)
+    more = LidarSequences("val", 2, 0, LidarSceneConfig(num_frames=3, pool=1024, **{**small, "num_points": 512}), task="flow")
+    assert more.describe() == LidarSequences("val", 2, 0, LidarSceneConfig(num_frames=3, pool=1024, **small),
+                                             task="flow").describe()  # one cached pool for any points read of it
     with pytest.raises(ValueError, match=r"pool \(200\) must be 0 or at least num_points \(256\)"):
         build_dataset({**data, "params": {"num_frames": 3, "pool": 200, **small}}, "val", 3)

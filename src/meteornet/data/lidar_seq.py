@@ -176,7 +176,10 @@ class LidarSequences(GeneratedSequences):
         return [*super().generator_files(), *sorted(Path(lidar_sim.__file__).parent.glob("*.py"))]
 
     def describe(self) -> dict:
-        return {**super().describe(), "task": self.task}
+        out = {**super().describe(), "task": self.task}
+        if self.config.pool:  # the item holds the pool whatever the points read of it: one cache for all
+            del out["num_points"]
+        return out
 
 
 def _build(cfg: "DataConfig", split: str, num_frames: int, task: str):
