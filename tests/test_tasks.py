@@ -101,6 +101,24 @@ def test_flow_meter_scores_moving_points_apart_where_the_data_mark_them():
     assert out["epe"] == pytest.approx(float(torch.cat([em, es]).mean()))
 
 
+def test_flow_meter_static_offset_is_the_error_a_scene_s_static_points_share():
+    m = SceneFlow().meter()
+    g = torch.randn(2, 50, 3)
+    mov = torch.zeros(2, 50, dtype=torch.bool)
+    mov[:, :10] = True
+    noise = torch.randn(2, 50, 3)
+    noise -= noise[:, 10:].mean(1, keepdim=True)  # zero mean over each scene's static points
+    shift = torch.tensor([[[0.3, 0.0, 0.0]], [[0.0, -0.4, 0.0]]])  # scene 0 off by 0.3 m, scene 1 by 0.4 m
+    p = g + noise + shift
+    p[:, :10] += 5.0  # moving points' errors do not count
+    m.update(p, {"flow": g, "mask": torch.ones(2, 50, dtype=torch.bool), "moving": mov})
+    out = m.compute()
+    assert out["static_offset"] == pytest.approx(0.35)
+    exact = SceneFlow().meter()
+    exact.update(g + noise, {"flow": g, "mask": torch.ones(2, 50, dtype=torch.bool), "moving": mov})
+    assert exact.compute()["static_offset"] == pytest.approx(0.0, abs=1e-6)  # float32 inputs
+
+
 def test_classification_sequence_accuracy_sums_clip_softmax():
     task = Classification()
     m = task.meter()

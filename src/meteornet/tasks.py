@@ -222,10 +222,13 @@ class SceneFlow(Task):
 class _FlowMeter(Meter):
     """Metrics over the valid points; where the batches mark points of moving objects
     (``moving``, e.g. ``lidar_flow``), also ``epe_moving``, ``acc_strict_moving``,
-    ``acc_relaxed_moving``, ``count_moving`` over those and ``epe_static`` over the others."""
+    ``acc_relaxed_moving``, ``count_moving`` over those and ``epe_static`` over the others, and
+    ``static_offset``: the mean over samples of the norm of a sample's mean error on its static
+    points, the part of the error that every static point of a scene shares (on driving data, how
+    far the scene's ego motion is off; 0 for a prediction right up to zero-mean noise)."""
 
     def __init__(self):
-        self.pred, self.gt, self.moving = [], [], []
+        self.pred, self.gt, self.moving, self.offsets = [], [], [], []
 
     def update(self, out, batch):
         m = batch["mask"].bool()
@@ -233,6 +236,11 @@ class _FlowMeter(Meter):
         self.gt.append(batch["flow"][m].double().cpu())
         if "moving" in batch:
             self.moving.append(batch["moving"].bool()[m].cpu())
+            err = (out.detach() - batch["flow"]).double().cpu()
+            static = (m & ~batch["moving"].bool()).cpu()
+            for e, s in zip(err, static):
+                if s.any():
+                    self.offsets.append(float(e[s].mean(0).norm()))
 
     def compute(self):
         pred, gt = torch.cat(self.pred), torch.cat(self.gt)
@@ -242,6 +250,8 @@ class _FlowMeter(Meter):
             on = scene_flow_metrics(pred, gt, mov)
             out.update(epe_moving=on["epe"], acc_strict_moving=on["acc_strict"], acc_relaxed_moving=on["acc_relaxed"],
                        count_moving=on["count"], epe_static=scene_flow_metrics(pred, gt, ~mov)["epe"])
+            if self.offsets:
+                out["static_offset"] = sum(self.offsets) / len(self.offsets)
         return out
 
 
