@@ -103,7 +103,7 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     ego = json.loads((quick / "flow" / "ego_flow" / "results.json").read_text())["metrics"]
     zero = json.loads((quick / "flow" / "zero_flow" / "results.json").read_text())["metrics"]
     # the ego-motion baseline is exact on static points and errs on moving ones by their own motion
-    assert ego["epe_static"] < 1e-4 and ego["count_moving"] >= 0
+    assert ego["epe_static"] < 1e-4 and ego["static_offset"] < 1e-4 and ego["count_moving"] >= 0
     cfg = resolve_config(preset="lidar-flow-quick", overrides=[*LIDAR_TINY, "num_frames=2", f"data.cache={cache}"])
     ds = build_dataset(cfg["data"], "test", 2)
     own = torch.cat([(s["flow"] - s["ego_flow"])[s["mask"]].double().norm(dim=-1) for s in (ds[i] for i in range(len(ds)))])
@@ -118,7 +118,7 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     assert mean["epe"] == pytest.approx(err.mean().item(), rel=1e-5)
     assert want[0] < -0.3  # the ego drives +x at 5-15 m/s: static points flow back by 0.5-1.5 m
     table = (quick / "flow_table.md").read_text()
-    assert "EPE moving m" in table and "--data lidar" in table
+    assert "EPE moving m" in table and "static offset m" in table and "--data lidar" in table
     assert [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| ") and "_" in line.split(" | ")[0]] \
         == ["| zero_flow", "| mean_flow", "| ego_flow", "| meteornet_chained_3f"]
     # a second call (another run) reads the cache: nothing generated again

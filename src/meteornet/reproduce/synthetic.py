@@ -204,13 +204,13 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str, classes: list[s
                       f"{ious} | {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     else:
         moving = bool(rows) and all("epe_moving" in r["metrics"] for _, r in rows)
-        extra = " EPE moving m | Acc(0.1/10%) moving % | EPE static m |" if moving else ""
+        extra = " EPE moving m | Acc(0.1/10%) moving % | EPE static m | static offset m |" if moving else ""
         out.write("| run | frames | params | EPE m | EPE std | Acc(0.05/5%) % | Acc(0.1/10%) % | outliers >0.3 m % | "
-                  f"outliers >1 m % |{extra} train s | median s / epoch |\n" + "|---" * (11 + 3 * moving) + "|\n")
+                  f"outliers >1 m % |{extra} train s | median s / epoch |\n" + "|---" * (11 + 4 * moving) + "|\n")
         for label, r in rows:
             m = r["metrics"]
-            mv = (f" {_fmt(m['epe_moving'])} | {_fmt(m['acc_relaxed_moving'], True)} | {_fmt(m['epe_static'])} |"
-                  if moving else "")
+            mv = (f" {_fmt(m['epe_moving'])} | {_fmt(m['acc_relaxed_moving'], True)} | {_fmt(m['epe_static'])} | "
+                  f"{_fmt(m.get('static_offset'))} |" if moving else "")
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['epe'])} | {_fmt(m['epe_std'])} | "
                       f"{_fmt(m['acc_strict'], True)} | {_fmt(m['acc_relaxed'], True)} | {_fmt(m['outlier@0.3'], True)} | "
                       f"{_fmt(m['outlier_1m'], True)} |{mv} {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
