@@ -5,7 +5,10 @@
   vector for all scenes; on driving data that is about the mean ego displacement, a prior a
   network trained with yaw augmentation cannot use);
 * ``ego_flow``: every point moves as a static world would under the true ego motion (the items'
-  ``ego_flow``: an oracle odometry; its error is the moving objects' own motion).
+  ``ego_flow``: an oracle odometry; its error is the moving objects' own motion);
+* ``icp_flow``: every point moves by the one rigid motion that aligns the reference frame with
+  the next (point-to-point ICP, the "ICP (global)" baseline of FlowNet3D's paper): an odometry
+  measured from the two clouds alone, no training.
 """
 
 from __future__ import annotations
@@ -30,6 +33,51 @@ class ConstantFlow(nn.Module):
 
     def forward(self, points, features=None):
         return self.flow.to(points.dtype).expand(points.shape[0], points.shape[2], 3)
+
+
+def rigid_fit(a: torch.Tensor, b: torch.Tensor, w: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rotation ``R`` (3, 3) and translation ``t`` (3,) minimising the (weighted) squared
+    distances ``|R a_i + t - b_i|`` of paired points ``a``, ``b`` (n, 3) (Kabsch)."""
+    w = torch.ones(len(a), dtype=a.dtype) if w is None else w.to(a.dtype)
+    w = w / w.sum().clamp_min(1e-12)
+    ca, cb = (w[:, None] * a).sum(0), (w[:, None] * b).sum(0)
+    u, _, vt = torch.linalg.svd(((a - ca) * w[:, None]).T @ (b - cb))
+    d = torch.sign(torch.linalg.det(vt.T @ u.T))
+    R = vt.T @ torch.diag(torch.tensor([1.0, 1.0, float(d)], dtype=a.dtype)) @ u.T
+    return R, cb - R @ ca
+
+
+def icp(src: torch.Tensor, dst: torch.Tensor, iters: int = 40, max_dist: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Point-to-point ICP from the identity: ``R``, ``t`` moving ``src`` (n, 3) onto ``dst``
+    (m, 3); each iteration pairs every moved source point with its nearest destination point and
+    keeps the pairs closer than ``max_dist`` (moving objects and points seen in one frame only)."""
+    src, dst = src.double(), dst.double()
+    R, t = torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
+    for _ in range(iters):
+        moved = src @ R.T + t
+        d, j = torch.cdist(moved, dst).min(dim=1)
+        keep = d < max_dist
+        if int(keep.sum()) < 3:
+            break
+        R, t = rigid_fit(src[keep], dst[j[keep]])
+    return R, t
+
+
+class ICPFlow(nn.Module):
+    """Every point of frame ``T-2`` moves by the rigid motion ICP finds from it to frame ``T-1``."""
+
+    def __init__(self, iters: int = 40, max_dist: float = 1.0):
+        super().__init__()
+        self.iters, self.max_dist = iters, max_dist
+
+    def forward(self, points, features=None):
+        if points.ndim != 4 or points.shape[1] < 2:
+            raise ValueError(f"ICPFlow needs points (B, T >= 2, N, 3), got {tuple(points.shape)}")
+        out = []
+        for ref, nxt in zip(points[:, -2], points[:, -1]):
+            R, t = icp(ref, nxt, self.iters, self.max_dist)
+            out.append((ref.double() @ R.T + t - ref.double()).to(points.dtype))
+        return torch.stack(out)
 
 
 def _test_loader(rc: RunConfig):
@@ -75,5 +123,13 @@ def ego_flow_metrics(cfg: RunConfig | dict) -> dict:
     return plain(meter.compute())
 
 
+def icp_flow_metrics(cfg: RunConfig | dict) -> dict:
+    """The ICP baseline's metrics: the rigid motion between the two newest frames, measured by
+    point-to-point ICP on the clouds alone, applied to every point of the reference frame."""
+    rc = as_run_config(cfg)
+    return plain(evaluate(ICPFlow(), build_task(rc), _test_loader(rc), torch.device("cpu")))
+
+
 #: name -> the function that scores it
-BASELINES = {"zero_flow": zero_flow_metrics, "mean_flow": mean_flow_metrics, "ego_flow": ego_flow_metrics}
+BASELINES = {"zero_flow": zero_flow_metrics, "mean_flow": mean_flow_metrics, "ego_flow": ego_flow_metrics,
+             "icp_flow": icp_flow_metrics}

@@ -15,8 +15,9 @@ seed and schedule and is evaluated on the test split with its best-validation ch
 
 With ``--data lidar`` the seg and flow grids run on the ray-cast LiDAR streets instead
 (``lidar-seg`` / ``lidar-flow`` presets, ``-quick`` variants; docs/lidar_sim.md), the flow
-grid adds two baselines (:mod:`.flow_baselines`: ``mean_flow``, the training split's mean flow
-vector everywhere, and ``ego_flow``, the flow of a static world under the true ego motion) and
+grid adds three baselines (:mod:`.flow_baselines`: ``mean_flow``, the training split's mean flow
+vector everywhere, ``icp_flow``, the rigid motion ICP finds between the two newest frames, and
+``ego_flow``, the flow of a static world under the true ego motion) and
 its table the EPE and accuracy on points of moving objects; the
 generated items are made once, in ``--jobs`` processes, into ``OUT/data-cache``.
 
@@ -82,8 +83,8 @@ LIDAR_PRESET = {"seg": "lidar-seg", "flow": "lidar-flow"}
 def grid(task: str, data: str = "synthetic") -> list[tuple[str, list[str]]]:
     """The runs of ``task``'s table on ``data`` (synthetic | lidar)."""
     runs = list(GRIDS[task])
-    if data == "lidar" and task == "flow":  # driving data: the prior of the drive, and the oracle odometry
-        runs[1:1] = [("mean_flow", ["num_frames=2"]), ("ego_flow", ["num_frames=2"])]
+    if data == "lidar" and task == "flow":  # driving data: the prior of the drive, odometry by ICP, the oracle's
+        runs[1:1] = [("mean_flow", ["num_frames=2"]), ("icp_flow", ["num_frames=2"]), ("ego_flow", ["num_frames=2"])]
     return runs
 
 
