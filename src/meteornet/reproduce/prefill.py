@@ -10,6 +10,7 @@ an item already there read back and kept), so an interrupted prefill resumes.
 from __future__ import annotations
 
 import math
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -18,14 +19,19 @@ SPLITS = ("train", "val", "test")
 
 
 def _fill(job: tuple) -> int:
+    """Make items ``lo .. hi-1`` of a split; stops early (returning how many it made) once the
+    process that gave the job (pid ``parent``) is gone, so a killed prefill leaves no worker
+    casting rays behind it."""
     import torch
 
     from ..data.registry import build_dataset
 
     torch.set_num_threads(1)
-    data, split, frames, lo, hi = job
+    data, split, frames, lo, hi, parent = job
     ds = build_dataset(data, split, frames)
     for i in range(lo, hi):
+        if os.getppid() != parent:
+            return i - lo
         ds[i]
     return hi - lo
 
@@ -45,9 +51,10 @@ def prefill(data, num_frames: int, jobs: int = 1) -> tuple[int, float]:
     for split in SPLITS:
         n = len(build_dataset(data, split, num_frames))
         step = max(1, math.ceil(n / (4 * jobs)))
-        work += [(data, split, num_frames, lo, min(n, lo + step)) for lo in range(0, n, step)]
+        work += [(data, split, num_frames, lo, min(n, lo + step), os.getpid()) for lo in range(0, n, step)]
     t0 = time.perf_counter()
     if jobs == 1:
+        work = [(*w[:-1], os.getppid()) for w in work]  # in this process: its own parent
         done = sum(_fill(w) for w in work)
     else:
         with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as ex:
