@@ -39,6 +39,8 @@ def test_train_eval_predict_flow(tmp_path, capsys):
     b = json.loads((tmp_path / "b.json").read_text())
     assert b["bf16"] is True and abs(b["metrics"]["epe"] - m["metrics"]["epe"]) < 0.05 * m["metrics"]["epe"] + 1e-3
     assert "bfloat16 autocast" in capsys.readouterr().out
+    assert main(["eval", "--checkpoint", str(out / "best.pt"), "--backward-flow", "icp"]) == 1  # direct grouping
+    assert "applies to scene-flow networks with chained-flow grouping" in capsys.readouterr().err
     rng = np.random.default_rng(0)
     files = []
     for t, n in enumerate((80, 50, 64)):  # frames of other sizes than the training's 64 points
@@ -49,6 +51,17 @@ def test_train_eval_predict_flow(tmp_path, capsys):
     with np.load(tmp_path / "p.npz") as z:
         assert z["flow"].shape == (50, 3) and np.isfinite(z["flow"]).all()  # every point of the reference frame
         assert np.array_equal(z["points"], np.load(files[1])[:, :3])
+
+
+def test_eval_chained_flow_with_backward_flows_estimated_by_icp(tmp_path, capsys):
+    out = _train(tmp_path, "flow", "model.grouping=chained")
+    assert main(["eval", "--checkpoint", str(out / "best.pt"), "--split", "val", "--output", str(tmp_path / "g.json")]) == 0
+    assert main(["eval", "--checkpoint", str(out / "best.pt"), "--split", "val", "--backward-flow", "icp",
+                 "--output", str(tmp_path / "i.json")]) == 0
+    assert "backward flows by icp" in capsys.readouterr().out
+    given, est = (json.loads((tmp_path / f).read_text()) for f in ("g.json", "i.json"))
+    assert given["backward_flow"] == "given" and est["backward_flow"] == "icp"
+    assert np.isfinite(est["metrics"]["epe"]) and est["metrics"]["epe"] != given["metrics"]["epe"]
 
 
 def test_predict_segmentation_labels_every_point(tmp_path):

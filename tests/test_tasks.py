@@ -132,3 +132,32 @@ def test_classification_sequence_accuracy_sums_clip_softmax():
     loss = task.loss(logits, {"label": torch.tensor([1, 1, 0])})
     assert float(loss) == pytest.approx(float(F.cross_entropy(logits, torch.tensor([1, 1, 0]))))
     assert math.isfinite(float(loss))
+
+
+def test_chained_flow_reads_the_given_backward_flows_or_estimates_them_by_icp():
+    from meteornet.ops.rigid import rigid_backward_flow
+
+    class Probe(torch.nn.Module):  # a chained-grouping network that keeps what it was given
+        grouping = "chained"
+
+        def forward(self, points, features=None, backward_flow=None):
+            self.seen = backward_flow
+            return torch.zeros(points.shape[0], points.shape[2], 3)
+
+    g = torch.Generator().manual_seed(0)
+    pts = torch.rand(1, 3, 300, 3, generator=g) * 20
+    pts[:, 1] += torch.tensor([0.7, 0.0, 0.0])  # the frames move rigidly
+    pts[:, 2] += torch.tensor([1.4, 0.0, 0.0])
+    batch = {"points": pts, "backward_flow": torch.randn(1, 3, 300, 3, generator=g), "flow": torch.zeros(1, 300, 3),
+             "mask": torch.ones(1, 300, dtype=torch.bool)}
+    probe = Probe()
+    SceneFlow().forward(probe, batch)
+    want = batch["backward_flow"].clone()
+    want[:, -1] = 0  # the target's inverse is never shown
+    assert torch.equal(probe.seen, want)
+    SceneFlow("icp").forward(probe, batch)
+    est = rigid_backward_flow(pts)
+    est[:, -1] = 0
+    assert torch.equal(probe.seen, est) and est[0, 1].abs().max() > 0.1
+    with pytest.raises(ValueError, match="backward_flow must be 'given' or 'icp'"):
+        SceneFlow("exact")

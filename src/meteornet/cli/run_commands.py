@@ -67,6 +67,12 @@ def evaluate(args: argparse.Namespace) -> int:
     run = load_run(args.checkpoint, args.device, data_root=args.data_root or None, data_root_name="--data-root")
     cfg, model, task, dev = run.rc, run.model, run.task, run.device
     split = args.split or cfg.eval.split
+    if args.backward_flow != "given":
+        if cfg.task != "flow" or getattr(model, "grouping", None) != "chained":
+            raise ValueError(f"--backward-flow {args.backward_flow} applies to scene-flow networks with chained-flow "
+                             f"grouping; {args.checkpoint} is a {cfg.task} {cfg.model['name']} network with "
+                             f"{getattr(model, 'grouping', 'no')} grouping")
+        task.backward_flow = args.backward_flow
     ds = run.dataset(split)
     check_flow_reference(model, ds)
     if args.bf16 and dev.type == "cpu":
@@ -79,12 +85,14 @@ def evaluate(args: argparse.Namespace) -> int:
                        bf16=args.bf16)
     protocol = getattr(ds, "protocol", None)
     print(f"{args.checkpoint} on {cfg.data.name} {split} ({len(ds)} samples)" + (f", protocol: {protocol}" if protocol else "")
-          + (", bfloat16 autocast" if args.bf16 else "") + ":")
+          + (", bfloat16 autocast" if args.bf16 else "")
+          + (f", backward flows by {args.backward_flow}" if args.backward_flow != "given" else "") + ":")
     for k, v in scalar_metrics(metrics).items():
         print(f"  {k:>14}: {format_metric(k, v)}")
     if args.output:
         atomic_write_text(Path(args.output), json.dumps(plain({"checkpoint": str(args.checkpoint), "split": split, "protocol": protocol,
-                                                               "bf16": args.bf16, "metrics": metrics}), indent=2))
+                                                               "bf16": args.bf16, "backward_flow": args.backward_flow,
+                                                               "metrics": metrics}), indent=2))
     return 0
 
 

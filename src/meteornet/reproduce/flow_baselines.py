@@ -21,6 +21,7 @@ from ..data.registry import build_dataset
 from ..engine.build import make_loader
 from ..engine.evaluate import evaluate
 from ..engine.trainer import plain
+from ..ops.rigid import icp
 from ..tasks import build_task
 
 
@@ -33,34 +34,6 @@ class ConstantFlow(nn.Module):
 
     def forward(self, points, features=None):
         return self.flow.to(points.dtype).expand(points.shape[0], points.shape[2], 3)
-
-
-def rigid_fit(a: torch.Tensor, b: torch.Tensor, w: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """The rotation ``R`` (3, 3) and translation ``t`` (3,) minimising the (weighted) squared
-    distances ``|R a_i + t - b_i|`` of paired points ``a``, ``b`` (n, 3) (Kabsch)."""
-    w = torch.ones(len(a), dtype=a.dtype) if w is None else w.to(a.dtype)
-    w = w / w.sum().clamp_min(1e-12)
-    ca, cb = (w[:, None] * a).sum(0), (w[:, None] * b).sum(0)
-    u, _, vt = torch.linalg.svd(((a - ca) * w[:, None]).T @ (b - cb))
-    d = torch.sign(torch.linalg.det(vt.T @ u.T))
-    R = vt.T @ torch.diag(torch.tensor([1.0, 1.0, float(d)], dtype=a.dtype)) @ u.T
-    return R, cb - R @ ca
-
-
-def icp(src: torch.Tensor, dst: torch.Tensor, iters: int = 40, max_dist: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Point-to-point ICP from the identity: ``R``, ``t`` moving ``src`` (n, 3) onto ``dst``
-    (m, 3); each iteration pairs every moved source point with its nearest destination point and
-    keeps the pairs closer than ``max_dist`` (moving objects and points seen in one frame only)."""
-    src, dst = src.double(), dst.double()
-    R, t = torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
-    for _ in range(iters):
-        moved = src @ R.T + t
-        d, j = torch.cdist(moved, dst).min(dim=1)
-        keep = d < max_dist
-        if int(keep.sum()) < 3:
-            break
-        R, t = rigid_fit(src[keep], dst[j[keep]])
-    return R, t
 
 
 class ICPFlow(nn.Module):
