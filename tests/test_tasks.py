@@ -159,5 +159,7 @@ def test_chained_flow_reads_the_given_backward_flows_or_estimates_them_by_icp():
     est = rigid_backward_flow(pts)
     est[:, -1] = 0
     assert torch.equal(probe.seen, est) and est[0, 1].abs().max() > 0.1
-    with pytest.raises(ValueError, match="backward_flow must be 'given' or 'icp'"):
+    SceneFlow("zero").forward(probe, batch)
+    assert torch.equal(probe.seen, torch.zeros_like(pts))
+    with pytest.raises(ValueError, match="backward_flow must be 'given', 'icp' or 'zero'"):
         SceneFlow("exact")

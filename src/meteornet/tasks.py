@@ -200,13 +200,14 @@ class SceneFlow(Task):
     """Scene flow. ``backward_flow`` (chained-flow grouping's input): ``"given"`` reads the
     batch's (a dataset's exact or precomputed flows), ``"icp"`` estimates each frame's as the
     rigid motion point-to-point ICP finds onto the frame before it
-    (:func:`meteornet.ops.rigid.rigid_backward_flow`: an odometry from the clouds alone)."""
+    (:func:`meteornet.ops.rigid.rigid_backward_flow`: an odometry from the clouds alone), ``"zero"``
+    gives none (to measure how much a network leans on them)."""
 
     name, main_metric, higher_is_better = "flow", "epe", False
 
     def __init__(self, backward_flow: str = "given"):
-        if backward_flow not in ("given", "icp"):
-            raise ValueError(f"backward_flow must be 'given' or 'icp', got {backward_flow!r}")
+        if backward_flow not in ("given", "icp", "zero"):
+            raise ValueError(f"backward_flow must be 'given', 'icp' or 'zero', got {backward_flow!r}")
         self.backward_flow = backward_flow
 
     def forward(self, model, batch):
@@ -216,6 +217,8 @@ class SceneFlow(Task):
                 from .ops.rigid import rigid_backward_flow
 
                 bf = rigid_backward_flow(batch["points"])
+            elif self.backward_flow == "zero":
+                bf = torch.zeros_like(batch["points"])
             else:
                 bf = _backward_flow(batch).clone()
             bf[:, -1] = 0  # frame T-1 -> T-2 is the inverse of the target: never shown

@@ -28,9 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--device", default="auto", help="auto (default: CUDA if available), cpu, cuda or cuda:N")
     e.add_argument("--output", help="also write the metrics to this JSON file")
     e.add_argument("--bf16", action="store_true", help="run the forward under bfloat16 autocast (to measure its accuracy change)")
-    e.add_argument("--backward-flow", choices=["given", "icp"], default="given",
-                   help="scene flow with chained-flow grouping: the dataset's backward flows (default) or each frame's "
-                        "estimated by ICP onto the frame before it (an odometry from the clouds alone)")
+    e.add_argument("--backward-flow", choices=["given", "icp", "zero"], default="given",
+                   help="scene flow with chained-flow grouping: the dataset's backward flows (default), each frame's "
+                        "estimated by ICP onto the frame before it (an odometry from the clouds alone), or none")
     p = sub.add_parser("predict", help="run a checkpoint on point files (one per frame, oldest first)")
     p.add_argument("--checkpoint", required=True, help="a checkpoint of a run (e.g. runs/NAME/best.pt)")
     p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt files, one per frame (or one sequence file)")
