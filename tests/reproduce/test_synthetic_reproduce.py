@@ -93,7 +93,7 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     pytest.importorskip("trimesh")
     out = tmp_path / "lidar"
     argv = ["reproduce", "synthetic", "--data", "lidar", "--task", "flow", "--jobs", "2", "--out", str(out), *LIDAR_TINY,
-            "--runs", "zero_flow", "mean_flow", "ego_flow", "meteornet_chained_3f"]
+            "--runs", "zero_flow", "mean_flow", "ego_flow", "meteornet_chained_3f", "meteornet_chained_3f_icpflows"]
     assert main(argv) == 0
     assert "5 items of 4 frames ready in" in capsys.readouterr().out
     quick = out / "quick"
@@ -120,9 +120,16 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     table = (quick / "flow_table.md").read_text()
     assert "EPE moving m" in table and "static offset m" in table and "--data lidar" in table
     assert [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| ") and "_" in line.split(" | ")[0]] \
-        == ["| zero_flow", "| mean_flow", "| ego_flow", "| meteornet_chained_3f"]
+        == ["| zero_flow", "| mean_flow", "| ego_flow", "| meteornet_chained_3f", "| meteornet_chained_3f_icpflows"]
+    # the chained network scored again with ICP's backward flows: as `meteornet eval --backward-flow icp` says
+    icp_row = json.loads((quick / "flow" / "meteornet_chained_3f_icpflows" / "results.json").read_text())["metrics"]
+    best = quick / "flow" / "meteornet_chained_3f" / "best.pt"
+    assert main(["eval", "--checkpoint", str(best), "--backward-flow", "icp", "--output", str(tmp_path / "icp.json")]) == 0
+    assert icp_row["epe"] == pytest.approx(json.loads((tmp_path / "icp.json").read_text())["metrics"]["epe"], rel=1e-6)
+    assert main([*argv[:-5], "meteornet_chained_4f_icpflows"]) == 1  # its network is not trained yet
+    assert "scores the finished run" in capsys.readouterr().err
     # a second call (another run) reads the cache: nothing generated again
-    assert main([*argv[:-4], "flownet3d_2f"]) == 0
+    assert main([*argv[:-5], "flownet3d_2f"]) == 0
     assert sorted(p.name for p in cache.rglob("*.npz")) == files
     with pytest.raises(SystemExit):
         main(["reproduce", "synthetic", "--data", "lidar", "--task", "action", "--out", str(out)])

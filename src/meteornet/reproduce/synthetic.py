@@ -17,7 +17,8 @@ With ``--data lidar`` the seg and flow grids run on the ray-cast LiDAR streets i
 (``lidar-seg`` / ``lidar-flow`` presets, ``-quick`` variants; docs/lidar_sim.md), the flow
 grid adds three baselines (:mod:`.flow_baselines`: ``mean_flow``, the training split's mean flow
 vector everywhere, ``icp_flow``, the rigid motion ICP finds between the two newest frames, and
-``ego_flow``, the flow of a static world under the true ego motion) and
+``ego_flow``, the flow of a static world under the true ego motion), rows ``*_icpflows`` (each
+chained-grouping network scored with ICP's backward flows in place of the exact ones) and
 its table the EPE and accuracy on points of moving objects; the
 generated items are made once, in ``--jobs`` processes, into ``OUT/data-cache``.
 
@@ -85,7 +86,32 @@ def grid(task: str, data: str = "synthetic") -> list[tuple[str, list[str]]]:
     runs = list(GRIDS[task])
     if data == "lidar" and task == "flow":  # driving data: the prior of the drive, odometry by ICP, the oracle's
         runs[1:1] = [("mean_flow", ["num_frames=2"]), ("icp_flow", ["num_frames=2"]), ("ego_flow", ["num_frames=2"])]
+        # chained grouping's networks scored again with backward flows a deployed system has (ICP's)
+        runs += [(f"{label}{ICP_FLOWS}", o) for label, o in list(runs) if "model.grouping=chained" in o]
     return runs
+
+
+#: the suffix of a derived row: its network (the label without it) scored with ICP's backward flows
+ICP_FLOWS = "_icpflows"
+
+
+def _icp_scored(folder: Path, source: Path) -> dict:
+    """The finished chained-grouping run ``source`` scored on its evaluation split with each
+    frame's backward flow estimated by ICP (``meteornet eval --backward-flow icp``)."""
+    from ..engine.build import make_loader
+    from ..engine.evaluate import evaluate
+    from ..engine.run import load_run
+    from ..engine.trainer import plain
+
+    done = _finished(source)
+    if done is None:
+        raise ValueError(f"{folder.name} scores the finished run {source}, which is not there: run {source.name} first")
+    run = load_run(source / "best.pt")
+    run.task.backward_flow = "icp"
+    metrics = plain(evaluate(run.model, run.task, make_loader(run.dataset(run.rc.eval.split), 8), run.device))
+    res = {**done, "run": str(source), "train_seconds": 0.0, "metrics": metrics}
+    atomic_write_text(folder / "results.json", json.dumps(res, indent=2))
+    return res
 
 
 def _finished(folder: Path) -> dict | None:
@@ -121,6 +147,8 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
     if done is not None:
         _check_same(folder, cfg)
         return done
+    if ICP_FLOWS in label:
+        return _icp_scored(folder, out / task / label.replace(ICP_FLOWS, ""))
     if label in BASELINES:
         rc = as_run_config(cfg)
         metrics = BASELINES[label](rc)
