@@ -3,9 +3,12 @@
 # KITTI's scene flow), the ground removed as the KITTI scene-flow protocol and Argoverse 2's
 # evaluation remove it (returns under 0.3 m above the road dropped), 1,024 of the other returns
 # within 35 m per frame, intensity as the feature; the flow of frame T-2's points one revolution
-# on. The radii follow the rule of meteornet.data.flow_stats on these sweeps (median distance to
-# the half-full ball's farthest point: 0.88 / 1.9 / 3.8 / 10 m with 512 / 128 / 32 / 16 centres);
-# width 0.25 for CPU speed, the same for FlowNet3D. 1,280 training streets seen 10 times
+# on. 1024 / 256 / 64 / 16 centres: with 512 / 128 / 32 / 16 the flow embedding's level (128
+# centres in 35 m) was too coarse to measure the ego's 0.5-1.5 m per revolution, and FlowNet3D and
+# direct grouping stayed at the mean flow on static points (docs/lidar_sim.md); the radii are the
+# rule of meteornet.data.flow_stats for those coarser centres (median distance to the half-full
+# ball's farthest point: 0.88 / 1.9 / 3.8 / 10 m), kept as measured. Width 0.25 for CPU speed, the
+# same for FlowNet3D. 1,280 training streets seen 10 times
 # (1,600 steps, lr x0.7 every 400): 320 streets seen 40 times are learnt by heart (training loss
 # falling, validation EPE not). A yaw jitter of +-10 degrees only (the sensor faces the way the car
 # drives, as the KITTI presets) and the ego driving up to 0.3 m further or shorter per frame
@@ -19,7 +22,7 @@ num_frames: 3
 model:
   name: meteornet_flow
   in_channels: 1
-  npoints: [512, 128, 32, 16]
+  npoints: [1024, 256, 64, 16]
   sa_radius: [0.88, 1.9, 3.8, 10.0]
   width: 0.25
 data:
