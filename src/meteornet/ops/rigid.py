@@ -47,6 +47,14 @@ def icp(src: Tensor, dst: Tensor, iters: int = 40, max_dist: float = 1.0) -> tup
     return R, t
 
 
+def rigid_flow(src: Tensor, dst: Tensor, iters: int = 40, max_dist: float = 1.0) -> Tensor:
+    """``(n, 3)`` in ``src``'s dtype and device: every point of ``src`` moved by the rigid motion
+    :func:`icp` finds from ``src`` onto ``dst``, minus the point."""
+    R, t = icp(src, dst, iters, max_dist)
+    p = src.detach().double().cpu()
+    return (p @ R.T + t - p).to(src)
+
+
 def rigid_backward_flow(points: Tensor, iters: int = 40, max_dist: float = 1.0) -> Tensor:
     """``(B, T, N, 3)``: every point of frame ``t`` moved by the rigid motion ICP finds from frame
     ``t`` to frame ``t-1`` (each frame in its own coordinates), minus the point; frame 0, which has
@@ -56,7 +64,5 @@ def rigid_backward_flow(points: Tensor, iters: int = 40, max_dist: float = 1.0) 
     out = torch.zeros_like(points)
     for b in range(points.shape[0]):
         for t in range(1, points.shape[1]):
-            R, tr = icp(points[b, t], points[b, t - 1], iters, max_dist)
-            p = points[b, t].detach().double().cpu()
-            out[b, t] = (p @ R.T + tr - p).to(out)
+            out[b, t] = rigid_flow(points[b, t], points[b, t - 1], iters, max_dist)
     return out

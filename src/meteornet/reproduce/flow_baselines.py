@@ -21,7 +21,7 @@ from ..data.registry import build_dataset
 from ..engine.build import make_loader
 from ..engine.evaluate import evaluate
 from ..engine.trainer import plain
-from ..ops.rigid import icp
+from ..ops.rigid import rigid_flow
 from ..tasks import build_task
 
 
@@ -46,11 +46,8 @@ class ICPFlow(nn.Module):
     def forward(self, points, features=None):
         if points.ndim != 4 or points.shape[1] < 2:
             raise ValueError(f"ICPFlow needs points (B, T >= 2, N, 3), got {tuple(points.shape)}")
-        out = []
-        for ref, nxt in zip(points[:, -2], points[:, -1]):
-            R, t = icp(ref, nxt, self.iters, self.max_dist)
-            out.append((ref.double() @ R.T + t - ref.double()).to(points.dtype))
-        return torch.stack(out)
+        pairs = zip(points[:, -2], points[:, -1])
+        return torch.stack([rigid_flow(ref, nxt, self.iters, self.max_dist) for ref, nxt in pairs])
 
 
 def _test_loader(rc: RunConfig):
