@@ -47,14 +47,14 @@ def prefill(data, num_frames: int, jobs: int = 1) -> tuple[int, float]:
         raise ValueError(f"prefill needs data.cache to be a folder, got {cache!r}")
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
+    parent = os.getppid() if jobs == 1 else os.getpid()  # of the process that runs _fill
     work = []
     for split in SPLITS:
         n = len(build_dataset(data, split, num_frames))
         step = max(1, math.ceil(n / (4 * jobs)))
-        work += [(data, split, num_frames, lo, min(n, lo + step), os.getpid()) for lo in range(0, n, step)]
+        work += [(data, split, num_frames, lo, min(n, lo + step), parent) for lo in range(0, n, step)]
     t0 = time.perf_counter()
     if jobs == 1:
-        work = [(*w[:-1], os.getppid()) for w in work]  # in this process: its own parent
         done = sum(_fill(w) for w in work)
     else:
         with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as ex:
