@@ -188,14 +188,14 @@ class PointSubsets(torch.utils.data.Dataset):
 
     def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
         """Item ``i`` with the subsets of ``epoch`` (None: the fixed ones)."""
-        from .sampling import point_rng
+        from .sampling import point_rng, resample_indices
 
         item = self.dataset[i]
         T, P = item["points"].shape[:2]
         if P < self.num_points:
             raise ValueError(f"item {i} holds {P} points per frame, fewer than the {self.num_points} to draw")
-        picks = torch.stack([torch.from_numpy(np.sort(point_rng(self.seed, i, self.offset + t, epoch).choice(
-            P, self.num_points, replace=False))) for t in range(T)])
+        picks = torch.stack([torch.from_numpy(np.sort(resample_indices(P, self.num_points, point_rng(
+            self.seed, i, self.offset + t, epoch)))) for t in range(T)])
         out = {}
         for k, v in item.items():
             if k in self.FRAME_KEYS:
