@@ -255,10 +255,10 @@ class _FlowMeter(Meter):
         if "moving" in batch:
             self.moving.append(batch["moving"].bool()[m].cpu())
             err = (out.detach() - batch["flow"]).double().cpu()
-            static = (m & ~batch["moving"].bool()).cpu()
-            for e, s in zip(err, static):
-                if s.any():
-                    self.offsets.append(float(e[s].mean(0).norm()))
+            static = (m & ~batch["moving"].bool()).cpu().double()
+            n = static.sum(1)  # each sample's static points: their mean error, the samples with any
+            mean = (err * static[..., None]).sum(1) / n.clamp_min(1)[:, None]
+            self.offsets += mean.norm(dim=-1)[n > 0].tolist()
 
     def compute(self):
         pred, gt = torch.cat(self.pred), torch.cat(self.gt)
