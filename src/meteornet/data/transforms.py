@@ -14,8 +14,9 @@ way the sensor drives, time forward, the flow that of frame T-2 to T-1) makes th
 along x, the flow (and ``ego_flow``) by ``-delta`` and every backward flow by ``+delta``, so
 static things look as they would from a drive at another speed (everything else keeps its own
 motion). It stops a network from learning each training street's speed by heart; the scan
-rings stay centred where the sensor really was. The random draw is a function of ``(seed, epoch, index)`` alone, so the
-same sample gets the same augmentation in any worker and after a resume.
+rings stay centred where the sensor really was. The random draw is a function of ``(seed,
+epoch, index)`` alone, so the same sample gets the same augmentation in any worker and after a
+resume.
 """
 
 from __future__ import annotations
