@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from meteornet.cli import main
 from meteornet.config import resolve_config
@@ -65,7 +66,6 @@ def test_seeds_train_each_run_once_per_seed_and_summarise(tmp_path, capsys):
     assert sorted(p.name for p in flow.iterdir()) == ["flownet3d_2f_seed3", "flownet3d_2f_seed4", "zero_flow"]
     r3, r4 = (json.loads((flow / f"flownet3d_2f_seed{k}" / "results.json").read_text()) for k in (3, 4))
     assert r3["metrics"]["epe"] != r4["metrics"]["epe"]  # another seed: other weights, shuffling, augmentation
-    import yaml
     assert yaml.safe_load((flow / "flownet3d_2f_seed4" / "config.yaml").read_text())["seed"] == 4
     table = (out / "quick" / "flow_table.md").read_text()
     epes = [r3["metrics"]["epe"], r4["metrics"]["epe"]]
@@ -131,6 +131,12 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     # a second call (another run) reads the cache: nothing generated again
     assert main([*argv[:-5], "flownet3d_2f"]) == 0
     assert sorted(p.name for p in cache.rglob("*.npz")) == files
+    # chained grouping trained and scored on ICP's backward flows: estimated once per item, beside the items
+    assert main([*argv[:-5], "meteornet_chained_3f_icptrained"]) == 0
+    run = quick / "flow" / "meteornet_chained_3f_icptrained"
+    assert yaml.safe_load((run / "config.yaml").read_text())["data"]["backward_flow"] == "icp"
+    assert len(list(cache.glob("rigidbackwardflows-*/*.npz"))) == 5
+    assert "| meteornet_chained_3f_icptrained |" in (quick / "flow_table.md").read_text()
     with pytest.raises(SystemExit):
         main(["reproduce", "synthetic", "--data", "lidar", "--task", "action", "--out", str(out)])
     assert "no action sequences" in capsys.readouterr().err

@@ -22,11 +22,11 @@ import torch
 if TYPE_CHECKING:
     from .section import DataConfig
 
-from .wrappers import Clips, DiskCache, EpochItems, LastFrames, MemoryCache, PointSubsets
+from .wrappers import Clips, DiskCache, EpochItems, LastFrames, MemoryCache, PointSubsets, RigidBackwardFlows
 
 __all__ = ["DATASETS", "DATASET_SPLITS", "DATASET_TASKS", "Clips", "DatasetSpec", "DiskCache", "EpochItems", "LastFrames",
-           "MemoryCache", "PointSubsets", "build_dataset", "class_names", "data_config", "dataset_splits", "list_datasets",
-           "register_dataset"]
+           "MemoryCache", "PointSubsets", "RigidBackwardFlows", "build_dataset", "class_names", "data_config",
+           "dataset_splits", "list_datasets", "register_dataset"]
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,10 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
     ds = _cached(spec.function(spec.builder)(cfg, split, num_frames), cfg.cache, cfg.root)
     # items that hold a pool of points per frame (generated ``pool``): draw num_points of them
     draw = getattr(ds, "draw_points", None)
-    return ds if draw is None else PointSubsets(ds, draw, cfg.data_seed)
+    ds = ds if draw is None else PointSubsets(ds, draw, cfg.data_seed)
+    if cfg.backward_flow == "icp":  # chained grouping's flows estimated from the clouds, kept as cfg.cache says
+        ds = RigidBackwardFlows(ds, "memory" if cfg.root and cfg.cache != "none" else cfg.cache)  # real data: in memory
+    return ds
 
 
 def _cached(ds: torch.utils.data.Dataset, cache: str | None, root) -> torch.utils.data.Dataset:

@@ -25,6 +25,8 @@ class DataConfig:
     cache: str = "memory"  # memory | none | a folder (items written once, read after)
     # real datasets' training points: a fresh subset per epoch (the originals) | fixed
     resample: Literal["epoch", "fixed"] = _opt("epoch", say="'epoch' (a fresh point subset per epoch) or 'fixed'")
+    # chained-flow grouping's input: the dataset's own flows | estimated from the clouds by ICP
+    backward_flow: Literal["given", "icp"] = _opt("given", say="'given' (the dataset's) or 'icp' (estimated by ICP)")
 
     @classmethod
     def from_dict(cls, section: dict[str, Any]) -> "DataConfig":

@@ -217,3 +217,79 @@ class PointSubsets(torch.utils.data.Dataset):
         if name in ("dataset", "num_points", "seed", "offset"):
             raise AttributeError(name)
         return getattr(self.dataset, name)
+
+
+class RigidBackwardFlows(torch.utils.data.Dataset):
+    """Items whose ``backward_flow`` is estimated from their clouds alone (``data.backward_flow:
+    icp``): each frame's flow onto the frame before it is the rigid motion point-to-point ICP finds
+    (:func:`meteornet.ops.rigid.rigid_backward_flow`, an odometry), as a user without flow labels
+    feeds chained-flow grouping. Frame 0 (no earlier frame in the item) gets zeros, and so does
+    the newest frame of a scene-flow item (its flow onto the reference frame is the inverse of
+    the target). ``cache`` as ``data.cache``: a plain read (the same item every time) is estimated
+    once and kept in memory (``"memory"``), written to a folder (for a dataset with ``describe()``;
+    a folder is otherwise kept in memory) or estimated on every read (``"none"``); a fresh epoch
+    draw (``get_epoch``) is estimated when read. The item's own ``backward_flow``, if any, is
+    replaced."""
+
+    def __init__(self, dataset: torch.utils.data.Dataset, cache: str | os.PathLike = "memory",
+                 iters: int = 40, max_dist: float = 1.0):
+        self.dataset, self.iters, self.max_dist = dataset, iters, max_dist
+        self._draws = getattr(dataset, "get_epoch", None)
+        self.folder, self._kept = None, None if cache in (None, "none") else {}
+        if self._kept is not None and cache != "memory" and hasattr(dataset, "describe"):
+            desc = json.dumps({"class": type(self).__name__, **self.describe()}, sort_keys=True, default=str)
+            self.folder = Path(cache) / f"rigidbackwardflows-{hashlib.sha1(desc.encode()).hexdigest()[:16]}"
+            self.folder.mkdir(parents=True, exist_ok=True)
+            if not (self.folder / "dataset.json").exists():
+                (self.folder / "dataset.json").write_text(desc)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def _estimate(self, item: dict[str, torch.Tensor]) -> torch.Tensor:
+        from ..ops.rigid import rigid_backward_flow
+
+        pts = item["points"]
+        if pts.ndim != 3 or pts.shape[-1] != 3:
+            raise ValueError(f"data.backward_flow=icp needs items with points (T, N, 3), got {tuple(pts.shape)}")
+        flow = rigid_backward_flow(pts[None] if "flow" not in item else pts[None, :-1], self.iters, self.max_dist)[0]
+        if "flow" in item:  # the newest frame's: never estimated (the inverse of the target)
+            flow = torch.cat([flow, torch.zeros_like(pts[-1:])])
+        return flow.to(pts.dtype)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        item = dict(self.dataset[i])
+        if self._kept is not None and i in self._kept:
+            item["backward_flow"] = self._kept[i]
+            return item
+        path = None if self.folder is None else self.folder / f"{i:07d}.npz"
+        if path is not None and path.exists():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    item["backward_flow"] = torch.from_numpy(z["backward_flow"])
+                return item
+            except Exception as e:  # noqa: BLE001 - zipfile / numpy raise many kinds
+                raise ValueError(f"cached backward flow {path} is damaged ({type(e).__name__}: {e}); delete it to "
+                                 "estimate it again") from None
+        item["backward_flow"] = self._estimate(item)
+        if path is not None:
+            atomic_savez(path, durable=False, backward_flow=item["backward_flow"].numpy())  # regenerated if lost
+        elif self._kept is not None:
+            self._kept[i] = item["backward_flow"]
+        return item
+
+    def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        """Item ``i`` as the wrapped dataset draws it for ``epoch``, its backward flow estimated."""
+        if self._draws is None or epoch is None:
+            return self[i]
+        item = dict(self._draws(i, epoch))
+        item["backward_flow"] = self._estimate(item)
+        return item
+
+    def describe(self) -> dict:
+        return {**self.dataset.describe(), "backward_flow": {"icp": {"iters": self.iters, "max_dist": self.max_dist}}}
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("dataset", "iters", "max_dist", "folder", "_draws", "_kept"):
+            raise AttributeError(name)
+        return getattr(self.dataset, name)

@@ -19,6 +19,7 @@ grid adds three baselines (:mod:`.flow_baselines`: ``mean_flow``, the training s
 vector everywhere, ``icp_flow``, the rigid motion ICP finds between the two newest frames, and
 ``ego_flow``, the flow of a static world under the true ego motion), rows ``*_icpflows`` (each
 chained-grouping network scored with ICP's backward flows in place of the exact ones) and
+``*_icptrained`` (chained grouping trained and scored on ICP's, ``data.backward_flow=icp``), and
 its table the EPE and accuracy on points of moving objects; the
 generated items are made once, in ``--jobs`` processes, into ``OUT/data-cache``.
 
@@ -86,8 +87,11 @@ def grid(task: str, data: str = "synthetic") -> list[tuple[str, list[str]]]:
     runs = list(GRIDS[task])
     if data == "lidar" and task == "flow":  # driving data: the prior of the drive, odometry by ICP, the oracle's
         runs[1:1] = [("mean_flow", ["num_frames=2"]), ("icp_flow", ["num_frames=2"]), ("ego_flow", ["num_frames=2"])]
-        # chained grouping's networks scored again with backward flows a deployed system has (ICP's)
-        runs += [(f"{label}{ICP_FLOWS}", o) for label, o in list(runs) if "model.grouping=chained" in o]
+        # chained grouping's networks scored again with backward flows a deployed system has (ICP's),
+        # and trained and scored on them
+        chained = [(label, o) for label, o in runs if "model.grouping=chained" in o]
+        runs += [(f"{label}{ICP_FLOWS}", o) for label, o in chained]
+        runs += [(f"{label}_icptrained", [*o, "data.backward_flow=icp"]) for label, o in chained]
     return runs
 
 
