@@ -151,3 +151,16 @@ def test_predict_chained_scene_flow_needs_no_flow_of_its_last_frame(tmp_path):
     np.testing.assert_allclose(out["flow"], ref.numpy(), rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match=r"needs the backward flow of 1 frame\(s\) \(frames 2 of 3"):
         predict(ck, files, tmp_path / "x.npz", backward_flow=[str(tmp_path / "bf1.npy")] * 2)
+
+
+def test_a_network_trained_on_icp_flows_estimates_them_by_icp_in_predict(tmp_path):
+    ck, _ = _checkpoint(tmp_path, "seg", "icp", "model.grouping=chained", "data.backward_flow=icp")
+    frames, files = _frames(tmp_path, 3)  # one rigid world moving +0.3 m in x per frame
+    out = predict(ck, files, tmp_path / "o.npz")
+    for t in (1, 2):
+        np.testing.assert_allclose(out[f"backward_flow_{t}"], np.tile([-0.3, 0.0, 0.0], (N, 1)), atol=1e-4)
+        np.save(tmp_path / f"bf{t}.npy", out[f"backward_flow_{t}"])
+    given = predict(ck, files, tmp_path / "g.npz", backward_flow=[str(tmp_path / f"bf{t}.npy") for t in (1, 2)])
+    for t in range(3):
+        assert np.array_equal(out[f"labels_{t}"], given[f"labels_{t}"])
+    assert "backward_flow_0" not in out

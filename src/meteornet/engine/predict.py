@@ -120,6 +120,17 @@ def _load_flow_model(checkpoint: str | os.PathLike, device: str) -> _Loaded:
     return flow
 
 
+def _rigid_backward_flow(newer: np.ndarray, older: np.ndarray) -> np.ndarray:
+    """Every point of ``newer`` moved by the rigid motion ICP finds from it onto ``older`` (on their
+    valid points, as ``data.backward_flow: icp`` in training), minus the point; NaN on invalid rows."""
+    from ..ops.rigid import icp
+
+    a, b = newer[valid_rows(newer[:, :3]), :3], older[valid_rows(older[:, :3]), :3]
+    R, t = icp(torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(np.ascontiguousarray(b)))
+    p = torch.from_numpy(np.ascontiguousarray(newer[:, :3])).double()
+    return (p @ R.T + t - p).numpy().astype(np.float32)
+
+
 def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.PathLike, *, num_points: int | None = None,
             device: str = "auto", seed: int = 0, backward_flow: list[str] | None = None,
             flow_checkpoint: str | os.PathLike | None = None, layout: str | None = None) -> dict[str, Any]:
@@ -132,8 +143,9 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     inverse of what it predicts): either ``backward_flow`` files, one ``(N_t, 3)`` ``.npy`` /
     ``.npz`` (key ``backward_flow``) per such frame, oldest first, or ``flow_checkpoint``, a
     two-frame scene-flow model that estimates them (written to the output as
-    ``backward_flow_<t>``), as the paper does for Synthia. ``layout``: the columns of raw
-    ``.bin`` inputs (:mod:`meteornet.data.bin_layouts`)."""
+    ``backward_flow_<t>``), as the paper does for Synthia; a checkpoint trained on flows
+    estimated by ICP (``data.backward_flow: icp``) estimates them the same way when given
+    neither. ``layout``: the columns of raw ``.bin`` inputs (:mod:`meteornet.data.bin_layouts`)."""
     from pathlib import Path
 
     from ..data.io import read_vectors, write_ply
@@ -152,10 +164,11 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         if backward_flow and flow_checkpoint:
             raise ValueError("give the backward flow as files (--backward-flow) or a model to estimate it "
                              "(--flow-checkpoint), not both")
-        if not backward_flow and not flow_checkpoint:
+        if not backward_flow and not flow_checkpoint and main.rc.data.backward_flow != "icp":
             raise ValueError(f"{checkpoint} uses chained-flow grouping: it needs the backward scene flow of the frames "
                              "after the oldest, as --backward-flow FILE ... (one (N, 3) .npy / .npz per frame) or "
-                             "--flow-checkpoint CKPT (a two-frame scene-flow model estimates it)")
+                             "--flow-checkpoint CKPT (a two-frame scene-flow model estimates it); a network trained "
+                             "with data.backward_flow=icp estimates it by ICP itself")
         if flow_checkpoint:
             flow_model = _load_flow_model(flow_checkpoint, device)
     channels = max(main.channels, flow_model.channels if flow_model else 0)
@@ -179,6 +192,10 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
                     raise ValueError(f"{path}: backward flow of {len(b)} points for frame {t + 1}, which has "
                                      f"{len(frames[t])} points")
                 bflow[t] = b
+        elif not flow_checkpoint:  # trained on ICP's flows: each frame's rigid motion onto the one before
+            for t in need:
+                bflow[t] = _rigid_backward_flow(frames[t], frames[t - 1])
+                result[f"backward_flow_{t}"] = bflow[t]
         else:
             frng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 1])))
             for t in need:
