@@ -227,3 +227,46 @@ def test_the_causal_seg_stream_computes_each_frame_once_and_equals_recomputation
     assert len(s._levels) == 3  # the levels of the window's frames, kept
     with pytest.raises(ValueError, match="exact mode already computes each frame once"):
         Stream(model, mode="fast")
+
+
+def test_a_stream_can_estimate_chained_groupings_backward_flow_by_icp():
+    from meteornet.ops.rigid import rigid_flow
+
+    torch.manual_seed(0)
+    model = create_model("meteornet_flow", num_frames=3, in_channels=0, grouping="chained", **SMALL_FLOW).eval()
+    pts, _, _ = _sequence(5, 200)
+    s = Stream(model, backward_flow="icp")
+    flows = [torch.zeros(200, 3)] + [rigid_flow(pts[i], pts[i - 1]) for i in range(1, 5)]
+    for i in range(5):
+        got = s.push(pts[i])
+        if i >= 2:  # as if the ICP flows were given
+            torch.testing.assert_close(got.output, _full(model, pts[i - 2:i + 1], None, flows[i - 2:i + 1], True),
+                                       rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="backward_flow must be 'given' or 'icp', got 'exact'"):
+        Stream(model, backward_flow="exact")
+
+
+def test_predict_stream_takes_a_chained_network_trained_on_icp_flows_only(tmp_path):
+    from meteornet.engine.checkpoint import save_checkpoint
+    from meteornet.engine.build import build_model
+    from meteornet.config import as_run_config
+    from meteornet.stream.predict import predict_stream
+
+    from .engine.helpers import tiny_config
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    g = np.random.default_rng(0)
+    base = g.random((120, 3)) * 8
+    for i in range(4):
+        np.save(frames / f"{i:06d}.npy", (base + [0.2 * i, 0, 0]).astype(np.float32))
+    cks = {}
+    for how in ("given", "icp"):
+        torch.manual_seed(0)
+        cfg = tiny_config("flow", tmp_path / how, "model.grouping=chained", f"data.backward_flow={how}")
+        cks[how] = tmp_path / f"{how}.pt"
+        save_checkpoint(cks[how], model=build_model(as_run_config(cfg)), config=cfg, epoch=1, step=0)
+    with pytest.raises(ValueError, match="chained-flow grouping on given backward flows.*data.backward_flow=icp"):
+        predict_stream(cks["given"], frames, None)
+    res = predict_stream(cks["icp"], frames, None)["result"]
+    assert res["flow_2"].shape == (120, 3) and np.isfinite(res["flow_2"]).all()

@@ -164,3 +164,6 @@ def test_a_network_trained_on_icp_flows_estimates_them_by_icp_in_predict(tmp_pat
     for t in range(3):
         assert np.array_equal(out[f"labels_{t}"], given[f"labels_{t}"])
     assert "backward_flow_0" not in out
+    from meteornet.stream import Stream
+
+    assert Stream.from_checkpoint(ck).backward_flow == "icp"  # a stream of it estimates them too

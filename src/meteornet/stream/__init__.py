@@ -88,10 +88,17 @@ class Stream:
     :class:`StreamOutput` per frame. See the module docstring for what is reused."""
 
     def __init__(self, model: nn.Module, *, mode: str = "exact", device: str | torch.device | None = None,
-                 num_points: int | None = None, seed: int = 0):
+                 num_points: int | None = None, seed: int = 0, backward_flow: str = "given"):
         """``num_points``: resample every pushed frame once to this many points (a random
         subset, or all points plus random repeats; seeded by ``seed``), so that frames of a
-        sensor, whose point counts vary, make windows; None: frames are taken as pushed."""
+        sensor, whose point counts vary, make windows; None: frames are taken as pushed.
+        ``backward_flow`` (chained-flow grouping): ``"given"`` with every pushed frame, or
+        ``"icp"``: a frame pushed without one gets the rigid motion ICP finds from it onto the
+        frame before (zero for the first), as ``data.backward_flow: icp`` trains
+        (:meth:`from_checkpoint` picks the checkpoint's)."""
+        if backward_flow not in ("given", "icp"):
+            raise ValueError(f"backward_flow must be 'given' or 'icp', got {backward_flow!r}")
+        self.backward_flow = backward_flow
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         if num_points is not None and (isinstance(num_points, bool) or not isinstance(num_points, int) or num_points < 1):
@@ -127,7 +134,8 @@ class Stream:
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "cpu", **kw) -> "Stream":
         from ..engine.run import load_run
 
-        return cls(load_run(path, device).model, **kw)
+        run = load_run(path, device)
+        return cls(run.model, **{"backward_flow": run.rc.data.backward_flow, **kw})
 
     @property
     def rule(self) -> str:
@@ -184,8 +192,13 @@ class Stream:
             check_float("features", f, shape=(x.shape[0], self.channels))
         b = None
         if self.chained:
+            if backward_flow is None and self.backward_flow == "icp":
+                from ..ops.rigid import rigid_flow
+
+                backward_flow = rigid_flow(x, self._points[-1]) if self._points else torch.zeros_like(x)
             if backward_flow is None:
-                raise ValueError("chained-flow grouping needs the backward_flow (N, 3) of every frame")
+                raise ValueError("chained-flow grouping needs the backward_flow (N, 3) of every frame "
+                                 "(or Stream(..., backward_flow='icp') to estimate it)")
             b = _as_tensor(backward_flow, "backward_flow", self.device, self.dtype)
             check_float("backward_flow", b, shape=(x.shape[0], 3))
         frame = self.pushed

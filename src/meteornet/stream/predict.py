@@ -58,8 +58,9 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     classification run; ``frames`` and ``timestamps`` of the windows (``time_source``:
     ``recording``, or ``frame_index`` where the recording has no timestamps and ``timestamps``
     holds the frame indices; the returned ``notes`` then say so). Each frame is resampled once
-    to the network's points per frame. Direct-grouping networks only (a sensor gives no
-    backward flow). ``layout`` / ``metadata`` / ``keep_invalid`` / ``normalize_intensity``: see
+    to the network's points per frame. A chained-flow network only if trained on ICP's backward
+    flows (``data.backward_flow: icp``: the stream estimates them the same way; a sensor gives
+    none). ``layout`` / ``metadata`` / ``keep_invalid`` / ``normalize_intensity``: see
     :func:`meteornet.sources.open_source`. ``output`` None: nothing written; the arrays are in
     the returned ``result``."""
     from ..data.registry import class_names
@@ -67,15 +68,16 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     from . import Stream
 
     main = _Loaded(checkpoint, device, num_points)
-    if main.chained:
-        raise ValueError(f"{checkpoint} uses chained-flow grouping, which needs every frame's backward flow; a recording "
-                         "gives points only: stream a direct-grouping model")
+    if main.chained and main.rc.data.backward_flow != "icp":
+        raise ValueError(f"{checkpoint} uses chained-flow grouping on given backward flows; a recording gives points "
+                         "only: stream a direct-grouping model or one trained with data.backward_flow=icp")
     if main.channels > 1:
         raise ValueError(f"{checkpoint} takes {main.channels} feature channels per point; a recording gives at most "
                          "intensity (1 channel)")
     src = open_source(source, topic, layout=layout, metadata=metadata, keep_invalid=keep_invalid,
                       normalize_intensity=normalize_intensity)
-    stream = Stream(main.model, device=main.device, num_points=main.num_points, seed=seed)  # resamples each frame once
+    stream = Stream(main.model, device=main.device, num_points=main.num_points, seed=seed,  # resamples each frame once
+                    backward_flow=main.rc.data.backward_flow)
     result: dict[str, np.ndarray] = {}
     frames, stamps = [], []
     recent: deque = deque(maxlen=main.num_frames)  # (index, all points) of the window's frames
