@@ -220,7 +220,9 @@ def predict(args: argparse.Namespace) -> int:
             raise ValueError("--stream reads one recording: --input FOLDER | FILE.bag | FILE.mcap | ROS2_BAG_FOLDER | "
                              "FILE.osf | FILE.pcap | ARGOVERSE2_LOG")
         if args.backward_flow or args.flow_checkpoint:
-            raise ValueError("--stream takes no backward flow (direct-grouping models only)")
+            raise ValueError("--stream takes no backward flow (--backward-flow / --flow-checkpoint): it streams "
+                             "direct-grouping networks, or chained ones trained with data.backward_flow=icp, which "
+                             "estimate theirs by ICP")
         if args.num_points is not None and args.num_points < 1:
             raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
         r = predict_stream(args.checkpoint, args.input[0], args.output, topic=args.topic, num_points=args.num_points,
