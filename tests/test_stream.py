@@ -266,7 +266,9 @@ def test_predict_stream_takes_a_chained_network_trained_on_icp_flows_only(tmp_pa
         cfg = tiny_config("flow", tmp_path / how, "model.grouping=chained", f"data.backward_flow={how}")
         cks[how] = tmp_path / f"{how}.pt"
         save_checkpoint(cks[how], model=build_model(as_run_config(cfg)), config=cfg, epoch=1, step=0)
-    with pytest.raises(ValueError, match="chained-flow grouping on given backward flows.*data.backward_flow=icp"):
+    with pytest.raises(ValueError, match="chained-flow grouping on given backward flows.*--icp-backward-flow"):
         predict_stream(cks["given"], frames, None)
     res = predict_stream(cks["icp"], frames, None)["result"]
     assert res["flow_2"].shape == (120, 3) and np.isfinite(res["flow_2"]).all()
+    asked = predict_stream(cks["given"], frames, None, icp_backward_flow=True)["result"]  # the same weights
+    np.testing.assert_array_equal(asked["flow_2"], res["flow_2"])

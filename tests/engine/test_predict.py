@@ -167,3 +167,17 @@ def test_a_network_trained_on_icp_flows_estimates_them_by_icp_in_predict(tmp_pat
     from meteornet.stream import Stream
 
     assert Stream.from_checkpoint(ck).backward_flow == "icp"  # a stream of it estimates them too
+    # a network trained on given flows, asked to estimate them by ICP: the same flows, from the command line too
+    exact, _ = _checkpoint(tmp_path, "seg", "exact", "model.grouping=chained")
+    with pytest.raises(ValueError, match="needs the backward scene flow.*--icp-backward-flow"):
+        predict(exact, files, tmp_path / "x.npz")
+    est = predict(exact, files, tmp_path / "e.npz", icp_backward_flow=True)
+    assert np.array_equal(est["backward_flow_1"], out["backward_flow_1"])
+    assert main(["predict", "--checkpoint", str(exact), "--input", *files, "--icp-backward-flow",
+                 "--output", str(tmp_path / "cli.npz")]) == 0
+    assert np.array_equal(np.load(tmp_path / "cli.npz")["labels"], est["labels"])
+    with pytest.raises(ValueError, match="one way, not both: --backward-flow and --icp-backward-flow"):
+        predict(exact, files, tmp_path / "x.npz", icp_backward_flow=True, backward_flow=[str(tmp_path / "bf1.npy")] * 2)
+    direct, _ = _checkpoint(tmp_path, "seg", "direct")
+    with pytest.raises(ValueError, match=r"uses direct grouping: it takes no backward flow \(--icp-backward-flow\)"):
+        predict(direct, files, tmp_path / "x.npz", icp_backward_flow=True)

@@ -43,6 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "first (.npy, or .npz with backward_flow); a scene-flow model needs none for its last frame")
     p.add_argument("--flow-checkpoint", help="chained-flow models: a two-frame scene-flow checkpoint that estimates "
                                              "the backward flow instead (saved in the output as backward_flow_<t>)")
+    p.add_argument("--icp-backward-flow", action="store_true",
+                   help="chained-flow models: estimate each frame's backward flow as the rigid motion ICP finds onto "
+                        "the frame before (the default of a network trained with data.backward_flow=icp)")
     p.add_argument("--device", default="auto", help="auto (default: CUDA if available), cpu, cuda or cuda:N")
     p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
                    "bag, an MCAP file): push its frames one by one, an output per window (.npz)")

@@ -220,14 +220,14 @@ def predict(args: argparse.Namespace) -> int:
             raise ValueError("--stream reads one recording: --input FOLDER | FILE.bag | FILE.mcap | ROS2_BAG_FOLDER | "
                              "FILE.osf | FILE.pcap | ARGOVERSE2_LOG")
         if args.backward_flow or args.flow_checkpoint:
-            raise ValueError("--stream takes no backward flow (--backward-flow / --flow-checkpoint): it streams "
-                             "direct-grouping networks, or chained ones trained with data.backward_flow=icp, which "
-                             "estimate theirs by ICP")
+            raise ValueError("--stream takes no backward flow files or flow checkpoint (--backward-flow / "
+                             "--flow-checkpoint): a chained network's are estimated by ICP (--icp-backward-flow)")
         if args.num_points is not None and args.num_points < 1:
             raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
         r = predict_stream(args.checkpoint, args.input[0], args.output, topic=args.topic, num_points=args.num_points,
                            device=args.device, layout=args.bin_fields, metadata=args.metadata,
-                           keep_invalid=args.keep_invalid, normalize_intensity=args.normalize_intensity)
+                           keep_invalid=args.keep_invalid, normalize_intensity=args.normalize_intensity,
+                           icp_backward_flow=args.icp_backward_flow)
         for note in r.get("notes") or []:
             print(f"meteornet predict: note: {note}", file=sys.stderr)
         print(f"{r['windows']} windows -> {r['output']} (reused per frame: {r['rule']})")
@@ -244,7 +244,8 @@ def predict(args: argparse.Namespace) -> int:
         need_file(f, "--input" if f in args.input else "--backward-flow")
 
     out = predict_files(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
-                        backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint, layout=args.bin_fields)
+                        backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint, layout=args.bin_fields,
+                        icp_backward_flow=args.icp_backward_flow)
     if int(out.get("invalid_points", 0)):
         print(f"meteornet predict: note: {int(out['invalid_points']):,} invalid points (NaN, inf or at the origin, a "
               "sensor's 'no return') left out of the network's input; their labels are -1 (flow NaN)", file=sys.stderr)

@@ -133,7 +133,8 @@ def _rigid_backward_flow(newer: np.ndarray, older: np.ndarray) -> np.ndarray:
 
 def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.PathLike, *, num_points: int | None = None,
             device: str = "auto", seed: int = 0, backward_flow: list[str] | None = None,
-            flow_checkpoint: str | os.PathLike | None = None, layout: str | None = None) -> dict[str, Any]:
+            flow_checkpoint: str | os.PathLike | None = None, layout: str | None = None,
+            icp_backward_flow: bool = False) -> dict[str, Any]:
     """Run ``checkpoint`` on the frames in ``inputs`` and write its predictions to ``output``.
 
     A model with ``in_channels = C > 0`` reads C feature channels per point from the frames
@@ -143,9 +144,10 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     inverse of what it predicts): either ``backward_flow`` files, one ``(N_t, 3)`` ``.npy`` /
     ``.npz`` (key ``backward_flow``) per such frame, oldest first, or ``flow_checkpoint``, a
     two-frame scene-flow model that estimates them (written to the output as
-    ``backward_flow_<t>``), as the paper does for Synthia; a checkpoint trained on flows
-    estimated by ICP (``data.backward_flow: icp``) estimates them the same way when given
-    neither. ``layout``: the columns of raw ``.bin`` inputs (:mod:`meteornet.data.bin_layouts`)."""
+    ``backward_flow_<t>``), as the paper does for Synthia, or ``icp_backward_flow``: each
+    frame's rigid motion onto the frame before, found by ICP on its valid points (also
+    written); a checkpoint trained on ICP's flows (``data.backward_flow: icp``) estimates
+    them so when given none. ``layout``: the columns of raw ``.bin`` inputs (:mod:`meteornet.data.bin_layouts`)."""
     from pathlib import Path
 
     from ..data.io import read_vectors, write_ply
@@ -158,17 +160,19 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
                          "write an .npz")
     T = main.num_frames
     flow_model = None
-    if not main.chained and (backward_flow or flow_checkpoint):
-        raise ValueError(f"{checkpoint} uses direct grouping: it takes no backward flow (--backward-flow / --flow-checkpoint)")
+    ways = [w for w, v in (("--backward-flow", backward_flow), ("--flow-checkpoint", flow_checkpoint),
+                           ("--icp-backward-flow", icp_backward_flow)) if v]
+    if not main.chained and ways:
+        raise ValueError(f"{checkpoint} uses direct grouping: it takes no backward flow ({', '.join(ways)})")
     if main.chained:
-        if backward_flow and flow_checkpoint:
-            raise ValueError("give the backward flow as files (--backward-flow) or a model to estimate it "
-                             "(--flow-checkpoint), not both")
-        if not backward_flow and not flow_checkpoint and main.rc.data.backward_flow != "icp":
+        if len(ways) > 1:
+            raise ValueError(f"give the backward flow one way, not both: {' and '.join(ways)}")
+        icp_backward_flow = icp_backward_flow or (not ways and main.rc.data.backward_flow == "icp")
+        if not backward_flow and not flow_checkpoint and not icp_backward_flow:
             raise ValueError(f"{checkpoint} uses chained-flow grouping: it needs the backward scene flow of the frames "
-                             "after the oldest, as --backward-flow FILE ... (one (N, 3) .npy / .npz per frame) or "
-                             "--flow-checkpoint CKPT (a two-frame scene-flow model estimates it); a network trained "
-                             "with data.backward_flow=icp estimates it by ICP itself")
+                             "after the oldest, as --backward-flow FILE ... (one (N, 3) .npy / .npz per frame), "
+                             "--flow-checkpoint CKPT (a two-frame scene-flow model estimates it) or --icp-backward-flow "
+                             "(ICP estimates each frame's rigid motion)")
         if flow_checkpoint:
             flow_model = _load_flow_model(flow_checkpoint, device)
     channels = max(main.channels, flow_model.channels if flow_model else 0)
@@ -192,7 +196,7 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
                     raise ValueError(f"{path}: backward flow of {len(b)} points for frame {t + 1}, which has "
                                      f"{len(frames[t])} points")
                 bflow[t] = b
-        elif not flow_checkpoint:  # trained on ICP's flows: each frame's rigid motion onto the one before
+        elif icp_backward_flow:  # each frame's rigid motion onto the one before
             for t in need:
                 bflow[t] = _rigid_backward_flow(frames[t], frames[t - 1])
                 result[f"backward_flow_{t}"] = bflow[t]

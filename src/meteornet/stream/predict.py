@@ -47,7 +47,8 @@ def _quietly(src, limit: int | None):
 def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, output: str | os.PathLike | None, *,
                    topic: str | None = None, num_points: int | None = None, device: str = "auto", seed: int = 0,
                    limit: int | None = None, layout: str | None = None, metadata: str | os.PathLike | None = None,
-                   keep_invalid: bool = False, normalize_intensity: bool = False) -> dict[str, Any]:
+                   keep_invalid: bool = False, normalize_intensity: bool = False,
+                   icp_backward_flow: bool = False) -> dict[str, Any]:
     """Push the frames of a recording (:func:`meteornet.sources.open_source`: a folder of frames,
     a ROS bag, an MCAP, OSF or pcap file, an Argoverse 2 log) one by one through
     :class:`meteornet.stream.Stream` and write, for every full window, the output at *every*
@@ -58,9 +59,9 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     classification run; ``frames`` and ``timestamps`` of the windows (``time_source``:
     ``recording``, or ``frame_index`` where the recording has no timestamps and ``timestamps``
     holds the frame indices; the returned ``notes`` then say so). Each frame is resampled once
-    to the network's points per frame. A chained-flow network only if trained on ICP's backward
-    flows (``data.backward_flow: icp``: the stream estimates them the same way; a sensor gives
-    none). ``layout`` / ``metadata`` / ``keep_invalid`` / ``normalize_intensity``: see
+    to the network's points per frame. A chained-flow network gets each frame's backward flow
+    estimated by ICP (a sensor gives none): if trained so (``data.backward_flow: icp``) or with
+    ``icp_backward_flow``. ``layout`` / ``metadata`` / ``keep_invalid`` / ``normalize_intensity``: see
     :func:`meteornet.sources.open_source`. ``output`` None: nothing written; the arrays are in
     the returned ``result``."""
     from ..data.registry import class_names
@@ -68,16 +69,19 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     from . import Stream
 
     main = _Loaded(checkpoint, device, num_points)
-    if main.chained and main.rc.data.backward_flow != "icp":
+    icp = main.chained and (icp_backward_flow or main.rc.data.backward_flow == "icp")
+    if main.chained and not icp:
         raise ValueError(f"{checkpoint} uses chained-flow grouping on given backward flows; a recording gives points "
-                         "only: stream a direct-grouping model or one trained with data.backward_flow=icp")
+                         "only: stream it with --icp-backward-flow (ICP estimates them), or a direct-grouping model")
+    if icp_backward_flow and not main.chained:
+        raise ValueError(f"{checkpoint} uses direct grouping: it takes no backward flow (--icp-backward-flow)")
     if main.channels > 1:
         raise ValueError(f"{checkpoint} takes {main.channels} feature channels per point; a recording gives at most "
                          "intensity (1 channel)")
     src = open_source(source, topic, layout=layout, metadata=metadata, keep_invalid=keep_invalid,
                       normalize_intensity=normalize_intensity)
     stream = Stream(main.model, device=main.device, num_points=main.num_points, seed=seed,  # resamples each frame once
-                    backward_flow=main.rc.data.backward_flow)
+                    backward_flow="icp" if icp else "given")
     result: dict[str, np.ndarray] = {}
     frames, stamps = [], []
     recent: deque = deque(maxlen=main.num_frames)  # (index, all points) of the window's frames
