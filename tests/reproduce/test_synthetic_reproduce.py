@@ -136,7 +136,7 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     run = quick / "flow" / "meteornet_chained_3f_icptrained"
     assert yaml.safe_load((run / "config.yaml").read_text())["data"]["backward_flow"] == "icp"
     assert len(list(cache.glob("rigidbackwardflows-*/*.npz"))) == 5
-    assert "| meteornet_chained_3f_icptrained |" in (quick / "flow_table.md").read_text()
+    assert "| meteornet_chained_3f_icptrained | 3 |" in (quick / "flow_table.md").read_text()
     with pytest.raises(SystemExit):
         main(["reproduce", "synthetic", "--data", "lidar", "--task", "action", "--out", str(out)])
     assert "no action sequences" in capsys.readouterr().err

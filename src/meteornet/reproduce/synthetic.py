@@ -283,7 +283,7 @@ def _prefilled(preset: str, out: Path, overrides: list[str], jobs: int) -> list[
 
 
 def _frames(label: str) -> str:
-    label = label.rsplit("_seed", 1)[0].replace(ICP_FLOWS, "")
+    label = label.rsplit("_seed", 1)[0].replace(ICP_FLOWS, "").replace("_icptrained", "")
     return label.rsplit("_", 1)[-1].rstrip("f") if label[-1] == "f" else "-"
 
 
