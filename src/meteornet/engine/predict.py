@@ -123,12 +123,11 @@ def _load_flow_model(checkpoint: str | os.PathLike, device: str) -> _Loaded:
 def _rigid_backward_flow(newer: np.ndarray, older: np.ndarray) -> np.ndarray:
     """Every point of ``newer`` moved by the rigid motion ICP finds from it onto ``older`` (on their
     valid points, as ``data.backward_flow: icp`` in training), minus the point; NaN on invalid rows."""
-    from ..ops.rigid import icp
+    from ..ops.rigid import rigid_flow
 
     a, b = newer[valid_rows(newer[:, :3]), :3], older[valid_rows(older[:, :3]), :3]
-    R, t = icp(torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(np.ascontiguousarray(b)))
-    p = torch.from_numpy(np.ascontiguousarray(newer[:, :3])).double()
-    return (p @ R.T + t - p).numpy().astype(np.float32)
+    arr = [torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)) for x in (a, b, newer[:, :3])]
+    return rigid_flow(arr[0], arr[1], points=arr[2]).numpy()
 
 
 def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.PathLike, *, num_points: int | None = None,

@@ -47,12 +47,13 @@ def icp(src: Tensor, dst: Tensor, iters: int = 40, max_dist: float = 1.0) -> tup
     return R, t
 
 
-def rigid_flow(src: Tensor, dst: Tensor, iters: int = 40, max_dist: float = 1.0) -> Tensor:
-    """``(n, 3)`` in ``src``'s dtype and device: every point of ``src`` moved by the rigid motion
-    :func:`icp` finds from ``src`` onto ``dst``, minus the point."""
+def rigid_flow(src: Tensor, dst: Tensor, iters: int = 40, max_dist: float = 1.0, points: Tensor | None = None) -> Tensor:
+    """Every point of ``points`` (default ``src``; (m, 3)) moved by the rigid motion :func:`icp`
+    finds from ``src`` onto ``dst``, minus the point: ``(m, 3)`` in ``points``' dtype and device."""
     R, t = icp(src, dst, iters, max_dist)
-    p = src.detach().double().cpu()
-    return (p @ R.T + t - p).to(src)
+    points = src if points is None else points
+    p = points.detach().double().cpu()
+    return (p @ R.T + t - p).to(points)
 
 
 def rigid_backward_flow(points: Tensor, iters: int = 40, max_dist: float = 1.0) -> Tensor:
