@@ -83,6 +83,28 @@ class Clips(torch.utils.data.Dataset):
         return out
 
 
+def _hashed_folder(root: str | os.PathLike, kind: str, desc: dict) -> Path:
+    """``root/<kind>-<hash of desc>/`` (made, with the description in ``dataset.json``): a cache
+    folder that another configuration never reads."""
+    text = json.dumps({"class": kind, **desc}, sort_keys=True, default=str)
+    folder = Path(root) / f"{kind.lower()}-{hashlib.sha1(text.encode()).hexdigest()[:16]}"
+    folder.mkdir(parents=True, exist_ok=True)
+    meta = folder / "dataset.json"
+    if not meta.exists():
+        meta.write_text(text)
+    return folder
+
+
+def _read_cached(path: Path, what: str, redo: str, keys: tuple[str, ...] | None = None) -> dict[str, torch.Tensor]:
+    """The arrays of a cache file (``keys``: these, each required; default all), or an error that
+    names it (``what``) and says to delete it to ``redo``."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: torch.from_numpy(z[k]) for k in (z.files if keys is None else keys)}
+    except Exception as e:  # noqa: BLE001 - zipfile / numpy raise many kinds
+        raise ValueError(f"{what} {path} is damaged ({type(e).__name__}: {e}); delete it to {redo}") from None
+
+
 class MemoryCache(torch.utils.data.Dataset):
     """Keeps every item made once in memory (each worker keeps its own)."""
 
@@ -111,12 +133,7 @@ class DiskCache(torch.utils.data.Dataset):
 
     def __init__(self, dataset: torch.utils.data.Dataset, root: str | os.PathLike):
         self.dataset = dataset
-        desc = json.dumps({"class": type(dataset).__name__, **dataset.describe()}, sort_keys=True, default=str)
-        self.folder = Path(root) / f"{type(dataset).__name__.lower()}-{hashlib.sha1(desc.encode()).hexdigest()[:16]}"
-        self.folder.mkdir(parents=True, exist_ok=True)
-        meta = self.folder / "dataset.json"
-        if not meta.exists():
-            meta.write_text(desc)
+        self.folder = _hashed_folder(root, type(dataset).__name__, dataset.describe())
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -124,11 +141,7 @@ class DiskCache(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         path = self.folder / f"{i:07d}.npz"
         if path.exists():
-            try:
-                with np.load(path, allow_pickle=False) as z:
-                    return {k: torch.from_numpy(z[k]) for k in z.files}
-            except Exception as e:  # noqa: BLE001 - zipfile / numpy raise many kinds
-                raise ValueError(f"cached sample {path} is damaged ({type(e).__name__}: {e}); delete it to regenerate") from None
+            return _read_cached(path, "cached sample", "regenerate")
         item = self.dataset[i]
         atomic_savez(path, durable=False, **{k: v.numpy() for k, v in item.items()})  # a cache: regenerated if lost
         return item
@@ -237,11 +250,7 @@ class RigidBackwardFlows(torch.utils.data.Dataset):
         self._draws = getattr(dataset, "get_epoch", None)
         self.folder, self._kept = None, None if cache in (None, "none") else {}
         if self._kept is not None and cache != "memory" and hasattr(dataset, "describe"):
-            desc = json.dumps({"class": type(self).__name__, **self.describe()}, sort_keys=True, default=str)
-            self.folder = Path(cache) / f"rigidbackwardflows-{hashlib.sha1(desc.encode()).hexdigest()[:16]}"
-            self.folder.mkdir(parents=True, exist_ok=True)
-            if not (self.folder / "dataset.json").exists():
-                (self.folder / "dataset.json").write_text(desc)
+            self.folder = _hashed_folder(cache, type(self).__name__, self.describe())
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -264,13 +273,8 @@ class RigidBackwardFlows(torch.utils.data.Dataset):
             return item
         path = None if self.folder is None else self.folder / f"{i:07d}.npz"
         if path is not None and path.exists():
-            try:
-                with np.load(path, allow_pickle=False) as z:
-                    item["backward_flow"] = torch.from_numpy(z["backward_flow"])
-                return item
-            except Exception as e:  # noqa: BLE001 - zipfile / numpy raise many kinds
-                raise ValueError(f"cached backward flow {path} is damaged ({type(e).__name__}: {e}); delete it to "
-                                 "estimate it again") from None
+            item.update(_read_cached(path, "cached backward flow", "estimate it again", ("backward_flow",)))
+            return item
         item["backward_flow"] = self._estimate(item)
         if path is not None:
             atomic_savez(path, durable=False, backward_flow=item["backward_flow"].numpy())  # regenerated if lost
