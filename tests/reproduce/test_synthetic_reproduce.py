@@ -76,6 +76,26 @@ def test_seeds_train_each_run_once_per_seed_and_summarise(tmp_path, capsys):
     # a rerun reads the finished seeds back and a run not asked for keeps its seeded rows
     assert main(["reproduce", "synthetic", "--task", "flow", "--out", str(out), *TINY, "--runs", "zero_flow"]) == 0
     assert f"| flownet3d_2f | 2 | {mean:.3f} +- {sd:.3f} |" in (out / "quick" / "flow_table.md").read_text()
+    # seeds trained elsewhere join another output folder's table through their results CSV (--with)
+    other = tmp_path / "other"
+    results = out / "quick" / "flow_results.csv"
+    assert main(["reproduce", "synthetic", "--task", "flow", "--out", str(other), *TINY, "--runs", "zero_flow",
+                 "--with", str(results)]) == 0
+    joined = (other / "quick" / "flow_table.md").read_text()
+    assert f"| flownet3d_2f | 2 | {mean:.3f} +- {sd:.3f} |" in joined
+    assert joined.split("\n")[4:7] == table.split("\n")[4:7]  # zero_flow (its own), flownet3d_2f_seed3, _seed4
+    assert f"flownet3d_2f_seed3 ({results}), flownet3d_2f_seed4 ({results})." in joined
+    assert not (other / "quick" / "flow" / "flownet3d_2f_seed3").exists()  # read, not trained
+    written = list(csv.DictReader(open(other / "quick" / "flow_results.csv")))
+    assert [r["run"] for r in written] == ["zero_flow", "flownet3d_2f_seed3", "flownet3d_2f_seed4"]
+    assert {r["preset"] for r in written} == {"flow-synthetic-quick"}
+    # the same CSV given for another grid, or twice, is refused before anything runs
+    for argv2, said in ((["--task", "seg", "--runs", "pointnet2_1f"], "not a results CSV of the seg grid"),
+                        (["--task", "flow", "--runs", "flownet3d_2f", "--with", str(results)], "is in both")):
+        capsys.readouterr()
+        assert main(["reproduce", "synthetic", "--out", str(tmp_path / "no"), *TINY, "--with", str(results), *argv2]) == 1
+        assert said in capsys.readouterr().err
+    assert not (tmp_path / "no" / "quick").exists()
 
 
 def test_repeated_seed_is_refused(tmp_path, capsys):

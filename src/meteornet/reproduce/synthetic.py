@@ -30,7 +30,8 @@ if it was made with other settings), an interrupted one resumed.
 With ``--seeds 0 1 2`` every run trains once per seed (the training seed: initial weights,
 shuffling and augmentation; the data stay the same) in ``OUT/<task>/<run>_seed<k>/``, and
 the table adds each run's mean and sample standard deviation over its seeds.
-Writes ``OUT/<task>_table.md`` and ``OUT/<task>_results.csv`` (atomically).
+Writes ``OUT/<task>_table.md`` and ``OUT/<task>_results.csv`` (atomically); ``--with CSV``
+adds the rows of such CSVs written elsewhere (:mod:`.results_csv`).
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from ..engine.run_folder import config_changes, may_change
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
 from .flow_baselines import BASELINES
+from .results_csv import join, read_results_csv, results_csv
 
 GRIDS: dict[str, list[tuple[str, list[str]]]] = {
     "action": [
@@ -200,9 +202,9 @@ def _seed_summary(task: str, rows: list[tuple[str, dict]]) -> str:
 def _median_epoch_seconds(res: dict) -> float:
     """Median of the epochs' wall times in the run's history.csv (robust to an epoch slowed
     by something else on the machine); the mean from results.json when there is none."""
-    hist = Path(res.get("run", "")) / "history.csv"
-    if not hist.exists():
-        return float(res.get("seconds_per_epoch", 0.0))
+    hist = Path(res["run"]) / "history.csv" if res.get("run") else None
+    if hist is None or not hist.exists():  # a row read from a results CSV (--with) carries its median
+        return float(res.get("median_seconds_per_epoch", res.get("seconds_per_epoch", 0.0)))
     with hist.open() as f:
         secs = sorted(float(r["seconds"]) for r in csv.DictReader(f) if r.get("seconds"))
     if not secs:
@@ -232,7 +234,7 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str, classes: list[s
         out.write("|---" * (7 + len(names)) + "|\n")
         for label, r in rows:
             m = r["metrics"]
-            ious = " | ".join(_fmt(v, True) for v in m["iou"])
+            ious = " | ".join(_fmt(v, True) for v in m.get("iou", [None] * len(names)))  # none in an old CSV
             out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['miou'], True)} | {_fmt(m['macc'], True)} | "
                       f"{ious} | {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     else:
@@ -248,23 +250,6 @@ def _table(task: str, rows: list[tuple[str, dict]], preset: str, classes: list[s
                       f"{_fmt(m['acc_strict'], True)} | {_fmt(m['acc_relaxed'], True)} | {_fmt(m['outlier@0.3'], True)} | "
                       f"{_fmt(m['outlier_1m'], True)} |{mv} {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
     return out.getvalue()
-
-
-def results_csv(rows: list[tuple[str, dict]]) -> str:
-    """One line per run: run, frames, parameters, train_seconds, seconds_per_epoch, then every
-    scalar test metric in its own column (``metric_<name>``; per-class lists are left to
-    results.json)."""
-    keys: list[str] = []
-    for _, r in rows:
-        keys += [k for k, v in r["metrics"].items() if isinstance(v, (int, float)) and k not in keys]
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(["run", "frames", "parameters", "train_seconds", "seconds_per_epoch", *(f"metric_{k}" for k in keys)])
-    for label, r in rows:
-        m = r["metrics"]
-        w.writerow([label, _frames(label), r["parameters"], r["train_seconds"], r["seconds_per_epoch"],
-                    *(repr(float(m[k])) if k in m else "" for k in keys)])
-    return buf.getvalue()
 
 
 def _prefilled(preset: str, out: Path, overrides: list[str], jobs: int) -> list[str]:
@@ -303,12 +288,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                     help="--data lidar: processes that generate the items before the runs (default: the CPU count)")
     ap.add_argument("--out", help="output folder (default: runs/synthetic, or runs/lidar with --data lidar)")
+    ap.add_argument("--with", dest="earlier", nargs="+", action="extend", default=[], metavar="CSV",
+                    help="results CSVs of this grid written elsewhere (other machines, other --out): their rows join "
+                    "the table and the spread where no run of that name is finished in OUT")
     ap.add_argument("overrides", nargs="*", help="dotted overrides applied to every run, e.g. train.epochs=2")
     args = ap.parse_intermixed_args(argv)
     if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
         ap.error(f"--seeds repeats a seed: {' '.join(map(str, args.seeds))}")
     if args.data == "lidar" and args.task == "action":
         ap.error("--data lidar has the seg and flow grids (no action sequences)")
+    if args.earlier and args.task == "all":
+        ap.error("--with reads the results CSV of one grid: give --task seg or --task flow (or action)")
     if args.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {args.jobs}")
     out = Path(args.out or f"runs/{args.data}") / ("full" if args.full else "quick")
@@ -323,6 +313,9 @@ def main(argv: list[str] | None = None) -> int:
         extra = list(args.overrides)
         if args.data == "lidar":
             extra = _prefilled(preset, out, extra, args.jobs)
+        labels = [label for label, _ in grid(task, args.data)]  # read before any training: refused at once
+        earlier = [row for p in args.earlier for row in read_results_csv(p, task, preset, labels)]
+        join([], earlier, labels)  # a run given twice: refused before any training
         rows = []
         t0 = time.perf_counter()
         for label, overrides in grid(task, args.data):
@@ -340,11 +333,13 @@ def main(argv: list[str] | None = None) -> int:
             for name, seed_override in seeded:
                 print(f"== {task}: {name}", flush=True)
                 rows.append((name, _run(task, name, [*overrides, *seed_override], preset, out, extra)))
+        rows = join(rows, earlier, labels) if earlier else rows
+        taken = ", ".join(f"{n} ({r['from']})" for n, r in rows if "from" in r)
         rc = as_run_config(resolve_config(preset=preset, overrides=extra))
         command = "" if args.data == "synthetic" else " --data lidar" + (" --full" if args.full else "")
         table = _table(task, rows, preset, class_names(rc.data.name) if task == "seg" else None, command) \
-            + _seed_summary(task, rows)
+            + _seed_summary(task, rows) + (f"\nRows read from results CSVs (--with): {taken}.\n" if taken else "")
         atomic_write_text(out / f"{task}_table.md", table)
-        atomic_write_text(out / f"{task}_results.csv", results_csv(rows))
+        atomic_write_text(out / f"{task}_results.csv", results_csv(rows, _frames, _median_epoch_seconds, preset))
         print(f"\n{table}\n({time.perf_counter() - t0:.0f} s for the {task} grid; written to {out})", flush=True)
     return 0
