@@ -172,3 +172,30 @@ def test_lidar_seg_grid_names_the_lidar_classes(tmp_path):
     table = (out / "quick" / "seg_table.md").read_text()
     assert "| run | frames | params | mIoU % | mAcc % | " + " | ".join(CLASSES) + " |" in table
     assert "| meteornet_chained_2f | 2 |" in table and "--data lidar" in table
+
+
+def test_table_lists_what_a_concurrent_call_finished_during_the_training(tmp_path, monkeypatch):
+    import meteornet.reproduce.synthetic as syn
+
+    out = tmp_path / "syn"
+    flow = out / "quick" / "flow"
+    real = syn._run
+
+    def run_and_another_lane_finishes(task, label, *a):
+        res = real(task, label, *a)
+        for other in ("flownet3d_2f_seed10", "flownet3d_2f_seed9", "meteornet_direct_3f"):  # written meanwhile
+            (flow / other).mkdir(parents=True)
+            (flow / other / "results.json").write_text(json.dumps({**res, "run": str(flow / other)}))
+        return res
+
+    monkeypatch.setattr(syn, "_run", run_and_another_lane_finishes)
+    assert main(["reproduce", "synthetic", "--task", "flow", "--runs", "zero_flow", "--out", str(out), *TINY]) == 0
+    rows = [r["run"] for r in csv.DictReader(open(out / "quick" / "flow_results.csv"))]
+    assert rows == ["zero_flow", "flownet3d_2f_seed9", "flownet3d_2f_seed10", "meteornet_direct_3f"]  # seeds in order
+    # a run asked for with one seed keeps its other finished seeds in the table
+    monkeypatch.setattr(syn, "_run", real)
+    (flow / "zero_flow_seed1").mkdir()
+    (flow / "zero_flow_seed1" / "results.json").write_text((flow / "zero_flow" / "results.json").read_text())
+    assert main(["reproduce", "synthetic", "--task", "flow", "--runs", "zero_flow", "--out", str(out), *TINY]) == 0
+    rows = [r["run"] for r in csv.DictReader(open(out / "quick" / "flow_results.csv"))]
+    assert rows[:2] == ["zero_flow", "zero_flow_seed1"]

@@ -316,23 +316,25 @@ def main(argv: list[str] | None = None) -> int:
         labels = [label for label, _ in grid(task, args.data)]  # read before any training: refused at once
         earlier = [row for p in args.earlier for row in read_results_csv(p, task, preset, labels)]
         join([], earlier, labels)  # a run given twice: refused before any training
-        rows = []
+        trained: dict[str, list[tuple[str, dict]]] = {}
         t0 = time.perf_counter()
         for label, overrides in grid(task, args.data):
             # the baselines do not train: one row whatever the seeds
             seeded = [(label, [])] if args.seeds is None or label in BASELINES else \
                 [(f"{label}_seed{k}", [f"seed={k}"]) for k in args.seeds]
-            if args.runs and label not in args.runs:
-                # not asked for: its finished results (if any) still go in the table, so a
-                # partial rerun never drops rows an earlier run wrote
-                for name in [label, *sorted(p.name for p in (out / task).glob(f"{label}_seed*"))]:
-                    done = _finished(out / task / name)
-                    if done is not None:
-                        rows.append((name, done))
-                continue
-            for name, seed_override in seeded:
-                print(f"== {task}: {name}", flush=True)
-                rows.append((name, _run(task, name, [*overrides, *seed_override], preset, out, extra)))
+            if not args.runs or label in args.runs:
+                for name, seed_override in seeded:
+                    print(f"== {task}: {name}", flush=True)
+                    trained.setdefault(label, []).append(
+                        (name, _run(task, name, [*overrides, *seed_override], preset, out, extra)))
+        rows = []
+        for label in labels:
+            # every finished run of the grid in OUT goes in the table, read after the training above, so
+            # a partial rerun never drops rows an earlier or a concurrent one wrote (another seed, another run)
+            mine = dict(trained.get(label, []))
+            names = [label, *sorted((p.name for p in (out / task).glob(f"{label}_seed*")), key=lambda n: (len(n), n))]
+            rows += [(n, mine[n] if n in mine else _finished(out / task / n)) for n in dict.fromkeys([*names, *mine])
+                     if n in mine or (out / task / n / "results.json").exists()]
         rows = join(rows, earlier, labels) if earlier else rows
         taken = ", ".join(f"{n} ({r['from']})" for n, r in rows if "from" in r)
         rc = as_run_config(resolve_config(preset=preset, overrides=extra))
