@@ -310,12 +310,12 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown run(s) {', '.join(unknown)} for --task {args.task}; the runs are: {', '.join(sorted(known))}")
     for task in tasks:
         preset = (PRESET if args.data == "synthetic" else LIDAR_PRESET)[task] + ("" if args.full else "-quick")
+        labels = [label for label, _ in grid(task, args.data)]  # read before any generating or training
+        earlier = [row for p in args.earlier for row in read_results_csv(p, task, preset, labels)]
+        join([], earlier, labels)  # a run given twice: refused at once
         extra = list(args.overrides)
         if args.data == "lidar":
             extra = _prefilled(preset, out, extra, args.jobs)
-        labels = [label for label, _ in grid(task, args.data)]  # read before any training: refused at once
-        earlier = [row for p in args.earlier for row in read_results_csv(p, task, preset, labels)]
-        join([], earlier, labels)  # a run given twice: refused before any training
         trained: dict[str, list[tuple[str, dict]]] = {}
         t0 = time.perf_counter()
         for label, overrides in grid(task, args.data):
