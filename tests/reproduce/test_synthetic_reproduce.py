@@ -91,7 +91,8 @@ def test_seeds_train_each_run_once_per_seed_and_summarise(tmp_path, capsys):
     assert {r["preset"] for r in written} == {"flow-synthetic-quick"}
     # the same CSV given for another grid, or twice, is refused before anything runs
     for argv2, said in ((["--task", "seg", "--runs", "pointnet2_1f"], "not a results CSV of the seg grid"),
-                        (["--task", "flow", "--runs", "flownet3d_2f", "--with", str(results)], "is in both")):
+                        (["--task", "flow", "--runs", "flownet3d_2f", "--with", str(results)], "is in both"),
+                        (["--task", "flow", "--data", "lidar"], "this grid's is lidar-flow-quick")):  # nothing ray-cast
         capsys.readouterr()
         assert main(["reproduce", "synthetic", "--out", str(tmp_path / "no"), *TINY, "--with", str(results), *argv2]) == 1
         assert said in capsys.readouterr().err
