@@ -84,7 +84,7 @@ def test_seeds_train_each_run_once_per_seed_and_summarise(tmp_path, capsys):
     joined = (other / "quick" / "flow_table.md").read_text()
     assert f"| flownet3d_2f | 2 | {mean:.3f} +- {sd:.3f} |" in joined
     assert joined.split("\n")[4:7] == table.split("\n")[4:7]  # zero_flow (its own), flownet3d_2f_seed3, _seed4
-    assert f"flownet3d_2f_seed3 ({results}), flownet3d_2f_seed4 ({results})." in joined
+    assert f"Rows read from {results} (--with): flownet3d_2f_seed3, flownet3d_2f_seed4." in joined
     assert not (other / "quick" / "flow" / "flownet3d_2f_seed3").exists()  # read, not trained
     written = list(csv.DictReader(open(other / "quick" / "flow_results.csv")))
     assert [r["run"] for r in written] == ["zero_flow", "flownet3d_2f_seed3", "flownet3d_2f_seed4"]

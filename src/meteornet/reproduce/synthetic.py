@@ -336,11 +336,12 @@ def main(argv: list[str] | None = None) -> int:
             rows += [(n, mine[n] if n in mine else _finished(out / task / n)) for n in dict.fromkeys([*names, *mine])
                      if n in mine or (out / task / n / "results.json").exists()]
         rows = join(rows, earlier, labels) if earlier else rows
-        taken = ", ".join(f"{n} ({r['from']})" for n, r in rows if "from" in r)
+        taken = "".join(f"\nRows read from {src} (--with): {', '.join(n for n, r in rows if r.get('from') == src)}.\n"
+                        for src in dict.fromkeys(r["from"] for _, r in rows if "from" in r))
         rc = as_run_config(resolve_config(preset=preset, overrides=extra))
         command = "" if args.data == "synthetic" else " --data lidar" + (" --full" if args.full else "")
         table = _table(task, rows, preset, class_names(rc.data.name) if task == "seg" else None, command) \
-            + _seed_summary(task, rows) + (f"\nRows read from results CSVs (--with): {taken}.\n" if taken else "")
+            + _seed_summary(task, rows) + taken
         atomic_write_text(out / f"{task}_table.md", table)
         atomic_write_text(out / f"{task}_results.csv", results_csv(rows, _frames, _median_epoch_seconds, preset))
         print(f"\n{table}\n({time.perf_counter() - t0:.0f} s for the {task} grid; written to {out})", flush=True)
