@@ -1,9 +1,9 @@
 """The results CSV of ``meteornet reproduce synthetic`` written and read back.
 
 ``OUT/<task>_results.csv`` has one line per run: run, frames, parameters, train_seconds,
-seconds_per_epoch, median_seconds_per_epoch (of the run's history.csv), then every test metric in its own column: ``metric_<name>`` for a number,
-``metric_<name>[<i>]`` for each entry of a per-class list (seg's ``iou`` and ``acc``), and the
-preset the grid ran (``preset``).
+seconds_per_epoch, median_seconds_per_epoch (of the run's history.csv), then every test metric in
+its own column: ``metric_<name>`` for a number, ``metric_<name>[<i>]`` for each entry of a
+per-class list (seg's ``iou`` and ``acc``), and the preset the grid ran (``preset``).
 
 ``reproduce synthetic --with CSV`` reads such files back, so that seeds trained on other
 machines or into other output folders join one table and one mean +- spread: a row of a CSV
@@ -30,24 +30,26 @@ NEEDED = {"action": ("clip_acc", "seq_acc"), "seg": ("miou", "macc"),
 def results_csv(rows: list[tuple[str, dict]], frames, median, preset: str) -> str:
     """The CSV text of ``rows`` (label, results) of the grid of ``preset``; ``frames(label)``
     gives a run's frame count, ``median(results)`` its median seconds per epoch."""
-    keys: list[str] = []
+    cols: list[tuple[str, int | None]] = []  # (metric, entry of its per-class list or None)
     for _, r in rows:
         for k, v in r["metrics"].items():
-            cols = [f"metric_{k}[{i}]" for i in range(len(v))] if isinstance(v, list) else \
-                [f"metric_{k}"] if isinstance(v, (int, float)) else []
-            keys += [c for c in cols if c not in keys]
+            mine = [(k, i) for i in range(len(v))] if isinstance(v, list) else \
+                [(k, None)] if isinstance(v, (int, float)) else []
+            cols += [c for c in mine if c not in cols]
+
+    def cell(m: dict, k: str, i: int | None) -> str:
+        v = m.get(k)
+        if i is not None:
+            v = v[i] if isinstance(v, list) and i < len(v) else None
+        return "" if v is None else repr(float(v))
+
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["run", "frames", *_NUMBERS, MEDIAN, *keys, "preset"])
+    w.writerow(["run", "frames", *_NUMBERS, MEDIAN, *(f"metric_{k}" if i is None else f"metric_{k}[{i}]" for k, i in cols),
+                "preset"])
     for label, r in rows:
-        cells = []
-        for col in keys:
-            m = _LIST.match(col)
-            v = r["metrics"].get(m.group(1) if m else col[len("metric_"):])
-            if m:
-                v = v[int(m.group(2))] if isinstance(v, list) and int(m.group(2)) < len(v) else None
-            cells.append("" if v is None else repr(float(v)))
-        w.writerow([label, frames(label), *(r[k] for k in _NUMBERS), median(r), *cells, preset])
+        w.writerow([label, frames(label), *(r[k] for k in _NUMBERS), median(r),
+                    *(cell(r["metrics"], k, i) for k, i in cols), preset])
     return buf.getvalue()
 
 
