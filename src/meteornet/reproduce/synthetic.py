@@ -310,7 +310,8 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown run(s) {', '.join(unknown)} for --task {args.task}; the runs are: {', '.join(sorted(known))}")
     for task in tasks:
         preset = (PRESET if args.data == "synthetic" else LIDAR_PRESET)[task] + ("" if args.full else "-quick")
-        labels = [label for label, _ in grid(task, args.data)]  # read before any generating or training
+        runs = grid(task, args.data)
+        labels = [label for label, _ in runs]  # the CSVs read before any generating or training
         earlier = [row for p in args.earlier for row in read_results_csv(p, task, preset, labels)]
         join([], earlier, labels)  # a run given twice: refused at once
         extra = list(args.overrides)
@@ -318,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
             extra = _prefilled(preset, out, extra, args.jobs)
         trained: dict[str, list[tuple[str, dict]]] = {}
         t0 = time.perf_counter()
-        for label, overrides in grid(task, args.data):
+        for label, overrides in runs:
             # the baselines do not train: one row whatever the seeds
             seeded = [(label, [])] if args.seeds is None or label in BASELINES else \
                 [(f"{label}_seed{k}", [f"seed={k}"]) for k in args.seeds]
@@ -333,8 +334,9 @@ def main(argv: list[str] | None = None) -> int:
             # a partial rerun never drops rows an earlier or a concurrent one wrote (another seed, another run)
             mine = dict(trained.get(label, []))
             names = [label, *sorted((p.name for p in (out / task).glob(f"{label}_seed*")), key=lambda n: (len(n), n))]
-            rows += [(n, mine[n] if n in mine else _finished(out / task / n)) for n in dict.fromkeys([*names, *mine])
-                     if n in mine or (out / task / n / "results.json").exists()]
+            for name in dict.fromkeys([*names, *mine]):
+                if (res := mine[name] if name in mine else _finished(out / task / name)) is not None:
+                    rows.append((name, res))
         rows = join(rows, earlier, labels) if earlier else rows
         taken = "".join(f"\nRows read from {src} (--with): {', '.join(n for n, r in rows if r.get('from') == src)}.\n"
                         for src in dict.fromkeys(r["from"] for _, r in rows if "from" in r))
