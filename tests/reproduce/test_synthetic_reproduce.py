@@ -200,3 +200,69 @@ def test_table_lists_what_a_concurrent_call_finished_during_the_training(tmp_pat
     assert main(["reproduce", "synthetic", "--task", "flow", "--runs", "zero_flow", "--out", str(out), *TINY]) == 0
     rows = [r["run"] for r in csv.DictReader(open(out / "quick" / "flow_results.csv"))]
     assert rows[:2] == ["zero_flow", "zero_flow_seed1"]
+
+
+def test_lanes_train_the_same_runs_as_one_after_another(tmp_path, capsys):
+    runs = ["--task", "flow", *TINY, "--runs", "zero_flow", "flownet3d_2f", "--seeds", "0", "1"]
+    assert main(["reproduce", "synthetic", "--out", str(tmp_path / "one"), *runs]) == 0
+    capsys.readouterr()
+    assert main(["reproduce", "synthetic", "--out", str(tmp_path / "two"), "--lanes", "2", *runs]) == 0
+    said = capsys.readouterr().out
+    assert "== flownet3d_2f_seed1: started" in said and "2 lanes, 1 thread(s) each" in said
+    for name in ("zero_flow", "flownet3d_2f_seed0", "flownet3d_2f_seed1"):
+        a, b = (json.loads((tmp_path / d / "quick" / "flow" / name / "results.json").read_text())["metrics"]
+                for d in ("one", "two"))
+        assert b["epe"] == pytest.approx(a["epe"], rel=1e-5)  # the same training, in a process of its own
+        assert (tmp_path / "two" / "quick" / "flow" / "logs" / f"{name}.log").exists()
+    rows = [r["run"] for r in csv.DictReader(open(tmp_path / "two" / "quick" / "flow_results.csv"))]
+    assert rows == ["zero_flow", "flownet3d_2f_seed0", "flownet3d_2f_seed1"]
+    # a finished grid starts nothing
+    assert main(["reproduce", "synthetic", "--out", str(tmp_path / "two"), "--lanes", "2", *runs]) == 0
+    assert "started" not in capsys.readouterr().out
+
+
+def test_a_failed_lane_is_named_with_its_log_and_the_others_finish(tmp_path, capsys):
+    out = tmp_path / "syn"
+    argv = ["reproduce", "synthetic", "--task", "flow", "--out", str(out), "--lanes", "2", *TINY, "model.width=-1",
+            "--runs", "zero_flow", "flownet3d_2f"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "1 run(s) of the flow grid failed: flownet3d_2f" in err and str(out / "quick" / "flow" / "logs") in err
+    assert "width must be > 0" in (out / "quick" / "flow" / "logs" / "flownet3d_2f.log").read_text()
+    assert (out / "quick" / "flow" / "zero_flow" / "results.json").exists()
+    assert not (out / "quick" / "flow" / "flownet3d_2f" / "results.json").exists()
+
+
+def test_lanes_score_icp_flows_after_their_network_and_refuse_bad_counts(tmp_path, capsys):
+    from meteornet.reproduce.lanes import Lane, train_in_lanes
+    from meteornet.reproduce.synthetic import _lanes
+
+    chosen = [("meteornet_chained_3f", [], [0, 1]), ("meteornet_chained_3f_icpflows", [], [0, 1]), ("zero_flow", [], [None])]
+    (tmp_path / "meteornet_chained_3f_seed1").mkdir()
+    (tmp_path / "meteornet_chained_3f_seed1" / "results.json").write_text("{}")  # finished: nothing waits for it
+    lanes = {j.name: j for j in _lanes(chosen, tmp_path, ["--task", "flow"], ["x=1"])}
+    assert sorted(lanes) == ["meteornet_chained_3f_icpflows_seed0", "meteornet_chained_3f_icpflows_seed1",
+                             "meteornet_chained_3f_seed0", "zero_flow"]
+    assert lanes["meteornet_chained_3f_icpflows_seed0"].after == "meteornet_chained_3f_seed0"
+    assert lanes["meteornet_chained_3f_icpflows_seed1"].after is None
+    assert lanes["meteornet_chained_3f_seed0"].args == ["--task", "flow", "x=1", "--runs", "meteornet_chained_3f",
+                                                        "--seeds", "0"]
+    assert lanes["zero_flow"].args == ["--task", "flow", "x=1", "--runs", "zero_flow"]
+    with pytest.raises(ValueError, match="lanes must be >= 1"):
+        train_in_lanes([], 0, tmp_path)
+    with pytest.raises(ValueError, match="wait for runs that are not in the list: b"):
+        train_in_lanes([Lane("a", [], "b")], 2, tmp_path)
+    with pytest.raises(SystemExit):
+        main(["reproduce", "synthetic", "--task", "flow", "--lanes", "0", "--out", str(tmp_path / "x")])
+    assert "--jobs and --lanes must be >= 1, got" in capsys.readouterr().err
+
+
+def test_ci_size_picks_the_ci_preset_where_there_is_one():
+    from meteornet.reproduce.synthetic import grid_preset
+
+    assert grid_preset("flow", "lidar", "ci") == "lidar-flow-ci"
+    assert grid_preset("seg", "lidar", "ci") == "lidar-seg-quick"  # the quick one fits
+    assert grid_preset("flow", "synthetic", "ci") == "flow-synthetic-quick"
+    assert grid_preset("flow", "lidar", "full") == "lidar-flow" and grid_preset("seg", "synthetic") == "seg-synthetic-quick"
+    with pytest.raises(ValueError, match="size must be quick, full or ci"):
+        grid_preset("flow", "lidar", "tiny")

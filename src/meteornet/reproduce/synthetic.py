@@ -37,22 +37,22 @@ adds the rows of such CSVs written elsewhere (:mod:`.results_csv`).
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import os
-import statistics
+import sys
 import time
 from pathlib import Path
 
 import yaml
 
-from ..config import as_run_config, resolve_config, to_yaml
+from ..config import as_run_config, list_presets, resolve_config, to_yaml
 from ..data.registry import class_names
 from ..engine.run_folder import config_changes, may_change
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
 from .flow_baselines import BASELINES
+from .grid_tables import ICP_FLOWS, frames, median_epoch_seconds, seed_summary, table
+from .lanes import Lane, train_in_lanes
 from .results_csv import join, read_results_csv, results_csv
 
 GRIDS: dict[str, list[tuple[str, list[str]]]] = {
@@ -84,6 +84,17 @@ PRESET = {"action": "action-synthetic", "seg": "seg-synthetic", "flow": "flow-sy
 LIDAR_PRESET = {"seg": "lidar-seg", "flow": "lidar-flow"}
 
 
+def grid_preset(task: str, data: str = "synthetic", size: str = "quick") -> str:
+    """The preset the runs of ``task``'s grid start from: ``size`` full (the longer preset),
+    quick, or ci (``<preset>-ci`` where there is one, else the quick preset)."""
+    base = (PRESET if data == "synthetic" else LIDAR_PRESET)[task]
+    if size not in ("quick", "full", "ci"):
+        raise ValueError(f"size must be quick, full or ci, got {size!r}")
+    if size == "full":
+        return base
+    return f"{base}-ci" if size == "ci" and f"{base}-ci" in list_presets() else f"{base}-quick"
+
+
 def grid(task: str, data: str = "synthetic") -> list[tuple[str, list[str]]]:
     """The runs of ``task``'s table on ``data`` (synthetic | lidar)."""
     runs = list(GRIDS[task])
@@ -95,10 +106,6 @@ def grid(task: str, data: str = "synthetic") -> list[tuple[str, list[str]]]:
         runs += [(f"{label}{ICP_FLOWS}", o) for label, o in chained]
         runs += [(f"{label}_icptrained", [*o, "data.backward_flow=icp"]) for label, o in chained]
     return runs
-
-
-#: the suffix of a derived row: its network (the label without it) scored with ICP's backward flows
-ICP_FLOWS = "_icpflows"
 
 
 def _icp_scored(folder: Path, source: Path) -> dict:
@@ -118,6 +125,25 @@ def _icp_scored(folder: Path, source: Path) -> dict:
     res = {**done, "run": str(source), "train_seconds": 0.0, "metrics": metrics}
     atomic_write_text(folder / "results.json", json.dumps(res, indent=2))
     return res
+
+
+def _seeded(label: str, seed: int | None) -> str:
+    """The folder name of ``label``'s run with training seed ``seed`` (None: the preset's)."""
+    return label if seed is None else f"{label}_seed{seed}"
+
+
+def _lanes(chosen: list[tuple[str, list[str], list]], folder: Path, args: list[str], extra: list[str]) -> list[Lane]:
+    """The unfinished runs of ``chosen`` (label, overrides, seeds) as lanes of ``meteornet
+    reproduce synthetic ARGS EXTRA --runs LABEL [--seeds K]``; an ``_icpflows`` row after its network."""
+    todo = [(label, k) for label, _, seeds in chosen for k in seeds if _finished(folder / _seeded(label, k)) is None]
+    names = {_seeded(label, k) for label, k in todo}
+    lanes = []
+    for label, k in todo:
+        source = _seeded(label.replace(ICP_FLOWS, ""), k) if ICP_FLOWS in label else None
+        seed = [] if k is None else ["--seeds", str(k)]
+        # the overrides before the lists (--runs and --seeds take every word after them)
+        lanes.append(Lane(_seeded(label, k), [*args, *extra, "--runs", label, *seed], source if source in names else None))
+    return lanes
 
 
 def _finished(folder: Path) -> dict | None:
@@ -166,92 +192,6 @@ def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, ex
     return fit(cfg, resume=(folder / "last.pt").exists())
 
 
-SUMMARY = {"action": [("clip acc %", "clip_acc", True), ("sequence acc %", "seq_acc", True)],
-           "seg": [("mIoU %", "miou", True), ("mAcc %", "macc", True)],
-           "flow": [("EPE m", "epe", False), ("Acc(0.05/5%) %", "acc_strict", True),
-                    ("Acc(0.1/10%) %", "acc_relaxed", True), ("outliers >0.3 m %", "outlier@0.3", True)]}
-
-
-MOVING = [("EPE moving m", "epe_moving", False), ("Acc(0.1/10%) moving %", "acc_relaxed_moving", True)]
-
-
-def _seed_summary(task: str, rows: list[tuple[str, dict]]) -> str:
-    """Mean +- sample standard deviation over the seeds of each run with more than one."""
-    groups: dict[str, list[dict]] = {}
-    for label, r in rows:
-        if "_seed" in label:
-            groups.setdefault(label.rsplit("_seed", 1)[0], []).append(r)
-    groups = {k: v for k, v in groups.items() if len(v) > 1}
-    if not groups:
-        return ""
-    cols = SUMMARY[task] + (MOVING if all("epe_moving" in r["metrics"] for v in groups.values() for r in v) else [])
-    out = io.StringIO()
-    out.write("\nMean +- sample standard deviation over seeds:\n\n")
-    out.write("| run | seeds | " + " | ".join(c[0] for c in cols) + " | median train s |\n")
-    out.write("|---|---" + "|---" * len(cols) + "|---|\n")
-    for label, rs in groups.items():
-        cells = []
-        for _, key, pct in cols:
-            vals = [float(r["metrics"][key]) * (100 if pct else 1) for r in rs]
-            cells.append(f"{statistics.fmean(vals):.{1 if pct else 3}f} +- {statistics.stdev(vals):.{1 if pct else 3}f}")
-        secs = statistics.median(float(r["train_seconds"]) for r in rs)
-        out.write(f"| {label} | {len(rs)} | " + " | ".join(cells) + f" | {secs:.0f} |\n")
-    return out.getvalue()
-
-
-def _median_epoch_seconds(res: dict) -> float:
-    """Median of the epochs' wall times in the run's history.csv (robust to an epoch slowed
-    by something else on the machine); the mean from results.json when there is none."""
-    hist = Path(res["run"]) / "history.csv" if res.get("run") else None
-    if hist is None or not hist.exists():  # a row read from a results CSV (--with) carries its median
-        return float(res.get("median_seconds_per_epoch", res.get("seconds_per_epoch", 0.0)))
-    with hist.open() as f:
-        secs = sorted(float(r["seconds"]) for r in csv.DictReader(f) if r.get("seconds"))
-    if not secs:
-        return 0.0
-    mid = len(secs) // 2
-    return secs[mid] if len(secs) % 2 else (secs[mid - 1] + secs[mid]) / 2
-
-
-def _fmt(v, pct: bool = False) -> str:
-    if v is None or (isinstance(v, float) and v != v):
-        return "-"
-    return f"{100 * v:.1f}" if pct else f"{v:.3f}"
-
-
-def _table(task: str, rows: list[tuple[str, dict]], preset: str, classes: list[str] | None = None, command: str = "") -> str:
-    out = io.StringIO()
-    out.write(f"Test split of `{preset}` (commands: `meteornet reproduce synthetic --task {task}{command}`).\n\n")
-    if task == "action":
-        out.write("| run | frames | params | clip acc % | sequence acc % | train s | median s / epoch |\n|---|---|---|---|---|---|---|\n")
-        for label, r in rows:
-            m = r["metrics"]
-            out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['clip_acc'], True)} | {_fmt(m['seq_acc'], True)} | "
-                      f"{r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
-    elif task == "seg":
-        names = list(classes or [])
-        out.write("| run | frames | params | mIoU % | mAcc % | " + " | ".join(names) + " | train s | median s / epoch |\n")
-        out.write("|---" * (7 + len(names)) + "|\n")
-        for label, r in rows:
-            m = r["metrics"]
-            ious = " | ".join(_fmt(v, True) for v in m.get("iou", [None] * len(names)))  # none in an old CSV
-            out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['miou'], True)} | {_fmt(m['macc'], True)} | "
-                      f"{ious} | {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
-    else:
-        moving = bool(rows) and all("epe_moving" in r["metrics"] for _, r in rows)
-        extra = " EPE moving m | Acc(0.1/10%) moving % | EPE static m | static offset m |" if moving else ""
-        out.write("| run | frames | params | EPE m | EPE std | Acc(0.05/5%) % | Acc(0.1/10%) % | outliers >0.3 m % | "
-                  f"outliers >1 m % |{extra} train s | median s / epoch |\n" + "|---" * (11 + 4 * moving) + "|\n")
-        for label, r in rows:
-            m = r["metrics"]
-            mv = (f" {_fmt(m['epe_moving'])} | {_fmt(m['acc_relaxed_moving'], True)} | {_fmt(m['epe_static'])} | "
-                  f"{_fmt(m.get('static_offset'))} |" if moving else "")
-            out.write(f"| {label} | {_frames(label)} | {r['parameters']:,} | {_fmt(m['epe'])} | {_fmt(m['epe_std'])} | "
-                      f"{_fmt(m['acc_strict'], True)} | {_fmt(m['acc_relaxed'], True)} | {_fmt(m['outlier@0.3'], True)} | "
-                      f"{_fmt(m['outlier_1m'], True)} |{mv} {r['train_seconds']:.0f} | {_median_epoch_seconds(r):.1f} |\n")
-    return out.getvalue()
-
-
 def _prefilled(preset: str, out: Path, overrides: list[str], jobs: int) -> list[str]:
     """The overrides with the data cache in ``out/data-cache`` (unless they name one), after
     generating every item of the preset's data there in ``jobs`` processes."""
@@ -267,17 +207,14 @@ def _prefilled(preset: str, out: Path, overrides: list[str], jobs: int) -> list[
     return overrides
 
 
-def _frames(label: str) -> str:
-    label = label.rsplit("_seed", 1)[0].replace(ICP_FLOWS, "").replace("_icptrained", "")
-    return label.rsplit("_", 1)[-1].rstrip("f") if label[-1] == "f" else "-"
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="meteornet reproduce synthetic", description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", choices=[*GRIDS, "all"], default="all")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true", help="the quick presets (default)")
     g.add_argument("--full", action="store_true", help="the longer presets")
+    g.add_argument("--ci", action="store_true", help="the presets sized for a 2-core CI machine: <preset>-ci where "
+                   "a grid has one (the LiDAR scene flow), else the quick one")
     ap.add_argument("--runs", nargs="+", help="train only these runs of the grid (by label); the tables also "
                     "list the grid's other finished runs")
     ap.add_argument("--seeds", nargs="+", type=int, metavar="K",
@@ -287,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="synthetic: the embedded generators (default); lidar: the ray-cast LiDAR streets (seg, flow)")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
                     help="--data lidar: processes that generate the items before the runs (default: the CPU count)")
+    ap.add_argument("--lanes", type=int, default=1, metavar="N",
+                    help="train N runs at a time, each in a process of its own with the CPU count // N threads "
+                    "(logs in OUT/<task>/logs). Default 1: one after another with every thread")
     ap.add_argument("--out", help="output folder (default: runs/synthetic, or runs/lidar with --data lidar)")
     ap.add_argument("--with", dest="earlier", nargs="+", action="extend", default=[], metavar="CSV",
                     help="results CSVs of this grid written elsewhere (other machines, other --out): their rows join "
@@ -299,9 +239,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--data lidar has the seg and flow grids (no action sequences)")
     if args.earlier and args.task == "all":
         ap.error("--with reads the results CSV of one grid: give --task seg or --task flow (or action)")
-    if args.jobs < 1:
-        ap.error(f"--jobs must be >= 1, got {args.jobs}")
-    out = Path(args.out or f"runs/{args.data}") / ("full" if args.full else "quick")
+    if args.jobs < 1 or args.lanes < 1:
+        ap.error(f"--jobs and --lanes must be >= 1, got {args.jobs} and {args.lanes}")
+    size = "full" if args.full else "ci" if args.ci else "quick"
+    out = Path(args.out or f"runs/{args.data}") / size
     tasks = ([t for t in GRIDS if args.data == "synthetic" or t in LIDAR_PRESET] if args.task == "all" else [args.task])
     if args.runs:
         known = {label for t in tasks for label, _ in grid(t, args.data)}
@@ -309,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         if unknown:
             ap.error(f"unknown run(s) {', '.join(unknown)} for --task {args.task}; the runs are: {', '.join(sorted(known))}")
     for task in tasks:
-        preset = (PRESET if args.data == "synthetic" else LIDAR_PRESET)[task] + ("" if args.full else "-quick")
+        preset = grid_preset(task, args.data, size)
         runs = grid(task, args.data)
         labels = [label for label, _ in runs]  # the CSVs read before any generating or training
         earlier = [row for p in args.earlier for row in read_results_csv(p, task, preset, labels)]
@@ -319,13 +260,18 @@ def main(argv: list[str] | None = None) -> int:
             extra = _prefilled(preset, out, extra, args.jobs)
         trained: dict[str, list[tuple[str, dict]]] = {}
         t0 = time.perf_counter()
-        for label, overrides in runs:
-            # the baselines do not train: one row whatever the seeds
-            seeded = [(label, [])] if args.seeds is None or label in BASELINES else \
-                [(f"{label}_seed{k}", [f"seed={k}"]) for k in args.seeds]
-            if not args.runs or label in args.runs:
-                for name, seed_override in seeded:
+        # the baselines do not train: one row whatever the seeds
+        chosen = [(label, overrides, [None] if args.seeds is None or label in BASELINES else args.seeds)
+                  for label, overrides in runs if not args.runs or label in args.runs]
+        failed = set()
+        if args.lanes > 1:
+            lane_args = ["--task", task, "--data", args.data, "--out", str(out.parent), f"--{size}", "--jobs", "1"]
+            failed = set(train_in_lanes(_lanes(chosen, out / task, lane_args, extra), args.lanes, out / task / "logs"))
+        for label, overrides, seeds in chosen:
+            for name, k in ((_seeded(label, k), k) for k in seeds):
+                if name not in failed:
                     print(f"== {task}: {name}", flush=True)
+                    seed_override = [] if k is None else [f"seed={k}"]
                     trained.setdefault(label, []).append(
                         (name, _run(task, name, [*overrides, *seed_override], preset, out, extra)))
         rows = []
@@ -341,10 +287,14 @@ def main(argv: list[str] | None = None) -> int:
         taken = "".join(f"\nRows read from {src} (--with): {', '.join(n for n, r in rows if r.get('from') == src)}.\n"
                         for src in dict.fromkeys(r["from"] for _, r in rows if "from" in r))
         rc = as_run_config(resolve_config(preset=preset, overrides=extra))
-        command = "" if args.data == "synthetic" else " --data lidar" + (" --full" if args.full else "")
-        table = _table(task, rows, preset, class_names(rc.data.name) if task == "seg" else None, command) \
-            + _seed_summary(task, rows) + taken
-        atomic_write_text(out / f"{task}_table.md", table)
-        atomic_write_text(out / f"{task}_results.csv", results_csv(rows, _frames, _median_epoch_seconds, preset))
-        print(f"\n{table}\n({time.perf_counter() - t0:.0f} s for the {task} grid; written to {out})", flush=True)
+        command = ("" if args.data == "synthetic" else " --data lidar") + ("" if size == "quick" else f" --{size}")
+        text = table(task, rows, preset, class_names(rc.data.name) if task == "seg" else None, command) \
+            + seed_summary(task, rows) + taken
+        atomic_write_text(out / f"{task}_table.md", text)
+        atomic_write_text(out / f"{task}_results.csv", results_csv(rows, frames, median_epoch_seconds, preset))
+        print(f"\n{text}\n({time.perf_counter() - t0:.0f} s for the {task} grid; written to {out})", flush=True)
+        if failed:
+            print(f"error: {len(failed)} run(s) of the {task} grid failed: {', '.join(sorted(failed))} (their logs: "
+                  f"{out / task / 'logs'})", file=sys.stderr)
+            return 1
     return 0
