@@ -127,3 +127,25 @@ def test_a_chained_network_trains_on_estimated_flows(tmp_path):
     fit(tiny_config("flow", out, "model.grouping=chained", "num_frames=3", "data.backward_flow=icp", "train.max_steps=2"))
     state = torch.load(out / "last.pt", weights_only=True)
     assert state["step"] == 2 and state["config"]["data"]["backward_flow"] == "icp"
+
+
+def test_a_pool_of_points_is_estimated_once_from_the_whole_pool(tmp_path, monkeypatch):
+    pytest.importorskip("trimesh")
+    calls = []
+    real = RigidBackwardFlows._estimate
+    monkeypatch.setattr(RigidBackwardFlows, "_estimate", lambda self, item: calls.append(item["points"].shape) or real(self, item))
+    cfg = {"name": "lidar_flow", "train_size": 2, "cache": str(tmp_path), "backward_flow": "icp",
+           "params": {"num_frames": 3, "num_points": 64, "pool": 256, "sensor": "vlp16", "ground": "remove"}}
+    train = EpochItems(build_dataset(cfg, "train", 3), None, seed=0)
+    e0, e1 = train[(1, 0)], train[(1, 1)]
+    assert calls == [(3, 256, 3)]  # the pool's 256 points, once: not each epoch's 64
+    assert not torch.equal(e0["points"], e1["points"])  # a fresh subset every epoch ...
+    pool = RigidBackwardFlows(build_dataset({**cfg, "backward_flow": "given", "params": {**cfg["params"], "pool": 0,
+                                                                                          "num_points": 256}}, "train", 3),
+                              cache="none")[1]
+    for item in (e0, e1):  # ... whose flows are the pool's, at its points
+        for t in range(3):
+            at = [int(torch.nonzero((pool["points"][t] == p).all(-1))[0]) for p in item["points"][t]]
+            assert torch.allclose(item["backward_flow"][t], pool["backward_flow"][t, at], atol=1e-6)
+    assert torch.allclose(e0["backward_flow"][1], rigid_flow(pool["points"][1], pool["points"][0])[
+        [int(torch.nonzero((pool["points"][1] == p).all(-1))[0]) for p in e0["points"][1]]], atol=1e-5)

@@ -143,12 +143,12 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
         raise ValueError(f"unknown dataset {name!r}; available: {', '.join(list_datasets())}")
     spec = DATASETS[name]
     ds = _cached(spec.function(spec.builder)(cfg, split, num_frames), cfg.cache, cfg.root)
-    # items that hold a pool of points per frame (generated ``pool``): draw num_points of them
     draw = getattr(ds, "draw_points", None)
-    ds = ds if draw is None else PointSubsets(ds, draw, cfg.data_seed)
-    if cfg.backward_flow == "icp":  # chained grouping's flows estimated from the clouds, kept as cfg.cache says
+    if cfg.backward_flow == "icp":  # chained grouping's flows estimated from the clouds, kept as cfg.cache says;
+        # on a pool of points (below) once, from the whole pool, as an odometry runs on the whole sweep
         ds = RigidBackwardFlows(ds, "memory" if cfg.root and cfg.cache != "none" else cfg.cache)  # real data: in memory
-    return ds
+    # items that hold a pool of points per frame (generated ``pool``): draw num_points of them
+    return ds if draw is None else PointSubsets(ds, draw, cfg.data_seed)
 
 
 def _cached(ds: torch.utils.data.Dataset, cache: str | None, root) -> torch.utils.data.Dataset:
