@@ -14,7 +14,8 @@ seed and schedule and is evaluated on the test split with its best-validation ch
   with chained-flow grouping, EPE / accuracy / outliers on the reference frame.
 
 With ``--data lidar`` the seg and flow grids run on the ray-cast LiDAR streets instead
-(``lidar-seg`` / ``lidar-flow`` presets, ``-quick`` variants; docs/lidar_sim.md), the flow
+(``lidar-seg`` / ``lidar-flow`` presets, ``-quick`` variants, and with ``--ci`` the flow grid's
+``lidar-flow-ci``, sized for a 2-core machine; docs/lidar_sim.md), the flow
 grid adds three baselines (:mod:`.flow_baselines`: ``mean_flow``, the training split's mean flow
 vector everywhere, ``icp_flow``, the rigid motion ICP finds between the two newest frames, and
 ``ego_flow``, the flow of a static world under the true ego motion), rows ``*_icpflows`` (each
@@ -30,6 +31,7 @@ if it was made with other settings), an interrupted one resumed.
 With ``--seeds 0 1 2`` every run trains once per seed (the training seed: initial weights,
 shuffling and augmentation; the data stay the same) in ``OUT/<task>/<run>_seed<k>/``, and
 the table adds each run's mean and sample standard deviation over its seeds.
+With ``--lanes N`` the runs train N at a time, each in a process of its own (:mod:`.lanes`).
 Writes ``OUT/<task>_table.md`` and ``OUT/<task>_results.csv`` (atomically); ``--with CSV``
 adds the rows of such CSVs written elsewhere (:mod:`.results_csv`).
 """
