@@ -208,7 +208,9 @@ def test_lanes_train_the_same_runs_as_one_after_another(tmp_path, capsys):
     capsys.readouterr()
     assert main(["reproduce", "synthetic", "--out", str(tmp_path / "two"), "--lanes", "2", *runs]) == 0
     said = capsys.readouterr().out
-    assert "== flownet3d_2f_seed1: started" in said and "2 lanes, 1 thread(s) each" in said
+    from meteornet.reproduce.lanes import lane_threads
+
+    assert "== flownet3d_2f_seed1: started" in said and f"2 lanes, {lane_threads(2)} thread(s) each" in said
     for name in ("zero_flow", "flownet3d_2f_seed0", "flownet3d_2f_seed1"):
         a, b = (json.loads((tmp_path / d / "quick" / "flow" / name / "results.json").read_text())["metrics"]
                 for d in ("one", "two"))
