@@ -3,7 +3,7 @@ the rolling shutter (azimuth slices) and without, side by side in one run.
 
     python benchmarks/bench_lidar_sim.py [--sensors hdl64 vlp16 os128] [--slices 1 16] [--repeats 5]
 
-A sweep is everything :func:`meteornet.data.lidar_sim.sweep` does for one revolution: place the
+A sweep is everything :func:`meteornet.data.generated.lidar_sim.sweep` does for one revolution: place the
 moving actors at each slice's time, cast every ray (static geometry's index built once per
 scene, the moving actors' per slice), noise, missing returns, labels and the three flows.
 Rounds alternate the variants (round robin); medians are reported; the first round (which
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import trimesh
 
-    from meteornet.data.lidar_sim import engine, sensor, street, sweep
+    from meteornet.data.generated.lidar_sim import engine, sensor, street, sweep
 
     scene = street(np.random.default_rng(0))
     faces = sum(len(a.faces) for a in scene.actors)

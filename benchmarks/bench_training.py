@@ -19,7 +19,7 @@ import torch
 
 from meteornet.config import as_run_config, resolve_config
 from meteornet.data.registry import EpochItems, build_dataset
-from meteornet.data.transforms import Augment
+from meteornet.data.pipeline.transforms import Augment
 from meteornet.engine.build import EpochSampler, build_model, make_loader
 from meteornet.reproduce.synthetic import GRIDS, PRESET
 from meteornet.tasks import build_task

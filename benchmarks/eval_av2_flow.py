@@ -37,7 +37,7 @@ def network_flow(model, pair, num_points: int, seed: int = 0) -> tuple[np.ndarra
     """The network's flow of every point of sweep 0 (tiles, see the module doc); also the
     number of tiles run and of tiles given zero flow."""
     from meteornet import ops
-    from meteornet.data.argoverse2_flow import EVAL_RANGE
+    from meteornet.data.real.argoverse2_flow import EVAL_RANGE
 
     rng = np.random.default_rng(seed)
     p1, p2 = pair.points1.astype(np.float32), pair.points2.astype(np.float32)
@@ -65,7 +65,7 @@ def network_flow(model, pair, num_points: int, seed: int = 0) -> tuple[np.ndarra
 
 
 def main(argv: list[str] | None = None) -> int:
-    from meteornet.data.argoverse2_flow import av2_flow_metrics, read_av2_flow_pair
+    from meteornet.data.real.argoverse2_flow import av2_flow_metrics, read_av2_flow_pair
     from meteornet.engine.run import load_run
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

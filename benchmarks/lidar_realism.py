@@ -1,5 +1,5 @@
 """Generated LiDAR sweeps beside real recordings: points per sweep, ranges, points per ring, ground,
-moving points and flow magnitudes (:func:`meteornet.data.lidar_sim.stats.sweep_statistics`),
+moving points and flow magnitudes (:func:`meteornet.data.generated.lidar_sim.stats.sweep_statistics`),
 and bird's-eye pictures of a real sweep beside a generated one.
 
     python benchmarks/lidar_realism.py [--av2 LOG] [--ouster NPZ] [--seeds 0 1 2 3 4]
@@ -37,8 +37,8 @@ GROUND = ("road", "sidewalk", "lanemarking")
 def av2_sweep(log: Path) -> tuple[dict, np.ndarray]:
     import pyarrow.feather as feather
 
-    from meteornet.data.argoverse2_flow import read_av2_flow_pair
-    from meteornet.data.lidar_sim.stats import sweep_statistics
+    from meteornet.data.real.argoverse2_flow import read_av2_flow_pair
+    from meteornet.data.generated.lidar_sim.stats import sweep_statistics
 
     pair = read_av2_flow_pair(log)
     files = sorted((log / "sensors" / "lidar").glob("*.feather"), key=lambda f: int(f.stem))
@@ -53,7 +53,7 @@ def av2_sweep(log: Path) -> tuple[dict, np.ndarray]:
 
 
 def ouster_scan(path: Path) -> tuple[dict, np.ndarray]:
-    from meteornet.data.lidar_sim.stats import sweep_statistics
+    from meteornet.data.generated.lidar_sim.stats import sweep_statistics
 
     with np.load(path) as z:
         xyz, ring, rows = z["xyz_0"].astype(np.float32), z["ring_0"], int(z["rows"])
@@ -64,9 +64,9 @@ def ouster_scan(path: Path) -> tuple[dict, np.ndarray]:
 
 
 def simulated(name: str, seeds: list[int], ego_speed=(5.0, 15.0)) -> tuple[list[dict], np.ndarray]:
-    from meteornet.data.lidar_sim import CLASSES, StreetConfig, sensor, street, sweep
-    from meteornet.data.lidar_sim.scene import to_frame
-    from meteornet.data.lidar_sim.stats import sweep_statistics
+    from meteornet.data.generated.lidar_sim import CLASSES, StreetConfig, sensor, street, sweep
+    from meteornet.data.generated.lidar_sim.scene import to_frame
+    from meteornet.data.generated.lidar_sim.stats import sweep_statistics
 
     sen = sensor(name)
     ground = [CLASSES.index(c) for c in GROUND]

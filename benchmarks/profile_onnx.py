@@ -135,7 +135,7 @@ def grid_table(frames: int, sizes: list[int]) -> None:
         pts, _, _ = scene(torch.Generator().manual_seed(0), 1, frames, n)
         print(_grid_row(f"benchmark scene {frames} x {n:,}", pts.reshape(-1, 3).numpy(), 2048, 0.98))
     try:
-        from meteornet.data.lidar_sim import sensor, street, sweep
+        from meteornet.data.generated.lidar_sim import sensor, street, sweep
     except ImportError:  # pragma: no cover - the lidar extra
         print("(the HDL-64E rows need the lidar extra: pip install 'meteornet[lidar]')")
         return

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.data.io import read_points
+from meteornet.data.formats.point_files import read_points
 from meteornet.engine.checkpoint import load_checkpoint, save_checkpoint
 from meteornet.models import create_model
 
@@ -75,7 +75,7 @@ def test_truncated_point_files_are_named(tmp_path):
 
 def test_one_damaged_file_of_a_hundred_is_listed_and_the_rest_load(tmp_path, capsys):
     from meteornet.cli import main
-    from meteornet.data.scene_flow_files import FlyingThings3DFlowNet3D
+    from meteornet.data.real.scene_flow_files import FlyingThings3DFlowNet3D
 
     rng = np.random.default_rng(1)
     for i in range(100):

@@ -26,6 +26,18 @@ LAYERS = [
 ]
 LAYER = {room: i for i, rooms in enumerate(LAYERS) for room in rooms}
 
+#: the rooms of ``meteornet.data``, lowest first, by the same rule: file formats, then what stands
+#: between a dataset and a batch, the data section of a run's configuration, the datasets (real
+#: and generated: neither imports the other), and the table of them all
+DATA_LAYERS = [
+    ("formats",),
+    ("pipeline",),
+    ("section", "params"),
+    ("real", "generated"),
+    ("registry", "__init__"),
+]
+DATA_LAYER = {room: i for i, rooms in enumerate(DATA_LAYERS) for room in rooms}
+
 
 def _name(path: Path) -> str:
     parts = list(path.relative_to(SRC.parent).with_suffix("").parts)
@@ -117,6 +129,32 @@ def test_no_import_from_a_lower_layer_to_a_higher_one():
     climbs = sorted(f"{a} -> {b}" for a, bs in _graph().items() for b in bs
                     if LAYER[_room(a)] < LAYER[_room(b)])
     assert climbs == []
+
+
+def _data_room(module: str) -> str:
+    parts = module.split(".")
+    return parts[2] if len(parts) > 2 else "__init__"
+
+
+def _data_edges() -> list[tuple[str, str]]:
+    return [(a, b) for a, bs in _graph().items() for b in bs
+            if _room(a) == "data" and _room(b) == "data"]
+
+
+def test_every_data_room_has_a_layer():
+    rooms = {_data_room(m) for m in _graph() if _room(m) == "data"}
+    assert rooms == set(DATA_LAYER), f"rooms of meteornet.data without a layer: {sorted(rooms - set(DATA_LAYER))}"
+
+
+def test_data_rooms_import_only_their_own_layer_or_below():
+    climbs = sorted(f"{a} -> {b}" for a, b in _data_edges() if DATA_LAYER[_data_room(a)] < DATA_LAYER[_data_room(b)])
+    assert climbs == []
+
+
+def test_real_and_generated_datasets_do_not_import_each_other():
+    across = sorted(f"{a} -> {b}" for a, b in _data_edges()
+                    if {_data_room(a), _data_room(b)} == {"real", "generated"})
+    assert across == []
 
 
 def test_the_check_finds_circles_and_climbs():

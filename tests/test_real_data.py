@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meteornet.data.bin_layouts import read_bin
-from meteornet.data.io import read_points
+from meteornet.data.formats.bin_layouts import read_bin
+from meteornet.data.formats.point_files import read_points
 from meteornet.sources import FolderSource, InvalidPointsWarning, open_source
 
 REAL = Path(__file__).resolve().parent / "data" / "real"
@@ -306,7 +306,7 @@ def test_argoverse2_flow_pair_and_its_conventions():
     """A static point's flow is ego1_SE3_ego0 @ p - p (the ego motion of ego_motion.npz, equal to
     the city poses' to float32 rounding); the baselines rank as they must."""
     pytest.importorskip("pyarrow")
-    from meteornet.data.argoverse2_flow import av2_flow_metrics, city_poses, read_av2_flow_pair
+    from meteornet.data.real.argoverse2_flow import av2_flow_metrics, city_poses, read_av2_flow_pair
 
     pair = read_av2_flow_pair(AV2)
     assert pair.points1.shape == pair.flow.shape == (24808, 3) and pair.points2.shape == (24867, 3)
@@ -343,9 +343,9 @@ def test_hplflownet_depth_cut_knows_the_axes(tmp_path):
     behind the car survives it, and in ego axes (z up) every point does. data check names
     both; axes=ego cuts on the horizontal range."""
     pytest.importorskip("pyarrow")
-    from meteornet.data.argoverse2_flow import read_av2_flow_pair
-    from meteornet.data.flow_checks import check_hplflownet
-    from meteornet.data.hplflownet import HPLFlowNetFolders
+    from meteornet.data.real.argoverse2_flow import read_av2_flow_pair
+    from meteornet.data.real.flow_checks import check_hplflownet
+    from meteornet.data.real.hplflownet import HPLFlowNetFolders
 
     pair = read_av2_flow_pair(AV2)
     ego = _hpl_folder(tmp_path / "ego", pair, "ego")

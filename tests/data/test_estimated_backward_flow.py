@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from meteornet.data.registry import RigidBackwardFlows, build_dataset
-from meteornet.data.wrappers import EpochItems
+from meteornet.data.pipeline.wrappers import EpochItems
 from meteornet.ops.rigid import rigid_flow
 
 

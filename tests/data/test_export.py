@@ -1,12 +1,12 @@
 import numpy as np
 import torch
 
-from meteornet.data.export import export_action_to_msr, export_flow
-from meteornet.data.msr_action import MSRAction3D
-from meteornet.data.prepare import check_msr_action
-from meteornet.data.scene_flow_files import FlyingThings3DFlowNet3D, KITTIMultiFrame
-from meteornet.data.synthetic_action import ActionConfig, SyntheticAction
-from meteornet.data.synthetic_flow import FlowSceneConfig, SyntheticFlow
+from meteornet.data.real.export import export_action_to_msr, export_flow
+from meteornet.data.real.msr_action import MSRAction3D
+from meteornet.data.real.msr_action import check_msr_action
+from meteornet.data.real.scene_flow_files import FlyingThings3DFlowNet3D, KITTIMultiFrame
+from meteornet.data.generated.synthetic_action import ActionConfig, SyntheticAction
+from meteornet.data.generated.synthetic_flow import FlowSceneConfig, SyntheticFlow
 
 
 def test_synthetic_action_through_the_msr_loader(tmp_path):
@@ -71,7 +71,8 @@ def test_check_released_flow_formats_and_train_on_kitti_multiframe(tmp_path, cap
     import numpy as np
 
     from meteornet.cli import main
-    from meteornet.data.prepare import check_flyingthings3d_flownet3d, check_hplflownet, check_kitti_meteornet
+    from meteornet.data.real.flow_checks import check_flyingthings3d_flownet3d, check_hplflownet
+    from meteornet.data.real.kitti_flow import check_kitti_meteornet
 
     ft = tmp_path / "ft3d"
     for split in ("train", "test"):

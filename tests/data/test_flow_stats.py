@@ -3,8 +3,8 @@
 import torch
 
 from meteornet import ops
-from meteornet.data.flow_stats import flow_statistics, round_sig
-from meteornet.data.synthetic_flow import FlowSceneConfig, SyntheticFlow
+from meteornet.data.pipeline.flow_stats import flow_statistics, round_sig
+from meteornet.data.generated.synthetic_flow import FlowSceneConfig, SyntheticFlow
 
 
 class _Fixed(torch.utils.data.Dataset):

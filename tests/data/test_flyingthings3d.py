@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from meteornet.cli import main
-from meteornet.data.flyingthings3d import (
+from meteornet.data.real.flyingthings3d import (
     backproject,
     frame_points,
     read_pfm,
@@ -14,8 +14,8 @@ from meteornet.data.flyingthings3d import (
     visible_next,
     write_pfm,
 )
-from meteornet.data.prepare import check_flyingthings3d, prepare_flyingthings3d
-from meteornet.data.scene_flow_files import FlyingThings3DMultiFrame
+from meteornet.data.real.flyingthings3d import check_flyingthings3d, prepare_flyingthings3d
+from meteornet.data.real.scene_flow_files import FlyingThings3DMultiFrame
 
 H, W = 6, 8
 
@@ -182,7 +182,7 @@ def test_flownet3d_axes_and_mask_rule_follow_its_recipe(tmp_path):
     """A scene prepared with axes=flownet3d and mask_rule=flownet3d gives the same points, flows
     and masks as FlowNet3D's own preparation of the same PFM files; axes=image is the y-down
     mirror of it (y_FlowNet3D = -y + (H - 1 - 540) z / 1050)."""
-    from meteornet.data.flyingthings3d import prepare_sample, to_flownet3d
+    from meteornet.data.real.flyingthings3d import prepare_sample, to_flownet3d
 
     rng = np.random.default_rng(3)
     raw = tmp_path / "raw"

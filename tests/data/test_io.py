@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from meteornet.data.io import read_points
+from meteornet.data.formats.point_files import read_points
 
 PTS = np.random.default_rng(0).uniform(-20, 20, (37, 3)).astype(np.float32)
 
@@ -56,7 +56,7 @@ def test_errors_name_the_file(tmp_path):
 
 def test_write_ply_with_vector_and_integer_properties(tmp_path):
     plyfile = pytest.importorskip("plyfile")
-    from meteornet.data.io import write_ply
+    from meteornet.data.formats.point_files import write_ply
 
     rng = np.random.default_rng(0)
     pts, flow, lab = rng.random((20, 3)), rng.random((20, 3)), rng.integers(0, 5, 20)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from meteornet.data.kitti import (
+from meteornet.data.real.kitti import (
     oxts_poses,
     point_labels,
     points_in_box,
@@ -113,7 +113,7 @@ def _kitti_fixture(root):
 
 
 def test_prepare_kitti_seg_with_past_frames(tmp_path):
-    from meteornet.data.prepare import prepare_kitti_seg
+    from meteornet.data.real.kitti_prepare import prepare_kitti_seg
 
     root, world, t = _kitti_fixture(tmp_path / "kitti")
     s = prepare_kitti_seg(root, tmp_path / "out", workers=1, progress=False, num_frames=3)
@@ -140,8 +140,8 @@ def _with_splits(root):
 
 
 def test_camera_view_keeps_only_points_the_labels_cover(tmp_path):
-    from meteornet.data.kitti import read_calib
-    from meteornet.data.kitti_prepare import in_camera_view, png_size
+    from meteornet.data.real.kitti import read_calib
+    from meteornet.data.real.kitti_prepare import in_camera_view, png_size
 
     (tmp_path / "c.txt").write_text(CALIB)
     calib = read_calib(tmp_path / "c.txt")
@@ -159,7 +159,7 @@ def test_camera_view_keeps_only_points_the_labels_cover(tmp_path):
 
 
 def test_prepare_drops_points_out_of_view_in_every_frame(tmp_path):
-    from meteornet.data.prepare import prepare_kitti_seg
+    from meteornet.data.real.kitti_prepare import prepare_kitti_seg
 
     root, world, t = _kitti_fixture(tmp_path / "kitti")
     velo_dir = root / "object" / "training" / "velodyne"
@@ -179,8 +179,8 @@ def test_kitti_seg_loader_check_and_train_through_the_cli(tmp_path, capsys):
     import torch
 
     from meteornet.cli import main
-    from meteornet.data.kitti import KITTISeg
-    from meteornet.data.prepare import check_kitti_seg
+    from meteornet.data.real.kitti import KITTISeg
+    from meteornet.data.real.kitti_prepare import check_kitti_seg
 
     root, world, t = _kitti_fixture(tmp_path / "kitti")
     _with_splits(root)

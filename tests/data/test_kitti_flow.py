@@ -7,9 +7,9 @@ import pytest
 cv2 = pytest.importorskip("cv2", reason="the KITTI PNGs need opencv-python-headless (the synthia extra)")
 
 from meteornet.cli import main  # noqa: E402
-from meteornet.data.kitti_flow import window_flow  # noqa: E402
-from meteornet.data.prepare import check_kitti_meteornet  # noqa: E402
-from meteornet.data.scene_flow_files import KITTIMultiFrame  # noqa: E402
+from meteornet.data.real.kitti_flow import window_flow  # noqa: E402
+from meteornet.data.real.kitti_flow import check_kitti_meteornet  # noqa: E402
+from meteornet.data.real.scene_flow_files import KITTIMultiFrame  # noqa: E402
 
 H, W = 12, 16
 DATE, DRIVE = "2011_09_26", "2011_09_26_drive_0005_sync"

@@ -10,9 +10,9 @@ import torch
 pytest.importorskip("trimesh")
 
 from meteornet.cli import main  # noqa: E402
-from meteornet.data.kitti import read_velodyne  # noqa: E402
-from meteornet.data.lidar_seq import CLASSES  # noqa: E402
-from meteornet.data.scene_flow_files import KITTIMultiFrame  # noqa: E402
+from meteornet.data.real.kitti import read_velodyne  # noqa: E402
+from meteornet.data.generated.lidar_seq import CLASSES  # noqa: E402
+from meteornet.data.real.scene_flow_files import KITTIMultiFrame  # noqa: E402
 
 
 def test_generate_lidar_writes_kitti_style_files_the_readers_take(tmp_path, capsys):

@@ -7,8 +7,8 @@ import torch
 
 pytest.importorskip("trimesh")
 
-from meteornet.data.lidar_seq import CLASSES, LidarSceneConfig, LidarSequences, make_lidar_sequence  # noqa: E402
-from meteornet.data.lidar_sim import street  # noqa: E402
+from meteornet.data.generated.lidar_seq import CLASSES, LidarSceneConfig, LidarSequences, make_lidar_sequence  # noqa: E402
+from meteornet.data.generated.lidar_sim import street  # noqa: E402
 from meteornet.data.registry import build_dataset, class_names  # noqa: E402
 
 SMALL = dict(sensor="vlp16", num_points=1024, slices=4)
@@ -77,7 +77,7 @@ def test_lidar_datasets_in_the_registry():
 
 
 def test_ground_removal_keeps_the_returns_off_the_road():
-    from meteornet.data.lidar_seq import GROUND_CUT
+    from meteornet.data.generated.lidar_seq import GROUND_CUT
 
     cfg = LidarSceneConfig(num_frames=3, ground="remove", **SMALL)
     it = make_lidar_sequence(5, cfg, task="flow")
@@ -93,7 +93,7 @@ def test_ground_removal_keeps_the_returns_off_the_road():
 
 
 def test_ego_shift_makes_a_drive_at_another_speed():
-    from meteornet.data.transforms import Augment
+    from meteornet.data.pipeline.transforms import Augment
 
     def item(speed):  # one street, driven at exactly this speed
         return make_lidar_sequence(3, LidarSceneConfig(num_frames=3, ego_speed=(speed, speed), noise=False, **SMALL), "flow")
@@ -121,7 +121,7 @@ def test_ego_shift_makes_a_drive_at_another_speed():
 
 
 def test_a_pool_of_returns_is_read_as_a_fixed_subset_in_evaluation_and_a_fresh_one_per_epoch():
-    from meteornet.data.wrappers import EpochItems, PointSubsets
+    from meteornet.data.pipeline.wrappers import EpochItems, PointSubsets
 
     small = {**SMALL, "num_points": 256}
     data = {"name": "lidar_flow", "train_size": 1, "val_size": 2, "test_size": 1, "cache": "memory",

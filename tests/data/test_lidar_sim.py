@@ -6,7 +6,7 @@ import pytest
 
 trimesh = pytest.importorskip("trimesh")
 
-from meteornet.data.lidar_sim import SENSORS, Sensor, cast, engine, sensor  # noqa: E402
+from meteornet.data.generated.lidar_sim import SENSORS, Sensor, cast, engine, sensor  # noqa: E402
 
 
 def _box(size, centre):
@@ -129,7 +129,7 @@ def test_embree_and_the_numpy_intersector_find_the_same_hits():
 
 
 def _scene_of(parts_and_motion, **ego):
-    from meteornet.data.lidar_sim.scene import Scene, _actor, _part
+    from meteornet.data.generated.lidar_sim.scene import Scene, _actor, _part
 
     actors = [_actor([_part((m.vertices, m.faces), label, 0.5) for m, label in parts], i, start, speed, yaw_rate)
               for i, (parts, start, speed, yaw_rate) in enumerate(parts_and_motion)]
@@ -142,7 +142,7 @@ def _rz(a):
 
 @pytest.mark.parametrize("slices", [1, 8])
 def test_the_flow_of_a_point_on_a_rotating_object(slices):
-    from meteornet.data.lidar_sim import sweep
+    from meteornet.data.generated.lidar_sim import sweep
 
     w, centre = 1.5, np.array([10.0, 0.0, 0.0])  # rad/s about its own vertical axis, 10 m ahead
     scene = _scene_of([([(_box((3, 3, 3), (0, 0, 0)), "car")], (*centre, 0.3), 0.0, w)], sensor_height=0.0)
@@ -164,7 +164,7 @@ def test_the_flow_of_a_point_on_a_rotating_object(slices):
 
 
 def test_ego_motion_moves_static_points_and_is_compensated_in_flow_static_ego():
-    from meteornet.data.lidar_sim import sweep
+    from meteornet.data.generated.lidar_sim import sweep
 
     scene = _scene_of([([(_box((0.2, 80, 40), (20.1, 0, 0)), "building")], (0, 0, 0, 0), 0.0, 0.0)],
                       ego_speed=10.0, sensor_height=0.0)
@@ -181,7 +181,7 @@ def test_ego_motion_moves_static_points_and_is_compensated_in_flow_static_ego():
 
 
 def test_a_street_sweep_has_its_classes_and_is_deterministic():
-    from meteornet.data.lidar_sim import CLASSES, street, sweep
+    from meteornet.data.generated.lidar_sim import CLASSES, street, sweep
 
     scene = street(np.random.default_rng(4))
     a = sweep(scene, sensor("vlp16"), 1, rng=np.random.default_rng(9))
@@ -197,7 +197,7 @@ def test_a_street_sweep_has_its_classes_and_is_deterministic():
 
 def _footprint(actor):
     """The (x0, x1, y0, y1) of a static actor's vertices below 0.5 m (facade relief at the foot only)."""
-    from meteornet.data.lidar_sim.scene import planar_pose, transform
+    from meteornet.data.generated.lidar_sim.scene import planar_pose, transform
 
     v = transform(planar_pose(*actor.start, 0.0, 0.0, 0.0), actor.vertices)
     v = v[v[:, 2] < 0.5] if (v[:, 2] < 0.5).any() else v
@@ -210,7 +210,7 @@ def _overlap(a, b, tol):
 
 @pytest.mark.parametrize("seed", range(6))
 def test_cross_streets_are_clear_and_no_building_stands_in_another(seed):
-    from meteornet.data.lidar_sim import CLASSES, StreetConfig, street
+    from meteornet.data.generated.lidar_sim import CLASSES, StreetConfig, street
 
     scene = street(np.random.default_rng(seed), StreetConfig(cross_streets=(2, 2)))
     static = [a for a in scene.actors if not a.moving]
@@ -229,7 +229,7 @@ def test_cross_streets_are_clear_and_no_building_stands_in_another(seed):
 
 
 def test_casting_into_several_meshes_takes_the_nearest_hit_as_their_union_does():
-    from meteornet.data.lidar_sim.raycast import Target
+    from meteornet.data.generated.lidar_sim.raycast import Target
 
     a = trimesh.util.concatenate([_box((1, 2, 2), (5.5, 0, 0)), _box((0.2, 80, 40), (20.1, 0, 0))])
     b = trimesh.util.concatenate([_box((1, 1, 3), (8.0, 1.0, 0)), _box((2, 2, 2), (-6, -3, 0))])

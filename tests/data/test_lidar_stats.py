@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from meteornet.data.lidar_sim.stats import (
+from meteornet.data.generated.lidar_sim.stats import (
     MOVING_THRESHOLD,
     RANGE_BINS,
     sweep_statistics,

@@ -3,14 +3,14 @@ import pytest
 import torch
 
 from meteornet.cli import main
-from meteornet.data.msr_action import (
+from meteornet.data.real.msr_action import (
     MSRAction3D,
     backproject,
     read_depth_bin,
     read_video,
     resample_indices,
 )
-from meteornet.data.prepare import check_msr_action, prepare_msr_action
+from meteornet.data.real.msr_action import check_msr_action, prepare_msr_action
 
 
 def write_bin(path, depth):

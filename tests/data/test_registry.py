@@ -12,8 +12,8 @@ from meteornet.data.registry import (
     build_dataset,
     list_datasets,
 )
-from meteornet.data.synthetic_flow import FlowSceneConfig, SyntheticFlow
-from meteornet.data.transforms import Augment, sample_rng
+from meteornet.data.generated.synthetic_flow import FlowSceneConfig, SyntheticFlow
+from meteornet.data.pipeline.transforms import Augment, sample_rng
 
 
 def test_every_dataset_is_registered():
@@ -110,7 +110,7 @@ def test_a_disk_cache_of_another_generator_version_is_not_read(tmp_path, monkeyp
     code = tmp_path / "generator.py"
     code.write_text("# version 1\n")
     ds = SyntheticFlow("val", 2, config=FlowSceneConfig(num_frames=2, num_points=50))
-    import meteornet.data.geometry as geometry
+    import meteornet.data.generated.geometry as geometry
 
     assert ds.generator_files() == [Path(inspect.getfile(SyntheticFlow)), Path(geometry.__file__)]  # its helpers too
     monkeypatch.setattr(SyntheticFlow, "generator_files", lambda self: [code])
@@ -122,10 +122,10 @@ def test_a_disk_cache_of_another_generator_version_is_not_read(tmp_path, monkeyp
 
 def _real_datasets(tmp_path):
     """One small real-format dataset of each loader family that draws point subsets."""
-    from meteornet.data.export import export_action_to_msr
-    from meteornet.data.msr_action import MSRAction3D
-    from meteornet.data.scene_flow_files import FlyingThings3DFlowNet3D, KITTIMultiFrame
-    from meteornet.data.synthetic_action import ActionConfig, SyntheticAction
+    from meteornet.data.real.export import export_action_to_msr
+    from meteornet.data.real.msr_action import MSRAction3D
+    from meteornet.data.real.scene_flow_files import FlyingThings3DFlowNet3D, KITTIMultiFrame
+    from meteornet.data.generated.synthetic_action import ActionConfig, SyntheticAction
 
     rng = np.random.default_rng(0)
     for i in range(2):

@@ -3,8 +3,8 @@ import pytest
 import torch
 
 from meteornet.data.registry import build_dataset
-from meteornet.data.hplflownet import HPLFlowNetFolders
-from meteornet.data.scene_flow_files import (
+from meteornet.data.real.hplflownet import HPLFlowNetFolders
+from meteornet.data.real.scene_flow_files import (
     FlyingThings3DFlowNet3D,
     KITTIFlowNet3D,
     KITTIMultiFrame,
@@ -80,7 +80,7 @@ def test_kitti_multi_frame_refuses_nan_flow_where_mask_is_true(tmp_path):
 
 
 def test_data_check_accepts_the_released_kitti_files(tmp_path):
-    from meteornet.data.prepare import check_kitti_meteornet
+    from meteornet.data.real.kitti_flow import check_kitti_meteornet
 
     for i in range(101):
         _gen_kitti_flow_file(tmp_path / f"{i:06d}.npz", n=20, nan_rows=[1, 2])

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.data.synthetic_action import (
+from meteornet.data.generated.synthetic_action import (
     ACTIONS,
     REVERSED_PAIRS,
     UNITS,

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.data.synthetic_flow import (
+from meteornet.data.generated.synthetic_flow import (
     FlowSceneConfig,
     SyntheticFlow,
     make_flow_sequence,

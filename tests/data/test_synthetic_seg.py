@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.data.synthetic_seg import (
+from meteornet.data.generated.synthetic_seg import (
     CLASSES,
     MOTION_PAIRS,
     SegSceneConfig,

@@ -7,8 +7,8 @@ import torch
 cv2 = pytest.importorskip("cv2", reason="the Synthia reader needs opencv-python-headless (the synthia extra)")
 
 from meteornet.cli import main  # noqa: E402
-from meteornet.data.prepare import check_synthia, prepare_synthia  # noqa: E402
-from meteornet.data.synthia import (  # noqa: E402
+from meteornet.data.real.synthia_prepare import check_synthia, prepare_synthia  # noqa: E402
+from meteornet.data.real.synthia import (  # noqa: E402
     RAW_TO_LABEL,
     VIEWS,
     Synthia4D,
@@ -184,7 +184,7 @@ def test_backward_flow_estimation_feeds_chained_grouping(tmp_path, capsys):
 def test_default_splits_are_the_released_lists():
     """The original's train_raw.txt / val_raw.txt / test_raw.txt: 19,888 / 815 / 1,886 frames,
     01-WINTERNIGHT in train, and the frames those lists leave out stay out."""
-    from meteornet.data.synthia import SPLIT_FRAMES, SPLITS, released_split
+    from meteornet.data.real.synthia import SPLIT_FRAMES, SPLITS, released_split
 
     sets = {k: released_split(k) for k in ("train", "val", "test")}
     assert {k: len(v) for k, v in sets.items()} == SPLIT_FRAMES == {"train": 19888, "val": 815, "test": 1886}
@@ -209,7 +209,7 @@ def test_a_partial_split_loads_with_a_warning_and_unlisted_frames_stay_out(tmp_p
 def test_prepare_thins_by_the_released_rate_before_fps(tmp_path, monkeypatch):
     """Default 1 in 16 (the released command's downsample_rate), ``--downsample`` changes it:
     the farthest point sampling sees len / rate points (never fewer than --points)."""
-    import meteornet.data.synthia_prepare as synthia
+    import meteornet.data.real.synthia_prepare as synthia
 
     raw = tmp_path / "raw"
     _sequence(raw, "SYNTHIA-SEQS-01-DAWN", [0])

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from meteornet.data.toy import (
+from meteornet.data.generated.toy import (
     CUBE,
     DIRECTIONS,
     STEP_RANGES,

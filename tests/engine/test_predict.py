@@ -8,7 +8,7 @@ import torch
 from meteornet.config import as_run_config
 
 from meteornet.cli import main
-from meteornet.data.io import read_points, read_vectors
+from meteornet.data.formats.point_files import read_points, read_vectors
 from meteornet.engine.checkpoint import save_checkpoint
 from meteornet.engine.predict import predict
 from meteornet.engine.build import build_model

@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from meteornet.data.toy import make_toy_particles
+from meteornet.data.generated.toy import make_toy_particles
 from meteornet.models import create_model
 from meteornet.models.toy import voxelize
 

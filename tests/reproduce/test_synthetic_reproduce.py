@@ -165,7 +165,7 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
 
 def test_lidar_seg_grid_names_the_lidar_classes(tmp_path):
     pytest.importorskip("trimesh")
-    from meteornet.data.lidar_seq import CLASSES
+    from meteornet.data.generated.lidar_seq import CLASSES
 
     out = tmp_path / "lidar"
     assert main(["reproduce", "synthetic", "--data", "lidar", "--task", "seg", "--jobs", "1", "--out", str(out),

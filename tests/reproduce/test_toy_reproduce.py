@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from meteornet.cli import main
-from meteornet.data.toy import toy_splits
+from meteornet.data.generated.toy import toy_splits
 from meteornet.reproduce.toy import ToyConfig, train_one
 
 

@@ -47,17 +47,17 @@ def info(_: argparse.Namespace) -> int:
 
 
 def data(args: argparse.Namespace) -> int:
-    from ..data.prepare import CHECKERS, PREPARERS
+    from ..data.registry import checker, preparer
 
     if args.action == "export":
         from ..config import DataConfig
-        from ..data import export
+        from ..data.real import export
         from ..data.registry import build_dataset
 
         cfg = DataConfig(name=args.dataset, params={"num_points": args.points}, cache="none", data_seed=args.seed,
                          **{f"{args.split}_size": args.size})
         if args.dataset == "synthetic_action":
-            from ..data.synthetic_action import ActionConfig, SyntheticAction
+            from ..data.generated.synthetic_action import ActionConfig, SyntheticAction
 
             ds = SyntheticAction(args.split, args.size, args.seed, ActionConfig(num_frames=args.frames, num_points=args.points))
             files = export.export_action_to_msr(ds, args.out, args.split)
@@ -68,7 +68,7 @@ def data(args: argparse.Namespace) -> int:
     if args.action == "generate":
         import time
 
-        from ..data.lidar_files import generate_lidar
+        from ..data.generated.lidar_files import generate_lidar
 
         t0 = time.perf_counter()
         s = generate_lidar(args.out, args.sensor, args.frames, args.seed, args.slices)
@@ -94,7 +94,7 @@ def data(args: argparse.Namespace) -> int:
         elif args.dataset == "flyingthings3d":
             extra = {"train_samples": args.train_samples or None, "test_samples": args.test_samples or None,
                      "num_points": args.points or 8192, "seed": args.seed, "axes": args.axes, "mask_rule": args.mask_rule}
-        s = PREPARERS[args.dataset](args.raw, args.out, workers=args.workers, **extra)
+        s = preparer(args.dataset)(args.raw, args.out, workers=args.workers, **extra)
         print(s.report())
         return 1 if s.failed else 0
     if args.allow_pickle and args.dataset != "msr_action":
@@ -109,7 +109,7 @@ def data(args: argparse.Namespace) -> int:
     kw = {"allow_pickle": True} if args.allow_pickle else {}
     if args.axes:
         kw["axes"] = args.axes
-    problems = CHECKERS[args.dataset](args.folder, **kw)
+    problems = checker(args.dataset)(args.folder, **kw)
     for p in problems:
         print(p)
     print(f"{args.folder}: {'OK' if not problems else f'{len(problems)} problem(s)'}")

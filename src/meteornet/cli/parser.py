@@ -89,9 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("data", help="prepare a real dataset from its raw files, check a prepared folder, or generate one")
     dsub = d.add_subparsers(dest="action", required=True)
     dp = dsub.add_parser("prepare", help="raw files -> prepared folder (parallel, resumable, atomic)")
-    from ..data.prepare import CHECKERS, PREPARERS
+    from ..data.registry import CHECK_NAMES, PREPARE_NAMES
 
-    dp.add_argument("dataset", choices=sorted(PREPARERS))
+    dp.add_argument("dataset", choices=PREPARE_NAMES)
     dp.add_argument("--raw", required=True, help="the folder of the raw download")
     dp.add_argument("--out", required=True, help="the prepared folder (existing outputs are kept)")
     dp.add_argument("--workers", type=int, help="processes (default: one per CPU)")
@@ -138,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     df.add_argument("--points", type=int, help="points per frame fed to the model (default: as in training)")
     df.add_argument("--device", default="auto", help="auto (default: CUDA if available), cpu, cuda or cuda:N")
     dc = dsub.add_parser("check", help="report every problem of a prepared folder, with its file")
-    dc.add_argument("dataset", choices=sorted(CHECKERS))
+    dc.add_argument("dataset", choices=CHECK_NAMES)
     dc.add_argument("folder")
     dc.add_argument("--allow-pickle", action="store_true",
                     help="msr_action: read the original code's pickled point_clouds files (only for files you trust)")

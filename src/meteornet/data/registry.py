@@ -17,16 +17,26 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-import torch
-
 if TYPE_CHECKING:
+    import torch
+
     from .section import DataConfig
 
-from .wrappers import Clips, DiskCache, EpochItems, LastFrames, MemoryCache, PointSubsets, RigidBackwardFlows
+__all__ = ["CHECK_NAMES", "DATASETS", "DATASET_SPLITS", "DATASET_TASKS", "PREPARE_NAMES", "Clips", "DatasetSpec", "DiskCache",
+           "EpochItems", "LastFrames", "MemoryCache", "PointSubsets", "RigidBackwardFlows", "build_dataset", "checker",
+           "class_names", "data_config", "dataset_splits", "list_datasets", "preparer", "register_dataset"]
 
-__all__ = ["DATASETS", "DATASET_SPLITS", "DATASET_TASKS", "Clips", "DatasetSpec", "DiskCache", "EpochItems", "LastFrames",
-           "MemoryCache", "PointSubsets", "RigidBackwardFlows", "build_dataset", "class_names", "data_config",
-           "dataset_splits", "list_datasets", "register_dataset"]
+#: the dataset wrappers (:mod:`meteornet.data.pipeline.wrappers`), importable from here too; read
+#: on first use, so that the table below is read without importing torch (``meteornet --help``)
+_WRAPPERS = ("Clips", "DiskCache", "EpochItems", "LastFrames", "MemoryCache", "PointSubsets", "RigidBackwardFlows")
+
+
+def __getattr__(name: str):
+    if name in _WRAPPERS:
+        from .pipeline import wrappers
+
+        return getattr(wrappers, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -54,37 +64,61 @@ class DatasetSpec:
         return getattr(importlib.import_module(module, __package__), fn)
 
 
-_FLOW_FILES = ".scene_flow_files"
+_FLOW_FILES = ".real.scene_flow_files"
 DATASETS: dict[str, DatasetSpec] = {
-    "synthetic_flow": DatasetSpec("flow", ".synthetic_flow", "build_synthetic_flow"),
-    "synthetic_seg": DatasetSpec("seg", ".synthetic_seg", "build_synthetic_seg", classes="CLASSES"),
-    "synthetic_action": DatasetSpec("cls", ".synthetic_action", "build_synthetic_action", classes="ACTIONS"),
-    "lidar_seg": DatasetSpec("seg", ".lidar_seq", "build_lidar_seg", classes="CLASSES"),
-    "lidar_flow": DatasetSpec("flow", ".lidar_seq", "build_lidar_flow"),
-    "msr_action": DatasetSpec("cls", ".msr_action", "build_msr_action", ("train", "test"), "prepare_msr_action", "check_msr_action"),
-    "synthia": DatasetSpec("seg", ".synthia", "build_synthia", prepare=".synthia_prepare:prepare_synthia",
-                           check=".synthia_prepare:check_synthia", classes="CLASSES"),
-    "kitti_seg": DatasetSpec("seg", ".kitti", "build_kitti_seg", ("train", "val"), ".kitti_prepare:prepare_kitti_seg",
-                             ".kitti_prepare:check_kitti_seg", "CLASSES"),
+    "synthetic_flow": DatasetSpec("flow", ".generated.synthetic_flow", "build_synthetic_flow"),
+    "synthetic_seg": DatasetSpec("seg", ".generated.synthetic_seg", "build_synthetic_seg", classes="CLASSES"),
+    "synthetic_action": DatasetSpec("cls", ".generated.synthetic_action", "build_synthetic_action", classes="ACTIONS"),
+    "lidar_seg": DatasetSpec("seg", ".generated.lidar_seq", "build_lidar_seg", classes="CLASSES"),
+    "lidar_flow": DatasetSpec("flow", ".generated.lidar_seq", "build_lidar_flow"),
+    "msr_action": DatasetSpec("cls", ".real.msr_action", "build_msr_action", ("train", "test"), "prepare_msr_action", "check_msr_action"),
+    "synthia": DatasetSpec("seg", ".real.synthia", "build_synthia", prepare=".real.synthia_prepare:prepare_synthia",
+                           check=".real.synthia_prepare:check_synthia", classes="CLASSES"),
+    "kitti_seg": DatasetSpec("seg", ".real.kitti", "build_kitti_seg", ("train", "val"), ".real.kitti_prepare:prepare_kitti_seg",
+                             ".real.kitti_prepare:check_kitti_seg", "CLASSES"),
     "flyingthings3d_meteornet": DatasetSpec("flow", _FLOW_FILES, "build_flyingthings3d_meteornet", ("train", "test")),
     "kitti_meteornet": DatasetSpec("flow", _FLOW_FILES, "build_kitti_meteornet", ("train", "test"),
-                                   check=".kitti_flow:check_kitti_meteornet"),
+                                   check=".real.kitti_flow:check_kitti_meteornet"),
     "flyingthings3d_flownet3d": DatasetSpec("flow", _FLOW_FILES, "build_flyingthings3d_flownet3d", ("train", "test"),
-                                            check=".flow_checks:check_flyingthings3d_flownet3d"),
+                                            check=".real.flow_checks:check_flyingthings3d_flownet3d"),
     "kitti_flownet3d": DatasetSpec("flow", _FLOW_FILES, "build_kitti_flownet3d", ("test",),
-                                   check=".flow_checks:check_kitti_flownet3d"),
-    "hplflownet": DatasetSpec("flow", ".hplflownet", "build_hplflownet", ("train", "test"), check=".flow_checks:check_hplflownet"),
+                                   check=".real.flow_checks:check_kitti_flownet3d"),
+    "hplflownet": DatasetSpec("flow", ".real.hplflownet", "build_hplflownet", ("train", "test"), check=".real.flow_checks:check_hplflownet"),
 }
 #: raw datasets ``meteornet data prepare`` makes that are read under another name
 #: (FlyingThings3D -> flyingthings3d_meteornet, KITTI scene flow -> kitti_meteornet)
 PREPARE_ONLY: dict[str, tuple[str, str, str | None]] = {
-    "flyingthings3d": (".flyingthings3d", "prepare_flyingthings3d", "check_flyingthings3d"),
-    "kitti_flow": (".kitti_flow", "prepare_kitti_flow", None),
+    "flyingthings3d": (".real.flyingthings3d", "prepare_flyingthings3d", "check_flyingthings3d"),
+    "kitti_flow": (".real.kitti_flow", "prepare_kitti_flow", None),
 }
 #: kept for callers of the earlier names: the task each dataset serves, and the splits of
 #: those that do not have all three (no validation split: best.pt = last.pt)
 DATASET_TASKS: dict[str, str] = {k: s.task for k, s in DATASETS.items()}
 DATASET_SPLITS: dict[str, tuple[str, ...]] = {k: s.splits for k, s in DATASETS.items() if s.splits != ("train", "val", "test")}
+#: ``meteornet data prepare NAME`` / ``check NAME``: the names, read without importing a dataset
+PREPARE_NAMES: tuple[str, ...] = tuple(sorted([k for k, s in DATASETS.items() if s.prepare] + list(PREPARE_ONLY)))
+CHECK_NAMES: tuple[str, ...] = tuple(sorted([k for k, s in DATASETS.items() if s.check] +
+                                            [k for k, (_, _, check) in PREPARE_ONLY.items() if check]))
+
+
+def preparer(name: str) -> Callable:
+    """``prepare_*(raw, out, workers=..., ...)`` of ``meteornet data prepare NAME`` (its module imported now)."""
+    if name in PREPARE_ONLY:
+        module, prepare, _ = PREPARE_ONLY[name]
+        return DatasetSpec("", module, "").function(prepare)
+    if name not in PREPARE_NAMES:
+        raise ValueError(f"no prepare for dataset {name!r}; available: {', '.join(PREPARE_NAMES)}")
+    return DATASETS[name].function(DATASETS[name].prepare)
+
+
+def checker(name: str) -> Callable:
+    """``check_*(folder, ...) -> list of problems`` of ``meteornet data check NAME`` (its module imported now)."""
+    if name not in CHECK_NAMES:
+        raise ValueError(f"no check for dataset {name!r}; available: {', '.join(CHECK_NAMES)}")
+    if name in PREPARE_ONLY:
+        module, _, check = PREPARE_ONLY[name]
+        return DatasetSpec("", module, "").function(check)
+    return DATASETS[name].function(DATASETS[name].check)
 
 
 def class_names(name: str) -> tuple[str, ...] | None:
@@ -137,6 +171,8 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
     """The ``split`` of the dataset ``cfg.name`` (a ``data`` config section: a
     :class:`meteornet.config.DataConfig` or its dict), cached as ``cfg.cache`` says
     (``memory`` | ``none`` | a folder). The builder receives the ``DataConfig``."""
+    from .pipeline.wrappers import PointSubsets, RigidBackwardFlows
+
     cfg = data_config(cfg)
     name = cfg.name
     if name not in DATASETS:
@@ -152,6 +188,8 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
 
 
 def _cached(ds: torch.utils.data.Dataset, cache: str | None, root) -> torch.utils.data.Dataset:
+    from .pipeline.wrappers import Clips, DiskCache, LastFrames, MemoryCache
+
     if isinstance(ds, Clips) or not hasattr(ds, "describe") or cache in (None, "none") or root:
         return ds
     # the cache holds the generated sequences whole, so that runs of fewer frames

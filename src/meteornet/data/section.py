@@ -21,7 +21,7 @@ class DataConfig:
     ignore_index: int = -1  # seg: the label of points left out of the loss and the metrics
     params: dict = _opt({})  # the dataset's own options (e.g. num_points, noise)
     clip_stride: int = _opt(1, min=1)  # classification: training clips of num_frames frames at this stride
-    augment: dict = _opt({})  # see meteornet.data.transforms.Augment
+    augment: dict = _opt({})  # see meteornet.data.pipeline.transforms.Augment
     cache: str = "memory"  # memory | none | a folder (items written once, read after)
     # real datasets' training points: a fresh subset per epoch (the originals) | fixed
     resample: Literal["epoch", "fixed"] = _opt("epoch", say="'epoch' (a fresh point subset per epoch) or 'fixed'")

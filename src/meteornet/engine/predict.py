@@ -1,7 +1,7 @@
 """``meteornet predict``: run a trained checkpoint on point files a user brings.
 
 Input: one file per frame, oldest first (``.npy`` ``(N, 3+)``, ``.npz`` with ``points``,
-raw ``.bin`` of a known layout (KITTI's float32 x4 by default), ``.ply`` / ``.pcd`` / ``.las`` through :mod:`meteornet.data.io`
+raw ``.bin`` of a known layout (KITTI's float32 x4 by default), ``.ply`` / ``.pcd`` / ``.las`` through :mod:`meteornet.data.formats.point_files`
 when available), or a single ``.npy`` / ``.npz`` holding a whole sequence ``(T, N, 3)``.
 Each frame is resampled to the checkpoint's points per frame (without replacement, or all
 points plus a random remainder when it has fewer, as the MSRAction3D loader), the model
@@ -21,15 +21,15 @@ import torch
 
 from .. import ops
 from ..config import RunConfig
-from ..data.sampling import resample
+from ..data.pipeline.sampling import resample
 from ..utils.atomic import atomic_savez
 from .run import load_run
 
 
 def read_frames(paths: list[str | os.PathLike], channels: int = 0, layout: str | None = None) -> list[np.ndarray]:
     """Frames ``(N_t, 3 + channels)`` float32 in the given order (see the module docstring);
-    ``layout``: the columns of raw ``.bin`` files (:mod:`meteornet.data.bin_layouts`)."""
-    from ..data.io import read_points
+    ``layout``: the columns of raw ``.bin`` files (:mod:`meteornet.data.formats.bin_layouts`)."""
+    from ..data.formats.point_files import read_points
 
     frames: list[tuple[str, np.ndarray]] = []
     for p in paths:
@@ -146,10 +146,10 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     ``backward_flow_<t>``), as the paper does for Synthia, or ``icp_backward_flow``: each
     frame's rigid motion onto the frame before, found by ICP on its valid points (also
     written); a checkpoint trained on ICP's flows (``data.backward_flow: icp``) estimates
-    them so when given none. ``layout``: the columns of raw ``.bin`` inputs (:mod:`meteornet.data.bin_layouts`)."""
+    them so when given none. ``layout``: the columns of raw ``.bin`` inputs (:mod:`meteornet.data.formats.bin_layouts`)."""
     from pathlib import Path
 
-    from ..data.io import read_vectors, write_ply
+    from ..data.formats.point_files import read_vectors, write_ply
     from ..data.registry import class_names
 
     ply = Path(output).suffix.lower() == ".ply"
@@ -266,7 +266,7 @@ def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike
     import sys
     from pathlib import Path
 
-    from ..data.synthia import NAME
+    from ..data.real.synthia import NAME
 
     flow = _load_flow_model(checkpoint, device)
     if num_points:

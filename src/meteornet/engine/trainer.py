@@ -32,7 +32,7 @@ from torch.utils.data import DataLoader
 
 from ..config import RunConfig, as_run_config, run_dir
 from ..data.registry import EpochItems, build_dataset
-from ..data.transforms import Augment
+from ..data.pipeline.transforms import Augment
 from ..models import count_parameters
 from ..tasks import Task, build_task
 from .build import (

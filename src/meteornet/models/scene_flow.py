@@ -6,7 +6,7 @@ FlowNet3D's frame 1 -> frame 2). Earlier frames ``0..T-3`` are the past that Met
 adds. With ``reference="last"`` the reference is the last frame ``T-1`` and the flow is
 that of its points towards frame ``T-2``: the convention for sequences given in reversed
 time (MeteorNet's KITTI files hold a scene-flow pair and the two frames *after* it; read
-newest first, those are the pair's past, see :class:`meteornet.data.scene_flow_files.KITTIMultiFrame`).
+newest first, those are the pair's past, see :class:`meteornet.data.real.scene_flow_files.KITTIMultiFrame`).
 
 MeteorNet-flow was never released by its authors; this design follows the paper's text
 (Sec. 3.3, supplementary "MeteorNet-flow Architecture") and FlowNet3D's layers:
@@ -25,7 +25,7 @@ MeteorNet-flow was never released by its authors; this design follows the paper'
    [256,256], then FC 128 -> 3.
 
 The SA radii (``sa_radius``, default FlowNet3D's 0.5 / 1 / 2 / 4 m, chosen for
-FlyingThings3D at 2048 points) should fit the data's spacing: :mod:`meteornet.data.flow_stats`
+FlyingThings3D at 2048 points) should fit the data's spacing: :mod:`meteornet.data.pipeline.flow_stats`
 measures it and states the rule the generated presets follow. ``width`` multiplies every MLP
 width (1 = the paper's).
 

@@ -1,7 +1,7 @@
 # Scene flow on the embedded synthetic_flow scenes, sized so that a laptop CPU trains FlowNet3D
 # in about 10 minutes (2 cores: 12 epochs of 50 s): 3-5 compound objects (1.5-3.5 m, 3-6 parts each) moving over a
 # bumpy ground, seen by a moving sensor (every point moves), 512 points per frame over 6 x 6 m. The radii follow the rule of
-# meteornet.data.flow_stats (SA radius = median distance to the half-full ball's farthest
+# meteornet.data.pipeline.flow_stats (SA radius = median distance to the half-full ball's farthest
 # point, on these scenes: 0.61 / 0.91 / 1.3 / 2.7 m); up-convolutions take the 8 nearest.
 # The networks run at width 0.25 (every MLP a quarter of the paper's width) for CPU speed;
 # FlowNet3D and MeteorNet-flow get the same width. MeteorNet-flow, direct grouping, 3 frames.

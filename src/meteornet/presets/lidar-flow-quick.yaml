@@ -6,7 +6,7 @@
 # on. 1024 / 256 / 64 / 16 centres: with 512 / 128 / 32 / 16 the flow embedding's level (128
 # centres in 35 m) was too coarse to measure the ego's 0.5-1.5 m per revolution, and FlowNet3D and
 # direct grouping stayed at the mean flow on static points (docs/lidar_sim.md); the radii are the
-# rule of meteornet.data.flow_stats for those coarser centres (median distance to the half-full
+# rule of meteornet.data.pipeline.flow_stats for those coarser centres (median distance to the half-full
 # ball's farthest point: 0.88 / 1.9 / 3.8 / 10 m), kept as measured. Width 0.25 for CPU speed, the
 # same for FlowNet3D. 1,280 training streets seen 10 times
 # (1,600 steps, lr x0.7 every 400): 320 streets seen 40 times are learnt by heart (training loss

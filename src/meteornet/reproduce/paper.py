@@ -48,17 +48,17 @@ def split_sizes(table: Table, root: Path) -> dict[str, int]:
     """The samples of each split (or "all") that the prepared folder holds, counted as the
     table's loader finds them."""
     if table.name == "msr":
-        from ..data.msr_action import NAME
+        from ..data.real.msr_action import NAME
 
         return {"all": sum(1 for f in root.iterdir() if NAME.match(f.name) and f.suffix == ".npz")}
     if table.name == "synthia":
-        from ..data.synthia import NAME, released_split
+        from ..data.real.synthia import NAME, released_split
 
         present = {(m.group(1), int(m.group(2))) for f in root.glob("*.npz") if (m := NAME.match(f.name))}
         return {"train": len(present & (released_split("train") | released_split("val"))),
                 "test": len(present & released_split("test"))}
     if table.name == "kitti-seg":
-        from ..data.kitti import read_split
+        from ..data.real.kitti import read_split
 
         # check_kitti_seg, which runs first, refuses a folder without both lists
         return {split: sum(1 for n in read_split(root / "ImageSets" / f"{split}.txt") if (root / f"{n}.npz").is_file())
@@ -72,9 +72,9 @@ def check_data(table: Table, root: Path, allow_partial: bool) -> str:
     """Refuses (ValueError, naming the folder and the fix) a folder with problems or, unless
     ``allow_partial``, with fewer samples than the paper's protocol; returns the table's line
     on the data."""
-    from ..data.prepare import CHECKERS
+    from ..data.registry import checker
 
-    problems = CHECKERS[table.dataset](root)
+    problems = checker(table.dataset)(root)
     if problems:
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
         raise ValueError(f"{root} is not a prepared {table.dataset} folder: {'; '.join(problems[:3])}{more}; "
@@ -96,7 +96,7 @@ def check_data(table: Table, root: Path, allow_partial: bool) -> str:
 
 def _flow_root(root: Path, flow_root: str | None) -> Path:
     """Synthia's chained-flow row needs a backward flow file for every prepared frame."""
-    from ..data.synthia import NAME
+    from ..data.real.synthia import NAME
 
     if flow_root is None:
         raise ValueError("the Synthia table's chained-flow row needs --flow-root DIR, the backward flow of every "

@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from ..data.toy import ToyParticles, toy_splits
+from ..data.generated.toy import ToyParticles, toy_splits
 from ..models import create_model
 
 GRIDS = (0.05, 0.1, 0.5, 1.0, 5.0, 10.0)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.argoverse2_flow import read_sweep
+from ..data.real.argoverse2_flow import read_sweep
 from .base import Source
 
 class Argoverse2Source(Source):

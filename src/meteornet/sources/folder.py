@@ -19,12 +19,12 @@ def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarr
     An organised cloud ``(H, W, C >= 3)`` (a range image's points, an organised depth camera
     cloud) is flattened row by row; its first three channels are x, y, z and a fourth, if any,
     the intensity."""
-    from ..data.io import naming_file, read_pcd, read_ply
+    from ..data.formats.point_files import naming_file, read_pcd, read_ply
 
     ext = f.suffix.lower()
     with naming_file(f):
         if ext == ".bin":
-            from ..data.bin_layouts import read_bin
+            from ..data.formats.bin_layouts import read_bin
 
             xyz, extra, _ = read_bin(f, layout)
             return xyz, extra.get("intensity")
@@ -36,7 +36,7 @@ def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarr
         if ext == ".npy":
             arr = np.load(f, allow_pickle=False)
         elif ext == ".npz":
-            from ..data.io import NPZ_KEYS, _npz_first
+            from ..data.formats.point_files import NPZ_KEYS, _npz_first
 
             with np.load(f, allow_pickle=False) as z:
                 _, arr = _npz_first(z, NPZ_KEYS, f)
@@ -61,12 +61,12 @@ def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarr
 class FolderSource(Source):
     """The point files of ``folder`` (suffixes :data:`POINT_SUFFIXES`, one kind per folder;
     ``times.txt``, ``calib.txt`` and ``poses.txt`` are not frames) in name order. ``layout``:
-    the columns of raw ``.bin`` frames (:mod:`meteornet.data.bin_layouts`; default KITTI's, or
+    the columns of raw ``.bin`` frames (:mod:`meteornet.data.formats.bin_layouts`; default KITTI's, or
     the folder convention's, each file checked)."""
 
     def __init__(self, folder: str | os.PathLike, layout: str | None = None, **kw):
         super().__init__(**kw)
-        from ..data.bin_layouts import layout_name
+        from ..data.formats.bin_layouts import layout_name
 
         self.folder = Path(folder)
         if self.folder.is_file():
@@ -86,7 +86,7 @@ class FolderSource(Source):
         self.times = self._times()
         self.intensity_range = None
         if kinds == [".bin"]:
-            from ..data.bin_layouts import convention
+            from ..data.formats.bin_layouts import convention
 
             name = self.layout or convention(files[0]) or "kitti"
             self.intensity_range = (0.0, 255.0) if name == "nuscenes" else None  # KITTI-layout files vary: inferred

@@ -171,7 +171,7 @@ class Stream:
         if self.num_points is not None:
             if x.shape[0] == 0:
                 raise ValueError(f"frame {self.pushed} holds no points")
-            from ..data.sampling import resample
+            from ..data.pipeline.sampling import resample
 
             pick = torch.from_numpy(resample(x.shape[0], self.num_points, self._rng)).to(x.device)
             x = x[pick]

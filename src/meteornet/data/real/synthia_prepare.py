@@ -1,7 +1,7 @@
 """Synthia 4D's raw preparation and its check (``meteornet data prepare | check synthia``):
 SYNTHIA-SEQS frames to point clouds (the four omni views back-projected, a distance-weighted
 draw, farthest point sampling), as the released preprocessing does; the loader and the raw
-formats are :mod:`meteornet.data.synthia`'s."""
+formats are :mod:`meteornet.data.real.synthia`'s."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..utils.paths import need_dir
+from ...utils.paths import need_dir
 from .jobs import Summary, run_jobs
 from .synthia import (
     CAMERA,
@@ -33,7 +33,7 @@ def fps_indices(points: np.ndarray, k: int) -> np.ndarray:
     """Farthest point sampling of ``k`` of ``points`` with :func:`meteornet.ops.farthest_point_sample`
     (exact, from the first point; as fast as fpsample's bucket FPS at this size, see
     benchmarks/bench_prepare_fps.py)."""
-    from .. import ops
+    from ... import ops
 
     if len(points) <= k:
         return np.arange(len(points))
@@ -42,7 +42,7 @@ def fps_indices(points: np.ndarray, k: int) -> np.ndarray:
 
 def prepare_frame(raw: Path, seq: str, frame: int, out: Path, num_points: int = 16384, downsample: float = 16.0,
                   crop: float = 25.0, seed: int = 0) -> None:
-    from ..utils.atomic import atomic_savez
+    from ...utils.atomic import atomic_savez
 
     seq_dir = raw / seq
     intr = read_intrinsics(seq_dir / "CameraParams" / "intrinsics.txt")
@@ -79,7 +79,7 @@ def sequence_frames(raw: Path) -> list[tuple[str, int]]:
 def prepare_synthia(raw: str | os.PathLike, out: str | os.PathLike, workers: int | None = None,
                     progress: bool | None = None, num_points: int = 16384, downsample: float = 16.0, seed: int = 0,
                     file_list: str | os.PathLike | None = None) -> Summary:
-    """Raw SYNTHIA-SEQS folders -> ``out/<SEQ>-<FFFFFF>.npz`` (see :mod:`meteornet.data.synthia`);
+    """Raw SYNTHIA-SEQS folders -> ``out/<SEQ>-<FFFFFF>.npz`` (see :mod:`meteornet.data.real.synthia`);
     every frame of every sequence, or those of ``file_list``. Frames of sequences outside the
     paper's splits are prepared too and reported as skipped-from-splits in the summary."""
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 import os
 import re
@@ -34,11 +34,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .io import naming_file
-from ..utils.paths import need_dir
+from ..formats.point_files import naming_file
+from ...utils.paths import need_dir
 from .jobs import Summary, run_jobs
-from .sampling import point_rng, resample_indices
-from .params import known_params
+from ..pipeline.sampling import point_rng, resample_indices
+from ..params import known_params
 
 FOCAL = 280.0
 SCALE = 300.0
@@ -86,7 +86,7 @@ def video_to_points(path: str | os.PathLike) -> list[np.ndarray]:
 
 
 def write_video(path: Path, frames: list[np.ndarray]) -> None:
-    from ..utils.atomic import atomic_savez
+    from ...utils.atomic import atomic_savez
 
     sizes = np.array([len(f) for f in frames], dtype=np.int64)
     pts = np.concatenate(frames).astype(np.float32) if frames else np.zeros((0, 3), np.float32)

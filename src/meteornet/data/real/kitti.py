@@ -20,14 +20,14 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 import os
 from pathlib import Path
 
 import numpy as np
 import torch
-from .params import known_params, need_root
+from ..params import known_params, need_root
 
 EARTH_RADIUS = 6378137.0  # the devkit's value (m)
 CLASS_IDS = {"Car": 1, "Pedestrian": 2, "Cyclist": 2}
@@ -35,7 +35,7 @@ CLASSES = ("background", "car", "pedestrian_or_cyclist")
 
 
 def read_velodyne(path: str | os.PathLike) -> np.ndarray:
-    from .bin_layouts import refuse_other_format
+    from ..formats.bin_layouts import refuse_other_format
 
     p = Path(path)
     refuse_other_format(p)
@@ -159,7 +159,7 @@ def to_frame(points_velo: np.ndarray, pose_src: np.ndarray, pose_dst: np.ndarray
 def read_prepared(path: Path) -> tuple[list[np.ndarray], np.ndarray]:
     """Frames ``[(N_t, 3)]`` (oldest first) and the labels of the last frame of a prepared
     ``<index>.npz``; every inconsistency names the file."""
-    from .io import naming_file
+    from ..formats.point_files import naming_file
 
     with naming_file(path), np.load(path, allow_pickle=False) as z:
         missing = [k for k in ("points", "frame_sizes", "labels") if k not in z.files]
@@ -228,7 +228,7 @@ class KITTISeg(torch.utils.data.Dataset):
 
     def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
         """Sample ``i`` with the point subsets of ``epoch`` (None: the fixed ones)."""
-        from .sampling import point_rng, resample_indices
+        from ..pipeline.sampling import point_rng, resample_indices
 
         if not 0 <= i < len(self.files):
             raise IndexError(f"sample {i} out of range for {len(self.files)} samples")

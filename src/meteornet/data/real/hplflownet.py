@@ -6,14 +6,14 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 import os
 from pathlib import Path
 
 import numpy as np
 
-from .params import known_params, need_root
+from ..params import known_params, need_root
 from .scene_flow_files import _check_points, _FlowFiles
 
 

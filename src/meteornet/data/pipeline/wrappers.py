@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..utils.atomic import atomic_savez
+from ...utils.atomic import atomic_savez
 from .transforms import Augment, sample_rng
 
 
@@ -256,7 +256,7 @@ class RigidBackwardFlows(torch.utils.data.Dataset):
         return len(self.dataset)
 
     def _estimate(self, item: dict[str, torch.Tensor]) -> torch.Tensor:
-        from ..ops.rigid import rigid_backward_flow
+        from ...ops.rigid import rigid_backward_flow
 
         pts = item["points"]
         if pts.ndim != 3 or pts.shape[-1] != 3:

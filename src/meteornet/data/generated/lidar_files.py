@@ -4,10 +4,10 @@ LiDAR datasets, every file written atomically.
 ``OUT/`` holds, for frames ``000000 .. K-1`` (one revolution each, 10 Hz):
 
 * ``velodyne/<f>.bin``: float32 ``x, y, z, intensity`` per return, in the sensor frame at the
-  return's firing time (KITTI's raw Velodyne layout, read by :func:`meteornet.data.kitti.read_velodyne`
+  return's firing time (KITTI's raw Velodyne layout, read by :func:`meteornet.data.real.kitti.read_velodyne`
   and ``meteornet predict``);
 * ``labels/<f>.label``: uint32 per return, SemanticKITTI's layout: the class id
-  (:data:`meteornet.data.lidar_seq.CLASSES`, SYNTHIA's 12) in the low 16 bits, the instance in
+  (:data:`meteornet.data.generated.lidar_seq.CLASSES`, SYNTHIA's 12) in the low 16 bits, the instance in
   the high 16 (0 for stuff: road, buildings, ...; 1 + the object's id for cars, pedestrians,
   cyclists, poles, signs);
 * ``flow/<f>.npz``: per return ``flow`` (to the surface point's position one revolution later,
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..utils.atomic import atomic_savez, atomic_write, atomic_write_text
+from ...utils.atomic import atomic_savez, atomic_write, atomic_write_text
 
 #: classes with instances in the .label files (the others are stuff, instance 0)
 THINGS = ("pole", "car", "traffic_sign", "pedestrian", "bicycle", "traffic_light")

@@ -48,7 +48,7 @@ import re
 from pathlib import Path
 
 import numpy as np
-from ..utils.paths import need_dir
+from ...utils.paths import need_dir
 from .jobs import Summary, run_jobs
 from .flow_checks import check_flow_file
 
@@ -210,8 +210,8 @@ def prepare_sample(raw: Path, split: str, letter: str, number: str, t: int, out:
         raise ValueError(f"axes must be 'flownet3d' (y up, FlowNet3D's files) or 'image' (y down), got {axes!r}")
     if mask_rule not in ("disparity", "flownet3d"):
         raise ValueError(f"mask_rule must be 'disparity' or 'flownet3d', got {mask_rule!r}")
-    from ..utils.atomic import atomic_savez
-    from .sampling import resample_indices
+    from ...utils.atomic import atomic_savez
+    from ..pipeline.sampling import resample_indices
 
     vid = _Video(raw, split, letter, number)
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, ord(split[1]), ord(letter), int(number), t])))
@@ -276,7 +276,7 @@ def prepare_flyingthings3d(raw: str | os.PathLike, out: str | os.PathLike, worke
                            num_points: int = 8192, seed: int = 0, depth_cut: float = 35.0,
                            occlusion_tol: float = 1.0, axes: str = "flownet3d", mask_rule: str = "disparity") -> Summary:
     """Raw FlyingThings3D (``disparity/``, ``disparity_change/``, ``optical_flow/``; see
-    :mod:`meteornet.data.flyingthings3d`) -> ``out/train/<L>_<NNNN>_<t>.npz`` and
+    :mod:`meteornet.data.real.flyingthings3d`) -> ``out/train/<L>_<NNNN>_<t>.npz`` and
     ``out/test/...``: ``train_samples`` / ``test_samples`` 4-frame sequences drawn from the
     TRAIN / TEST videos (the paper: 20,000 / 2,000; None = all)."""
     from .flyingthings3d import prepare_sample, sample_list

@@ -36,17 +36,17 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from .generated import GeneratedSequences
+from .base import GeneratedSequences
 from .geometry import rotz, surface
-from .params import dataclass_params, split_size
-from .wrappers import LastFrames
+from ..params import dataclass_params, split_size
+from ..pipeline.wrappers import LastFrames
 
 CLASSES = (
     "ground", "building", "pole", "vegetation",
@@ -251,7 +251,7 @@ class SyntheticSeg(GeneratedSequences):
     """``split`` in {"train", "val", "test"}; item ``i`` is ``make_seg_sequence`` of a seed
     derived from ``(seed, split, i)``, with a ``sequence_id``; made on demand."""
 
-    generator_modules = ("meteornet.data.geometry",)
+    generator_modules = ("meteornet.data.generated.geometry",)
 
     classes = CLASSES
 

@@ -4,7 +4,7 @@
 an ``.npy`` / ``.npz`` holds a whole sequence. Formats: ``.npy`` (``(N, >=3)`` or ``(T, N,
 >=3)``, the first three columns are xyz), ``.npz`` (key ``points``, else ``pc``, ``pos1``
 or ``points1``), raw float32 ``.bin`` (KITTI's x, y, z, reflectance by default; nuScenes /
-Lyft's x, y, z, intensity, ring with ``layout="nuscenes"``: :mod:`meteornet.data.bin_layouts`), whitespace or
+Lyft's x, y, z, intensity, ring with ``layout="nuscenes"``: :mod:`meteornet.data.formats.bin_layouts`), whitespace or
 comma separated ``.txt`` / ``.xyz`` / ``.csv``, and with the ``[io]`` extra ``.ply``
 (plyfile), ``.pcd`` (pypcd4) and ``.las`` (laspy, scaled coordinates).
 
@@ -86,12 +86,12 @@ def read_ply(p: Path, intensity: bool = False) -> tuple[np.ndarray, np.ndarray |
 
 def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None = None) -> np.ndarray:
     """See the module doc; ``layout``: the columns of a raw ``.bin``
-    (:mod:`meteornet.data.bin_layouts`: kitti, the default, nuscenes, xyz)."""
+    (:mod:`meteornet.data.formats.bin_layouts`: kitti, the default, nuscenes, xyz)."""
     p = Path(path)
     if channels < 0:
         raise ValueError(f"channels must be >= 0, got {channels}")
     feats = None
-    from ..utils.paths import need_file
+    from ...utils.paths import need_file
 
     need_file(p, "point file")
     ext = p.suffix.lower()
@@ -148,7 +148,7 @@ def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None =
 
 def read_vectors(path: str | os.PathLike, keys: tuple[str, ...] = ("backward_flow", "flow")) -> np.ndarray:
     """A per-point ``(N, 3)`` float32 array from ``.npy``, or from the first of ``keys`` in an ``.npz``."""
-    from ..utils.paths import need_file
+    from ...utils.paths import need_file
 
     p = need_file(path, "file")
     ext = p.suffix.lower()
@@ -173,7 +173,7 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, comments: tuple[str, 
     ``(N,)``: integer arrays become ``int32``, the rest ``float32``; ``(N, 3)`` arrays become
     three properties ``<name>_x, _y, _z``), written atomically; ``comments`` go into the
     header (e.g. the class names of a ``label`` property). Any PLY viewer opens it."""
-    from ..utils.atomic import atomic_write
+    from ...utils.atomic import atomic_write
 
     pts = np.asarray(points, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != 3:

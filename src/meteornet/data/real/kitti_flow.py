@@ -43,7 +43,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-from ..utils.paths import need_dir
+from ...utils.paths import need_dir
 from .jobs import Summary, run_jobs
 from .flow_checks import check_flow_file
 
@@ -183,7 +183,7 @@ def read_mapping(path: Path) -> list[tuple[str, str, int] | None]:
 def prepare_sample(sceneflow: Path, raw: Path, index: int, date: str, drive: str, frame: int, out: Path,
                    nearest: bool = False) -> None:
     """One ``<ID>.npz`` of the mapping's line ``index`` (see the module docstring), atomic."""
-    from ..utils.atomic import atomic_write
+    from ...utils.atomic import atomic_write
     from .kitti import read_velodyne
 
     sid = f"{index:06d}"
@@ -224,7 +224,7 @@ def prepare_sample(sceneflow: Path, raw: Path, index: int, date: str, drive: str
 
 def sample_jobs(sceneflow: str | os.PathLike, raw: str | os.PathLike, out: str | os.PathLike,
                 nearest: bool = False) -> tuple[list, list[tuple[str, str]]]:
-    """The jobs of :func:`meteornet.data.jobs.run_jobs` for every mapped sample, and the
+    """The jobs of :func:`meteornet.data.real.jobs.run_jobs` for every mapped sample, and the
     skipped (unmapped) ones."""
     sceneflow, raw, out = Path(sceneflow), Path(raw), Path(out)
     mapping = read_mapping(sceneflow / "devkit" / "mapping" / "train_mapping.txt")
@@ -259,7 +259,7 @@ def prepare_kitti_flow(raw: str | os.PathLike, out: str | os.PathLike, workers: 
                        nearest: bool = False) -> Summary:
     """The KITTI scene flow 2015 release (``raw``) and the KITTI raw drives (``kitti_raw``) ->
     MeteorNet's multi-frame ``out/<ID>.npz`` as ``gen_kitti_flow.py`` writes them (see
-    :mod:`meteornet.data.kitti_flow`); read by ``data.name: kitti_meteornet``."""
+    :mod:`meteornet.data.real.kitti_flow`); read by ``data.name: kitti_meteornet``."""
     from .kitti_flow import sample_jobs
 
     if kitti_raw is None:

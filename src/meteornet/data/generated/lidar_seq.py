@@ -1,5 +1,5 @@
 """Generated LiDAR sequences: street scenes swept by a simulated spinning LiDAR
-(:mod:`meteornet.data.lidar_sim`), for segmentation (``lidar_seg``) and scene flow
+(:mod:`meteornet.data.generated.lidar_sim`), for segmentation (``lidar_seg``) and scene flow
 (``lidar_flow``).
 
 Item ``i`` of a split is one street drawn from a seed derived from ``(seed, split, i)`` and
@@ -7,7 +7,7 @@ Item ``i`` of a split is one street drawn from a seed derived from ``(seed, spli
 returns within ``max_range`` metres (horizontal) of the sensor and draws ``num_points`` of them
 at random (with replacement only if fewer returned). Features: the intensity ``(T, N, 1)``.
 With ``pool`` (> ``num_points``) an item keeps ``pool`` returns per frame and the dataset reads
-``num_points`` of them (:class:`meteornet.data.wrappers.PointSubsets`): the same subset in
+``num_points`` of them (:class:`meteornet.data.pipeline.wrappers.PointSubsets`): the same subset in
 evaluation, a fresh one every epoch in training, as the real datasets' loaders draw a fresh
 subset of a whole sweep (``data.resample: epoch``, FlowNet3D's and MeteorNet's loaders).
 
@@ -43,13 +43,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from .generated import GeneratedSequences
+from .base import GeneratedSequences
 from .lidar_sim.scene import CLASSES
-from .params import dataclass_params, split_size
-from .wrappers import LastFrames
+from ..params import dataclass_params, split_size
+from ..pipeline.wrappers import LastFrames
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 #: ``ground: remove`` keeps the returns at least this high (m) above the road, measured in the
 #: sensor frame: the KITTI scene-flow protocol drops y < -1.4 m under its 1.65 m camera (0.25 m);

@@ -32,7 +32,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 import os
 from pathlib import Path
@@ -40,9 +40,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .io import naming_file
-from .sampling import point_rng, resample_indices
-from .params import known_params, need_root
+from ..formats.point_files import naming_file
+from ..pipeline.sampling import point_rng, resample_indices
+from ..params import known_params, need_root
 
 
 def _load_npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
@@ -286,7 +286,7 @@ class KITTIMultiFrame(MultiFrameFiles):
 
 class FlyingThings3DMultiFrame(MultiFrameFiles):
     """4-frame FlyingThings3D samples made by ``meteornet data prepare flyingthings3d``
-    (``root/train/*.npz``, ``root/test/*.npz``; see :mod:`meteornet.data.flyingthings3d`)."""
+    (``root/train/*.npz``, ``root/test/*.npz``; see :mod:`meteornet.data.real.flyingthings3d`)."""
 
     protocol = "FlowNet3D-style (MeteorNet multi-frame FlyingThings3D: independent samples, occlusion mask)"
 

@@ -31,17 +31,17 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from .generated import GeneratedSequences
+from .base import GeneratedSequences
 from .geometry import area, rotz, surface
-from .params import dataclass_params, split_size
-from .wrappers import LastFrames
+from ..params import dataclass_params, split_size
+from ..pipeline.wrappers import LastFrames
 
 SHAPES = ("box", "cylinder", "sphere", "cone")
 
@@ -217,7 +217,7 @@ class SyntheticFlow(GeneratedSequences):
     seed derived from ``(seed, split, i)``, with a ``sequence_id``. Items are made on
     demand (a few ms each) and never cached."""
 
-    generator_modules = ("meteornet.data.geometry",)
+    generator_modules = ("meteornet.data.generated.geometry",)
 
     protocol = "synthetic (every frame sampled anew, exact surface motion, mask = stays in view)"
 

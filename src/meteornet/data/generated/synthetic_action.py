@@ -21,16 +21,16 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from .generated import GeneratedSequences
-from .params import dataclass_params, split_size
-from .wrappers import Clips, MemoryCache
+from .base import GeneratedSequences
+from ..params import dataclass_params, split_size
+from ..pipeline.wrappers import Clips, MemoryCache
 
 ACTIONS = (
     "raise_right_arm", "lower_right_arm", "raise_left_arm", "lower_left_arm",

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .. import ops
+from ... import ops
 
 
 @dataclass

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..utils.atomic import atomic_savez
+from ...utils.atomic import atomic_savez
 
 
 def export_action_to_msr(dataset, out: str | os.PathLike, split: str) -> list[Path]:

@@ -47,7 +47,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .section import DataConfig
+    from ..section import DataConfig
 
 import os
 import re
@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from .params import known_params, need_root
+from ..params import known_params, need_root
 
 VIEWS = ("Omni_B", "Omni_F", "Omni_L", "Omni_R")
 CAMERA = "Stereo_Left"
@@ -234,7 +234,7 @@ class Synthia4D(torch.utils.data.Dataset):
         return out[::-1]
 
     def _read(self, key: tuple[str, int]) -> dict[str, np.ndarray]:
-        from .io import naming_file
+        from ..formats.point_files import naming_file
 
         path = self.present[key]
         with naming_file(path), np.load(path, allow_pickle=False) as z:
@@ -265,7 +265,7 @@ class Synthia4D(torch.utils.data.Dataset):
 
     def get_epoch(self, i: int, epoch: int | None) -> dict[str, torch.Tensor]:
         """Sample ``i`` with the point subsets of ``epoch`` (None: the fixed ones)."""
-        from .sampling import point_rng, resample_indices
+        from ..pipeline.sampling import point_rng, resample_indices
 
         if not 0 <= i < len(self.keys):
             raise IndexError(f"sample {i} out of range for {len(self.keys)} samples")

@@ -1,7 +1,7 @@
 """KITTI segmentation's raw preparation and its check (``meteornet data prepare | check
 kitti_seg``): the object benchmark's frames, with past frames from the raw drives through the
 devkit's mapping and OXTS poses, labelled from the 3D boxes, cut to camera 2's view; the loader
-and the file formats are :mod:`meteornet.data.kitti`'s."""
+and the file formats are :mod:`meteornet.data.real.kitti`'s."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..utils.paths import need_dir
+from ...utils.paths import need_dir
 from .jobs import Summary, run_jobs
 from .kitti import (
     oxts_poses,
@@ -78,7 +78,7 @@ def prepare_frame(root: Path, index: int, out: Path, num_frames: int, mapping: l
     into the labelled frame's Velodyne coordinates with the OXTS poses), ``labels (N_T,)``.
     ``fov``: keep only the points in camera 2's view (:func:`in_camera_view`), in every frame
     (the past frames are already in the labelled frame's coordinates)."""
-    from ..utils.atomic import atomic_savez
+    from ...utils.atomic import atomic_savez
 
     obj = root / "object" / "training"
     name = f"{index:06d}"
@@ -122,7 +122,7 @@ def prepare_kitti_seg(raw: str | os.PathLike, out: str | os.PathLike, workers: i
     {train_mapping,train_rand}.txt`` and the raw drives ``raw/<date>/<drive>/
     {velodyne_points,oxts}/data``, and optionally ``ImageSets/{train,val}.txt`` (copied to the
     output). Writes ``<index>.npz`` per labelled frame (see
-    :func:`meteornet.data.kitti.prepare_frame`)."""
+    :func:`meteornet.data.real.kitti.prepare_frame`)."""
     import shutil
 
 
