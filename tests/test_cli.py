@@ -122,3 +122,22 @@ def test_overrides_may_follow_options(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["train", "--preset", "seg-synthetic-quick", "--out", str(out), "--bogus"])
     assert "unrecognized arguments: --bogus" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args", [["--version"], ["--help"], ["train", "--help"], ["data", "prepare", "--help"],
+                                  ["reproduce", "--help"], ["export", "--help"]])
+def test_version_and_help_answer_without_importing_torch(args):
+    """`meteornet --version`, `--help` and every verb's `--help` read no more than the argument
+    parser needs: torch (seconds to import) is not among it. The ops are registered by the verbs
+    that run, and by ``import meteornet`` anywhere else."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "meteornet", *args], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    imported = {line.rsplit("|", 1)[-1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
+    assert "meteornet.cli.parser" in imported and "torch" not in imported and "numpy" not in imported
+    code = "import sys, meteornet; print('torch' in sys.modules, 'meteornet.ops' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout.split() == \
+        ["True", "True"]

@@ -20,7 +20,9 @@ from .parser import build_parser, parse
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    args = parse(build_parser(), argv)
+    args = parse(build_parser(), argv)  # --help and --version end here, before torch is imported
+    from .. import ops  # noqa: F401 - registers torch.ops.meteornet.* (see meteornet._started_as_the_command)
+
     if args.verb in ("bench", "reproduce", "train", "eval", "predict"):
         from ..utils import tune_malloc
 
