@@ -25,3 +25,28 @@ DEVICE_BACKENDS = [(d, b) for d in DEVICES for b in backends_for(d)]
 @pytest.fixture
 def gen():
     return torch.Generator().manual_seed(1234)
+
+
+def _numprocesses(config) -> int:
+    return int(getattr(config.option, "numprocesses", 0) or 0)
+
+
+def pytest_sessionstart(session):
+    """With test workers (pytest-xdist, ``-n``), the Numba kernels are compiled before the workers
+    start, in two processes side by side (one per dtype), so that the workers load them from
+    Numba's cache instead of compiling the same kernels twice; a few seconds once they are
+    cached. Without workers each kernel compiles where it is first used."""
+    config = session.config
+    if hasattr(config, "workerinput") or _numprocesses(config) < 2:
+        return
+    import subprocess
+    import sys
+
+    code = ("import sys, torch; from meteornet.ops.warmup import compile_cpu_kernels; "
+            "compile_cpu_kernels((getattr(torch, sys.argv[1]),))")
+    procs = [subprocess.Popen([sys.executable, "-c", code, dtype], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True) for dtype in ("float32", "float64")]
+    for p in procs:
+        _, err = p.communicate()
+        if p.returncode != 0:  # the tests then compile what they use, and fail where it matters
+            sys.stderr.write(f"compiling the CPU kernels before the tests failed:\n{err[-2000:]}\n")

@@ -1,6 +1,8 @@
-"""What a careless user meets at the command line, through the real `meteornet` process: one
-line that names the thing and the fix (exit 1), never a traceback; Ctrl-C in every verb stops
-with one line and exit 130, leaving no partial output."""
+"""What a careless user meets at the command line: one line that names the thing and the fix
+(exit 1), never a traceback; Ctrl-C in every verb stops with one line and exit 130, leaving no
+partial output. The messages are read from ``main()`` in this process (``run_cli``); the real
+``meteornet`` process is started where only it shows the behaviour: an error and the version
+through the console entry, and every Ctrl-C."""
 
 import os
 import shutil
@@ -12,13 +14,18 @@ from pathlib import Path
 import pytest
 import torch
 
+from .cli_helpers import run_cli
 from .engine.helpers import TINY, tiny_overrides, untrained_checkpoint
 
-pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
 
 
-def cli(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
+def cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    return run_cli(*args, cwd=cwd)
+
+
+def process(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
+    """``python -m meteornet ARGS``: a real process."""
     return subprocess.run([sys.executable, "-m", "meteornet", *map(str, args)], capture_output=True, text=True,
                           cwd=cwd or REPO, timeout=timeout)
 
@@ -87,8 +94,9 @@ def test_files_that_are_not_what_their_suffix_says(tmp_path, ckpt):
 def test_version_and_help():
     from meteornet import __version__
 
-    r = cli("--version")
+    r = process("--version")
     assert r.returncode == 0 and r.stdout.strip() == f"meteornet {__version__}"
+    assert cli("--version").stdout == r.stdout
     import argparse
 
     from meteornet.cli.parser import build_parser
@@ -99,6 +107,15 @@ def test_version_and_help():
             if action.option_strings and action.dest != "help":
                 assert action.help, f"meteornet {verb} {action.option_strings[0]} has no help text"
     assert "--dry-run" in cli("train", "--help").stdout
+
+
+@pytest.mark.slow
+def test_an_error_through_the_real_process_is_one_line(ckpt):
+    """The console entry adds nothing to main()'s one line: no traceback, exit 1."""
+    path, frames = ckpt
+    msg = one_line(process("predict", "--checkpoint", path, "--input", *frames, "--output", path.parent / "x.npz",
+                           "--device", "gpu"))
+    assert "--device gpu is not a device" in msg
 
 
 def test_what_show_and_predict_say_they_wrote(tmp_path, ckpt):
@@ -134,6 +151,7 @@ def ctrl_c(module: str, name: str, *args) -> subprocess.CompletedProcess:
                           text=True, cwd=REPO, timeout=300)
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_every_verb_is_one_line_and_exit_130(tmp_path, ckpt):
     path, frames = ckpt
     cases = [
@@ -155,6 +173,7 @@ def test_ctrl_c_in_every_verb_is_one_line_and_exit_130(tmp_path, ckpt):
         assert not any(p.name.endswith((".tmp", ".part")) for p in tmp_path.rglob("*")), list(tmp_path.rglob("*"))
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_data_prepare_keeps_what_is_complete(tmp_path):
     """Two workers preparing files: a SIGINT to the whole process group (as a terminal sends)
     stops it with one line; every output present is complete, and the same command goes on."""

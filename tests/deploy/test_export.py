@@ -23,6 +23,10 @@ NETWORKS = {
 }
 
 
+#: the tests of one network share its export program (``_program``): one worker runs them all
+KEYS = [pytest.param(key, marks=pytest.mark.xdist_group(f"export-{key}")) for key in NETWORKS]
+
+
 def _model(key):
     name, kw, n = NETWORKS[key]
     torch.manual_seed(0)
@@ -46,6 +50,19 @@ def _sizes(n):
     return (n, n + 301)
 
 
+_PROGRAMS: dict[str, torch.export.ExportedProgram] = {}
+
+
+def _program(key):
+    """The network's export_program at its export size, traced once per test session: the
+    round trip below saves and reloads it, the ONNX test translates it (as ``meteornet export``
+    does, which traces once for both) and the fresh-process test runs it."""
+    if key not in _PROGRAMS:
+        m, n = _model(key)
+        _PROGRAMS[key] = export_program(m, example_inputs(m, n))
+    return _PROGRAMS[key]
+
+
 def test_input_names():
     assert input_names(_model("meteornet_seg_s_chained")[0]) == ["points", "features", "backward_flow"]
     assert input_names(create_model("flownet3d", in_channels=0)) == ["points"]
@@ -56,10 +73,10 @@ def test_input_names():
 
 @pytest.mark.slow
 @pytest.mark.isa
-@pytest.mark.parametrize("key", list(NETWORKS))
+@pytest.mark.parametrize("key", KEYS)
 def test_torch_export_round_trip(key, tmp_path):
     m, n = _model(key)
-    prog = export_program(m, example_inputs(m, n))
+    prog = _program(key)
     called = {str(node.target) for node in prog.graph.nodes if node.op == "call_function"}
     assert {"meteornet.farthest_point_sample.default", "meteornet.ball_query.default"} <= called  # inside the graph
     path = tmp_path / "net.pt2"
@@ -76,12 +93,12 @@ def test_torch_export_round_trip(key, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.isa
-@pytest.mark.parametrize("key", list(NETWORKS))
+@pytest.mark.parametrize("key", KEYS)
 def test_onnx_runtime_equals_pytorch(key, tmp_path):
     ort = pytest.importorskip("onnxruntime")
     pytest.importorskip("onnxscript")
     m, n = _model(key)
-    out = export_onnx(m, example_inputs(m, n), tmp_path / "net.onnx")
+    out = export_onnx(m, example_inputs(m, n), tmp_path / "net.onnx", program=_program(key))
     assert out.path.stat().st_size == out.size_bytes and out.inputs == input_names(m)
     import onnx
 
@@ -224,6 +241,7 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("export-meteornet_flow")
 def test_a_program_loads_with_torch_export_load_after_import_meteornet(tmp_path):
     """``import meteornet`` registers the ops, so plain ``torch.export.load`` resolves
     ``torch.ops.meteornet.*`` in a fresh process (no meteornet.deploy import)."""
@@ -231,7 +249,7 @@ def test_a_program_loads_with_torch_export_load_after_import_meteornet(tmp_path)
     import sys
 
     m, n = _model("meteornet_flow")
-    torch.export.save(export_program(m, example_inputs(m, n)), str(tmp_path / "net.pt2"))
+    torch.export.save(_program("meteornet_flow"), str(tmp_path / "net.pt2"))
     x = example_inputs(m, n + 13, batch=1, seed=5)
     torch.save(x, tmp_path / "x.pt")
     code = ("import sys, torch, meteornet; p = torch.export.load(sys.argv[1]).module(); "

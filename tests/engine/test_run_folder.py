@@ -20,6 +20,7 @@ from meteornet.engine.run_folder import RunFolderBusy, RunLock, config_changes, 
 from meteornet.engine.runs import find_runs
 from meteornet.engine.trainer import fit
 
+from ..cli_helpers import run_cli
 from .helpers import TINY, tiny_config, tiny_overrides
 
 REPO = Path(__file__).resolve().parents[2]
@@ -53,21 +54,18 @@ def test_two_processes_never_share_a_run_folder(tmp_path):
     try:
         _wait_for(lambda: holder(out) is not None and (out / "last.pt").exists())
         assert f"process {first.pid}" in holder(out)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        # the refusals, read from main() in this process: the lock is the other process's
         for extra in (["train.lr=0.01"], ["--resume"]):
-            r = subprocess.run(_train_args(out, "train.epochs=400", "train.threads=1", *extra), capture_output=True,
-                               text=True, cwd=REPO, env=env, timeout=300)
+            r = run_cli(*_train_args(out, "train.epochs=400", "train.threads=1", *extra)[3:])
             assert r.returncode == 1, r.stderr
             err = r.stderr.strip().splitlines()
             assert len(err) == 1 and "Traceback" not in r.stderr
             assert f"{out} is in use by process {first.pid} (meteornet train" in err[0] and "choose another --out" in err[0]
-        r = subprocess.run([sys.executable, "-m", "meteornet", "eval", "--checkpoint", str(out / "last.pt")],
-                           capture_output=True, text=True, cwd=REPO, timeout=300)
+        r = run_cli("eval", "--checkpoint", out / "last.pt")
         assert r.returncode == 1 and f"is being written by process {first.pid}" in r.stderr
         cfg = yaml.safe_load((out / "config.yaml").read_text())
         assert cfg["train"]["lr"] == tiny_config("seg", out)["train"]["lr"]  # the refused run wrote nothing
-        listed = subprocess.run([sys.executable, "-m", "meteornet", "runs", str(tmp_path)], capture_output=True,
-                                text=True, cwd=REPO, timeout=300)
+        listed = run_cli("runs", tmp_path)
         assert "running (process" in listed.stdout
     finally:
         first.send_signal(signal.SIGKILL)
