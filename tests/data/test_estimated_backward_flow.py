@@ -53,6 +53,7 @@ class RigidWorld(torch.utils.data.Dataset):
         return self._item(i)
 
 
+@pytest.mark.slow
 def test_the_estimate_is_icp_of_each_frame_onto_the_one_before_and_recovers_a_rigid_motion():
     for flow_task in (True, False):
         ds = RigidBackwardFlows(RigidWorld(flow_task=flow_task), cache="none")
@@ -118,6 +119,7 @@ def test_the_data_option_replaces_a_datasets_flows_and_is_checked(tmp_path):
         build_dataset({**cfg, "backward_flow": "exact"}, "train", 3)
 
 
+@pytest.mark.slow
 def test_a_chained_network_trains_on_estimated_flows(tmp_path):
     from tests.engine.helpers import tiny_config
 

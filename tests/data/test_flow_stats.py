@@ -1,5 +1,6 @@
 """Level statistics of scene-flow data and the radius rule, against brute force."""
 
+import pytest
 import torch
 
 from meteornet import ops
@@ -18,6 +19,7 @@ class _Fixed(torch.utils.data.Dataset):
         return self.items[i]
 
 
+@pytest.mark.slow
 def test_statistics_equal_a_brute_force_count(gen):
     pts = torch.rand(2, 300, 3, generator=gen)
     flow = torch.zeros(300, 3)

@@ -70,6 +70,7 @@ def test_the_decoded_ouster_scan_lies_on_its_metadata_rings():
     assert np.abs(med - z["beam_altitude_angles"]).max() < 0.5
 
 
+@pytest.mark.slow
 def test_the_realism_comparison_runs_on_the_test_recordings(tmp_path, capsys):
     pytest.importorskip("trimesh")
     import importlib.util

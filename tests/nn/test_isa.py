@@ -56,6 +56,7 @@ def _probe(isa: str | None) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("isa", [None, "AVX2"], ids=["this-cpu", "avx2"])
 def test_bf16_inference_runs_and_is_close_on_every_isa(isa):
     """The bfloat16 forward works whether or not oneDNN has a bfloat16 kernel here: the probe

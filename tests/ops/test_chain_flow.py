@@ -84,6 +84,7 @@ def test_matches_naive_on_random_flows(use_forward, gen):
             assert torch.equal(a[:, t, :, t], points[:, t])
 
 
+@pytest.mark.slow
 def test_gradients_reach_flows_and_points(gen):
     B, T, N = 1, 3, 30
     points = torch.rand(B, T, N, 3, generator=gen, dtype=torch.float64).requires_grad_()

@@ -158,6 +158,7 @@ def test_parallel_kernels_equal_the_serial_twins(seed, monkeypatch):
         assert torch.equal(a, b)
 
 
+@pytest.mark.slow
 def test_threading_layer_is_not_openmp():
     """The kernels' layer is tbb (where oneTBB loads) or workqueue, never OpenMP's
     busy-waiting pool, unless the user asks for it (see ``ops._backend``)."""

@@ -110,6 +110,7 @@ LIDAR_TINY = ["data.train_size=2", "data.val_size=1", "data.test_size=2", "data.
               "train.threads=1"]
 
 
+@pytest.mark.slow
 def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tmp_path, capsys):
     pytest.importorskip("trimesh")
     out = tmp_path / "lidar"
@@ -163,6 +164,7 @@ def test_lidar_flow_grid_has_the_ego_motion_baseline_and_scores_moving_points(tm
     assert "no action sequences" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_lidar_seg_grid_names_the_lidar_classes(tmp_path):
     pytest.importorskip("trimesh")
     from meteornet.data.generated.lidar_seq import CLASSES
@@ -202,6 +204,7 @@ def test_table_lists_what_a_concurrent_call_finished_during_the_training(tmp_pat
     assert rows[:2] == ["zero_flow", "zero_flow_seed1"]
 
 
+@pytest.mark.slow
 def test_lanes_train_the_same_runs_as_one_after_another(tmp_path, capsys):
     runs = ["--task", "flow", *TINY, "--runs", "zero_flow", "flownet3d_2f", "--seeds", "0", "1"]
     assert main(["reproduce", "synthetic", "--out", str(tmp_path / "one"), *runs]) == 0
@@ -223,6 +226,7 @@ def test_lanes_train_the_same_runs_as_one_after_another(tmp_path, capsys):
     assert "started" not in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_failed_lane_is_named_with_its_log_and_the_others_finish(tmp_path, capsys):
     out = tmp_path / "syn"
     argv = ["reproduce", "synthetic", "--task", "flow", "--out", str(out), "--lanes", "2", *TINY, "model.width=-1",

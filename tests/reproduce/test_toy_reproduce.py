@@ -37,6 +37,7 @@ def test_cli_writes_the_table(tmp_path, capsys):
     assert not list(out.glob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_progress_bars_show_the_table_and_the_epochs(tmp_path, capsys):
     out = tmp_path / "toy"
     assert main(["reproduce", "toy", "--grids", "10", "--epochs", "2", "--seeds", "0", "--out", str(out),
