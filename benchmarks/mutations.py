@@ -3,7 +3,7 @@ should catch it.
 
 Each mutation below replaces one exact piece of a source file (found exactly once) in a scratch
 copy of the repository, runs its tests there with pytest, and restores the file. A mutation is
-*caught* when pytest reports failing tests (exit status 1); *MISSED* when they pass. A control run
+*caught* when pytest reports failing tests; *MISSED* when they pass. A control run
 of every listed test on the unbroken copy comes first: it must pass, or nothing is measured.
 
     python benchmarks/mutations.py                 # every mutation, table on stdout
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -137,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
                 rc, secs, tail = _pytest(root, m.tests, run_env)
             finally:
                 shutil.copy2(REPO / m.path, path)  # the original bytes and time: caches stay valid
-            verdict = {0: "MISSED", 1: "caught"}.get(rc, f"error (exit {rc})")
+            # caught: tests failed (exit 1; 2 when -x stops the workers of pytest-xdist early)
+            verdict = "MISSED" if rc == 0 else "caught" if re.search(r"\d+ failed", tail) else f"error (exit {rc})"
             rows.append((m, verdict, secs, tail))
             print(f"{m.name:24s} {verdict:8s} {secs:6.0f} s  {tail}", flush=True)
     lines = ["| break | where | tests run | result | seconds |", "|---|---|---|---|---|"]

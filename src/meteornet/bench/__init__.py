@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("--triton-rehearsal needs TRITON_INTERPRET=1 in the environment (set before Python starts)")
         from .gpu import run
 
-        out = run(device, 2 if args.triton_rehearsal else repeats, tiny=args.triton_rehearsal)
+        out = run(device, 1 if args.triton_rehearsal else repeats, tiny=args.triton_rehearsal)  # a rehearsal: one timed call
         write_tables(args.markdown, out)
         return 0
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; medians of >= {repeats} round-robin calls", flush=True)
