@@ -128,8 +128,7 @@ def test_overrides_may_follow_options(tmp_path, capsys):
                                   ["reproduce", "--help"], ["export", "--help"]])
 def test_version_and_help_answer_without_importing_torch(args):
     """`meteornet --version`, `--help` and every verb's `--help` read no more than the argument
-    parser needs: torch (seconds to import) is not among it. The ops are registered by the verbs
-    that run, and by ``import meteornet`` anywhere else."""
+    parser needs: torch (seconds to import) is not among it."""
     import subprocess
     import sys
 
@@ -138,6 +137,14 @@ def test_version_and_help_answer_without_importing_torch(args):
     assert r.returncode == 0, r.stderr[-2000:]
     imported = {line.rsplit("|", 1)[-1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
     assert "meteornet.cli.parser" in imported and "torch" not in imported and "numpy" not in imported
-    code = "import sys, meteornet; print('torch' in sys.modules, 'meteornet.ops' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout.split() == \
-        ["True", "True"]
+
+
+def test_import_meteornet_still_registers_the_ops():
+    """The verbs that run register the ops, and so does ``import meteornet`` anywhere else (a
+    torch.export program loads after it)."""
+    import subprocess
+    import sys
+
+    code = "import sys, meteornet, torch; print('meteornet.ops' in sys.modules, hasattr(torch.ops.meteornet, 'ball_query'))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.stdout.split() == ["True", "True"], r.stderr[-2000:]
