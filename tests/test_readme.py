@@ -70,16 +70,15 @@ RUNNABLE = [a for a in COMMANDS if a[0] in ("--version", "presets", "info", "run
             or (a[0] == "train" and "--preset" in a and "--resume" not in a)]
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("args", RUNNABLE, ids=[" ".join(a)[:60] for a in RUNNABLE])
 def test_readme_command_lines_that_need_no_data_run(args, tmp_path):
-    """Lines that need no data or trained run run as written (training lines as --dry-run: the
-    configuration resolves and the model builds; nothing is written)."""
-    import subprocess
-    import sys
+    """Lines that need no data or trained run run as written, through ``main()`` as the console
+    script calls it (training lines as --dry-run: the configuration resolves and the model
+    builds; nothing is written)."""
+    from .cli_helpers import run_cli
 
     run = [*args, "--dry-run"] if args[0] == "train" and "--dry-run" not in args else list(args)
-    r = subprocess.run([sys.executable, "-m", "meteornet", *run], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    r = run_cli(*run, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "runs").exists()
