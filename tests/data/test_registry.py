@@ -188,3 +188,24 @@ def test_a_registered_dataset_gets_its_typed_data_section():
     finally:
         for table in (registry.DATASETS, registry.DATASET_TASKS, registry.DATASET_SPLITS):
             table.pop("my_test_seg", None)
+
+
+def test_prepare_and_check_are_named_by_the_table_and_resolve_to_their_modules():
+    """The CLI's choices come from the table without importing a dataset; each name resolves to
+    the function of the dataset's own module; an unknown name is refused with the choices."""
+    from meteornet.data import registry
+    from meteornet.data.real import flow_checks, flyingthings3d, kitti_flow, kitti_prepare, msr_action, synthia_prepare
+
+    assert registry.PREPARE_NAMES == ("flyingthings3d", "kitti_flow", "kitti_seg", "msr_action", "synthia")
+    assert registry.CHECK_NAMES == ("flyingthings3d", "flyingthings3d_flownet3d", "hplflownet", "kitti_flownet3d",
+                                    "kitti_meteornet", "kitti_seg", "msr_action", "synthia")
+    assert registry.preparer("synthia") is synthia_prepare.prepare_synthia
+    assert registry.preparer("kitti_flow") is kitti_flow.prepare_kitti_flow
+    assert registry.preparer("kitti_seg") is kitti_prepare.prepare_kitti_seg
+    assert registry.checker("flyingthings3d") is flyingthings3d.check_flyingthings3d
+    assert registry.checker("hplflownet") is flow_checks.check_hplflownet
+    assert registry.checker("msr_action") is msr_action.check_msr_action
+    with pytest.raises(ValueError, match="no prepare for dataset 'hplflownet'; available: flyingthings3d, kitti_flow"):
+        registry.preparer("hplflownet")
+    with pytest.raises(ValueError, match="no check for dataset 'kitti_flow'; available: flyingthings3d"):
+        registry.checker("kitti_flow")
