@@ -27,17 +27,13 @@ def gen():
     return torch.Generator().manual_seed(1234)
 
 
-def _numprocesses(config) -> int:
-    return int(getattr(config.option, "numprocesses", 0) or 0)
-
-
 def pytest_sessionstart(session):
     """With test workers (pytest-xdist, ``-n``), the Numba kernels are compiled before the workers
     start, in two processes side by side (one per dtype), so that the workers load them from
     Numba's cache instead of compiling the same kernels twice; a few seconds once they are
     cached. Without workers each kernel compiles where it is first used."""
     config = session.config
-    if hasattr(config, "workerinput") or _numprocesses(config) < 2:
+    if hasattr(config, "workerinput") or int(getattr(config.option, "numprocesses", 0) or 0) < 2:
         return
     import subprocess
     import sys

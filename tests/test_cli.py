@@ -137,6 +137,10 @@ def test_version_and_help_answer_without_importing_torch(args):
     assert r.returncode == 0, r.stderr[-2000:]
     imported = {line.rsplit("|", 1)[-1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
     assert "meteornet.cli.parser" in imported and "torch" not in imported and "numpy" not in imported
+    if args == ["--version"]:  # the real process prints what main() prints
+        from meteornet import __version__
+
+        assert r.stdout.strip() == f"meteornet {__version__}"
 
 
 def test_import_meteornet_still_registers_the_ops():

@@ -1,8 +1,8 @@
 """What a careless user meets at the command line: one line that names the thing and the fix
 (exit 1), never a traceback; Ctrl-C in every verb stops with one line and exit 130, leaving no
 partial output. The messages are read from ``main()`` in this process (``run_cli``); the real
-``meteornet`` process is started where only it shows the behaviour: an error and the version
-through the console entry, and every Ctrl-C."""
+``meteornet`` process is started where only it shows the behaviour: an error through the console
+entry, and every Ctrl-C (the version through it: tests/test_cli.py)."""
 
 import os
 import shutil
@@ -14,14 +14,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from .cli_helpers import run_cli
+from .cli_helpers import run_cli as cli
 from .engine.helpers import TINY, tiny_overrides, untrained_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def cli(*args, cwd=None) -> subprocess.CompletedProcess:
-    return run_cli(*args, cwd=cwd)
 
 
 def process(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
@@ -94,9 +90,8 @@ def test_files_that_are_not_what_their_suffix_says(tmp_path, ckpt):
 def test_version_and_help():
     from meteornet import __version__
 
-    r = process("--version")
+    r = cli("--version")
     assert r.returncode == 0 and r.stdout.strip() == f"meteornet {__version__}"
-    assert cli("--version").stdout == r.stdout
     import argparse
 
     from meteornet.cli.parser import build_parser

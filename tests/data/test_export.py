@@ -2,8 +2,7 @@ import numpy as np
 import torch
 
 from meteornet.data.real.export import export_action_to_msr, export_flow
-from meteornet.data.real.msr_action import MSRAction3D
-from meteornet.data.real.msr_action import check_msr_action
+from meteornet.data.real.msr_action import MSRAction3D, check_msr_action
 from meteornet.data.real.scene_flow_files import FlyingThings3DFlowNet3D, KITTIMultiFrame
 from meteornet.data.generated.synthetic_action import ActionConfig, SyntheticAction
 from meteornet.data.generated.synthetic_flow import FlowSceneConfig, SyntheticFlow

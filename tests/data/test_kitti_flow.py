@@ -7,8 +7,7 @@ import pytest
 cv2 = pytest.importorskip("cv2", reason="the KITTI PNGs need opencv-python-headless (the synthia extra)")
 
 from meteornet.cli import main  # noqa: E402
-from meteornet.data.real.kitti_flow import window_flow  # noqa: E402
-from meteornet.data.real.kitti_flow import check_kitti_meteornet  # noqa: E402
+from meteornet.data.real.kitti_flow import check_kitti_meteornet, window_flow  # noqa: E402
 from meteornet.data.real.scene_flow_files import KITTIMultiFrame  # noqa: E402
 
 H, W = 12, 16

@@ -18,7 +18,7 @@ import torch
 
 from . import _backend
 
-#: the dtypes the CPU kernels run in (others are converted to float32 by the ops)
+#: the dtypes the CPU kernels run in (every other dtype computes in float32: ``_backend.kernel_dtype``)
 KERNEL_DTYPES = (torch.float32, torch.float64)
 
 
