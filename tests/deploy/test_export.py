@@ -72,7 +72,6 @@ def test_input_names():
 
 
 @pytest.mark.slow
-@pytest.mark.isa
 @pytest.mark.parametrize("key", KEYS)
 def test_torch_export_round_trip(key, tmp_path):
     m, n = _model(key)
@@ -92,7 +91,6 @@ def test_torch_export_round_trip(key, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.isa
 @pytest.mark.parametrize("key", KEYS)
 def test_onnx_runtime_equals_pytorch(key, tmp_path):
     ort = pytest.importorskip("onnxruntime")
@@ -240,21 +238,29 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
     assert run.model(torch.rand(1, 3, 300, 3)).shape == (1, 3, 300, 8)
 
 
+#: what an AVX2-only CPU does, on any CPU: oneDNN's own switch and ATen's kernel dispatch
+AVX2 = {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2"}
+
+
 @pytest.mark.slow
-@pytest.mark.xdist_group("export-meteornet_flow")
-def test_a_program_loads_with_torch_export_load_after_import_meteornet(tmp_path):
+@pytest.mark.parametrize("key", KEYS)
+def test_a_program_runs_in_a_fresh_process_after_import_meteornet_as_an_avx2_cpu(key, tmp_path):
     """``import meteornet`` registers the ops, so plain ``torch.export.load`` resolves
-    ``torch.ops.meteornet.*`` in a fresh process (no meteornet.deploy import)."""
+    ``torch.ops.meteornet.*`` in a fresh process (no meteornet.deploy import); that process
+    runs as an AVX2-only CPU, and its output equals eager's here (whatever this CPU's ISA): the
+    exported program's numerics do not depend on the ISA. (Tracing and the ONNX translation do
+    not read the ISA, and ONNX Runtime does not read these switches: they are not run twice.)"""
+    import os
     import subprocess
     import sys
 
-    m, n = _model("meteornet_flow")
-    torch.export.save(_program("meteornet_flow"), str(tmp_path / "net.pt2"))
+    m, n = _model(key)
+    torch.export.save(_program(key), str(tmp_path / "net.pt2"))
     x = example_inputs(m, n + 13, batch=1, seed=5)
     torch.save(x, tmp_path / "x.pt")
     code = ("import sys, torch, meteornet; p = torch.export.load(sys.argv[1]).module(); "
             "x = torch.load(sys.argv[2]); torch.save(p(**x), sys.argv[3])")
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "net.pt2"), str(tmp_path / "x.pt"),
-                        str(tmp_path / "y.pt")], capture_output=True, text=True, timeout=300)
+                        str(tmp_path / "y.pt")], capture_output=True, text=True, timeout=300, env={**os.environ, **AVX2})
     assert r.returncode == 0, r.stderr
     torch.testing.assert_close(torch.load(tmp_path / "y.pt"), _eager(m, x), rtol=0, atol=1e-5)

@@ -1,5 +1,5 @@
-# Scene flow on the embedded synthetic_flow scenes, sized so that a laptop CPU trains FlowNet3D
-# in about 10 minutes (2 cores: 12 epochs of 50 s): 3-5 compound objects (1.5-3.5 m, 3-6 parts each) moving over a
+# Scene flow on the embedded synthetic_flow scenes, sized for a laptop CPU (2 cores: 12 epochs of
+# 2.5-4.5 min, docs/results.md): 3-5 compound objects (1.5-3.5 m, 3-6 parts each) moving over a
 # bumpy ground, seen by a moving sensor (every point moves), 512 points per frame over 6 x 6 m. The radii follow the rule of
 # meteornet.data.pipeline.flow_stats (SA radius = median distance to the half-full ball's farthest
 # point, on these scenes: 0.61 / 0.91 / 1.3 / 2.7 m); up-convolutions take the 8 nearest.

@@ -102,7 +102,7 @@ def _train_one(name: str, grid: float | None, train: ToyParticles, val: ToyParti
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            total, steps = total + float(loss), steps + 1
+            total, steps = total + loss.item(), steps + 1
         if on_epoch is not None:
             on_epoch(epoch + 1, total / max(steps, 1))
         if cfg.until is not None and accuracy(model, train) >= cfg.until:
