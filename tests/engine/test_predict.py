@@ -140,7 +140,9 @@ def test_predict_chained_scene_flow_needs_no_flow_of_its_last_frame(tmp_path):
     frames, files = _frames(tmp_path, 3)
     bflow = np.random.default_rng(2).normal(0, 0.3, (N, 3)).astype(np.float32)
     np.save(tmp_path / "bf1.npy", bflow)
-    out = predict(ck, files, tmp_path / "o.npz", backward_flow=[str(tmp_path / "bf1.npy")])
+    # the 12 m frames span over twice the tiny run's 5 m: run whole, as the reference below
+    out = predict(ck, files, tmp_path / "o.npz", backward_flow=[str(tmp_path / "bf1.npy")], ignore_extent=True)
+    assert "run whole all the same (ignore_extent=True)" in str(out["extent_note"])
     seq = torch.from_numpy(np.stack(frames)).unsqueeze(0)
     bf = torch.zeros(1, 3, N, 3)
     bf[0, 1] = torch.from_numpy(bflow)

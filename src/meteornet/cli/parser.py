@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "estimated by ICP onto the frame before it (an odometry from the clouds alone), or none")
     p = sub.add_parser("predict", help="run a checkpoint on point files (one per frame, oldest first)")
     p.add_argument("--checkpoint", required=True, help="a checkpoint of a run (e.g. runs/NAME/best.pt)")
-    p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt files, one per frame (or one sequence file)")
+    p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt/.pcd/.ply/.las files, one per frame (or one sequence file); with --stream one recording")
     p.add_argument("--output", required=True, help="an .npz file for the predictions (with class names), or a .ply "
                    "(segmentation: the newest frame's points with a label property; scene flow: the reference frame's "
                    "points with flow_x/y/z) for any point-cloud viewer")
@@ -47,8 +47,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="chained-flow models: estimate each frame's backward flow as the rigid motion ICP finds onto "
                         "the frame before (the default of a network trained with data.backward_flow=icp)")
     p.add_argument("--device", default="auto", help="auto (default: CUDA if available), cpu, cuda or cuda:N")
+    p.add_argument("--tiling", choices=("auto", "on", "off"), default="auto",
+                   help="frames spanning far more (over 2x) than the network's training frames run in tiles of the "
+                        "trained extent, each resampled, the output carried back to every point (auto, the default); "
+                        "on: always tiles; off: never, and such frames are refused")
+    p.add_argument("--ignore-extent", action="store_true", help="run frames whose extent is far from the training "
+                   "frames' whole all the same (the answer is outside the network's training distribution)")
     p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
-                   "bag, an MCAP file): push its frames one by one, an output per window (.npz)")
+                   "bag, an MCAP file, an Ouster .osf / .pcap, an Argoverse 2 log): push its frames one by one, an "
+                   "output per window (.npz)")
     p.add_argument("--topic", help="--stream from a bag / MCAP file: the sensor_msgs/PointCloud2 topic (default: the only one)")
     p.add_argument("--bin-fields", choices=("kitti", "nuscenes", "lyft", "xyz"),
                    help="the columns of raw .bin frames: kitti (x, y, z, reflectance: the default), nuscenes / lyft "

@@ -165,9 +165,13 @@ def _show_recordings(args: argparse.Namespace) -> int:
 def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict], list[str] | None]:
     """``show --input``: the windows ``--index`` .. ``--index + count - 1`` of a recording
     streamed through the checkpoint's network (as ``predict --stream``), drawn at every point."""
+    from ..engine.extent import CLI_NAMES
     from ..stream.predict import predict_stream
 
-    res = predict_stream(args.checkpoint, args.input[0], None, device=args.device)["result"]  # (its notes: predict --stream's)
+    r = predict_stream(args.checkpoint, args.input[0], None, device=args.device, names=CLI_NAMES)
+    for note in r["notes"]:  # as predict --stream says them (frames in tiles, invalid points, timestamps)
+        print(f"meteornet show: note: {note}", file=sys.stderr)
+    res = r["result"]
     windows = [int(i) for i in res["frames"]]
     if not 0 <= args.index < len(windows) or args.index + count > len(windows):
         raise ValueError(f"--index {args.index} --count {count}: {args.input[0]} gives {len(windows)} windows")
@@ -209,6 +213,7 @@ def export(args: argparse.Namespace) -> int:
 
 
 def predict(args: argparse.Namespace) -> int:
+    from ..engine.extent import CLI_NAMES
     from ..engine.predict import predict as predict_files
     from ..utils.paths import need_file, output_file
 
@@ -227,10 +232,12 @@ def predict(args: argparse.Namespace) -> int:
         r = predict_stream(args.checkpoint, args.input[0], args.output, topic=args.topic, num_points=args.num_points,
                            device=args.device, layout=args.bin_fields, metadata=args.metadata,
                            keep_invalid=args.keep_invalid, normalize_intensity=args.normalize_intensity,
-                           icp_backward_flow=args.icp_backward_flow)
+                           icp_backward_flow=args.icp_backward_flow, tiling=args.tiling,
+                           ignore_extent=args.ignore_extent, names=CLI_NAMES)
         for note in r.get("notes") or []:
             print(f"meteornet predict: note: {note}", file=sys.stderr)
-        print(f"{r['windows']} windows -> {r['output']} (reused per frame: {r['rule']})")
+        w = r["windows"]
+        print(f"{w} window{'s' if w != 1 else ''} -> {r['output']} (reused per frame: {r['rule']})")
         return 0
     for opt in ("metadata", "keep_invalid", "normalize_intensity"):
         if getattr(args, opt):
@@ -245,7 +252,10 @@ def predict(args: argparse.Namespace) -> int:
 
     out = predict_files(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
                         backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint, layout=args.bin_fields,
-                        icp_backward_flow=args.icp_backward_flow)
+                        icp_backward_flow=args.icp_backward_flow, tiling=args.tiling,
+                        ignore_extent=args.ignore_extent, names=CLI_NAMES)
+    if "extent_note" in out:
+        print(f"meteornet predict: note: {out['extent_note']}", file=sys.stderr)
     if int(out.get("invalid_points", 0)):
         print(f"meteornet predict: note: {int(out['invalid_points']):,} invalid points (NaN, inf or at the origin, a "
               "sensor's 'no return') left out of the network's input; their labels are -1 (flow NaN)", file=sys.stderr)

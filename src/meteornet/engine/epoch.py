@@ -98,6 +98,7 @@ class Loop:
     interrupts: Interrupts | None = None
     resumes: list = field(default_factory=list)  # every resume's changes: [{epoch, step, changes: {key: [old, new]}}]
     epoch_t0: float = 0.0  # perf_counter at the start of the epoch under way (less a resumed epoch's time)
+    inputs: dict | None = None  # the training frames' points and span (meteornet.engine.extent.training_inputs)
 
     @property
     def train(self) -> TrainConfig:
@@ -109,7 +110,7 @@ class Loop:
                          optimizer=self.optimizer, scheduler=self.scheduler,
                          extra={"step_in_epoch": step_in_epoch, "history": rec.history, "best": rec.best,
                                 "running": rec.running, "task": self.task.state(), "world_size": self.proc.world,
-                                "best_epoch": rec.best_epoch, "resumes": self.resumes,
+                                "best_epoch": rec.best_epoch, "resumes": self.resumes, "inputs": self.inputs,
                                 # a mid-epoch checkpoint carries the epoch's time so far
                                 "epoch_seconds": (time.perf_counter() - self.epoch_t0) if step_in_epoch else 0.0})
 

@@ -75,6 +75,7 @@ class _Loaded:
 
     def __init__(self, checkpoint: str | os.PathLike, device: str, num_points: int | None):
         run = load_run(checkpoint, device)
+        self.loaded_run = run
         self.rc, self.model, self.device, self.task = run.rc, run.model, run.device, run.task
         self.num_frames = int(self.rc.num_frames)
         self.channels = _in_channels(self.model)
@@ -133,7 +134,8 @@ def _rigid_backward_flow(newer: np.ndarray, older: np.ndarray) -> np.ndarray:
 def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.PathLike, *, num_points: int | None = None,
             device: str = "auto", seed: int = 0, backward_flow: list[str] | None = None,
             flow_checkpoint: str | os.PathLike | None = None, layout: str | None = None,
-            icp_backward_flow: bool = False) -> dict[str, Any]:
+            icp_backward_flow: bool = False, tiling: str = "auto", ignore_extent: bool = False,
+            names: dict[str, str] | None = None) -> dict[str, Any]:
     """Run ``checkpoint`` on the frames in ``inputs`` and write its predictions to ``output``.
 
     A model with ``in_channels = C > 0`` reads C feature channels per point from the frames
@@ -146,7 +148,13 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     ``backward_flow_<t>``), as the paper does for Synthia, or ``icp_backward_flow``: each
     frame's rigid motion onto the frame before, found by ICP on its valid points (also
     written); a checkpoint trained on ICP's flows (``data.backward_flow: icp``) estimates
-    them so when given none. ``layout``: the columns of raw ``.bin`` inputs (:mod:`meteornet.data.formats.bin_layouts`)."""
+    them so when given none. ``layout``: the columns of raw ``.bin`` inputs (:mod:`meteornet.data.formats.bin_layouts`).
+
+    The frames are compared with what the network was trained on (:mod:`meteornet.engine.extent`):
+    frames spanning far more than the training frames run in tiles of the trained extent
+    (``tiling`` ``auto``, the default; ``on``: always; ``off``: never, and such frames are refused),
+    frames far smaller are refused; ``ignore_extent`` runs them whole all the same. The output
+    says how (``extent_note``, ``tiles``). ``names``: the option names the messages give."""
     from pathlib import Path
 
     from ..data.formats.point_files import read_vectors, write_ply
@@ -213,29 +221,49 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     frames_main = [f[v, :3 + main.channels] for f, v in zip(frames, valid)]
     if bflow is not None:
         bflow = [b[v] for b, v in zip(bflow, valid)]
-    out, pts = main.run(frames_main, rng, bflow)
+    from .extent import PYTHON_NAMES, plan, recorded_inputs, run_tiles
+
+    how = plan(frames_main, recorded_inputs(main.loaded_run), main.task.name, tiling=tiling, ignore_extent=ignore_extent,
+               what=str(checkpoint), names=names or PYTHON_NAMES)
+    if how.note:
+        result["extent_note"] = np.array(how.note)
+    if how.side is not None:
+        ref = T - 1 if main.task.name == "seg" else (main.model.reference_index(T) if hasattr(main.model, "reference_index")
+                                                     else T - 2)
+        tiled = run_tiles(main, frames_main, how.side, rng, reference=ref, backward_flow=bflow)
+        result.update(tiles=np.asarray(tiled["tiles"]), tiles_skipped=np.asarray(tiled["tiles_skipped"]),
+                      tile_side_m=np.asarray(how.side))
+        out = pts = None
+    else:
+        out, pts = main.run(frames_main, rng, bflow)
     n = main.num_points
     if main.task.name == "cls":
         prob = out.softmax(-1)[0]
         result.update(probabilities=prob.cpu().numpy(), label=np.asarray(int(prob.argmax())))
     elif main.task.name == "seg":
-        prob = out.softmax(-1)[0]  # (T, n, K)
+        prob = None if out is None else out.softmax(-1)[0]  # (T, n, K)
         for t, (f, v) in enumerate(zip(frames, valid)):
-            q = torch.from_numpy(np.ascontiguousarray(f[v, :3])).float().unsqueeze(0).to(main.device)
-            nn1 = ops.knn(q, pts[:, t], 1).idx[0, :, 0]
             labels = np.full(len(f), -1, dtype=np.int64)
-            labels[v] = prob[t].argmax(-1)[nn1].cpu().numpy()
+            if out is None:
+                labels[v] = tiled["labels"][t]
+            else:
+                q = torch.from_numpy(np.ascontiguousarray(f[v, :3])).float().unsqueeze(0).to(main.device)
+                nn1 = ops.knn(q, pts[:, t], 1).idx[0, :, 0]
+                labels[v] = prob[t].argmax(-1)[nn1].cpu().numpy()
             result[f"labels_{t}"] = labels
             result[f"points_{t}"] = np.ascontiguousarray(f[:, :3])
         result["labels"] = result[f"labels_{T - 1}"]
     else:
         ref = main.model.reference_index(T) if hasattr(main.model, "reference_index") else T - 2
         v = valid[ref]
-        q = torch.from_numpy(np.ascontiguousarray(frames[ref][v, :3])).float().unsqueeze(0).to(main.device)
-        with torch.no_grad():
-            flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
         full = np.full((len(frames[ref]), 3), np.nan, dtype=np.float32)
-        full[v] = flow.cpu().numpy()
+        if out is None:
+            full[v] = tiled["flow"]
+        else:
+            q = torch.from_numpy(np.ascontiguousarray(frames[ref][v, :3])).float().unsqueeze(0).to(main.device)
+            with torch.no_grad():
+                flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
+            full[v] = flow.cpu().numpy()
         result.update(flow=full, points=np.ascontiguousarray(frames[ref][:, :3]))
     names = class_names(main.rc.data.name) if main.task.name != "flow" else None
     if names is not None:

@@ -190,6 +190,7 @@ def _resume(loop: Loop, state: dict, changes: dict) -> tuple[Record, tuple[int, 
     load_weights(loop.model, state, folder.last)
     ex = state["extra"]
     loop.resumes = list(ex.get("resumes", []))
+    loop.inputs = ex.get("inputs")
     if changes:
         loop.resumes.append({"epoch": state["epoch"], "step": state["step"],
                              "changes": {k: [plain(a), plain(b)] for k, (a, b) in changes.items()}})
@@ -216,6 +217,9 @@ def _start(loop: Loop, train_raw: Any) -> tuple[Record, tuple[int, int, float]]:
         load_checkpoint(t.init_from, model=loop.model, map_location=proc.device)  # weights only; shapes must fit
         print_rank(proc.rank, f"initialised from {t.init_from}")
     loop.task.setup(loop.model, train_raw, loop.rc)
+    from .extent import training_inputs
+
+    loop.inputs = training_inputs(train_raw)  # what predict compares a user's frames with
     torch.manual_seed(int(loop.rc.seed) + proc.rank)  # dropout etc. differ per process; the weights are broadcast by DDP
     return Record(), (0, 0, 0.0)
 

@@ -48,7 +48,8 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                    topic: str | None = None, num_points: int | None = None, device: str = "auto", seed: int = 0,
                    limit: int | None = None, layout: str | None = None, metadata: str | os.PathLike | None = None,
                    keep_invalid: bool = False, normalize_intensity: bool = False,
-                   icp_backward_flow: bool = False) -> dict[str, Any]:
+                   icp_backward_flow: bool = False, tiling: str = "auto", ignore_extent: bool = False,
+                   names: dict[str, str] | None = None) -> dict[str, Any]:
     """Push the frames of a recording (:func:`meteornet.sources.open_source`: a folder of frames,
     a ROS bag, an MCAP, OSF or pcap file, an Argoverse 2 log) one by one through
     :class:`meteornet.stream.Stream` and write, for every full window, the output at *every*
@@ -63,7 +64,8 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     estimated by ICP (a sensor gives none): if trained so (``data.backward_flow: icp``) or with
     ``icp_backward_flow``. ``layout`` / ``metadata`` / ``keep_invalid`` / ``normalize_intensity``: see
     :func:`meteornet.sources.open_source`. ``output`` None: nothing written; the arrays are in
-    the returned ``result``."""
+    the returned ``result``. ``tiling`` / ``ignore_extent`` / ``names``: as :func:`meteornet.engine.predict.predict`,
+    decided on the first frame; in tiles every window runs whole again (no per-frame reuse)."""
     from ..data.registry import class_names
     from ..sources import open_source
     from . import Stream
@@ -82,9 +84,16 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                       normalize_intensity=normalize_intensity)
     stream = Stream(main.model, device=main.device, num_points=main.num_points, seed=seed,  # resamples each frame once
                     backward_flow="icp" if icp else "given")
+    from ..engine.extent import PYTHON_NAMES, plan, recorded_inputs, run_tiles
+    from ..engine.predict import _rigid_backward_flow
+
     result: dict[str, np.ndarray] = {}
-    frames, stamps = [], []
+    frames, stamps, notes = [], [], []
     recent: deque = deque(maxlen=main.num_frames)  # (index, all points) of the window's frames
+    tiled: deque = deque(maxlen=main.num_frames)  # in tiles: (points + features, backward flow) of the window
+    how, rng = None, np.random.Generator(np.random.PCG64(seed))
+    T = main.num_frames
+    ref = (main.model.reference_index(T) if hasattr(main.model, "reference_index") else T - 2)
     for fr in _quietly(src, limit):
         if len(fr.points) == 0:
             raise ValueError(f"{source}: frame {fr.index} (timestamp {fr.timestamp}) holds no valid points")
@@ -95,11 +104,36 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
             if fr.intensity is None:
                 raise ValueError(f"{checkpoint} takes 1 feature channel (intensity); frame {fr.index} of {source} has none")
             feats = fr.intensity[:, None]
+        if how is None:
+            how = plan([fr.points], recorded_inputs(main.loaded_run), main.task.name, tiling=tiling,
+                       ignore_extent=ignore_extent, what=str(checkpoint), names=names or PYTHON_NAMES)
+            if how.note:
+                notes.append(how.note)
         recent.append((fr.index, fr.points))
+        i = fr.index
+        if how.side is not None:  # tiles of the trained extent, each window whole
+            pf = fr.points if feats is None else np.concatenate([fr.points, feats], 1)
+            bf = (_rigid_backward_flow(fr.points, tiled[-1][0][:, :3]) if icp and tiled else
+                  np.zeros((len(fr.points), 3), np.float32)) if main.chained else None
+            tiled.append((pf.astype(np.float32), bf))
+            if len(tiled) < T:
+                continue
+            got = run_tiles(main, [a for a, _ in tiled], how.side, rng, reference=ref,
+                            backward_flow=[b for _, b in tiled] if main.chained else None)
+            k = len(recent) - 1 if main.task.name == "seg" else ref
+            idx, pts = recent[k]
+            if main.task.name == "seg":
+                result[f"labels_{i}"] = got["labels"][k]
+            else:
+                result[f"flow_{i}"], result[f"reference_{i}"] = got["flow"], np.asarray(idx)
+            result[f"points_{i}"] = np.ascontiguousarray(pts)
+            result[f"tiles_{i}"] = np.asarray([got["tiles"], got["tiles_skipped"]])
+            frames.append(i)
+            stamps.append(fr.timestamp)
+            continue
         out = stream.push(fr.points, features=feats, timestamp=fr.timestamp)
         if out is None:
             continue
-        i = fr.index
         if out.labels is not None or out.reference is not None:
             k = len(recent) - 1 if out.labels is not None else out.reference
             idx, pts = recent[k]
@@ -115,7 +149,9 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     if not frames:
         raise ValueError(f"{source}: fewer frames than the {main.num_frames} of one window")
     result["frames"] = np.array(frames)
-    notes = [n for n in (src.note(),) if n]  # the invalid points, said once
+    if how is not None and how.side is not None:
+        result["tile_side_m"] = np.asarray(how.side)
+    notes += [n for n in (src.note(),) if n]  # the invalid points, said once
     if any(t is None for t in stamps):  # e.g. a folder of frames without times.txt
         result["timestamps"] = np.array(frames, dtype=np.float64)
         result["time_source"] = np.array("frame_index")
@@ -129,5 +165,6 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
         result["class_names"] = np.array(names)
     if output is not None:
         atomic_savez(output, **result)
-    return {"windows": len(frames), "output": None if output is None else str(output), "rule": stream.rule,
+    rule = stream.rule if how is None or how.side is None else f"none: every window in tiles of {how.side:.3g} m"
+    return {"windows": len(frames), "output": None if output is None else str(output), "rule": rule,
             "notes": notes, "result": result}
