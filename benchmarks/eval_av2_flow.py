@@ -10,12 +10,12 @@ blind to movers); and the checkpoint's network (without ``--checkpoint``: FlowNe
 ``flow-synthetic-quick``, about 12 minutes on 2 cores, written to ``runs/av2-fn3d``).
 
 The network was trained on 6 x 6 m generated scenes of 512 points per frame, so it is run as it
-was trained: the evaluated region (50 m around the car in x and y) is cut into 6 x 6 m tiles, each
-tile's points of both sweeps (the second sweep's within a margin of 1 m, centred on the tile) are
-resampled to the network's points per frame, and its flow at those points is carried to every
-point of the tile by inverse-distance weighting of the 3 nearest. Tiles with fewer than 16 points
-in either sweep get zero flow (counted). One pair, one sensor, one city: a first real number, not
-a benchmark.
+was trained, as ``meteornet eval --labelled`` runs it (:mod:`meteornet.engine.extent`): the sweep
+is cut into tiles of the trained extent, each tile's points of both sweeps (the second sweep's
+within a sixth of a tile around it, centred on the tile) are resampled to the network's points per
+frame, and its flow at those points is carried to every point of the tile by inverse-distance
+weighting of the 3 nearest. Tiles with fewer than 16 points in either sweep get zero flow
+(counted). One pair, one sensor, one city: a first real number, not a benchmark.
 """
 
 from __future__ import annotations
@@ -30,38 +30,19 @@ import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-TILE, MARGIN, MIN_POINTS = 6.0, 1.0, 16
 
 
-def network_flow(model, pair, num_points: int, seed: int = 0) -> tuple[np.ndarray, int, int]:
-    """The network's flow of every point of sweep 0 (tiles, see the module doc); also the
-    number of tiles run and of tiles given zero flow."""
-    from meteornet import ops
-    from meteornet.data.real.argoverse2_flow import EVAL_RANGE
+def network_flow(checkpoint, pair, seed: int = 0) -> tuple[np.ndarray, int, int, float]:
+    """The network's flow of every point of sweep 0, as ``meteornet eval --labelled`` runs it
+    (:func:`meteornet.engine.real_eval.network_flow`: tiles of the trained extent); also the tiles
+    run, the tiles given zero flow, and the tile side."""
+    from meteornet.engine.predict import _Loaded
+    from meteornet.engine.real_eval import network_flow as run
 
-    rng = np.random.default_rng(seed)
-    p1, p2 = pair.points1.astype(np.float32), pair.points2.astype(np.float32)
-    flow = np.zeros_like(p1)
-    edges = np.arange(-EVAL_RANGE, EVAL_RANGE + 1e-6, TILE)
-    run = empty = 0
-    for x0 in edges[:-1]:
-        for y0 in edges[:-1]:
-            c = np.array([x0 + TILE / 2, y0 + TILE / 2, 0.0], np.float32)
-            in1 = np.all(np.abs(p1[:, :2] - c[:2]) <= TILE / 2, axis=1)
-            in2 = np.all(np.abs(p2[:, :2] - c[:2]) <= TILE / 2 + MARGIN, axis=1)
-            if in1.sum() < MIN_POINTS or in2.sum() < MIN_POINTS:
-                empty += int(in1.any())
-                continue
-            a, b = p1[in1] - c, p2[in2] - c
-            ia = rng.choice(len(a), num_points, replace=len(a) < num_points)
-            ib = rng.choice(len(b), num_points, replace=len(b) < num_points)
-            pts = torch.from_numpy(np.stack([a[ia], b[ib]]))[None]
-            with torch.no_grad():
-                f = model(pts)  # (1, n, 3): the flow of the first frame's sampled points
-                full = ops.idw_interpolate(torch.from_numpy(a)[None], pts[:, 0], f, k=3)[0]
-            flow[in1] = full.numpy()
-            run += 1
-    return flow, run, empty
+    loaded = _Loaded(checkpoint, "cpu", None)
+    flow, info = run(loaded, pair.points1, pair.points2, np.random.default_rng(seed))
+    side = float(info["note"].split("tiles of ")[1].split(" x")[0]) if info["tiles"] else float("nan")
+    return flow, info["tiles"], info["tiles_skipped"], side
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,10 +63,9 @@ def main(argv: list[str] | None = None) -> int:
                             "model.name=flownet3d", "num_frames=2", "--out", str(run)], check=True)
     pair = read_av2_flow_pair(args.log)
     loaded = load_run(ckpt)
-    model = loaded.model.float().eval()
     n = int(loaded.rc.data.params.get("num_points", 512))
     t0 = time.perf_counter()
-    net, tiles, empty = network_flow(model, pair, n)
+    net, tiles, empty, side = network_flow(ckpt, pair)
     seconds = time.perf_counter() - t0
     rows = [("zero flow", av2_flow_metrics(np.zeros_like(pair.flow), pair)),
             ("ego motion only (exact, from the log)", av2_flow_metrics(pair.ego_flow(), pair)),
@@ -101,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {name} | {r['epe3d']:.4f} | {100 * r['acc_strict']:.1f} % | {100 * r['acc_relax']:.1f} % | "
                      f"{r['epe_foreground_dynamic']:.4f} | {r['epe_foreground_static']:.4f} | "
                      f"{r['epe_background_static']:.4f} | {r['epe_three_way']:.4f} |")
-    lines += ["", f"The network ran on {tiles} tiles of {TILE:g} x {TILE:g} m ({n} points per frame each; "
-              f"{empty} tiles with fewer than {MIN_POINTS} points got zero flow) in {seconds:.1f} s."]
+    lines += ["", f"The network ran on {tiles} tiles of {side:.3g} x {side:.3g} m ({n} points per frame each; "
+              f"{empty} tiles with fewer than 16 points got zero flow) in {seconds:.1f} s."]
     text = "\n".join(lines)
     print(text)
     if args.out:

@@ -68,7 +68,7 @@ def test_predict_segmentation_labels_every_point(tmp_path):
     out = _train(tmp_path, "seg")
     seq = np.random.default_rng(1).uniform(-8, 8, (3, 100, 3)).astype(np.float32)
     np.savez(tmp_path / "seq.npz", points=seq)
-    assert main(["predict", "--checkpoint", str(out / "last.pt"), "--input", str(tmp_path / "seq.npz"),
+    assert main(["predict", "--checkpoint", str(out / "last.pt"), "--sequence", "--input", str(tmp_path / "seq.npz"),
                  "--output", str(tmp_path / "labels.npz")]) == 0
     with np.load(tmp_path / "labels.npz") as z:
         assert z["labels"].shape == (100,) and z["labels_0"].shape == (100,) and z["labels"].max() < 8

@@ -196,3 +196,23 @@ def test_ctrl_c_in_data_prepare_keeps_what_is_complete(tmp_path):
     r = subprocess.run(args, capture_output=True, text=True, cwd=REPO, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[0].endswith(", 0 failed") and "skipped" in r.stdout
+
+
+def test_an_ouster_recording_without_ouster_sdk_is_one_line_naming_the_extra(tmp_path, ckpt):
+    """ouster-sdk lives in an environment of its own (it pins rosbags 0.9): here it is absent, and
+    every verb that reads an .osf / .pcap says so in one line, naming the extra and why apart."""
+    try:
+        import ouster.sdk  # noqa: F401
+        pytest.skip("ouster-sdk is installed here")
+    except ImportError:
+        pass
+    path, _ = ckpt
+    real = REPO / "tests" / "data" / "real"
+    for rec in (real / "ouster_os0_10scans" / "osf_fw_3.2_10scans.osf",
+                real / "ouster_os1_128_pcap" / "OS-1-128_v2.3.0_1024x10_lb_n3_first_scan.pcap"):
+        for args in (("predict", "--stream", "--checkpoint", path, "--input", rec, "--output", tmp_path / "o.npz"),
+                     ("show", "--input", rec, "--output", tmp_path / "o.png")):
+            msg = one_line(cli(*args))
+            assert msg.startswith(f"meteornet {args[0]}: error: reading Ouster OSF / pcap files needs ouster-sdk: "
+                                  "pip install 'meteornet[ouster]' (in an environment of its own"), msg
+    assert not (tmp_path / "o.npz").exists() and not (tmp_path / "o.png").exists()

@@ -48,7 +48,7 @@ def test_predict_options_are_checked(tmp_path, ckpt, capsys):
     assert "is a folder" in _err(capsys)
     assert main(["predict", "--checkpoint", str(path), "--input", str(tmp_path), frames[0], "--output",
                  str(tmp_path / "p.npz")]) == 1
-    assert f"--input {tmp_path} is a folder; expected a file" in _err(capsys)
+    assert f"--input {tmp_path} is a folder: predict reads one point file per frame" in _err(capsys)
     assert main([*base, "--output", str(tmp_path / "p.npz")]) == 0  # and the good call works
 
 

@@ -265,7 +265,7 @@ def test_predict_stream_labels_every_point_of_every_ouster_frame(tmp_path, seg_c
     assert "8 windows" in capsys.readouterr().out  # 10 scans, windows of 3
     frames = _ouster_frames()
     with np.load(out) as z:
-        assert list(z["frames"]) == list(range(2, 10)) and str(z["time_source"]) == "recording"
+        assert list(z["frames"]) == list(range(2, 10)) and str(z["time_source"]) == str(OUSTER / "times.txt")
         assert list(z["class_names"]) == list(class_names("synthetic_seg"))
         for i in range(2, 10):  # every point of the scan, not the 300 the network saw
             np.testing.assert_array_equal(z[f"points_{i}"], frames[i].points)

@@ -113,3 +113,58 @@ def test_clouds_side_by_side_and_the_show_command_without_a_checkpoint(tmp_path,
     assert main(["show", "--input", str(tmp_path / "one"), "--extent", "0", "--output", str(tmp_path / "t.png")]) == 1
     assert "--extent must be > 0 metres, got 0.0" in capsys.readouterr().err
     assert not (tmp_path / "t.png").exists() and not (tmp_path / "t.gif").exists()
+
+
+def test_the_view_is_robust_to_a_stray_return_and_takes_an_extent():
+    from meteornet.show import view_limits
+
+    g = np.random.default_rng(0)
+    p = g.uniform(-10, 10, (5000, 3))
+    p[0] = (150, 110, 0)  # one outlier
+    (x0, x1), (y0, y1), _ = view_limits(p)
+    assert -11 < x0 < -9 and 9 < x1 < 11 and -11 < y0 < -9 and 9 < y1 < 11
+    (x0, x1), (y0, y1), _ = view_limits(p, extent=30)
+    assert x0 == pytest.approx(-30 - 0.03 * 60, abs=1) and y1 == pytest.approx(31.8, abs=1)
+
+
+def test_flow_panels_show_truth_prediction_and_error_with_one_scale(tmp_path):
+    """Where a frame has true flow: three panels, truth | prediction | error (prediction - truth),
+    one arrow scale and colour range for all (the 95th-percentile magnitude at 4 % of the view)."""
+    from PIL import Image
+
+    from meteornet.show import ARROW_SHARE, _flow_scale, _panels
+
+    g = np.random.default_rng(1)
+    p = g.uniform(0, 100, (3000, 3))
+    true = np.tile([0.1, 0.0, 0.0], (3000, 1))
+    pred = true + g.normal(0, 0.02, (3000, 3))
+    f = {"points": p, "flow": pred, "true_flow": true}
+    names = [n for n, _, _ in _panels(f)]
+    assert names == ["true flow", "predicted flow", "error"]
+    np.testing.assert_allclose(_panels(f)[2][1], pred - true)
+    limits = [(0, 100), (0, 100), (0, 1)]
+    scale, top = _flow_scale(_panels(f), limits)
+    assert top == pytest.approx(np.percentile(np.linalg.norm(np.concatenate([true, pred, pred - true])[:, :2], axis=1), 95))
+    assert top / scale == pytest.approx(ARROW_SHARE * 100)  # the top arrow drawn 4 m long on a 100 m view
+    path = write_picture([f], tmp_path / "f.png", size=(1200, 400))
+    assert np.asarray(Image.open(path)).shape[:2] == (400, 1200)
+
+
+def test_show_takes_the_reader_options_and_names_them(tmp_path, capsys):
+    """Every verb that reads recordings takes the same reader options; without --input they are
+    refused by name; --extent draws with a checkpoint too."""
+    from meteornet.cli import main
+
+    real = __import__("pathlib").Path(__file__).resolve().parent / "data" / "real"
+    frames = real / "ouster_os0_10scans" / "velodyne"
+    assert main(["show", "--input", str(frames), "--output", str(tmp_path / "a.png"), "--keep-invalid",
+                 "--bin-fields", "kitti", "--extent", "20"]) == 0
+    capsys.readouterr()
+    assert main(["show", "--input", str(frames), "--output", str(tmp_path / "b.png"), "--topic", "/points"]) == 1
+    assert "--topic applies to bags and MCAP files" in capsys.readouterr().err
+    assert main(["show", "--checkpoint", str(tmp_path / "none.pt"), "--output", str(tmp_path / "c.png"),
+                 "--keep-invalid"]) == 1
+    assert "--keep-invalid applies with --input (a recording)" in capsys.readouterr().err
+    assert main(["show", "--checkpoint", str(tmp_path / "none.pt"), "--output", str(tmp_path / "c.png"),
+                 "--extent", "-3"]) == 1
+    assert "--extent must be > 0 metres, got -3.0" in capsys.readouterr().err

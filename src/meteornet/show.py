@@ -93,36 +93,67 @@ def _panels(f: dict) -> list[tuple[str, np.ndarray | None, str]]:
     if f.get("labels") is not None and f.get("truth") is not None:
         return [("prediction", f["labels"], "labels"), ("truth", f["truth"], "labels")]
     if f.get("flow") is not None and f.get("true_flow") is not None:
-        return [("predicted flow", f["flow"], "flow"), ("true flow", f["true_flow"], "flow")]
+        err = np.asarray(f["flow"], dtype=np.float64) - np.asarray(f["true_flow"], dtype=np.float64)
+        return [("true flow", f["true_flow"], "flow"), ("predicted flow", f["flow"], "flow"), ("error", err, "flow")]
     for k, kind in (("labels", "labels"), ("truth", "labels"), ("flow", "flow"), ("true_flow", "flow")):
         if f.get(k) is not None:
             return [(k.replace("_", " "), f[k], kind)]
     return [("points", None, "points")]
 
 
+#: arrows drawn per flow panel (every k-th point), and the length of the 95th-percentile arrow as a
+#: share of the view's width: a 0.1 m flow over a 100 m street must show
+ARROWS, ARROW_SHARE = 600, 0.04
+
+
+def _flow_scale(panels, limits) -> tuple[float, float]:
+    """One arrow scale and colour range for every flow panel of a frame: (metres of flow per metre
+    drawn, the magnitude at the top of the colour map)."""
+    mags = np.concatenate([np.linalg.norm(np.nan_to_num(np.asarray(v, dtype=np.float64)[:, :2]), axis=1)
+                           for _, v, k in panels if k == "flow"])
+    top = float(np.percentile(mags, 95)) if mags.size else 0.0
+    top = top if top > 0 else 1.0
+    width = max(limits[0][1] - limits[0][0], limits[1][1] - limits[1][0])
+    return top / (ARROW_SHARE * width), top
+
+
 def _draw(fig, f: dict, view: str, limits, classes, title: str | None) -> None:
     panels = _panels(f)
     p = np.asarray(f["points"])
+    scale, top = _flow_scale(panels, limits) if any(k == "flow" for _, _, k in panels) else (1.0, 1.0)
     for j, (name, value, kind) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), j + 1, projection="3d" if view == "perspective" else None)
-        if kind == "labels":
-            col = class_colours(value) / 255.0
-        else:
-            col = np.tile(NEUTRAL / 255.0, (len(p), 1))
+        col = class_colours(value) / 255.0 if kind == "labels" else np.tile(NEUTRAL / 255.0, (len(p), 1))
+        step = max(1, len(p) // ARROWS)
+        v = np.nan_to_num(np.asarray(value, dtype=np.float64)) if kind == "flow" else None
         if view == "perspective":
             ax.scatter(p[:, 0], p[:, 1], p[:, 2], c=col, s=1.5, depthshade=False, linewidths=0)
             ax.set_xlim(limits[0]), ax.set_ylim(limits[1]), ax.set_zlim(limits[2])
+            ax.set_zlabel("z (m)", fontsize=7)
             ax.view_init(elev=28, azim=-60)
+            if kind == "flow":
+                q, w = p[::step], v[::step] / scale
+                mag = np.linalg.norm(v[::step], axis=1)
+                import matplotlib
+
+                colours = matplotlib.colormaps["viridis"](np.clip(mag / top, 0, 1))
+                ax.quiver(q[:, 0], q[:, 1], q[:, 2], w[:, 0], w[:, 1], w[:, 2], colors=colours, linewidths=0.6,
+                          arrow_length_ratio=0.3)
         else:
             ax.scatter(p[:, 0], p[:, 1], c=col, s=1.5, linewidths=0)
             ax.set_xlim(limits[0]), ax.set_ylim(limits[1])
             ax.set_aspect("equal")
             if kind == "flow":
-                v = np.asarray(value)
-                step = max(1, len(p) // 400)
-                ax.quiver(p[::step, 0], p[::step, 1], v[::step, 0], v[::step, 1], angles="xy", scale_units="xy", scale=1,
-                          width=0.003, color=(0.84, 0.15, 0.16))
-        ax.set_title(name, fontsize=9)
+                mag = np.linalg.norm(v[::step], axis=1)
+                arrows = ax.quiver(p[::step, 0], p[::step, 1], v[::step, 0], v[::step, 1], mag, angles="xy",
+                                   scale_units="xy", scale=scale, width=0.004, cmap="viridis", clim=(0, top))
+                if j == len(panels) - 1:
+                    bar = fig.colorbar(arrows, ax=ax, fraction=0.046, pad=0.02)
+                    bar.set_label("|flow| (m per frame)", fontsize=7)
+                    bar.ax.tick_params(labelsize=6)
+        ax.set_xlabel("x (m)", fontsize=7), ax.set_ylabel("y (m)", fontsize=7)
+        unit = " (m per frame)" if kind == "flow" else " (class)" if kind == "labels" else ""
+        ax.set_title(name + unit, fontsize=9)
         ax.tick_params(labelsize=6)
     if classes is not None and any(k == "labels" for _, _, k in panels):
         import matplotlib.patches as mpatches
@@ -135,9 +166,22 @@ def _draw(fig, f: dict, view: str, limits, classes, title: str | None) -> None:
         fig.suptitle(title, fontsize=10)
 
 
+def view_limits(points: np.ndarray, extent: float | None = None) -> list[tuple[float, float]]:
+    """The drawn box: ``extent`` metres around the sensor in x and y, else the 0.5th to 99.5th
+    percentile of the points on each axis (a stray return 150 m away does not shrink the scene to
+    a corner), padded by 3 %."""
+    lo, hi = np.percentile(np.asarray(points, dtype=np.float64), [0.5, 99.5], axis=0)
+    if extent is not None:
+        lo[:2], hi[:2] = -extent, extent
+    pad = 0.03 * float((hi - lo).max())
+    return [(float(lo[k] - pad), float(hi[k] + pad)) for k in range(3)]
+
+
 def write_picture(frames: list[dict], path: str | os.PathLike, *, view: str = "bev", classes: list[str] | None = None,
-                  size: tuple[int, int] = (960, 480), fps: float = 3.0, title: str | None = None) -> Path:
-    """``.png``: the last frame; ``.gif``: every frame. ``size`` in pixels."""
+                  size: tuple[int, int] = (960, 480), fps: float = 3.0, title: str | None = None,
+                  extent: float | None = None) -> Path:
+    """``.png``: the last frame; ``.gif``: every frame. ``size`` in pixels; ``extent``: the metres
+    around the sensor drawn in x and y (default: :func:`view_limits` of the points)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -151,10 +195,9 @@ def write_picture(frames: list[dict], path: str | os.PathLike, *, view: str = "b
     suffix = path.suffix.lower()
     if suffix not in (".png", ".gif"):
         raise ValueError(f"{path}: a picture is a .png (one frame) or a .gif (every frame), got {suffix or 'no suffix'}")
-    allp = np.concatenate([np.asarray(f["points"]) for f in frames])
-    lo, hi = allp.min(0), allp.max(0)
-    pad = 0.03 * (hi - lo).max()
-    limits = [(lo[k] - pad, hi[k] + pad) for k in range(3)]
+    if extent is not None and not extent > 0:
+        raise ValueError(f"extent must be > 0 metres, got {extent}")
+    limits = view_limits(np.concatenate([np.asarray(f["points"]) for f in frames]), extent)
     images = []
     for i, f in enumerate(frames if suffix == ".gif" else frames[-1:]):
         fig = plt.figure(figsize=(size[0] / 100, size[1] / 100), dpi=100)

@@ -17,7 +17,9 @@ def test_numpy_and_text_formats(tmp_path):
     np.testing.assert_allclose(read_points(tmp_path / "d.csv"), PTS, rtol=1e-6)
     seq = np.stack([PTS, PTS + 1])
     np.save(tmp_path / "s.npy", seq)
-    assert read_points(tmp_path / "s.npy").shape == (2, 37, 3)
+    assert read_points(tmp_path / "s.npy", sequence=True).shape == (2, 37, 3)
+    # without sequence a 3-D array is one organised frame (H, W, C), rows in order
+    np.testing.assert_array_equal(read_points(tmp_path / "s.npy"), seq.reshape(-1, 3))
 
 
 def test_ply_pcd_las(tmp_path):

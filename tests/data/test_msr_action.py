@@ -179,3 +179,29 @@ def test_check_accepts_the_original_codes_pickled_files(tmp_path, capsys):
     assert "--allow-pickle applies to msr_action only" in capsys.readouterr().err
     ds = MSRAction3D(tmp_path, "train", num_frames=2, num_points=16, allow_pickle=True)
     assert len(ds) == 40 and ds[0]["points"].shape == (2, 16, 3)
+
+
+def test_a_video_as_16_bit_pngs_prepares_as_its_bin(tmp_path, capsys):
+    """Some mirrors give each video as a folder of 16-bit PNG depth maps: the same points as the
+    .bin of the same depth; an 8-bit PNG (a picture of the depth) is refused by name."""
+    Image = pytest.importorskip("PIL.Image")
+    rng = np.random.default_rng(3)
+    depth = (rng.integers(1500, 3000, (3, 6, 8)) * (rng.uniform(size=(3, 6, 8)) < 0.6)).astype(np.uint16)
+    (tmp_path / "bin").mkdir()
+    write_bin(tmp_path / "bin" / "a05_s02_e01_sdepth.bin", depth)
+    png = tmp_path / "png" / "a05_s02_e01_sdepth"
+    png.mkdir(parents=True)
+    for t, d in enumerate(depth):
+        Image.fromarray(d).save(png / f"depth_{t + 1:05d}.png")
+    assert Image.open(png / "depth_00001.png").mode.startswith("I;16")
+    a = prepare_msr_action(tmp_path / "bin", tmp_path / "out_bin", workers=1, progress=False)
+    b = prepare_msr_action(tmp_path / "png", tmp_path / "out_png", workers=1, progress=False)
+    assert len(a.written) == len(b.written) == 1
+    va = read_video(tmp_path / "out_bin" / "a05_s02_e01_sdepth.npz")
+    vb = read_video(tmp_path / "out_png" / "a05_s02_e01_sdepth.npz")
+    assert len(va) == len(vb) == 3 and all(np.array_equal(x, y) for x, y in zip(va, vb))
+    bad = tmp_path / "bad" / "a01_s01_e01"
+    bad.mkdir(parents=True)
+    Image.fromarray((depth[0] // 12).astype(np.uint8)).save(bad / "0001.png")
+    s = prepare_msr_action(tmp_path / "bad", tmp_path / "out_bad", workers=1, progress=False)
+    assert [n for n, _ in s.failed] == ["a01_s01_e01"] and "is a picture of the depth, not the depth" in s.failed[0][1]

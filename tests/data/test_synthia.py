@@ -175,7 +175,7 @@ def test_backward_flow_estimation_feeds_chained_grouping(tmp_path, capsys):
     assert main(["train", "--preset", "seg-synthetic-quick", "--out", str(seg), "num_frames=2", "model.npoints=[16,8,4,2]",
                  "data.params.num_points=32", "data.train_size=2", "data.val_size=1", "data.test_size=1",
                  "train.epochs=1", "train.batch_size=2", "log.progress=never", "log.tensorboard=false"]) == 0
-    from meteornet.engine.predict import backward_flow_synthia
+    from meteornet.engine.offline_flow import backward_flow_synthia
 
     with pytest.raises(ValueError, match="seg model on 2 frame.*needs a two-frame scene-flow model"):
         backward_flow_synthia(seg / "best.pt", out, tmp_path / "x")

@@ -113,3 +113,17 @@ def test_a_real_sweep_runs_in_tiles_through_the_cli(flow_ckpt, tmp_path, capsys)
     assert main(["predict", "--checkpoint", str(flow_ckpt), "--input", *files, "--output", str(tmp_path / "t.npz")]) == 0
     with np.load(tmp_path / "t.npz") as z:
         assert int(z["tiles"]) > 50 and z["flow"].shape == (24808, 3)
+
+
+def test_show_draws_a_real_sweep_in_tiles_beside_its_true_flow(flow_ckpt, tmp_path, capsys):
+    pytest.importorskip("pyarrow")
+    pytest.importorskip("matplotlib")
+    from meteornet.cli.run_commands import _true_flow
+    from meteornet.data.real.argoverse2_flow import read_av2_flow_pair
+    from meteornet.stream.predict import predict_stream
+
+    assert main(["show", "--checkpoint", str(flow_ckpt), "--input", str(AV2), "--output", str(tmp_path / "f.png")]) == 0
+    io = capsys.readouterr()
+    assert "meteornet show: note: the frames span 134 x 63.8 m" in io.err and "window 0" in io.out
+    res = predict_stream(flow_ckpt, AV2, None)["result"]
+    np.testing.assert_array_equal(_true_flow(str(AV2), res, 1), read_av2_flow_pair(AV2).flow)  # drawn beside it

@@ -27,12 +27,17 @@ def main(argv: list[str] | None = None) -> int:
         from ..utils import tune_malloc
 
         tune_malloc()
+    import warnings
+
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line(args.verb, shown)
     try:
         return _dispatch(args)
     except KeyboardInterrupt as stop:
         from ..engine.trainer import TrainingInterrupted
+        from ..stream.predict import StreamInterrupted
 
-        if isinstance(stop, TrainingInterrupted):  # last.pt saved
+        if isinstance(stop, (TrainingInterrupted, StreamInterrupted)):  # last.pt saved / the windows done written
             msg = str(stop)
         elif args.verb == "train":  # a second Ctrl-C: stopped at once
             msg = "stopped at once; the last checkpoint written before is kept (resume with --resume)"
@@ -40,6 +45,11 @@ def main(argv: list[str] | None = None) -> int:
             msg = INTERRUPTED.get(args.verb, "interrupted; nothing is half-written")
         print(f"meteornet {args.verb}: {msg}", file=sys.stderr)
         return 130
+    except ImportError as err:  # an optional dependency missing: the package's own messages name the extra
+        if "pip install" not in str(err):
+            raise
+        print(f"meteornet {args.verb}: error: {err}", file=sys.stderr)
+        return 1
     except (ValueError, FileNotFoundError, FileExistsError, RuntimeError, OSError) as err:
         from ..config import ConfigError
         from ..engine.run_lock import RunFolderBusy
@@ -54,12 +64,31 @@ def main(argv: list[str] | None = None) -> int:
             print(f"meteornet {args.verb}: error: {err}", file=sys.stderr)
             return 1
         raise
+    finally:
+        warnings.showwarning = shown
+
+
+def _one_line(verb: str, shown):
+    """``warnings.showwarning`` for a verb: the package's own warnings (a frame gap, a dataset's
+    missing frames) as one line ``meteornet VERB: warning: ...``, without Python's source line;
+    other libraries' as Python shows them."""
+    import os
+
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if os.path.abspath(str(filename)).startswith(here + os.sep):
+            print(f"meteornet {verb}: warning: {message}", file=sys.stderr if file is None else file)
+            return
+        shown(message, category, filename, lineno, file, line)
+
+    return show
 
 
 #: what Ctrl-C leaves behind, per verb (every output is written atomically at its end)
 INTERRUPTED = {
     "eval": "interrupted; nothing written",
-    "predict": "interrupted; no output written (outputs are written whole at the end)",
+    "predict": "interrupted; no output written (outputs are written whole at the end; --stream keeps the windows done)",
     "export": "interrupted; nothing written (the file is written whole at the end)",
     "show": "interrupted; nothing written",
     "data": "interrupted; every file written so far is complete, none half-written: run the same command again "

@@ -77,7 +77,7 @@ def data(args: argparse.Namespace) -> int:
               f"{s['files']} files to {args.out} in {dt:.1f} s ({s['frames'] / dt:.2f} frames/s)")
         return 0
     if args.action == "flow":
-        from ..engine.predict import backward_flow_synthia
+        from ..engine.offline_flow import backward_flow_synthia
 
         c = backward_flow_synthia(args.checkpoint, args.root, args.out, num_points=args.points, device=args.device)
         print(f"{c['written']} written, {c['skipped']} kept (already there), {c['first_frames']} first frames (zero flow)")

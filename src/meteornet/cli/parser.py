@@ -22,6 +22,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("overrides", nargs="*", help="dotted overrides, e.g. train.epochs=20 model.npoints=[512,128,32,8]")
     e = sub.add_parser("eval", help="evaluate a checkpoint on a split of its dataset")
     e.add_argument("--checkpoint", required=True, help="a checkpoint of a run (e.g. runs/NAME/best.pt)")
+    e.add_argument("--labelled", metavar="PATH", help="score on real labelled scans instead of the run's dataset: an "
+                   "Argoverse 2 log with flow_labels.feather (or a folder of them), KITTI LiDAR scene-flow pairs "
+                   "(*.npz with pc1, pc2, flow: the weakly supervised rigid scene-flow release), or SemanticKITTI "
+                   "sequences (velodyne/, labels/, poses.txt) for a segmentation network; see --format")
+    e.add_argument("--format", choices=("auto", "av2", "kitti-sf", "semantickitti"), default="auto",
+                   help="--labelled: the format of the scans (default: told from the files)")
+    e.add_argument("--tiling", choices=("auto", "on", "off"), default="auto",
+                   help="--labelled: scans far wider than the training frames run in tiles of the trained extent (auto)")
+    e.add_argument("--ignore-extent", action="store_true", help="--labelled: run scans whole whatever their extent")
     e.add_argument("--split", choices=["train", "val", "test"], help="the split to evaluate (default: the run's eval.split)")
     e.add_argument("--batch-size", type=int, help="samples per batch (default: the run's eval or training batch size)")
     e.add_argument("--data-root", help="a prepared real dataset folder, in place of the checkpoint's")
@@ -36,8 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt/.pcd/.ply/.las files, one per frame (or one sequence file); with --stream one recording")
     p.add_argument("--output", required=True, help="an .npz file for the predictions (with class names), or a .ply "
                    "(segmentation: the newest frame's points with a label property; scene flow: the reference frame's "
-                   "points with flow_x/y/z) for any point-cloud viewer")
+                   "points with flow_x/y/z) for any point-cloud viewer; with --stream a .npz (written at the end, or "
+                   "at Ctrl-C with the windows done) or a new folder that receives one file per window as it is done")
     p.add_argument("--num-points", type=int, help="points per frame fed to the model (default: as in training)")
+    p.add_argument("--sequence", action="store_true", help="--input is one .npy / .npz holding a whole sequence "
+                   "(T, N, 3+); without it a 3-D array is one organised frame (H, W, 3+), e.g. a range image's points")
     p.add_argument("--backward-flow", nargs="+", metavar="FILE",
                    help="chained-flow models: the backward scene flow (N, 3) of each frame after the oldest, oldest "
                         "first (.npy, or .npz with backward_flow); a scene-flow model needs none for its last frame")
@@ -56,16 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
                    "bag, an MCAP file, an Ouster .osf / .pcap, an Argoverse 2 log): push its frames one by one, an "
                    "output per window (.npz)")
-    p.add_argument("--topic", help="--stream from a bag / MCAP file: the sensor_msgs/PointCloud2 topic (default: the only one)")
-    p.add_argument("--bin-fields", choices=("kitti", "nuscenes", "lyft", "xyz"),
-                   help="the columns of raw .bin frames: kitti (x, y, z, reflectance: the default), nuscenes / lyft "
-                        "(x, y, z, intensity, ring), xyz; without it nuScenes' LIDAR_TOP/*.pcd.bin are read as nuscenes "
-                        "and a file whose values do not fit KITTI's is refused, naming the layouts that fit")
-    p.add_argument("--metadata", help="--stream from an Ouster .pcap: its sensor metadata json (default: the one beside it)")
-    p.add_argument("--keep-invalid", action="store_true", help="--stream: keep points with NaN / inf coordinates or at the "
-                   "origin (a sensor's 'no return'), which are otherwise dropped and counted")
-    p.add_argument("--normalize-intensity", action="store_true", help="--stream: intensity divided by the sensor's range "
-                   "(e.g. 255), to 0..1 as KITTI's reflectance")
+    add_reader_options(p, "--stream")
+    p.add_argument("--strict", action="store_true", help="--stream: stop at a frame that cannot be read or holds no "
+                   "valid point (default: skip it with a warning, the window starting again after it)")
+    p.add_argument("--frame-format", choices=("npz", "ply"), default="npz", help="--stream into a folder: one .npz per "
+                   "window (default), or a .ply of its points with the labels (and their class colours) or the flow")
     w = sub.add_parser("show", help="pictures of a run's predictions on its data (a Rerun recording .rrd, or PNG / GIF), "
                                     "or of recordings side by side")
     w.add_argument("--checkpoint", help="a checkpoint of a seg or flow run (e.g. runs/NAME/best.pt); without one, "
@@ -75,14 +82,15 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--input", action="append", help="draw a recording instead of the run's data (as predict --stream "
                    "--input: a folder of frames, a bag, an MCAP / OSF / pcap file, an AV2 log); --index / --count then "
                    "count its windows. Without --checkpoint: repeat it to draw several recordings side by side")
-    w.add_argument("--extent", type=float, help="without --checkpoint: draw the points within this many metres of the "
-                   "sensor in x and y (default: all)")
+    w.add_argument("--extent", type=float, help="draw the points within this many metres of the sensor in x and y "
+                   "(default: the 0.5th to 99.5th percentile of the points, so a stray return does not shrink the scene)")
     w.add_argument("--index", type=int, default=0, help="the first sample of the split")
     w.add_argument("--count", type=int, help="consecutive samples, one frame each (seg: the newest frame; flow: the "
                                              "reference frame); default 4, and 1 for a .png, which holds one")
     w.add_argument("--view", choices=("bev", "perspective"), default="bev",
                    help="bev: from above (default); perspective: a 3D view from 28 degrees above")
     w.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:N or auto")
+    add_reader_options(w, "--input")
     x = sub.add_parser("export", help="a checkpoint's network as a torch.export program (.pt2) or an ONNX file, "
                                       "sampling and grouping inside the graph")
     x.add_argument("checkpoint")
@@ -175,3 +183,20 @@ def parse(ap: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace:
         else:
             ap.error("unrecognized arguments: " + " ".join(extra))
     return args
+
+
+def add_reader_options(p: argparse.ArgumentParser, when: str) -> None:
+    """The options of the recording readers (:func:`meteornet.sources.open_source`), the same in
+    every verb that reads recordings; ``when``: the option they go with, for the help."""
+    p.add_argument("--topic", help=f"{when} from a bag / MCAP file: the sensor_msgs/PointCloud2 topic (default: the only one)")
+    p.add_argument("--bin-fields", choices=("kitti", "nuscenes", "lyft", "xyz"),
+                   help="the columns of raw .bin frames: kitti (x, y, z, reflectance: the default), nuscenes / lyft "
+                        "(x, y, z, intensity, ring), xyz; without it nuScenes' LIDAR_TOP/*.pcd.bin are read as nuscenes "
+                        "and a file whose values do not fit KITTI's is refused, naming the layouts that fit")
+    p.add_argument("--glob", metavar="PATTERN", help=f"{when} from a folder: the files that are frames, e.g. "
+                   "'points_*.npy' of an Open3D-ML folder that also holds labels_*.npy (default: every point file)")
+    p.add_argument("--metadata", help=f"{when} from an Ouster .pcap: its sensor metadata json (default: the one beside it)")
+    p.add_argument("--keep-invalid", action="store_true", help=f"{when}: keep points with NaN / inf coordinates or at "
+                   "the origin (a sensor's 'no return'), which are otherwise dropped and counted")
+    p.add_argument("--normalize-intensity", action="store_true", help=f"{when}: intensity divided by the sensor's range "
+                   "(e.g. 255), to 0..1 as KITTI's reflectance")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -52,6 +53,10 @@ def evaluate(args: argparse.Namespace) -> int:
     from ..utils.atomic import atomic_write_text
     from ..utils.paths import output_file
 
+    if args.labelled:
+        from .labelled import evaluate_labelled
+
+        return evaluate_labelled(args)
     if args.output:
         output_file(args.output, "--output", (".json",))  # refused before the evaluation, not after it
     if args.batch_size is not None and args.batch_size < 1:
@@ -100,14 +105,20 @@ def show(args: argparse.Namespace) -> int:
     from .. import show as pictures
     from ..utils.paths import need_file, output_file
 
+    if args.extent is not None and not args.extent > 0:
+        raise ValueError(f"--extent must be > 0 metres, got {args.extent}")
+    if not args.input:
+        for opt in ("topic", "bin_fields", "metadata", "keep_invalid", "normalize_intensity", "glob"):
+            if getattr(args, opt):
+                raise ValueError(f"--{opt.replace('_', '-')} applies with --input (a recording)")
     if args.checkpoint is None:
         return _show_recordings(args)
     if args.input and len(args.input) > 1:
         raise ValueError(f"--checkpoint draws one --input, got {len(args.input)}")
-    if args.extent is not None:
-        raise ValueError("--extent applies without --checkpoint (recordings side by side)")
     need_file(args.checkpoint, "--checkpoint")
     out = output_file(args.output, "--output", (".rrd", ".png", ".gif"))
+    if args.extent is not None and out.suffix.lower() == ".rrd":
+        raise ValueError("--extent applies to pictures (.png / .gif); a Rerun recording is drawn whole")
     png = out.suffix.lower() == ".png"
     count = args.count if args.count is not None else (1 if png else 4)
     if count < 1:
@@ -122,7 +133,7 @@ def show(args: argparse.Namespace) -> int:
     if out.suffix.lower() == ".rrd":
         pictures.write_rerun(frames, out, classes=classes)
     else:
-        pictures.write_picture(frames, out, view=args.view, classes=classes)
+        pictures.write_picture(frames, out, view=args.view, classes=classes, extent=args.extent)
     if args.input:
         which = f"window {args.index}" if count == 1 else f"windows {args.index} to {args.index + count - 1}"
         print(f"wrote {out} ({args.input[0]}: {which}, the network's output at every point of the frame)")
@@ -138,7 +149,7 @@ def _show_recordings(args: argparse.Namespace) -> int:
     import itertools
 
     from ..show import write_clouds
-    from ..sources import open_source
+    from ..sources import CLI_NAMES, open_source
     from ..utils.paths import output_file
 
     if not args.input:
@@ -146,13 +157,12 @@ def _show_recordings(args: argparse.Namespace) -> int:
     out = output_file(args.output, "--output", (".png",))
     if args.count not in (None, 1):
         raise ValueError("--count applies with --checkpoint; without one show draws one frame of each --input")
-    if args.extent is not None and not args.extent > 0:
-        raise ValueError(f"--extent must be > 0 metres, got {args.extent}")
     if args.index < 0:
         raise ValueError(f"--index must be >= 0, got {args.index}")
     clouds = []
     for path in args.input:
-        src = open_source(path)
+        src = open_source(path, args.topic, layout=args.bin_fields, metadata=args.metadata, keep_invalid=args.keep_invalid,
+                          normalize_intensity=args.normalize_intensity, names=CLI_NAMES, pattern=args.glob)
         frame = next(itertools.islice(src, args.index, None), None)
         if frame is None:
             raise ValueError(f"--index {args.index}: {path} has fewer frames")
@@ -168,7 +178,9 @@ def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict],
     from ..engine.extent import CLI_NAMES
     from ..stream.predict import predict_stream
 
-    r = predict_stream(args.checkpoint, args.input[0], None, device=args.device, names=CLI_NAMES)
+    r = predict_stream(args.checkpoint, args.input[0], None, device=args.device, names=CLI_NAMES, topic=args.topic,
+                       layout=args.bin_fields, metadata=args.metadata, keep_invalid=args.keep_invalid,
+                       normalize_intensity=args.normalize_intensity, pattern=args.glob)
     for note in r["notes"]:  # as predict --stream says them (frames in tiles, invalid points, timestamps)
         print(f"meteornet show: note: {note}", file=sys.stderr)
     res = r["result"]
@@ -182,8 +194,43 @@ def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict],
         if f"{key}_{i}" not in res:
             raise ValueError(f"{args.checkpoint}: show draws segmentation and scene-flow networks")
         frames.append({"points": res[f"points_{i}"], key: res[f"{key}_{i}"], "timestamp": float(res["timestamps"][k])})
+        truth = _true_flow(args.input[0], res, i) if key == "flow" else None
+        if truth is not None:  # an Argoverse 2 log's labelled sweep: truth | prediction | error
+            frames[-1]["true_flow"] = truth
     classes = [str(c) for c in res["class_names"]] if "class_names" in res else None
     return frames, classes
+
+
+@contextlib.contextmanager
+def _too_few_points(args: argparse.Namespace):
+    """``--num-points`` below what the network's sampling layers take: the op's message (which
+    names a Python argument) becomes the smallest number that works."""
+    try:
+        yield
+    except ValueError as err:
+        if args.num_points is None or "allow_repeat" not in str(err):
+            raise
+        from ..deploy.onnx_model import min_points_per_frame
+        from ..engine.predict import _points_per_frame
+        from ..engine.run import load_run
+
+        run = load_run(args.checkpoint)
+        need = min_points_per_frame(run.model, max(args.num_points, _points_per_frame(run.rc)))
+        raise ValueError(f"--num-points {args.num_points}: the network samples more points per frame than that; give "
+                         f"--num-points {need} or more (default: as in training)") from None
+
+
+def _true_flow(source: str, res: dict, i: int):
+    """The labelled flow of window ``i``'s reference frame where the recording has one: an
+    Argoverse 2 log with ``flow_labels.feather`` (its first sweep, row for row); else None."""
+    from pathlib import Path
+
+    if not (Path(source) / "flow_labels.feather").is_file() or int(res.get(f"reference_{i}", -1)) != 0:
+        return None
+    from ..data.real.argoverse2_flow import read_av2_flow_pair
+
+    pair = read_av2_flow_pair(source)
+    return pair.flow if len(pair.flow) == len(res[f"points_{i}"]) else None
 
 
 def export(args: argparse.Namespace) -> int:
@@ -213,47 +260,66 @@ def export(args: argparse.Namespace) -> int:
 
 
 def predict(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from ..engine.extent import CLI_NAMES
     from ..engine.predict import predict as predict_files
-    from ..utils.paths import need_file, output_file
+    from ..utils.paths import check_writable, need_file, output_file
 
     if args.stream:
         from ..stream.predict import predict_stream
 
-        output_file(args.output, "--output", (".npz",))
+        if str(args.output).lower().endswith(".npz"):
+            output_file(args.output, "--output", (".npz",))
+        else:  # a folder: one file per window as each is done
+            check_writable(Path(args.output).parent, f"--output {args.output}")
+        if args.frame_format != "npz" and str(args.output).lower().endswith(".npz"):
+            raise ValueError(f"--frame-format {args.frame_format}: per-window files go into a folder; give --output DIR")
         if len(args.input) != 1:
             raise ValueError("--stream reads one recording: --input FOLDER | FILE.bag | FILE.mcap | ROS2_BAG_FOLDER | "
                              "FILE.osf | FILE.pcap | ARGOVERSE2_LOG")
+        if args.sequence:
+            raise ValueError("--sequence applies to point files (predict without --stream)")
         if args.backward_flow or args.flow_checkpoint:
             raise ValueError("--stream takes no backward flow files or flow checkpoint (--backward-flow / "
                              "--flow-checkpoint): a chained network's are estimated by ICP (--icp-backward-flow)")
         if args.num_points is not None and args.num_points < 1:
             raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
-        r = predict_stream(args.checkpoint, args.input[0], args.output, topic=args.topic, num_points=args.num_points,
-                           device=args.device, layout=args.bin_fields, metadata=args.metadata,
-                           keep_invalid=args.keep_invalid, normalize_intensity=args.normalize_intensity,
-                           icp_backward_flow=args.icp_backward_flow, tiling=args.tiling,
-                           ignore_extent=args.ignore_extent, names=CLI_NAMES)
+        with _too_few_points(args):
+            r = predict_stream(args.checkpoint, args.input[0], args.output, topic=args.topic, num_points=args.num_points,
+                               device=args.device, layout=args.bin_fields, metadata=args.metadata,
+                               keep_invalid=args.keep_invalid, normalize_intensity=args.normalize_intensity,
+                               icp_backward_flow=args.icp_backward_flow, tiling=args.tiling,
+                               ignore_extent=args.ignore_extent, names=CLI_NAMES, pattern=args.glob, strict=args.strict,
+                               frame_format=args.frame_format,
+                               on_note=lambda n: print(f"meteornet predict: warning: {n}", file=sys.stderr, flush=True))
         for note in r.get("notes") or []:
             print(f"meteornet predict: note: {note}", file=sys.stderr)
         w = r["windows"]
         print(f"{w} window{'s' if w != 1 else ''} -> {r['output']} (reused per frame: {r['rule']})")
         return 0
-    for opt in ("metadata", "keep_invalid", "normalize_intensity"):
+    for opt in ("metadata", "keep_invalid", "normalize_intensity", "glob", "strict"):
         if getattr(args, opt):
             raise ValueError(f"--{opt.replace('_', '-')} applies with --stream")
+    if args.frame_format != "npz":
+        raise ValueError("--frame-format applies with --stream (per-window files); predict writes one --output")
     if args.topic:
         raise ValueError("--topic applies with --stream")
     output_file(args.output, "--output", (".npz", ".ply"))
     if args.num_points is not None and args.num_points < 1:
         raise ValueError(f"--num-points must be >= 1, got {args.num_points}")
+    for f in args.input:
+        if os.path.isdir(f):
+            raise ValueError(f"--input {f} is a folder: predict reads one point file per frame (oldest first); to run a "
+                             "recording (a folder of frames, a bag, ...) window by window, add --stream")
     for f in [*args.input, *(args.backward_flow or [])]:
         need_file(f, "--input" if f in args.input else "--backward-flow")
 
-    out = predict_files(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
-                        backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint, layout=args.bin_fields,
-                        icp_backward_flow=args.icp_backward_flow, tiling=args.tiling,
-                        ignore_extent=args.ignore_extent, names=CLI_NAMES)
+    with _too_few_points(args):
+        out = predict_files(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
+                            backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint, layout=args.bin_fields,
+                            icp_backward_flow=args.icp_backward_flow, tiling=args.tiling,
+                            ignore_extent=args.ignore_extent, names=CLI_NAMES, sequence=args.sequence)
     if "extent_note" in out:
         print(f"meteornet predict: note: {out['extent_note']}", file=sys.stderr)
     if int(out.get("invalid_points", 0)):

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..sources import base as _sources
+
 #: an input whose span differs from the training frames' by more than this factor: tiles or a
 #: refusal (larger), a note (smaller)
 FAR = 2.0
@@ -34,9 +36,10 @@ MIN_TILE_POINTS = 16
 #: tiles run in one forward pass
 TILE_BATCH = 8
 
-#: the option names the messages give: the CLI passes its own
-PYTHON_NAMES = {"tiling": "tiling=", "ignore": "ignore_extent=True"}
-CLI_NAMES = {"tiling": "--tiling ", "ignore": "--ignore-extent"}
+#: the option names the messages give (with the readers', :mod:`meteornet.sources.base`): the CLI passes its own
+PYTHON_NAMES = {"tiling": "tiling=", "ignore": "ignore_extent=True", **_sources.PYTHON_NAMES}
+CLI_NAMES = {"tiling": "--tiling ", "ignore": "--ignore-extent", "stream": "--stream", "sequence": "--sequence",
+             **_sources.CLI_NAMES}
 
 
 def frame_span(xyz: np.ndarray) -> np.ndarray:

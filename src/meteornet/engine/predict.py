@@ -1,8 +1,9 @@
 """``meteornet predict``: run a trained checkpoint on point files a user brings.
 
-Input: one file per frame, oldest first (``.npy`` ``(N, 3+)``, ``.npz`` with ``points``,
-raw ``.bin`` of a known layout (KITTI's float32 x4 by default), ``.ply`` / ``.pcd`` / ``.las`` through :mod:`meteornet.data.formats.point_files`
-when available), or a single ``.npy`` / ``.npz`` holding a whole sequence ``(T, N, 3)``.
+Input: one file per frame, oldest first (``.npy`` ``(N, 3+)`` or an organised ``(H, W, 3+)``,
+``.npz`` with ``points``, raw ``.bin`` of a known layout (KITTI's float32 x4 by default),
+``.ply`` / ``.pcd`` / ``.las`` through :mod:`meteornet.data.formats.point_files` when available),
+or with ``sequence`` a single ``.npy`` / ``.npz`` holding a whole sequence ``(T, N, 3)``.
 Each frame is resampled to the checkpoint's points per frame (without replacement, or all
 points plus a random remainder when it has fewer, as the MSRAction3D loader), the model
 runs once, and the predictions are carried back to *every* input point: segmentation
@@ -26,14 +27,15 @@ from ..utils.atomic import atomic_savez
 from .run import load_run
 
 
-def read_frames(paths: list[str | os.PathLike], channels: int = 0, layout: str | None = None) -> list[np.ndarray]:
+def read_frames(paths: list[str | os.PathLike], channels: int = 0, layout: str | None = None,
+                sequence: bool = False) -> list[np.ndarray]:
     """Frames ``(N_t, 3 + channels)`` float32 in the given order (see the module docstring);
     ``layout``: the columns of raw ``.bin`` files (:mod:`meteornet.data.formats.bin_layouts`)."""
     from ..data.formats.point_files import read_points
 
     frames: list[tuple[str, np.ndarray]] = []
     for p in paths:
-        arr = read_points(p, channels, layout)
+        arr = read_points(p, channels, layout, sequence)
         if arr.ndim == 3:
             if len(paths) != 1:
                 raise ValueError(f"{p} holds a whole sequence {arr.shape}; give it alone, not with other files")
@@ -46,6 +48,19 @@ def read_frames(paths: list[str | os.PathLike], channels: int = 0, layout: str |
         if not valid_rows(f).any():
             raise ValueError(f"{src}: the frame holds no valid point (every point is NaN, inf or at the origin)")
     return [f for _, f in frames]
+
+
+def _is_3d(path: str | os.PathLike) -> bool:
+    """Whether ``path`` (an .npy / .npz) holds a 3-D array of points."""
+    from ..data.formats.point_files import NPZ_KEYS
+
+    p = str(path).lower()
+    if p.endswith(".npy"):
+        return np.load(path, mmap_mode="r", allow_pickle=False).ndim == 3
+    if p.endswith(".npz"):
+        with np.load(path, allow_pickle=False) as z:
+            return any(z[k].ndim == 3 for k in NPZ_KEYS if k in z.files)
+    return False
 
 
 def valid_rows(f: np.ndarray) -> np.ndarray:
@@ -135,7 +150,7 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
             device: str = "auto", seed: int = 0, backward_flow: list[str] | None = None,
             flow_checkpoint: str | os.PathLike | None = None, layout: str | None = None,
             icp_backward_flow: bool = False, tiling: str = "auto", ignore_extent: bool = False,
-            names: dict[str, str] | None = None) -> dict[str, Any]:
+            names: dict[str, str] | None = None, sequence: bool = False) -> dict[str, Any]:
     """Run ``checkpoint`` on the frames in ``inputs`` and write its predictions to ``output``.
 
     A model with ``in_channels = C > 0`` reads C feature channels per point from the frames
@@ -183,9 +198,14 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         if flow_checkpoint:
             flow_model = _load_flow_model(flow_checkpoint, device)
     channels = max(main.channels, flow_model.channels if flow_model else 0)
-    frames = read_frames(inputs, channels, layout)
+    frames = read_frames(inputs, channels, layout, sequence)
     if len(frames) != T:
-        raise ValueError(f"{checkpoint} was trained on {T} frame(s); got {len(frames)} frame(s) from {len(inputs)} file(s)")
+        say = {"stream": "meteornet.stream.predict.predict_stream", "sequence": "sequence=True", **(names or {})}
+        organised = (f"; {inputs[0]} is read as one organised frame (H, W, C): a whole sequence (T, N, C) needs "
+                     f"{say['sequence']}" if len(inputs) == 1 and not sequence and _is_3d(inputs[0]) else "")
+        raise ValueError(f"{checkpoint} was trained on {T} frame(s); got {len(frames)} frame(s) from {len(inputs)} file(s): "
+                         f"give {T} (oldest first), or run a longer recording window by window with {say['stream']}"
+                         + organised)
     rng = np.random.Generator(np.random.PCG64(seed))
     result: dict[str, np.ndarray] = {}
     bflow = None
@@ -278,71 +298,3 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     else:
         atomic_savez(output, **result)
     return result
-
-
-def backward_flow_synthia(checkpoint: str | os.PathLike, root: str | os.PathLike, out: str | os.PathLike, *,
-                          num_points: int | None = None, device: str = "auto", seed: int = 0,
-                          progress: bool | None = None) -> dict[str, int]:
-    """The paper's off-line flow for chained-flow grouping on Synthia: a two-frame scene-flow
-    checkpoint (e.g. FlowNet3D trained on FlyingThings3D) estimates, for every prepared frame
-    ``<SEQ>-<FFFFFF>.npz`` of ``root``, the flow of each of its points to the previous frame of
-    its sequence (the frames given newest first, so the model's "next frame" is the previous
-    one), carried from the sampled points to all points by inverse-distance weighting (k=3).
-    A sequence's first frame gets zero flow. Writes ``out/<same name>.npz`` with
-    ``backward_flow`` (atomic; existing outputs are kept, so a rerun resumes). Coordinates are
-    taken relative to the frame's camera position, as the Synthia loader feeds them."""
-    import sys
-    from pathlib import Path
-
-    from ..data.real.synthia import NAME
-
-    flow = _load_flow_model(checkpoint, device)
-    if num_points:
-        flow.num_points = num_points
-    if flow.channels not in (0, 3):
-        raise ValueError(f"{checkpoint} takes {flow.channels} feature channels per point; prepared Synthia frames "
-                         "hold 3 (rgb)")
-    root, out = Path(root), Path(out)
-    files = {}
-    for f in root.glob("*.npz"):
-        m = NAME.match(f.name)
-        if m:
-            files[(m.group(1), int(m.group(2)))] = f
-    if not files:
-        raise ValueError(f"{root} holds no prepared Synthia frames (<SEQ>-<FFFFFF>.npz)")
-    out.mkdir(parents=True, exist_ok=True)
-    counts = {"written": 0, "skipped": 0, "first_frames": 0}
-    keys = sorted(files)
-    bar = None
-    if progress if progress is not None else sys.stderr.isatty():
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(keys), desc="backward flow", dynamic_ncols=True)
-    for seq, fr in keys:
-        dst = out / files[(seq, fr)].name
-        if bar is not None:
-            bar.update(1)
-        if dst.exists():
-            counts["skipped"] += 1
-            continue
-        with np.load(files[(seq, fr)], allow_pickle=False) as z:
-            pc, center = z["pc"].astype(np.float64), z["center"].astype(np.float64)
-            rgb = z["rgb"] if flow.channels else None
-        prev = max((k for k in files if k[0] == seq and k[1] < fr), default=None, key=lambda k: k[1])
-        if prev is None:
-            atomic_savez(dst, backward_flow=np.zeros((len(pc), 3), np.float32))
-            counts["first_frames"] += 1
-            continue
-        with np.load(files[prev], allow_pickle=False) as z:
-            pc_prev = z["pc"].astype(np.float64)
-            rgb_prev = z["rgb"] if flow.channels else None
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, fr, *seq.encode()])))
-        newer, older = pc - center, pc_prev - center
-        if flow.channels:
-            newer, older = np.concatenate([newer, rgb], 1), np.concatenate([older, rgb_prev], 1)
-        # newest first: the model's flow of frame 0 towards frame 1
-        atomic_savez(dst, backward_flow=_two_frame_flow(flow, newer.astype(np.float32), older.astype(np.float32), rng))
-        counts["written"] += 1
-    if bar is not None:
-        bar.close()
-    return counts

@@ -25,36 +25,47 @@ from pathlib import Path
 
 from .argoverse import Argoverse2Source
 from .bags import POINTCLOUD2, BagSource, decode_pointcloud2
-from .base import POINT_SUFFIXES, Frame, InvalidPointsWarning, Source, invalid_mask
+from .base import CLI_NAMES, POINT_SUFFIXES, PYTHON_NAMES, BadFrame, Frame, InvalidPointsWarning, Source, invalid_mask
 from .folder import FolderSource
 from .ouster import OusterSource
 
 
 def open_source(path: str | os.PathLike, topic: str | None = None, *, layout: str | None = None,
                 metadata: str | os.PathLike | None = None, keep_invalid: bool = False,
-                normalize_intensity: bool = False) -> Source:
+                normalize_intensity: bool = False, names: dict[str, str] | None = None,
+                pattern: str | None = None, bad_frames: str = "keep") -> Source:
     """The reader of ``path``: :class:`BagSource` for ``.bag`` / ``.mcap`` files and ROS 2 bag
     folders (with a ``metadata.yaml``), :class:`OusterSource` for ``.osf`` and ``.pcap`` files
     (``metadata``: the pcap's sensor json, default beside it), :class:`Argoverse2Source` for an
     Argoverse 2 log folder (``sensors/lidar/*.feather``), else :class:`FolderSource`
-    (``layout``: the columns of its ``.bin`` frames)."""
+    (``layout``: the columns of its ``.bin`` frames; ``pattern``: a glob picking its frames).
+    ``bad_frames``: a frame that holds no valid point comes marked (:attr:`Frame.problem`, no
+    points) and one that cannot be read stops the pass (``keep``, the default), both stop it
+    (``raise``), or both come marked (``skip``). ``names``: how the messages name the options (:data:`meteornet.sources.base.CLI_NAMES` on the
+    command line; default: the Python arguments)."""
     p = Path(path)
-    kw = {"keep_invalid": keep_invalid, "normalize_intensity": normalize_intensity}
+    kw = {"keep_invalid": keep_invalid, "normalize_intensity": normalize_intensity, "names": names,
+          "bad_frames": bad_frames}
+    say = {**PYTHON_NAMES, **(names or {})}
     bag = (p.is_file() and p.suffix.lower() in (".bag", ".mcap")) or (p.is_dir() and (p / "metadata.yaml").is_file())
     if topic is not None and not bag:
-        raise ValueError(f"topic= applies to bags and MCAP files; {p} is not one")
+        raise ValueError(f"{say['topic']} applies to bags and MCAP files; {p} is not one")
+    if pattern is not None and (bag or not p.is_dir()):
+        raise ValueError(f"{say['pattern']} applies to folders of point files; {p} is not one")
     if bag:
         return BagSource(p, topic, **kw)
     if layout is not None and not p.is_dir():
-        raise ValueError(f"layout= applies to folders of .bin frames; {p} is not one")
+        raise ValueError(f"{say['layout']} applies to folders of .bin frames; {p} is not one")
     if metadata is not None and p.suffix.lower() != ".pcap":
-        raise ValueError(f"metadata= applies to Ouster .pcap files; {p} is not one")
+        raise ValueError(f"{say['metadata']} applies to Ouster .pcap files; {p} is not one")
     if p.is_file() and p.suffix.lower() in (".osf", ".pcap"):
         return OusterSource(p, metadata=metadata, **kw)
     if p.is_dir() and Argoverse2Source.is_log(p):
+        if pattern is not None:
+            raise ValueError(f"{say['pattern']} applies to folders of point files; {p} is an Argoverse 2 log")
         return Argoverse2Source(p, **kw)
-    return FolderSource(p, layout=layout, **kw)
+    return FolderSource(p, layout=layout, pattern=pattern, **kw)
 
 
-__all__ = ["POINTCLOUD2", "POINT_SUFFIXES", "Argoverse2Source", "BagSource", "FolderSource", "Frame",
-           "InvalidPointsWarning", "OusterSource", "Source", "decode_pointcloud2", "invalid_mask", "open_source"]
+__all__ = ["CLI_NAMES", "POINTCLOUD2", "POINT_SUFFIXES", "PYTHON_NAMES", "Argoverse2Source", "BadFrame", "BagSource",
+           "FolderSource", "Frame", "InvalidPointsWarning", "OusterSource", "Source", "decode_pointcloud2", "invalid_mask", "open_source"]

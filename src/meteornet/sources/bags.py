@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .base import Source, invalid_mask
+from .base import BadFrame, Source, invalid_mask
 
 POINTCLOUD2 = ("sensor_msgs/msg/PointCloud2", "sensor_msgs/PointCloud2")
 #: sensor_msgs/PointField datatypes
@@ -113,7 +113,7 @@ class BagSource(Source):
             if len(clouds) != 1:
                 raise ValueError(f"{self.path}: {'no' if not clouds else len(clouds)} sensor_msgs/PointCloud2 topics "
                                  f"({', '.join(clouds) or 'topics present: ' + (', '.join(sorted(topics)) or 'none')}); "
-                                 "name one with topic=")
+                                 "name one with " + self.names["topic"])
             topic = clouds[0]
         elif topic not in topics:
             raise ValueError(f"{self.path} has no topic {topic!r}; topics present: "
@@ -205,5 +205,9 @@ class BagSource(Source):
 
     def _frames(self) -> Iterator[tuple[np.ndarray, np.ndarray | None, float | None]]:
         for i, (msg, t) in enumerate(self._raw()):
-            pts, inten = decode_pointcloud2(msg, f"{self.path}: message {i} of {self.topic}", keep_invalid=True)
+            try:
+                pts, inten = decode_pointcloud2(msg, f"{self.path}: message {i} of {self.topic}", keep_invalid=True)
+            except ValueError as e:  # one message that does not decode: the reader's policy (bad_frames)
+                yield BadFrame(str(e), _stamp(msg, t))
+                continue
             yield pts, inten, _stamp(msg, t)

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from .base import POINT_SUFFIXES, Source
+from .base import POINT_SUFFIXES, BadFrame, Source
 
 #: files of a KITTI-style sequence folder that are not frames
 NOT_FRAMES = ("times.txt", "calib.txt", "poses.txt")
@@ -58,13 +59,28 @@ def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarr
     return arr[:, :3], inten
 
 
+#: digits of an integer file name that is a timestamp, and its unit in seconds (Lyft, RoboSense, ROS exports)
+STAMP_DIGITS = {19: 1e-9, 16: 1e-6, 13: 1e-3, 10: 1.0}
+
+
+def _name_pattern(p: Path) -> str:
+    """A file's name with its digits as ``*``: ``points_0007.npy`` -> ``points_*.npy``."""
+    return re.sub(r"[0-9]+", "*", p.name)
+
+
 class FolderSource(Source):
     """The point files of ``folder`` (suffixes :data:`POINT_SUFFIXES`, one kind per folder;
-    ``times.txt``, ``calib.txt`` and ``poses.txt`` are not frames) in name order. ``layout``:
-    the columns of raw ``.bin`` frames (:mod:`meteornet.data.formats.bin_layouts`; default KITTI's, or
-    the folder convention's, each file checked)."""
+    ``times.txt``, ``calib.txt`` and ``poses.txt`` are not frames) in name order; ``pattern``: a
+    glob that picks the frames (e.g. ``points_*.npy`` of an Open3D-ML folder that also holds
+    ``labels_*.npy``: two name patterns of several files each are refused without one). ``layout``: the columns of raw ``.bin`` frames
+    (:mod:`meteornet.data.formats.bin_layouts`; default KITTI's, or the folder convention's, each
+    file checked). Timestamps (``time_source`` says which): ``times.txt`` beside the frames or in
+    the folder above, one per frame, or indexed by the frames' numbers where frames are missing
+    (``000000.bin`` ...); else the file names where they are timestamps (19 digits: nanoseconds,
+    16: microseconds, 13: milliseconds, 10: seconds, or seconds with a fraction); else a PCD's
+    per-point ``time_stamp`` field (RoboSense; its median); else none."""
 
-    def __init__(self, folder: str | os.PathLike, layout: str | None = None, **kw):
+    def __init__(self, folder: str | os.PathLike, layout: str | None = None, pattern: str | None = None, **kw):
         super().__init__(**kw)
         from ..data.formats.bin_layouts import layout_name
 
@@ -75,15 +91,27 @@ class FolderSource(Source):
         if not self.folder.is_dir():
             raise FileNotFoundError(f"{self.folder} does not exist")
         self.layout = layout_name(layout)
-        files = sorted(p for p in self.folder.iterdir() if p.is_file() and p.suffix.lower() in POINT_SUFFIXES
+        found = self.folder.glob(pattern) if pattern else self.folder.iterdir()
+        files = sorted(p for p in found if p.is_file() and p.suffix.lower() in POINT_SUFFIXES
                        and p.name.lower() not in NOT_FRAMES)
         kinds = sorted({p.suffix.lower() for p in files})
         if not files:
-            raise ValueError(f"{self.folder} holds no point files ({' '.join(POINT_SUFFIXES)})")
+            raise ValueError(f"{self.folder} holds no point files ({' '.join(POINT_SUFFIXES)})"
+                             + (f" matching {self.names['pattern']} {pattern!r}" if pattern else ""))
         if len(kinds) > 1:
-            raise ValueError(f"{self.folder} mixes point files of kinds {', '.join(kinds)}: keep one kind per sequence")
+            raise ValueError(f"{self.folder} mixes point files of kinds {', '.join(kinds)}: keep one kind per sequence, "
+                             f"or pick the frames with {self.names['pattern']} PATTERN")
+        groups: dict[str, int] = {}
+        for f in files:
+            groups[_name_pattern(f)] = groups.get(_name_pattern(f), 0) + 1
+        if sum(n > 1 for n in groups.values()) > 1 and not pattern:  # e.g. points_*.npy beside labels_*.npy
+            said = ", ".join(f"{g}: {n}" for g, n in sorted(groups.items(), key=lambda kv: -kv[1]))
+            raise ValueError(f"{self.folder} holds point files of {len(groups)} name patterns ({said}): pick the frames "
+                             f"with {self.names['pattern']} '{max(groups, key=lambda g: (groups[g], 'point' in g))}'")
+        if self.layout is not None and kinds != [".bin"]:
+            raise ValueError(f"{self.names['layout']} applies to .bin frames; {self.folder} holds {kinds[0]} files")
         self.files = files
-        self.times = self._times()
+        self.times, self.time_source = self._times()
         self.intensity_range = None
         if kinds == [".bin"]:
             from ..data.formats.bin_layouts import convention
@@ -91,19 +119,47 @@ class FolderSource(Source):
             name = self.layout or convention(files[0]) or "kitti"
             self.intensity_range = (0.0, 255.0) if name == "nuscenes" else None  # KITTI-layout files vary: inferred
 
-    def _times(self) -> list[float] | None:
+    def _times(self) -> tuple[list[float] | None, str | None]:
+        stems = [f.stem for f in self.files]
+        numbers = [int(x) for x in stems] if all(x.isdigit() for x in stems) else None
         for f in (self.folder / "times.txt", self.folder.parent / "times.txt"):
             if f.is_file():
                 t = np.loadtxt(f, ndmin=1)
-                if len(t) != len(self.files):
-                    raise ValueError(f"{f} has {len(t)} timestamps for the {len(self.files)} frames of {self.folder}")
-                return [float(x) for x in t]
-        return None
+                if len(t) == len(self.files):
+                    return [float(x) for x in t], str(f)
+                if numbers is not None and max(numbers) < len(t):  # frames missing: a frame's number is its line
+                    return [float(t[k]) for k in numbers], f"{f} (line = frame number)"
+                hint = (f"; its frame numbers reach {max(numbers)}" if numbers is not None else
+                        "; the file names are not frame numbers, so the lines cannot be matched")
+                raise ValueError(f"{f} has {len(t)} timestamps for the {len(self.files)} frames of {self.folder}{hint}: "
+                                 "give one line per frame")
+        epoch = 1e8  # seconds: 1973; a frame number (KITTI raw's 0000000000.bin) is no timestamp
+        if numbers is not None and len({len(x) for x in stems}) == 1 and len(stems[0]) in STAMP_DIGITS:
+            unit = STAMP_DIGITS[len(stems[0])]
+            if min(numbers) * unit > epoch:
+                return [k * unit for k in numbers], f"file names ({ {1e-9: 'ns', 1e-6: 'us', 1e-3: 'ms', 1.0: 's'}[unit]})"
+        if all(re.fullmatch(r"[0-9]{9,10}\.[0-9]+", x) for x in stems) and min(float(x) for x in stems) > epoch:
+            return [float(x) for x in stems], "file names (s)"
+        return None, None
 
     def __len__(self) -> int:
         return len(self.files)
 
     def _frames(self) -> Iterator[tuple[np.ndarray, np.ndarray | None, float | None]]:
+        from ..data.formats.point_files import read_pcd_time
+
         for i, f in enumerate(self.files):
-            pts, inten = read_frame(f, self.layout)
-            yield pts, inten, None if self.times is None else self.times[i]
+            t = None if self.times is None else self.times[i]
+            if t is None and f.suffix.lower() == ".pcd":  # RoboSense: a per-point time_stamp field
+                try:
+                    t = read_pcd_time(f)
+                except Exception:  # noqa: BLE001 - the frame's own read below names a damaged file
+                    t = None
+                if t is not None:
+                    self.time_source = "the PCDs' per-point time field (median)"
+            try:
+                pts, inten = read_frame(f, self.layout)
+            except ValueError as e:  # one unreadable file: the reader's policy (bad_frames) says stop or skip
+                yield BadFrame(str(e), t)
+                continue
+            yield pts, inten, t

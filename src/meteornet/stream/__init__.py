@@ -46,6 +46,10 @@ from ..ops._validate import check_float, trusted_inputs
 MODES = ("exact", "fast")
 
 
+class FrameGapWarning(UserWarning):
+    """A frame's gap to the previous one is far from the stream's usual gap (a frame dropped or late)."""
+
+
 @dataclass
 class StreamOutput:
     """The output of the window that ends with the frame just pushed: ``output`` as the
@@ -249,7 +253,7 @@ class Stream:
 
             warnings.warn(f"frame {frame} comes {gap:.3f} s after the previous one, the stream's frames {usual:.3f} s "
                           "apart: the network's time offsets count frames, so its windows assume evenly spaced frames "
-                          "(a frame dropped or late?)", stacklevel=3)
+                          "(a frame dropped or late?)", FrameGapWarning, stacklevel=2)
 
     def _frames_so_far(self):
         from ..nn.sequence import flatten_frames

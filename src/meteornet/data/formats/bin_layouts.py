@@ -80,6 +80,7 @@ def _small_integers(col: np.ndarray) -> float:
 def implausible(arr: np.ndarray, layout: str) -> str | None:
     """Why ``arr (N, width)`` cannot be points of ``layout`` (None when it can)."""
     cols = LAYOUTS[layout]
+    arr = arr[np.isfinite(arr).any(axis=1)]  # a row of NaN only is an invalid point in any layout (a sensor's gap)
     if not np.isfinite(arr[:, :3]).all() and np.isnan(arr[:, :3]).mean() > 0.5:
         return "most coordinates are NaN"
     for j, name in enumerate(cols):

@@ -1,8 +1,11 @@
 """Reading single point files a user brings (``meteornet predict``).
 
-``read_points(path)`` returns float32 xyz: ``(N, 3)`` for a frame, or ``(T, N, 3)`` when
-an ``.npy`` / ``.npz`` holds a whole sequence. Formats: ``.npy`` (``(N, >=3)`` or ``(T, N,
->=3)``, the first three columns are xyz), ``.npz`` (key ``points``, else ``pc``, ``pos1``
+``read_points(path)`` returns float32 xyz ``(N, 3)`` of one frame. A 3-D array ``(A, B, C)`` in
+an ``.npy`` / ``.npz`` is, in every verb, one organised frame ``(H, W, C)`` (a range image's
+points, e.g. SqueezeSeg's ``(64, 512, 6)``: x, y, z, intensity, range, label; an organised depth
+camera cloud), its rows flattened in order; ``sequence=True`` (``meteornet predict --sequence``)
+reads it as a whole sequence ``(T, N, C)`` instead and returns ``(T, N, 3)``. Formats: ``.npy``
+(``(N, >=3)`` or 3-D as above, the first three columns are xyz), ``.npz`` (key ``points``, else ``pc``, ``pos1``
 or ``points1``), raw float32 ``.bin`` (KITTI's x, y, z, reflectance by default; nuScenes /
 Lyft's x, y, z, intensity, ring with ``layout="nuscenes"``: :mod:`meteornet.data.formats.bin_layouts`), whitespace or
 comma separated ``.txt`` / ``.xyz`` / ``.csv``, and with the ``[io]`` extra ``.ply``
@@ -74,6 +77,23 @@ def read_pcd(p: Path, intensity: bool = False) -> tuple[np.ndarray, np.ndarray |
     return xyz, None if key is None else pc.numpy((key,))[:, 0]
 
 
+#: per-point time fields of PCDs that hold absolute times in seconds (RoboSense's time_stamp)
+PCD_TIME_FIELDS = ("time_stamp", "timestamp")
+
+
+def read_pcd_time(p: Path) -> float | None:
+    """The time of a PCD frame from its per-point time field (:data:`PCD_TIME_FIELDS`): the median
+    of its finite values, when they are absolute times in seconds (after 1973; a field of offsets
+    within the scan, as some drivers write, is no frame time); else None."""
+    pc = _optional("pypcd4").PointCloud.from_path(p)
+    key = next((k for k in PCD_TIME_FIELDS if k in pc.fields), None)
+    if key is None:
+        return None
+    t = pc.numpy((key,))[:, 0].astype(np.float64)
+    t = t[np.isfinite(t)]
+    return float(np.median(t)) if t.size and np.median(t) > 1e8 else None
+
+
 def read_ply(p: Path, intensity: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
     """xyz ``(N, 3)`` of a PLY file's vertices and, with ``intensity``, their ``intensity`` /
     ``reflectance`` / ``scalar_intensity`` property (None when they have none)."""
@@ -84,9 +104,10 @@ def read_ply(p: Path, intensity: bool = False) -> tuple[np.ndarray, np.ndarray |
     return xyz, None if key is None else np.asarray(v[key], dtype=np.float32)
 
 
-def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None = None) -> np.ndarray:
+def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None = None, sequence: bool = False) -> np.ndarray:
     """See the module doc; ``layout``: the columns of a raw ``.bin``
-    (:mod:`meteornet.data.formats.bin_layouts`: kitti, the default, nuscenes, xyz)."""
+    (:mod:`meteornet.data.formats.bin_layouts`: kitti, the default, nuscenes, xyz); ``sequence``: a
+    3-D array is ``(T, N, C)``, T frames (default: one organised frame ``(H, W, C)``)."""
     p = Path(path)
     if channels < 0:
         raise ValueError(f"channels must be >= 0, got {channels}")
@@ -128,7 +149,12 @@ def read_points(path: str | os.PathLike, channels: int = 0, layout: str | None =
             raise ValueError(f"{p}: unsupported point file type {ext!r} (supported: .npy .npz .bin .txt .xyz .csv .ply .pcd .las)")
     arr = np.asarray(arr)
     if arr.ndim not in (2, 3) or arr.shape[-1] < 3:
-        raise ValueError(f"{p}: expected points (N, 3+) or a sequence (T, N, 3+), got shape {arr.shape}")
+        raise ValueError(f"{p}: expected points (N, 3+), an organised frame (H, W, 3+) or with sequence a sequence "
+                         f"(T, N, 3+), got shape {arr.shape}")
+    if arr.ndim == 3 and not sequence:  # one organised frame: rows in order
+        if feats is not None:
+            feats = feats.reshape(-1, feats.shape[-1])
+        arr = arr.reshape(-1, arr.shape[-1])
     if not np.issubdtype(arr.dtype, np.number):
         raise ValueError(f"{p}: points must be numbers, got dtype {arr.dtype}")
     if not channels:
@@ -170,7 +196,7 @@ def read_vectors(path: str | os.PathLike, keys: tuple[str, ...] = ("backward_flo
 
 def write_ply(path: str | os.PathLike, points: np.ndarray, comments: tuple[str, ...] = (), **properties: np.ndarray) -> Path:
     """A binary little-endian PLY of ``points (N, 3)`` with per-point ``properties`` (each
-    ``(N,)``: integer arrays become ``int32``, the rest ``float32``; ``(N, 3)`` arrays become
+    ``(N,)``: uint8 arrays become ``uchar`` (colours), other integers ``int32``, the rest ``float32``; ``(N, 3)`` arrays become
     three properties ``<name>_x, _y, _z``), written atomically; ``comments`` go into the
     header (e.g. the class names of a ``label`` property). Any PLY viewer opens it."""
     from ...utils.atomic import atomic_write
@@ -184,7 +210,8 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, comments: tuple[str, 
         a = np.asarray(a)
         if a.shape[0] != len(pts):
             raise ValueError(f"property {name} has {a.shape[0]} rows for {len(pts)} points")
-        kind = "<i4" if np.issubdtype(a.dtype, np.integer) or a.dtype == bool else "<f4"
+        kind = ("u1" if a.dtype == np.uint8 else "<i4" if np.issubdtype(a.dtype, np.integer) or a.dtype == bool
+                else "<f4")  # uint8: uchar (red / green / blue as viewers read them)
         if a.ndim == 2 and a.shape[1] == 3:
             for j, axis in enumerate("xyz"):
                 fields.append((f"{name}_{axis}", kind))
@@ -197,7 +224,7 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, comments: tuple[str, 
     rec = np.empty(len(pts), dtype=fields)
     for (name, _), c in zip(fields, cols):
         rec[name] = c
-    ply_type = {"<f4": "float", "<i4": "int"}
+    ply_type = {"<f4": "float", "<i4": "int", "u1": "uchar"}
     header = ["ply", "format binary_little_endian 1.0", *(f"comment {c}" for c in comments),
               f"element vertex {len(pts)}", *(f"property {ply_type[k]} {n}" for n, k in fields), "end_header"]
     data = ("\n".join(header) + "\n").encode("ascii") + rec.tobytes()

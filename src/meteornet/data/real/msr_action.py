@@ -2,7 +2,9 @@
 
 Raw files ``aXX_sYY_eZZ_sdepth.bin`` (action XX = 1..20, subject YY = 1..10, take ZZ):
 a little-endian uint32 header ``(frames, width, height)``, then one uint32 depth per pixel,
-row-major, frame after frame. ``prepare`` back-projects every pixel with depth > 0 with
+row-major, frame after frame; or, as some mirrors distribute the videos, a folder
+``aXX_sYY_eZZ_sdepth/`` (or ``aXX_sYY_eZZ/``) of one 16-bit PNG depth map per frame (millimetres,
+the same values), in name order. ``prepare`` back-projects every pixel with depth > 0 with
 focal length 280 and the principal point at the image centre (the original code's recipe):
 ``x = (u - W/2) / 280 * z``, ``y = (v - H/2) / 280 * z``, ``z = depth`` (u = column, v = row),
 and writes one ``aXX_sYY_eZZ_sdepth.npz`` per video with ``points (sum N_t, 3)`` float32 and
@@ -43,6 +45,7 @@ from ..params import known_params
 FOCAL = 280.0
 SCALE = 300.0
 NAME = re.compile(r"^a(\d{2})_s(\d{2})_e(\d{2})_sdepth\.(bin|npz)$")
+PNG_FOLDER = re.compile(r"^a(\d{2})_s(\d{2})_e(\d{2})(_sdepth)?$")
 TRAIN_SUBJECTS = (1, 2, 3, 4, 5)
 TEST_SUBJECTS = (6, 7, 8, 9, 10)
 NUM_CLASSES = 20
@@ -71,6 +74,31 @@ def read_depth_bin(path: str | os.PathLike) -> np.ndarray:
     return np.frombuffer(raw[12:], dtype="<u4").reshape(frames, height, width)
 
 
+def read_depth_pngs(folder: str | os.PathLike) -> np.ndarray:
+    """Depth video ``(frames, height, width)`` uint32 of a folder of 16-bit PNG depth maps (one per
+    frame, name order); an 8-bit PNG (a picture of the depth, not the depth) is refused by name."""
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - Pillow comes with the [show] extra
+        raise ImportError("reading PNG depth maps needs Pillow: pip install pillow") from None
+    d = Path(folder)
+    files = sorted(f for f in d.iterdir() if f.suffix.lower() == ".png")
+    if not files:
+        raise ValueError(f"{d}: no .png depth maps")
+    frames = []
+    for f in files:
+        with naming_file(f), Image.open(f) as im:
+            if im.mode not in ("I;16", "I;16B", "I;16L", "I"):
+                raise ValueError(f"{f}: a {im.mode} PNG; MSRAction3D depth maps are 16-bit millimetres (mode I;16): "
+                                 "this one is a picture of the depth, not the depth")
+            a = np.asarray(im).astype(np.uint32)
+        if frames and a.shape != frames[0].shape:
+            raise ValueError(f"{f}: {a.shape[1]} x {a.shape[0]}, the video's first frame {frames[0].shape[1]} x "
+                             f"{frames[0].shape[0]}")
+        frames.append(a)
+    return np.stack(frames)
+
+
 def backproject(depth: np.ndarray) -> np.ndarray:
     """Points ``(N, 3)`` float32 of one depth frame ``(H, W)`` (pixels with depth > 0)."""
     H, W = depth.shape
@@ -82,7 +110,8 @@ def backproject(depth: np.ndarray) -> np.ndarray:
 
 
 def video_to_points(path: str | os.PathLike) -> list[np.ndarray]:
-    return [backproject(f) for f in read_depth_bin(path)]
+    depth = read_depth_pngs(path) if Path(path).is_dir() else read_depth_bin(path)
+    return [backproject(f) for f in depth]
 
 
 def write_video(path: Path, frames: list[np.ndarray]) -> None:
@@ -207,13 +236,20 @@ def prepare_msr_action(raw: str | os.PathLike, out: str | os.PathLike, workers: 
         need_dir(raw, "raw folder")
     files = sorted(raw.iterdir())
     jobs, summary_skips = [], []
+    from .msr_action import PNG_FOLDER
+
     for f in files:
         if f.suffix == ".bin" and NAME.match(f.name):
             jobs.append((f.name, out / (f.stem + ".npz"), _msr_job, (f, out / (f.stem + ".npz"))))
+        elif f.is_dir() and PNG_FOLDER.match(f.name):  # a video as 16-bit PNG depth maps
+            m = PNG_FOLDER.match(f.name)
+            dst = out / f"a{m.group(1)}_s{m.group(2)}_e{m.group(3)}_sdepth.npz"
+            jobs.append((f.name, dst, _msr_job, (f, dst)))
         elif f.is_file():
             summary_skips.append((f.name, "not an MSRAction3D depth video (aXX_sYY_eZZ_sdepth.bin)"))
     if not jobs:
-        raise ValueError(f"{raw} holds no MSRAction3D depth videos (aXX_sYY_eZZ_sdepth.bin)")
+        raise ValueError(f"{raw} holds no MSRAction3D depth videos (aXX_sYY_eZZ_sdepth.bin, or folders "
+                         "aXX_sYY_eZZ_sdepth/ of 16-bit PNG depth maps)")
     out.mkdir(parents=True, exist_ok=True)
     s = run_jobs(jobs, workers, progress)
     s.skipped = summary_skips + s.skipped
