@@ -181,16 +181,16 @@ def test_a_compiled_training_step_equals_eager(backend, dtype):
 
 @pytest.mark.slow
 @pytest.mark.isa
-def test_the_export_command_writes_and_checks_both_formats(tmp_path, capsys):
+def test_the_export_command_writes_and_checks_both_formats(tmp_path, capfd):
     pytest.importorskip("onnxruntime")
     from meteornet.cli import main
 
     from ..engine.helpers import tiny_run
 
     ckpt = tiny_run("seg", tmp_path / "run", "train.epochs=1", "data.params.num_points=600")
-    capsys.readouterr()
+    capfd.readouterr()
     assert main(["export", str(ckpt), str(tmp_path / "net.pt2"), "--format", "torch-export"]) == 0
-    out = capsys.readouterr().out
+    out = capfd.readouterr().out
     assert "wrote " in out and "meteornet_seg_s, inputs points;" in out and "batch 1 to any, points per frame 1 to any" in out
     check = re.search(r"check: 637 points per frame, max \|exported - PyTorch\| = (\S+)", out)
     assert check is not None, out
@@ -198,15 +198,18 @@ def test_the_export_command_writes_and_checks_both_formats(tmp_path, capsys):
     got = load_program(tmp_path / "net.pt2").module()(points=torch.rand(1, 3, 900, 3))
     assert got.shape == (1, 3, 900, 8)
     assert main(["export", str(ckpt), str(tmp_path / "net.onnx"), "--format", "onnx", "--num-points", "640"]) == 0
-    out = capsys.readouterr().out
+    said = capfd.readouterr()
+    out = said.out
     assert "net.onnx" in out and "check: 677 points per frame" in out
+    # torch's notices about its own internals are not the user's business (torchvision, LeafSpec)
+    assert "torchvision is not installed" not in said.err and "LeafSpec" not in said.err, said.err
     check = re.search(r"check: 677 points per frame, max \|exported - PyTorch\| = (\S+)", out)
     assert check is not None and float(check.group(1)) < 1e-4, out
     # refused before any work: wrong suffix, missing checkpoint
     assert main(["export", str(ckpt), str(tmp_path / "net.onnx"), "--format", "torch-export"]) == 1
-    assert "must end in .pt2" in capsys.readouterr().err
+    assert "must end in .pt2" in capfd.readouterr().err
     assert main(["export", str(tmp_path / "none.pt"), str(tmp_path / "x.pt2"), "--format", "torch-export"]) == 1
-    assert "does not exist" in capsys.readouterr().err
+    assert "does not exist" in capfd.readouterr().err
 
 
 @pytest.mark.slow

@@ -12,6 +12,8 @@ number of frames and of feature channels is the network's own.
 
 from __future__ import annotations
 
+import contextlib
+
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,7 +85,7 @@ def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.Path
     if program is None:
         program = export_program(model, inputs, dynamic=dynamic)
     names = list(kwargs)
-    with torch.no_grad():
+    with torch.no_grad(), _torch_internal_notices():
         prog = torch.onnx.export(program, (), kwargs=kwargs, dynamo=True, custom_translation_table=translations(),
                                  opset_version=opset, input_names=names, output_names=["output"], verbose=False)
     from .onnx_model import add_metadata, metadata
@@ -95,6 +97,27 @@ def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.Path
     path = Path(path)
     atomic_write(path, lambda f: f.write(data))
     return OnnxExport(path, len(data), names)
+
+
+@contextlib.contextmanager
+def _torch_internal_notices():
+    """Quiet two notices torch prints about its own internals on every export, which say nothing
+    about the user's network: the ONNX exporter's "torchvision is not installed. Skipping
+    torchvision::nms" (it registers translations for torchvision's ops where torchvision is
+    installed) and the FutureWarning "isinstance(treespec, LeafSpec) is deprecated" that pickling a
+    program's tree specs raises inside torch (from copyreg)."""
+    import logging
+    import warnings
+
+    log = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)`? is deprecated", category=FutureWarning)
+            yield
+    finally:
+        log.setLevel(level)
 
 
 def size_ranges(program: torch.export.ExportedProgram) -> dict[str, tuple[int, int | None]]:
@@ -124,7 +147,8 @@ def _save_program(program: torch.export.ExportedProgram, path: Path) -> int:
     from ..utils.atomic import atomic_write
 
     buf = io.BytesIO()
-    torch.export.save(program, buf)
+    with _torch_internal_notices():
+        torch.export.save(program, buf)
     data = buf.getvalue()
     atomic_write(path, lambda f: f.write(data))
     return len(data)
