@@ -139,6 +139,11 @@ def _draw(fig, f: dict, view: str, limits, classes, title: str | None) -> None:
                 colours = matplotlib.colormaps["viridis"](np.clip(mag / top, 0, 1))
                 ax.quiver(q[:, 0], q[:, 1], q[:, 2], w[:, 0], w[:, 1], w[:, 2], colors=colours, linewidths=0.6,
                           arrow_length_ratio=0.3)
+                if j == len(panels) - 1:
+                    scale_bar = matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(0, top), "viridis")
+                    bar = fig.colorbar(scale_bar, ax=ax, fraction=0.03, pad=0.08)
+                    bar.set_label("|flow| (m per frame)", fontsize=7)
+                    bar.ax.tick_params(labelsize=6)
         else:
             ax.scatter(p[:, 0], p[:, 1], c=col, s=1.5, linewidths=0)
             ax.set_xlim(limits[0]), ax.set_ylim(limits[1])

@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "estimated by ICP onto the frame before it (an odometry from the clouds alone), or none")
     p = sub.add_parser("predict", help="run a checkpoint on point files (one per frame, oldest first)")
     p.add_argument("--checkpoint", required=True, help="a checkpoint of a run (e.g. runs/NAME/best.pt)")
-    p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt/.pcd/.ply/.las files, one per frame (or one sequence file); with --stream one recording")
+    p.add_argument("--input", required=True, nargs="+", help=".npy/.npz/.bin/.txt/.pcd/.ply/.las files, one per frame (with --sequence one file holding the whole "
+                   "sequence); with --stream one recording")
     p.add_argument("--output", required=True, help="an .npz file for the predictions (with class names), or a .ply "
                    "(segmentation: the newest frame's points with a label property; scene flow: the reference frame's "
                    "points with flow_x/y/z) for any point-cloud viewer; with --stream a .npz (written at the end, or "
@@ -67,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "frames' whole all the same (the answer is outside the network's training distribution)")
     p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
                    "bag, an MCAP file, an Ouster .osf / .pcap, an Argoverse 2 log): push its frames one by one, an "
-                   "output per window (.npz)")
+                   "output per window (into a .npz, or a folder of one file per window)")
     add_reader_options(p, "--stream")
     p.add_argument("--strict", action="store_true", help="--stream: stop at a frame that cannot be read or holds no "
                    "valid point (default: skip it with a warning, the window starting again after it)")
