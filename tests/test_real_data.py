@@ -187,6 +187,12 @@ def test_invalid_points_are_dropped_counted_and_said_once(tmp_path):
     assert [f.dropped for f in frames] == [17, 17, 17] and all(len(f.points) == 40 * 38 - 17 for f in frames)
     said = [w for w in caught if issubclass(w.category, InvalidPointsWarning)]
     assert len(said) == 1 and "dropped 51 invalid points of 4,560" in str(said[0].message)
+    assert str(said[0].message).endswith("a sensor's 'no return'); keep_invalid=True keeps them")  # the argument's name
+    from meteornet.sources import CLI_NAMES
+
+    cli_src = open_source(seq, names=CLI_NAMES)
+    list(cli_src)
+    assert cli_src.note().endswith("--keep-invalid keeps them")  # the option's name on the command line
     assert np.isfinite(frames[0].points).all() and not (frames[0].points == 0).all(1).any()
     kept = list(open_source(seq, keep_invalid=True))
     assert len(kept[0].points) == 40 * 38 and kept[0].dropped == 0

@@ -126,7 +126,7 @@ class Source:
             return None
         share = 100.0 * self.dropped / max(self.points_read, 1)
         return (f"{self.describe()}: dropped {self.dropped:,} invalid points of {self.points_read:,} ({share:.1f} %: NaN, "
-                "inf or at the origin, a sensor's 'no return'); {self.names['keep_invalid']} keeps them")
+                f"inf or at the origin, a sensor's 'no return'); {self.names['keep_invalid']} keeps them")
 
     def describe(self) -> str:
         return str(getattr(self, "path", getattr(self, "folder", type(self).__name__)))
