@@ -117,6 +117,13 @@ def _flow_scale(panels, limits) -> tuple[float, float]:
     return top / (ARROW_SHARE * width), top
 
 
+def _colour_bar(fig, ax, mappable, *, fraction: float, pad: float) -> None:
+    """The flow panels' one colour bar, beside the last panel."""
+    bar = fig.colorbar(mappable, ax=ax, fraction=fraction, pad=pad)
+    bar.set_label("|flow| (m per frame)", fontsize=7)
+    bar.ax.tick_params(labelsize=6)
+
+
 def _draw(fig, f: dict, view: str, limits, classes, title: str | None) -> None:
     panels = _panels(f)
     p = np.asarray(f["points"])
@@ -126,6 +133,8 @@ def _draw(fig, f: dict, view: str, limits, classes, title: str | None) -> None:
         col = class_colours(value) / 255.0 if kind == "labels" else np.tile(NEUTRAL / 255.0, (len(p), 1))
         step = max(1, len(p) // ARROWS)
         v = np.nan_to_num(np.asarray(value, dtype=np.float64)) if kind == "flow" else None
+        mag = np.linalg.norm(v[::step], axis=1) if kind == "flow" else None
+        last = j == len(panels) - 1
         if view == "perspective":
             ax.scatter(p[:, 0], p[:, 1], p[:, 2], c=col, s=1.5, depthshade=False, linewidths=0)
             ax.set_xlim(limits[0]), ax.set_ylim(limits[1]), ax.set_zlim(limits[2])
@@ -133,29 +142,23 @@ def _draw(fig, f: dict, view: str, limits, classes, title: str | None) -> None:
             ax.view_init(elev=28, azim=-60)
             if kind == "flow":
                 q, w = p[::step], v[::step] / scale
-                mag = np.linalg.norm(v[::step], axis=1)
                 import matplotlib
 
                 colours = matplotlib.colormaps["viridis"](np.clip(mag / top, 0, 1))
                 ax.quiver(q[:, 0], q[:, 1], q[:, 2], w[:, 0], w[:, 1], w[:, 2], colors=colours, linewidths=0.6,
                           arrow_length_ratio=0.3)
-                if j == len(panels) - 1:
-                    scale_bar = matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(0, top), "viridis")
-                    bar = fig.colorbar(scale_bar, ax=ax, fraction=0.03, pad=0.08)
-                    bar.set_label("|flow| (m per frame)", fontsize=7)
-                    bar.ax.tick_params(labelsize=6)
+                if last:
+                    _colour_bar(fig, ax, matplotlib.cm.ScalarMappable(matplotlib.colors.Normalize(0, top), "viridis"),
+                                fraction=0.03, pad=0.08)
         else:
             ax.scatter(p[:, 0], p[:, 1], c=col, s=1.5, linewidths=0)
             ax.set_xlim(limits[0]), ax.set_ylim(limits[1])
             ax.set_aspect("equal")
             if kind == "flow":
-                mag = np.linalg.norm(v[::step], axis=1)
                 arrows = ax.quiver(p[::step, 0], p[::step, 1], v[::step, 0], v[::step, 1], mag, angles="xy",
                                    scale_units="xy", scale=scale, width=0.004, cmap="viridis", clim=(0, top))
-                if j == len(panels) - 1:
-                    bar = fig.colorbar(arrows, ax=ax, fraction=0.046, pad=0.02)
-                    bar.set_label("|flow| (m per frame)", fontsize=7)
-                    bar.ax.tick_params(labelsize=6)
+                if last:
+                    _colour_bar(fig, ax, arrows, fraction=0.046, pad=0.02)
         ax.set_xlabel("x (m)", fontsize=7), ax.set_ylabel("y (m)", fontsize=7)
         unit = " (m per frame)" if kind == "flow" else " (class)" if kind == "labels" else ""
         ax.set_title(name + unit, fontsize=9)

@@ -108,9 +108,8 @@ def show(args: argparse.Namespace) -> int:
     if args.extent is not None and not args.extent > 0:
         raise ValueError(f"--extent must be > 0 metres, got {args.extent}")
     if not args.input:
-        for opt in ("topic", "bin_fields", "metadata", "keep_invalid", "normalize_intensity", "glob"):
-            if getattr(args, opt):
-                raise ValueError(f"--{opt.replace('_', '-')} applies with --input (a recording)")
+        _only_with(args, ("topic", "bin_fields", "metadata", "keep_invalid", "normalize_intensity", "glob"),
+                   "--input (a recording)")
     if args.checkpoint is None:
         return _show_recordings(args)
     if args.input and len(args.input) > 1:
@@ -199,6 +198,13 @@ def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict],
             frames[-1]["true_flow"] = truth
     classes = [str(c) for c in res["class_names"]] if "class_names" in res else None
     return frames, classes
+
+
+def _only_with(args: argparse.Namespace, options: tuple[str, ...], when: str) -> None:
+    """Refuse, by its name, the first of ``options`` given though it applies only ``when``."""
+    for opt in options:
+        if getattr(args, opt):
+            raise ValueError(f"--{opt.replace('_', '-')} applies with {when}")
 
 
 @contextlib.contextmanager
@@ -298,13 +304,9 @@ def predict(args: argparse.Namespace) -> int:
         w = r["windows"]
         print(f"{w} window{'s' if w != 1 else ''} -> {r['output']} (reused per frame: {r['rule']})")
         return 0
-    for opt in ("metadata", "keep_invalid", "normalize_intensity", "glob", "strict"):
-        if getattr(args, opt):
-            raise ValueError(f"--{opt.replace('_', '-')} applies with --stream")
+    _only_with(args, ("metadata", "keep_invalid", "normalize_intensity", "glob", "strict", "topic"), "--stream")
     if args.frame_format != "npz":
         raise ValueError("--frame-format applies with --stream (per-window files); predict writes one --output")
-    if args.topic:
-        raise ValueError("--topic applies with --stream")
     output_file(args.output, "--output", (".npz", ".ply"))
     if args.num_points is not None and args.num_points < 1:
         raise ValueError(f"--num-points must be >= 1, got {args.num_points}")

@@ -151,8 +151,8 @@ def run_tiles(loaded: Any, frames: list[np.ndarray], side: float, rng: np.random
     frames also take the points within ``side / 6`` around the tile (what moves in, as the training
     frames' border had). Returns ``labels`` (one array per frame; -1 where a tile was not run) or
     ``flow`` (of frame ``reference``; NaN where not run), with ``tiles`` and ``tiles_skipped``."""
-    from .. import ops
     from ..data.pipeline.sampling import resample
+    from .carry import flow_at, nearest_index
 
     T, n, seg = len(frames), loaded.num_points, loaded.task.name == "seg"
     ref = T - 1 if seg else reference
@@ -197,15 +197,10 @@ def run_tiles(loaded: Any, frames: list[np.ndarray], side: float, rng: np.random
             seen = batch["points"][b:b + 1]
             if seg:
                 for t, m in enumerate(members):
-                    q = torch.from_numpy(frames[t][m, :3] - shift[b]).float().unsqueeze(0).to(loaded.device)
-                    nn1 = ops.knn(q, seen[:, t], 1).idx[0, :, 0]
-                    out_labels[t][m] = out[b, t].argmax(-1)[nn1].cpu().numpy()
+                    out_labels[t][m] = out[b, t].argmax(-1)[nearest_index(frames[t][m, :3] - shift[b], seen[:, t])].cpu().numpy()
             else:
                 m = members[ref]
-                q = torch.from_numpy(frames[ref][m, :3] - shift[b]).float().unsqueeze(0).to(loaded.device)
-                with torch.no_grad():
-                    f = ops.idw_interpolate(q, seen[:, ref], out[b:b + 1], k=min(3, n))[0]
-                out_flow[m] = f.cpu().numpy()
-    res: dict[str, Any] = {"tiles": len(jobs), "tiles_skipped": skipped}
-    res.update(labels=out_labels) if seg else res.update(flow=out_flow)
-    return res
+                out_flow[m] = flow_at(frames[ref][m, :3] - shift[b], seen[:, ref], out[b:b + 1])
+    if seg:
+        return {"tiles": len(jobs), "tiles_skipped": skipped, "labels": out_labels}
+    return {"tiles": len(jobs), "tiles_skipped": skipped, "flow": out_flow}

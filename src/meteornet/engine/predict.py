@@ -14,16 +14,17 @@ nearest. Output: one ``.npz`` (written atomically) with the task's arrays.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from typing import Any
 
 import numpy as np
 import torch
 
-from .. import ops
 from ..config import RunConfig
 from ..data.pipeline.sampling import resample
 from ..utils.atomic import atomic_savez
+from .carry import flow_at, nearest_index
 from .run import load_run
 
 
@@ -86,7 +87,8 @@ def _in_channels(model: torch.nn.Module) -> int:
 
 
 class _Loaded:
-    """A checkpoint's model (eval mode, on its device), task, config and points per frame."""
+    """A checkpoint's model (eval mode, on its device), task, config and points per frame; a
+    scene-flow model's ``reference`` frame (whose flow it predicts)."""
 
     def __init__(self, checkpoint: str | os.PathLike, device: str, num_points: int | None):
         run = load_run(checkpoint, device)
@@ -97,6 +99,15 @@ class _Loaded:
         self.num_points = num_points or _points_per_frame(self.rc)
         self.chained = getattr(self.model, "grouping", "direct") == "chained"
         self.path = str(checkpoint)
+        T = self.num_frames
+        self.reference = self.model.reference_index(T) if hasattr(self.model, "reference_index") else T - 2
+
+    @functools.cached_property
+    def trained(self) -> dict | None:
+        """The frames it was trained on (:func:`meteornet.engine.extent.recorded_inputs`), read once."""
+        from .extent import recorded_inputs
+
+        return recorded_inputs(self.loaded_run)
 
     def run(self, frames: list[np.ndarray], rng: np.random.Generator, backward_flow: list[np.ndarray] | None = None):
         """Resample each frame to the model's points per frame, run the model once; returns
@@ -120,10 +131,7 @@ def _two_frame_flow(flow: _Loaded, newer: np.ndarray, older: np.ndarray, rng: np
     frames given newest first, so the model's "next frame" is the previous one), carried from
     the sampled points to all points by inverse-distance weighting (k=3)."""
     out, pts = flow.run([newer, older], rng)
-    with torch.no_grad():
-        q = torch.from_numpy(np.ascontiguousarray(newer[:, :3])).float().unsqueeze(0).to(flow.device)
-        full = ops.idw_interpolate(q, pts[:, 0], out, k=min(3, flow.num_points))[0]
-    return full.cpu().numpy().astype(np.float32)
+    return flow_at(newer, pts[:, 0], out)
 
 
 def _load_flow_model(checkpoint: str | os.PathLike, device: str) -> _Loaded:
@@ -168,7 +176,7 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     The frames are compared with what the network was trained on (:mod:`meteornet.engine.extent`):
     frames spanning far more than the training frames run in tiles of the trained extent
     (``tiling`` ``auto``, the default; ``on``: always; ``off``: never, and such frames are refused),
-    frames far smaller are refused; ``ignore_extent`` runs them whole all the same. The output
+    frames far smaller run whole with a note; ``ignore_extent`` runs them whole all the same. The output
     says how (``extent_note``, ``tiles``). ``names``: the option names the messages give."""
     from pathlib import Path
 
@@ -241,22 +249,19 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     frames_main = [f[v, :3 + main.channels] for f, v in zip(frames, valid)]
     if bflow is not None:
         bflow = [b[v] for b, v in zip(bflow, valid)]
-    from .extent import PYTHON_NAMES, plan, recorded_inputs, run_tiles
+    from .extent import PYTHON_NAMES, plan, run_tiles
 
-    how = plan(frames_main, recorded_inputs(main.loaded_run), main.task.name, tiling=tiling, ignore_extent=ignore_extent,
+    how = plan(frames_main, main.trained, main.task.name, tiling=tiling, ignore_extent=ignore_extent,
                what=str(checkpoint), names=names or PYTHON_NAMES)
     if how.note:
         result["extent_note"] = np.array(how.note)
     if how.side is not None:
-        ref = T - 1 if main.task.name == "seg" else (main.model.reference_index(T) if hasattr(main.model, "reference_index")
-                                                     else T - 2)
-        tiled = run_tiles(main, frames_main, how.side, rng, reference=ref, backward_flow=bflow)
+        tiled = run_tiles(main, frames_main, how.side, rng, reference=main.reference, backward_flow=bflow)
         result.update(tiles=np.asarray(tiled["tiles"]), tiles_skipped=np.asarray(tiled["tiles_skipped"]),
                       tile_side_m=np.asarray(how.side))
         out = pts = None
     else:
         out, pts = main.run(frames_main, rng, bflow)
-    n = main.num_points
     if main.task.name == "cls":
         prob = out.softmax(-1)[0]
         result.update(probabilities=prob.cpu().numpy(), label=np.asarray(int(prob.argmax())))
@@ -264,26 +269,15 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         prob = None if out is None else out.softmax(-1)[0]  # (T, n, K)
         for t, (f, v) in enumerate(zip(frames, valid)):
             labels = np.full(len(f), -1, dtype=np.int64)
-            if out is None:
-                labels[v] = tiled["labels"][t]
-            else:
-                q = torch.from_numpy(np.ascontiguousarray(f[v, :3])).float().unsqueeze(0).to(main.device)
-                nn1 = ops.knn(q, pts[:, t], 1).idx[0, :, 0]
-                labels[v] = prob[t].argmax(-1)[nn1].cpu().numpy()
+            labels[v] = tiled["labels"][t] if out is None else prob[t].argmax(-1)[nearest_index(f[v], pts[:, t])].cpu().numpy()
             result[f"labels_{t}"] = labels
             result[f"points_{t}"] = np.ascontiguousarray(f[:, :3])
         result["labels"] = result[f"labels_{T - 1}"]
     else:
-        ref = main.model.reference_index(T) if hasattr(main.model, "reference_index") else T - 2
+        ref = main.reference
         v = valid[ref]
         full = np.full((len(frames[ref]), 3), np.nan, dtype=np.float32)
-        if out is None:
-            full[v] = tiled["flow"]
-        else:
-            q = torch.from_numpy(np.ascontiguousarray(frames[ref][v, :3])).float().unsqueeze(0).to(main.device)
-            with torch.no_grad():
-                flow = ops.idw_interpolate(q, pts[:, ref], out, k=min(3, n))[0]
-            full[v] = flow.cpu().numpy()
+        full[v] = tiled["flow"] if out is None else flow_at(frames[ref][v], pts[:, ref], out)
         result.update(flow=full, points=np.ascontiguousarray(frames[ref][:, :3]))
     names = class_names(main.rc.data.name) if main.task.name != "flow" else None
     if names is not None:

@@ -96,23 +96,20 @@ def network_flow(loaded: Any, p1: np.ndarray, p2: np.ndarray, rng: np.random.Gen
     """The flow of every point of ``p1`` towards ``p2`` by a two-frame network (``loaded``: a
     :class:`meteornet.engine.predict._Loaded`), run whole or in tiles; points of tiles not run get
     zero flow. Also how it ran (``note``, ``tiles``, ``tiles_skipped``, ``unscored``)."""
-    from .. import ops
-    from .extent import PYTHON_NAMES, plan, recorded_inputs, run_tiles
+    from .extent import PYTHON_NAMES, plan, run_tiles
+    from .predict import _two_frame_flow
 
     frames = [p1, p2] if features is None else [np.concatenate([p, f[:, None]], 1) for p, f in zip((p1, p2), features)]
     frames = [np.ascontiguousarray(f, dtype=np.float32) for f in frames]
-    how = plan(frames, recorded_inputs(loaded.loaded_run), "flow", tiling=tiling, ignore_extent=ignore_extent,
-               what=loaded.path, names=names or PYTHON_NAMES)
+    how = plan(frames, loaded.trained, "flow", tiling=tiling, ignore_extent=ignore_extent, what=loaded.path,
+               names=names or PYTHON_NAMES)
     info: dict[str, Any] = {"note": how.note, "tiles": 0, "tiles_skipped": 0}
     if how.side is not None:
         got = run_tiles(loaded, frames, how.side, rng, reference=0)
         flow = got["flow"]
         info.update(tiles=got["tiles"], tiles_skipped=got["tiles_skipped"])
     else:
-        out, pts = loaded.run(frames, rng)
-        with torch.no_grad():
-            q = torch.from_numpy(np.ascontiguousarray(p1)).float().unsqueeze(0).to(loaded.device)
-            flow = ops.idw_interpolate(q, pts[:, 0], out, k=min(3, loaded.num_points))[0].cpu().numpy()
+        flow = _two_frame_flow(loaded, frames[0], frames[1], rng)
     missing = ~np.isfinite(flow).all(1)
     info["unscored"] = int(missing.sum())  # given zero flow
     flow = np.where(missing[:, None], 0.0, flow).astype(np.float32)

@@ -17,21 +17,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 
 def _newest_labels(loaded: Any, frames: list[np.ndarray], rng: np.random.Generator, side: float | None) -> np.ndarray:
     """The network's label of every point of the newest frame, whole or in tiles of ``side`` m."""
-    from .. import ops
+    from .carry import nearest_index
     from .extent import run_tiles
 
     if side is not None:
         return run_tiles(loaded, frames, side, rng)["labels"][-1]
     out, pts = loaded.run(frames, rng)
-    with torch.no_grad():
-        q = torch.from_numpy(np.ascontiguousarray(frames[-1][:, :3])).float().unsqueeze(0).to(loaded.device)
-        nn1 = ops.knn(q, pts[:, -1], 1).idx[0, :, 0]
-        return out[0, -1].argmax(-1)[nn1].cpu().numpy()
+    return out[0, -1].argmax(-1)[nearest_index(frames[-1], pts[:, -1])].cpu().numpy()
 
 
 def evaluate_semantickitti(loaded: Any, path: str | Path, *, seed: int = 0, tiling: str = "auto",
@@ -39,7 +35,7 @@ def evaluate_semantickitti(loaded: Any, path: str | Path, *, seed: int = 0, tili
     from ..data.formats.bin_layouts import read_bin
     from ..data.real.semantickitti import TO_SYNTHIA, class_map, read_labels, read_sequence, sequence_folders
     from ..data.registry import class_names
-    from .extent import PYTHON_NAMES, plan, recorded_inputs
+    from .extent import PYTHON_NAMES, plan
     from .predict import valid_rows
 
     if loaded.rc.task != "seg":
@@ -82,7 +78,7 @@ def evaluate_semantickitti(loaded: Any, path: str | Path, *, seed: int = 0, tili
             valid = [valid_rows(f[:, :3]) for f in frames]
             net_frames = [np.ascontiguousarray(f[v, :3 + loaded.channels]) for f, v in zip(frames, valid)]
             if how is None:
-                how = plan(net_frames, recorded_inputs(loaded.loaded_run), "seg", tiling=tiling,
+                how = plan(net_frames, loaded.trained, "seg", tiling=tiling,
                            ignore_extent=ignore_extent, what=loaded.path, names=names or PYTHON_NAMES)
                 if how.note:
                     notes.append(how.note)

@@ -15,8 +15,9 @@ from .base import POINT_SUFFIXES, BadFrame, Source
 NOT_FRAMES = ("times.txt", "calib.txt", "poses.txt")
 
 
-def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(points (N, 3), intensity (N,) or None)`` of one frame file, invalid points included.
+def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarray | None, float | None]:
+    """``(points (N, 3), intensity (N,) or None, time or None)`` of one frame file, invalid points
+    included; the time is a PCD's from its per-point time field (:func:`read_pcd`), else None.
     An organised cloud ``(H, W, C >= 3)`` (a range image's points, an organised depth camera
     cloud) is flattened row by row; its first three channels are x, y, z and a fourth, if any,
     the intensity."""
@@ -28,11 +29,11 @@ def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarr
             from ..data.formats.bin_layouts import read_bin
 
             xyz, extra, _ = read_bin(f, layout)
-            return xyz, extra.get("intensity")
+            return xyz, extra.get("intensity"), None
         if ext == ".pcd":
-            return read_pcd(f, intensity=True)
+            return read_pcd(f, intensity=True, time=True)
         if ext == ".ply":
-            return read_ply(f, intensity=True)
+            return (*read_ply(f, intensity=True), None)
         inten = None
         if ext == ".npy":
             arr = np.load(f, allow_pickle=False)
@@ -56,11 +57,12 @@ def read_frame(f: Path, layout: str | None = None) -> tuple[np.ndarray, np.ndarr
         inten = arr[:, 3]
     if inten is not None and len(inten) != len(arr):
         raise ValueError(f"{f}: intensity has {len(inten)} values for {len(arr)} points")
-    return arr[:, :3], inten
+    return arr[:, :3], inten, None
 
 
-#: digits of an integer file name that is a timestamp, and its unit in seconds (Lyft, RoboSense, ROS exports)
-STAMP_DIGITS = {19: 1e-9, 16: 1e-6, 13: 1e-3, 10: 1.0}
+#: digits of an integer file name that is a timestamp: its unit in seconds and the unit's name (Lyft,
+#: RoboSense, ROS exports)
+STAMP_DIGITS = {19: (1e-9, "ns"), 16: (1e-6, "us"), 13: (1e-3, "ms"), 10: (1.0, "s")}
 
 
 def _name_pattern(p: Path) -> str:
@@ -135,9 +137,9 @@ class FolderSource(Source):
                                  "give one line per frame")
         epoch = 1e8  # seconds: 1973; a frame number (KITTI raw's 0000000000.bin) is no timestamp
         if numbers is not None and len({len(x) for x in stems}) == 1 and len(stems[0]) in STAMP_DIGITS:
-            unit = STAMP_DIGITS[len(stems[0])]
+            unit, name = STAMP_DIGITS[len(stems[0])]
             if min(numbers) * unit > epoch:
-                return [k * unit for k in numbers], f"file names ({ {1e-9: 'ns', 1e-6: 'us', 1e-3: 'ms', 1.0: 's'}[unit]})"
+                return [k * unit for k in numbers], f"file names ({name})"
         if all(re.fullmatch(r"[0-9]{9,10}\.[0-9]+", x) for x in stems) and min(float(x) for x in stems) > epoch:
             return [float(x) for x in stems], "file names (s)"
         return None, None
@@ -146,20 +148,13 @@ class FolderSource(Source):
         return len(self.files)
 
     def _frames(self) -> Iterator[tuple[np.ndarray, np.ndarray | None, float | None]]:
-        from ..data.formats.point_files import read_pcd_time
-
         for i, f in enumerate(self.files):
             t = None if self.times is None else self.times[i]
-            if t is None and f.suffix.lower() == ".pcd":  # RoboSense: a per-point time_stamp field
-                try:
-                    t = read_pcd_time(f)
-                except Exception:  # noqa: BLE001 - the frame's own read below names a damaged file
-                    t = None
-                if t is not None:
-                    self.time_source = "the PCDs' per-point time field (median)"
             try:
-                pts, inten = read_frame(f, self.layout)
+                pts, inten, own = read_frame(f, self.layout)
             except ValueError as e:  # one unreadable file: the reader's policy (bad_frames) says stop or skip
                 yield BadFrame(str(e), t)
                 continue
+            if t is None and own is not None:  # RoboSense: a PCD's per-point time_stamp field
+                t, self.time_source = own, "the PCDs' per-point time field (median)"
             yield pts, inten, t

@@ -19,7 +19,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from .. import ops
+from ..engine.carry import flow_at, nearest_index
 from ..engine.predict import _Loaded
 from ..utils.atomic import atomic_savez
 
@@ -32,14 +32,10 @@ def _to_all_points(out, frame_points: np.ndarray, device: torch.device) -> np.nd
     """The window's per-point output at every point of its frame: segmentation labels of the
     nearest point the network saw, scene flow by inverse-distance weighting of the 3 nearest
     (as ``meteornet predict`` does)."""
-    q = torch.from_numpy(np.ascontiguousarray(frame_points, dtype=np.float32)).unsqueeze(0).to(device)
     seen = out.points.unsqueeze(0).to(device)
-    with torch.no_grad():
-        if out.labels is not None:
-            nn1 = ops.knn(q, seen, 1).idx[0, :, 0]
-            return out.labels.to(device)[nn1].cpu().numpy()
-        flow = ops.idw_interpolate(q, seen, out.output.unsqueeze(0).to(device), k=min(3, seen.shape[1]))[0]
-    return flow.cpu().numpy().astype(np.float32)
+    if out.labels is not None:
+        return out.labels.to(device)[nearest_index(frame_points, seen)].cpu().numpy()
+    return flow_at(frame_points, seen, out.output.unsqueeze(0).to(device))
 
 
 def _quietly(src, limit: int | None):
@@ -133,7 +129,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     :func:`meteornet.engine.predict.predict`, decided on the first frame; in tiles every window
     runs whole again (no per-frame reuse)."""
     from ..data.registry import class_names
-    from ..engine.extent import PYTHON_NAMES, plan, recorded_inputs
+    from ..engine.extent import PYTHON_NAMES, plan
     from ..sources import open_source
     from . import Stream
 
@@ -194,7 +190,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                                      "has none")
                 feats = fr.intensity[:, None]
             if how is None:
-                how = plan([fr.points], recorded_inputs(main.loaded_run), main.task.name, tiling=tiling,
+                how = plan([fr.points], main.trained, main.task.name, tiling=tiling,
                            ignore_extent=ignore_extent, what=str(checkpoint), names=say)
                 if how.note:
                     notes.append(how.note)
@@ -266,7 +262,7 @@ def _tiled_window(main: _Loaded, fr, feats, tiled: deque, recent: deque, side: f
     tiled.append((pf.astype(np.float32), bf))
     if len(tiled) < T:
         return None
-    ref = main.model.reference_index(T) if hasattr(main.model, "reference_index") else T - 2
+    ref = main.reference
     got = run_tiles(main, [a for a, _ in tiled], side, rng, reference=ref,
                     backward_flow=[b for _, b in tiled] if main.chained else None)
     seg = main.task.name == "seg"

@@ -66,32 +66,28 @@ def _npz_first(z, keys: tuple[str, ...], p: Path) -> tuple[str, np.ndarray]:
     return key, z[key]
 
 
-def read_pcd(p: Path, intensity: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+#: per-point time fields of PCDs that hold absolute times in seconds (RoboSense's time_stamp)
+PCD_TIME_FIELDS = ("time_stamp", "timestamp")
+
+
+def read_pcd(p: Path, intensity: bool = False, time: bool = False) -> tuple:
     """xyz ``(N, 3)`` of a PCD file (its header's point count checked against its data) and, with
-    ``intensity``, its ``intensity`` / ``reflectivity`` / ``i`` field (None when it has none)."""
+    ``intensity``, its ``intensity`` / ``reflectivity`` / ``i`` field (None when it has none); with
+    ``time`` also the frame's time from its per-point time field (:data:`PCD_TIME_FIELDS`): the
+    median of its finite values when they are absolute times in seconds (after 1973; a field of
+    offsets within the scan, as some drivers write, is no frame time), else None."""
     pc = _optional("pypcd4").PointCloud.from_path(p)
     xyz = pc.numpy(("x", "y", "z"))
     if len(xyz) != pc.metadata.points:
         raise ValueError(f"{p}: its header says {pc.metadata.points} points, its data holds {len(xyz)} (truncated?)")
     key = next((k for k in ("intensity", "reflectivity", "i") if k in pc.fields), None) if intensity else None
-    return xyz, None if key is None else pc.numpy((key,))[:, 0]
-
-
-#: per-point time fields of PCDs that hold absolute times in seconds (RoboSense's time_stamp)
-PCD_TIME_FIELDS = ("time_stamp", "timestamp")
-
-
-def read_pcd_time(p: Path) -> float | None:
-    """The time of a PCD frame from its per-point time field (:data:`PCD_TIME_FIELDS`): the median
-    of its finite values, when they are absolute times in seconds (after 1973; a field of offsets
-    within the scan, as some drivers write, is no frame time); else None."""
-    pc = _optional("pypcd4").PointCloud.from_path(p)
-    key = next((k for k in PCD_TIME_FIELDS if k in pc.fields), None)
-    if key is None:
-        return None
-    t = pc.numpy((key,))[:, 0].astype(np.float64)
+    out = (xyz, None if key is None else pc.numpy((key,))[:, 0])
+    if not time:
+        return out
+    tkey = next((k for k in PCD_TIME_FIELDS if k in pc.fields), None)
+    t = pc.numpy((tkey,))[:, 0].astype(np.float64) if tkey is not None else np.zeros(0)
     t = t[np.isfinite(t)]
-    return float(np.median(t)) if t.size and np.median(t) > 1e8 else None
+    return (*out, float(np.median(t)) if t.size and np.median(t) > 1e8 else None)
 
 
 def read_ply(p: Path, intensity: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
