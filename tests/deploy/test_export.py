@@ -11,14 +11,26 @@ import torch
 from meteornet.deploy import OnnxModel, example_inputs, export_onnx, export_program, input_names, load_program
 from meteornet.models import create_model
 
+#: two-level versions of the networks whose depth is an option (MeteorNet-cls, MeteorNet-seg,
+#: PointNet++): every module class and every branch of their level loops (a decoder step with a
+#: finer level and the last one onto the input points) at half the graph, which halves the
+#: time torch.export, ONNX and Inductor take. A network at its default depth (MeteorNet-seg-s,
+#: four levels) is exported to both formats and checked by the export command's test below; the
+#: two flow networks have four fixed levels.
+SEG_2 = dict(npoints=(2048, 256), radius_scale=(1.0, 2.0), mlps=((32, 32, 64), (64, 64, 128)),
+             fp_mlps=((256, 128), (128, 128)))
+PN2_SEG_2 = dict(npoints=(1024, 128), radius=(0.98, 1.96), mlps=((32, 32, 64), (64, 64, 128)),
+                 fp_mlps=((256, 128), (128, 128)))
+CLS_2 = dict(npoints=(512, 128), radius_scale=(1.0, 2.0), mlps=((32, 32, 64), (64, 64, 128), (256, 512, 1024)))
+
 #: (model, options, points per frame at export): the networks of the paper's three tasks and
 #: their baselines; chained grouping takes the backward flow as an input
 NETWORKS = {
-    "meteornet_cls": ("meteornet_cls", dict(num_frames=2, num_classes=5), 1024),
-    "meteornet_seg_s_direct": ("meteornet_seg_s", dict(num_frames=2, num_classes=4), 1100),
-    "meteornet_seg_s_chained": ("meteornet_seg_s", dict(num_frames=2, num_classes=4, grouping="chained"), 1100),
+    "meteornet_cls": ("meteornet_cls", dict(num_frames=2, num_classes=5, **CLS_2), 1024),
+    "meteornet_seg_s_direct": ("meteornet_seg_s", dict(num_frames=2, num_classes=4, **SEG_2), 1100),
+    "meteornet_seg_s_chained": ("meteornet_seg_s", dict(num_frames=2, num_classes=4, grouping="chained", **SEG_2), 1100),
     "meteornet_flow": ("meteornet_flow", dict(num_frames=3), 1100),
-    "pointnet2_seg": ("pointnet2_seg", dict(num_classes=4), 2048),
+    "pointnet2_seg": ("pointnet2_seg", dict(num_classes=4, **PN2_SEG_2), 2048),
     "flownet3d": ("flownet3d", dict(), 1100),
 }
 

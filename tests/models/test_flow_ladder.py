@@ -14,14 +14,14 @@ TINY = [
     "model.name=flownet3d", "num_frames=2", "model.npoints=[64,16,8,4]", "model.sa_radius=[0.82,1.3,1.8,2.7]",
     "model.width=0.125", "data.params.num_points=128", "data.params.extent=4.0", "data.params.num_objects=[4,6]",
     "data.params.ground_share=0.0", "data.params.terrain=0.0", "data.params.ego_speed=1.0", "data.train_size=1600",
-    "data.val_size=16", "data.test_size=64", "train.epochs=4", "train.lr=3e-3", "train.batch_size=8",
+    "data.val_size=16", "data.test_size=64", "train.epochs=4", "train.lr=4e-3", "train.batch_size=16",
     "log.progress=never", "log.tensorboard=false", "train.threads=1",
 ]
 
 #: rung (b): without exact correspondences the sampling jitter of a 128-point frame hides a
 #: 1 m motion, so the frames are denser (256 points), the motion larger and the schedule longer
 TINY_B = [*TINY, "data.params.num_points=256", "model.npoints=[128,32,8,4]", "data.params.ego_speed=1.5",
-          "train.epochs=6", "train.decay_samples=3200"]
+          "train.epochs=6", "train.decay_samples=3200", "train.lr=3e-3", "train.batch_size=8"]
 
 
 @pytest.mark.slow

@@ -109,7 +109,9 @@ def _fit(config: dict, rc: RunConfig, folder: RunFolder, proc: Process, resume: 
             return done
     state, changes = folder.open(config, rc, resume, state, changes, proc.device, proc.world)
     t = rc.train
-    optimizer = torch.optim.Adam(built.model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
+    # foreach: one multi-tensor update for all parameters (PyTorch picks it on CUDA only; on a CPU
+    # the per-parameter loop is a sixth of a small network's step)
+    optimizer = torch.optim.Adam(built.model.parameters(), lr=t.lr, weight_decay=t.weight_decay, foreach=True)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, t, proc.world))
     loop = Loop(rc, config, folder, proc, built.model, built.task, optimizer, scheduler, built.loader, built.sampler,
                 built.steps_per_epoch)
