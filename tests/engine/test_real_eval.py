@@ -76,6 +76,24 @@ def test_eval_labelled_scores_a_network_beside_the_baselines(flow_ckpt, tmp_path
     assert set(k) == {"network", "zero flow"} and np.isfinite(k["network"]["epe3d"])
 
 
+def test_eval_labelled_refine_measures_the_ego_motion_on_the_scans(flow_ckpt, tmp_path, capsys):
+    """--refine: whatever an (untrained) network says, the static world of the real AV2 log gets
+    the rigid motion ICP finds between the two sweeps: its background EPE falls far below zero
+    flow's; the network's own row is unchanged."""
+    out = tmp_path / "m.json"
+    assert main(["eval", "--checkpoint", str(flow_ckpt), "--labelled", str(AV2), "--refine", "--output", str(out)]) == 0
+    io = capsys.readouterr()
+    assert "| network + refine |" in io.out and "refine: " in io.err and "rigid group(s)" in io.err
+    rows = json.loads(out.read_text())["rows"]
+    assert set(rows) == {"network", "network + refine", "zero flow", "ego motion only"}
+    assert rows["network + refine"]["epe_background_static"] < 0.5 * rows["zero flow"]["epe_background_static"]
+    assert main(["eval", "--checkpoint", str(flow_ckpt), "--labelled", str(AV2), "--output", str(tmp_path / "p.json")]) == 0
+    assert json.loads((tmp_path / "p.json").read_text())["rows"]["network"] == rows["network"]
+    capsys.readouterr()
+    assert main(["eval", "--checkpoint", str(flow_ckpt), "--refine"]) == 1
+    assert "--refine applies with --labelled" in capsys.readouterr().err
+
+
 def test_eval_labelled_refuses_what_does_not_apply(flow_ckpt, tmp_path, capsys):
     assert main(["eval", "--checkpoint", str(flow_ckpt), "--labelled", str(AV2), "--split", "val"]) == 1
     assert "--split applies to the run's own dataset, not with --labelled" in capsys.readouterr().err

@@ -22,12 +22,16 @@ def evaluate_labelled(args: argparse.Namespace) -> int:
     if args.output:
         output_file(args.output, "--output", (".json",))
     r = score(args.checkpoint, args.labelled, fmt=args.format, device=args.device, tiling=args.tiling,
-              ignore_extent=args.ignore_extent, names=CLI_NAMES)
+              ignore_extent=args.ignore_extent, names=CLI_NAMES, refine=args.refine)
     if r["format"] == "semantickitti":
         return _segmentation(args, r)
     for run in r["runs"]:
         if run["note"]:
             print(f"meteornet eval: note: {run['note']}", file=sys.stderr)
+        if run.get("refine") is not None:
+            how = run["refine"]
+            print(f"meteornet eval: refine: {how.static:,} points moved by the ego motion fitted on the scans "
+                  f"({how.ego_translation:.3f} m), {how.grouped:,} in {how.groups} rigid group(s)", file=sys.stderr)
         if run["unscored"]:
             print(f"meteornet eval: note: {run['unscored']:,} points in {run['tiles_skipped']} tile(s) too sparse to run "
                   "(< 16 points) are scored with zero flow", file=sys.stderr)

@@ -31,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--tiling", choices=("auto", "on", "off"), default="auto",
                    help="--labelled: scans far wider than the training frames run in tiles of the trained extent (auto)")
     e.add_argument("--ignore-extent", action="store_true", help="--labelled: run scans whole whatever their extent")
+    e.add_argument("--refine", action="store_true", help="--labelled scene flow: also score the network's flow refined by "
+                   "rigid motions (the ego motion fitted and polished by ICP on the scans, then each moving group's)")
     e.add_argument("--split", choices=["train", "val", "test"], help="the split to evaluate (default: the run's eval.split)")
     e.add_argument("--batch-size", type=int, help="samples per batch (default: the run's eval or training batch size)")
     e.add_argument("--data-root", help="a prepared real dataset folder, in place of the checkpoint's")

@@ -57,6 +57,9 @@ def evaluate(args: argparse.Namespace) -> int:
         from .labelled import evaluate_labelled
 
         return evaluate_labelled(args)
+    _only_with(args, ("refine", "ignore_extent"), "--labelled")
+    if args.tiling != "auto":
+        raise ValueError("--tiling applies with --labelled")
     if args.output:
         output_file(args.output, "--output", (".json",))  # refused before the evaluation, not after it
     if args.batch_size is not None and args.batch_size < 1:

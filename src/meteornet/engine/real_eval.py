@@ -125,12 +125,27 @@ def _literature(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None
             "count": r["count"]}
 
 
+#: the row of the network's flow refined by rigid motions
+REFINED = "network + refine"
+
+
+def _refined(refine: bool, p1: np.ndarray, p2: np.ndarray, pred: np.ndarray, info: dict[str, Any]) -> dict[str, np.ndarray]:
+    if not refine:
+        return {}
+    from .refine import refine_flow
+
+    out, how = refine_flow(p1, p2, pred)
+    info["refine"] = how
+    return {REFINED: out}
+
+
 def evaluate_labelled(checkpoint: str | os.PathLike, path: str | os.PathLike, *, fmt: str = "auto", device: str = "auto",
                       seed: int = 0, tiling: str = "auto", ignore_extent: bool = False,
-                      names: dict[str, str] | None = None) -> dict[str, Any]:
+                      names: dict[str, str] | None = None, refine: bool = False) -> dict[str, Any]:
     """Score ``checkpoint`` (a two-frame scene-flow network) on the labelled scans at ``path``;
-    returns ``rows`` (name -> metrics: the network, zero flow, for AV2 the ego motion), the
-    ``format``, the ``scans`` and the notes of how the network ran."""
+    returns ``rows`` (name -> metrics: the network, with ``refine`` also the network refined by
+    rigid motions (:func:`meteornet.engine.refine.refine_flow`), zero flow, for AV2 the ego
+    motion), the ``format``, the ``scans`` and the notes of how the network ran."""
     from .predict import _Loaded
 
     fmt = detect(path) if fmt == "auto" else fmt
@@ -138,6 +153,8 @@ def evaluate_labelled(checkpoint: str | os.PathLike, path: str | os.PathLike, *,
         raise ValueError(f"format {fmt!r}: use auto, {', '.join(FORMATS)}")
     loaded = _Loaded(checkpoint, device, None)
     if fmt == "semantickitti":
+        if refine:
+            raise ValueError("refine applies to scene flow; SemanticKITTI scores segmentation")
         from .real_seg import evaluate_semantickitti
 
         return evaluate_semantickitti(loaded, path, seed=seed, tiling=tiling, ignore_extent=ignore_extent, names=names)
@@ -147,7 +164,7 @@ def evaluate_labelled(checkpoint: str | os.PathLike, path: str | os.PathLike, *,
         raise ValueError(f"{checkpoint} takes {loaded.num_frames} frames ({'chained' if loaded.chained else 'direct'} "
                          "grouping); a labelled pair gives two: score a two-frame direct-grouping network")
     rng = np.random.Generator(np.random.PCG64(seed))
-    per: dict[str, list[dict[str, float]]] = {"network": [], "zero flow": []}
+    per: dict[str, list[dict[str, float]]] = {"network": [], **({REFINED: []} if refine else {}), "zero flow": []}
     notes, scans = [], []
     if fmt == "av2":
         from ..data.real.argoverse2_flow import av2_flow_metrics, read_av2_flow_pair
@@ -161,7 +178,9 @@ def evaluate_labelled(checkpoint: str | os.PathLike, path: str | os.PathLike, *,
             pred, info = network_flow(loaded, pair.points1, pair.points2, rng, tiling=tiling, ignore_extent=ignore_extent,
                                       names=names, features=feats)
             m = pair.eval_mask()
-            for name, f in (("network", pred), ("zero flow", np.zeros_like(pair.flow)), ("ego motion only", pair.ego_flow())):
+            flows = {"network": pred, **_refined(refine, pair.points1, pair.points2, pred, info),
+                     "zero flow": np.zeros_like(pair.flow), "ego motion only": pair.ego_flow()}
+            for name, f in flows.items():
                 per[name].append({**av2_flow_metrics(f, pair), **{k: v for k, v in _literature(f, pair.flow, m).items()
                                                                   if k in ("acc3d_strict", "acc3d_relax", "outliers")}})
             scans.append(log.name)
@@ -173,6 +192,8 @@ def evaluate_labelled(checkpoint: str | os.PathLike, path: str | os.PathLike, *,
             p1, p2, gt = read_kitti_sf(f)
             pred, info = network_flow(loaded, p1, p2, rng, tiling=tiling, ignore_extent=ignore_extent, names=names)
             per["network"].append(_literature(pred, gt))
+            for name, f in _refined(refine, p1, p2, pred, info).items():
+                per[name].append(_literature(f, gt))
             per["zero flow"].append(_literature(np.zeros_like(gt), gt))
             scans.append(f.name)
             notes.append(info)

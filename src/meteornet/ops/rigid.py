@@ -24,15 +24,20 @@ def rigid_fit(a: Tensor, b: Tensor, w: Tensor | None = None) -> tuple[Tensor, Te
     return R, cb - R @ ca
 
 
-def icp(src: Tensor, dst: Tensor, iters: int = 40, max_dist: float = 1.0) -> tuple[Tensor, Tensor]:
-    """Point-to-point ICP from the identity: ``R``, ``t`` (float64) moving ``src`` (n, 3) onto
-    ``dst`` (m, 3). Each iteration pairs every moved source point with its nearest destination
-    point and keeps the pairs closer than ``max_dist`` (m): moving objects and surfaces seen in
-    one cloud only fall out. Stops early when fewer than 3 pairs remain or nothing changes."""
+def icp(src: Tensor, dst: Tensor, iters: int = 40, max_dist: float = 1.0,
+        init: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+    """Point-to-point ICP from the identity (or from ``init = (R, t)``): ``R``, ``t`` (float64)
+    moving ``src`` (n, 3) onto ``dst`` (m, 3). Each iteration pairs every moved source point with
+    its nearest destination point and keeps the pairs closer than ``max_dist`` (m): moving
+    objects and surfaces seen in one cloud only fall out. Stops early when fewer than 3 pairs
+    remain (returning the motion so far) or nothing changes."""
     if src.ndim != 2 or dst.ndim != 2 or src.shape[1] != 3 or dst.shape[1] != 3:
         raise ValueError(f"icp needs (n, 3) and (m, 3) clouds, got {tuple(src.shape)} and {tuple(dst.shape)}")
     src, dst = src.detach().double().cpu(), dst.detach().double().cpu()
-    R, t = torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
+    if init is None:
+        R, t = torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
+    else:
+        R, t = init[0].detach().double().cpu().reshape(3, 3), init[1].detach().double().cpu().reshape(3)
     for _ in range(iters):
         moved = src @ R.T + t
         d2, j = knn(moved[None].float(), dst[None].float(), 1)
