@@ -76,3 +76,31 @@ def test_icp_from_a_given_motion():
     assert not torch.allclose(t0, t, atol=0.1)
     R1, t1 = icp(src, dst, max_dist=0.5, init=(R, t + 0.05))  # from near the answer: the answer
     assert torch.allclose(R1, R, atol=1e-6) and torch.allclose(t1, t, atol=1e-6)
+
+
+def test_predict_refine_through_the_cli(tmp_path, capsys):
+    """``predict --refine``: the refined flow is ``flow`` (the static world within centimetres of
+    its true motion, whatever an untrained network said), the network's own ``flow_network``;
+    a network that is not a two-frame scene-flow one, and --stream, are refused by name."""
+    from meteornet.cli import main
+
+    from .helpers import tiny_run
+
+    ck = tiny_run("flow", tmp_path / "run", "model.name=flownet3d", "num_frames=2")
+    p1, p2, truth, moving = _scene(np.random.default_rng(3), False)
+    np.save(tmp_path / "f0.npy", p1.astype(np.float32))
+    np.save(tmp_path / "f1.npy", p2.astype(np.float32))
+    frames = [str(tmp_path / "f0.npy"), str(tmp_path / "f1.npy")]
+    assert main(["predict", "--checkpoint", str(ck), "--input", *frames, "--output", str(tmp_path / "o.npz"), "--refine"]) == 0
+    out = np.load(tmp_path / "o.npz")
+    err = np.linalg.norm(out["flow"] - truth, axis=1)
+    assert np.median(err[~moving]) < 0.05 and np.quantile(err[~moving], 0.9) < 0.1, np.quantile(err[~moving], [0.5, 0.9])
+    assert int(out["refine_static"]) > 0
+    assert not np.allclose(out["flow_network"], out["flow"])
+    capsys.readouterr()
+    seg = tiny_run("seg", tmp_path / "seg")
+    assert main(["predict", "--checkpoint", str(seg), "--input", *frames, "--output", str(tmp_path / "s.npz"), "--refine"]) == 1
+    assert "refine applies to two-frame scene-flow networks" in capsys.readouterr().err
+    assert main(["predict", "--stream", "--checkpoint", str(ck), "--input", str(tmp_path), "--output",
+                 str(tmp_path / "st.npz"), "--refine"]) == 1
+    assert "--refine applies to point files" in capsys.readouterr().err

@@ -289,6 +289,8 @@ def predict(args: argparse.Namespace) -> int:
                              "FILE.osf | FILE.pcap | ARGOVERSE2_LOG")
         if args.sequence:
             raise ValueError("--sequence applies to point files (predict without --stream)")
+        if args.refine:
+            raise ValueError("--refine applies to point files (predict without --stream)")
         if args.backward_flow or args.flow_checkpoint:
             raise ValueError("--stream takes no backward flow files or flow checkpoint (--backward-flow / "
                              "--flow-checkpoint): a chained network's are estimated by ICP (--icp-backward-flow)")
@@ -324,7 +326,8 @@ def predict(args: argparse.Namespace) -> int:
         out = predict_files(args.checkpoint, args.input, args.output, num_points=args.num_points, device=args.device,
                             backward_flow=args.backward_flow, flow_checkpoint=args.flow_checkpoint, layout=args.bin_fields,
                             icp_backward_flow=args.icp_backward_flow, tiling=args.tiling,
-                            ignore_extent=args.ignore_extent, names=CLI_NAMES, sequence=args.sequence)
+                            ignore_extent=args.ignore_extent, names=CLI_NAMES, sequence=args.sequence,
+                            refine=args.refine)
     if "extent_note" in out:
         print(f"meteornet predict: note: {out['extent_note']}", file=sys.stderr)
     if int(out.get("invalid_points", 0)):

@@ -154,12 +154,29 @@ def _rigid_backward_flow(newer: np.ndarray, older: np.ndarray) -> np.ndarray:
     return rigid_flow(arr[0], arr[1], points=arr[2]).numpy()
 
 
+def _refined(p1: np.ndarray, p2: np.ndarray, full: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
+    """The outputs of ``refine``: the valid points' flow (a tile not run: zero, which the refinement
+    replaces where the scans explain it) refined towards the other frame's valid points."""
+    from .refine import refine_flow
+
+    net = np.nan_to_num(full[v], nan=0.0)
+    got, how = refine_flow(p1, p2, net)
+    flow = np.full_like(full, np.nan)
+    flow[v] = got
+    return {"flow": flow, "flow_network": full, "refine_static": np.asarray(how.static),
+            "refine_groups": np.asarray(how.groups)}
+
+
 def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.PathLike, *, num_points: int | None = None,
             device: str = "auto", seed: int = 0, backward_flow: list[str] | None = None,
             flow_checkpoint: str | os.PathLike | None = None, layout: str | None = None,
             icp_backward_flow: bool = False, tiling: str = "auto", ignore_extent: bool = False,
-            names: dict[str, str] | None = None, sequence: bool = False) -> dict[str, Any]:
+            names: dict[str, str] | None = None, sequence: bool = False, refine: bool = False) -> dict[str, Any]:
     """Run ``checkpoint`` on the frames in ``inputs`` and write its predictions to ``output``.
+
+    ``refine`` (two-frame scene-flow networks): the flow refined by rigid motions measured on the
+    two frames (:func:`meteornet.engine.refine.refine_flow`) is ``flow``, the network's own
+    ``flow_network``, and ``refine_static`` / ``refine_groups`` say what it did.
 
     A model with ``in_channels = C > 0`` reads C feature channels per point from the frames
     (the columns after xyz, or an ``.npz``'s ``features`` / ``rgb``). A chained-flow model
@@ -189,6 +206,9 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         raise ValueError(f"--output {output}: a .ply holds points; {checkpoint} classifies whole sequences (one label): "
                          "write an .npz")
     T = main.num_frames
+    if refine and (main.task.name != "flow" or T != 2):
+        raise ValueError(f"refine applies to two-frame scene-flow networks; {checkpoint} is a {main.task.name} network "
+                         f"on {T} frame(s)")
     flow_model = None
     ways = [w for w, v in (("--backward-flow", backward_flow), ("--flow-checkpoint", flow_checkpoint),
                            ("--icp-backward-flow", icp_backward_flow)) if v]
@@ -279,6 +299,8 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         full = np.full((len(frames[ref]), 3), np.nan, dtype=np.float32)
         full[v] = tiled["flow"] if out is None else flow_at(frames[ref][v], pts[:, ref], out)
         result.update(flow=full, points=np.ascontiguousarray(frames[ref][:, :3]))
+        if refine:
+            result.update(_refined(frames[ref][v, :3], frames[1 - ref][valid[1 - ref], :3], full, v))
     names = class_names(main.rc.data.name) if main.task.name != "flow" else None
     if names is not None:
         result["class_names"] = np.array(names)  # a unicode array: loads without pickle
