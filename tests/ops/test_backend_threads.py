@@ -24,10 +24,17 @@ print(torch.get_num_threads())
 def test_kernels_leave_torch_threads_alone():
     """Numba's OpenMP layer (shared libgomp) used to reset torch's thread count to
     NUMBA_NUM_THREADS when a cached kernel first ran: a one-thread run silently went on with
-    two, and its float results depended on whether the kernel cache was cold or warm."""
+    two, and its float results depended on whether the kernel cache was cold or warm. The
+    kernels are compiled into the cache first (here, or loaded if the suite's start did), so
+    that each process below loads every kernel from it."""
+    from meteornet.ops.warmup import compile_cpu_kernels
+
+    compile_cpu_kernels((__import__("torch").float32,))
+    import os
+
+    cache = {k: os.environ[k] for k in ("NUMBA_CACHE_DIR",) if k in os.environ}  # the cache just filled
     for threads in (1, 2):
-        for _ in range(2):  # the second process loads every kernel from the cache
-            out = subprocess.run([sys.executable, "-c", SCRIPT.format(threads=threads)], capture_output=True, text=True,
-                                 env={"PYTHONPATH": str(SRC), "PATH": ""}, timeout=600)
-            assert out.returncode == 0, out.stderr[-2000:]
-            assert out.stdout.split()[-1] == str(threads)
+        out = subprocess.run([sys.executable, "-c", SCRIPT.format(threads=threads)], capture_output=True, text=True,
+                             env={"PYTHONPATH": str(SRC), "PATH": "", **cache}, timeout=600)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert out.stdout.split()[-1] == str(threads)
