@@ -76,6 +76,7 @@ def test_eval_labelled_scores_a_network_beside_the_baselines(flow_ckpt, tmp_path
     assert set(k) == {"network", "zero flow"} and np.isfinite(k["network"]["epe3d"])
 
 
+@pytest.mark.slow
 def test_eval_labelled_refine_measures_the_ego_motion_on_the_scans(flow_ckpt, tmp_path, capsys):
     """--refine: whatever an (untrained) network says, the static world of the real AV2 log gets
     the rigid motion ICP finds between the two sweeps: its background EPE falls far below zero

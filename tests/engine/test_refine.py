@@ -78,6 +78,7 @@ def test_icp_from_a_given_motion():
     assert torch.allclose(R1, R, atol=1e-6) and torch.allclose(t1, t, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_predict_refine_through_the_cli(tmp_path, capsys):
     """``predict --refine``: the refined flow is ``flow`` (the static world within centimetres of
     its true motion, whatever an untrained network said), the network's own ``flow_network``;
