@@ -21,7 +21,7 @@ LAYERS = [
     ("config",),
     ("tasks",),
     ("engine",),
-    ("stream", "deploy", "show", "reproduce", "bench"),
+    ("stream", "deploy", "show", "reproduce", "bench", "pretrained"),
     ("cli", "__main__"),
 ]
 LAYER = {room: i for i, rooms in enumerate(LAYERS) for room in rooms}

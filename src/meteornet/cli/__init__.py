@@ -107,7 +107,13 @@ def _dispatch(args: argparse.Namespace) -> int:
         resolve_device(args.device, "--device")  # refused by the option's name before any work
     verbs = {"train": run_commands.train, "eval": run_commands.evaluate, "predict": run_commands.predict,
              "export": run_commands.export, "show": run_commands.show, "data": other_commands.data,
-             "presets": other_commands.presets, "runs": other_commands.runs, "info": other_commands.info}
+             "presets": other_commands.presets, "runs": other_commands.runs, "info": other_commands.info,
+             "pretrained": other_commands.pretrained}
+    from ..utils.shipped import resolve_checkpoint
+
+    for opt in ("checkpoint", "flow_checkpoint"):  # pretrained:NAME -> the shipped file, before any check of the path
+        if isinstance(getattr(args, opt, None), str):
+            setattr(args, opt, resolve_checkpoint(getattr(args, opt)))
     if args.verb in verbs:
         return verbs[args.verb](args)
     if args.verb == "bench":

@@ -126,6 +126,28 @@ def presets(_: argparse.Namespace) -> int:
     return 0
 
 
+def pretrained(args: argparse.Namespace) -> int:
+    from ..utils.shipped import PREFIX, manifest, shipped_path
+
+    if args.path:
+        print(shipped_path(args.path))
+        return 0
+    for name, m in sorted(manifest().items()):
+        real = m.get("real", {})
+        print(f"{PREFIX}{name}: {m['model']}, task {m['task']}, {m['frames']} frame(s)"
+              + (f", classes {', '.join(m['classes'])}" if m.get("classes") else "") + f", {m['parameters']:,} parameters")
+        print(f"  inputs: {m['inputs']}")
+        print(f"  trained: {m['command']} (preset {m['preset']}, seed {m['seed']}; {m['train_time']}); {m['own_test']}")
+        for row, figs in real.items():
+            if isinstance(figs, dict):
+                print(f"  real data, {row}: " + ", ".join(f"{k} {v}" for k, v in figs.items()))
+        if real:
+            print(f"  measured on {real['data']}: {real['command']}")
+        if m.get("note"):
+            print(f"  note: {m['note']}")
+    return 0
+
+
 def runs(args: argparse.Namespace) -> int:
     from ..engine.runs import find_runs
     from ..utils.paths import need_dir

@@ -173,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("target", choices=["toy", "synthetic", "flow-ladder", "paper"])
     r.add_argument("rest", nargs=argparse.REMAINDER, help="options (see `meteornet reproduce toy --help`)")
     sub.add_parser("info", help="versions, threads and backends")
+    pt = sub.add_parser("pretrained", help="the networks shipped inside the package: task, frames, inputs, how they "
+                        "were trained and their figures on real data (every --checkpoint takes pretrained:NAME)")
+    pt.add_argument("--path", metavar="NAME", help="print the checkpoint file of NAME")
     rn = sub.add_parser("runs", help="list the run folders below a folder: preset, model, epochs, best metric, status")
     rn.add_argument("folder", nargs="?", help="where to look (default: runs)")
     return ap

@@ -131,14 +131,17 @@ def load_checkpoint(
     compare: tuple[str, ...] | None = ("model",),
     map_location: str | torch.device = "cpu",
 ) -> dict[str, Any]:
-    """Read a checkpoint (``weights_only=True``) and, if given, load it into ``model``.
+    """Read a checkpoint (``weights_only=True``; ``pretrained:NAME``: a shipped network) and, if
+    given, load it into ``model``.
 
     Raises ``FileNotFoundError`` / ``ValueError`` naming the file when it is missing,
     unreadable or not a meteornet checkpoint, and ``ValueError`` listing the differences
     when ``config`` disagrees with the stored one on the ``compare`` sections (default:
     the model's configuration; ``None`` compares everything) or the weights do not fit.
     """
-    path = Path(path)
+    from ..utils.shipped import resolve_checkpoint
+
+    path = Path(resolve_checkpoint(path))
     if path.is_dir():
         best = path / "best.pt"
         raise ValueError(f"checkpoint {path} is a folder; expected a .pt file" + (f" (e.g. {best})" if best.exists() else ""))

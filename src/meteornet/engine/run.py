@@ -52,8 +52,10 @@ def load_run(path: str | os.PathLike, device: str | torch.device = "cpu", *, dat
     runs trained on generated data, which have no folder; ``data_root_name`` names the
     argument in the messages, e.g. ``--data-root``)."""
     from ..tasks import build_task
+    from ..utils.shipped import resolve_checkpoint
     from .build import build_model, resolve_device
 
+    path = resolve_checkpoint(path)  # pretrained:NAME -> the shipped file
     state = load_checkpoint(path)
     config = state["config"]
     rc = as_run_config(config)

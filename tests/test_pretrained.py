@@ -1,0 +1,71 @@
+"""The networks shipped inside the package: ``meteornet pretrained``, ``pretrained:NAME`` in
+place of a checkpoint, ``meteornet.pretrained.load``, and each network's documented figures on
+the real files of tests/data/real measured again."""
+
+import json
+import tomllib
+from fnmatch import fnmatch
+from pathlib import Path
+
+import pytest
+import torch
+
+from meteornet import pretrained
+from meteornet.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+AV2 = ROOT / "tests" / "data" / "real" / "av2_7fab2350"
+
+
+def test_every_shipped_network_is_listed_small_and_packaged(capsys):
+    assert pretrained.names() == ["flownet3d-synthetic-2f"]
+    assert main(["pretrained"]) == 0
+    out = capsys.readouterr().out
+    for name in pretrained.names():
+        m = pretrained.info(name)
+        assert f"pretrained:{name}: {m['model']}, task {m['task']}, {m['frames']} frame(s)" in out
+        assert m["command"] in out and f"preset {m['preset']}, seed {m['seed']}" in out and "real data, network:" in out
+        assert main(["pretrained", "--path", name]) == 0
+        assert Path(capsys.readouterr().out.strip()) == pretrained.path(name)
+    sizes = [pretrained.path(n).stat().st_size for n in pretrained.names()]
+    assert max(sizes) <= 10 * 2**20 and sum(sizes) <= 30 * 2**20
+    # the wheel carries them: pyproject's package data covers every shipped file and the table
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["meteornet"]
+    for f in [*(pretrained.path(n) for n in pretrained.names()), pretrained.path(pretrained.names()[0]).parent / "manifest.json"]:
+        rel = f.relative_to(ROOT / "src" / "meteornet").as_posix()
+        assert any(fnmatch(rel, pat) for pat in data), rel
+    assert main(["pretrained", "--path", "nope"]) == 1
+    assert "no shipped network 'nope'; shipped: flownet3d-synthetic-2f" in capsys.readouterr().err
+
+
+def test_load_and_the_pretrained_prefix_give_the_same_network():
+    from meteornet.engine.run import load_run
+
+    name = "flownet3d-synthetic-2f"
+    run = pretrained.load(name)
+    same = load_run(f"pretrained:{name}")
+    assert run.rc.task == "flow" and run.rc.num_frames == 2 and same.path == pretrained.path(name)
+    x = torch.rand(1, 2, 400, 3, generator=torch.Generator().manual_seed(0)) * 6 - 3
+    with torch.no_grad():
+        y = run.model(x)
+        assert y.shape == (1, 400, 3) and torch.equal(y, same.model(x))
+    with pytest.raises(ValueError, match="no shipped network 'x'"):
+        load_run("pretrained:x")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", pretrained.names())
+def test_the_documented_real_data_figures_hold(name, tmp_path, capsys):
+    """``eval --labelled`` with ``pretrained:NAME`` on the real recording the table names: every
+    figure it documents, to 0.01 m."""
+    m = pretrained.info(name)
+    real = m["real"]
+    out = tmp_path / "m.json"
+    args = real["command"].split()[1:]
+    args[args.index("--labelled") + 1] = str(ROOT / args[args.index("--labelled") + 1])
+    assert main([*args, "--output", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    for row, figs in real.items():
+        if isinstance(figs, dict):
+            for k, v in figs.items():
+                assert rows[row][k] == pytest.approx(v, abs=0.01), (row, k, rows[row][k], v)
