@@ -82,7 +82,8 @@ def test_icp_from_a_given_motion():
 def test_predict_refine_through_the_cli(tmp_path, capsys):
     """``predict --refine``: the refined flow is ``flow`` (the static world within centimetres of
     its true motion, whatever an untrained network said), the network's own ``flow_network``;
-    a network that is not a two-frame scene-flow one, and --stream, are refused by name."""
+    ``predict --stream --refine`` likewise per window; a network that is not a two-frame
+    scene-flow one is refused by name."""
     from meteornet.cli import main
 
     from .helpers import tiny_run
@@ -102,6 +103,14 @@ def test_predict_refine_through_the_cli(tmp_path, capsys):
     seg = tiny_run("seg", tmp_path / "seg")
     assert main(["predict", "--checkpoint", str(seg), "--input", *frames, "--output", str(tmp_path / "s.npz"), "--refine"]) == 1
     assert "refine applies to two-frame scene-flow networks" in capsys.readouterr().err
-    assert main(["predict", "--stream", "--checkpoint", str(ck), "--input", str(tmp_path), "--output",
-                 str(tmp_path / "st.npz"), "--refine"]) == 1
-    assert "--refine applies to point files" in capsys.readouterr().err
+    # a recording: every two-frame window refined, the network's own kept
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    for i, p in enumerate((p1, p2)):
+        np.save(rec / f"{i:06d}.npy", p.astype(np.float32))
+    assert main(["predict", "--stream", "--checkpoint", str(ck), "--input", str(rec), "--output",
+                 str(tmp_path / "st.npz"), "--refine"]) == 0
+    st = np.load(tmp_path / "st.npz")
+    i = int(st["frames"][0])
+    err = np.linalg.norm(st[f"flow_{i}"] - truth, axis=1)
+    assert np.median(err[~moving]) < 0.05 and f"flow_network_{i}" in st.files

@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "frames' whole all the same (the answer is outside the network's training distribution)")
     p.add_argument("--refine", action="store_true", help="two-frame scene-flow networks: refine the flow by rigid motions "
                    "measured on the two frames (the static world's by ICP, then each moving group's); the network's own "
-                   "is kept as flow_network")
+                   "is kept as flow_network (with --stream: every window's, flow_network_<i>)")
     p.add_argument("--stream", action="store_true", help="--input is one recording (a folder of frames, a ROS 1 / ROS 2 "
                    "bag, an MCAP file, an Ouster .osf / .pcap, an Argoverse 2 log): push its frames one by one, an "
                    "output per window (into a .npz, or a folder of one file per window)")

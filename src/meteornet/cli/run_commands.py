@@ -289,8 +289,6 @@ def predict(args: argparse.Namespace) -> int:
                              "FILE.osf | FILE.pcap | ARGOVERSE2_LOG")
         if args.sequence:
             raise ValueError("--sequence applies to point files (predict without --stream)")
-        if args.refine:
-            raise ValueError("--refine applies to point files (predict without --stream)")
         if args.backward_flow or args.flow_checkpoint:
             raise ValueError("--stream takes no backward flow files or flow checkpoint (--backward-flow / "
                              "--flow-checkpoint): a chained network's are estimated by ICP (--icp-backward-flow)")
@@ -302,7 +300,7 @@ def predict(args: argparse.Namespace) -> int:
                                keep_invalid=args.keep_invalid, normalize_intensity=args.normalize_intensity,
                                icp_backward_flow=args.icp_backward_flow, tiling=args.tiling,
                                ignore_extent=args.ignore_extent, names=CLI_NAMES, pattern=args.glob, strict=args.strict,
-                               frame_format=args.frame_format,
+                               frame_format=args.frame_format, refine=args.refine,
                                on_note=lambda n: print(f"meteornet predict: warning: {n}", file=sys.stderr, flush=True))
         for note in r.get("notes") or []:
             print(f"meteornet predict: note: {note}", file=sys.stderr)

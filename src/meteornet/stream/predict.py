@@ -107,7 +107,8 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                    keep_invalid: bool = False, normalize_intensity: bool = False,
                    icp_backward_flow: bool = False, tiling: str = "auto", ignore_extent: bool = False,
                    names: dict[str, str] | None = None, pattern: str | None = None, strict: bool = False,
-                   frame_format: str = "npz", on_note: Callable[[str], None] | None = None) -> dict[str, Any]:
+                   frame_format: str = "npz", on_note: Callable[[str], None] | None = None,
+                   refine: bool = False) -> dict[str, Any]:
     """Push the frames of a recording (:func:`meteornet.sources.open_source`: a folder of frames,
     a ROS bag, an MCAP, OSF or pcap file, an Argoverse 2 log) one by one through
     :class:`meteornet.stream.Stream` and write, for every full window, the output at *every*
@@ -127,7 +128,9 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     (the arrays are in the returned ``result``). A bad frame is skipped (``strict``: raised);
     ``on_note`` hears each skip as it happens. ``tiling`` / ``ignore_extent`` / ``names``: as
     :func:`meteornet.engine.predict.predict`, decided on the first frame; in tiles every window
-    runs whole again (no per-frame reuse)."""
+    runs whole again (no per-frame reuse). ``refine`` (two-frame scene-flow networks): each window's
+    flow refined by rigid motions measured on its two frames (``flow_<i>``; the network's own
+    ``flow_network_<i>``; :func:`meteornet.engine.refine.refine_flow`)."""
     from ..data.registry import class_names
     from ..engine.extent import PYTHON_NAMES, plan
     from ..sources import open_source
@@ -135,6 +138,9 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
 
     say = names or PYTHON_NAMES
     main = _Loaded(checkpoint, device, num_points)
+    if refine and (main.task.name != "flow" or main.num_frames != 2):
+        raise ValueError(f"refine applies to two-frame scene-flow networks; {checkpoint} is a {main.task.name} network "
+                         f"on {main.num_frames} frame(s)")
     icp = main.chained and (icp_backward_flow or main.rc.data.backward_flow == "icp")
     if main.chained and not icp:
         raise ValueError(f"{checkpoint} uses chained-flow grouping on given backward flows; a recording gives points "
@@ -199,6 +205,8 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                    _streamed_window(main, stream, fr, feats, recent))
             if got is None:
                 continue
+            if refine:
+                got = _refined_window(got, recent, main.reference)
             writer.window(fr.index, got)
             if not writer.folder:  # a folder holds them on disk; memory stays flat over a long recording
                 result.update({f"{k}_{fr.index}": v for k, v in got.items()})
@@ -229,6 +237,16 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     rule = stream.rule if how is None or how.side is None else f"none: every window in tiles of {how.side:.3g} m"
     return {"windows": len(frames), "output": None if output is None else str(output), "rule": rule,
             "notes": notes, "result": result, "skipped": skipped}
+
+
+def _refined_window(got: dict[str, np.ndarray], recent: deque, ref: int) -> dict[str, np.ndarray]:
+    """A two-frame window's flow refined towards its other frame (a tile not run: zero flow, which
+    the refinement replaces where the scans explain it); the network's kept as ``flow_network``."""
+    from ..engine.refine import refine_flow
+
+    net = got["flow"]
+    flow, _ = refine_flow(recent[ref][1], recent[1 - ref][1], np.nan_to_num(net, nan=0.0))
+    return {**got, "flow": flow, "flow_network": net}
 
 
 def _streamed_window(main: _Loaded, stream, fr, feats, recent: deque) -> dict[str, np.ndarray] | None:
