@@ -114,3 +114,7 @@ def test_predict_refine_through_the_cli(tmp_path, capsys):
     i = int(st["frames"][0])
     err = np.linalg.norm(st[f"flow_{i}"] - truth, axis=1)
     assert np.median(err[~moving]) < 0.05 and f"flow_network_{i}" in st.files
+    assert main(["show", "--checkpoint", str(ck), "--input", str(rec), "--refine", "--output", str(tmp_path / "r.png")]) == 0
+    assert (tmp_path / "r.png").stat().st_size > 0
+    assert main(["show", "--checkpoint", str(ck), "--refine", "--output", str(tmp_path / "x.png")]) == 1
+    assert "--refine applies with --input" in capsys.readouterr().err

@@ -96,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--view", choices=("bev", "perspective"), default="bev",
                    help="bev: from above (default); perspective: a 3D view from 28 degrees above")
     w.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:N or auto")
+    w.add_argument("--refine", action="store_true", help="--checkpoint and --input, a two-frame scene-flow network: draw "
+                   "its flow refined by rigid motions on the two frames (as predict --refine)")
     add_reader_options(w, "--input")
     x = sub.add_parser("export", help="a checkpoint's network as a torch.export program (.pt2) or an ONNX file, "
                                       "sampling and grouping inside the graph")

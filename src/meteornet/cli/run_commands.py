@@ -111,7 +111,7 @@ def show(args: argparse.Namespace) -> int:
     if args.extent is not None and not args.extent > 0:
         raise ValueError(f"--extent must be > 0 metres, got {args.extent}")
     if not args.input:
-        _only_with(args, ("topic", "bin_fields", "metadata", "keep_invalid", "normalize_intensity", "glob"),
+        _only_with(args, ("topic", "bin_fields", "metadata", "keep_invalid", "normalize_intensity", "glob", "refine"),
                    "--input (a recording)")
     if args.checkpoint is None:
         return _show_recordings(args)
@@ -138,7 +138,8 @@ def show(args: argparse.Namespace) -> int:
         pictures.write_picture(frames, out, view=args.view, classes=classes, extent=args.extent)
     if args.input:
         which = f"window {args.index}" if count == 1 else f"windows {args.index} to {args.index + count - 1}"
-        print(f"wrote {out} ({args.input[0]}: {which}, the network's output at every point of the frame)")
+        how = "the network's flow refined by rigid motions" if args.refine else "the network's output"
+        print(f"wrote {out} ({args.input[0]}: {which}, {how} at every point of the frame)")
         return 0
     which = f"sample {args.index}" if count == 1 else f"samples {args.index} to {args.index + count - 1}, one frame each"
     print(f"wrote {out} ({args.split} {which})")
@@ -182,7 +183,7 @@ def _recording_frames(args: argparse.Namespace, count: int) -> tuple[list[dict],
 
     r = predict_stream(args.checkpoint, args.input[0], None, device=args.device, names=CLI_NAMES, topic=args.topic,
                        layout=args.bin_fields, metadata=args.metadata, keep_invalid=args.keep_invalid,
-                       normalize_intensity=args.normalize_intensity, pattern=args.glob)
+                       normalize_intensity=args.normalize_intensity, pattern=args.glob, refine=args.refine)
     for note in r["notes"]:  # as predict --stream says them (frames in tiles, invalid points, timestamps)
         print(f"meteornet show: note: {note}", file=sys.stderr)
     res = r["result"]
