@@ -2,8 +2,8 @@
 place of a checkpoint, ``meteornet.pretrained.load``, and each network's documented figures on
 the real files of tests/data/real measured again."""
 
+import ast
 import json
-import tomllib
 from fnmatch import fnmatch
 from pathlib import Path
 
@@ -30,7 +30,9 @@ def test_every_shipped_network_is_listed_small_and_packaged(capsys):
     sizes = [pretrained.path(n).stat().st_size for n in pretrained.names()]
     assert max(sizes) <= 10 * 2**20 and sum(sizes) <= 30 * 2**20
     # the wheel carries them: pyproject's package data covers every shipped file and the table
-    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["meteornet"]
+    # (the package-data line itself: tomllib is Python >= 3.11, the package supports 3.10)
+    line = next(ln for ln in (ROOT / "pyproject.toml").read_text().splitlines() if ln.startswith("meteornet = ["))
+    data = ast.literal_eval(line.split("=", 1)[1].strip())
     for f in [*(pretrained.path(n) for n in pretrained.names()), pretrained.path(pretrained.names()[0]).parent / "manifest.json"]:
         rel = f.relative_to(ROOT / "src" / "meteornet").as_posix()
         assert any(fnmatch(rel, pat) for pat in data), rel
