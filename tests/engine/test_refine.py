@@ -61,6 +61,10 @@ def test_refinement_keeps_a_flow_already_right_and_names_bad_input():
     p1, p2, truth, _ = _scene(rng, False)
     got, _ = refine_flow(p1, p2, truth)
     assert np.abs(got - truth).max() < 1e-3
+    holes = truth.copy()
+    holes[::7] = np.nan  # points of a tile the network did not run: the static motion fills them
+    got, _ = refine_flow(p1, p2, holes)
+    assert np.isfinite(got).all() and np.median(np.abs(got - truth)[::7]) < 1e-3
     with pytest.raises(ValueError, match=r"p1 \(N, 3\), p2 \(M, 3\) and flow \(N, 3\)"):
         refine_flow(p1, p2, truth[:-1])
     with pytest.raises(ValueError, match="at least 3 points in each scan"):

@@ -27,9 +27,11 @@ def test_kernels_leave_torch_threads_alone():
     two, and its float results depended on whether the kernel cache was cold or warm. The
     kernels are compiled into the cache first (here, or loaded if the suite's start did), so
     that each process below loads every kernel from it."""
+    import torch
+
     from meteornet.ops.warmup import compile_cpu_kernels
 
-    compile_cpu_kernels((__import__("torch").float32,))
+    compile_cpu_kernels((torch.float32,))
     import os
 
     cache = {k: os.environ[k] for k in ("NUMBA_CACHE_DIR",) if k in os.environ}  # the cache just filled

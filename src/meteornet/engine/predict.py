@@ -155,12 +155,11 @@ def _rigid_backward_flow(newer: np.ndarray, older: np.ndarray) -> np.ndarray:
 
 
 def _refined(p1: np.ndarray, p2: np.ndarray, full: np.ndarray, v: np.ndarray) -> dict[str, np.ndarray]:
-    """The outputs of ``refine``: the valid points' flow (a tile not run: zero, which the refinement
-    replaces where the scans explain it) refined towards the other frame's valid points."""
+    """The outputs of ``refine``: the valid points' flow refined towards the other frame's valid
+    points (:func:`meteornet.engine.refine.refine_flow`)."""
     from .refine import refine_flow
 
-    net = np.nan_to_num(full[v], nan=0.0)
-    got, how = refine_flow(p1, p2, net)
+    got, how = refine_flow(p1, p2, full[v])
     flow = np.full_like(full, np.nan)
     flow[v] = got
     return {"flow": flow, "flow_network": full, "refine_static": np.asarray(how.static),
@@ -206,9 +205,10 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         raise ValueError(f"--output {output}: a .ply holds points; {checkpoint} classifies whole sequences (one label): "
                          "write an .npz")
     T = main.num_frames
-    if refine and (main.task.name != "flow" or T != 2):
-        raise ValueError(f"refine applies to two-frame scene-flow networks; {checkpoint} is a {main.task.name} network "
-                         f"on {T} frame(s)")
+    if refine:
+        from .refine import check_refinable
+
+        check_refinable(main.task.name, T, str(checkpoint))
     flow_model = None
     ways = [w for w, v in (("--backward-flow", backward_flow), ("--flow-checkpoint", flow_checkpoint),
                            ("--icp-backward-flow", icp_backward_flow)) if v]

@@ -98,13 +98,23 @@ def _components(points: np.ndarray, flow: np.ndarray, radius: float, flow_tol: f
     return torch.unique(lab, return_inverse=True)[1].numpy()
 
 
+def check_refinable(task: str, num_frames: int, what: str) -> None:
+    """Refuse, naming ``what``, a network whose output the refinement does not apply to: it refines
+    a two-frame scene flow."""
+    if task != "flow" or num_frames != 2:
+        raise ValueError(f"refine applies to two-frame scene-flow networks; {what} is a {task} network "
+                         f"on {num_frames} frame(s)")
+
+
 def refine_flow(p1: np.ndarray, p2: np.ndarray, flow: np.ndarray, *, static_tol: float = 0.3,
                 cluster_radius: float = 0.6, min_cluster: int = 20, icp_dist: float = 0.5) -> tuple[np.ndarray, RefineInfo]:
     """The flow ``(N1, 3)`` of ``p1 (N1, 3)`` towards the scan ``p2 (N2, 3)`` (metres, one
-    coordinate frame) refined by rigid motions (the module's steps); ``flow`` is the network's.
-    Returns the refined flow (float32) and :class:`RefineInfo`."""
+    coordinate frame) refined by rigid motions (the module's steps); ``flow`` is the network's
+    (NaN rows, points of a tile the network did not run, start from zero flow, which the
+    refinement replaces where the scans explain it). Returns the refined flow (float32) and
+    :class:`RefineInfo`."""
     p1 = np.asarray(p1, np.float64)
-    flow = np.asarray(flow, np.float64)
+    flow = np.nan_to_num(np.asarray(flow, np.float64), nan=0.0)
     if p1.ndim != 2 or p1.shape[1] != 3 or flow.shape != p1.shape or np.ndim(p2) != 2 or np.shape(p2)[1] != 3:
         raise ValueError(f"refine_flow needs p1 (N, 3), p2 (M, 3) and flow (N, 3); got {p1.shape}, {np.shape(p2)}, {flow.shape}")
     if len(p1) < 3 or len(p2) < 3:

@@ -138,9 +138,10 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
 
     say = names or PYTHON_NAMES
     main = _Loaded(checkpoint, device, num_points)
-    if refine and (main.task.name != "flow" or main.num_frames != 2):
-        raise ValueError(f"refine applies to two-frame scene-flow networks; {checkpoint} is a {main.task.name} network "
-                         f"on {main.num_frames} frame(s)")
+    if refine:
+        from ..engine.refine import check_refinable
+
+        check_refinable(main.task.name, main.num_frames, str(checkpoint))
     icp = main.chained and (icp_backward_flow or main.rc.data.backward_flow == "icp")
     if main.chained and not icp:
         raise ValueError(f"{checkpoint} uses chained-flow grouping on given backward flows; a recording gives points "
@@ -240,13 +241,12 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
 
 
 def _refined_window(got: dict[str, np.ndarray], recent: deque, ref: int) -> dict[str, np.ndarray]:
-    """A two-frame window's flow refined towards its other frame (a tile not run: zero flow, which
-    the refinement replaces where the scans explain it); the network's kept as ``flow_network``."""
+    """A two-frame window's flow refined towards its other frame; the network's kept as
+    ``flow_network``."""
     from ..engine.refine import refine_flow
 
-    net = got["flow"]
-    flow, _ = refine_flow(recent[ref][1], recent[1 - ref][1], np.nan_to_num(net, nan=0.0))
-    return {**got, "flow": flow, "flow_network": net}
+    flow, _ = refine_flow(recent[ref][1], recent[1 - ref][1], got["flow"])
+    return {**got, "flow": flow, "flow_network": got["flow"]}
 
 
 def _streamed_window(main: _Loaded, stream, fr, feats, recent: deque) -> dict[str, np.ndarray] | None:
