@@ -83,23 +83,42 @@ def test_input_names():
         export_program(m, {"points": torch.rand(1, 1, n, 3)})
 
 
+#: what an AVX2-only CPU does, on any CPU: oneDNN's own switch and ATen's kernel dispatch
+AVX2 = {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2"}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("key", KEYS)
-def test_torch_export_round_trip(key, tmp_path):
+def test_torch_export_round_trip_in_a_fresh_process_as_an_avx2_cpu(key, tmp_path):
+    """The program, saved to its file, is loaded back by plain ``torch.export.load`` in a fresh
+    process after ``import meteornet`` (which registers ``torch.ops.meteornet.*``; no
+    meteornet.deploy import) that runs as an AVX2-only CPU, and there gives eager's output here
+    (whatever this CPU's ISA) at two sizes and two batches: the exported program takes any size
+    and its numerics do not depend on the ISA. (Tracing and the ONNX translation do not read the
+    ISA, and ONNX Runtime does not read these switches: they are not run twice.) One process
+    loads the file once: ``torch.export.load`` of a flow network takes 5-12 s."""
+    import os
+    import subprocess
+    import sys
+
     m, n = _model(key)
     prog = _program(key)
     called = {str(node.target) for node in prog.graph.nodes if node.op == "call_function"}
     assert {"meteornet.farthest_point_sample.default", "meteornet.ball_query.default"} <= called  # inside the graph
-    path = tmp_path / "net.pt2"
-    torch.export.save(prog, str(path))
-    loaded = load_program(path).module()
-    for size in _sizes(n):
-        for batch in (1, 2):
-            x = example_inputs(m, size, batch=batch, seed=size)
-            want = _eager(m, x)
-            got = loaded(**x)
-            assert got.shape == want.shape
-            torch.testing.assert_close(got, want, rtol=0, atol=1e-5)
+    torch.export.save(prog, str(tmp_path / "net.pt2"))
+    xs = [example_inputs(m, size, batch=batch, seed=size) for size in _sizes(n) for batch in (1, 2)]
+    torch.save(xs, tmp_path / "x.pt")
+    code = ("import sys, torch, meteornet; p = torch.export.load(sys.argv[1]).module(); "
+            "torch.save([p(**x) for x in torch.load(sys.argv[2])], sys.argv[3])")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "net.pt2"), str(tmp_path / "x.pt"),
+                        str(tmp_path / "y.pt")], capture_output=True, text=True, timeout=300, env={**os.environ, **AVX2})
+    assert r.returncode == 0, r.stderr
+    got = torch.load(tmp_path / "y.pt")
+    assert len(got) == len(xs)
+    for x, y in zip(xs, got):
+        want = _eager(m, x)
+        assert y.shape == want.shape
+        torch.testing.assert_close(y, want, rtol=0, atol=1e-5)
 
 
 @pytest.mark.slow
@@ -251,31 +270,3 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
     assert not any(k.startswith("_orig_mod.") for k in state)
     run = load_run(tmp_path / "run" / "best.pt")
     assert run.model(torch.rand(1, 3, 300, 3)).shape == (1, 3, 300, 8)
-
-
-#: what an AVX2-only CPU does, on any CPU: oneDNN's own switch and ATen's kernel dispatch
-AVX2 = {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2"}
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("key", KEYS)
-def test_a_program_runs_in_a_fresh_process_after_import_meteornet_as_an_avx2_cpu(key, tmp_path):
-    """``import meteornet`` registers the ops, so plain ``torch.export.load`` resolves
-    ``torch.ops.meteornet.*`` in a fresh process (no meteornet.deploy import); that process
-    runs as an AVX2-only CPU, and its output equals eager's here (whatever this CPU's ISA): the
-    exported program's numerics do not depend on the ISA. (Tracing and the ONNX translation do
-    not read the ISA, and ONNX Runtime does not read these switches: they are not run twice.)"""
-    import os
-    import subprocess
-    import sys
-
-    m, n = _model(key)
-    torch.export.save(_program(key), str(tmp_path / "net.pt2"))
-    x = example_inputs(m, n + 13, batch=1, seed=5)
-    torch.save(x, tmp_path / "x.pt")
-    code = ("import sys, torch, meteornet; p = torch.export.load(sys.argv[1]).module(); "
-            "x = torch.load(sys.argv[2]); torch.save(p(**x), sys.argv[3])")
-    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "net.pt2"), str(tmp_path / "x.pt"),
-                        str(tmp_path / "y.pt")], capture_output=True, text=True, timeout=300, env={**os.environ, **AVX2})
-    assert r.returncode == 0, r.stderr
-    torch.testing.assert_close(torch.load(tmp_path / "y.pt"), _eager(m, x), rtol=0, atol=1e-5)

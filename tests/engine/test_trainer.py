@@ -182,13 +182,23 @@ def _train_cmd(out: Path, *more: str) -> list[str]:
             "train.checkpoint_every=1", *more]
 
 
+def _train_config(out: Path, *more: str) -> dict:
+    """The configuration of ``_train_cmd(out, *more)``, for the runs that need no process of
+    their own (the command line's ``train`` is ``fit`` of it; ``train.threads=1`` as
+    ``OMP_NUM_THREADS=1`` there)."""
+    from meteornet.config import resolve_config
+
+    cmd = _train_cmd(out, *more)
+    return resolve_config(preset=cmd[cmd.index("--preset") + 1], overrides=[*cmd[cmd.index("--out") + 2:], f"out_dir={out}"])
+
+
 def _env() -> dict:
     return {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
 
 
 @pytest.mark.slow
 def test_sigkill_mid_epoch_then_resume_matches_an_uninterrupted_run(tmp_path):
-    subprocess.run(_train_cmd(tmp_path / "full"), check=True, env=_env(), capture_output=True, timeout=600)
+    fit(_train_config(tmp_path / "full"))  # the uninterrupted run (in this process: only the killed one needs its own)
     proc = subprocess.Popen(_train_cmd(tmp_path / "killed"), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     last = tmp_path / "killed" / "last.pt"
     deadline = time.time() + 300
@@ -209,7 +219,7 @@ def test_sigkill_mid_epoch_then_resume_matches_an_uninterrupted_run(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     assert st["step"] < 16, "the run finished before it was killed; the test did not test anything"
     where = (st["epoch"], st["extra"]["step_in_epoch"], st["step"])
-    subprocess.run([*_train_cmd(tmp_path / "killed"), "--resume"], check=True, env=_env(), capture_output=True, timeout=600)
+    fit(_train_config(tmp_path / "killed"), resume=True)
     assert same_weights(weights(tmp_path / "full" / "last.pt"), weights(last)), f"resumed at (epoch, step in epoch, step) {where}"
 
 
@@ -221,20 +231,20 @@ def test_torchrun_two_processes_match_one_process(tmp_path):
     its eps, so a near-zero gradient whose sign flips with that order moves its weight the
     other way (measured: 5.6 % of the update norm after 4 steps). A process that saw only
     half of each batch differs by more than the update itself (107 %)."""
-    def cmd(out, nproc, batch, *more):
-        base = _train_cmd(out, f"train.batch_size={batch}", "train.epochs=1", "train.checkpoint_every=0",
-                          "model.dropout=0", *more)  # dropout masks would differ between any two runs
-        if nproc == 1:
-            return base
-        return [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
-                "-m", "meteornet", *base[3:]]
+    def more(batch, *extra):  # dropout masks would differ between any two runs
+        return (f"train.batch_size={batch}", "train.epochs=1", "train.checkpoint_every=0", "model.dropout=0", *extra)
 
     runs = {"ddp": (2, 2), "single": (1, 4), "half": (1, 2)}
     for name, (nproc, batch) in runs.items():
-        extra = ("train.max_steps=4",) if name == "half" else ()
-        r = subprocess.run(cmd(tmp_path / name, nproc, batch, *extra), env=_env(), capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0, r.stderr[-3000:]
-        assert "FutureWarning" not in r.stderr, r.stderr[-3000:]  # no deprecated collective in the synced BatchNorm
+        extra = more(batch, *(("train.max_steps=4",) if name == "half" else ()))
+        if nproc == 1:  # one process: this one
+            fit(_train_config(tmp_path / name, *extra))
+        else:
+            cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={nproc}",
+                   "-m", "meteornet", *_train_cmd(tmp_path / name, *extra)[3:]]
+            r = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
+            assert r.returncode == 0, r.stderr[-3000:]
+            assert "FutureWarning" not in r.stderr, r.stderr[-3000:]  # no deprecated collective in the synced BatchNorm
         assert torch.load(tmp_path / name / "last.pt", weights_only=True)["step"] == 4
     w = {n: weights(tmp_path / n / "last.pt") for n in runs}
     state = torch.load(tmp_path / "single" / "last.pt", weights_only=True)
@@ -346,22 +356,22 @@ def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_130(tmp_path):
     """SIGINT to `meteornet train`: one line saying how to resume, exit code 130, a last.pt
     that a --resume run continues from to the weights of an uninterrupted run."""
     ref = tmp_path / "ref"
-    more = ("train.epochs=40", "train.threads=1")
+    more = ("train.epochs=8", "train.threads=1")
     fit(tiny_config("seg", ref, *more))
     out = tmp_path / "run"
     args = [sys.executable, "-m", "meteornet", "train", "--preset", "seg-synthetic-quick", "--out", str(out),
             *tiny_overrides("seg", *more)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    for line in proc.stdout:  # wait until training has started
-        if "parameters;" in line:
+    for line in proc.stdout:  # wait until the first epoch is done: the signal lands in the second's work
+        if line.startswith("epoch 1/8"):
             break
-    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "continue with the same command and --resume" in err
-    assert (out / "last.pt").exists()
+    stopped = torch.load(out / "last.pt", weights_only=True)
+    assert 1 <= stopped["epoch"] < 8, stopped["epoch"]  # stopped mid-run, not after it
     r = subprocess.run([*args, "--resume"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert same_weights(weights(out / "last.pt"), weights(ref / "last.pt"))

@@ -19,9 +19,9 @@ TINY = [
 ]
 
 #: rung (b): without exact correspondences the sampling jitter of a 128-point frame hides a
-#: 1 m motion, so the frames are denser (256 points), the motion larger and the schedule longer
-TINY_B = [*TINY, "data.params.num_points=256", "model.npoints=[128,32,8,4]", "data.params.ego_speed=1.5",
-          "train.epochs=6", "train.decay_samples=3200", "train.lr=3e-3", "train.batch_size=8"]
+#: 1 m motion, so the motion is larger (2.5 m a frame; measured: 0.526 x zero flow's EPE, 87 s
+#: beside another run; 256-point frames, 1.5 m and 6 epochs at batch 8 gave 0.514 in 165 s alone)
+TINY_B = [*TINY, "data.params.ego_speed=2.5"]
 
 
 @pytest.mark.slow

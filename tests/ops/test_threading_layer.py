@@ -25,14 +25,18 @@ torch.set_num_threads(1)
 b = ops.ball_query(p[:, :2048], p, 0.05, 32)
 assert torch.equal(a.idx, b.idx) and torch.equal(a.count, b.count)
 print("LAYER", layer)
+%s
 """
 
+#: `meteornet info` in the same process, after the kernel ran (or before it, where it is refused)
+INFO = "from meteornet.cli import main; main(['info'])"
 
-def _run(value: str | None, prelude: str = "") -> subprocess.CompletedProcess:
+
+def _run(value: str | None, prelude: str = "", then: str = "") -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
     if value is not None:
         env["NUMBA_THREADING_LAYER"] = value
-    return subprocess.run([sys.executable, "-c", RUN % prelude], env=env, capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-c", RUN % (prelude, then)], env=env, capture_output=True, text=True, timeout=300)
 
 
 def _expected(value: str | None) -> str:
@@ -44,12 +48,27 @@ def _expected(value: str | None) -> str:
     return "tbb" if tbb else "workqueue"  # unset, tbb, safe, forksafe, default
 
 
+def _layer(stdout: str) -> str:
+    return next(ln for ln in stdout.splitlines() if ln.startswith("LAYER ")).split()[1]
+
+
+def _info_line(stdout: str) -> str:
+    return next(ln for ln in stdout.splitlines() if ln.startswith("numba threading layer:"))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("value", [None, *NUMBA_LAYERS], ids=lambda v: v or "unset")
 def test_every_numba_threading_layer_runs_the_parallel_kernels(value):
-    r = _run(value)
+    """... and ``meteornet info`` names the layer in use and why (unset: meteornet's default;
+    a value: the environment's), in the same process after the kernel ran."""
+    r = _run(value, then=INFO if value in (None, "workqueue") else "")
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split()[-1] == _expected(value)
+    assert _layer(r.stdout) == _expected(value)
+    if value is None:
+        want = "tbb (meteornet's default: oneTBB loads" if load_tbb() else "workqueue (meteornet's default where"
+        assert _info_line(r.stdout).startswith(f"numba threading layer: {want}")
+    elif value == "workqueue":
+        assert _info_line(r.stdout) == "numba threading layer: workqueue (NUMBA_THREADING_LAYER=workqueue in the environment)"
 
 
 @pytest.mark.slow
@@ -57,13 +76,15 @@ def test_every_numba_threading_layer_runs_the_parallel_kernels(value):
 def test_the_layer_name_is_read_as_numba_reads_it(value):
     r = _run(value)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split()[-1] == _expected("tbb")
+    assert _layer(r.stdout) == _expected("tbb")
 
 
 @pytest.mark.slow
 def test_an_unknown_layer_is_refused_by_name_at_the_first_op():
-    r = _run("fast")
+    """``meteornet info`` (before the op) says it is refused; the op raises."""
+    r = _run("fast", prelude=INFO)
     assert r.returncode != 0
+    assert _info_line(r.stdout).startswith("numba threading layer: refused: NUMBA_THREADING_LAYER='fast' is not")
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("ValueError: NUMBA_THREADING_LAYER='fast' is not a threading layer Numba knows")
     assert "tbb, omp, workqueue" in last
@@ -98,21 +119,3 @@ def test_a_layer_that_does_not_load_is_named(monkeypatch):
             _backend.use_parallel()
     finally:
         torch.set_num_threads(n)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("value", [None, "workqueue", "nonsense"], ids=["unset", "workqueue", "nonsense"])
-def test_info_prints_the_layer_in_use_and_why(value):
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
-    if value:
-        env["NUMBA_THREADING_LAYER"] = value
-    r = subprocess.run([sys.executable, "-m", "meteornet", "info"], env=env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("numba threading layer:"))
-    if value is None:
-        want = "tbb (meteornet's default: oneTBB loads" if load_tbb() else "workqueue (meteornet's default where"
-        assert line.startswith(f"numba threading layer: {want}")
-    elif value == "workqueue":
-        assert line == "numba threading layer: workqueue (NUMBA_THREADING_LAYER=workqueue in the environment)"
-    else:
-        assert line.startswith("numba threading layer: refused: NUMBA_THREADING_LAYER='nonsense' is not")

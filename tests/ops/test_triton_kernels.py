@@ -10,6 +10,10 @@ import torch
 os.environ["TRITON_INTERPRET"] = "1"  # read when triton is imported: before it is
 pytest.importorskip("triton")
 
+from .triton_interpreter import install  # noqa: E402
+
+install()  # the same interpreted results in less time (see the module)
+
 from meteornet import ops  # noqa: E402
 from meteornet.ops import _backend  # noqa: E402
 
@@ -163,8 +167,12 @@ def test_gpu_ops_benchmark_rehearses_under_the_interpreter(tmp_path):
     root = Path(__file__).resolve().parents[2]
     md = tmp_path / "ops.md"
     env = dict(os.environ, TRITON_INTERPRET="1")
-    res = subprocess.run([sys.executable, str(root / "benchmarks" / "bench_ops.py"), "--triton-rehearsal", "--markdown", str(md)],
-                         capture_output=True, text=True, env=env, timeout=600)
+    # the script as __main__, in a process whose interpreter is this module's faster one
+    code = ("import runpy, sys; sys.path.insert(0, sys.argv[1]); import triton_interpreter; triton_interpreter.install(); "
+            "sys.argv = sys.argv[2:]; runpy.run_path(sys.argv[0], run_name='__main__')")
+    script = root / "benchmarks" / "bench_ops.py"
+    res = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent), str(script), "--triton-rehearsal",
+                          "--markdown", str(md)], capture_output=True, text=True, env=env, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     rows = [line for line in md.read_text().splitlines() if line.startswith("| meteornet")]
     assert len(rows) == 10 and all(line.endswith("| identical |") for line in rows), rows

@@ -5,13 +5,22 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from torch.fx.experimental.symbolic_shapes import statically_known_true
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import ops
 from ..ops._validate import check_float, check_positive_int, check_radii
 from .mlp import SharedMLP, masked_max
+
+
+def _known_true(cond) -> bool:
+    """``cond`` is a bool in eager mode; a symbolic one while tracing (torch.fx's
+    ``statically_known_true``, imported only then: it brings sympy, a second of every start)."""
+    if isinstance(cond, bool):
+        return cond
+    from torch.fx.experimental.symbolic_shapes import statically_known_true
+
+    return statically_known_true(cond)
 
 
 class FeaturePropagation(nn.Module):
@@ -57,7 +66,7 @@ class FeaturePropagation(nn.Module):
         Cc, C1 = features_coarse.shape[-1], self.mlp.layers[0].out_features
         # (statically_known_true: a graph traced for a dynamic number of points does not
         # specialise on M < N; both branches give the same values up to rounding)
-        if self.split_first and not statically_known_true(M >= N) and Cc >= C1:
+        if self.split_first and not _known_true(M >= N) and Cc >= C1:
             # the first layer is linear and IDW weights sum to 1: project the M coarse
             # points, then interpolate the projections (N rows fewer to multiply)
             weight, bias = self.mlp.first_linear()
