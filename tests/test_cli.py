@@ -27,6 +27,7 @@ def test_presets_are_listed(capsys):
     assert "flow-synthetic-quick" in out and "task=seg" in out
 
 
+@pytest.mark.slow
 @pytest.mark.isa
 def test_train_eval_predict_flow(tmp_path, capsys):
     out = _train(tmp_path, "flow")
@@ -53,6 +54,7 @@ def test_train_eval_predict_flow(tmp_path, capsys):
         assert np.array_equal(z["points"], np.load(files[1])[:, :3])
 
 
+@pytest.mark.slow
 def test_eval_chained_flow_with_backward_flows_estimated_by_icp(tmp_path, capsys):
     out = _train(tmp_path, "flow", "model.grouping=chained")
     assert main(["eval", "--checkpoint", str(out / "best.pt"), "--split", "val", "--output", str(tmp_path / "g.json")]) == 0
@@ -125,7 +127,9 @@ def test_overrides_may_follow_options(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args", [["--version"], ["--help"], ["train", "--help"], ["data", "prepare", "--help"],
-                                  ["reproduce", "--help"], ["export", "--help"]])
+                                  ["reproduce", "--help"], ["export", "--help"], ["reproduce", "toy", "--help"],
+                                  ["reproduce", "synthetic", "--task", "seg", "-h"], ["reproduce", "flow-ladder", "--help"],
+                                  ["reproduce", "paper", "--help"], ["bench", "ops", "--help"]])
 def test_version_and_help_answer_without_importing_torch(args):
     """`meteornet --version`, `--help` and every verb's `--help` read no more than the argument
     parser needs: torch (seconds to import) is not among it."""
@@ -143,6 +147,18 @@ def test_version_and_help_answer_without_importing_torch(args):
         assert r.stdout.strip() == f"meteornet {__version__}"
 
 
+def test_the_targets_parsers_name_what_their_modules_hold():
+    """The torch-free parsers of ``reproduce <target>`` offer the grids, tables and rungs the
+    targets have, and describe each target by its module's first paragraph."""
+    from meteornet.reproduce import flow_ladder, options, paper_tables, synthetic, toy
+
+    assert options.TASKS == tuple(synthetic.GRIDS) and options.TABLES == tuple(paper_tables.TABLES)
+    assert options.RUNGS == tuple(flow_ladder.RUNGS)
+    assert options.parser("toy").description == toy.__doc__.split("\n\n")[0]
+    assert options.wants_help(["--quick", "-h"]) and not options.wants_help(["--", "-h"]) and not options.wants_help([])
+
+
+@pytest.mark.slow
 def test_import_meteornet_still_registers_the_ops():
     """The verbs that run register the ops, and so does ``import meteornet`` anywhere else (a
     torch.export program loads after it)."""

@@ -367,6 +367,7 @@ def test_hplflownet_depth_cut_knows_the_axes(tmp_path):
     assert (c1[:, 2] < -30).any()  # the original rule, kept as the default: the points behind survive
 
 
+@pytest.mark.slow
 def test_show_draws_a_recording_with_the_networks_labels(tmp_path, seg_ckpt, capsys):
     pytest.importorskip("matplotlib")
     from PIL import Image

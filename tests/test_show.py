@@ -17,6 +17,7 @@ def _frames(n=3, points=200, seed=0):
     return out
 
 
+@pytest.mark.slow
 def test_rerun_recording(tmp_path):
     rr = pytest.importorskip("rerun")
     path = write_rerun(_frames(), tmp_path / "seq.rrd", classes=["a", "b", "c", "d"])

@@ -75,6 +75,7 @@ def test_known_pixel_pose_labels_and_splits(tmp_path):
         read_file_list(tmp_path / "bad.txt")
 
 
+@pytest.mark.slow
 def test_prepare_check_load_and_train(tmp_path, capsys):
     raw = tmp_path / "raw"
     for seq in ("SYNTHIA-SEQS-01-DAWN", "SYNTHIA-SEQS-05-FOG", "SYNTHIA-SEQS-06-SUNSET"):

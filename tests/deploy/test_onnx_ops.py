@@ -42,6 +42,7 @@ class FPSLengths(torch.nn.Module):
         return ops.farthest_point_sample(x, 24, lengths=lens, allow_repeat=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kw", [{}, {"start": "first"}, {"start": 3}], ids=["lexmin", "first", "index"])
 def test_farthest_point_sample(kw, tmp_path):
     s = _session(FPS(**kw), (torch.rand(2, 200, 3),), ["x"], tmp_path)
@@ -51,6 +52,7 @@ def test_farthest_point_sample(kw, tmp_path):
         _same(s.run(None, {"x": x.numpy()}), [ops.farthest_point_sample(x, 24, **kw)])
 
 
+@pytest.mark.slow
 def test_farthest_point_sample_with_lengths_and_repeats(tmp_path):
     s = _session(FPSLengths(), (torch.rand(2, 100, 3), torch.tensor([100, 60])), ["x", "lens"], tmp_path)
     x = torch.rand(2, 300, 3)
@@ -70,6 +72,7 @@ class Ball(torch.nn.Module):
         return r.idx, r.dists2, r.count
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["nearest", "first"])
 def test_ball_query(mode, tmp_path):
     s = _session(Ball(mode), (torch.rand(2, 30, 3), torch.rand(2, 200, 3)), ["q", "x"], tmp_path)
@@ -97,6 +100,7 @@ def _frames(B, T, n, seed=0):
     return x, t
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("radius", [[0.2, 0.3], 0.25, [0.2, 0.25, 0.3, 0.35]], ids=["list", "scalar", "long-list"])
 def test_spatiotemporal_ball_query_direct(radius, tmp_path):
     x, t = _frames(2, 3, 50)
@@ -108,6 +112,7 @@ def test_spatiotemporal_ball_query_direct(radius, tmp_path):
         _same(s.run(None, {"q": q.numpy(), "x": x.numpy(), "qt": qt.numpy(), "pt": t.numpy()}), [r.idx, r.dists2, r.count])
 
 
+@pytest.mark.slow
 def test_spatiotemporal_ball_query_chained(tmp_path):
     T = 3
     x, t = _frames(2, T, 40)
@@ -129,6 +134,7 @@ class KNN(torch.nn.Module):
         return r.idx, r.dists2
 
 
+@pytest.mark.slow
 def test_knn(tmp_path):
     s = _session(KNN(), (torch.rand(2, 30, 3), torch.rand(2, 200, 3)), ["q", "x"], tmp_path)
     for B, M, N in ((2, 30, 200), (3, 101, 1234)):
@@ -146,6 +152,7 @@ class WithLengths(torch.nn.Module):
         return b.idx, b.dists2, b.count, k.idx, k.dists2
 
 
+@pytest.mark.slow
 def test_ball_query_and_knn_with_lengths(tmp_path):
     s = _session(WithLengths(), (torch.rand(2, 20, 3), torch.rand(2, 100, 3), torch.tensor([20, 7]), torch.tensor([100, 40])),
                  ["q", "x", "ql", "pl"], tmp_path)
@@ -168,6 +175,7 @@ class Bags(torch.nn.Module):
                                                  include_last_offset=self.last)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("last", [False, True], ids=["offsets", "include_last_offset"])
 def test_weighted_embedding_bag_sum_is_one_scatter_not_a_loop(last, tmp_path):
     import onnx

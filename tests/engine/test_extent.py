@@ -80,6 +80,7 @@ def test_tiles_give_every_point_an_answer_and_move_with_the_frames(flow_ckpt):
     np.testing.assert_allclose(again["flow"], got["flow"], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_a_real_sweep_runs_in_tiles_through_the_cli(flow_ckpt, tmp_path, capsys):
     """The Argoverse 2 log streamed through a network trained on 5 m scenes: in tiles, every
     point with an answer of a plausible size (not the tens of metres a squeezed sweep gave);
@@ -115,6 +116,7 @@ def test_a_real_sweep_runs_in_tiles_through_the_cli(flow_ckpt, tmp_path, capsys)
         assert int(z["tiles"]) > 50 and z["flow"].shape == (24808, 3)
 
 
+@pytest.mark.slow
 def test_show_draws_a_real_sweep_in_tiles_beside_its_true_flow(flow_ckpt, tmp_path, capsys):
     pytest.importorskip("pyarrow")
     pytest.importorskip("matplotlib")

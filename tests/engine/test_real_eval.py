@@ -52,6 +52,7 @@ def test_the_kitti_pairs_are_read_in_sensor_axes_without_the_ground(tmp_path):
         detect(tmp_path)
 
 
+@pytest.mark.slow
 def test_eval_labelled_scores_a_network_beside_the_baselines(flow_ckpt, tmp_path, capsys):
     out = tmp_path / "m.json"
     assert main(["eval", "--checkpoint", str(flow_ckpt), "--labelled", str(AV2), "--output", str(out)]) == 0
@@ -146,6 +147,7 @@ def _sequence(root):
     return seq, truth
 
 
+@pytest.mark.slow
 def test_semantickitti_is_mapped_to_the_networks_classes_and_scored(tmp_path, capsys, monkeypatch):
     from meteornet.data.real.semantickitti import TO_SYNTHIA, class_map
     from meteornet.data.registry import class_names

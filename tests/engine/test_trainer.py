@@ -23,6 +23,7 @@ from .helpers import same_weights, tiny_config, tiny_overrides, weights
 REPO = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["flow", "seg", "cls"])
 def test_fit_writes_a_complete_run(tmp_path, task):
     out = tmp_path / "run"
@@ -51,6 +52,7 @@ def test_a_folder_holding_a_run_is_not_overwritten(tmp_path):
     assert (tmp_path / "run" / "last.pt").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_resume_mid_epoch_ends_with_the_uninterrupted_weights(tmp_path):
     more = ("train.deterministic=true", "train.checkpoint_every=1", "data.augment={rotate_z: 30, scale: [0.9, 1.1]}")
     fit(tiny_config("seg", tmp_path / "a", *more))

@@ -35,6 +35,7 @@ def test_ladder_rung_learns(tmp_path, rung, extra):
     assert res["metrics"]["epe"] <= 0.6 * zero, (res["metrics"]["epe"], zero)
 
 
+@pytest.mark.slow
 def test_ladder_command_writes_its_table_and_fails_on_a_rung_below_the_margin(tmp_path, capsys):
     """A 2-step run cannot pass: the command says so by its exit code and in the table."""
     from meteornet.cli import main

@@ -9,6 +9,7 @@ from meteornet.reproduce.prefill import _fill, prefill
 DATA = {"name": "synthetic_flow", "train_size": 3, "val_size": 1, "test_size": 2, "params": {"num_points": 64}}
 
 
+@pytest.mark.slow
 def test_prefill_makes_every_item_once_and_resumes(tmp_path):
     data = {**DATA, "cache": str(tmp_path)}
     n, _ = prefill(data, 2, jobs=1)

@@ -25,6 +25,7 @@ def test_meteornet_toy_learns_the_task():
         torch.set_num_threads(threads)
 
 
+@pytest.mark.slow
 def test_cli_writes_the_table(tmp_path, capsys):
     out = tmp_path / "toy"
     assert main(["reproduce", "toy", "--grids", "10", "--epochs", "1", "--seeds", "0", "--out", str(out)]) == 0
@@ -82,6 +83,7 @@ def test_finished_jobs_are_written_at_once_and_skipped_on_a_rerun(tmp_path, caps
     assert main(other) == 0 and calls == ["meteornet_toy", "faf_toy", "minknet_toy"]
 
 
+@pytest.mark.slow
 def test_faf_toy_repeats_exactly_on_one_thread_and_restores_the_threads():
     train, val = toy_splits(0, 400, 100)
     cfg = ToyConfig(epochs=3)

@@ -4,26 +4,17 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import torch
 
+from ..reproduce import options
 from .common import render, run_group, write_tables
-from .cpu import __doc__ as CPU_DOC
 from .cpu import suite
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="meteornet bench ops", description=CPU_DOC.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repetitions, no torch-backend rows")
-    ap.add_argument("--repeats", type=int, default=None, help="minimum calls per implementation")
-    ap.add_argument("--markdown", default=None, help="also write the tables to this file")
-    ap.add_argument("--device", default="cpu",
-                    help="cpu (default: the CPU table), cuda[:i] (Triton vs pure torch vs PyTorch3D / torch-cluster), "
-                         "or cpu with --triton-rehearsal")
-    ap.add_argument("--triton-rehearsal", action="store_true",
-                    help="run the GPU table at a tiny size under Triton's interpreter (needs TRITON_INTERPRET=1)")
+    ap = options.parser("bench ops")
     args = ap.parse_args(argv)
     repeats = args.repeats or (5 if args.quick else 15)
     min_seconds = 0.3 if args.quick else 1.5

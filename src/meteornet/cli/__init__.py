@@ -21,6 +21,11 @@ from .parser import build_parser, parse
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse(build_parser(), argv)  # --help and --version end here, before torch is imported
+    if args.verb in ("bench", "reproduce"):  # and a target's own --help (its parser needs no torch)
+        from ..reproduce import options
+
+        if options.wants_help(args.rest):
+            options.parser("bench ops" if args.verb == "bench" else args.target).parse_args(args.rest)
     from .. import ops  # noqa: F401 - registers torch.ops.meteornet.* (see meteornet._started_as_the_command)
 
     if args.verb in ("bench", "reproduce", "train", "eval", "predict"):

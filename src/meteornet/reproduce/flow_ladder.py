@@ -20,7 +20,6 @@ memorising. Runs are kept in
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from pathlib import Path
 from ..config import as_run_config, resolve_config
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
+from . import options
 from .flow_baselines import zero_flow_metrics
 
 #: data.params overrides of every rung (on top of the preset's own data.params)
@@ -81,12 +81,7 @@ def table(rows: list[dict], preset: str, margin: float) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="meteornet reproduce flow-ladder", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rungs", default="a,b,c,d", help="comma-separated rungs (default: a,b,c,d)")
-    ap.add_argument("--preset", default="flow-synthetic-quick")
-    ap.add_argument("--margin", type=float, default=0.6, help="pass when EPE <= margin x zero-flow EPE (default 0.6)")
-    ap.add_argument("--out", default="runs/flow-ladder")
-    ap.add_argument("overrides", nargs="*", help="dotted overrides for every rung, e.g. model.name=meteornet_flow num_frames=3")
+    ap = options.parser("flow-ladder")
     args = ap.parse_args(argv)
     rungs = [r.strip() for r in args.rungs.split(",") if r.strip()]
     bad = [r for r in rungs if r not in RUNGS]

@@ -23,7 +23,6 @@ figures beside the paper's.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import re
@@ -35,6 +34,7 @@ from ..config import list_presets, read_preset, resolve_config
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
 from ..utils.paths import need_dir
+from . import options
 from .paper_tables import TABLES, Row, Table
 from .synthetic import _finished
 
@@ -192,22 +192,7 @@ def _pretrained(table: Table, row: Row, name: str, folder: Path | None) -> list[
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="meteornet reproduce paper", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--table", required=True, choices=list(TABLES))
-    ap.add_argument("--data-root", required=True, metavar="DIR", help="the folder `meteornet data prepare` made")
-    ap.add_argument("--quick", action="store_true", help="two training steps per row on 256 points: checks the "
-                    "pipeline; the figures are not comparable with the paper's")
-    ap.add_argument("--allow-partial", action="store_true", help="run on a folder with fewer samples than the paper's")
-    ap.add_argument("--rows", nargs="+", metavar="ROW", help="train only these rows (by label); the table lists the others' "
-                    "finished results")
-    ap.add_argument("--seeds", nargs="+", type=int, metavar="K", help="train every row once per seed (folders <row>_seed<K>)")
-    ap.add_argument("--fidelity", choices=("package", "original"), default="package",
-                    help="original: the released network and train script's values, where a *-original preset exists")
-    ap.add_argument("--flow-root", metavar="DIR", help="synthia: backward flow of every prepared frame (chained-flow row)")
-    ap.add_argument("--pretrained", metavar="DIR", help="kitti-flow: the FlyingThings3D runs to fine-tune "
-                    "(default: OUT/flyingthings3d)")
-    ap.add_argument("--out", default="runs/paper", help="output folder (default: runs/paper)")
-    ap.add_argument("overrides", nargs="*", help="dotted overrides for every row, e.g. train.threads=8")
+    ap = options.parser("paper")
     args = ap.parse_intermixed_args(argv)
     table = TABLES[args.table]
     if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):

@@ -38,7 +38,6 @@ adds the rows of such CSVs written elsewhere (:mod:`.results_csv`).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -52,6 +51,7 @@ from ..data.registry import class_names
 from ..engine.run_folder import config_changes, may_change
 from ..engine.trainer import fit
 from ..utils.atomic import atomic_write_text
+from . import options
 from .flow_baselines import BASELINES
 from .grid_tables import ICP_FLOWS, frames, median_epoch_seconds, seed_summary, table
 from .lanes import Lane, train_in_lanes
@@ -210,30 +210,7 @@ def _prefilled(preset: str, out: Path, overrides: list[str], jobs: int) -> list[
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="meteornet reproduce synthetic", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--task", choices=[*GRIDS, "all"], default="all")
-    g = ap.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="the quick presets (default)")
-    g.add_argument("--full", action="store_true", help="the longer presets")
-    g.add_argument("--ci", action="store_true", help="the presets sized for a 2-core CI machine: <preset>-ci where "
-                   "a grid has one (the LiDAR scene flow), else the quick one")
-    ap.add_argument("--runs", nargs="+", help="train only these runs of the grid (by label); the tables also "
-                    "list the grid's other finished runs")
-    ap.add_argument("--seeds", nargs="+", type=int, metavar="K",
-                    help="train every run once per training seed K (folders <run>_seed<K>); the table adds the "
-                    "mean and standard deviation over the seeds. Default: the preset's seed, folder <run>")
-    ap.add_argument("--data", choices=("synthetic", "lidar"), default="synthetic",
-                    help="synthetic: the embedded generators (default); lidar: the ray-cast LiDAR streets (seg, flow)")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                    help="--data lidar: processes that generate the items before the runs (default: the CPU count)")
-    ap.add_argument("--lanes", type=int, default=1, metavar="N",
-                    help="train N runs at a time, each in a process of its own with the CPU count // N threads "
-                    "(logs in OUT/<task>/logs). Default 1: one after another with every thread")
-    ap.add_argument("--out", help="output folder (default: runs/synthetic, or runs/lidar with --data lidar)")
-    ap.add_argument("--with", dest="earlier", nargs="+", action="extend", default=[], metavar="CSV",
-                    help="results CSVs of this grid written elsewhere (other machines, other --out): their rows join "
-                    "the table and the spread where no run of that name is finished in OUT")
-    ap.add_argument("overrides", nargs="*", help="dotted overrides applied to every run, e.g. train.epochs=2")
+    ap = options.parser("synthetic")
     args = ap.parse_intermixed_args(argv)
     if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
         ap.error(f"--seeds repeats a seed: {' '.join(map(str, args.seeds))}")

@@ -13,7 +13,6 @@ skips the finished ones; each job reports its progress every few epochs.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
@@ -28,6 +27,7 @@ import torch.nn.functional as F
 
 from ..data.generated.toy import ToyParticles, toy_splits
 from ..models import create_model
+from . import options
 
 GRIDS = (0.05, 0.1, 0.5, 1.0, 5.0, 10.0)
 #: the paper's Table (train %, val %); None = "N/A" (resources not enough)
@@ -259,16 +259,7 @@ def save(rows: list[dict], cfg: ToyConfig, out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="meteornet reproduce toy", description=__doc__.split("\n\n")[0])
-    mode = ap.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="1 seed, 20 epochs (default; about 3 minutes on 2 cores)")
-    mode.add_argument("--full", action="store_true", help="3 seeds, 40 epochs (about 15 minutes on 2 cores)")
-    ap.add_argument("--seeds", default=None, help="comma-separated seeds (overrides the mode)")
-    ap.add_argument("--epochs", type=int, default=None, help="epochs per model (overrides the mode)")
-    ap.add_argument("--grids", default=None, help="comma-separated grid sizes (default: the paper's six)")
-    ap.add_argument("--out", default="runs/toy", help="output folder (default: runs/toy)")
-    ap.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
-                    help="progress bars (auto: when the terminal shows them; never: a line every quarter of the epochs)")
+    ap = options.parser("toy")
     args = ap.parse_args(argv)
     cfg = ToyConfig(seeds=(0, 1, 2), epochs=40) if args.full else ToyConfig()
     if args.seeds:
