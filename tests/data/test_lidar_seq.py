@@ -155,3 +155,36 @@ def test_a_pool_of_returns_is_read_as_a_fixed_subset_in_evaluation_and_a_fresh_o
                                              task="flow").describe()  # one cached pool for any points read of it
     with pytest.raises(ValueError, match=r"pool \(200\) must be 0 or at least num_points \(256\)"):
         build_dataset({**data, "params": {"num_frames": 3, "pool": 200, **small}}, "val", 3)
+
+
+def test_features_drop_reads_xyz_only_in_evaluation_and_in_every_epoch():
+    """``data.features: drop``: the items without their intensity, on a plain read and on a
+    training epoch's draw (EpochItems reads ``get_epoch``), everything else the same; a network of
+    xyz only trains on them, and the option is refused by name when misspelt."""
+    from meteornet.config import ConfigError, resolve_config
+    from meteornet.data.pipeline.wrappers import EpochItems, NoFeatures
+
+    small = {**SMALL, "num_points": 256}
+    data = {"name": "lidar_flow", "train_size": 1, "val_size": 1, "test_size": 1, "cache": "memory",
+            "params": {"num_frames": 2, "pool": 512, **small}}
+    kept, dropped = build_dataset(data, "val", 2), build_dataset({**data, "features": "drop"}, "val", 2)
+    assert isinstance(dropped, NoFeatures) and kept[0]["features"].shape == (2, 256, 1)
+    assert dropped[0].keys() == kept[0].keys() - {"features"}
+    for k in dropped[0]:
+        assert torch.equal(dropped[0][k], kept[0][k])
+    view = EpochItems(dropped, None, seed=0)
+    assert "features" not in view[(0, 3)] and torch.equal(view[(0, 3)]["points"], kept.get_epoch(0, 3)["points"])
+    with pytest.raises(ConfigError, match="data.features"):
+        resolve_config(preset="lidar-flow-av2-2f", overrides=["data.features=none"])
+
+
+@pytest.mark.slow
+def test_a_network_of_xyz_only_trains_on_lidar_items_with_their_features_dropped(tmp_path):
+    from meteornet.config import resolve_config
+    from meteornet.engine.trainer import fit
+
+    over = ["data.train_size=2", "data.val_size=1", "data.test_size=1", "data.params.num_points=64",
+            "data.params.pool=128", "data.params.sensor=vlp16", "data.params.slices=4", "model.npoints=[32,16,8,4]",
+            "train.epochs=1", "train.batch_size=2", "log.progress=never", "log.tensorboard=false", f"out_dir={tmp_path}"]
+    res = fit(resolve_config(preset="lidar-flow-av2-2f", overrides=over))
+    assert res["steps"] == 1 and np.isfinite(res["metrics"]["epe"])

@@ -171,7 +171,7 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
     """The ``split`` of the dataset ``cfg.name`` (a ``data`` config section: a
     :class:`meteornet.config.DataConfig` or its dict), cached as ``cfg.cache`` says
     (``memory`` | ``none`` | a folder). The builder receives the ``DataConfig``."""
-    from .pipeline.wrappers import PointSubsets, RigidBackwardFlows
+    from .pipeline.wrappers import NoFeatures, PointSubsets, RigidBackwardFlows
 
     cfg = data_config(cfg)
     name = cfg.name
@@ -184,7 +184,8 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
         # on a pool of points (below) once, from the whole pool, as an odometry runs on the whole sweep
         ds = RigidBackwardFlows(ds, "memory" if cfg.root and cfg.cache != "none" else cfg.cache)  # real data: in memory
     # items that hold a pool of points per frame (generated ``pool``): draw num_points of them
-    return ds if draw is None else PointSubsets(ds, draw, cfg.data_seed)
+    ds = ds if draw is None else PointSubsets(ds, draw, cfg.data_seed)
+    return NoFeatures(ds) if cfg.features == "drop" else ds
 
 
 def _cached(ds: torch.utils.data.Dataset, cache: str | None, root) -> torch.utils.data.Dataset:

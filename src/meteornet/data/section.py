@@ -27,6 +27,8 @@ class DataConfig:
     resample: Literal["epoch", "fixed"] = _opt("epoch", say="'epoch' (a fresh point subset per epoch) or 'fixed'")
     # chained-flow grouping's input: the dataset's own flows | estimated from the clouds by ICP
     backward_flow: Literal["given", "icp"] = _opt("given", say="'given' (the dataset's) or 'icp' (estimated by ICP)")
+    # the items' per-point features: kept | dropped (a network of xyz only on data that has them)
+    features: Literal["keep", "drop"] = _opt("keep", say="'keep' or 'drop' (xyz only: model.in_channels=0)")
 
     @classmethod
     def from_dict(cls, section: dict[str, Any]) -> "DataConfig":

@@ -297,3 +297,30 @@ class RigidBackwardFlows(torch.utils.data.Dataset):
         if name in ("dataset", "iters", "max_dist", "folder", "_draws", "_kept"):
             raise AttributeError(name)
         return getattr(self.dataset, name)
+
+
+class NoFeatures(torch.utils.data.Dataset):
+    """The items without their ``features`` (``data.features: drop``): a network of xyz only
+    (``model.in_channels: 0``) trained on data that has features, e.g. the ray-cast LiDAR's
+    intensity, which means something else on every sensor."""
+
+    def __init__(self, dataset: torch.utils.data.Dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return _without_features(self.dataset[i])
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "dataset":
+            raise AttributeError(name)
+        inner = getattr(self.dataset, name)
+        if name == "get_epoch":  # a training epoch's draw (EpochItems): without them too
+            return lambda i, epoch: _without_features(inner(i, epoch))
+        return inner
+
+
+def _without_features(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in item.items() if k != "features"}
