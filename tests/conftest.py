@@ -11,6 +11,22 @@ import torch
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
+
+def _share_the_cores() -> None:
+    """In a test worker (pytest-xdist), torch's intra-op threads are this worker's share of the
+    cores: the workers run side by side, and two workers of two threads each on two cores
+    oversubscribe them (OpenMP threads that spin for a busy core: measured, the fast tier took
+    195 s at two threads per worker and 107 s at one). A test that needs more threads sets them
+    itself (the parallel kernels' tests do), and ``fit`` sets ``train.threads`` for its run."""
+    import os
+
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
+    if os.environ.get("PYTEST_XDIST_WORKER") and workers > 1:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+
+
+_share_the_cores()
+
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 
