@@ -159,8 +159,8 @@ def test_a_pool_of_returns_is_read_as_a_fixed_subset_in_evaluation_and_a_fresh_o
 
 def test_features_drop_reads_xyz_only_in_evaluation_and_in_every_epoch():
     """``data.features: drop``: the items without their intensity, on a plain read and on a
-    training epoch's draw (EpochItems reads ``get_epoch``), everything else the same; a network of
-    xyz only trains on them, and the option is refused by name when misspelt."""
+    training epoch's draw (EpochItems reads ``get_epoch``), everything else the same; a value it
+    does not know is refused by name (the next test trains a network of xyz only on them)."""
     from meteornet.config import ConfigError, resolve_config
     from meteornet.data.pipeline.wrappers import EpochItems, NoFeatures
 

@@ -174,24 +174,31 @@ def test_build_model_checks_frames():
                     "model.mlps=[[8,8],[8,16],[16,16],[16,32]]")
 
 
+def _train_overrides(*more: str) -> list[str]:
+    """The dotted overrides of the process tests' run (on top of ``TINY["seg"]``'s preset)."""
+    from .helpers import TINY
+
+    return [*TINY["seg"][1], "data.train_size=16", "data.val_size=4", "data.test_size=4", "train.epochs=2",
+            "train.batch_size=2", "log.progress=never", "log.tensorboard=false", "train.deterministic=true",
+            "train.threads=1", "train.checkpoint_every=1", *more]
+
+
 def _train_cmd(out: Path, *more: str) -> list[str]:
     from .helpers import TINY
 
-    preset, over = TINY["seg"]
-    return [sys.executable, "-m", "meteornet", "train", "--preset", preset, "--out", str(out), *over,
-            "data.train_size=16", "data.val_size=4", "data.test_size=4", "train.epochs=2", "train.batch_size=2",
-            "log.progress=never", "log.tensorboard=false", "train.deterministic=true", "train.threads=1",
-            "train.checkpoint_every=1", *more]
+    return [sys.executable, "-m", "meteornet", "train", "--preset", TINY["seg"][0], "--out", str(out),
+            *_train_overrides(*more)]
 
 
 def _train_config(out: Path, *more: str) -> dict:
-    """The configuration of ``_train_cmd(out, *more)``, for the runs that need no process of
+    """The configuration ``_train_cmd(out, *more)`` runs, for the runs that need no process of
     their own (the command line's ``train`` is ``fit`` of it; ``train.threads=1`` as
     ``OMP_NUM_THREADS=1`` there)."""
     from meteornet.config import resolve_config
 
-    cmd = _train_cmd(out, *more)
-    return resolve_config(preset=cmd[cmd.index("--preset") + 1], overrides=[*cmd[cmd.index("--out") + 2:], f"out_dir={out}"])
+    from .helpers import TINY
+
+    return resolve_config(preset=TINY["seg"][0], overrides=[*_train_overrides(*more), f"out_dir={out}"])
 
 
 def _env() -> dict:
@@ -358,7 +365,8 @@ def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_130(tmp_path):
     """SIGINT to `meteornet train`: one line saying how to resume, exit code 130, a last.pt
     that a --resume run continues from to the weights of an uninterrupted run."""
     ref = tmp_path / "ref"
-    more = ("train.epochs=8", "train.threads=1")
+    epochs = 8
+    more = (f"train.epochs={epochs}", "train.threads=1")
     fit(tiny_config("seg", ref, *more))
     out = tmp_path / "run"
     args = [sys.executable, "-m", "meteornet", "train", "--preset", "seg-synthetic-quick", "--out", str(out),
@@ -366,14 +374,14 @@ def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_130(tmp_path):
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     for line in proc.stdout:  # wait until the first epoch is done: the signal lands in the second's work
-        if line.startswith("epoch 1/8"):
+        if line.startswith(f"epoch 1/{epochs}"):
             break
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "continue with the same command and --resume" in err
     stopped = torch.load(out / "last.pt", weights_only=True)
-    assert 1 <= stopped["epoch"] < 8, stopped["epoch"]  # stopped mid-run, not after it
+    assert 1 <= stopped["epoch"] < epochs, stopped["epoch"]  # stopped mid-run, not after it
     r = subprocess.run([*args, "--resume"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert same_weights(weights(out / "last.pt"), weights(ref / "last.pt"))

@@ -11,7 +11,7 @@ language modules within one grid run and skips its repeats (they set what is alr
 an interpreted kernel computes exactly what it computed before (the kernel tests check every
 output against the naive references either way), 1.5-2.4x sooner.
 
-Where Triton's internals differ (another version), :func:`install` changes nothing and says so.
+Where Triton's internals differ (another version), :func:`install` changes nothing and returns False.
 """
 
 from __future__ import annotations
@@ -30,10 +30,12 @@ def install() -> bool:
     patch_lang = getattr(interpreter, "_patch_lang", None)
     executor = getattr(interpreter, "GridExecutor", None)
     scope_type = getattr(interpreter, "_LangPatchScope", None)
-    if patch_lang is None or executor is None or scope_type is None or getattr(patch_lang, "_memoised", False):
-        return patch_lang is not None and getattr(patch_lang, "_memoised", False)
+    if getattr(patch_lang, "_memoised", False):  # installed already
+        return True
+    if patch_lang is None or executor is None or scope_type is None:
+        return False
     run_grid = executor.__call__
-    patched: set[frozenset[int]] = set()  # the language modules patched in this grid run
+    patched: set[frozenset[int]] = set()  # the language modules patched in the grid run under way
 
     def memoised(fn):
         key = frozenset(id(v) for v in fn.__globals__.values() if inspect.ismodule(v) and v in (tl, tl.core))
@@ -44,13 +46,10 @@ def install() -> bool:
         return scope
 
     def grid_call(self, *args, **kwargs):
-        outer = set(patched)
-        patched.clear()
         try:
             return run_grid(self, *args, **kwargs)
-        finally:
+        finally:  # its scope restored the patches: the next run patches again
             patched.clear()
-            patched.update(outer)
 
     memoised._memoised = True
     interpreter._patch_lang = memoised
