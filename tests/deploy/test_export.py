@@ -105,6 +105,7 @@ def test_torch_export_round_trip_in_a_fresh_process_as_an_avx2_cpu(key, tmp_path
     prog = _program(key)
     called = {str(node.target) for node in prog.graph.nodes if node.op == "call_function"}
     assert {"meteornet.farthest_point_sample.default", "meteornet.ball_query.default"} <= called  # inside the graph
+    assert "aten.rsqrt.default" not in called  # BatchNorm folded into the weights, not recomputed per call
     torch.export.save(prog, str(tmp_path / "net.pt2"))
     xs = [example_inputs(m, size, batch=batch, seed=size) for size in _sizes(n) for batch in (1, 2)]
     torch.save(xs, tmp_path / "x.pt")

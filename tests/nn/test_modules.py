@@ -211,3 +211,39 @@ def test_feature_propagation_by_parts(train, gen):
         fp.split_first = False
         b = fp(fine, coarse, skip, fc)
     assert torch.allclose(a, b, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["meteornet_seg_s", "flownet3d"])
+def test_fold_batchnorm_gives_eager_output_and_leaves_the_network_alone(name, gen):
+    """The inference copy that export traces: the same outputs, no BatchNorm
+    left, and the network it was made from unchanged, in its own mode."""
+    from meteornet.deploy import example_inputs
+    from meteornet.models import create_model
+    from meteornet.nn.mlp import fold_batchnorm
+
+    torch.manual_seed(0)
+    kw = dict(num_frames=2, num_classes=4, npoints=(64, 16), radius_scale=(1.0, 2.0), mlps=((8, 16), (16, 16)),
+              fp_mlps=((16,), (16,))) if name == "meteornet_seg_s" else dict(npoints=(64, 32, 16, 8), nsample=8)
+    m = create_model(name, **kw).double().train()
+    for mod in m.modules():
+        if isinstance(mod, torch.nn.BatchNorm1d):
+            mod.running_mean.uniform_(-0.5, 0.5)
+            mod.running_var.uniform_(0.2, 2.0)
+            mod.weight.data.uniform_(0.5, 1.5)
+            mod.bias.data.uniform_(-0.5, 0.5)
+    before = {k: v.clone() for k, v in m.state_dict().items()}
+    f = fold_batchnorm(m)
+    assert m.training and not f.training
+    assert not any(isinstance(mod, torch.nn.BatchNorm1d) for mod in f.modules())
+    assert any(isinstance(mod, torch.nn.BatchNorm1d) for mod in m.modules())
+    assert all(torch.equal(before[k], v) for k, v in m.state_dict().items())
+    m.eval()
+
+    def run(net, x):
+        x = dict(x)
+        pts, feats = x.pop("points"), x.pop("features", None)
+        with torch.no_grad():
+            return net(pts, feats, **x) if feats is not None else net(pts, **x)
+
+    x = {k: v.double() for k, v in example_inputs(m, 100, seed=7).items()}
+    torch.testing.assert_close(run(f, x), run(m, x), rtol=0, atol=1e-10)

@@ -47,8 +47,12 @@ def _dynamic(names: list[str], dynamic: bool):
 def export_program(model: nn.Module, inputs: dict[str, Tensor], *, dynamic: bool = True) -> torch.export.ExportedProgram:
     """``torch.export`` of ``model`` (eval mode) on example ``inputs``
     (:func:`example_inputs`); ``dynamic``: batch size and points per frame symbolic (the
-    program's ``range_constraints`` say the sizes it accepts)."""
-    wrapped = Deployable(model)
+    program's ``range_constraints`` say the sizes it accepts). The program is traced from a copy
+    with the BatchNorms folded into their linear layers (:func:`meteornet.nn.mlp.fold_batchnorm`:
+    the same outputs, no weight arithmetic per call)."""
+    from ..nn.mlp import fold_batchnorm
+
+    wrapped = Deployable(fold_batchnorm(model))
     kwargs = _check_inputs(model, inputs)
     with torch.no_grad():
         return torch.export.export(wrapped, (), kwargs, dynamic_shapes=_dynamic(wrapped.names, dynamic))

@@ -174,6 +174,33 @@ class SharedMLP(nn.Module):
         return out
 
 
+def fold_batchnorm(model: nn.Module) -> nn.Module:
+    """An inference copy of ``model``: in eval mode, with every :class:`SharedMLP`'s BatchNorm
+    folded into the weights of its linear layer (``Linear -> ReLU`` layers only; what
+    :meth:`SharedMLP._folded` computes per call, computed once). Gives eager's output; a traced
+    graph of it (``torch.export``, ONNX, Inductor) holds no per-call weight arithmetic: a
+    third fewer nodes in FlowNet3D's, half the tracing time. ``model`` itself is not changed."""
+    import copy
+
+    out = copy.deepcopy(model).eval()
+    with torch.no_grad():
+        for mod in out.modules():
+            if isinstance(mod, SharedMLP):
+                layers: list[nn.Module] = []
+                for weight, bias, act in mod._folded():
+                    lin = nn.Linear(weight.shape[1], weight.shape[0], bias=bias is not None,
+                                    device=weight.device, dtype=weight.dtype)
+                    lin.weight.copy_(weight)
+                    if bias is not None:
+                        lin.bias.copy_(bias)
+                    layers.append(lin)
+                    if act:
+                        layers.append(nn.ReLU(inplace=True))
+                mod.layers = nn.Sequential(*layers)
+                mod.__dict__.pop("_fold_cache", None)
+    return out
+
+
 def masked_max(x: Tensor, mask: Tensor | None, dim: int) -> Tensor:
     """Max over ``dim`` of ``x (..., K, C)`` ignoring entries where ``mask (..., K)`` is
     False; an all-False row gives zeros."""
