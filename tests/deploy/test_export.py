@@ -263,8 +263,11 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
 
     from ..engine.helpers import tiny_config
 
+    # a two-level network (SEG_2's shape at the tiny widths): what is tested is the trainer's use of
+    # torch.compile, not the depth of the graph it compiles
     res = fit(tiny_config("seg", tmp_path / "run", "train.epochs=1", "train.max_steps=2", "data.params.num_points=300",
-                          "train.compile=true"))
+                          "model.npoints=[32,8]", "model.radius_scale=[1.0,2.0]", "model.mlps=[[8,8],[8,16]]",
+                          "model.fp_mlps=[[16],[16]]", "train.compile=true"))
     assert calls == [{"fullgraph": True}]
     assert res["steps"] == 2 and np.isfinite(res["metrics"]["miou"])
     state = torch.load(tmp_path / "run" / "last.pt", weights_only=True)["model"]
