@@ -185,6 +185,12 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
         ds = RigidBackwardFlows(ds, "memory" if cfg.root and cfg.cache != "none" else cfg.cache)  # real data: in memory
     # items that hold a pool of points per frame (generated ``pool``): draw num_points of them
     ds = ds if draw is None else PointSubsets(ds, draw, cfg.data_seed)
+    if cfg.flow_ego == "remove":  # the second frame in the first's coordinates, the residual flow
+        from .pipeline.ego import EgoRemoved
+
+        if num_frames != 2:
+            raise ValueError(f"data.flow_ego: remove is for two-frame scene flow; this run has {num_frames} frames")
+        ds = EgoRemoved(ds)
     return NoFeatures(ds) if cfg.features == "drop" else ds
 
 

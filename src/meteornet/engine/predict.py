@@ -101,6 +101,8 @@ class _Loaded:
         self.path = str(checkpoint)
         T = self.num_frames
         self.reference = self.model.reference_index(T) if hasattr(self.model, "reference_index") else T - 2
+        #: trained with the ego motion removed (data.flow_ego: remove): ICP measures it on the scans
+        self.ego_removed = self.task.name == "flow" and getattr(self.rc.data, "flow_ego", "keep") == "remove"
 
     @functools.cached_property
     def trained(self) -> dict | None:
@@ -271,6 +273,13 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         bflow = [b[v] for b, v in zip(bflow, valid)]
     from .extent import PYTHON_NAMES, plan, run_tiles
 
+    motion = None
+    if main.ego_removed:  # the network sees the second scan in the first's coordinates
+        from .ego import measure_ego, network_frames
+
+        motion = measure_ego(frames_main[0], frames_main[1])
+        frames_main = network_frames(frames_main, motion)
+        result["ego_motion"] = motion
     how = plan(frames_main, main.trained, main.task.name, tiling=tiling, ignore_extent=ignore_extent,
                what=str(checkpoint), names=names or PYTHON_NAMES)
     if how.note:
@@ -298,6 +307,10 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         v = valid[ref]
         full = np.full((len(frames[ref]), 3), np.nan, dtype=np.float32)
         full[v] = tiled["flow"] if out is None else flow_at(frames[ref][v], pts[:, ref], out)
+        if motion is not None:
+            from .ego import carried_back
+
+            full[v] = carried_back(frames[ref][v], full[v], motion)
         result.update(flow=full, points=np.ascontiguousarray(frames[ref][:, :3]))
         if refine:
             result.update(_refined(frames[ref][v, :3], frames[1 - ref][valid[1 - ref], :3], full, v))

@@ -101,6 +101,12 @@ def network_flow(loaded: Any, p1: np.ndarray, p2: np.ndarray, rng: np.random.Gen
 
     frames = [p1, p2] if features is None else [np.concatenate([p, f[:, None]], 1) for p, f in zip((p1, p2), features)]
     frames = [np.ascontiguousarray(f, dtype=np.float32) for f in frames]
+    motion = None
+    if getattr(loaded, "ego_removed", False):  # the network sees p2 in p1's coordinates
+        from .ego import measure_ego, network_frames
+
+        motion = measure_ego(frames[0], frames[1])
+        frames = network_frames(frames, motion)
     how = plan(frames, loaded.trained, "flow", tiling=tiling, ignore_extent=ignore_extent, what=loaded.path,
                names=names or PYTHON_NAMES)
     info: dict[str, Any] = {"note": how.note, "tiles": 0, "tiles_skipped": 0}
@@ -110,6 +116,11 @@ def network_flow(loaded: Any, p1: np.ndarray, p2: np.ndarray, rng: np.random.Gen
         info.update(tiles=got["tiles"], tiles_skipped=got["tiles_skipped"])
     else:
         flow = _two_frame_flow(loaded, frames[0], frames[1], rng)
+    if motion is not None:
+        from .ego import carried_back
+
+        flow = carried_back(p1, flow, motion)
+        info["ego_motion"] = motion
     missing = ~np.isfinite(flow).all(1)
     info["unscored"] = int(missing.sum())  # given zero flow
     flow = np.where(missing[:, None], 0.0, flow).astype(np.float32)

@@ -202,7 +202,8 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                 if how.note:
                     notes.append(how.note)
             recent.append((fr.index, fr.points))
-            got = (_tiled_window(main, fr, feats, tiled, recent, how.side, rng, icp) if how.side is not None else
+            got = (_ego_window(main, fr, feats, tiled, recent, how.side, rng) if main.ego_removed else
+                   _tiled_window(main, fr, feats, tiled, recent, how.side, rng, icp) if how.side is not None else
                    _streamed_window(main, stream, fr, feats, recent))
             if got is None:
                 continue
@@ -263,6 +264,32 @@ def _streamed_window(main: _Loaded, stream, fr, feats, recent: deque) -> dict[st
     if key == "flow":
         got["reference"] = np.asarray(idx)
     return got
+
+
+def _ego_window(main: _Loaded, fr, feats, held: deque, recent: deque, side: float | None,
+                rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+    """A network trained with the ego motion removed (``data.flow_ego: remove``, two frames): the
+    window's second frame moved into the first's coordinates by the motion ICP measures between
+    them, the network run whole or in tiles of ``side`` m, its flow carried back (None until full)."""
+    from ..engine.ego import carried_back, measure_ego, network_frames
+    from ..engine.extent import run_tiles
+    from ..engine.predict import _two_frame_flow
+
+    held.append(((fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32), None))
+    if len(held) < 2:
+        return None
+    motion = measure_ego(held[0][0], held[1][0])
+    frames = network_frames([a for a, _ in held], motion)
+    idx, pts = recent[0]
+    out = {"points": np.ascontiguousarray(pts), "reference": np.asarray(idx), "ego_motion": motion}
+    if side is not None:
+        got = run_tiles(main, frames, side, rng, reference=0)
+        flow = got["flow"]
+        out["tiles"] = np.asarray([got["tiles"], got["tiles_skipped"]])
+    else:
+        flow = _two_frame_flow(main, frames[0], frames[1], rng)
+    out["flow"] = carried_back(pts, flow, motion)
+    return out
 
 
 def _tiled_window(main: _Loaded, fr, feats, tiled: deque, recent: deque, side: float, rng: np.random.Generator,

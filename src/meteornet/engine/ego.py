@@ -1,0 +1,106 @@
+"""The ego motion of two scans, measured by ICP, for a network trained with it removed
+(``data.flow_ego: remove``, :mod:`meteornet.data.pipeline.ego`).
+
+:func:`measure_ego` aligns the first scan onto the second by point-to-point ICP, coarse to fine
+(pairs within :data:`COARSE` m, then within :data:`FINE` m: a car at 20 m/s moves 2 m between
+two sweeps of a 10 Hz LiDAR); :func:`network_frames` moves the second scan into the first's
+coordinates by the inverse of that motion, and :func:`carried_back` turns the network's flow
+there into the flow of the scans' own convention (each point's position in the second scan's
+coordinates, minus the point).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+#: ICP's pairing distances (m): coarse from the identity, then fine from the coarse motion
+COARSE, FINE = 3.0, 0.5
+#: neighbours of a normal, and how flat a neighbourhood must be to pair on its plane
+NORMAL_K, FLAT = 10, 0.05
+#: points of each scan ICP pairs at most (every k-th of a larger scan): point to plane, and the
+#: point-to-point stages before it
+MAX_POINTS, COARSE_POINTS = 30000, 8000
+
+
+def _thin(p: np.ndarray, most: int = 0) -> np.ndarray:
+    most = most or MAX_POINTS
+    return p[:: -(-len(p) // most)] if len(p) > most else p
+
+
+def measure_ego(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """The rigid motion ``(4, 4)`` float64 that moves the static world of scan ``p1 (N1, 3+)`` onto
+    scan ``p2 (N2, 3+)``, both in their own sensor coordinates (finite rows only)."""
+    from ..ops.rigid import icp
+
+    a, b = (np.asarray(p[:, :3], np.float64) for p in (p1, p2))
+    a, b = (_thin(x[np.isfinite(x).all(1)]) for x in (a, b))
+    if len(a) < 3 or len(b) < 3:
+        raise ValueError(f"measuring the ego motion by ICP needs 3 points or more in each scan, got {len(a)} and {len(b)}")
+    sa, sb = (torch.from_numpy(_thin(x, COARSE_POINTS)) for x in (a, b))  # point to point on fewer points
+    R, t = icp(sa, sb, iters=30, max_dist=COARSE)
+    R, t = icp(sa, sb, iters=30, max_dist=FINE, init=(R, t))
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = R.numpy(), t.numpy()
+    return _point_to_plane(a, b, m)
+
+
+def _normals(b: np.ndarray, k: int = NORMAL_K) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals of scan ``b`` (the smallest principal axis of each point's ``k`` nearest) and
+    how flat each neighbourhood is (smallest eigenvalue over the sum: 0 on a plane)."""
+    from ..ops import knn
+
+    _, idx = knn(torch.from_numpy(b).float()[None], torch.from_numpy(b).float()[None], k)
+    nb = b[idx[0].numpy()]  # (M, k, 3)
+    c = nb - nb.mean(1, keepdims=True)
+    w, v = np.linalg.eigh(np.einsum("mki,mkj->mij", c, c))
+    return v[:, :, 0], w[:, 0] / np.maximum(w.sum(1), 1e-12)
+
+
+def _point_to_plane(a: np.ndarray, b: np.ndarray, m: np.ndarray, iters: int = 15) -> np.ndarray:
+    """``m`` polished by point-to-plane ICP (pairs within :data:`FINE` m on flat patches of ``b``):
+    point-to-point ICP between two samplings of one surface is pulled towards where the samples
+    lie, which on a slow drive is a few centimetres of the motion."""
+    from ..ops import knn
+
+    normals, curv = _normals(b)
+    flat = curv < FLAT
+    dst = torch.from_numpy(b).float()[None]
+    for _ in range(iters):
+        moved = a @ m[:3, :3].T + m[:3, 3]
+        d2, j = knn(torch.from_numpy(moved).float()[None], dst, 1)
+        j = j[0, :, 0].numpy()
+        keep = (d2[0, :, 0].numpy() < FINE**2) & flat[j]
+        if keep.sum() < 6:
+            break
+        p, q, n = moved[keep], b[j[keep]], normals[j[keep]]
+        A = np.c_[np.cross(p, n), n]  # d(residual)/d(rotation vector, translation)
+        r = ((q - p) * n).sum(1)
+        x = np.linalg.lstsq(A, r, rcond=None)[0]
+        w, dt = x[:3], x[3:]
+        th = np.linalg.norm(w)
+        K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / max(th, 1e-300)
+        dR = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K if th > 0 else np.eye(3)
+        step = np.eye(4)
+        step[:3, :3], step[:3, 3] = dR, dt
+        m = step @ m
+        if th < 1e-7 and np.linalg.norm(dt) < 1e-6:
+            break
+    return m
+
+
+def network_frames(frames: list[np.ndarray], motion: np.ndarray) -> list[np.ndarray]:
+    """``[first, second]`` with the second scan's xyz moved into the first's coordinates by the
+    inverse of ``motion`` (other columns kept)."""
+    first, second = frames
+    moved = np.array(second, dtype=np.float32, copy=True)
+    moved[:, :3] = ((second[:, :3].astype(np.float64) - motion[:3, 3]) @ motion[:3, :3]).astype(np.float32)
+    return [first, moved]
+
+
+def carried_back(points: np.ndarray, flow: np.ndarray, motion: np.ndarray) -> np.ndarray:
+    """The flow of ``points (N, 3)`` in the scans' convention from ``flow (N, 3)`` found in the
+    first scan's coordinates: ``R (p + f) + t - p`` (NaN rows stay NaN)."""
+    p = np.asarray(points[:, :3], np.float64)
+    ends = (p + flow) @ motion[:3, :3].T + motion[:3, 3]
+    return (ends - p).astype(np.float32)

@@ -1,0 +1,182 @@
+"""Scene flow with the ego motion removed (``data.flow_ego: remove``): the training items' motion
+taken out exactly, ICP's measurement of it on real scans, and the flow carried back."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from meteornet.data.pipeline.ego import remove_ego, rigid_from_flow
+from meteornet.engine.ego import carried_back, measure_ego, network_frames
+
+AV2 = Path(__file__).resolve().parents[1] / "data" / "real" / "av2_7fab2350"
+
+
+def _motion(rng, shift=2.0, yaw_deg=4.0) -> np.ndarray:
+    a = np.radians(rng.uniform(-yaw_deg, yaw_deg))
+    m = np.eye(4)
+    m[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    m[:3, 3] = rng.uniform(-shift, shift, 3) * [1, 1, 0.05]
+    return m
+
+
+def _apply(m, p):
+    return p @ m[:3, :3].T + m[:3, 3]
+
+
+def test_rigid_from_flow_recovers_a_motion_and_never_a_reflection():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        m = _motion(rng)
+        p = rng.normal(size=(200, 3)) * 10
+        R, t = rigid_from_flow(p, _apply(m, p) - p)
+        np.testing.assert_allclose(R, m[:3, :3], atol=1e-10)
+        np.testing.assert_allclose(t, m[:3, 3], atol=1e-9)
+    flat = np.c_[rng.normal(size=(50, 2)), np.zeros(50)]  # a plane: a reflection fits it as well
+    R, _ = rigid_from_flow(flat, np.zeros_like(flat))
+    assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+def test_remove_ego_leaves_the_objects_motion_and_moves_the_second_frame():
+    rng = np.random.default_rng(1)
+    m = _motion(rng)
+    p = rng.uniform(-20, 20, (300, 3))
+    own = np.zeros_like(p)
+    own[:40] = [1.5, -0.3, 0.0]  # a car's own motion, in the first frame's coordinates
+    q_world = rng.uniform(-20, 20, (300, 3))  # the second sweep: other points, first frame's coordinates
+    item = {"points": torch.tensor(np.stack([p, _apply(m, q_world)]), dtype=torch.float32),
+            "flow": torch.tensor(_apply(m, p + own) - p, dtype=torch.float32),
+            "ego_flow": torch.tensor(_apply(m, p) - p, dtype=torch.float32),
+            "mask": torch.ones(300, dtype=torch.bool),
+            "backward_flow": torch.tensor(np.stack([np.zeros_like(p), np.full_like(p, 0.1)]), dtype=torch.float32)}
+    out = remove_ego(item)
+    torch.testing.assert_close(out["points"][0], item["points"][0])
+    torch.testing.assert_close(out["points"][1], torch.tensor(q_world, dtype=torch.float32), atol=2e-5, rtol=0)
+    torch.testing.assert_close(out["flow"], torch.tensor(own, dtype=torch.float32), atol=2e-5, rtol=0)
+    assert out["ego_flow"].abs().max() < 2e-5
+    np.testing.assert_allclose(out["ego_motion"].numpy(), m, atol=1e-6)
+    # where frame 1's points were a revolution earlier (frame 0's coordinates) has not moved
+    prev = item["points"][1] + item["backward_flow"][1]
+    torch.testing.assert_close(out["points"][1] + out["backward_flow"][1], prev, atol=2e-5, rtol=0)
+    assert out["mask"] is item["mask"]
+    with pytest.raises(ValueError, match="two-frame scene-flow items with ego_flow"):
+        remove_ego({k: v for k, v in item.items() if k != "ego_flow"})
+    with pytest.raises(ValueError, match=r"points \(3, 300, 3\)"):
+        remove_ego({**item, "points": torch.zeros(3, 300, 3)})
+
+
+def test_the_flow_is_carried_back_through_the_motion():
+    rng = np.random.default_rng(2)
+    m = _motion(rng)
+    p1 = rng.uniform(-20, 20, (100, 3)).astype(np.float32)
+    p2 = rng.uniform(-20, 20, (80, 4)).astype(np.float32)  # xyz + intensity
+    first, second = network_frames([p1, p2], m)
+    assert first is p1 and np.array_equal(second[:, 3], p2[:, 3])
+    np.testing.assert_allclose(_apply(m, second[:, :3].astype(np.float64)), p2[:, :3], atol=1e-4)
+    own = rng.normal(size=(100, 3)).astype(np.float32)
+    np.testing.assert_allclose(carried_back(p1, own, m), _apply(m, p1 + own.astype(np.float64)) - p1, atol=1e-4)
+    np.testing.assert_allclose(carried_back(p1, np.zeros_like(p1), m), _apply(m, p1.astype(np.float64)) - p1, atol=1e-4)
+
+
+@pytest.mark.slow  # ICP on whole real sweeps, a network on them, a ray-cast street
+@pytest.mark.parametrize("speed", [0.0, 1.0, 2.0])
+def test_icp_measures_the_motion_between_two_samplings_of_a_real_sweep(speed):
+    """Two different quarters of the real Argoverse 2 sweep, the second moved by up to 2 m and 4
+    degrees (20 m/s at 10 Hz): ICP from the identity finds the motion to centimetres."""
+    from meteornet.data.real.argoverse2_flow import read_av2_flow_pair
+
+    pts = read_av2_flow_pair(AV2).points1.astype(np.float64)
+    rng = np.random.default_rng(3)
+    m = _motion(rng, shift=speed, yaw_deg=2 * speed)
+    m[:3, 3] = [speed, 0.1 * speed, 0.0] if speed else 0.0
+    a, b = pts[0::2], pts[1::2]
+    got = measure_ego(a, _apply(m, b))
+    assert np.abs(got[:3, 3] - m[:3, 3]).max() < 0.03
+    assert np.degrees(np.arccos(np.clip((np.trace(got[:3, :3].T @ m[:3, :3]) - 1) / 2, -1, 1))) < 0.2
+
+
+@pytest.mark.slow  # ICP on whole real sweeps, a network on them, a ray-cast street
+def test_icp_measures_the_real_pairs_ego_motion():
+    """The two real Argoverse 2 sweeps: ICP's motion against the log's own (its poses)."""
+    from meteornet.data.real.argoverse2_flow import read_av2_flow_pair
+
+    pair = read_av2_flow_pair(AV2)
+    got = measure_ego(pair.points1, pair.points2)
+    assert np.abs(got[:3, 3] - pair.ego_motion[:3, 3]).max() < 0.02
+    ego = pair.ego_flow()
+    mine = carried_back(pair.points1, np.zeros_like(pair.points1), got)
+    assert np.median(np.linalg.norm(mine - ego, axis=1)) < 0.02
+    with pytest.raises(ValueError, match="3 points or more in each scan, got 2 and"):
+        measure_ego(pair.points1[:2], pair.points2)
+
+
+@pytest.mark.slow  # ICP on whole real sweeps, a network on them, a ray-cast street
+def test_a_network_trained_without_the_ego_motion_answers_the_same_however_the_car_moved(tmp_path):
+    """``predict`` of a network with ``data.flow_ego: remove`` on the real pair, and on the same pair
+    with the second sweep moved by 1.5 m and 3 degrees more: ICP takes the motion out before the
+    network runs, so the network sees the same frames and the two flows differ by that motion."""
+    from meteornet.cli import main
+    from meteornet.config import as_run_config, resolve_config
+    from meteornet.data.real.argoverse2_flow import read_av2_flow_pair
+    from meteornet.engine.build import build_model
+    from meteornet.engine.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)  # the preset's network, untrained; the training frames it records set (no ray-casting)
+    cfg = resolve_config(preset="lidar-flow-ego-2f", overrides=[f"out_dir={tmp_path / 'run'}"])
+    ck = tmp_path / "ego.pt"
+    save_checkpoint(ck, model=build_model(as_run_config(cfg)), config=cfg, epoch=1, step=0,
+                    extra={"inputs": {"points_per_frame": 1024, "span_m": [50.0, 50.0], "items": 4}})
+    pair = read_av2_flow_pair(AV2)
+    near = [p[np.abs(p[:, :2]).max(1) < 25].astype(np.float32) for p in (pair.points1, pair.points2)]
+    m = _motion(np.random.default_rng(5), shift=0.0, yaw_deg=0.0)
+    a = np.radians(3.0)
+    m[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    m[:3, 3] = [1.5, 0.2, 0.0]
+    files = {"p1": near[0], "p2": near[1], "p2_moved": _apply(m, near[1].astype(np.float64)).astype(np.float32)}
+    for k, v in files.items():
+        np.save(tmp_path / f"{k}.npy", v)
+    flows = []
+    for second in ("p2", "p2_moved"):
+        out = tmp_path / f"{second}.npz"
+        assert main(["predict", "--checkpoint", str(ck), "--input", str(tmp_path / "p1.npy"), str(tmp_path / f"{second}.npy"),
+                     "--output", str(out), "--ignore-extent"]) == 0
+        with np.load(out) as z:
+            flows.append((z["flow"], z["ego_motion"]))
+    (f1, m1), (f2, m2) = flows
+    np.testing.assert_allclose(m2, m @ m1, atol=5e-3)
+    want = _apply(m, near[0] + f1.astype(np.float64)) - near[0]
+    assert np.median(np.linalg.norm(f2 - want, axis=1)) < 0.01
+    # a recording streamed window by window: the same ICP, network and carrying back as predict's
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    np.save(rec / "000000.npy", near[0])
+    np.save(rec / "000001.npy", near[1])
+    assert main(["predict", "--stream", "--checkpoint", str(ck), "--input", str(rec), "--output", str(tmp_path / "s.npz"),
+                 "--ignore-extent"]) == 0
+    with np.load(tmp_path / "s.npz") as z:
+        np.testing.assert_allclose(z["ego_motion_1"], m1, atol=1e-9)
+        np.testing.assert_allclose(z["flow_1"], f1, atol=1e-5)
+        assert int(z["reference_1"]) == 0
+
+
+@pytest.mark.slow  # ICP on whole real sweeps, a network on them, a ray-cast street
+def test_lidar_flow_items_with_the_ego_motion_removed():
+    """Through the registry (``data.flow_ego: remove``): the static world's residual flow is the
+    rolling shutter's few centimetres, the moving objects keep their own motion, and the same
+    street's flow with the motion kept is the residual carried back."""
+    pytest.importorskip("trimesh")
+    from meteornet.data.registry import build_dataset
+
+    cfg = {"name": "lidar_flow", "val_size": 1, "params": {"num_frames": 2, "sensor": "vlp16", "num_points": 1024,
+                                                             "slices": 4, "ego_speed": [15.0, 15.0]}}
+    kept = build_dataset(cfg, "val", 2)[0]
+    out = build_dataset({**cfg, "flow_ego": "remove"}, "val", 2)[0]
+    static, moving = ~out["moving"], out["moving"]
+    assert moving.any() and static.sum() > 500
+    assert out["flow"][static].norm(dim=1).median() < 0.05 < kept["flow"][static].norm(dim=1).median()
+    m = out["ego_motion"].numpy()
+    p = kept["points"][0].double().numpy()
+    np.testing.assert_allclose(carried_back(p, out["flow"].numpy(), m), kept["flow"].numpy(), atol=1e-4)
+    with pytest.raises(ValueError, match="data.flow_ego: remove is for two-frame scene flow; this run has 3 frames"):
+        build_dataset({**cfg, "flow_ego": "remove", "params": {**cfg["params"], "num_frames": 3}}, "val", 3)
