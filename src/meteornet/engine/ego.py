@@ -42,7 +42,7 @@ def measure_ego(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
     R, t = icp(sa, sb, iters=30, max_dist=FINE, init=(R, t))
     m = np.eye(4)
     m[:3, :3], m[:3, 3] = R.numpy(), t.numpy()
-    return _point_to_plane(a, b, m)
+    return point_to_plane(a, b, m)
 
 
 def _normals(b: np.ndarray, k: int = NORMAL_K) -> tuple[np.ndarray, np.ndarray]:
@@ -57,8 +57,9 @@ def _normals(b: np.ndarray, k: int = NORMAL_K) -> tuple[np.ndarray, np.ndarray]:
     return v[:, :, 0], w[:, 0] / np.maximum(w.sum(1), 1e-12)
 
 
-def _point_to_plane(a: np.ndarray, b: np.ndarray, m: np.ndarray, iters: int = 15) -> np.ndarray:
-    """``m`` polished by point-to-plane ICP (pairs within :data:`FINE` m on flat patches of ``b``):
+def point_to_plane(a: np.ndarray, b: np.ndarray, m: np.ndarray, iters: int = 15) -> np.ndarray:
+    """The motion ``m (4, 4)`` of points ``a`` onto scan ``b`` polished by point-to-plane ICP (pairs
+    within :data:`FINE` m on flat patches of ``b``; float64 arrays of xyz):
     point-to-point ICP between two samplings of one surface is pulled towards where the samples
     lie, which on a slow drive is a few centimetres of the motion."""
     from ..ops import knn

@@ -6,7 +6,8 @@ second, :func:`refine_flow`
 
 1. fits one rigid motion to the network's flow (Kabsch, trimmed: the half of the points it
    fits best, then every point within ``static_tol`` of it) and polishes it by point-to-point
-   ICP of those points onto the second scan (the ego motion, measured from the scans);
+   ICP of those points onto the second scan, then point to plane (the ego motion, measured from
+   the scans);
 2. finds the bodies that move on their own: the points whose network flow departs from that
    motion by more than ``static_tol``, linked where they lie within ``cluster_radius`` of each
    other and their flows agree to ``static_tol`` (a body's coherent motion links, scattered
@@ -78,6 +79,18 @@ def _polish(src: np.ndarray, dst: torch.Tensor, R: np.ndarray, t: np.ndarray, ma
     return R2.numpy(), t2.numpy()
 
 
+def _onto_planes(src: np.ndarray, p2: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The static motion polished point to plane (:func:`meteornet.engine.ego.point_to_plane`):
+    point-to-point ICP between two samplings of one surface is pulled towards where the samples lie
+    (on the real Argoverse 2 pair 0.047 m of the log's 0.065 m)."""
+    from .ego import point_to_plane
+
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = R, t
+    m = point_to_plane(src, p2[np.isfinite(p2).all(1)], m)
+    return m[:3, :3], m[:3, 3]
+
+
 def _components(points: np.ndarray, flow: np.ndarray, radius: float, flow_tol: float) -> np.ndarray:
     """Connected components (labels 0..k-1) of the points linked where they lie within
     ``radius`` of each other and their flows differ by less than ``flow_tol``: one body's
@@ -122,6 +135,7 @@ def refine_flow(p1: np.ndarray, p2: np.ndarray, flow: np.ndarray, *, static_tol:
     dst = torch.from_numpy(np.ascontiguousarray(p2, np.float32))
     R, t, fitted = _trimmed_fit(p1, p1 + flow, static_tol)
     R, t = _polish(p1[fitted], dst, R, t, icp_dist)
+    R, t = _onto_planes(p1[fitted], np.asarray(p2, np.float64), R, t)
     rigid = p1 @ R.T + t - p1
     out = flow.copy()
     landed = _near(p1 + rigid, dst)
