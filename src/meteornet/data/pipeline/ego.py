@@ -18,10 +18,10 @@ Two-frame scene flow only (the items' ``ego_flow`` relates frame ``T-2`` to fram
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import torch
+
+from .wrappers import MappedItems
 
 
 def rigid_from_flow(points: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -62,22 +62,8 @@ def remove_ego(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return out
 
 
-class EgoRemoved(torch.utils.data.Dataset):
+class EgoRemoved(MappedItems):
     """The items of ``dataset`` through :func:`remove_ego` (``data.flow_ego: remove``)."""
 
     def __init__(self, dataset: torch.utils.data.Dataset):
-        self.dataset = dataset
-
-    def __len__(self) -> int:
-        return len(self.dataset)
-
-    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return remove_ego(self.dataset[i])
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "dataset":
-            raise AttributeError(name)
-        inner = getattr(self.dataset, name)
-        if name == "get_epoch":  # a training epoch's draw (PointSubsets): through it too
-            return lambda i, epoch: remove_ego(inner(i, epoch))
-        return inner
+        super().__init__(dataset, remove_ego)

@@ -299,27 +299,35 @@ class RigidBackwardFlows(torch.utils.data.Dataset):
         return getattr(self.dataset, name)
 
 
-class NoFeatures(torch.utils.data.Dataset):
-    """The items without their ``features`` (``data.features: drop``): a network of xyz only
-    (``model.in_channels: 0``) trained on data that has features, e.g. the ray-cast LiDAR's
-    intensity, which means something else on every sensor."""
+class MappedItems(torch.utils.data.Dataset):
+    """The items of ``dataset`` through ``fn`` (item -> item), in evaluation and in every training
+    epoch's draw (``get_epoch``); every other attribute is the wrapped dataset's."""
 
-    def __init__(self, dataset: torch.utils.data.Dataset):
-        self.dataset = dataset
+    def __init__(self, dataset: torch.utils.data.Dataset, fn):
+        self.dataset, self.fn = dataset, fn
 
     def __len__(self) -> int:
         return len(self.dataset)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return _without_features(self.dataset[i])
+        return self.fn(self.dataset[i])
 
     def __getattr__(self, name: str) -> Any:
-        if name == "dataset":
+        if name in ("dataset", "fn"):
             raise AttributeError(name)
         inner = getattr(self.dataset, name)
-        if name == "get_epoch":  # a training epoch's draw (EpochItems): without them too
-            return lambda i, epoch: _without_features(inner(i, epoch))
+        if name == "get_epoch":  # a training epoch's draw (EpochItems, PointSubsets): through fn too
+            return lambda i, epoch: self.fn(inner(i, epoch))
         return inner
+
+
+class NoFeatures(MappedItems):
+    """The items without their ``features`` (``data.features: drop``): a network of xyz only
+    (``model.in_channels: 0``) trained on data that has features, e.g. the ray-cast LiDAR's
+    intensity, which means something else on every sensor."""
+
+    def __init__(self, dataset: torch.utils.data.Dataset):
+        super().__init__(dataset, _without_features)
 
 
 def _without_features(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
