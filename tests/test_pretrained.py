@@ -18,7 +18,7 @@ AV2 = ROOT / "tests" / "data" / "real" / "av2_7fab2350"
 
 
 def test_every_shipped_network_is_listed_small_and_packaged(capsys):
-    assert pretrained.names() == ["flownet3d-synthetic-2f"]
+    assert pretrained.names() == ["flownet3d-lidar-ego-2f", "flownet3d-synthetic-2f"]
     assert main(["pretrained"]) == 0
     out = capsys.readouterr().out
     for name in pretrained.names():
@@ -37,7 +37,7 @@ def test_every_shipped_network_is_listed_small_and_packaged(capsys):
         rel = f.relative_to(ROOT / "src" / "meteornet").as_posix()
         assert any(fnmatch(rel, pat) for pat in data), rel
     assert main(["pretrained", "--path", "nope"]) == 1
-    assert "no shipped network 'nope'; shipped: flownet3d-synthetic-2f" in capsys.readouterr().err
+    assert "no shipped network 'nope'; shipped: flownet3d-lidar-ego-2f, flownet3d-synthetic-2f" in capsys.readouterr().err
 
 
 def test_load_and_the_pretrained_prefix_give_the_same_network():
