@@ -112,7 +112,7 @@ def test_icp_measures_the_real_pairs_ego_motion():
 
 
 @pytest.mark.slow  # ICP on whole real sweeps, a network on them, a ray-cast street
-def test_a_network_trained_without_the_ego_motion_answers_the_same_however_the_car_moved(tmp_path):
+def test_a_network_trained_without_the_ego_motion_answers_the_same_however_the_car_moved(tmp_path, capsys):
     """``predict`` of a network with ``data.flow_ego: remove`` on the real pair, and on the same pair
     with the second sweep moved by 1.5 m and 3 degrees more: ICP takes the motion out before the
     network runs, so the network sees the same frames and the two flows differ by that motion."""
@@ -154,6 +154,8 @@ def test_a_network_trained_without_the_ego_motion_answers_the_same_however_the_c
     np.save(rec / "000001.npy", near[1])
     assert main(["predict", "--stream", "--checkpoint", str(ck), "--input", str(rec), "--output", str(tmp_path / "s.npz"),
                  "--ignore-extent"]) == 0
+    assert "reused per frame: none: every window's second frame moved back by the ego motion ICP measures" in \
+        capsys.readouterr().out
     with np.load(tmp_path / "s.npz") as z:
         np.testing.assert_allclose(z["ego_motion_1"], m1, atol=1e-9)
         np.testing.assert_allclose(z["flow_1"], f1, atol=1e-5)

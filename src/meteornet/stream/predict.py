@@ -236,7 +236,9 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
         notes.append(f"timestamps from {src.time_source}")
     writer.finish(result, summ)
     result.update(summ)
-    rule = stream.rule if how is None or how.side is None else f"none: every window in tiles of {how.side:.3g} m"
+    rule = ("none: every window's second frame moved back by the ego motion ICP measures, the network run on the "
+            "window" + ("" if how is None or how.side is None else f" in tiles of {how.side:.3g} m")) if main.ego_removed else \
+        stream.rule if how is None or how.side is None else f"none: every window in tiles of {how.side:.3g} m"
     return {"windows": len(frames), "output": None if output is None else str(output), "rule": rule,
             "notes": notes, "result": result, "skipped": skipped}
 
