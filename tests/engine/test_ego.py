@@ -182,3 +182,95 @@ def test_lidar_flow_items_with_the_ego_motion_removed():
     np.testing.assert_allclose(carried_back(p, out["flow"].numpy(), m), kept["flow"].numpy(), atol=1e-4)
     with pytest.raises(ValueError, match="data.flow_ego: remove is for two-frame scene flow; this run has 3 frames"):
         build_dataset({**cfg, "flow_ego": "remove", "params": {**cfg["params"], "num_frames": 3}}, "val", 3)
+
+
+@pytest.mark.slow  # ICP on real sweeps, a network on them
+def test_a_segmentation_network_trained_on_aligned_frames_gets_a_recordings_frames_aligned(tmp_path, capsys, monkeypatch):
+    """``lidar_seg`` networks learn on windows moved into the newest frame's coordinates; a recording
+    has no poses, so ``predict`` and ``predict --stream`` align its frames by ICP: the network sees
+    the same frames wherever the car was before (the older frames moved by 2 m and 1 m more), and
+    the stream gives it what ``predict`` does."""
+    from meteornet.cli import main
+    from meteornet.config import as_run_config, resolve_config
+    from meteornet.data.real.argoverse2_flow import read_av2_flow_pair
+    from meteornet.engine import predict
+    from meteornet.engine.build import build_model
+    from meteornet.engine.checkpoint import save_checkpoint
+    from meteornet.engine.ego import aligns_frames
+
+    torch.manual_seed(0)
+    cfg = resolve_config(preset="lidar-seg-quick", overrides=[f"out_dir={tmp_path / 'run'}", "model.in_channels=0",
+                                                              "data.features=drop"])
+    assert aligns_frames(as_run_config(cfg))
+    assert not aligns_frames(as_run_config(resolve_config(preset="lidar-seg-quick", overrides=["data.params.ego_motion=keep"])))
+    ck = tmp_path / "seg.pt"
+    save_checkpoint(ck, model=build_model(as_run_config(cfg)), config=cfg, epoch=1, step=0,
+                    extra={"inputs": {"points_per_frame": 1024, "span_m": [50.0, 50.0], "items": 4}})
+    seen = []  # the frames the network is given, per run
+    real_run = predict._Loaded.run
+    monkeypatch.setattr(predict._Loaded, "run", lambda self, fs, *a, **k: seen.append([f.copy() for f in fs])
+                        or real_run(self, fs, *a, **k))
+    pair = read_av2_flow_pair(AV2)
+    near = [p[np.abs(p[:, :2]).max(1) < 25].astype(np.float64) for p in (pair.points1, pair.points2)]
+    frames = [near[0][0::2], near[1][0::2], near[1][1::2]]
+    rng = np.random.default_rng(6)
+    shifted = [_apply(_motion(rng, 2.0, 3.0), frames[0]), _apply(_motion(rng, 1.0, 2.0), frames[1]), frames[2]]
+    for name, fs in (("same", frames), ("moved", shifted)):
+        paths = []
+        for t, f in enumerate(fs):
+            paths.append(tmp_path / f"{name}{t}.npy")
+            np.save(paths[-1], f.astype(np.float32))
+        out = tmp_path / f"{name}.npz"
+        assert main(["predict", "--checkpoint", str(ck), "--input", *map(str, paths), "--output", str(out),
+                     "--ignore-extent"]) == 0
+        with np.load(out) as z:
+            assert z["labels"].shape == (len(frames[2]),)
+            assert z["ego_motion_0"].shape == z["ego_motion_1"].shape == (4, 4)  # frames 0, 1 -> the newest
+    (a, b) = seen
+    np.testing.assert_array_equal(a[2], b[2])
+    for t in (0, 1):  # the older frames, aligned, are where they were: to ICP's centimetre
+        assert np.abs(a[t] - b[t]).max() < 0.03
+        assert np.abs(a[t] - frames[t]).max() < 0.3  # (and moved by the log's own small motion only)
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    for t, f in enumerate(frames):
+        np.save(rec / f"{t:06d}.npy", f.astype(np.float32))
+    capsys.readouterr()
+    assert main(["predict", "--stream", "--checkpoint", str(ck), "--input", str(rec), "--output", str(tmp_path / "s.npz"),
+                 "--ignore-extent"]) == 0
+    assert "moved into the newest frame's coordinates by ICP" in capsys.readouterr().out
+    for t in range(3):
+        np.testing.assert_allclose(seen[2][t], a[t], atol=1e-5)
+    with np.load(tmp_path / "s.npz") as z, np.load(tmp_path / "same.npz") as p:
+        np.testing.assert_array_equal(z["labels_2"], p["labels"])
+        assert z["ego_motions_2"].shape == (2, 4, 4)
+
+
+@pytest.mark.slow  # a network on ten real scans, ICP between them
+def test_semantickitti_without_poses_is_aligned_by_icp_for_a_network_of_aligned_windows(tmp_path, capsys, monkeypatch):
+    from meteornet.cli import main
+    from meteornet.engine import real_seg
+
+    from .test_real_eval import _lidar_seg_checkpoint, _sequence
+
+    ck = _lidar_seg_checkpoint(tmp_path / "seg.pt")
+    seq, _ = _sequence(tmp_path / "sk")
+    (seq / "poses.txt").unlink()
+    for k, b in enumerate(sorted((seq / "velodyne").glob("*.bin"))):  # as if the car drove 1 m a scan
+        x = np.fromfile(b, "<f4").reshape(-1, 4)
+        x[:, 0] -= 1.0 * k
+        x.astype("<f4").tofile(b)
+    seen = []
+    real = real_seg._newest_labels
+    monkeypatch.setattr(real_seg, "_newest_labels", lambda loaded, frames, rng, side: seen.append(frames)
+                        or real(loaded, frames, rng, side))
+    assert main(["eval", "--checkpoint", str(ck), "--labelled", str(tmp_path / "sk")]) == 0
+    said = capsys.readouterr()
+    assert "no poses.txt: ICP aligns the frames of each window (into the newest's coordinates)" in said.out + said.err
+    assert len(seen) == 8  # ten scans, windows of three
+    from meteornet.engine.ego import into_newest
+
+    for frames in seen[:2]:  # what the network saw is aligned already (ICP finds no motion left; 1 m without it)
+        again = into_newest(frames)[0]
+        for f, g in zip(frames, again):
+            assert np.abs(f - g).max() < 0.03

@@ -1,5 +1,9 @@
-"""The ego motion of two scans, measured by ICP, for a network trained with it removed
-(``data.flow_ego: remove``, :mod:`meteornet.data.pipeline.ego`).
+"""The ego motion of two scans, measured by ICP, for a network trained with it removed: a
+two-frame scene-flow network (``data.flow_ego: remove``, :mod:`meteornet.data.pipeline.ego`), and a
+multi-frame segmentation network trained on frames moved into the newest frame's coordinates
+(``lidar_seg``'s default, ``data.params.ego_motion: remove``, and ``kitti_seg`` with its poses):
+a recording has no poses, so ICP aligns each window's frames (:func:`aligns_frames`,
+:func:`into_newest`).
 
 :func:`measure_ego` aligns the first scan onto the second by point-to-point ICP, coarse to fine
 (pairs within :data:`COARSE` m, then within :data:`FINE` m: a car at 20 m/s moves 2 m between
@@ -105,3 +109,32 @@ def carried_back(points: np.ndarray, flow: np.ndarray, motion: np.ndarray) -> np
     p = np.asarray(points[:, :3], np.float64)
     ends = (p + flow) @ motion[:3, :3].T + motion[:3, 3]
     return (ends - p).astype(np.float32)
+
+
+def aligns_frames(rc) -> bool:
+    """Whether the network of run configuration ``rc`` (a :class:`meteornet.config.RunConfig`) was
+    trained on multi-frame windows moved into the newest frame's coordinates: ``lidar_seg`` with
+    ``data.params.ego_motion: remove`` (its default) and ``kitti_seg`` (its OXTS poses)."""
+    if rc.task != "seg" or int(rc.num_frames) < 2:
+        return False
+    if rc.data.name == "lidar_seg":
+        return dict(rc.data.params).get("ego_motion", "remove") == "remove"
+    return rc.data.name == "kitti_seg"
+
+
+def moved(frame: np.ndarray, motion: np.ndarray) -> np.ndarray:
+    """``frame (N, 3+)`` with its xyz moved by ``motion (4, 4)`` (other columns kept), float32."""
+    out = np.array(frame, dtype=np.float32, copy=True)
+    out[:, :3] = (frame[:, :3].astype(np.float64) @ motion[:3, :3].T + motion[:3, 3]).astype(np.float32)
+    return out
+
+
+def into_newest(frames: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Every frame moved into the newest frame's coordinates by the motion ICP measures from it onto
+    the next one, composed (``T - 1`` ICPs for ``T`` frames); returns the frames and each one's
+    motion (the newest's the identity)."""
+    T = len(frames)
+    motions = [np.eye(4) for _ in range(T)]
+    for t in range(T - 2, -1, -1):
+        motions[t] = motions[t + 1] @ measure_ego(frames[t], frames[t + 1])
+    return [f if t == T - 1 else moved(f, motions[t]) for t, f in enumerate(frames)], motions

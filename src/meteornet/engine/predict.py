@@ -103,6 +103,10 @@ class _Loaded:
         self.reference = self.model.reference_index(T) if hasattr(self.model, "reference_index") else T - 2
         #: trained with the ego motion removed (data.flow_ego: remove): ICP measures it on the scans
         self.ego_removed = self.task.name == "flow" and getattr(self.rc.data, "flow_ego", "keep") == "remove"
+        #: a segmentation network trained on windows in the newest frame's coordinates (ICP aligns them)
+        from .ego import aligns_frames
+
+        self.aligns = aligns_frames(self.rc)
 
     @functools.cached_property
     def trained(self) -> dict | None:
@@ -280,6 +284,12 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         motion = measure_ego(frames_main[0], frames_main[1])
         frames_main = network_frames(frames_main, motion)
         result["ego_motion"] = motion
+    if main.aligns:  # trained on windows in the newest frame's coordinates: ICP aligns a recording's
+        from .ego import into_newest
+
+        frames_main, motions = into_newest(frames_main)
+        for t, m in enumerate(motions[:-1]):
+            result[f"ego_motion_{t}"] = m  # frame t's coordinates -> the newest's
     how = plan(frames_main, main.trained, main.task.name, tiling=tiling, ignore_extent=ignore_extent,
                what=str(checkpoint), names=names or PYTHON_NAMES)
     if how.note:
@@ -298,7 +308,8 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
         prob = None if out is None else out.softmax(-1)[0]  # (T, n, K)
         for t, (f, v) in enumerate(zip(frames, valid)):
             labels = np.full(len(f), -1, dtype=np.int64)
-            labels[v] = tiled["labels"][t] if out is None else prob[t].argmax(-1)[nearest_index(f[v], pts[:, t])].cpu().numpy()
+            labels[v] = (tiled["labels"][t] if out is None else
+                         prob[t].argmax(-1)[nearest_index(frames_main[t][:, :3], pts[:, t])].cpu().numpy())
             result[f"labels_{t}"] = labels
             result[f"points_{t}"] = np.ascontiguousarray(f[:, :3])
         result["labels"] = result[f"labels_{T - 1}"]

@@ -59,8 +59,10 @@ def evaluate_semantickitti(loaded: Any, path: str | Path, *, seed: int = 0, tili
     for seq in sequence_folders(path):
         bins, labels, poses = read_sequence(seq)
         move = poses is not None and ego == "remove"
+        by_icp = poses is None and loaded.aligns  # a network of aligned windows: ICP aligns them
         if poses is None and T > 1:
-            notes.append(f"{seq}: no poses.txt: the frames of a window stay in their own coordinates")
+            notes.append(f"{seq}: no poses.txt: " + ("ICP aligns the frames of each window (into the newest's coordinates)"
+                                                    if by_icp else "the frames of a window stay in their own coordinates"))
         cache: dict[int, np.ndarray] = {}
         for k in range(T - 1, len(bins)):
             frames = []
@@ -77,6 +79,10 @@ def evaluate_semantickitti(loaded: Any, path: str | Path, *, seed: int = 0, tili
                 del cache[old]
             valid = [valid_rows(f[:, :3]) for f in frames]
             net_frames = [np.ascontiguousarray(f[v, :3 + loaded.channels]) for f, v in zip(frames, valid)]
+            if by_icp:
+                from .ego import into_newest
+
+                net_frames = into_newest(net_frames)[0]
             if how is None:
                 how = plan(net_frames, loaded.trained, "seg", tiling=tiling,
                            ignore_extent=ignore_extent, what=loaded.path, names=names or PYTHON_NAMES)

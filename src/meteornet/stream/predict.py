@@ -22,6 +22,7 @@ import torch
 from ..engine.carry import flow_at, nearest_index
 from ..engine.predict import _Loaded
 from ..utils.atomic import atomic_savez
+from .icp_windows import ICP_RULE, aligned_window, ego_window
 
 
 class StreamInterrupted(KeyboardInterrupt):
@@ -162,6 +163,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     frames, stamps, notes, skipped = [], [], [], []
     recent: deque = deque(maxlen=main.num_frames)  # (index, all points) of the window's frames
     tiled: deque = deque(maxlen=main.num_frames)  # in tiles: (points + features, backward flow) of the window
+    steps: deque = deque(maxlen=max(1, main.num_frames - 1))  # ICP's motion of each frame onto the next (aligns)
     how, rng = None, np.random.Generator(np.random.PCG64(seed))
 
     def summary(complete: bool) -> dict[str, np.ndarray]:
@@ -187,6 +189,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                 stream.reset()
                 recent.clear()
                 tiled.clear()
+                steps.clear()
                 continue
             if not np.isfinite(fr.points).all():  # kept by keep_invalid: the network cannot take them
                 raise ValueError(f"{source}: frame {fr.index} holds NaN or inf coordinates (kept by {say['keep_invalid']})")
@@ -202,7 +205,8 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                 if how.note:
                     notes.append(how.note)
             recent.append((fr.index, fr.points))
-            got = (_ego_window(main, fr, feats, tiled, recent, how.side, rng) if main.ego_removed else
+            got = (ego_window(main, fr, feats, tiled, recent, how.side, rng) if main.ego_removed else
+                   aligned_window(main, fr, feats, tiled, steps, how.side, rng) if main.aligns else
                    _tiled_window(main, fr, feats, tiled, recent, how.side, rng, icp) if how.side is not None else
                    _streamed_window(main, stream, fr, feats, recent))
             if got is None:
@@ -236,9 +240,11 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
         notes.append(f"timestamps from {src.time_source}")
     writer.finish(result, summ)
     result.update(summ)
-    rule = ("none: every window's second frame moved back by the ego motion ICP measures, the network run on the "
-            "window" + ("" if how is None or how.side is None else f" in tiles of {how.side:.3g} m")) if main.ego_removed else \
-        stream.rule if how is None or how.side is None else f"none: every window in tiles of {how.side:.3g} m"
+    tiles = "" if how is None or how.side is None else f" in tiles of {how.side:.3g} m"
+    if main.ego_removed or main.aligns:
+        rule = f"none: {ICP_RULE['flow' if main.ego_removed else 'seg']}, the network run on the window{tiles}"
+    else:
+        rule = stream.rule if not tiles else f"none: every window{tiles}"
     return {"windows": len(frames), "output": None if output is None else str(output), "rule": rule,
             "notes": notes, "result": result, "skipped": skipped}
 
@@ -266,32 +272,6 @@ def _streamed_window(main: _Loaded, stream, fr, feats, recent: deque) -> dict[st
     if key == "flow":
         got["reference"] = np.asarray(idx)
     return got
-
-
-def _ego_window(main: _Loaded, fr, feats, held: deque, recent: deque, side: float | None,
-                rng: np.random.Generator) -> dict[str, np.ndarray] | None:
-    """A network trained with the ego motion removed (``data.flow_ego: remove``, two frames): the
-    window's second frame moved into the first's coordinates by the motion ICP measures between
-    them, the network run whole or in tiles of ``side`` m, its flow carried back (None until full)."""
-    from ..engine.ego import carried_back, measure_ego, network_frames
-    from ..engine.extent import run_tiles
-    from ..engine.predict import _two_frame_flow
-
-    held.append(((fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32), None))
-    if len(held) < 2:
-        return None
-    motion = measure_ego(held[0][0], held[1][0])
-    frames = network_frames([a for a, _ in held], motion)
-    idx, pts = recent[0]
-    out = {"points": np.ascontiguousarray(pts), "reference": np.asarray(idx), "ego_motion": motion}
-    if side is not None:
-        got = run_tiles(main, frames, side, rng, reference=0)
-        flow = got["flow"]
-        out["tiles"] = np.asarray([got["tiles"], got["tiles_skipped"]])
-    else:
-        flow = _two_frame_flow(main, frames[0], frames[1], rng)
-    out["flow"] = carried_back(pts, flow, motion)
-    return out
 
 
 def _tiled_window(main: _Loaded, fr, feats, tiled: deque, recent: deque, side: float, rng: np.random.Generator,

@@ -1,0 +1,72 @@
+"""The windows of a recording for networks trained without the ego motion (``meteornet predict
+--stream``): ICP measures it between the frames, as no recording has poses
+(:mod:`meteornet.engine.ego`). Each window runs whole (or in tiles); the stream's per-frame cache
+does not apply, as a frame's coordinates change from window to window."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from ..engine.predict import _Loaded
+
+#: how each kind runs its windows (the summary's "reused per frame" line)
+ICP_RULE = {"flow": "every window's second frame moved back by the ego motion ICP measures",
+            "seg": "every window's frames moved into the newest frame's coordinates by ICP"}
+
+
+def ego_window(main: _Loaded, fr, feats, held: deque, recent: deque, side: float | None,
+                rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+    """A network trained with the ego motion removed (``data.flow_ego: remove``, two frames): the
+    window's second frame moved into the first's coordinates by the motion ICP measures between
+    them, the network run whole or in tiles of ``side`` m, its flow carried back (None until full)."""
+    from ..engine.ego import carried_back, measure_ego, network_frames
+    from ..engine.extent import run_tiles
+    from ..engine.predict import _two_frame_flow
+
+    held.append(((fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32), None))
+    if len(held) < 2:
+        return None
+    motion = measure_ego(held[0][0], held[1][0])
+    frames = network_frames([a for a, _ in held], motion)
+    idx, pts = recent[0]
+    out = {"points": np.ascontiguousarray(pts), "reference": np.asarray(idx), "ego_motion": motion}
+    if side is not None:
+        got = run_tiles(main, frames, side, rng, reference=0)
+        flow = got["flow"]
+        out["tiles"] = np.asarray([got["tiles"], got["tiles_skipped"]])
+    else:
+        flow = _two_frame_flow(main, frames[0], frames[1], rng)
+    out["flow"] = carried_back(pts, flow, motion)
+    return out
+
+
+def aligned_window(main: _Loaded, fr, feats, held: deque, steps: deque, side: float | None,
+                    rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+    """A segmentation network trained on windows in the newest frame's coordinates: each frame
+    moved there by ICP's motions (one ICP per new frame, onto the one before it, composed), the
+    window run whole or in tiles of ``side`` m; the newest frame's labels (None until full)."""
+    from ..engine.carry import nearest_index
+    from ..engine.ego import measure_ego, moved
+    from ..engine.extent import run_tiles
+
+    pf = (fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32)
+    if held:
+        steps.append(measure_ego(held[-1][0], pf))
+    held.append((pf, None))
+    T = main.num_frames
+    if len(held) < T:
+        return None
+    motions = [np.eye(4)]
+    for step in reversed(steps):
+        motions.insert(0, motions[0] @ step)
+    frames = [moved(a, m) if t < T - 1 else a for t, ((a, _), m) in enumerate(zip(held, motions))]
+    out = {"points": np.ascontiguousarray(fr.points), "ego_motions": np.stack(motions[:-1])}
+    if side is not None:
+        got = run_tiles(main, frames, side, rng, reference=main.reference)
+        out.update(labels=got["labels"][-1], tiles=np.asarray([got["tiles"], got["tiles_skipped"]]))
+    else:
+        logits, pts = main.run(frames, rng)
+        out["labels"] = logits[0, -1].argmax(-1)[nearest_index(frames[-1], pts[:, -1])].cpu().numpy()
+    return out
