@@ -274,3 +274,18 @@ def test_semantickitti_without_poses_is_aligned_by_icp_for_a_network_of_aligned_
         again = into_newest(frames)[0]
         for f, g in zip(frames, again):
             assert np.abs(f - g).max() < 0.03
+
+
+def test_a_stream_of_a_network_trained_without_the_ego_motion_is_refused_by_name(tmp_path):
+    from meteornet.config import as_run_config, resolve_config
+    from meteornet.engine.build import build_model
+    from meteornet.engine.checkpoint import save_checkpoint
+    from meteornet.stream import Stream
+
+    for preset in ("lidar-flow-ego-2f", "lidar-seg-quick"):
+        cfg = resolve_config(preset=preset, overrides=[f"out_dir={tmp_path / preset}"])
+        ck = tmp_path / f"{preset}.pt"
+        save_checkpoint(ck, model=build_model(as_run_config(cfg)), config=cfg, epoch=1, step=0)
+        with pytest.raises(ValueError, match="trained on frames without the ego motion: a Stream would give it a "
+                                             r"recording's frames as they are; meteornet.stream.predict.predict_stream"):
+            Stream.from_checkpoint(ck)

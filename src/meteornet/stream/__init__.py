@@ -138,7 +138,13 @@ class Stream:
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "cpu", **kw) -> "Stream":
         from ..engine.run import load_run
 
+        from ..engine.ego import aligns_frames
+
         run = load_run(path, device)
+        if getattr(run.rc.data, "flow_ego", "keep") == "remove" or aligns_frames(run.rc):
+            raise ValueError(f"{path} was trained on frames without the ego motion: a Stream would give it a "
+                             "recording's frames as they are; meteornet.stream.predict.predict_stream (predict --stream) "
+                             "measures the motion by ICP and takes it out")
         return cls(run.model, **{"backward_flow": run.rc.data.backward_flow, **kw})
 
     @property
