@@ -60,7 +60,7 @@ def test_remove_ego_leaves_the_objects_motion_and_moves_the_second_frame():
     prev = item["points"][1] + item["backward_flow"][1]
     torch.testing.assert_close(out["points"][1] + out["backward_flow"][1], prev, atol=2e-5, rtol=0)
     assert out["mask"] is item["mask"]
-    with pytest.raises(ValueError, match="two-frame scene-flow items with ego_flow"):
+    with pytest.raises(ValueError, match="scene-flow items of 2 or 3 frames with ego_flow"):
         remove_ego({k: v for k, v in item.items() if k != "ego_flow"})
     with pytest.raises(ValueError, match=r"points \(3, 300, 3\)"):
         remove_ego({**item, "points": torch.zeros(3, 300, 3)})
@@ -180,8 +180,14 @@ def test_lidar_flow_items_with_the_ego_motion_removed():
     m = out["ego_motion"].numpy()
     p = kept["points"][0].double().numpy()
     np.testing.assert_allclose(carried_back(p, out["flow"].numpy(), m), kept["flow"].numpy(), atol=1e-4)
-    with pytest.raises(ValueError, match="data.flow_ego: remove is for two-frame scene flow; this run has 3 frames"):
-        build_dataset({**cfg, "flow_ego": "remove", "params": {**cfg["params"], "num_frames": 3}}, "val", 3)
+    with pytest.raises(ValueError, match="data.flow_ego: remove is for scene flow of 2 or 3 frames; this run has 4 frames"):
+        build_dataset({**cfg, "flow_ego": "remove", "params": {**cfg["params"], "num_frames": 4}}, "val", 4)
+    # three frames: the first frame's motion from the reference frame's static points' backward flow
+    three = build_dataset({**cfg, "flow_ego": "remove", "params": {**cfg["params"], "num_frames": 3}}, "val", 3)[0]
+    static = ~three["moving"]
+    assert three["flow"][static].norm(dim=1).median() < 0.05
+    assert three["backward_flow"][1][static].norm(dim=1).median() < 0.05 < kept["flow"][static].norm(dim=1).median()
+    assert three["ego_motion_past"].shape == (4, 4)
 
 
 @pytest.mark.slow  # ICP on real sweeps, a network on them
@@ -289,3 +295,74 @@ def test_a_stream_of_a_network_trained_without_the_ego_motion_is_refused_by_name
         with pytest.raises(ValueError, match="trained on frames without the ego motion: a Stream would give it a "
                                              r"recording's frames as they are; meteornet.stream.predict.predict_stream"):
             Stream.from_checkpoint(ck)
+
+
+def test_remove_ego_of_three_frames_takes_out_both_motions():
+    """Three frames (MeteorNet-flow's): the next frame's motion from ``ego_flow``, the first frame's
+    from the backward flow of the reference frame's static points; every frame lands in the
+    reference frame's coordinates and the backward flows become the objects' own."""
+    rng = np.random.default_rng(7)
+    fwd, past = _motion(rng), _motion(rng)  # reference -> next, reference -> first
+    p = rng.uniform(-20, 20, (300, 3))
+    own = np.zeros_like(p)
+    own[:40] = [1.5, -0.3, 0.0]
+    moving = torch.zeros(300, dtype=torch.bool)
+    moving[:40] = True
+    w0, w2 = rng.uniform(-20, 20, (300, 3)), rng.uniform(-20, 20, (300, 3))  # frames 0 and 2, reference coordinates
+    back_own = np.zeros_like(p)
+    back_own[:40] = [-1.5, 0.3, 0.0]  # where the car was a frame earlier
+    bf = np.stack([np.zeros_like(p), _apply(past, p + back_own) - p, _apply(past, w2 + 0.0) - _apply(fwd, w2)])
+    # frame 2's backward flow: its points (fwd-moved) to where they were in frame 1's coordinates
+    bf[2] = w2 - _apply(fwd, w2)
+    item = {"points": torch.tensor(np.stack([_apply(past, w0), p, _apply(fwd, w2)]), dtype=torch.float32),
+            "flow": torch.tensor(_apply(fwd, p + own) - p, dtype=torch.float32),
+            "ego_flow": torch.tensor(_apply(fwd, p) - p, dtype=torch.float32),
+            "mask": torch.ones(300, dtype=torch.bool), "moving": moving,
+            "backward_flow": torch.tensor(bf, dtype=torch.float32)}
+    out = remove_ego(item)
+    for got, want in zip(out["points"], (w0, p, w2)):
+        torch.testing.assert_close(got, torch.tensor(want, dtype=torch.float32), atol=3e-5, rtol=0)
+    torch.testing.assert_close(out["flow"], torch.tensor(own, dtype=torch.float32), atol=3e-5, rtol=0)
+    torch.testing.assert_close(out["backward_flow"][1], torch.tensor(back_own, dtype=torch.float32), atol=3e-5, rtol=0)
+    assert out["backward_flow"][2].abs().max() < 3e-5 and out["backward_flow"][0].abs().max() == 0
+    np.testing.assert_allclose(out["ego_motion"].numpy(), fwd, atol=1e-6)
+    np.testing.assert_allclose(out["ego_motion_past"].numpy(), past, atol=1e-6)
+    with pytest.raises(ValueError, match="of 3 frames, moving and backward_flow"):
+        remove_ego({k: v for k, v in item.items() if k != "moving"})
+
+
+@pytest.mark.slow  # ICP on real sweeps, a network on them
+def test_a_three_frame_network_without_the_ego_motion_answers_the_same_however_the_car_moved(tmp_path):
+    """MeteorNet-flow on 3 frames with ``data.flow_ego: remove``: ``predict`` moves the first and the
+    last frame into the reference frame's coordinates by ICP, so moving them by metres more changes
+    the flow only by the last frame's motion."""
+    from meteornet.cli import main
+    from meteornet.config import as_run_config, resolve_config
+    from meteornet.data.real.argoverse2_flow import read_av2_flow_pair
+    from meteornet.engine.build import build_model
+    from meteornet.engine.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    cfg = resolve_config(preset="lidar-flow-quick", overrides=[f"out_dir={tmp_path / 'run'}", "model.in_channels=0",
+                                                               "data.features=drop", "data.params.num_frames=3",
+                                                               "data.flow_ego=remove"])
+    ck = tmp_path / "ego3.pt"
+    save_checkpoint(ck, model=build_model(as_run_config(cfg)), config=cfg, epoch=1, step=0,
+                    extra={"inputs": {"points_per_frame": 1024, "span_m": [50.0, 50.0], "items": 4}})
+    pair = read_av2_flow_pair(AV2)
+    near = [p[np.abs(p[:, :2]).max(1) < 25].astype(np.float64) for p in (pair.points1, pair.points2)]
+    frames = [near[0][1::2], near[0][0::2], near[1][0::2]]  # the reference frame: the first sweep
+    rng = np.random.default_rng(8)
+    m0, m2 = _motion(rng, 2.0, 3.0), _motion(rng, 1.5, 3.0)
+    flows = []
+    for name, fs in (("same", frames), ("moved", [_apply(m0, frames[0]), frames[1], _apply(m2, frames[2])])):
+        paths = []
+        for t, f in enumerate(fs):
+            paths.append(tmp_path / f"{name}{t}.npy")
+            np.save(paths[-1], f.astype(np.float32))
+        assert main(["predict", "--checkpoint", str(ck), "--input", *map(str, paths), "--output",
+                     str(tmp_path / f"{name}.npz"), "--ignore-extent"]) == 0
+        with np.load(tmp_path / f"{name}.npz") as z:
+            flows.append(z["flow"])
+    want = _apply(m2, frames[1] + flows[0].astype(np.float64)) - frames[1]
+    assert np.median(np.linalg.norm(flows[1] - want, axis=1)) < 0.01

@@ -188,8 +188,8 @@ def build_dataset(cfg: DataConfig | dict, split: str, num_frames: int) -> torch.
     if cfg.flow_ego == "remove":  # the second frame in the first's coordinates, the residual flow
         from .pipeline.ego import EgoRemoved
 
-        if num_frames != 2:
-            raise ValueError(f"data.flow_ego: remove is for two-frame scene flow; this run has {num_frames} frames")
+        if num_frames not in (2, 3):
+            raise ValueError(f"data.flow_ego: remove is for scene flow of 2 or 3 frames; this run has {num_frames} frames")
         ds = EgoRemoved(ds)
     return NoFeatures(ds) if cfg.features == "drop" else ds
 

@@ -29,9 +29,9 @@ class DataConfig:
     backward_flow: Literal["given", "icp"] = _opt("given", say="'given' (the dataset's) or 'icp' (estimated by ICP)")
     # the items' per-point features: kept | dropped (a network of xyz only on data that has them)
     features: Literal["keep", "drop"] = _opt("keep", say="'keep' or 'drop' (xyz only: model.in_channels=0)")
-    # two-frame scene flow: the ego motion kept in the frames | removed (the second frame moved by
-    # the ego motion's inverse: in training the items' own, in predict / eval ICP's on the scans;
-    # the network learns the objects' motion; meteornet.data.pipeline.ego)
+    # scene flow of 2 or 3 frames: the ego motion kept in the frames | removed (every frame moved
+    # into the reference frame's coordinates: in training by the items' own motion, in predict /
+    # eval by ICP's on the scans; the network learns the objects' motion; meteornet.data.pipeline.ego)
     flow_ego: Literal["keep", "remove"] = _opt("keep", say="'keep' or 'remove' (the ego motion, measured by ICP at inference)")
 
     @classmethod

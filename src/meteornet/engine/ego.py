@@ -94,13 +94,24 @@ def point_to_plane(a: np.ndarray, b: np.ndarray, m: np.ndarray, iters: int = 15)
     return m
 
 
+def into_reference(frames: list[np.ndarray], ref: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Every frame moved into frame ``ref``'s coordinates by ICP's motions between consecutive
+    frames, composed (``T - 1`` ICPs); returns the frames (xyz moved, other columns kept) and each
+    one's motion into ``ref``'s coordinates (``ref``'s the identity)."""
+    T = len(frames)
+    to_ref = [np.eye(4) for _ in range(T)]
+    for t in range(ref - 1, -1, -1):
+        to_ref[t] = to_ref[t + 1] @ measure_ego(frames[t], frames[t + 1])
+    for t in range(ref + 1, T):
+        to_ref[t] = to_ref[t - 1] @ np.linalg.inv(measure_ego(frames[t - 1], frames[t]))
+    return [f if t == ref else moved(f, to_ref[t]) for t, f in enumerate(frames)], to_ref
+
+
 def network_frames(frames: list[np.ndarray], motion: np.ndarray) -> list[np.ndarray]:
     """``[first, second]`` with the second scan's xyz moved into the first's coordinates by the
     inverse of ``motion`` (other columns kept)."""
     first, second = frames
-    moved = np.array(second, dtype=np.float32, copy=True)
-    moved[:, :3] = ((second[:, :3].astype(np.float64) - motion[:3, 3]) @ motion[:3, :3]).astype(np.float32)
-    return [first, moved]
+    return [first, moved(second, np.linalg.inv(motion))]
 
 
 def carried_back(points: np.ndarray, flow: np.ndarray, motion: np.ndarray) -> np.ndarray:
@@ -130,11 +141,5 @@ def moved(frame: np.ndarray, motion: np.ndarray) -> np.ndarray:
 
 
 def into_newest(frames: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Every frame moved into the newest frame's coordinates by the motion ICP measures from it onto
-    the next one, composed (``T - 1`` ICPs for ``T`` frames); returns the frames and each one's
-    motion (the newest's the identity)."""
-    T = len(frames)
-    motions = [np.eye(4) for _ in range(T)]
-    for t in range(T - 2, -1, -1):
-        motions[t] = motions[t + 1] @ measure_ego(frames[t], frames[t + 1])
-    return [f if t == T - 1 else moved(f, motions[t]) for t, f in enumerate(frames)], motions
+    """:func:`into_reference` of the newest frame."""
+    return into_reference(frames, len(frames) - 1)

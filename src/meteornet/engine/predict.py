@@ -107,6 +107,10 @@ class _Loaded:
         from .ego import aligns_frames
 
         self.aligns = aligns_frames(self.rc)
+        if self.ego_removed and (self.chained or self.reference != T - 2):
+            raise ValueError(f"{checkpoint}: a network trained without the ego motion (data.flow_ego: remove) runs "
+                             "with direct grouping and the flow of frame T-2; this one has "
+                             f"{'chained grouping' if self.chained else 'the flow of the last frame'}")
 
     @functools.cached_property
     def trained(self) -> dict | None:
@@ -278,11 +282,11 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
     from .extent import PYTHON_NAMES, plan, run_tiles
 
     motion = None
-    if main.ego_removed:  # the network sees the second scan in the first's coordinates
-        from .ego import measure_ego, network_frames
+    if main.ego_removed:  # the network sees every frame in the reference frame's coordinates
+        from .ego import into_reference
 
-        motion = measure_ego(frames_main[0], frames_main[1])
-        frames_main = network_frames(frames_main, motion)
+        frames_main, to_ref = into_reference(frames_main, main.reference)
+        motion = np.linalg.inv(to_ref[main.reference + 1])  # reference -> the next frame
         result["ego_motion"] = motion
     if main.aligns:  # trained on windows in the newest frame's coordinates: ICP aligns a recording's
         from .ego import into_newest

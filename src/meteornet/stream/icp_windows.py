@@ -17,27 +17,29 @@ ICP_RULE = {"flow": "every window's second frame moved back by the ego motion IC
 
 
 def ego_window(main: _Loaded, fr, feats, held: deque, recent: deque, side: float | None,
-                rng: np.random.Generator) -> dict[str, np.ndarray] | None:
-    """A network trained with the ego motion removed (``data.flow_ego: remove``, two frames): the
-    window's second frame moved into the first's coordinates by the motion ICP measures between
+               rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+    """A scene-flow network trained with the ego motion removed (``data.flow_ego: remove``): the
+    window's frames moved into the reference frame's coordinates by the motions ICP measures between
     them, the network run whole or in tiles of ``side`` m, its flow carried back (None until full)."""
-    from ..engine.ego import carried_back, measure_ego, network_frames
+    from ..engine.carry import flow_at
+    from ..engine.ego import carried_back, into_reference
     from ..engine.extent import run_tiles
-    from ..engine.predict import _two_frame_flow
 
     held.append(((fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32), None))
-    if len(held) < 2:
+    if len(held) < main.num_frames:
         return None
-    motion = measure_ego(held[0][0], held[1][0])
-    frames = network_frames([a for a, _ in held], motion)
-    idx, pts = recent[0]
+    ref = main.reference
+    frames, to_ref = into_reference([a for a, _ in held], ref)
+    motion = np.linalg.inv(to_ref[ref + 1])
+    idx, pts = recent[ref]
     out = {"points": np.ascontiguousarray(pts), "reference": np.asarray(idx), "ego_motion": motion}
     if side is not None:
-        got = run_tiles(main, frames, side, rng, reference=0)
+        got = run_tiles(main, frames, side, rng, reference=ref)
         flow = got["flow"]
         out["tiles"] = np.asarray([got["tiles"], got["tiles_skipped"]])
     else:
-        flow = _two_frame_flow(main, frames[0], frames[1], rng)
+        logits, seen = main.run(frames, rng)
+        flow = flow_at(frames[ref], seen[:, ref], logits)
     out["flow"] = carried_back(pts, flow, motion)
     return out
 

@@ -13,7 +13,8 @@ training streets' mean speed). With ``data.flow_ego: remove`` the network never 
   scans, the second is moved by its inverse before the network runs, and the network's flow is
   carried back through the motion: ``flow = R (p + f) + t - p``.
 
-Two-frame scene flow only (the items' ``ego_flow`` relates frame ``T-2`` to frame ``T-1`` only).
+Scene flow of 2 or 3 frames: the items' ``ego_flow`` relates the reference frame ``T-2`` to frame
+``T-1``, the backward flow of its static points to frame ``T-3``.
 """
 
 from __future__ import annotations
@@ -36,29 +37,52 @@ def rigid_from_flow(points: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, n
     return R, cb - R @ ca
 
 
-def remove_ego(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """A two-frame scene-flow item with its second frame in the first frame's coordinates and
-    ``flow`` / ``ego_flow`` the residual of the ego motion (see the module doc); ``ego_motion
-    (4, 4)`` the motion removed (first frame's coordinates -> second's)."""
-    pts = item["points"]
-    if pts.ndim != 3 or pts.shape[0] != 2 or "ego_flow" not in item:
-        raise ValueError("data.flow_ego: remove needs two-frame scene-flow items with ego_flow "
-                         f"(a generated LiDAR street, lidar_flow); got points {tuple(pts.shape)} and keys {sorted(item)}")
-    p = pts[0].double().numpy()
-    R, t = rigid_from_flow(p, item["ego_flow"].double().numpy())
-    inv = lambda x: (x - t) @ R  # noqa: E731 - R^T (x - t), row vectors
-    out = dict(item)
-    q = inv(pts[1].double().numpy())
-    out["points"] = torch.from_numpy(np.stack([p, q])).to(pts.dtype)
-    for key in ("flow", "ego_flow"):
-        out[key] = torch.from_numpy(inv(p + item[key].double().numpy()) - p).to(item[key].dtype)
-    if "backward_flow" in item:  # frame 1's points moved; where they were a revolution earlier did not
-        bf = item["backward_flow"].double().numpy()
-        prev = pts[1].double().numpy() + bf[1]
-        out["backward_flow"] = torch.from_numpy(np.stack([bf[0], prev - q])).to(item["backward_flow"].dtype)
+def _matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     m = np.eye(4)
     m[:3, :3], m[:3, 3] = R, t
-    out["ego_motion"] = torch.from_numpy(m)
+    return m
+
+
+def _apply(m: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return x @ m[:3, :3].T + m[:3, 3]
+
+
+def remove_ego(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A scene-flow item of 2 or 3 frames with every frame in the reference frame's (``T-2``)
+    coordinates and ``flow`` / ``ego_flow`` the residual of the ego motion (see the module doc).
+    The motion to the next frame is fitted to ``ego_flow``; with 3 frames the motion to the first
+    is fitted to the backward flow of the reference frame's static points (``moving`` False).
+    ``ego_motion (4, 4)``: the motion removed, reference frame -> the next; with 3 frames also
+    ``ego_motion_past (4, 4)``: reference frame -> the first. The first frame's backward flow
+    (into a frame the item does not hold) is zero when that frame was moved."""
+    pts = item["points"]
+    T = int(pts.shape[0]) if pts.ndim == 3 else 0
+    need = {"ego_flow"} | ({"moving", "backward_flow"} if T == 3 else set())
+    if T not in (2, 3) or not need <= set(item):
+        raise ValueError("data.flow_ego: remove needs scene-flow items of 2 or 3 frames with ego_flow (and, of 3 "
+                         "frames, moving and backward_flow: a generated LiDAR street, lidar_flow); got points "
+                         f"{tuple(pts.shape)} and keys {sorted(item)}")
+    r = T - 2
+    x = [pts[f].double().numpy() for f in range(T)]
+    p = x[r]
+    fwd = _matrix(*rigid_from_flow(p, item["ego_flow"].double().numpy()))  # reference -> next frame
+    to_ref = {r: np.eye(4), T - 1: np.linalg.inv(fwd)}
+    out = dict(item)
+    bf = item["backward_flow"].double().numpy() if "backward_flow" in item else None
+    if T == 3:
+        static = ~item["moving"].numpy().astype(bool)
+        past = _matrix(*rigid_from_flow(p[static], bf[r][static]))  # reference -> the first frame
+        to_ref[0] = np.linalg.inv(past)
+        out["ego_motion_past"] = torch.from_numpy(past)
+    moved = [x[f] if f == r else _apply(to_ref[f], x[f]) for f in range(T)]
+    out["points"] = torch.from_numpy(np.stack(moved)).to(pts.dtype)
+    for key in ("flow", "ego_flow"):
+        out[key] = torch.from_numpy(_apply(to_ref[T - 1], p + item[key].double().numpy()) - p).to(item[key].dtype)
+    if bf is not None:  # where each point was a revolution earlier, in the (moved) frame before it
+        new = [bf[0] if r == 0 else np.zeros_like(bf[0])]
+        new += [_apply(to_ref[f - 1], x[f] + bf[f]) - moved[f] for f in range(1, T)]
+        out["backward_flow"] = torch.from_numpy(np.stack(new)).to(item["backward_flow"].dtype)
+    out["ego_motion"] = torch.from_numpy(fwd)
     return out
 
 
