@@ -154,7 +154,7 @@ def test_a_network_trained_without_the_ego_motion_answers_the_same_however_the_c
     np.save(rec / "000001.npy", near[1])
     assert main(["predict", "--stream", "--checkpoint", str(ck), "--input", str(rec), "--output", str(tmp_path / "s.npz"),
                  "--ignore-extent"]) == 0
-    assert "reused per frame: none: every window's second frame moved back by the ego motion ICP measures" in \
+    assert "reused per frame: none: every window's frames moved into the reference frame's coordinates by ICP" in \
         capsys.readouterr().out
     with np.load(tmp_path / "s.npz") as z:
         np.testing.assert_allclose(z["ego_motion_1"], m1, atol=1e-9)

@@ -12,7 +12,7 @@ import numpy as np
 from ..engine.predict import _Loaded
 
 #: how each kind runs its windows (the summary's "reused per frame" line)
-ICP_RULE = {"flow": "every window's second frame moved back by the ego motion ICP measures",
+ICP_RULE = {"flow": "every window's frames moved into the reference frame's coordinates by ICP",
             "seg": "every window's frames moved into the newest frame's coordinates by ICP"}
 
 
