@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from meteornet.data.pipeline.ego import remove_ego, rigid_from_flow
-from meteornet.engine.ego import carried_back, measure_ego, network_frames
+from meteornet.engine.ego import carried_back, flow_frames, measure_ego
 
 AV2 = Path(__file__).resolve().parents[1] / "data" / "real" / "av2_7fab2350"
 
@@ -66,12 +66,16 @@ def test_remove_ego_leaves_the_objects_motion_and_moves_the_second_frame():
         remove_ego({**item, "points": torch.zeros(3, 300, 3)})
 
 
-def test_the_flow_is_carried_back_through_the_motion():
+def test_the_flow_is_carried_back_through_the_motion(monkeypatch):
+    from meteornet.engine import ego
+
     rng = np.random.default_rng(2)
     m = _motion(rng)
     p1 = rng.uniform(-20, 20, (100, 3)).astype(np.float32)
     p2 = rng.uniform(-20, 20, (80, 4)).astype(np.float32)  # xyz + intensity
-    first, second = network_frames([p1, p2], m)
+    monkeypatch.setattr(ego, "measure_ego", lambda a, b: m)  # the motion given, not measured
+    (first, second), motion = flow_frames([p1, p2], 0)
+    np.testing.assert_allclose(motion, m, atol=1e-12)
     assert first is p1 and np.array_equal(second[:, 3], p2[:, 3])
     np.testing.assert_allclose(_apply(m, second[:, :3].astype(np.float64)), p2[:, :3], atol=1e-4)
     own = rng.normal(size=(100, 3)).astype(np.float32)

@@ -7,16 +7,18 @@ a recording has no poses, so ICP aligns each window's frames (:func:`aligns_fram
 
 :func:`measure_ego` aligns the first scan onto the second by point-to-point ICP, coarse to fine
 (pairs within :data:`COARSE` m, then within :data:`FINE` m: a car at 20 m/s moves 2 m between
-two sweeps of a 10 Hz LiDAR); :func:`network_frames` moves the second scan into the first's
-coordinates by the inverse of that motion, and :func:`carried_back` turns the network's flow
-there into the flow of the scans' own convention (each point's position in the second scan's
-coordinates, minus the point).
+two sweeps of a 10 Hz LiDAR); :func:`flow_frames` moves a window's scans into the reference
+scan's coordinates by the motions between consecutive scans, and :func:`carried_back` turns the
+network's flow there into the flow of the scans' own convention (each point's position in the next
+scan's coordinates, minus the point).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+
+from ..data.pipeline.ego import apply_motion, rigid_matrix
 
 #: ICP's pairing distances (m): coarse from the identity, then fine from the coarse motion
 COARSE, FINE = 3.0, 0.5
@@ -44,9 +46,7 @@ def measure_ego(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
     sa, sb = (torch.from_numpy(_thin(x, COARSE_POINTS)) for x in (a, b))  # point to point on fewer points
     R, t = icp(sa, sb, iters=30, max_dist=COARSE)
     R, t = icp(sa, sb, iters=30, max_dist=FINE, init=(R, t))
-    m = np.eye(4)
-    m[:3, :3], m[:3, 3] = R.numpy(), t.numpy()
-    return point_to_plane(a, b, m)
+    return point_to_plane(a, b, rigid_matrix(R.numpy(), t.numpy()))
 
 
 def _normals(b: np.ndarray, k: int = NORMAL_K) -> tuple[np.ndarray, np.ndarray]:
@@ -72,7 +72,7 @@ def point_to_plane(a: np.ndarray, b: np.ndarray, m: np.ndarray, iters: int = 15)
     flat = curv < FLAT
     dst = torch.from_numpy(b).float()[None]
     for _ in range(iters):
-        moved = a @ m[:3, :3].T + m[:3, 3]
+        moved = apply_motion(m, a)
         d2, j = knn(torch.from_numpy(moved).float()[None], dst, 1)
         j = j[0, :, 0].numpy()
         keep = (d2[0, :, 0].numpy() < FINE**2) & flat[j]
@@ -86,9 +86,7 @@ def point_to_plane(a: np.ndarray, b: np.ndarray, m: np.ndarray, iters: int = 15)
         th = np.linalg.norm(w)
         K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / max(th, 1e-300)
         dR = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K if th > 0 else np.eye(3)
-        step = np.eye(4)
-        step[:3, :3], step[:3, 3] = dR, dt
-        m = step @ m
+        m = rigid_matrix(dR, dt) @ m
         if th < 1e-7 and np.linalg.norm(dt) < 1e-6:
             break
     return m
@@ -107,19 +105,24 @@ def into_reference(frames: list[np.ndarray], ref: int) -> tuple[list[np.ndarray]
     return [f if t == ref else moved(f, to_ref[t]) for t, f in enumerate(frames)], to_ref
 
 
-def network_frames(frames: list[np.ndarray], motion: np.ndarray) -> list[np.ndarray]:
-    """``[first, second]`` with the second scan's xyz moved into the first's coordinates by the
-    inverse of ``motion`` (other columns kept)."""
-    first, second = frames
-    return [first, moved(second, np.linalg.inv(motion))]
+def flow_frames(frames: list[np.ndarray], ref: int) -> tuple[list[np.ndarray], np.ndarray]:
+    """A scene-flow network's frames moved into frame ``ref``'s coordinates (:func:`into_reference`)
+    and the motion ``ref -> ref + 1`` its flow is carried back through (:func:`carried_back`)."""
+    frames, to_ref = into_reference(frames, ref)
+    return frames, np.linalg.inv(to_ref[ref + 1])
 
 
 def carried_back(points: np.ndarray, flow: np.ndarray, motion: np.ndarray) -> np.ndarray:
     """The flow of ``points (N, 3)`` in the scans' convention from ``flow (N, 3)`` found in the
     first scan's coordinates: ``R (p + f) + t - p`` (NaN rows stay NaN)."""
     p = np.asarray(points[:, :3], np.float64)
-    ends = (p + flow) @ motion[:3, :3].T + motion[:3, 3]
-    return (ends - p).astype(np.float32)
+    return (apply_motion(motion, p + flow) - p).astype(np.float32)
+
+
+def removes_ego(rc) -> bool:
+    """Whether the network of run configuration ``rc`` is a scene-flow network trained with the ego
+    motion removed (``data.flow_ego: remove``)."""
+    return rc.task == "flow" and rc.data.flow_ego == "remove"
 
 
 def aligns_frames(rc) -> bool:
@@ -136,7 +139,7 @@ def aligns_frames(rc) -> bool:
 def moved(frame: np.ndarray, motion: np.ndarray) -> np.ndarray:
     """``frame (N, 3+)`` with its xyz moved by ``motion (4, 4)`` (other columns kept), float32."""
     out = np.array(frame, dtype=np.float32, copy=True)
-    out[:, :3] = (frame[:, :3].astype(np.float64) @ motion[:3, :3].T + motion[:3, 3]).astype(np.float32)
+    out[:, :3] = apply_motion(motion, frame[:, :3].astype(np.float64)).astype(np.float32)
     return out
 
 

@@ -101,11 +101,11 @@ class _Loaded:
         self.path = str(checkpoint)
         T = self.num_frames
         self.reference = self.model.reference_index(T) if hasattr(self.model, "reference_index") else T - 2
-        #: trained with the ego motion removed (data.flow_ego: remove): ICP measures it on the scans
-        self.ego_removed = self.task.name == "flow" and getattr(self.rc.data, "flow_ego", "keep") == "remove"
-        #: a segmentation network trained on windows in the newest frame's coordinates (ICP aligns them)
-        from .ego import aligns_frames
+        from .ego import aligns_frames, removes_ego
 
+        #: trained with the ego motion removed (data.flow_ego: remove): ICP measures it on the scans
+        self.ego_removed = removes_ego(self.rc)
+        #: a segmentation network trained on windows in the newest frame's coordinates (ICP aligns them)
         self.aligns = aligns_frames(self.rc)
         if self.ego_removed and (self.chained or self.reference != T - 2):
             raise ValueError(f"{checkpoint}: a network trained without the ego motion (data.flow_ego: remove) runs "
@@ -283,10 +283,9 @@ def predict(checkpoint: str | os.PathLike, inputs: list[str], output: str | os.P
 
     motion = None
     if main.ego_removed:  # the network sees every frame in the reference frame's coordinates
-        from .ego import into_reference
+        from .ego import flow_frames
 
-        frames_main, to_ref = into_reference(frames_main, main.reference)
-        motion = np.linalg.inv(to_ref[main.reference + 1])  # reference -> the next frame
+        frames_main, motion = flow_frames(frames_main, main.reference)  # motion: reference -> the next frame
         result["ego_motion"] = motion
     if main.aligns:  # trained on windows in the newest frame's coordinates: ICP aligns a recording's
         from .ego import into_newest

@@ -102,11 +102,10 @@ def network_flow(loaded: Any, p1: np.ndarray, p2: np.ndarray, rng: np.random.Gen
     frames = [p1, p2] if features is None else [np.concatenate([p, f[:, None]], 1) for p, f in zip((p1, p2), features)]
     frames = [np.ascontiguousarray(f, dtype=np.float32) for f in frames]
     motion = None
-    if getattr(loaded, "ego_removed", False):  # the network sees p2 in p1's coordinates
-        from .ego import measure_ego, network_frames
+    if loaded.ego_removed:  # the network sees p2 in p1's coordinates
+        from .ego import flow_frames
 
-        motion = measure_ego(frames[0], frames[1])
-        frames = network_frames(frames, motion)
+        frames, motion = flow_frames(frames, 0)
     how = plan(frames, loaded.trained, "flow", tiling=tiling, ignore_extent=ignore_extent, what=loaded.path,
                names=names or PYTHON_NAMES)
     info: dict[str, Any] = {"note": how.note, "tiles": 0, "tiles_skipped": 0}

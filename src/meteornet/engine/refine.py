@@ -83,11 +83,10 @@ def _onto_planes(src: np.ndarray, p2: np.ndarray, R: np.ndarray, t: np.ndarray) 
     """The static motion polished point to plane (:func:`meteornet.engine.ego.point_to_plane`):
     point-to-point ICP between two samplings of one surface is pulled towards where the samples lie
     (on the real Argoverse 2 pair 0.047 m of the log's 0.065 m)."""
+    from ..data.pipeline.ego import rigid_matrix
     from .ego import point_to_plane
 
-    m = np.eye(4)
-    m[:3, :3], m[:3, 3] = R, t
-    m = point_to_plane(src, p2[np.isfinite(p2).all(1)], m)
+    m = point_to_plane(src, p2[np.isfinite(p2).all(1)], rigid_matrix(R, t))
     return m[:3, :3], m[:3, 3]
 
 

@@ -136,12 +136,11 @@ class Stream:
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "cpu", **kw) -> "Stream":
+        from ..engine.ego import aligns_frames, removes_ego
         from ..engine.run import load_run
 
-        from ..engine.ego import aligns_frames
-
         run = load_run(path, device)
-        if getattr(run.rc.data, "flow_ego", "keep") == "remove" or aligns_frames(run.rc):
+        if removes_ego(run.rc) or aligns_frames(run.rc):
             raise ValueError(f"{path} was trained on frames without the ego motion: a Stream would give it a "
                              "recording's frames as they are; meteornet.stream.predict.predict_stream (predict --stream) "
                              "measures the motion by ICP and takes it out")

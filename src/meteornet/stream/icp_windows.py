@@ -22,15 +22,14 @@ def ego_window(main: _Loaded, fr, feats, held: deque, recent: deque, side: float
     window's frames moved into the reference frame's coordinates by the motions ICP measures between
     them, the network run whole or in tiles of ``side`` m, its flow carried back (None until full)."""
     from ..engine.carry import flow_at
-    from ..engine.ego import carried_back, into_reference
+    from ..engine.ego import carried_back, flow_frames
     from ..engine.extent import run_tiles
 
     held.append(((fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32), None))
     if len(held) < main.num_frames:
         return None
     ref = main.reference
-    frames, to_ref = into_reference([a for a, _ in held], ref)
-    motion = np.linalg.inv(to_ref[ref + 1])
+    frames, motion = flow_frames([a for a, _ in held], ref)
     idx, pts = recent[ref]
     out = {"points": np.ascontiguousarray(pts), "reference": np.asarray(idx), "ego_motion": motion}
     if side is not None:

@@ -27,23 +27,24 @@ from .wrappers import MappedItems
 
 def rigid_from_flow(points: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``R (3, 3)``, ``t (3,)`` (float64) of the rigid motion closest to moving ``points (N, 3)``
-    by ``flow (N, 3)`` in least squares (Kabsch; never a reflection)."""
-    a = np.asarray(points, np.float64)
-    b = a + np.asarray(flow, np.float64)
-    ca, cb = a.mean(0), b.mean(0)
-    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return R, cb - R @ ca
+    by ``flow (N, 3)`` in least squares (:func:`meteornet.ops.rigid.rigid_fit`: Kabsch, never a
+    reflection)."""
+    from ...ops.rigid import rigid_fit
+
+    a = torch.from_numpy(np.asarray(points, np.float64))
+    R, t = rigid_fit(a, a + torch.from_numpy(np.asarray(flow, np.float64)))
+    return R.numpy(), t.numpy()
 
 
-def _matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def rigid_matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The ``(4, 4)`` matrix of the motion ``x -> R x + t``."""
     m = np.eye(4)
     m[:3, :3], m[:3, 3] = R, t
     return m
 
 
-def _apply(m: np.ndarray, x: np.ndarray) -> np.ndarray:
+def apply_motion(m: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Points ``x (N, 3)`` moved by ``m (4, 4)``."""
     return x @ m[:3, :3].T + m[:3, 3]
 
 
@@ -65,22 +66,22 @@ def remove_ego(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     r = T - 2
     x = [pts[f].double().numpy() for f in range(T)]
     p = x[r]
-    fwd = _matrix(*rigid_from_flow(p, item["ego_flow"].double().numpy()))  # reference -> next frame
+    fwd = rigid_matrix(*rigid_from_flow(p, item["ego_flow"].double().numpy()))  # reference -> next frame
     to_ref = {r: np.eye(4), T - 1: np.linalg.inv(fwd)}
     out = dict(item)
     bf = item["backward_flow"].double().numpy() if "backward_flow" in item else None
     if T == 3:
         static = ~item["moving"].numpy().astype(bool)
-        past = _matrix(*rigid_from_flow(p[static], bf[r][static]))  # reference -> the first frame
+        past = rigid_matrix(*rigid_from_flow(p[static], bf[r][static]))  # reference -> the first frame
         to_ref[0] = np.linalg.inv(past)
         out["ego_motion_past"] = torch.from_numpy(past)
-    moved = [x[f] if f == r else _apply(to_ref[f], x[f]) for f in range(T)]
+    moved = [x[f] if f == r else apply_motion(to_ref[f], x[f]) for f in range(T)]
     out["points"] = torch.from_numpy(np.stack(moved)).to(pts.dtype)
     for key in ("flow", "ego_flow"):
-        out[key] = torch.from_numpy(_apply(to_ref[T - 1], p + item[key].double().numpy()) - p).to(item[key].dtype)
+        out[key] = torch.from_numpy(apply_motion(to_ref[T - 1], p + item[key].double().numpy()) - p).to(item[key].dtype)
     if bf is not None:  # where each point was a revolution earlier, in the (moved) frame before it
         new = [bf[0] if r == 0 else np.zeros_like(bf[0])]
-        new += [_apply(to_ref[f - 1], x[f] + bf[f]) - moved[f] for f in range(1, T)]
+        new += [apply_motion(to_ref[f - 1], x[f] + bf[f]) - moved[f] for f in range(1, T)]
         out["backward_flow"] = torch.from_numpy(np.stack(new)).to(item["backward_flow"].dtype)
     out["ego_motion"] = torch.from_numpy(fwd)
     return out
