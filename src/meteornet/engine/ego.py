@@ -92,23 +92,27 @@ def point_to_plane(a: np.ndarray, b: np.ndarray, m: np.ndarray, iters: int = 15)
     return m
 
 
-def into_reference(frames: list[np.ndarray], ref: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Every frame moved into frame ``ref``'s coordinates by ICP's motions between consecutive
-    frames, composed (``T - 1`` ICPs); returns the frames (xyz moved, other columns kept) and each
-    one's motion into ``ref``'s coordinates (``ref``'s the identity)."""
+def into_reference(frames: list[np.ndarray], ref: int,
+                   steps: list[np.ndarray] | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Every frame moved into frame ``ref``'s coordinates by the motions between consecutive frames,
+    composed; ``steps[t]``: frame ``t`` -> frame ``t + 1`` (measured by ICP here where not given: ``T - 1``
+    ICPs). Returns the frames (xyz moved, other columns kept) and each one's motion into ``ref``'s
+    coordinates (``ref``'s the identity)."""
     T = len(frames)
+    steps = [measure_ego(frames[t], frames[t + 1]) for t in range(T - 1)] if steps is None else list(steps)
     to_ref = [np.eye(4) for _ in range(T)]
     for t in range(ref - 1, -1, -1):
-        to_ref[t] = to_ref[t + 1] @ measure_ego(frames[t], frames[t + 1])
+        to_ref[t] = to_ref[t + 1] @ steps[t]
     for t in range(ref + 1, T):
-        to_ref[t] = to_ref[t - 1] @ np.linalg.inv(measure_ego(frames[t - 1], frames[t]))
+        to_ref[t] = to_ref[t - 1] @ np.linalg.inv(steps[t - 1])
     return [f if t == ref else moved(f, to_ref[t]) for t, f in enumerate(frames)], to_ref
 
 
-def flow_frames(frames: list[np.ndarray], ref: int) -> tuple[list[np.ndarray], np.ndarray]:
+def flow_frames(frames: list[np.ndarray], ref: int,
+                steps: list[np.ndarray] | None = None) -> tuple[list[np.ndarray], np.ndarray]:
     """A scene-flow network's frames moved into frame ``ref``'s coordinates (:func:`into_reference`)
     and the motion ``ref -> ref + 1`` its flow is carried back through (:func:`carried_back`)."""
-    frames, to_ref = into_reference(frames, ref)
+    frames, to_ref = into_reference(frames, ref, steps)
     return frames, np.linalg.inv(to_ref[ref + 1])
 
 
@@ -143,6 +147,7 @@ def moved(frame: np.ndarray, motion: np.ndarray) -> np.ndarray:
     return out
 
 
-def into_newest(frames: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def into_newest(frames: list[np.ndarray],
+                steps: list[np.ndarray] | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """:func:`into_reference` of the newest frame."""
-    return into_reference(frames, len(frames) - 1)
+    return into_reference(frames, len(frames) - 1, steps)

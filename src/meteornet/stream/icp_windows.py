@@ -16,7 +16,18 @@ ICP_RULE = {"flow": "every window's frames moved into the reference frame's coor
             "seg": "every window's frames moved into the newest frame's coordinates by ICP"}
 
 
-def ego_window(main: _Loaded, fr, feats, held: deque, recent: deque, side: float | None,
+def _held(fr, feats, held: deque, steps: deque) -> None:
+    """The frame added to the window, and ICP's motion onto it from the frame before (one ICP per
+    new frame: a window's motions are the steps its frames share with the windows before)."""
+    from ..engine.ego import measure_ego
+
+    pf = (fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32)
+    if held:
+        steps.append(measure_ego(held[-1][0], pf))
+    held.append((pf, None))
+
+
+def ego_window(main: _Loaded, fr, feats, held: deque, steps: deque, recent: deque, side: float | None,
                rng: np.random.Generator) -> dict[str, np.ndarray] | None:
     """A scene-flow network trained with the ego motion removed (``data.flow_ego: remove``): the
     window's frames moved into the reference frame's coordinates by the motions ICP measures between
@@ -25,11 +36,11 @@ def ego_window(main: _Loaded, fr, feats, held: deque, recent: deque, side: float
     from ..engine.ego import carried_back, flow_frames
     from ..engine.extent import run_tiles
 
-    held.append(((fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32), None))
+    _held(fr, feats, held, steps)
     if len(held) < main.num_frames:
         return None
     ref = main.reference
-    frames, motion = flow_frames([a for a, _ in held], ref)
+    frames, motion = flow_frames([a for a, _ in held], ref, list(steps))
     idx, pts = recent[ref]
     out = {"points": np.ascontiguousarray(pts), "reference": np.asarray(idx), "ego_motion": motion}
     if side is not None:
@@ -44,25 +55,18 @@ def ego_window(main: _Loaded, fr, feats, held: deque, recent: deque, side: float
 
 
 def aligned_window(main: _Loaded, fr, feats, held: deque, steps: deque, side: float | None,
-                    rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+                   rng: np.random.Generator) -> dict[str, np.ndarray] | None:
     """A segmentation network trained on windows in the newest frame's coordinates: each frame
     moved there by ICP's motions (one ICP per new frame, onto the one before it, composed), the
     window run whole or in tiles of ``side`` m; the newest frame's labels (None until full)."""
     from ..engine.carry import nearest_index
-    from ..engine.ego import measure_ego, moved
+    from ..engine.ego import into_newest
     from ..engine.extent import run_tiles
 
-    pf = (fr.points if feats is None else np.concatenate([fr.points, feats], 1)).astype(np.float32)
-    if held:
-        steps.append(measure_ego(held[-1][0], pf))
-    held.append((pf, None))
-    T = main.num_frames
-    if len(held) < T:
+    _held(fr, feats, held, steps)
+    if len(held) < main.num_frames:
         return None
-    motions = [np.eye(4)]
-    for step in reversed(steps):
-        motions.insert(0, motions[0] @ step)
-    frames = [moved(a, m) if t < T - 1 else a for t, ((a, _), m) in enumerate(zip(held, motions))]
+    frames, motions = into_newest([a for a, _ in held], list(steps))
     out = {"points": np.ascontiguousarray(fr.points), "ego_motions": np.stack(motions[:-1])}
     if side is not None:
         got = run_tiles(main, frames, side, rng, reference=main.reference)

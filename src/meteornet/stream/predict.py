@@ -163,7 +163,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
     frames, stamps, notes, skipped = [], [], [], []
     recent: deque = deque(maxlen=main.num_frames)  # (index, all points) of the window's frames
     tiled: deque = deque(maxlen=main.num_frames)  # in tiles: (points + features, backward flow) of the window
-    steps: deque = deque(maxlen=max(1, main.num_frames - 1))  # ICP's motion of each frame onto the next (aligns)
+    steps: deque = deque(maxlen=max(1, main.num_frames - 1))  # ICP's motion of each frame onto the next
     how, rng = None, np.random.Generator(np.random.PCG64(seed))
 
     def summary(complete: bool) -> dict[str, np.ndarray]:
@@ -205,7 +205,7 @@ def predict_stream(checkpoint: str | os.PathLike, source: str | os.PathLike, out
                 if how.note:
                     notes.append(how.note)
             recent.append((fr.index, fr.points))
-            got = (ego_window(main, fr, feats, tiled, recent, how.side, rng) if main.ego_removed else
+            got = (ego_window(main, fr, feats, tiled, steps, recent, how.side, rng) if main.ego_removed else
                    aligned_window(main, fr, feats, tiled, steps, how.side, rng) if main.aligns else
                    _tiled_window(main, fr, feats, tiled, recent, how.side, rng, icp) if how.side is not None else
                    _streamed_window(main, stream, fr, feats, recent))
