@@ -25,6 +25,7 @@ torch.set_num_threads(1)
 b = ops.ball_query(p[:, :2048], p, 0.05, 32)
 assert torch.equal(a.idx, b.idx) and torch.equal(a.count, b.count)
 print("LAYER", layer)
+print("DYNAMO", "torch._dynamo" in sys.modules)
 %s
 """
 
@@ -64,6 +65,8 @@ def test_every_numba_threading_layer_runs_the_parallel_kernels(value):
     r = _run(value, then=INFO if value in (None, "workqueue") else "")
     assert r.returncode == 0, r.stderr
     assert _layer(r.stdout) == _expected(value)
+    # running an op does not import torch._dynamo (2.5-4 s on this machine: meteornet.ops._register)
+    assert "DYNAMO False" in r.stdout.splitlines()
     if value is None:
         want = "tbb (meteornet's default: oneTBB loads" if load_tbb() else "workqueue (meteornet's default where"
         assert _info_line(r.stdout).startswith(f"numba threading layer: {want}")

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 from . import _backend
+from ._register import op
 from ._search_args import _lengths_in_full, _needs_grad, _sqdist
 from ._validate import (
     check_finite,
@@ -128,7 +129,7 @@ def knn(
     return _knn_result(query, points, idx, d2, qlen)
 
 
-@torch.library.custom_op("meteornet::knn", mutates_args=())
+@op("meteornet::knn")
 def _knn_op(query: Tensor, points: Tensor, query_lengths: Tensor | None, point_lengths: Tensor | None, k: int,
             backend: str) -> tuple[Tensor, Tensor]:
     """The registered op behind :func:`knn`: checks the values, then runs the device's

@@ -7,6 +7,7 @@ import torch
 from torch import Tensor
 
 from . import _backend
+from ._register import op
 from ._search_args import (  # noqa: F401 - Neighbors, BALL_MODES, MAX_FRAME re-exported
     BALL_MODES,
     MAX_FRAME,
@@ -126,7 +127,7 @@ def _run(s: _Static, backend: str) -> Neighbors:
     return _finish(q, idx, d2, count)
 
 
-@torch.library.custom_op("meteornet::ball_query", mutates_args=())
+@op("meteornet::ball_query")
 def _ball_op(query: Tensor, points: Tensor, query_time: Tensor | None, point_time: Tensor | None,
              query_lengths: Tensor | None, point_lengths: Tensor | None, radii: list[float], scalar_radius: bool,
              nsample: int, nearest: bool, max_frame: int, backend: str) -> tuple[Tensor, Tensor, Tensor]:

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 from . import _backend
+from ._register import op
 from ._validate import check_finite, check_float, check_int_values, check_lengths, check_positive_int
 
 START_MODES = ("lexmin", "first", "random")
@@ -140,7 +141,7 @@ def farthest_point_sample(
     return torch.ops.meteornet.farthest_point_sample(xyz.detach(), npoint, lengths, code, u, allow_repeat, backend)
 
 
-@torch.library.custom_op("meteornet::farthest_point_sample", mutates_args=())
+@op("meteornet::farthest_point_sample")
 def _fps_op(xyz: Tensor, npoint: int, lengths: Tensor | None, start: int, random_u: Tensor | None,
             allow_repeat: bool, backend: str) -> Tensor:
     """The registered op behind :func:`farthest_point_sample` (``start``: an index, -1
