@@ -24,6 +24,10 @@ B, N, M = 2, 12, 5
 #: outcome counts of the matrix, printed by the last test (for the record of what was tried)
 OUTCOMES = {"result": 0, "named error": 0}
 
+# the matrix's tests and the count of their outcomes run in one worker process (OUTCOMES is that
+# process's): without the group, pytest-xdist may run the count where none of the matrix ran
+pytestmark = pytest.mark.xdist_group("fuzz-matrix")
+
 
 def cloud(n=N, b=B, dtype=torch.float32, seed=0):
     g = torch.Generator().manual_seed(seed)

@@ -52,9 +52,16 @@ class TrainConfig:
     epochs: int = _opt(10, min=1)
     batch_size: int = _opt(8, min=1)
     lr: float = _opt(1e-3, gt=0)
+    optimizer: Literal["adam", "sgd"] = _opt("adam", say="'adam' or 'sgd'")  # sgd: with momentum (P4Transformer's)
+    momentum: float = _opt(0.9, min=0, max=1)  # sgd's
+    # step: lr x lr_decay every decay_samples samples (MeteorNet's); warmup_multistep: linear from
+    # lr x 1e-5 over warmup_epochs, then lr x lr_decay at each of lr_milestones (epochs), per step
+    lr_schedule: Literal["step", "warmup_multistep"] = _opt("step", say="'step' or 'warmup_multistep'")
     lr_decay: float = _opt(0.7, gt=0)
     decay_samples: float = _opt(200_000, gt=0)  # lr x lr_decay every this many training samples
     lr_min: float = _opt(1e-5, gt=0)
+    lr_milestones: list = _opt([])  # warmup_multistep: epochs at which lr x lr_decay
+    warmup_epochs: float = _opt(0, min=0)  # warmup_multistep
     # BatchNorm momentum: a number, or "original" (0.5 halved every decay_samples, >= 0.01)
     bn_momentum: float | Literal["original"] = _opt(0.1, min=0, max=1)
     weight_decay: float = _opt(0.0, min=0)
@@ -264,6 +271,10 @@ def validate_config(cfg: dict[str, Any]) -> None:
     if not isinstance(nf, int) or isinstance(nf, bool) or nf < 1:
         raise ConfigError(f"num_frames must be an integer >= 1, got {nf!r}")
     _check_model_options(cfg["model"], cfg["task"])
+    ms = cfg["train"]["lr_milestones"]
+    if (any(not isinstance(m, (int, float)) or isinstance(m, bool) or m < 0 for m in ms)
+            or list(ms) != sorted(ms)):
+        raise ConfigError(f"train.lr_milestones must be epochs >= 0 in increasing order, got {ms!r}")
     from .data.registry import DATASET_TASKS
 
     serves = DATASET_TASKS.get(cfg["data"]["name"])

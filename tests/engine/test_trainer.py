@@ -114,6 +114,33 @@ def test_lr_schedule_is_the_originals():
     assert lr_factor(12_500, cfg, world_size=2) == pytest.approx(0.7)  # samples count over all processes
 
 
+def test_warmup_multistep_is_p4transformers_schedule():
+    """WarmupMultiStepLR of hehefan/P4Transformer scheduler.py, stepped per iteration with
+    warmup_iters = warmup_epochs x len(loader), milestones x len(loader), warmup_factor 1e-5:
+    factor = 1e-5 (1 - a) + a with a = step / warmup_iters during the warm-up, then
+    gamma ** bisect_right(milestones, step)."""
+    from meteornet.config import TrainConfig
+
+    cfg = TrainConfig(lr=0.01, lr_schedule="warmup_multistep", warmup_epochs=2, lr_milestones=[3, 5], lr_decay=0.1)
+    assert lr_factor(0, cfg, steps_per_epoch=10) == pytest.approx(1e-5)
+    assert lr_factor(5, cfg, steps_per_epoch=10) == pytest.approx(1e-5 * 0.75 + 0.25)
+    assert lr_factor(19, cfg, steps_per_epoch=10) == pytest.approx(1e-5 * 0.05 + 0.95)
+    assert lr_factor(20, cfg, steps_per_epoch=10) == 1.0
+    assert lr_factor(29, cfg, steps_per_epoch=10) == 1.0
+    assert lr_factor(30, cfg, steps_per_epoch=10) == pytest.approx(0.1)
+    assert lr_factor(50, cfg, steps_per_epoch=10) == pytest.approx(0.01)
+    assert lr_factor(10**6, cfg, steps_per_epoch=10) == pytest.approx(0.01)  # no floor: the released has none
+
+
+def test_bad_milestones_and_optimizers_are_refused_by_name():
+    from meteornet.config import ConfigError, resolve_config
+
+    with pytest.raises(ConfigError, match=r"train.lr_milestones must be epochs >= 0 in increasing order, got \[30, 20\]"):
+        resolve_config(preset="action-synthetic-quick", overrides=["train.lr_milestones=[30,20]"])
+    with pytest.raises(ConfigError, match="train.optimizer"):
+        resolve_config(preset="action-synthetic-quick", overrides=["train.optimizer=rmsprop"])
+
+
 def test_bn_momentum_schedule_is_the_originals():
     """TF bn_decay = min(0.99, 1 - 0.5 * 0.5^(samples // decay_step)); PyTorch momentum = 1 - decay."""
     from meteornet.config import TrainConfig

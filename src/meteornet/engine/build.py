@@ -110,10 +110,18 @@ def resolve_device(name: str | torch.device, what: str = "train.device") -> torc
     return dev
 
 
-def lr_factor(step: int, train: TrainConfig, world_size: int = 1) -> float:
-    """The original schedule: lr x ``lr_decay`` every ``decay_samples`` training samples,
-    never below ``lr_min`` (``train``: the run's ``train`` section)."""
+def lr_factor(step: int, train: TrainConfig, world_size: int = 1, steps_per_epoch: int = 1) -> float:
+    """The learning rate at optimizer step ``step`` over ``train.lr`` (``train``: the run's
+    ``train`` section). ``lr_schedule: step``, the original MeteorNet schedule: x ``lr_decay``
+    every ``decay_samples`` training samples, never below ``lr_min``. ``warmup_multistep``,
+    P4Transformer's / PSTNet's ``WarmupMultiStepLR`` stepped every iteration: linear from 1e-5 to 1
+    over ``warmup_epochs`` epochs of ``steps_per_epoch`` steps, times ``lr_decay`` for each of
+    ``lr_milestones`` (epochs) passed."""
     t = train
+    if t.lr_schedule == "warmup_multistep":
+        warm = t.warmup_epochs * steps_per_epoch
+        factor = 1.0 if step >= warm else 1e-5 * (1 - step / warm) + step / warm
+        return factor * t.lr_decay ** sum(step >= m * steps_per_epoch for m in t.lr_milestones)
     samples = step * t.batch_size * world_size
     return max(t.lr_decay ** (samples // t.decay_samples), t.lr_min / t.lr)
 

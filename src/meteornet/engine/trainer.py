@@ -111,8 +111,10 @@ def _fit(config: dict, rc: RunConfig, folder: RunFolder, proc: Process, resume: 
     t = rc.train
     # foreach: one multi-tensor update for all parameters (PyTorch picks it on CUDA only; on a CPU
     # the per-parameter loop is a sixth of a small network's step)
-    optimizer = torch.optim.Adam(built.model.parameters(), lr=t.lr, weight_decay=t.weight_decay, foreach=True)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, t, proc.world))
+    params = built.model.parameters()
+    optimizer = (torch.optim.SGD(params, lr=t.lr, momentum=t.momentum, weight_decay=t.weight_decay, foreach=True)
+                 if t.optimizer == "sgd" else torch.optim.Adam(params, lr=t.lr, weight_decay=t.weight_decay, foreach=True))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, t, proc.world, built.steps_per_epoch))
     loop = Loop(rc, config, folder, proc, built.model, built.task, optimizer, scheduler, built.loader, built.sampler,
                 built.steps_per_epoch)
     rec, start = _resume(loop, state, changes) if state is not None else _start(loop, built.train_raw)

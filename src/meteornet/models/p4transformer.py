@@ -1,0 +1,122 @@
+"""P4Transformer (Fan, Yang, Kankanhalli, CVPR 2021) for action recognition, on meteornet's ops.
+
+A point 4D convolution (:class:`meteornet.nn.p4d.P4DConv`, the "tube embedding") turns the clip
+into ``L' x n`` local spatio-temporal features; each gets a learnt embedding of its anchor's
+``(x, y, z, t)`` (``t`` the anchor frame's number, 1-based) added; a pre-norm transformer
+attends over all of them; a max over them and ``LayerNorm -> Linear -> GELU -> Linear`` give the
+logits. The released network (hehefan/P4Transformer ``models/msr.py`` / ``models/ntu.py``,
+defaults of ``train-msr.py``) is built by the default options; :func:`load_released_state_dict`
+loads a state dict its training saved.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import Tensor, nn
+
+from ..nn.p4d import P4DConv
+from ..nn.transformer import Transformer, released_transformer_key
+from .common import check_sequence, param_dtype
+from .registry import register_model
+
+
+class P4TransformerCls(nn.Module):
+    """Shapes: points ``(B, L, N, 3)``, features ``(B, L, N, C)`` or None -> logits
+    ``(B, num_classes)``. ``L`` must tile with the tube embedding's temporal kernel, stride and
+    padding (``L + sum(padding) - kernel`` a multiple of the stride); ``N // spatial_stride``
+    anchors per anchor frame."""
+
+    def __init__(self, num_classes: int, num_frames: int | None, in_channels: int, radius: float, nsample: int,
+                 spatial_stride: int, temporal_kernel_size: int, temporal_stride: int, temporal_padding: tuple,
+                 emb_relu: bool, dim: int, depth: int, heads: int, dim_head: int, mlp_dim: int, dropout: float,
+                 head_dropout: float | None, fidelity: str) -> None:
+        super().__init__()
+        self.num_frames, self.in_channels = num_frames, in_channels
+        self.tube_embedding = P4DConv(in_channels, [dim], [False], [False], radius, nsample, spatial_stride,
+                                      temporal_kernel_size, temporal_stride, temporal_padding, "replicate", "+",
+                                      "max", "max", bias=False, fidelity=fidelity)
+        if num_frames is not None:
+            self.tube_embedding.output_frames(num_frames)  # refuse a clip length that does not tile now
+        self.pos_embedding = nn.Linear(4, dim)
+        self.emb_relu = bool(emb_relu)
+        self.transformer = Transformer(dim, depth, heads, dim_head, mlp_dim, dropout)
+        # the MSR network's head has no dropout; the NTU network's one before its last layer (mlp_head.4)
+        drop = [] if head_dropout is None else [nn.Dropout(head_dropout)]
+        self.mlp_head = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, mlp_dim), nn.GELU(), *drop,
+                                      nn.Linear(mlp_dim, num_classes))
+
+    def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
+        check_sequence("P4TransformerCls", points, features, self.in_channels, self.num_frames, param_dtype(self))
+        if lengths is not None:
+            raise ValueError("P4TransformerCls takes frames of equal size (lengths=None): resample each frame to N "
+                             "points, as its released loader does")
+        xyz, feats = self.tube_embedding(points, features)  # (B, L', n, 3), (B, L', n, dim)
+        B, A, n, _ = xyz.shape
+        t = torch.arange(1, A + 1, dtype=xyz.dtype, device=xyz.device).reshape(1, A, 1, 1).expand(B, A, n, 1)
+        tokens = self.pos_embedding(torch.cat([xyz, t], dim=-1)) + feats
+        if self.emb_relu:
+            tokens = torch.relu(tokens)
+        out = self.transformer(tokens.reshape(B, A * n, -1)).amax(dim=1)
+        return self.mlp_head(out)
+
+
+def load_released_state_dict(model: P4TransformerCls, state: Mapping[str, Tensor]) -> None:
+    """Load a state dict saved by the released code (its checkpoints' ``"model"``, with or
+    without DataParallel's ``module.`` prefix) into ``model``: the 1x1 convolutions' weights
+    ``(out, in, 1[, 1])`` become linear weights, the transformer's keys are renamed
+    (:func:`meteornet.nn.transformer.released_transformer_key`). Every key must be used and
+    every parameter filled, or it raises naming the keys."""
+    mine = {}
+    for key, value in state.items():
+        key = key[len("module."):] if key.startswith("module.") else key
+        if key.startswith("tube_embedding.conv_d.0."):
+            new = "tube_embedding.conv_d.layers.0." + key.rsplit(".", 1)[1]
+        elif key.startswith("tube_embedding.conv_f.0."):
+            new = "tube_embedding.conv_f.layers.0." + key.rsplit(".", 1)[1]
+        elif key.startswith("transformer.layers."):
+            _, _, i, rest = key.split(".", 3)
+            new = f"transformer.layers.{i}." + released_transformer_key(rest)
+        else:
+            new = key  # pos_embedding.*, mlp_head.*
+        mine[new] = value.reshape(value.shape[:2]) if key.endswith("weight") and value.dim() > 2 else value
+    own = model.state_dict()
+    unknown = sorted(set(mine) - set(own))
+    missing = sorted(set(own) - set(mine))
+    if unknown or missing:
+        raise KeyError(f"the state dict does not fit this P4Transformer: unknown {unknown[:6]}, missing {missing[:6]}")
+    model.load_state_dict(mine)
+
+
+@register_model(task="cls")
+def p4transformer_cls(
+    num_classes: int = 20,
+    num_frames: int = 24,
+    in_channels: int = 0,
+    radius: float = 0.7,
+    nsample: int = 32,
+    spatial_stride: int = 32,
+    temporal_kernel_size: int = 3,
+    temporal_stride: int = 2,
+    temporal_padding: tuple = (1, 0),
+    emb_relu: bool = False,
+    dim: int = 1024,
+    depth: int = 5,
+    heads: int = 8,
+    dim_head: int = 128,
+    mlp_dim: int = 2048,
+    dropout: float = 0.0,
+    head_dropout: float | None = None,
+    fidelity: str = "package",
+) -> P4TransformerCls:
+    """P4Transformer for MSR-Action3D with the released ``train-msr.py`` defaults (radius 0.7 in
+    depth / 300 units, 32 neighbours, spatial stride 32, temporal kernel 3, stride 2, padding
+    (1, 0), dim 1024, depth 5, 8 heads of 128, MLP 2048, no dropout). NTU RGB+D
+    (``models/ntu.py``, ``train-ntu60.py``): radius 0.1, depth 10, 8 heads of 256, ``dropout``
+    0.05 in the transformer and ``head_dropout`` 0.5 (a Dropout layer in the head, which moves
+    its last layer to ``mlp_head.4``), 60 classes. ``fidelity="original"``: the released CUDA
+    kernels' selections (P4DConv's doc)."""
+    return P4TransformerCls(num_classes, num_frames, in_channels, radius, nsample, spatial_stride, temporal_kernel_size,
+                            temporal_stride, tuple(temporal_padding), emb_relu, dim, depth, heads, dim_head, mlp_dim,
+                            dropout, head_dropout, fidelity)

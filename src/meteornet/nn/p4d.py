@@ -1,0 +1,186 @@
+"""Point 4D convolution (P4DConv; Fan, Yang, Kankanhalli, CVPR 2021), on :mod:`meteornet.ops`.
+
+A point cloud video ``(B, L, N, 3)`` is convolved like a 1-D signal in time and a point set in
+space. The frames are padded in time (``temporal_padding``, replicating the end frames or with
+frames of zeros); every ``temporal_stride``-th frame whose temporal kernel fits is an anchor
+frame; in each anchor frame farthest point sampling picks ``N // spatial_stride`` anchor points;
+for each anchor point and each frame ``t + o`` of its temporal kernel (``o`` in
+``-k//2 .. k//2``) a ball query of ``radius`` finds up to ``nsample`` neighbours in that frame.
+Each neighbour's 4-D displacement ``(dx, dy, dz, o)`` goes through ``conv_d`` (a linear layer);
+its feature through ``conv_f``, combined with the displacement's by ``+`` or ``*``; then the
+shared ``mlp``; pooled over the neighbours (``spatial_pooling``) and over the kernel's frames
+(``temporal_pooling``). Output: the anchor points ``(B, L', M, 3)`` and their features
+``(B, L', M, C_out)``.
+
+The released code (hehefan/P4Transformer, ``modules-pytorch-1.8.1/point_4d_convolution.py``)
+runs the PointNet++ CUDA kernels: FPS from index 0, the ball query's first ``nsample`` indices in
+the ball, its free slots filled with the first found and an empty ball read as point 0 of the
+frame. ``fidelity="original"`` selects exactly that (``fps_start="first"``, ``mode="first"``,
+empty balls and repeated slots pooled as the kernels leave them). The default ``"package"``
+starts FPS at the lexicographically smallest point, keeps the nearest neighbours, and pools only
+the neighbours found (a frame whose ball is empty is left out of the temporal pooling; an anchor
+with none anywhere gets zeros): the output then does not depend on the order of a frame's points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from .. import ops
+from ..ops._validate import check_float
+
+POOLINGS = ("max", "sum", "mean")
+PADDING_MODES = ("replicate", "zeros")
+
+
+class PointwiseStack(nn.Module):
+    """The released 1x1-convolution stacks: per layer ``Linear(bias)``, then BatchNorm and ReLU
+    where their flags say, on rows ``(..., C_in) -> (..., C_out)`` (BatchNorm's statistics over
+    all leading dimensions, as ``BatchNorm2d`` over ``(B, C, n, k)``)."""
+
+    def __init__(self, in_channels: int, widths: Sequence[int], batch_norm: Sequence[bool],
+                 activation: Sequence[bool], bias: bool) -> None:
+        super().__init__()
+        if not (len(widths) == len(batch_norm) == len(activation)) or not widths:
+            raise ValueError(f"one batch_norm and one activation flag per width, got widths {list(widths)}, "
+                             f"batch_norm {list(batch_norm)}, activation {list(activation)}")
+        layers: list[nn.Module] = []
+        c = in_channels
+        for w, bn, act in zip(widths, batch_norm, activation):
+            layers.append(nn.Linear(c, w, bias=bias))
+            if bn:
+                layers.append(nn.BatchNorm1d(w))
+            if act:
+                layers.append(nn.ReLU(inplace=True))
+            c = w
+        self.layers = nn.Sequential(*layers)
+        self.in_channels, self.out_channels = in_channels, c
+
+    def forward(self, x: Tensor) -> Tensor:
+        lead = x.shape[:-1]
+        return self.layers(x.reshape(-1, x.shape[-1])).reshape(*lead, self.out_channels)
+
+
+def _pool(x: Tensor, mask: Tensor | None, how: str, dim: int) -> Tensor:
+    """``how`` over ``dim`` of ``x (..., K, C)``; ``mask (..., K)``: the entries that count
+    (None: all); an all-False row gives zeros."""
+    if mask is None:
+        return x.amax(dim=dim) if how == "max" else x.sum(dim=dim) if how == "sum" else x.mean(dim=dim)
+    m = mask.unsqueeze(-1)
+    if how == "max":
+        out = x.masked_fill(~m, float("-inf")).amax(dim=dim)
+        return torch.where(m.any(dim=dim), out, torch.zeros_like(out))
+    s = (x * m).sum(dim=dim)
+    return s if how == "sum" else s / m.sum(dim=dim).clamp_min(1)
+
+
+class P4DConv(nn.Module):
+    """Point 4D convolution (see the module docstring).
+
+    Args:
+        in_channels: feature channels of the input points (0: none).
+        widths: the widths of ``conv_d`` / ``conv_f`` (``widths[0]``) and of the ``mlp`` after
+            them (``widths[1:]``); ``batch_norm``, ``activation``: one flag per width.
+        radius, nsample: the spatial kernel (ball query).
+        spatial_stride: ``M = N // spatial_stride`` anchor points per anchor frame.
+        temporal_kernel_size: odd; ``temporal_stride``; ``temporal_padding (before, after)``;
+            ``padding_mode``: ``"replicate"`` or ``"zeros"``.
+        operator: ``"+"`` or ``"*"``, how a neighbour's displacement and feature combine.
+        spatial_pooling, temporal_pooling: ``"max"``, ``"sum"`` or ``"mean"``.
+        bias: a bias in every linear layer (the released default: none).
+        fidelity: ``"package"`` or ``"original"`` (module docstring).
+    """
+
+    def __init__(self, in_channels: int, widths: Sequence[int], batch_norm: Sequence[bool],
+                 activation: Sequence[bool], radius: float, nsample: int, spatial_stride: int,
+                 temporal_kernel_size: int, temporal_stride: int = 1, temporal_padding: Sequence[int] = (0, 0),
+                 padding_mode: str = "replicate", operator: str = "+", spatial_pooling: str = "max",
+                 temporal_pooling: str = "sum", bias: bool = False, fidelity: str = "package") -> None:
+        super().__init__()
+        if temporal_kernel_size < 1 or temporal_kernel_size % 2 == 0:
+            raise ValueError(f"temporal_kernel_size must be odd and positive, got {temporal_kernel_size}")
+        if temporal_stride < 1 or spatial_stride < 1 or nsample < 1 or not radius > 0:
+            raise ValueError(f"need temporal_stride, spatial_stride, nsample >= 1 and radius > 0, got "
+                             f"{temporal_stride}, {spatial_stride}, {nsample}, {radius}")
+        if len(temporal_padding) != 2 or min(temporal_padding) < 0:
+            raise ValueError(f"temporal_padding must be two counts >= 0 (before, after), got {list(temporal_padding)}")
+        for name, value, allowed in (("padding_mode", padding_mode, PADDING_MODES), ("operator", operator, ("+", "*")),
+                                     ("spatial_pooling", spatial_pooling, POOLINGS),
+                                     ("temporal_pooling", temporal_pooling, POOLINGS),
+                                     ("fidelity", fidelity, ("package", "original"))):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        self.in_channels, self.radius, self.nsample = int(in_channels), float(radius), int(nsample)
+        self.spatial_stride, self.kernel, self.stride = int(spatial_stride), int(temporal_kernel_size), int(temporal_stride)
+        self.padding, self.padding_mode, self.operator = tuple(int(p) for p in temporal_padding), padding_mode, operator
+        self.spatial_pooling, self.temporal_pooling, self.fidelity = spatial_pooling, temporal_pooling, fidelity
+        first = dict(widths=widths[:1], batch_norm=batch_norm[:1], activation=activation[:1], bias=bias)
+        self.conv_d = PointwiseStack(4, **first)
+        self.conv_f = PointwiseStack(in_channels, **first) if in_channels else None
+        self.mlp = (PointwiseStack(widths[0], widths[1:], batch_norm[1:], activation[1:], bias)
+                    if len(widths) > 1 else None)
+        self.out_channels = int(widths[-1])
+
+    def output_frames(self, num_frames: int) -> int:
+        """How many anchor frames ``num_frames`` input frames give; refuses a length the
+        kernel, stride and padding do not tile (as the released code asserts)."""
+        span = num_frames + sum(self.padding) - self.kernel
+        if span < 0 or span % self.stride:
+            raise ValueError(f"P4DConv: {num_frames} frames + padding {list(self.padding)} do not tile with temporal "
+                             f"kernel {self.kernel} and stride {self.stride} ((L + pad - kernel) must be a "
+                             "non-negative multiple of the stride)")
+        return span // self.stride + 1
+
+    def _pad(self, x: Tensor) -> Tensor:
+        before, after = self.padding
+        if not (before or after):
+            return x
+        if self.padding_mode == "zeros":
+            z = x.new_zeros(x.shape[0], 1, *x.shape[2:])
+            return torch.cat([z] * before + [x] + [z] * after, dim=1)
+        return torch.cat([x[:, :1]] * before + [x] + [x[:, -1:]] * after, dim=1)
+
+    def forward(self, points: Tensor, features: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        check_float("points", points, shape=(None, None, None, 3))
+        B, L, N, _ = points.shape
+        if (features is not None) != bool(self.in_channels):
+            raise ValueError(f"this P4DConv was built for {self.in_channels} feature channels, got "
+                             f"{'none' if features is None else features.shape[-1]}")
+        if features is not None:
+            check_float("features", features, shape=(B, L, N, self.in_channels))
+        M = N // self.spatial_stride
+        if M < 1:
+            raise ValueError(f"P4DConv: {N} points per frame give no anchor at spatial_stride {self.spatial_stride}")
+        A, K, r = self.output_frames(L), self.kernel, self.kernel // 2
+        original = self.fidelity == "original"
+        frames = self._pad(points)
+        anchor_t = torch.arange(A, device=points.device) * self.stride + r  # in the padded frames
+        anchor_frames = frames[:, anchor_t].reshape(B * A, N, 3)
+        idx = ops.farthest_point_sample(anchor_frames, M, start="first" if original else "lexmin")
+        anchors = ops.gather(anchor_frames, idx)  # (B*A, M, 3)
+        offsets = torch.arange(-r, r + 1, device=points.device)
+        nb_t = anchor_t[:, None] + offsets[None]  # (A, K) frames of each anchor's kernel
+        nb = frames[:, nb_t].reshape(B * A * K, N, 3)
+        q = anchors.reshape(B, A, 1, M, 3).expand(B, A, K, M, 3).reshape(B * A * K, M, 3)
+        found = ops.ball_query(q, nb, self.radius, self.nsample, mode="first" if original else "nearest")
+        disp = ops.gather(nb, found.idx) - q.unsqueeze(2)  # (B*A*K, M, ns, 3)
+        dt = offsets.to(points.dtype).reshape(1, 1, K, 1, 1, 1).expand(B, A, K, M, self.nsample, 1)
+        h = self.conv_d(torch.cat([disp.reshape(B, A, K, M, self.nsample, 3), dt], dim=-1))
+        if self.conv_f is not None:
+            feats = self._pad(features)[:, nb_t].reshape(B * A * K, N, self.in_channels)
+            f = self.conv_f(ops.gather(feats, found.idx)).reshape(h.shape)
+            h = h + f if self.operator == "+" else h * f
+        if self.mlp is not None:
+            h = self.mlp(h)
+        if original:  # the kernels' slots as they are: repeats and an empty ball's point 0 pooled
+            spatial_mask = frame_mask = None
+        else:
+            count = found.count.reshape(B, A, K, M)
+            spatial_mask = torch.arange(self.nsample, device=points.device) < count.unsqueeze(-1)
+            frame_mask = (count > 0).permute(0, 1, 3, 2)  # (B, A, M, K)
+        h = _pool(h, spatial_mask, self.spatial_pooling, dim=4)  # (B, A, K, M, C)
+        h = _pool(h.transpose(2, 3), frame_mask, self.temporal_pooling, dim=3)  # (B, A, M, C)
+        return anchors.reshape(B, A, M, 3), h

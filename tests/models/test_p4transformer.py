@@ -1,0 +1,101 @@
+"""P4Transformer: the released network's parameter counts and state-dict layout, a small one's
+invariances, errors and gradients."""
+
+import pytest
+import torch
+
+from meteornet.models import count_parameters, create_model, list_models
+from meteornet.models.p4transformer import load_released_state_dict
+
+
+def released_shapes(dim=1024, depth=5, heads=8, dim_head=128, mlp_dim=2048, classes=20, head_dropout=False):
+    """The state dict of hehefan/P4Transformer's models/msr.py (models/ntu.py with head_dropout), as its
+    modules define it: P4DConv's conv_d is Conv2d(4, dim, 1, bias=False), no mlp (mlp_planes=[dim],
+    point_4d_convolution.py); pos_embedding Conv1d(4, dim, 1); per transformer block (transformer.py)
+    Residual(PreNorm(LayerNorm, Attention(to_qkv Linear(dim, 3 inner, bias=False), to_out
+    Sequential(Linear(inner, dim), GELU, Dropout)))) and Residual(PreNorm(LayerNorm, FeedForward(net
+    Sequential(Linear(dim, mlp), GELU, Dropout, Linear(mlp, dim), Dropout)))); mlp_head Sequential(LayerNorm,
+    Linear(dim, mlp), GELU[, Dropout], Linear(mlp, classes))."""
+    inner = heads * dim_head
+    s = {"tube_embedding.conv_d.0.weight": (dim, 4, 1, 1), "pos_embedding.weight": (dim, 4, 1), "pos_embedding.bias": (dim,)}
+    for i in range(depth):
+        p = f"transformer.layers.{i}."
+        s |= {p + "0.fn.norm.weight": (dim,), p + "0.fn.norm.bias": (dim,), p + "0.fn.fn.to_qkv.weight": (3 * inner, dim),
+              p + "0.fn.fn.to_out.0.weight": (dim, inner), p + "0.fn.fn.to_out.0.bias": (dim,),
+              p + "1.fn.norm.weight": (dim,), p + "1.fn.norm.bias": (dim,),
+              p + "1.fn.fn.net.0.weight": (mlp_dim, dim), p + "1.fn.fn.net.0.bias": (mlp_dim,),
+              p + "1.fn.fn.net.3.weight": (dim, mlp_dim), p + "1.fn.fn.net.3.bias": (dim,)}
+    last = 4 if head_dropout else 3
+    s |= {"mlp_head.0.weight": (dim,), "mlp_head.0.bias": (dim,), "mlp_head.1.weight": (mlp_dim, dim),
+          "mlp_head.1.bias": (mlp_dim,), f"mlp_head.{last}.weight": (classes, mlp_dim), f"mlp_head.{last}.bias": (classes,)}
+    return s
+
+
+def test_registered():
+    assert "p4transformer_cls" in list_models()
+
+
+@pytest.mark.parametrize("ntu", [False, True], ids=["msr", "ntu60"])
+def test_parameter_counts_equal_the_released_networks(ntu):
+    """train-msr.py's defaults: 44,135,444 parameters (tube embedding 4,096, position 5,120, transformer
+    5 x 8,396,800, head 2,142,228); train-ntu60.py's (depth 10, dim_head 256, 60 classes)."""
+    kw = dict(num_classes=60, depth=10, dim_head=256, dropout=0.05, head_dropout=0.5) if ntu else {}
+    m = create_model("p4transformer_cls", **kw)
+    shapes = released_shapes(**({"depth": 10, "dim_head": 256, "classes": 60, "head_dropout": True} if ntu else {}))
+    want = sum(torch.Size(s).numel() for s in shapes.values())
+    assert count_parameters(m) == want
+    if not ntu:
+        assert want == 44_135_444
+        assert sum(p.numel() for p in m.transformer.parameters()) == 5 * 8_396_800
+        assert sum(p.numel() for p in m.mlp_head.parameters()) == 2_142_228
+
+
+def test_a_released_state_dict_loads_into_every_parameter():
+    kw = dict(dim=32, depth=2, heads=2, dim_head=8, mlp_dim=48, num_classes=5, num_frames=4)
+    m = create_model("p4transformer_cls", **kw)
+    shapes = released_shapes(dim=32, depth=2, heads=2, dim_head=8, mlp_dim=48, classes=5)
+    g = torch.Generator().manual_seed(0)
+    released = {"module." + k: torch.randn(s, generator=g) for k, s in shapes.items()}  # a DataParallel checkpoint
+    load_released_state_dict(m, released)
+    own = m.state_dict()
+    assert torch.equal(own["tube_embedding.conv_d.layers.0.weight"], released["module.tube_embedding.conv_d.0.weight"][:, :, 0, 0])
+    assert torch.equal(own["pos_embedding.weight"], released["module.pos_embedding.weight"][:, :, 0])
+    assert torch.equal(own["transformer.layers.1.attn.to_qkv.weight"], released["module.transformer.layers.1.0.fn.fn.to_qkv.weight"])
+    assert torch.equal(own["transformer.layers.0.ff.3.bias"], released["module.transformer.layers.0.1.fn.fn.net.3.bias"])
+    assert torch.equal(own["mlp_head.3.weight"], released["module.mlp_head.3.weight"])
+    # every value went somewhere: the loaded parameters hold exactly the released numbers
+    assert sorted(round(float(v.sum()), 3) for v in own.values()) == sorted(round(float(v.sum()), 3) for v in released.values())
+    with pytest.raises(KeyError, match="missing"):
+        load_released_state_dict(m, {k: v for k, v in released.items() if "pos_embedding.bias" not in k})
+    with pytest.raises(KeyError, match=r"not a key of the released transformer block: '2.fn.x'"):
+        load_released_state_dict(m, {**released, "module.transformer.layers.0.2.fn.x": torch.zeros(1)})
+
+
+def _small(**kw):
+    return create_model("p4transformer_cls", **{**dict(num_frames=6, radius=0.4, nsample=8, spatial_stride=8, dim=32,
+                                                       depth=2, heads=2, dim_head=8, mlp_dim=48, num_classes=5), **kw})
+
+
+def test_shapes_invariances_and_gradients(gen):
+    m = _small().eval()
+    pts = torch.rand(2, 6, 64, 3, generator=gen)
+    perm = torch.randperm(64, generator=gen)
+    with torch.no_grad():
+        out = m(pts)
+        assert out.shape == (2, 5)
+        torch.testing.assert_close(m(pts[:, :, perm]), out, rtol=1e-5, atol=1e-5)  # permutation within the frames
+        assert not torch.allclose(m(pts.flip(1)), out, atol=1e-4)  # the order of the frames
+    m.train()
+    m(pts).logsumexp(-1).sum().backward()
+    for name, p in m.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_bad_input_is_refused_by_name():
+    with pytest.raises(ValueError, match="5 frames \\+ padding \\[1, 0\\] do not tile"):
+        _small(num_frames=5)
+    m = _small()
+    with pytest.raises(ValueError, match="built for 6 frame"):
+        m(torch.rand(1, 4, 64, 3))
+    with pytest.raises(ValueError, match="frames of equal size"):
+        m(torch.rand(1, 6, 64, 3), lengths=torch.full((1, 6), 64))

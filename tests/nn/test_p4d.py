@@ -1,0 +1,141 @@
+"""P4DConv (meteornet.nn.p4d) against a loop over anchor frames, anchors, kernel frames and
+neighbours written from the paper's definition; its invariances, errors and gradients."""
+
+import numpy as np
+import pytest
+import torch
+
+from meteornet import ops
+from meteornet.nn.p4d import P4DConv
+
+
+def reference(conv: P4DConv, points: torch.Tensor, features: torch.Tensor | None):
+    """One anchor, one frame, one neighbour at a time (float64 NumPy distances)."""
+    B, L, N, _ = points.shape
+    before, after = conv.padding
+    frames = list(range(L))
+    pad = "zero" if conv.padding_mode == "zeros" else None
+    order = [pad if pad else 0] * before + frames + [pad if pad else L - 1] * after
+    r, original = conv.kernel // 2, conv.fidelity == "original"
+    M = N // conv.spatial_stride
+    xyz_out, feat_out = [], []
+    for b in range(B):
+        def frame(f):
+            if f == "zero":
+                return torch.zeros(N, 3, dtype=points.dtype), (None if features is None else torch.zeros(N, features.shape[-1]))
+            return points[b, f], (None if features is None else features[b, f])
+
+        xs, fs = [], []
+        for t in range(r, len(order) - r, conv.stride):
+            p_t, _ = frame(order[t])
+            start = "first" if original else "lexmin"
+            idx = ops.farthest_point_sample_naive(p_t[None], M, start=start)[0]
+            anchors = p_t[idx]
+            per_anchor = []
+            for a in anchors:
+                kernel_feats = []
+                for o in range(-r, r + 1):
+                    p, f = frame(order[t + o])
+                    d2 = ((p.double() - a.double()) ** 2).sum(-1).numpy()
+                    inside = np.flatnonzero(d2 < conv.radius ** 2)
+                    if original:
+                        pick = list(inside[: conv.nsample])
+                        pick = pick + [pick[0] if pick else 0] * (conv.nsample - len(pick))
+                    else:
+                        pick = sorted(inside, key=lambda j: (d2[j], j))[: conv.nsample]
+                    if not pick:
+                        continue  # package: a frame with an empty ball is left out
+                    rows = []
+                    for j in pick:
+                        h = conv.conv_d(torch.cat([p[j] - a, torch.tensor([float(o)], dtype=p.dtype)])[None])
+                        if conv.conv_f is not None:
+                            g = conv.conv_f(f[j][None])
+                            h = h + g if conv.operator == "+" else h * g
+                        if conv.mlp is not None:
+                            h = conv.mlp(h)
+                        rows.append(h[0])
+                    rows = torch.stack(rows)
+                    kernel_feats.append({"max": rows.amax(0), "sum": rows.sum(0), "mean": rows.mean(0)}[conv.spatial_pooling])
+                if not kernel_feats:
+                    per_anchor.append(torch.zeros(conv.out_channels))
+                    continue
+                k = torch.stack(kernel_feats)
+                per_anchor.append({"max": k.amax(0), "sum": k.sum(0), "mean": k.mean(0)}[conv.temporal_pooling])
+            xs.append(anchors)
+            fs.append(torch.stack(per_anchor))
+        xyz_out.append(torch.stack(xs))
+        feat_out.append(torch.stack(fs))
+    return torch.stack(xyz_out), torch.stack(feat_out)
+
+
+CASES = [
+    dict(fidelity="original", spatial_pooling="max", temporal_pooling="max", padding=(1, 0), mode="replicate", op="+"),
+    dict(fidelity="original", spatial_pooling="sum", temporal_pooling="sum", padding=(1, 1), mode="zeros", op="*"),
+    dict(fidelity="package", spatial_pooling="max", temporal_pooling="max", padding=(1, 0), mode="replicate", op="+"),
+    dict(fidelity="package", spatial_pooling="mean", temporal_pooling="mean", padding=(0, 0), mode="replicate", op="*"),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(str(v) for v in c.values()))
+@pytest.mark.parametrize("with_features", [False, True])
+def test_p4dconv_equals_the_loop_reference(case, with_features, gen):
+    torch.manual_seed(0)
+    C = 3 if with_features else 0
+    conv = P4DConv(C, [8, 16], [True, True], [True, False], radius=0.35, nsample=6, spatial_stride=8,
+                   temporal_kernel_size=3, temporal_stride=2, temporal_padding=case["padding"],
+                   padding_mode=case["mode"], operator=case["op"], spatial_pooling=case["spatial_pooling"],
+                   temporal_pooling=case["temporal_pooling"], bias=True, fidelity=case["fidelity"]).eval()
+    for m in conv.modules():  # BatchNorm with statistics of its own, so that it is not the identity
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    L = 5 if sum(case["padding"]) % 2 == 0 else 6  # (L + pad - 3) a multiple of the stride
+    # frames drifting apart in time, so that some balls in the kernel's other frames are empty
+    pts = torch.rand(2, L, 48, 3, generator=gen) + torch.arange(L).reshape(1, L, 1, 1) * torch.tensor([0.2, 0.0, 0.0])
+    feats = torch.randn(2, L, 48, C, generator=gen) if C else None
+    with torch.no_grad():
+        got_xyz, got = conv(pts, feats)
+        want_xyz, want = reference(conv, pts, feats)
+    assert got.shape == (2, conv.output_frames(L), 6, 16)
+    torch.testing.assert_close(got_xyz, want_xyz, rtol=0, atol=0)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_package_p4dconv_does_not_depend_on_the_order_of_a_frames_points(gen):
+    conv = P4DConv(2, [16, 16], [False, True], [False, True], 0.4, 8, 4, 3, 1, (1, 1)).eval()
+    pts, feats = torch.rand(2, 4, 64, 3, generator=gen), torch.randn(2, 4, 64, 2, generator=gen)
+    perm = torch.stack([torch.randperm(64, generator=gen) for _ in range(8)]).reshape(2, 4, 64)
+    with torch.no_grad():
+        a_xyz, a = conv(pts, feats)
+        b_xyz, b = conv(torch.gather(pts, 2, perm[..., None].expand(-1, -1, -1, 3)),
+                        torch.gather(feats, 2, perm[..., None].expand(-1, -1, -1, 2)))
+        c_xyz, c = conv(pts.flip(1), feats.flip(1))  # the frames in the other order
+    torch.testing.assert_close(a_xyz, b_xyz, rtol=0, atol=0)
+    torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)
+    assert not torch.allclose(a, c.flip(1), atol=1e-3)  # the time offsets enter: order across frames matters
+
+
+def test_gradients_reach_every_parameter_and_the_features(gen):
+    conv = P4DConv(2, [8, 8], [True, False], [True, True], 0.5, 8, 4, 3, 2, (1, 0), spatial_pooling="sum")
+    feats = torch.randn(2, 6, 32, 2, generator=gen, requires_grad=True)
+    _, out = conv(torch.rand(2, 6, 32, 3, generator=gen), feats)
+    out.square().sum().backward()
+    assert feats.grad is not None and feats.grad.abs().sum() > 0
+    for name, p in conv.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_bad_lengths_and_options_are_named():
+    conv = P4DConv(0, [8], [False], [False], 0.5, 8, 4, 3, 2, (1, 0))
+    with pytest.raises(ValueError, match=r"5 frames \+ padding \[1, 0\] do not tile with temporal kernel 3 and stride 2"):
+        conv(torch.rand(1, 5, 32, 3))
+    with pytest.raises(ValueError, match="built for 0 feature channels, got 2"):
+        conv(torch.rand(1, 6, 32, 3), torch.rand(1, 6, 32, 2))
+    with pytest.raises(ValueError, match="no anchor at spatial_stride 4"):
+        conv(torch.rand(1, 6, 3, 3))
+    with pytest.raises(ValueError, match="temporal_kernel_size must be odd"):
+        P4DConv(0, [8], [False], [False], 0.5, 8, 4, 2)
+    with pytest.raises(ValueError, match="temporal_pooling must be one of"):
+        P4DConv(0, [8], [False], [False], 0.5, 8, 4, 3, temporal_pooling="median")
+    with pytest.raises(ValueError, match="one batch_norm and one activation flag per width"):
+        P4DConv(0, [8, 8], [False], [False], 0.5, 8, 4, 3)
