@@ -82,7 +82,7 @@ def test_shapes_invariances_and_gradients(gen):
     perm = torch.randperm(64, generator=gen)
     with torch.no_grad():
         out = m(pts)
-        assert out.shape == (2, 5)
+        assert out.shape == (2, 5) and not torch.allclose(out[0], out[1], atol=1e-3)
         torch.testing.assert_close(m(pts[:, :, perm]), out, rtol=1e-5, atol=1e-5)  # permutation within the frames
         assert not torch.allclose(m(pts.flip(1)), out, atol=1e-4)  # the order of the frames
     m.train()

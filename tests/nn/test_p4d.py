@@ -9,31 +9,31 @@ from meteornet import ops
 from meteornet.nn.p4d import P4DConv
 
 
-def reference(conv: P4DConv, points: torch.Tensor, features: torch.Tensor | None):
-    """One anchor, one frame, one neighbour at a time (float64 NumPy distances)."""
+def tubes(conv, points, features):
+    """Per cloud b, anchor frame, anchor point and kernel frame o: the anchor, and the picked
+    neighbours' (displacement, feature) rows (float64 NumPy distances, one point at a time);
+    an empty list where the package's rules find none."""
     B, L, N, _ = points.shape
     before, after = conv.padding
-    frames = list(range(L))
     pad = "zero" if conv.padding_mode == "zeros" else None
-    order = [pad if pad else 0] * before + frames + [pad if pad else L - 1] * after
+    order = [pad or 0] * before + list(range(L)) + [pad or L - 1] * after
     r, original = conv.kernel // 2, conv.fidelity == "original"
     M = N // conv.spatial_stride
-    xyz_out, feat_out = [], []
+    out = []
     for b in range(B):
         def frame(f):
             if f == "zero":
                 return torch.zeros(N, 3, dtype=points.dtype), (None if features is None else torch.zeros(N, features.shape[-1]))
             return points[b, f], (None if features is None else features[b, f])
 
-        xs, fs = [], []
+        per_frame = []
         for t in range(r, len(order) - r, conv.stride):
             p_t, _ = frame(order[t])
-            start = "first" if original else "lexmin"
-            idx = ops.farthest_point_sample_naive(p_t[None], M, start=start)[0]
+            idx = ops.farthest_point_sample_naive(p_t[None], M, start="first" if original else "lexmin")[0]
             anchors = p_t[idx]
-            per_anchor = []
+            rows = []
             for a in anchors:
-                kernel_feats = []
+                kernel = []
                 for o in range(-r, r + 1):
                     p, f = frame(order[t + o])
                     d2 = ((p.double() - a.double()) ** 2).sum(-1).numpy()
@@ -43,25 +43,40 @@ def reference(conv: P4DConv, points: torch.Tensor, features: torch.Tensor | None
                         pick = pick + [pick[0] if pick else 0] * (conv.nsample - len(pick))
                     else:
                         pick = sorted(inside, key=lambda j: (d2[j], j))[: conv.nsample]
-                    if not pick:
+                    kernel.append((o, [(p[j] - a, None if f is None else f[j]) for j in pick]))
+                rows.append((a, kernel))
+            per_frame.append(rows)
+        out.append(per_frame)
+    return out
+
+
+POOL = {"max": lambda x: x.amax(0), "sum": lambda x: x.sum(0), "mean": lambda x: x.mean(0), "avg": lambda x: x.mean(0)}
+
+
+def reference(conv: P4DConv, points: torch.Tensor, features: torch.Tensor | None):
+    xyz_out, feat_out = [], []
+    for cloud in tubes(conv, points, features):
+        xs, fs = [], []
+        for rows in cloud:
+            per_anchor = []
+            for a, kernel in rows:
+                kernel_feats = []
+                for o, picked in kernel:
+                    if not picked:
                         continue  # package: a frame with an empty ball is left out
-                    rows = []
-                    for j in pick:
-                        h = conv.conv_d(torch.cat([p[j] - a, torch.tensor([float(o)], dtype=p.dtype)])[None])
+                    hs = []
+                    for d, f in picked:
+                        h = conv.conv_d(torch.cat([d, torch.tensor([float(o)], dtype=d.dtype)])[None])
                         if conv.conv_f is not None:
-                            g = conv.conv_f(f[j][None])
+                            g = conv.conv_f(f[None])
                             h = h + g if conv.operator == "+" else h * g
                         if conv.mlp is not None:
                             h = conv.mlp(h)
-                        rows.append(h[0])
-                    rows = torch.stack(rows)
-                    kernel_feats.append({"max": rows.amax(0), "sum": rows.sum(0), "mean": rows.mean(0)}[conv.spatial_pooling])
-                if not kernel_feats:
-                    per_anchor.append(torch.zeros(conv.out_channels))
-                    continue
-                k = torch.stack(kernel_feats)
-                per_anchor.append({"max": k.amax(0), "sum": k.sum(0), "mean": k.mean(0)}[conv.temporal_pooling])
-            xs.append(anchors)
+                        hs.append(h[0])
+                    kernel_feats.append(POOL[conv.spatial_pooling](torch.stack(hs)))
+                per_anchor.append(POOL[conv.temporal_pooling](torch.stack(kernel_feats)) if kernel_feats
+                                  else torch.zeros(conv.out_channels))
+            xs.append(torch.stack([a for a, _ in rows]))
             fs.append(torch.stack(per_anchor))
         xyz_out.append(torch.stack(xs))
         feat_out.append(torch.stack(fs))

@@ -25,6 +25,7 @@ with none anywhere gets zeros): the output then does not depend on the order of 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -134,53 +135,90 @@ class P4DConv(nn.Module):
                              "non-negative multiple of the stride)")
         return span // self.stride + 1
 
-    def _pad(self, x: Tensor) -> Tensor:
-        before, after = self.padding
-        if not (before or after):
-            return x
-        if self.padding_mode == "zeros":
-            z = x.new_zeros(x.shape[0], 1, *x.shape[2:])
-            return torch.cat([z] * before + [x] + [z] * after, dim=1)
-        return torch.cat([x[:, :1]] * before + [x] + [x[:, -1:]] * after, dim=1)
-
     def forward(self, points: Tensor, features: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        check_float("points", points, shape=(None, None, None, 3))
-        B, L, N, _ = points.shape
-        if (features is not None) != bool(self.in_channels):
-            raise ValueError(f"this P4DConv was built for {self.in_channels} feature channels, got "
-                             f"{'none' if features is None else features.shape[-1]}")
-        if features is not None:
-            check_float("features", features, shape=(B, L, N, self.in_channels))
-        M = N // self.spatial_stride
-        if M < 1:
-            raise ValueError(f"P4DConv: {N} points per frame give no anchor at spatial_stride {self.spatial_stride}")
-        A, K, r = self.output_frames(L), self.kernel, self.kernel // 2
-        original = self.fidelity == "original"
-        frames = self._pad(points)
-        anchor_t = torch.arange(A, device=points.device) * self.stride + r  # in the padded frames
-        anchor_frames = frames[:, anchor_t].reshape(B * A, N, 3)
-        idx = ops.farthest_point_sample(anchor_frames, M, start="first" if original else "lexmin")
-        anchors = ops.gather(anchor_frames, idx)  # (B*A, M, 3)
-        offsets = torch.arange(-r, r + 1, device=points.device)
-        nb_t = anchor_t[:, None] + offsets[None]  # (A, K) frames of each anchor's kernel
-        nb = frames[:, nb_t].reshape(B * A * K, N, 3)
-        q = anchors.reshape(B, A, 1, M, 3).expand(B, A, K, M, 3).reshape(B * A * K, M, 3)
-        found = ops.ball_query(q, nb, self.radius, self.nsample, mode="first" if original else "nearest")
-        disp = ops.gather(nb, found.idx) - q.unsqueeze(2)  # (B*A*K, M, ns, 3)
-        dt = offsets.to(points.dtype).reshape(1, 1, K, 1, 1, 1).expand(B, A, K, M, self.nsample, 1)
-        h = self.conv_d(torch.cat([disp.reshape(B, A, K, M, self.nsample, 3), dt], dim=-1))
+        tube = group_tubes(self, points, features)
+        B, A, K, M = tube.shape
+        dt = tube.offsets.to(points.dtype).reshape(1, 1, K, 1, 1, 1).expand(B, A, K, M, self.nsample, 1)
+        h = self.conv_d(torch.cat([tube.displacement, dt], dim=-1))
         if self.conv_f is not None:
-            feats = self._pad(features)[:, nb_t].reshape(B * A * K, N, self.in_channels)
-            f = self.conv_f(ops.gather(feats, found.idx)).reshape(h.shape)
+            f = self.conv_f(tube.features)
             h = h + f if self.operator == "+" else h * f
         if self.mlp is not None:
             h = self.mlp(h)
-        if original:  # the kernels' slots as they are: repeats and an empty ball's point 0 pooled
-            spatial_mask = frame_mask = None
-        else:
-            count = found.count.reshape(B, A, K, M)
-            spatial_mask = torch.arange(self.nsample, device=points.device) < count.unsqueeze(-1)
-            frame_mask = (count > 0).permute(0, 1, 3, 2)  # (B, A, M, K)
-        h = _pool(h, spatial_mask, self.spatial_pooling, dim=4)  # (B, A, K, M, C)
+        h = _pool(h, tube.slot_mask, self.spatial_pooling, dim=4)  # (B, A, K, M, C)
+        frame_mask = None if tube.count is None else (tube.count > 0).permute(0, 1, 3, 2)  # (B, A, M, K)
         h = _pool(h.transpose(2, 3), frame_mask, self.temporal_pooling, dim=3)  # (B, A, M, C)
-        return anchors.reshape(B, A, M, 3), h
+        return tube.anchors, h
+
+
+class Tubes(NamedTuple):
+    """The neighbourhoods of a point tube convolution: ``anchors (B, A, M, 3)``; per anchor
+    frame ``a``, kernel frame ``o`` and anchor ``m`` the neighbours' ``displacement (B, A, K, M,
+    ns, 3)`` from the anchor and ``features (B, A, K, M, ns, C)`` (None without features);
+    ``offsets (K,)`` the kernel's frame offsets; ``count (B, A, K, M)`` the neighbours found and
+    ``slot_mask (B, A, K, M, ns)`` the slots that hold one (both None with the released rules,
+    which pool every slot as the kernels fill it)."""
+
+    anchors: Tensor
+    displacement: Tensor
+    features: Tensor | None
+    offsets: Tensor
+    count: Tensor | None
+    slot_mask: Tensor | None
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        B, A, K, M = self.displacement.shape[:4]
+        return B, A, K, M
+
+
+def group_tubes(conv, points: Tensor, features: Tensor | None) -> Tubes:
+    """The anchors and neighbourhoods of ``conv`` (a :class:`P4DConv` or a PSTConv: its
+    ``in_channels``, ``spatial_stride``, ``kernel``, ``stride``, ``padding``, ``padding_mode``,
+    ``radius``, ``nsample``, ``fidelity``) on ``points (B, L, N, 3)``."""
+    check_float("points", points, shape=(None, None, None, 3))
+    B, L, N, _ = points.shape
+    name = type(conv).__name__
+    if (features is not None) != bool(conv.in_channels):
+        raise ValueError(f"this {name} was built for {conv.in_channels} feature channels, got "
+                         f"{'none' if features is None else features.shape[-1]}")
+    if features is not None:
+        check_float("features", features, shape=(B, L, N, conv.in_channels))
+    M = N // conv.spatial_stride
+    if M < 1:
+        raise ValueError(f"{name}: {N} points per frame give no anchor at spatial_stride {conv.spatial_stride}")
+    A, K, r = conv.output_frames(L), conv.kernel, conv.kernel // 2
+    original = conv.fidelity == "original"
+    frames = _pad(conv, points)
+    anchor_t = torch.arange(A, device=points.device) * conv.stride + r  # in the padded frames
+    anchor_frames = frames[:, anchor_t].reshape(B * A, N, 3)
+    idx = ops.farthest_point_sample(anchor_frames, M, start="first" if original else "lexmin")
+    anchors = ops.gather(anchor_frames, idx)  # (B*A, M, 3)
+    offsets = torch.arange(-r, r + 1, device=points.device)
+    nb_t = anchor_t[:, None] + offsets[None]  # (A, K) frames of each anchor's kernel
+    nb = frames[:, nb_t].reshape(B * A * K, N, 3)
+    q = anchors.reshape(B, A, 1, M, 3).expand(B, A, K, M, 3).reshape(B * A * K, M, 3)
+    found = ops.ball_query(q, nb, conv.radius, conv.nsample, mode="first" if original else "nearest")
+    disp = (ops.gather(nb, found.idx) - q.unsqueeze(2)).reshape(B, A, K, M, conv.nsample, 3)
+    feats = None
+    if features is not None:
+        fr = _pad(conv, features)[:, nb_t].reshape(B * A * K, N, conv.in_channels)
+        feats = ops.gather(fr, found.idx).reshape(B, A, K, M, conv.nsample, conv.in_channels)
+    if original:
+        count = mask = None
+    else:
+        count = found.count.reshape(B, A, K, M)
+        mask = torch.arange(conv.nsample, device=points.device) < count.unsqueeze(-1)
+    return Tubes(anchors.reshape(B, A, M, 3), disp, feats, offsets, count, mask)
+
+
+def _pad(conv, x: Tensor) -> Tensor:
+    """``x (B, L, ...)`` padded in time by ``conv.padding`` (before, after), replicating the end
+    frames or with frames of zeros (``conv.padding_mode``)."""
+    before, after = conv.padding
+    if not (before or after):
+        return x
+    if conv.padding_mode == "zeros":
+        z = x.new_zeros(x.shape[0], 1, *x.shape[2:])
+        return torch.cat([z] * before + [x] + [z] * after, dim=1)
+    return torch.cat([x[:, :1]] * before + [x] + [x[:, -1:]] * after, dim=1)
