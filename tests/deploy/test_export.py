@@ -274,3 +274,40 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
     assert not any(k.startswith("_orig_mod.") for k in state)
     run = load_run(tmp_path / "run" / "best.pt")
     assert run.model(torch.rand(1, 3, 300, 3)).shape == (1, 3, 300, 8)
+
+
+#: PSTNet and P4Transformer, whose anchors per frame (N // spatial_stride) follow the input's size
+SUCCESSORS = {
+    "p4transformer_cls": (dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=32, depth=2, heads=2,
+                               dim_head=16, mlp_dim=48, num_classes=5), 256),
+    "pstnet_cls": (dict(num_frames=4, width=0.0625, nsample=8, num_classes=5), 256),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [pytest.param(k, marks=pytest.mark.xdist_group(f"export-{k}")) for k in SUCCESSORS])
+def test_successor_networks_compile_export_and_run_in_onnx_runtime_as_eager(name, tmp_path):
+    """torch.compile(fullgraph=True) (Dynamo's whole-graph capture; Inductor's code generation is
+    tested on the networks above, which hold the same ops), torch.export at one size and ONNX
+    Runtime equal to eager at another: the anchor count N // spatial_stride is a traced size."""
+    ort = pytest.importorskip("onnxruntime")
+    kw, n = SUCCESSORS[name]
+    torch.manual_seed(0)
+    m = create_model(name, **kw).eval()
+    for mod in m.modules():
+        if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
+            mod.running_mean.uniform_(-0.1, 0.1)
+            mod.running_var.uniform_(0.5, 1.5)
+    x, x2 = example_inputs(m, n), example_inputs(m, n + 301, seed=1)
+    want, want2 = _eager(m, x), _eager(m, x2)
+    torch._dynamo.reset()
+    with torch.no_grad():
+        got = torch.compile(m, fullgraph=True, backend="aot_eager")(x["points"])
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    prog = export_program(m, x)
+    with torch.no_grad():
+        torch.testing.assert_close(prog.module()(**x2), want2, rtol=1e-5, atol=1e-6)
+    export_onnx(m, x, tmp_path / "net.onnx", program=prog)
+    sess = ort.InferenceSession(str(tmp_path / "net.onnx"))
+    got2 = sess.run(None, {k: v.numpy() for k, v in x2.items()})[0]
+    np.testing.assert_allclose(got2, want2.numpy(), rtol=1e-4, atol=1e-5)

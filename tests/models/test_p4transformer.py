@@ -99,3 +99,30 @@ def test_bad_input_is_refused_by_name():
         m(torch.rand(1, 4, 64, 3))
     with pytest.raises(ValueError, match="frames of equal size"):
         m(torch.rand(1, 6, 64, 3), lengths=torch.full((1, 6), 64))
+
+
+@pytest.mark.slow
+def test_p4transformer_learns_the_direction_of_motion_in_seconds():
+    """Two classes that only the motion tells apart: the same kind of blob, anywhere, moving +x or
+    -x by 0.25 a frame. 25 Adam steps; every held-out clip right (5-16 s on 2 cores)."""
+    def clips(n, gen, T=4, N=32):
+        d = torch.randint(0, 2, (n,), generator=gen)
+        blob = torch.randn(n, 1, N, 3, generator=gen) * 0.3 + torch.rand(n, 1, 1, 3, generator=gen) * 2 - 1
+        step = torch.zeros(n, 1, 1, 3)
+        step[..., 0] = (d.float() * 2 - 1).reshape(n, 1, 1) * 0.25
+        return blob + step * torch.arange(T).reshape(1, T, 1, 1), d
+
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    (x, y), (xt, yt) = clips(64, g), clips(64, g)
+    m = create_model("p4transformer_cls", num_frames=4, radius=0.7, nsample=8, spatial_stride=4, dim=32, depth=1,
+                     heads=2, dim_head=16, mlp_dim=32, num_classes=2)
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    for _ in range(25):
+        i = torch.randint(0, 64, (16,), generator=g)
+        loss = torch.nn.functional.cross_entropy(m(x[i]), y[i])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        assert (m.eval()(xt).argmax(-1) == yt).float().mean() == 1.0

@@ -52,6 +52,12 @@ def _sq(dx, dy, dz):
     return op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz))
 
 
+def _count(v):
+    """A count as a 0-d int64 tensor: a Python int, or the traced value of a size that depends on
+    an input's (P4DConv's ``N // spatial_stride`` anchors)."""
+    return _scalar(v) if isinstance(v, int) else v
+
+
 def _arange(n):
     """0 .. n-1 for a 1-element int64 tensor ``n``."""
     return op.Range(_scalar(0), op.Squeeze(n, _ints(0)), _scalar(1))
@@ -94,7 +100,7 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
     valid = op.Less(ar, op.Unsqueeze(lens, _ints(1)))  # (B, N)
     inf = op.CastLike(op.Constant(value_float=float("inf")), px)
     mind0 = op.Where(valid, op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
-    steps = _scalar(npoint - 1)
+    steps = _scalar(npoint - 1) if isinstance(npoint, int) else op.Sub(npoint, _scalar(1))
     if start == -1:
         # lexicographic start and ties: sample the cloud permuted into (x, y, z) order, where
         # ArgMax's first maximum is the lexicographically smallest, then map back
@@ -110,8 +116,8 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
         else:
             s = op.Expand(_ints(start), B)
         out = _fps_loop_first(px, py, pz, mind0, op.Unsqueeze(s, _ints(1)), steps)
-    counts = op.Min(lens, _ints(npoint))  # clouds of fewer points cycle their sequence
-    j = op.Unsqueeze(op.Range(_scalar(0), _scalar(npoint), _scalar(1)), _ints(0))
+    counts = op.Min(lens, _count(npoint))  # clouds of fewer points cycle their sequence
+    j = op.Unsqueeze(op.Range(_scalar(0), _count(npoint), _scalar(1)), _ints(0))
     return op.GatherElements(out, op.Mod(j, op.Unsqueeze(counts, _ints(1))), axis=1)
 
 

@@ -131,6 +131,12 @@ def check_lengths(name: str, lengths: object, batch: int, size: int, device: tor
 
 
 def check_positive_int(name: str, v: object) -> int:
+    """``v`` as an int >= 1. While ``torch.export`` / ``torch.compile`` trace, a size that
+    depends on an input's (a SymInt: P4DConv's ``N // spatial_stride`` anchors) is passed on
+    as it is (the op's schema takes SymInt; the traced graph checks its range)."""
+    if isinstance(v, torch.SymInt):
+        torch._check(v >= 1, lambda: f"{name} must be >= 1")
+        return v  # type: ignore[return-value]
     if isinstance(v, bool) or not isinstance(v, numbers.Integral):
         raise TypeError(f"{name} must be an int, got {type(v).__name__}")
     if v < 1:
