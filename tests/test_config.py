@@ -1,4 +1,5 @@
 import pytest
+import torch
 
 from meteornet.config import (
     DEFAULTS,
@@ -21,7 +22,8 @@ def test_every_preset_resolves_and_builds(tmp_path):
     for name in names:
         cfg = resolve_config(preset=name)
         assert cfg["name"] == name and cfg["task"] in ("cls", "seg", "flow")
-        assert build_model(as_run_config(cfg)).config["name"] == cfg["model"]["name"]
+        with torch.device("meta"):  # every constructor runs; no memory for the weights (NTU's P4Transformer: 126M)
+            assert build_model(as_run_config(cfg)).config["name"] == cfg["model"]["name"]
 
 
 def test_layers_merge_in_order(tmp_path):

@@ -176,7 +176,7 @@ def test_check_accepts_the_original_codes_pickled_files(tmp_path, capsys):
     assert main(["data", "check", "msr_action", str(tmp_path), "--allow-pickle"]) == 0
     assert main(["data", "check", "msr_action", str(tmp_path)]) == 1
     assert main(["data", "check", "synthia", str(tmp_path), "--allow-pickle"]) == 2
-    assert "--allow-pickle applies to msr_action only" in capsys.readouterr().err
+    assert "--allow-pickle applies to msr_action and ntu only, not synthia" in capsys.readouterr().err
     ds = MSRAction3D(tmp_path, "train", num_frames=2, num_points=16, allow_pickle=True)
     assert len(ds) == 40 and ds[0]["points"].shape == (2, 16, 3)
 

@@ -194,11 +194,12 @@ def test_prepare_and_check_are_named_by_the_table_and_resolve_to_their_modules()
     """The CLI's choices come from the table without importing a dataset; each name resolves to
     the function of the dataset's own module; an unknown name is refused with the choices."""
     from meteornet.data import registry
-    from meteornet.data.real import flow_checks, flyingthings3d, kitti_flow, kitti_prepare, msr_action, synthia_prepare
+    from meteornet.data.real import flow_checks, flyingthings3d, kitti_flow, kitti_prepare, msr_action, ntu, synthia_prepare
 
-    assert registry.PREPARE_NAMES == ("flyingthings3d", "kitti_flow", "kitti_seg", "msr_action", "synthia")
+    assert registry.PREPARE_NAMES == ("flyingthings3d", "kitti_flow", "kitti_seg", "msr_action", "ntu", "synthia")
     assert registry.CHECK_NAMES == ("flyingthings3d", "flyingthings3d_flownet3d", "hplflownet", "kitti_flownet3d",
-                                    "kitti_meteornet", "kitti_seg", "msr_action", "synthia")
+                                    "kitti_meteornet", "kitti_seg", "msr_action", "ntu", "synthia")
+    assert registry.preparer("ntu") is ntu.prepare_ntu and registry.checker("ntu") is ntu.check_ntu
     assert registry.preparer("synthia") is synthia_prepare.prepare_synthia
     assert registry.preparer("kitti_flow") is kitti_flow.prepare_kitti_flow
     assert registry.preparer("kitti_seg") is kitti_prepare.prepare_kitti_seg

@@ -97,8 +97,8 @@ def data(args: argparse.Namespace) -> int:
         s = preparer(args.dataset)(args.raw, args.out, workers=args.workers, **extra)
         print(s.report())
         return 1 if s.failed else 0
-    if args.allow_pickle and args.dataset != "msr_action":
-        print(f"--allow-pickle applies to msr_action only, not {args.dataset}", file=sys.stderr)
+    if args.allow_pickle and args.dataset not in ("msr_action", "ntu"):
+        print(f"--allow-pickle applies to msr_action and ntu only, not {args.dataset}", file=sys.stderr)
         return 2
     from ..utils.paths import need_dir
 

@@ -164,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument("dataset", choices=CHECK_NAMES)
     dc.add_argument("folder")
     dc.add_argument("--allow-pickle", action="store_true",
-                    help="msr_action: read the original code's pickled point_clouds files (only for files you trust)")
+                    help="msr_action / ntu: read the released code's pickled point_clouds / data files (only for files you trust)")
     dc.add_argument("--axes", choices=("camera", "ego"), help="hplflownet: the axes of the points, as data.params.axes "
                     "(camera: x right, y down, z forward, the default; ego: x forward, y left, z up)")
     b = sub.add_parser("bench", help="side-by-side benchmarks (ops: geometric ops vs peer libraries)")

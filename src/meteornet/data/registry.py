@@ -72,6 +72,7 @@ DATASETS: dict[str, DatasetSpec] = {
     "lidar_seg": DatasetSpec("seg", ".generated.lidar_seq", "build_lidar_seg", classes="CLASSES"),
     "lidar_flow": DatasetSpec("flow", ".generated.lidar_seq", "build_lidar_flow"),
     "msr_action": DatasetSpec("cls", ".real.msr_action", "build_msr_action", ("train", "test"), "prepare_msr_action", "check_msr_action"),
+    "ntu": DatasetSpec("cls", ".real.ntu", "build_ntu", ("train", "test"), "prepare_ntu", "check_ntu"),
     "synthia": DatasetSpec("seg", ".real.synthia", "build_synthia", prepare=".real.synthia_prepare:prepare_synthia",
                            check=".real.synthia_prepare:check_synthia", classes="CLASSES"),
     "kitti_seg": DatasetSpec("seg", ".real.kitti", "build_kitti_seg", ("train", "val"), ".real.kitti_prepare:prepare_kitti_seg",
