@@ -23,6 +23,8 @@ def main(argv=None) -> int:
     ap.add_argument("--metadata")
     ap.add_argument("--out", required=True)
     ap.add_argument("--scans", type=int, default=1, help="how many scans to keep (default 1)")
+    ap.add_argument("--every", type=int, default=1, help="keep every this many-th return of a scan (default 1: all)")
+    ap.add_argument("--float32", action="store_true", help="xyz as float32 (default float16: statistics only)")
     a = ap.parse_args(argv)
     from ouster.sdk import core, open_source
 
@@ -41,9 +43,10 @@ def main(argv=None) -> int:
         xyz = lut(rng)  # (rows, columns, 3), destaggered per pixel
         valid = rng > 0
         rows = np.broadcast_to(np.arange(rng.shape[0])[:, None], rng.shape)
-        out[f"xyz_{k}"] = xyz[valid].astype(np.float16)
-        out[f"ring_{k}"] = rows[valid].astype(np.uint8)
-        out[f"reflectivity_{k}"] = scan.field(core.ChanField.REFLECTIVITY)[valid].astype(np.uint8)
+        keep = slice(None, None, a.every)
+        out[f"xyz_{k}"] = xyz[valid][keep].astype(np.float32 if a.float32 else np.float16)
+        out[f"ring_{k}"] = rows[valid][keep].astype(np.uint8)
+        out[f"reflectivity_{k}"] = scan.field(core.ChanField.REFLECTIVITY)[valid][keep].astype(np.uint8)
         print(f"scan {k}: {rng.shape[0]} x {rng.shape[1]} pixels, {int(valid.sum())} with a return")
         k += 1
         if k == a.scans:
