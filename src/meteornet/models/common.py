@@ -131,3 +131,13 @@ def resolve_rules(name: str, fidelity: str, given: dict, package: dict, original
 def time_channel(time: Tensor, dtype: torch.dtype) -> Tensor:
     """A frame index ``(B, N)`` as a feature channel ``(B, N, 1)`` of ``dtype``."""
     return time.to(dtype).unsqueeze(-1)
+
+
+def load_mapped_state_dict(model: nn.Module, mapped: dict[str, Tensor], what: str) -> None:
+    """Load ``mapped`` (a released state dict already renamed to ``model``'s keys) into ``model``:
+    every key must be used and every entry filled, or it raises naming them (``what``: the network)."""
+    own = model.state_dict()
+    unknown, missing = sorted(set(mapped) - set(own)), sorted(set(own) - set(mapped))
+    if unknown or missing:
+        raise KeyError(f"the state dict does not fit this {what}: unknown {unknown[:6]}, missing {missing[:6]}")
+    model.load_state_dict(mapped)

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 
 from ..nn.p4d import P4DConv
 from ..nn.transformer import Transformer, released_transformer_key
-from .common import check_sequence, param_dtype
+from .common import check_sequence, load_mapped_state_dict, param_dtype
 from .registry import register_model
 
 
@@ -81,12 +81,7 @@ def load_released_state_dict(model: P4TransformerCls, state: Mapping[str, Tensor
         else:
             new = key  # pos_embedding.*, mlp_head.*
         mine[new] = value.reshape(value.shape[:2]) if key.endswith("weight") and value.dim() > 2 else value
-    own = model.state_dict()
-    unknown = sorted(set(mine) - set(own))
-    missing = sorted(set(own) - set(mine))
-    if unknown or missing:
-        raise KeyError(f"the state dict does not fit this P4Transformer: unknown {unknown[:6]}, missing {missing[:6]}")
-    model.load_state_dict(mine)
+    load_mapped_state_dict(model, mine, "P4Transformer")
 
 
 @register_model(task="cls")

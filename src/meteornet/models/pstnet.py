@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from ..nn.pst import PSTConv
-from .common import check_sequence, param_dtype
+from .common import check_sequence, load_mapped_state_dict, param_dtype
 from .registry import register_model
 
 #: (name, in, mid, out, radius multiple, temporal kernel, spatial stride, temporal stride, padding)
@@ -79,11 +79,7 @@ def load_released_state_dict(model: PSTNetCls, state: Mapping[str, Tensor]) -> N
     for key, value in state.items():
         key = key[len("module."):] if key.startswith("module.") else key
         mine[key] = value.reshape(value.shape[:2]) if key.endswith("weight") and value.dim() > 2 else value
-    own = model.state_dict()
-    unknown, missing = sorted(set(mine) - set(own)), sorted(set(own) - set(mine))
-    if unknown or missing:
-        raise KeyError(f"the state dict does not fit this PSTNet: unknown {unknown[:6]}, missing {missing[:6]}")
-    model.load_state_dict(mine)
+    load_mapped_state_dict(model, mine, "PSTNet")
 
 
 @register_model(task="cls")

@@ -65,6 +65,34 @@ class PointwiseStack(nn.Module):
         return self.layers(x.reshape(-1, x.shape[-1])).reshape(*lead, self.out_channels)
 
 
+def check_tube_options(kernel: int, stride: int, spatial_stride: int, nsample: int, radius: float,
+                       padding: Sequence[int], **choices: tuple[str, Sequence[str]]) -> None:
+    """The options of a point tube convolution (P4DConv, PSTConv), each refused by name;
+    ``choices``: ``name=(value, allowed)``."""
+    if kernel < 1 or kernel % 2 == 0:
+        raise ValueError(f"temporal_kernel_size must be odd and positive, got {kernel}")
+    if stride < 1 or spatial_stride < 1 or nsample < 1 or not radius > 0:
+        raise ValueError(f"need temporal_stride, spatial_stride, nsample >= 1 and radius > 0, got "
+                         f"{stride}, {spatial_stride}, {nsample}, {radius}")
+    if len(padding) != 2 or min(padding) < 0:
+        raise ValueError(f"temporal_padding must be two counts >= 0 (before, after), got {list(padding)}")
+    for name, (value, allowed) in choices.items():
+        if value not in allowed:
+            raise ValueError(f"{name} must be one of {tuple(allowed)}, got {value!r}")
+
+
+def anchor_frames(conv, num_frames: int, strict: bool) -> int:
+    """Anchor frames of ``conv`` (its ``kernel``, ``stride``, ``padding``) on ``num_frames``
+    frames; a length the kernel, stride and padding do not tile is refused (``strict``: always;
+    else, as released PSTConv, only when the kernel and the stride are both above 1)."""
+    span = num_frames + sum(conv.padding) - conv.kernel
+    if span < 0 or ((strict or (conv.kernel > 1 and conv.stride > 1)) and span % conv.stride):
+        raise ValueError(f"{type(conv).__name__}: {num_frames} frames + padding {list(conv.padding)} do not tile with "
+                         f"temporal kernel {conv.kernel} and stride {conv.stride} ((L + pad - kernel) must be a "
+                         "non-negative multiple of the stride)")
+    return span // conv.stride + 1
+
+
 def _pool(x: Tensor, mask: Tensor | None, how: str, dim: int) -> Tensor:
     """``how`` over ``dim`` of ``x (..., K, C)``; ``mask (..., K)``: the entries that count
     (None: all); an all-False row gives zeros."""
@@ -101,19 +129,10 @@ class P4DConv(nn.Module):
                  padding_mode: str = "replicate", operator: str = "+", spatial_pooling: str = "max",
                  temporal_pooling: str = "sum", bias: bool = False, fidelity: str = "package") -> None:
         super().__init__()
-        if temporal_kernel_size < 1 or temporal_kernel_size % 2 == 0:
-            raise ValueError(f"temporal_kernel_size must be odd and positive, got {temporal_kernel_size}")
-        if temporal_stride < 1 or spatial_stride < 1 or nsample < 1 or not radius > 0:
-            raise ValueError(f"need temporal_stride, spatial_stride, nsample >= 1 and radius > 0, got "
-                             f"{temporal_stride}, {spatial_stride}, {nsample}, {radius}")
-        if len(temporal_padding) != 2 or min(temporal_padding) < 0:
-            raise ValueError(f"temporal_padding must be two counts >= 0 (before, after), got {list(temporal_padding)}")
-        for name, value, allowed in (("padding_mode", padding_mode, PADDING_MODES), ("operator", operator, ("+", "*")),
-                                     ("spatial_pooling", spatial_pooling, POOLINGS),
-                                     ("temporal_pooling", temporal_pooling, POOLINGS),
-                                     ("fidelity", fidelity, ("package", "original"))):
-            if value not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        check_tube_options(temporal_kernel_size, temporal_stride, spatial_stride, nsample, radius, temporal_padding,
+                           padding_mode=(padding_mode, PADDING_MODES), operator=(operator, ("+", "*")),
+                           spatial_pooling=(spatial_pooling, POOLINGS), temporal_pooling=(temporal_pooling, POOLINGS),
+                           fidelity=(fidelity, ("package", "original")))
         self.in_channels, self.radius, self.nsample = int(in_channels), float(radius), int(nsample)
         self.spatial_stride, self.kernel, self.stride = int(spatial_stride), int(temporal_kernel_size), int(temporal_stride)
         self.padding, self.padding_mode, self.operator = tuple(int(p) for p in temporal_padding), padding_mode, operator
@@ -128,12 +147,7 @@ class P4DConv(nn.Module):
     def output_frames(self, num_frames: int) -> int:
         """How many anchor frames ``num_frames`` input frames give; refuses a length the
         kernel, stride and padding do not tile (as the released code asserts)."""
-        span = num_frames + sum(self.padding) - self.kernel
-        if span < 0 or span % self.stride:
-            raise ValueError(f"P4DConv: {num_frames} frames + padding {list(self.padding)} do not tile with temporal "
-                             f"kernel {self.kernel} and stride {self.stride} ((L + pad - kernel) must be a "
-                             "non-negative multiple of the stride)")
-        return span // self.stride + 1
+        return anchor_frames(self, num_frames, strict=True)
 
     def forward(self, points: Tensor, features: Tensor | None = None) -> tuple[Tensor, Tensor]:
         tube = group_tubes(self, points, features)

@@ -26,7 +26,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from .p4d import PADDING_MODES, _pool, group_tubes
+from .p4d import PADDING_MODES, _pool, anchor_frames, check_tube_options, group_tubes
 
 AGGREGATIONS = ("addition", "multiplication")
 SPATIAL_POOLINGS = {"max": "max", "sum": "sum", "avg": "mean"}
@@ -47,19 +47,10 @@ class PSTConv(nn.Module):
                  spatial_pooling: str = "max", bias: bool = False, batch_norm: bool = True,
                  fidelity: str = "package") -> None:
         super().__init__()
-        if temporal_kernel_size < 1 or temporal_kernel_size % 2 == 0:
-            raise ValueError(f"temporal_kernel_size must be odd and positive, got {temporal_kernel_size}")
-        if temporal_stride < 1 or spatial_stride < 1 or nsample < 1 or not radius > 0:
-            raise ValueError(f"need temporal_stride, spatial_stride, nsample >= 1 and radius > 0, got "
-                             f"{temporal_stride}, {spatial_stride}, {nsample}, {radius}")
-        if len(temporal_padding) != 2 or min(temporal_padding) < 0:
-            raise ValueError(f"temporal_padding must be two counts >= 0 (before, after), got {list(temporal_padding)}")
-        for name, value, allowed in (("padding_mode", padding_mode, PADDING_MODES),
-                                     ("aggregation", aggregation, AGGREGATIONS),
-                                     ("spatial_pooling", spatial_pooling, tuple(SPATIAL_POOLINGS)),
-                                     ("fidelity", fidelity, ("package", "original"))):
-            if value not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        check_tube_options(temporal_kernel_size, temporal_stride, spatial_stride, nsample, radius, temporal_padding,
+                           padding_mode=(padding_mode, PADDING_MODES), aggregation=(aggregation, AGGREGATIONS),
+                           spatial_pooling=(spatial_pooling, tuple(SPATIAL_POOLINGS)),
+                           fidelity=(fidelity, ("package", "original")))
         self.in_channels, self.mid_channels, self.out_channels = int(in_channels), int(mid_channels), int(out_channels)
         self.radius, self.nsample, self.spatial_stride = float(radius), int(nsample), int(spatial_stride)
         self.kernel, self.stride = int(temporal_kernel_size), int(temporal_stride)
@@ -80,12 +71,7 @@ class PSTConv(nn.Module):
         """Anchor frames of ``num_frames`` input frames. As released, a length that the kernel,
         stride and padding do not tile is refused only when the kernel and the stride are both
         above 1 (else the last frames are simply not anchors)."""
-        span = num_frames + sum(self.padding) - self.kernel
-        if span < 0 or (self.kernel > 1 and self.stride > 1 and span % self.stride):
-            raise ValueError(f"PSTConv: {num_frames} frames + padding {list(self.padding)} do not tile with temporal "
-                             f"kernel {self.kernel} and stride {self.stride} ((L + pad - kernel) must be a "
-                             "non-negative multiple of the stride)")
-        return span // self.stride + 1
+        return anchor_frames(self, num_frames, strict=False)
 
     def forward(self, points: Tensor, features: Tensor | None = None) -> tuple[Tensor, Tensor]:
         tube = group_tubes(self, points, features)

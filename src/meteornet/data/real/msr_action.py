@@ -144,7 +144,47 @@ def read_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.n
             raise
 
 
-class MSRAction3D(torch.utils.data.Dataset):
+class VideoClips(torch.utils.data.Dataset):
+    """Clips of prepared videos (one ``.npz`` per video, :func:`write_video`): the videos read on
+    first use and kept, ``index_map`` the ``(video, start)`` of every clip; a subclass sets
+    ``files``, ``index_map`` and ``allow_pickle`` and gives ``_clip(v, t, epoch)``."""
+
+    files: list[Path]
+    index_map: list[tuple[int, int]]
+    allow_pickle: bool = False
+
+    def _read(self, path: Path) -> list[np.ndarray]:
+        return read_video(path, self.allow_pickle)
+
+    def _length(self, v: int) -> int:
+        with np.load(self.files[v], allow_pickle=self.allow_pickle) as z:
+            if "frame_sizes" in z.files:
+                return len(z["frame_sizes"])
+        return len(self._video(v))
+
+    def _video(self, v: int) -> list[np.ndarray]:
+        videos = self.__dict__.setdefault("_videos", {})
+        if v not in videos:
+            videos[v] = self._read(self.files[v])
+        return videos[v]
+
+    def __len__(self) -> int:
+        return len(self.index_map)
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        return self.get_epoch(k, None)
+
+    def get_epoch(self, k: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        """Clip ``k`` with the point subsets of ``epoch`` (None: the fixed ones)."""
+        if not 0 <= k < len(self.index_map):
+            raise IndexError(f"clip {k} out of range for {len(self.index_map)} clips")
+        return self._clip(*self.index_map[k], epoch)
+
+    def _clip(self, v: int, t: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        raise NotImplementedError
+
+
+class MSRAction3D(VideoClips):
     """Clips of prepared MSRAction3D videos in ``root`` (see the module docstring).
 
     Items: ``points (num_frames, num_points, 3)`` float32, ``label``, ``sequence_id`` (the
@@ -165,7 +205,6 @@ class MSRAction3D(torch.utils.data.Dataset):
             raise ValueError(f"{self.root} holds no prepared videos of subjects {list(subjects)} (aXX_sYY_eZZ_sdepth.npz)")
         self.num_frames, self.num_points, self.seed, self.allow_pickle = num_frames, num_points, seed, allow_pickle
         self.labels = [parse_name(f.name)[0] - 1 for f in self.files]
-        self._videos: dict[int, list[np.ndarray]] = {}
         self.lengths = [self._length(i) for i in range(len(self.files))]
         self.pad_short = bool(pad_short)
         self.index_map = [(v, t) for v, L in enumerate(self.lengths)
@@ -176,28 +215,7 @@ class MSRAction3D(torch.utils.data.Dataset):
             raise ValueError(f"every video of {self.root} ({split}) is shorter than num_frames={num_frames}: no clip "
                              "(data.params.pad_short=true pads them)")
 
-    def _length(self, i: int) -> int:
-        with np.load(self.files[i], allow_pickle=self.allow_pickle) as z:
-            if "frame_sizes" in z.files:
-                return len(z["frame_sizes"])
-        return len(self._video(i))
-
-    def _video(self, i: int) -> list[np.ndarray]:
-        if i not in self._videos:
-            self._videos[i] = read_video(self.files[i], self.allow_pickle)
-        return self._videos[i]
-
-    def __len__(self) -> int:
-        return len(self.index_map)
-
-    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
-        return self.get_epoch(k, None)
-
-    def get_epoch(self, k: int, epoch: int | None) -> dict[str, torch.Tensor]:
-        """Clip ``k`` with the point subsets of ``epoch`` (None: the fixed ones)."""
-        if not 0 <= k < len(self.index_map):
-            raise IndexError(f"clip {k} out of range for {len(self.index_map)} clips")
-        v, t = self.index_map[k]
+    def _clip(self, v: int, t: int, epoch: int | None) -> dict[str, torch.Tensor]:
         frames = self._video(v)
         out = []
         for f in range(t, t + self.num_frames):

@@ -37,7 +37,7 @@ from ..formats.point_files import naming_file
 from ..params import known_params
 from ..pipeline.sampling import point_rng, resample_indices
 from .jobs import Summary, run_jobs
-from .msr_action import read_video, write_video
+from .msr_action import VideoClips, read_video, write_video
 
 if TYPE_CHECKING:
     from ..section import DataConfig
@@ -118,7 +118,7 @@ def read_ntu_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[
     return read_video(p)
 
 
-class NTURGBD(torch.utils.data.Dataset):
+class NTURGBD(VideoClips):
     """Clips of prepared NTU RGB+D videos in ``root`` (module doc). Items: ``points (num_frames,
     num_points, 3)``, ``label`` (action - 1), ``sequence_id``, ``clip_start``."""
 
@@ -143,34 +143,16 @@ class NTURGBD(torch.utils.data.Dataset):
         self.num_frames, self.step, self.num_points, self.seed = num_frames, step, num_points, seed
         self.clip_step, self.allow_pickle = clip_step or step, allow_pickle
         self.labels = [parse_name(f.stem)[4] - 1 for f in self.files]
-        self._videos: dict[int, list[np.ndarray]] = {}
         span = step * (num_frames - 1)
         self.index_map = [(v, t) for v, f in enumerate(self.files) for t in range(0, self._length(v) - span, self.clip_step)]
         if not self.index_map:
             raise ValueError(f"every video of {self.root} ({split}) is shorter than {num_frames} frames {step} apart")
 
-    def _length(self, v: int) -> int:
-        with np.load(self.files[v], allow_pickle=self.allow_pickle) as z:
-            if "frame_sizes" in z.files:
-                return len(z["frame_sizes"])
-        return len(self._video(v))
+    def _read(self, path: Path) -> list[np.ndarray]:
+        with naming_file(path):
+            return read_ntu_video(path, self.allow_pickle)
 
-    def _video(self, v: int) -> list[np.ndarray]:
-        if v not in self._videos:
-            with naming_file(self.files[v]):
-                self._videos[v] = read_ntu_video(self.files[v], self.allow_pickle)
-        return self._videos[v]
-
-    def __len__(self) -> int:
-        return len(self.index_map)
-
-    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
-        return self.get_epoch(k, None)
-
-    def get_epoch(self, k: int, epoch: int | None) -> dict[str, torch.Tensor]:
-        if not 0 <= k < len(self.index_map):
-            raise IndexError(f"clip {k} out of range for {len(self.index_map)} clips")
-        v, t = self.index_map[k]
+    def _clip(self, v: int, t: int, epoch: int | None) -> dict[str, torch.Tensor]:
         frames = self._video(v)
         out = []
         for f in range(t, t + self.step * self.num_frames, self.step):
