@@ -18,7 +18,7 @@ AV2 = ROOT / "tests" / "data" / "real" / "av2_7fab2350"
 
 
 def test_every_shipped_network_is_listed_small_and_packaged(capsys):
-    assert pretrained.names() == ["flownet3d-lidar-ego-2f", "flownet3d-synthetic-2f"]
+    assert pretrained.names() == ["flownet3d-lidar-ego-2f", "flownet3d-synthetic-2f", "meteornet-flow-lidar-ego-3f"]
     assert main(["pretrained"]) == 0
     out = capsys.readouterr().out
     for name in pretrained.names():
@@ -37,7 +37,8 @@ def test_every_shipped_network_is_listed_small_and_packaged(capsys):
         rel = f.relative_to(ROOT / "src" / "meteornet").as_posix()
         assert any(fnmatch(rel, pat) for pat in data), rel
     assert main(["pretrained", "--path", "nope"]) == 1
-    assert "no shipped network 'nope'; shipped: flownet3d-lidar-ego-2f, flownet3d-synthetic-2f" in capsys.readouterr().err
+    assert ("no shipped network 'nope'; shipped: flownet3d-lidar-ego-2f, flownet3d-synthetic-2f, "
+            "meteornet-flow-lidar-ego-3f") in capsys.readouterr().err
 
 
 def test_load_and_the_pretrained_prefix_give_the_same_network():
@@ -56,7 +57,7 @@ def test_load_and_the_pretrained_prefix_give_the_same_network():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", pretrained.names())
+@pytest.mark.parametrize("name", [n for n in pretrained.names() if pretrained.info(n).get("real")])
 def test_the_documented_real_data_figures_hold(name, tmp_path, capsys):
     """``eval --labelled`` with ``pretrained:NAME`` on the real recording the table names: every
     figure it documents, to 0.01 m."""
@@ -71,3 +72,29 @@ def test_the_documented_real_data_figures_hold(name, tmp_path, capsys):
         if isinstance(figs, dict):
             for k, v in figs.items():
                 assert rows[row][k] == pytest.approx(v, abs=0.01), (row, k, rows[row][k], v)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n in pretrained.names() if pretrained.info(n).get("real_poses")])
+def test_the_documented_figures_on_the_scans_with_poses_hold(name, tmp_path):
+    """benchmarks/eval_ouster_poses.py's measurement of ``pretrained:NAME`` on the real OS-1-128
+    scans and their poses, and its baselines: every figure the table documents, to 2 mm."""
+    import importlib.util
+
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("eval_ouster_poses", ROOT / "benchmarks" / "eval_ouster_poses.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    from meteornet.engine.ego import measure_ego
+
+    scans, P = bench.load_scans()
+    pts, flow = bench.run(f"pretrained:{name}", scans, tmp_path)
+    got = {"network": bench.score(flow, bench.pose_flow(pts, P, 1, 2))["epe"]}
+    p1 = scans[1].astype(np.float64)
+    icp = measure_ego(scans[1], scans[2])
+    got["ICP alone"] = bench.score(p1 @ icp[:3, :3].T + icp[:3, 3] - p1, bench.pose_flow(p1, P, 1, 2))["epe"]
+    got["zero flow"] = bench.score(np.zeros_like(p1), bench.pose_flow(p1, P, 1, 2))["epe"]
+    for row, figs in pretrained.info(name)["real_poses"].items():
+        if isinstance(figs, dict):
+            assert got[row] == pytest.approx(figs["epe"], abs=0.002), (row, got[row], figs["epe"])

@@ -133,15 +133,16 @@ def pretrained(args: argparse.Namespace) -> int:
         print(shipped_path(args.path))
         return 0
     for name, m in sorted(manifest().items()):
-        real = m.get("real", {})
         print(f"{PREFIX}{name}: {m['model']}, task {m['task']}, {m['frames']} frame(s)"
               + (f", classes {', '.join(m['classes'])}" if m.get("classes") else "") + f", {m['parameters']:,} parameters")
         print(f"  inputs: {m['inputs']}")
         print(f"  trained: {m['command']} (preset {m['preset']}, seed {m['seed']}; {m['train_time']}); {m['own_test']}")
-        for row, figs in real.items():
-            if isinstance(figs, dict):
-                print(f"  real data, {row}: " + ", ".join(f"{k} {v}" for k, v in figs.items()))
-        if real:
+        for real in (m.get("real"), m.get("real_poses")):  # labelled scans (eval --labelled); scans with known poses
+            if not real:
+                continue
+            for row, figs in real.items():
+                if isinstance(figs, dict):
+                    print(f"  real data, {row}: " + ", ".join(f"{k} {v}" for k, v in figs.items()))
             print(f"  measured on {real['data']}: {real['command']}")
         if m.get("note"):
             print(f"  note: {m['note']}")
