@@ -13,6 +13,9 @@ TINY = {
     "pointnet2_seg": dict(npoints=(64, 32, 16, 8)),
     "meteornet_flow": dict(npoints=(64, 32, 16, 8), num_frames=3),
     "flownet3d": dict(npoints=(64, 32, 16, 8)),
+    "p4transformer_cls": dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=32, depth=2, heads=2, dim_head=16,
+                              mlp_dim=48),
+    "pstnet_cls": dict(num_frames=4, width=0.125, nsample=8, radius=0.7),
 }
 
 
@@ -28,7 +31,7 @@ def frames_of(model):
 def inputs(model, gen, N=200, B=2, scale=3.0):
     T = frames_of(model)
     pts = torch.rand(B, T, N, 3, generator=gen) * scale
-    C = model.config["in_channels"]
+    C = model.config.get("in_channels", 0)
     feats = torch.rand(B, T, N, C, generator=gen) if C else None
     return pts, feats
 
@@ -64,7 +67,8 @@ def test_forward_shapes_and_gradients(name, gen):
         assert p.grad.abs().sum() > 0, f"{pname} received no gradient"
 
 
-@pytest.mark.parametrize("name", ["meteornet_cls", "pointnet2_cls", "meteornet_seg_s", "pointnet2_seg", "meteornet_flow"])
+@pytest.mark.parametrize("name", ["meteornet_cls", "pointnet2_cls", "meteornet_seg_s", "pointnet2_seg", "meteornet_flow",
+                                  "p4transformer_cls"])
 def test_permutation_within_frames(name, gen):
     """Paper property 1. With the order-independent FPS start and nearest-neighbour
     grouping, the classifier's output is bit-identical; per-point outputs permute with
@@ -86,7 +90,7 @@ def test_permutation_within_frames(name, gen):
         assert torch.allclose(b, a[:, perm[T - 2]], atol=1e-5)
 
 
-@pytest.mark.parametrize("name", ["meteornet_cls", "meteornet_seg_s"])
+@pytest.mark.parametrize("name", ["meteornet_cls", "meteornet_seg_s", "p4transformer_cls"])
 def test_time_stamps_matter(name, gen):
     """Paper property 2: moving a point to another frame, or reordering frames, changes the output."""
     model = tiny(name).eval()
@@ -264,7 +268,7 @@ def test_flow_reference_last_is_the_time_reversed_pair(gen):
 def test_batch_zero_is_refused_by_name(name):
     model = tiny(name)
     T = frames_of(model)
-    C = model.config["in_channels"]
+    C = model.config.get("in_channels", 0)
     with pytest.raises(ValueError, match=r"points holds no sequence \(batch size B=0\)"):
         model(torch.rand(0, T, 100, 3), torch.rand(0, T, 100, C) if C else None)
 
