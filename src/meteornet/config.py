@@ -82,6 +82,9 @@ class TrainConfig:
 @dataclass
 class EvalConfig:
     split: Literal["train", "val", "test"] = "test"
+    # which split chooses best.pt: the validation split (where the data has none: the last epoch),
+    # or best-test-epoch, the test split every epoch, as PSTNet's / P4Transformer's papers report
+    protocol: Literal["validation", "best-test-epoch"] = _opt("validation", say="'validation' or 'best-test-epoch'")
     batch_size: int | None = _opt(None, min=1)
     # seg: classes absent from the truth: predicted -> 0 | all (the released Synthia eval) | skip
     absent_classes: Literal["predicted", "all", "skip"] = "predicted"

@@ -10,7 +10,7 @@ from meteornet.data.real.msr_action import (
     read_video,
     resample_indices,
 )
-from meteornet.data.real.msr_action import check_msr_action, prepare_msr_action
+from meteornet.data.real.msr_action import check_msr_action, parse_name, prepare_msr_action
 
 
 def write_bin(path, depth):
@@ -205,3 +205,26 @@ def test_a_video_as_16_bit_pngs_prepares_as_its_bin(tmp_path, capsys):
     Image.fromarray((depth[0] // 12).astype(np.uint8)).save(bad / "0001.png")
     s = prepare_msr_action(tmp_path / "bad", tmp_path / "out_bad", workers=1, progress=False)
     assert [n for n, _ in s.failed] == ["a01_s01_e01"] and "is a picture of the depth, not the depth" in s.failed[0][1]
+
+
+def test_held_out_training_subjects_validate(tmp_path):
+    """data.params.val_subjects: a validation split of some training subjects (refused where none
+    is asked for, or where it is not among subjects 1-5, or is all of them)."""
+    from meteornet.config import as_run_config, resolve_config
+    from meteornet.data.registry import build_dataset, dataset_splits
+
+    raw, out = tmp_path / "raw", tmp_path / "msr"
+    make_raw(raw, subjects=(1, 5, 6))
+    prepare_msr_action(raw, out, workers=1)
+
+    def data(*over):
+        return as_run_config(resolve_config(preset="msr-action-4f", overrides=[f"data.root={out}", *over])).data
+
+    held = data("data.params.val_subjects=[5]")
+    assert dataset_splits(held) == ("train", "val", "test") and dataset_splits(data()) == ("train", "test")
+    subjects = {s: {parse_name(f.name)[1] for f in build_dataset(held, s, 2).files} for s in ("train", "val", "test")}
+    assert subjects == {"train": {1}, "val": {5}, "test": {6}}
+    with pytest.raises(ValueError, match=r"has no validation split .*val_subjects holds out"):
+        build_dataset(data(), "val", 2)
+    with pytest.raises(ValueError, match=r"val_subjects must be some of the training subjects \[1, 2, 3, 4, 5\]"):
+        build_dataset(data("data.params.val_subjects=[6]"), "train", 2)

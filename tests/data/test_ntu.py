@@ -104,3 +104,25 @@ def test_bad_input_is_named(raw, tmp_path):
     assert "allow_pickle=True" in ntu.check_ntu(out)[0]
     with pytest.raises(ValueError, match="no prepared NTU RGB\\+D 60 videos of the cross-subject test split"):
         ntu.NTURGBD(out, "test", num_frames=2, allow_pickle=True)
+
+
+def test_held_out_performers_validate(raw, tmp_path):
+    """data.params.val_subjects: training performers held out as the validation split (the default
+    validation protocol of the comparison); the test split is untouched."""
+    from meteornet.config import as_run_config, resolve_config
+    from meteornet.data.registry import build_dataset, dataset_splits
+
+    out = tmp_path / "prepared"
+    ntu.prepare_ntu(raw, out, workers=1)
+    kw = dict(num_frames=3, version=120, num_points=32)
+    train = ntu.NTURGBD(out, "train", val_subjects=(45,), **kw)
+    val = ntu.NTURGBD(out, "val", val_subjects=(45,), **kw)
+    assert [f.stem for f in train.files] == ["S001C001P001R001A001"] and [f.stem for f in val.files] == ["S018C003P045R001A061"]
+    assert [f.stem for f in ntu.NTURGBD(out, "test", val_subjects=(45,), **kw).files] == ["S002C002P003R002A002"]
+    with pytest.raises(ValueError, match="no validation split unless val_subjects"):
+        ntu.NTURGBD(out, "val", **kw)
+    cfg = resolve_config(preset="ntu120-xsub-pstnet", overrides=[f"data.root={out}", "data.params.val_subjects=[45]",
+                                                                  "data.params.num_points=32", "num_frames=3"])
+    rc = as_run_config(cfg)
+    assert dataset_splits(rc.data) == ("train", "val", "test") and len(build_dataset(rc.data, "val", 3)) == len(val)
+    assert dataset_splits(as_run_config(resolve_config(preset="ntu120-xsub-pstnet")).data) == ("train", "test")

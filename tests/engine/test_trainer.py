@@ -412,3 +412,23 @@ def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_130(tmp_path):
     r = subprocess.run([*args, "--resume"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert same_weights(weights(out / "last.pt"), weights(ref / "last.pt"))
+
+
+def test_best_test_epoch_protocol_chooses_best_pt_on_the_test_split(tmp_path):
+    """eval.protocol=best-test-epoch (PSTNet's / P4Transformer's train-msr.py: acc = max(acc,
+    evaluate(test))): every epoch is scored on the test split, best.pt is the best of them, and
+    results.json and the test line say so; the default validation protocol names its own."""
+    import json
+
+    from .helpers import tiny_run
+
+    tiny_run("cls", tmp_path / "b", "train.epochs=3", "eval.protocol=best-test-epoch")
+    res = json.loads((tmp_path / "b" / "results.json").read_text())
+    assert res["checkpoint_protocol"] == "best-test-epoch (the test split chose the checkpoint)"
+    rows = (tmp_path / "b" / "history.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    col = head.index("val_seq_acc")
+    best = max(float(r.split(",")[col]) for r in rows[1:])
+    assert res["metrics"]["seq_acc"] == pytest.approx(best)  # the reported figure is the best test epoch's
+    tiny_run("cls", tmp_path / "v", "train.epochs=1")
+    assert json.loads((tmp_path / "v" / "results.json").read_text())["checkpoint_protocol"] == "validation"

@@ -141,9 +141,12 @@ def data_config(cfg: DataConfig | dict) -> DataConfig:
 
 def dataset_splits(cfg: DataConfig | dict) -> tuple[str, ...]:
     """The splits a real dataset's ``data`` section has (no "val": ``best.pt`` = ``last.pt``).
+    MSRAction3D and NTU RGB+D have one where ``data.params.val_subjects`` holds out training subjects.
     Synthia trains on train + 05-FOG by default (the original's ``trainval_raw.txt``), so its
     validation split exists only with ``data.params.train_split: train``."""
     cfg = data_config(cfg)
+    if cfg.name in ("msr_action", "ntu"):  # a validation split of held-out training subjects, when asked
+        return ("train", "val", "test") if cfg.params.get("val_subjects") else ("train", "test")
     if cfg.name == "synthia":
         held_out = cfg.params.get("train_split", "trainval") == "train"
         return ("train", "val", "test") if held_out else ("train", "test")

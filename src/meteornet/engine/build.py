@@ -161,6 +161,13 @@ def check_eval_split(rc: RunConfig) -> None:
                      f"set data.{split}_size or eval.split")
 
 
+def checkpoint_protocol(rc: RunConfig) -> str:
+    """How best.pt is chosen, in words, for results.json and the tables (``eval.protocol``)."""
+    if rc.eval.protocol == "best-test-epoch":
+        return "best-test-epoch (the test split chose the checkpoint)"
+    return "validation" if has_split(rc.data, "val") else "last epoch (no validation split)"
+
+
 def has_split(data: DataConfig, split: str) -> bool:
     from ..data.registry import dataset_splits
 

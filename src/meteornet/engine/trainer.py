@@ -39,6 +39,7 @@ from .build import (
     EpochSampler,
     build_model,
     check_eval_split,
+    checkpoint_protocol,
     check_flow_reference,
     has_split,
     lr_factor,
@@ -175,7 +176,12 @@ class _Built:
             convert_batchnorm(model)
         train_raw = build_dataset(rc.data, "train", T)
         train_set = EpochItems(train_raw, Augment.from_config(rc.data.augment), seed, rc.data.resample)
-        val_set = build_dataset(rc.data, "val", T) if has_split(rc.data, "val") else None
+        if rc.eval.protocol == "best-test-epoch":  # the papers' protocol: the test split chooses best.pt
+            if not has_split(rc.data, "test"):
+                raise ValueError(f"eval.protocol best-test-epoch needs a test split; {rc.data.name} has none here")
+            val_set = build_dataset(rc.data, "test", T)
+        else:
+            val_set = build_dataset(rc.data, "val", T) if has_split(rc.data, "val") else None
         for ds in (train_raw, val_set):
             if ds is not None:
                 check_flow_reference(model, ds)
@@ -324,12 +330,14 @@ def _test(loop: Loop, rec: Record) -> dict[str, Any]:
         ds = build_dataset(rc.data, split, rc.num_frames)
         metrics = evaluate(final, loop.task, make_loader(ds, rc.eval.batch_size or rc.train.batch_size), proc.device,
                            progress=loop.progress)
-        results.update({"checkpoint": ck.name, "split": split, "metrics": plain(metrics)})
+        results.update({"checkpoint": ck.name, "split": split, "metrics": plain(metrics),
+                        "checkpoint_protocol": checkpoint_protocol(rc)})
         protocol = getattr(ds, "protocol", None)
         if protocol:
             results["protocol"] = protocol
         folder.write_results(plain(results))
-        print_rank(proc.rank, f"{split}" + (f" (protocol: {protocol})" if protocol else "") + ": "
+        print_rank(proc.rank, f"{split}" + (f" (protocol: {protocol})" if protocol else "")
+                   + f" [{ck.name}: {results['checkpoint_protocol']}]: "
                    + ", ".join(f"{k} {format_metric(k, v)}" for k, v in scalar_metrics(metrics).items() if k != "count"))
     print_rank(proc.rank, f"run folder: {folder.path}")
     if proc.distributed:

@@ -171,6 +171,8 @@ def render(table: Table, done: dict[str, list[dict]], data_line: str, mode: str)
         means = [statistics.fmean([_value(r, c) * (100 if c.percent else 1) for r in runs]) for c in table.columns]
         secs = sum(float(r.get("train_seconds", 0.0)) for r in runs)
         note = f"mean +- sd over {len(runs)} seeds" if len(runs) > 1 else ""
+        if runs[0].get("checkpoint_protocol"):  # how best.pt was chosen (eval.protocol)
+            note = "; ".join(filter(None, (note, f"checkpoint: {runs[0]['checkpoint_protocol']}")))
         md.write(f"| {row.method} | {row.frames} | this package | {runs[0]['parameters']:,} | " + " | ".join(cells) + f" | {note} |\n")
         w.writerow([table.name, row.label, row.method, row.frames, "this package", runs[0]["parameters"],
                     *(repr(m) for m in means), len(runs), f"{secs:.1f}", note])

@@ -39,6 +39,7 @@ import torch
 from ..formats.point_files import naming_file
 from ...utils.paths import need_dir
 from .jobs import Summary, run_jobs
+from .video_clips import VideoClips, read_video, write_video  # noqa: F401 - read_video, write_video: this dataset's file format
 from ..pipeline.sampling import point_rng, resample_indices
 from ..params import known_params
 
@@ -112,76 +113,6 @@ def backproject(depth: np.ndarray) -> np.ndarray:
 def video_to_points(path: str | os.PathLike) -> list[np.ndarray]:
     depth = read_depth_pngs(path) if Path(path).is_dir() else read_depth_bin(path)
     return [backproject(f) for f in depth]
-
-
-def write_video(path: Path, frames: list[np.ndarray]) -> None:
-    from ...utils.atomic import atomic_savez
-
-    sizes = np.array([len(f) for f in frames], dtype=np.int64)
-    pts = np.concatenate(frames).astype(np.float32) if frames else np.zeros((0, 3), np.float32)
-    atomic_savez(path, points=pts, frame_sizes=sizes)
-
-
-def read_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.ndarray]:
-    """Frames ``[(N_t, 3)]`` of a prepared video: ours (``points`` + ``frame_sizes``) or the
-    original's (``point_clouds`` object array; needs ``allow_pickle=True``)."""
-    p = Path(path)
-    with naming_file(p):
-        try:
-            with np.load(p, allow_pickle=allow_pickle) as z:
-                if "points" in z.files and "frame_sizes" in z.files:
-                    pts, sizes = z["points"], z["frame_sizes"]
-                    if pts.ndim != 2 or pts.shape[1] != 3 or sizes.ndim != 1 or int(sizes.sum()) != len(pts) or (sizes < 0).any():
-                        raise ValueError(f"{p}: points {pts.shape} do not match frame_sizes (sum {int(sizes.sum())})")
-                    return np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1])
-                if "point_clouds" in z.files:
-                    frames = list(z["point_clouds"])
-                    return [np.asarray(f, dtype=np.float32).reshape(-1, 3) for f in frames]
-                raise ValueError(f"{p} has neither points/frame_sizes nor point_clouds (keys: {', '.join(z.files)})")
-        except ValueError as e:
-            if "allow_pickle" in str(e):
-                raise ValueError(f"{p} holds pickled frames (the original code's format): pass allow_pickle=True if you trust it") from None
-            raise
-
-
-class VideoClips(torch.utils.data.Dataset):
-    """Clips of prepared videos (one ``.npz`` per video, :func:`write_video`): the videos read on
-    first use and kept, ``index_map`` the ``(video, start)`` of every clip; a subclass sets
-    ``files``, ``index_map`` and ``allow_pickle`` and gives ``_clip(v, t, epoch)``."""
-
-    files: list[Path]
-    index_map: list[tuple[int, int]]
-    allow_pickle: bool = False
-
-    def _read(self, path: Path) -> list[np.ndarray]:
-        return read_video(path, self.allow_pickle)
-
-    def _length(self, v: int) -> int:
-        with np.load(self.files[v], allow_pickle=self.allow_pickle) as z:
-            if "frame_sizes" in z.files:
-                return len(z["frame_sizes"])
-        return len(self._video(v))
-
-    def _video(self, v: int) -> list[np.ndarray]:
-        videos = self.__dict__.setdefault("_videos", {})
-        if v not in videos:
-            videos[v] = self._read(self.files[v])
-        return videos[v]
-
-    def __len__(self) -> int:
-        return len(self.index_map)
-
-    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
-        return self.get_epoch(k, None)
-
-    def get_epoch(self, k: int, epoch: int | None) -> dict[str, torch.Tensor]:
-        """Clip ``k`` with the point subsets of ``epoch`` (None: the fixed ones)."""
-        if not 0 <= k < len(self.index_map):
-            raise IndexError(f"clip {k} out of range for {len(self.index_map)} clips")
-        return self._clip(*self.index_map[k], epoch)
-
-    def _clip(self, v: int, t: int, epoch: int | None) -> dict[str, torch.Tensor]:
-        raise NotImplementedError
 
 
 class MSRAction3D(VideoClips):
@@ -338,11 +269,17 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
 
 def build_msr_action(cfg: "DataConfig", split: str, num_frames: int):
     """The ``msr_action`` dataset of a ``data`` config section (see :mod:`meteornet.data.registry`)."""
-    from .msr_action import MSRAction3D
+    from .msr_action import TEST_SUBJECTS, TRAIN_SUBJECTS, MSRAction3D
 
     if not cfg.root:
         raise ValueError("msr_action needs data.root: a folder made by `meteornet data prepare msr_action`")
-    params = known_params(cfg, {"num_points", "allow_pickle", "pad_short"})
-    if split not in ("train", "test"):
-        raise ValueError("msr_action has no validation split (subjects 1-5 train, 6-10 test)")
-    return MSRAction3D(cfg.root, split, num_frames, seed=cfg.data_seed, **params)
+    params = known_params(cfg, {"num_points", "allow_pickle", "pad_short", "val_subjects"})
+    val = tuple(params.pop("val_subjects", None) or ())
+    if not set(val) <= set(TRAIN_SUBJECTS) or len(val) >= len(TRAIN_SUBJECTS):
+        raise ValueError(f"data.params.val_subjects must be some of the training subjects {list(TRAIN_SUBJECTS)} "
+                         f"(not all), got {list(val)}")
+    if split == "val" and not val:
+        raise ValueError("msr_action has no validation split (subjects 1-5 train, 6-10 test): data.params.val_subjects "
+                         "holds out training subjects for one")
+    subjects = {"train": tuple(s for s in TRAIN_SUBJECTS if s not in val), "val": val, "test": TEST_SUBJECTS}[split]
+    return MSRAction3D(cfg.root, split, num_frames, seed=cfg.data_seed, subjects=subjects, **params)

@@ -37,7 +37,7 @@ from ..formats.point_files import naming_file
 from ..params import known_params
 from ..pipeline.sampling import point_rng, resample_indices
 from .jobs import Summary, run_jobs
-from .msr_action import VideoClips, read_video, write_video
+from .video_clips import VideoClips, read_video, write_video
 
 if TYPE_CHECKING:
     from ..section import DataConfig
@@ -124,9 +124,12 @@ class NTURGBD(VideoClips):
 
     def __init__(self, root: str | os.PathLike, split: str, num_frames: int, version: int = 60,
                  protocol: str = "cross-subject", step: int = 2, clip_step: int | None = None, num_points: int = 2048,
-                 seed: int = 0, allow_pickle: bool = False):
-        if split not in ("train", "test"):
-            raise ValueError(f"NTU RGB+D has the splits train and test, not {split!r}")
+                 seed: int = 0, allow_pickle: bool = False, val_subjects: tuple[int, ...] = ()):
+        if split not in ("train", "val", "test"):
+            raise ValueError(f"NTU RGB+D has the splits train, val (val_subjects) and test, not {split!r}")
+        val_subjects = tuple(val_subjects or ())
+        if split == "val" and not val_subjects:
+            raise ValueError("NTU RGB+D has no validation split unless val_subjects holds out training performers")
         if version not in PROTOCOLS:
             raise ValueError(f"version must be 60 or 120, got {version!r}")
         if step < 1 or (clip_step is not None and clip_step < 1):
@@ -137,7 +140,12 @@ class NTURGBD(VideoClips):
         files = sorted(f for f in self.root.iterdir() if f.suffix == ".npz" and NAME.match(f.stem))
         if version == 60:
             files = [f for f in files if parse_name(f.stem)[4] <= 60 and parse_name(f.stem)[0] <= 17]
-        self.files = [f for f in files if in_train(f.stem, protocol, version) == (split == "train")]
+        def side(name: str) -> str:  # the split of a video: the held-out training performers validate
+            if not in_train(name, protocol, version):
+                return "test"
+            return "val" if parse_name(name)[2] in val_subjects else "train"
+
+        self.files = [f for f in files if side(f.stem) == split]
         if not self.files:
             raise ValueError(f"{self.root} holds no prepared NTU RGB+D {version} videos of the {protocol} {split} split")
         self.num_frames, self.step, self.num_points, self.seed = num_frames, step, num_points, seed
@@ -226,8 +234,8 @@ def check_ntu(root: str | os.PathLike, allow_pickle: bool = False) -> list[str]:
 
 def build_ntu(cfg: "DataConfig", split: str, num_frames: int):
     """The ``ntu`` dataset of a ``data`` config section (params: version, protocol, step,
-    clip_step, num_points, allow_pickle)."""
+    clip_step, num_points, allow_pickle, val_subjects: training performers held out to validate)."""
     if not cfg.root:
         raise ValueError("ntu needs data.root: a folder made by `meteornet data prepare ntu`")
-    params = known_params(cfg, {"version", "protocol", "step", "clip_step", "num_points", "allow_pickle"})
+    params = known_params(cfg, {"version", "protocol", "step", "clip_step", "num_points", "allow_pickle", "val_subjects"})
     return NTURGBD(cfg.root, split, num_frames, seed=cfg.data_seed, **params)

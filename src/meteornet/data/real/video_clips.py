@@ -1,0 +1,83 @@
+"""Prepared depth videos as point clouds (one ``.npz`` per video: ``points (sum N_t, 3)`` float32 and
+``frame_sizes (T,)``, no pickled objects; MSRAction3D's and NTU RGB+D's ``prepare`` write them) and
+:class:`VideoClips`, the clips of a folder of them."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..formats.point_files import naming_file
+
+
+def write_video(path: Path, frames: list[np.ndarray]) -> None:
+    from ...utils.atomic import atomic_savez
+
+    sizes = np.array([len(f) for f in frames], dtype=np.int64)
+    pts = np.concatenate(frames).astype(np.float32) if frames else np.zeros((0, 3), np.float32)
+    atomic_savez(path, points=pts, frame_sizes=sizes)
+
+
+def read_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.ndarray]:
+    """Frames ``[(N_t, 3)]`` of a prepared video: ours (``points`` + ``frame_sizes``) or the
+    original's (``point_clouds`` object array; needs ``allow_pickle=True``)."""
+    p = Path(path)
+    with naming_file(p):
+        try:
+            with np.load(p, allow_pickle=allow_pickle) as z:
+                if "points" in z.files and "frame_sizes" in z.files:
+                    pts, sizes = z["points"], z["frame_sizes"]
+                    if pts.ndim != 2 or pts.shape[1] != 3 or sizes.ndim != 1 or int(sizes.sum()) != len(pts) or (sizes < 0).any():
+                        raise ValueError(f"{p}: points {pts.shape} do not match frame_sizes (sum {int(sizes.sum())})")
+                    return np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1])
+                if "point_clouds" in z.files:
+                    frames = list(z["point_clouds"])
+                    return [np.asarray(f, dtype=np.float32).reshape(-1, 3) for f in frames]
+                raise ValueError(f"{p} has neither points/frame_sizes nor point_clouds (keys: {', '.join(z.files)})")
+        except ValueError as e:
+            if "allow_pickle" in str(e):
+                raise ValueError(f"{p} holds pickled frames (the original code's format): pass allow_pickle=True if you trust it") from None
+            raise
+
+
+class VideoClips(torch.utils.data.Dataset):
+    """Clips of prepared videos (one ``.npz`` per video, :func:`write_video`): the videos read on
+    first use and kept, ``index_map`` the ``(video, start)`` of every clip; a subclass sets
+    ``files``, ``index_map`` and ``allow_pickle`` and gives ``_clip(v, t, epoch)``."""
+
+    files: list[Path]
+    index_map: list[tuple[int, int]]
+    allow_pickle: bool = False
+
+    def _read(self, path: Path) -> list[np.ndarray]:
+        return read_video(path, self.allow_pickle)
+
+    def _length(self, v: int) -> int:
+        with np.load(self.files[v], allow_pickle=self.allow_pickle) as z:
+            if "frame_sizes" in z.files:
+                return len(z["frame_sizes"])
+        return len(self._video(v))
+
+    def _video(self, v: int) -> list[np.ndarray]:
+        videos = self.__dict__.setdefault("_videos", {})
+        if v not in videos:
+            videos[v] = self._read(self.files[v])
+        return videos[v]
+
+    def __len__(self) -> int:
+        return len(self.index_map)
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        return self.get_epoch(k, None)
+
+    def get_epoch(self, k: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        """Clip ``k`` with the point subsets of ``epoch`` (None: the fixed ones)."""
+        if not 0 <= k < len(self.index_map):
+            raise IndexError(f"clip {k} out of range for {len(self.index_map)} clips")
+        return self._clip(*self.index_map[k], epoch)
+
+    def _clip(self, v: int, t: int, epoch: int | None) -> dict[str, torch.Tensor]:
+        raise NotImplementedError
