@@ -276,11 +276,13 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
     assert run.model(torch.rand(1, 3, 300, 3)).shape == (1, 3, 300, 8)
 
 
-#: PSTNet and P4Transformer, whose anchors per frame (N // spatial_stride) follow the input's size
+#: PSTNet, P4Transformer and PST-Transformer, whose anchors per frame (N // spatial_stride) follow the input's size
 SUCCESSORS = {
     "p4transformer_cls": (dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=32, depth=2, heads=2,
                                dim_head=16, mlp_dim=48, num_classes=5), 256),
     "pstnet_cls": (dict(num_frames=4, width=0.0625, nsample=8, num_classes=5), 256),
+    "psttransformer_cls": (dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=32, depth=2, heads=2,
+                                dim_head=16, mlp_dim=48, num_classes=5), 256),
 }
 
 

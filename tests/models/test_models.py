@@ -16,6 +16,8 @@ TINY = {
     "p4transformer_cls": dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=32, depth=2, heads=2, dim_head=16,
                               mlp_dim=48),
     "pstnet_cls": dict(num_frames=4, width=0.125, nsample=8, radius=0.7),
+    "psttransformer_cls": dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=32, depth=2, heads=2,
+                               dim_head=16, mlp_dim=48),
 }
 
 
@@ -68,7 +70,7 @@ def test_forward_shapes_and_gradients(name, gen):
 
 
 @pytest.mark.parametrize("name", ["meteornet_cls", "pointnet2_cls", "meteornet_seg_s", "pointnet2_seg", "meteornet_flow",
-                                  "p4transformer_cls"])
+                                  "p4transformer_cls", "psttransformer_cls"])
 def test_permutation_within_frames(name, gen):
     """Paper property 1. With the order-independent FPS start and nearest-neighbour
     grouping, the classifier's output is bit-identical; per-point outputs permute with
@@ -90,7 +92,7 @@ def test_permutation_within_frames(name, gen):
         assert torch.allclose(b, a[:, perm[T - 2]], atol=1e-5)
 
 
-@pytest.mark.parametrize("name", ["meteornet_cls", "meteornet_seg_s", "p4transformer_cls"])
+@pytest.mark.parametrize("name", ["meteornet_cls", "meteornet_seg_s", "p4transformer_cls", "psttransformer_cls"])
 def test_time_stamps_matter(name, gen):
     """Paper property 2: moving a point to another frame, or reordering frames, changes the output."""
     model = tiny(name).eval()

@@ -126,3 +126,40 @@ def test_p4transformer_learns_the_direction_of_motion_in_seconds():
         opt.step()
     with torch.no_grad():
         assert (m.eval()(xt).argmax(-1) == yt).float().mean() == 1.0
+
+
+def test_pst_transformer_counts_state_dict_and_attention():
+    """PST-Transformer (hehefan/PST-Transformer, train-msr-small.py defaults): 276,460 parameters
+    (tube 4 x 80; per block attention LayerNorm 160 + to_qkv 80 x 240 + spatial_op 3 x 40 + to_out
+    80 x 80 + 80 and feed-forward LayerNorm 160 + 80 x 160 + 160 + 160 x 80 + 80: 51,960, x 5; head
+    160 + 12,960 + 3,220); a released state dict loads; the attention equals the released formula
+    with the m x m x 3 displacement block."""
+    from meteornet.models.p4transformer import load_released_pst_transformer
+    from meteornet.nn.transformer import PSTAttention
+
+    m = create_model("psttransformer_cls")
+    assert count_parameters(m) == 320 + 5 * 51_960 + 16_340 == 276_460
+    shapes = {"tube_embedding.conv_d.0.weight": (80, 4, 1, 1)}
+    for i in range(5):
+        p = f"transformer.layers.{i}."
+        shapes |= {p + "0.norm.weight": (80,), p + "0.norm.bias": (80,), p + "0.to_qkv.weight": (240, 80),
+                   p + "0.spatial_op.weight": (40, 3), p + "0.to_out.0.weight": (80, 80), p + "0.to_out.0.bias": (80,),
+                   p + "1.net.0.weight": (80,), p + "1.net.0.bias": (80,), p + "1.net.1.weight": (160, 80),
+                   p + "1.net.1.bias": (160,), p + "1.net.4.weight": (80, 160), p + "1.net.4.bias": (80,)}
+    shapes |= {"mlp_head.0.weight": (80,), "mlp_head.0.bias": (80,), "mlp_head.1.weight": (160, 80),
+               "mlp_head.1.bias": (160,), "mlp_head.4.weight": (20, 160), "mlp_head.4.bias": (20,)}
+    g = torch.Generator().manual_seed(0)
+    released = {"module." + k: torch.randn(s, generator=g) for k, s in shapes.items()}
+    load_released_pst_transformer(m, released)
+    assert torch.equal(m.state_dict()["transformer.layers.3.1.4.weight"], released["module.transformer.layers.3.1.net.4.weight"])
+
+    att = PSTAttention(16, 2, 8).eval()
+    xyz, x = torch.randn(2, 10, 3, generator=g), torch.randn(2, 10, 16, generator=g)
+    with torch.no_grad():
+        q, k, v = att.to_qkv(att.norm(x)).chunk(3, -1)
+        q, k, v = (t.reshape(2, 10, 2, 8).transpose(1, 2) for t in (q, k, v))
+        a = (q @ k.transpose(-1, -2) * 8 ** -0.5).softmax(-1)
+        delta = xyz.unsqueeze(1) - xyz.unsqueeze(2)  # [b, i, j] = p_j - p_i
+        moved = (a.unsqueeze(-1) * delta.unsqueeze(1)).sum(3)
+        want = att.to_out((a @ v + att.spatial_op(moved)).transpose(1, 2).reshape(2, 10, 16)) + x
+        torch.testing.assert_close(att(xyz, x), want, rtol=1e-5, atol=1e-6)

@@ -115,3 +115,77 @@ def p4transformer_cls(
     return P4TransformerCls(num_classes, num_frames, in_channels, radius, nsample, spatial_stride, temporal_kernel_size,
                             temporal_stride, tuple(temporal_padding), emb_relu, dim, depth, heads, dim_head, mlp_dim,
                             dropout, head_dropout, fidelity)
+
+
+class PSTTransformerCls(nn.Module):
+    """PST-Transformer (Fan, Yang, Kankanhalli, TPAMI 2022) for action recognition: the tube
+    embedding of P4Transformer, then :class:`meteornet.nn.transformer.PSTTransformer` over the
+    ``L' x n`` tokens with their anchors' xyz (no position embedding: the attention sees the
+    displacements), max over the tokens, ``LayerNorm -> Linear -> GELU -> Dropout -> Linear``
+    (hehefan/PST-Transformer ``models/sequence_classification.py``). Shapes as
+    :class:`P4TransformerCls`."""
+
+    def __init__(self, num_classes: int, num_frames: int | None, radius: float, nsample: int, spatial_stride: int,
+                 temporal_kernel_size: int, temporal_stride: int, dim: int, depth: int, heads: int, dim_head: int,
+                 mlp_dim: int, dropout: float, head_dropout: float, fidelity: str) -> None:
+        super().__init__()
+        from ..nn.transformer import PSTTransformer
+
+        self.num_frames, self.in_channels = num_frames, 0
+        self.tube_embedding = P4DConv(0, [dim], [False], [False], radius, nsample, spatial_stride, temporal_kernel_size,
+                                      temporal_stride, (1, 0), "replicate", "+", "max", "max", bias=False,
+                                      fidelity=fidelity)
+        if num_frames is not None:
+            self.tube_embedding.output_frames(num_frames)
+        self.transformer = PSTTransformer(dim, depth, heads, dim_head, mlp_dim, dropout)
+        self.mlp_head = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, mlp_dim), nn.GELU(), nn.Dropout(head_dropout),
+                                      nn.Linear(mlp_dim, num_classes))
+
+    def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
+        check_sequence("PSTTransformerCls", points, features, 0, self.num_frames, param_dtype(self))
+        if lengths is not None:
+            raise ValueError("PSTTransformerCls takes frames of equal size (lengths=None): resample each frame to N "
+                             "points, as its released loader does")
+        xyz, feats = self.tube_embedding(points)  # (B, L', n, 3), (B, L', n, dim)
+        B, A, n, _ = xyz.shape
+        out = self.transformer(xyz.reshape(B, A * n, 3), feats.reshape(B, A * n, -1)).amax(dim=1)
+        return self.mlp_head(out)
+
+
+def load_released_pst_transformer(model: PSTTransformerCls, state: Mapping[str, Tensor]) -> None:
+    """Load a state dict saved by hehefan/PST-Transformer's training (``module.`` or not): its
+    names are this network's but for the feed-forward's ``layers.i.1.net.k`` (here ``layers.i.1.k``);
+    the 1x1 convolution weight of the tube embedding becomes a linear weight. Every key must be used and every entry filled, or it raises naming them."""
+    mine = {}
+    for key, value in state.items():
+        key = key[len("module."):] if key.startswith("module.") else key
+        if key.startswith("tube_embedding.conv_d.0."):
+            key = "tube_embedding.conv_d.layers.0." + key.rsplit(".", 1)[1]
+        key = key.replace(".1.net.", ".1.")  # the released FeedForward's Sequential is the block's second entry here
+        mine[key] = value.reshape(value.shape[:2]) if key.endswith("weight") and value.dim() > 2 else value
+    load_mapped_state_dict(model, mine, "PST-Transformer")
+
+
+@register_model(task="cls")
+def psttransformer_cls(
+    num_classes: int = 20,
+    num_frames: int = 24,
+    radius: float = 0.3,
+    nsample: int = 32,
+    spatial_stride: int = 32,
+    temporal_kernel_size: int = 3,
+    temporal_stride: int = 2,
+    dim: int = 80,
+    depth: int = 5,
+    heads: int = 2,
+    dim_head: int = 40,
+    mlp_dim: int = 160,
+    dropout: float = 0.0,
+    head_dropout: float = 0.0,
+    fidelity: str = "package",
+) -> PSTTransformerCls:
+    """PST-Transformer with the released ``train-msr-small.py`` defaults (radius 0.3 in depth / 300
+    units, 32 neighbours, spatial stride 32, temporal kernel 3 / stride 2 / padding (1, 0), dim 80,
+    depth 5, 2 heads of 40, MLP 160, 24 frames)."""
+    return PSTTransformerCls(num_classes, num_frames, radius, nsample, spatial_stride, temporal_kernel_size,
+                             temporal_stride, dim, depth, heads, dim_head, mlp_dim, dropout, head_dropout, fidelity)
