@@ -133,6 +133,16 @@ def time_channel(time: Tensor, dtype: torch.dtype) -> Tensor:
     return time.to(dtype).unsqueeze(-1)
 
 
+def released_tensors(state: dict) -> dict[str, Tensor]:
+    """A state dict saved by a released PyTorch training, DataParallel's ``module.`` taken off and
+    the 1x1 convolutions' ``(out, in, 1[, 1])`` weights as linear ``(out, in)`` weights."""
+    out = {}
+    for key, value in state.items():
+        key = key[len("module."):] if key.startswith("module.") else key
+        out[key] = value.reshape(value.shape[:2]) if key.endswith("weight") and value.dim() > 2 else value
+    return out
+
+
 def load_mapped_state_dict(model: nn.Module, mapped: dict[str, Tensor], what: str) -> None:
     """Load ``mapped`` (a released state dict already renamed to ``model``'s keys) into ``model``:
     every key must be used and every entry filled, or it raises naming them (``what``: the network)."""

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 
 from ..nn.p4d import P4DConv
 from ..nn.transformer import Transformer, released_transformer_key
-from .common import check_sequence, load_mapped_state_dict, param_dtype
+from .common import check_sequence, load_mapped_state_dict, param_dtype, released_tensors
 from .registry import register_model
 
 
@@ -69,18 +69,13 @@ def load_released_state_dict(model: P4TransformerCls, state: Mapping[str, Tensor
     (:func:`meteornet.nn.transformer.released_transformer_key`). Every key must be used and
     every parameter filled, or it raises naming the keys."""
     mine = {}
-    for key, value in state.items():
-        key = key[len("module."):] if key.startswith("module.") else key
-        if key.startswith("tube_embedding.conv_d.0."):
-            new = "tube_embedding.conv_d.layers.0." + key.rsplit(".", 1)[1]
-        elif key.startswith("tube_embedding.conv_f.0."):
-            new = "tube_embedding.conv_f.layers.0." + key.rsplit(".", 1)[1]
+    for key, value in released_tensors(state).items():
+        if key.startswith(("tube_embedding.conv_d.0.", "tube_embedding.conv_f.0.")):
+            key = key.replace(".0.", ".layers.0.", 1)
         elif key.startswith("transformer.layers."):
             _, _, i, rest = key.split(".", 3)
-            new = f"transformer.layers.{i}." + released_transformer_key(rest)
-        else:
-            new = key  # pos_embedding.*, mlp_head.*
-        mine[new] = value.reshape(value.shape[:2]) if key.endswith("weight") and value.dim() > 2 else value
+            key = f"transformer.layers.{i}." + released_transformer_key(rest)
+        mine[key] = value  # pos_embedding.*, mlp_head.* as they are
     load_mapped_state_dict(model, mine, "P4Transformer")
 
 
@@ -157,12 +152,10 @@ def load_released_pst_transformer(model: PSTTransformerCls, state: Mapping[str, 
     names are this network's but for the feed-forward's ``layers.i.1.net.k`` (here ``layers.i.1.k``);
     the 1x1 convolution weight of the tube embedding becomes a linear weight. Every key must be used and every entry filled, or it raises naming them."""
     mine = {}
-    for key, value in state.items():
-        key = key[len("module."):] if key.startswith("module.") else key
+    for key, value in released_tensors(state).items():
         if key.startswith("tube_embedding.conv_d.0."):
-            key = "tube_embedding.conv_d.layers.0." + key.rsplit(".", 1)[1]
-        key = key.replace(".1.net.", ".1.")  # the released FeedForward's Sequential is the block's second entry here
-        mine[key] = value.reshape(value.shape[:2]) if key.endswith("weight") and value.dim() > 2 else value
+            key = key.replace(".0.", ".layers.0.", 1)
+        mine[key.replace(".1.net.", ".1.")] = value  # the released FeedForward's Sequential is the block's entry 1 here
     load_mapped_state_dict(model, mine, "PST-Transformer")
 
 

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from ..nn.pst import PSTConv
-from .common import check_sequence, load_mapped_state_dict, param_dtype
+from .common import check_sequence, load_mapped_state_dict, param_dtype, released_tensors
 from .registry import register_model
 
 #: (name, in, mid, out, radius multiple, temporal kernel, spatial stride, temporal stride, padding)
@@ -75,11 +75,7 @@ def load_released_state_dict(model: PSTNetCls, state: Mapping[str, Tensor]) -> N
     """Load a state dict the released training saved (``module.`` of DataParallel or not): the
     1x1 convolutions' ``(out, in, 1[, 1])`` weights become linear weights; the names are the
     released ones. Every key must be used and every parameter filled, or it raises naming them."""
-    mine = {}
-    for key, value in state.items():
-        key = key[len("module."):] if key.startswith("module.") else key
-        mine[key] = value.reshape(value.shape[:2]) if key.endswith("weight") and value.dim() > 2 else value
-    load_mapped_state_dict(model, mine, "PSTNet")
+    load_mapped_state_dict(model, released_tensors(state), "PSTNet")
 
 
 @register_model(task="cls")

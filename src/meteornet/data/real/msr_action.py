@@ -39,7 +39,7 @@ import torch
 from ..formats.point_files import naming_file
 from ...utils.paths import need_dir
 from .jobs import Summary, run_jobs
-from .video_clips import VideoClips, read_video, write_video  # noqa: F401 - read_video, write_video: this dataset's file format
+from .video_clips import VideoClips, read_depth_png, read_video, write_video  # noqa: F401 - read_video, write_video: this dataset's file format
 from ..pipeline.sampling import point_rng, resample_indices
 from ..params import known_params
 
@@ -78,21 +78,13 @@ def read_depth_bin(path: str | os.PathLike) -> np.ndarray:
 def read_depth_pngs(folder: str | os.PathLike) -> np.ndarray:
     """Depth video ``(frames, height, width)`` uint32 of a folder of 16-bit PNG depth maps (one per
     frame, name order); an 8-bit PNG (a picture of the depth, not the depth) is refused by name."""
-    try:
-        from PIL import Image
-    except ImportError:  # pragma: no cover - Pillow comes with the [show] extra
-        raise ImportError("reading PNG depth maps needs Pillow: pip install pillow") from None
     d = Path(folder)
     files = sorted(f for f in d.iterdir() if f.suffix.lower() == ".png")
     if not files:
         raise ValueError(f"{d}: no .png depth maps")
     frames = []
     for f in files:
-        with naming_file(f), Image.open(f) as im:
-            if im.mode not in ("I;16", "I;16B", "I;16L", "I"):
-                raise ValueError(f"{f}: a {im.mode} PNG; MSRAction3D depth maps are 16-bit millimetres (mode I;16): "
-                                 "this one is a picture of the depth, not the depth")
-            a = np.asarray(im).astype(np.uint32)
+        a = read_depth_png(f, "MSRAction3D").astype(np.uint32)
         if frames and a.shape != frames[0].shape:
             raise ValueError(f"{f}: {a.shape[1]} x {a.shape[0]}, the video's first frame {frames[0].shape[1]} x "
                              f"{frames[0].shape[0]}")

@@ -37,7 +37,7 @@ from ..formats.point_files import naming_file
 from ..params import known_params
 from ..pipeline.sampling import point_rng, resample_indices
 from .jobs import Summary, run_jobs
-from .video_clips import VideoClips, read_video, write_video
+from .video_clips import VideoClips, read_depth_png, read_video, write_video
 
 if TYPE_CHECKING:
     from ..section import DataConfig
@@ -77,18 +77,13 @@ def in_train(name: str, protocol: str, version: int) -> bool:
 def read_depth_folder(folder: str | os.PathLike) -> list[np.ndarray]:
     """The frames ``(424, 512)`` uint16 of one video folder (``MDepth-%08d.png``, in number order);
     an 8-bit PNG or another size is refused naming the file."""
-    from PIL import Image
-
     d = Path(folder)
     files = sorted((f for f in d.iterdir() if FRAME.match(f.name)), key=lambda f: int(FRAME.match(f.name).group(1)))
     if not files:
         raise ValueError(f"{d}: no MDepth-%08d.png depth maps")
     out = []
     for f in files:
-        with naming_file(f), Image.open(f) as im:
-            if im.mode not in ("I;16", "I;16B", "I;16L", "I"):
-                raise ValueError(f"{f}: a {im.mode} PNG; NTU RGB+D masked depth maps are 16-bit millimetres")
-            a = np.asarray(im)
+        a = read_depth_png(f, "NTU RGB+D masked")
         if a.shape != (H, W):
             raise ValueError(f"{f}: {a.shape[1]} x {a.shape[0]}, NTU RGB+D depth maps are {W} x {H}")
         out.append(a.astype(np.uint16))

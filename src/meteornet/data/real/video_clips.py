@@ -13,6 +13,20 @@ import torch
 from ..formats.point_files import naming_file
 
 
+def read_depth_png(path: Path, dataset: str) -> np.ndarray:
+    """One 16-bit PNG depth map ``(H, W)`` uint16 (millimetres); an 8-bit PNG, a picture of the depth
+    and not the depth, is refused naming the file and ``dataset``."""
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - Pillow comes with the [show] extra
+        raise ImportError("reading PNG depth maps needs Pillow: pip install pillow") from None
+    with naming_file(path), Image.open(path) as im:
+        if im.mode not in ("I;16", "I;16B", "I;16L", "I"):
+            raise ValueError(f"{path}: a {im.mode} PNG; {dataset} depth maps are 16-bit millimetres (mode I;16): "
+                             "this one is a picture of the depth, not the depth")
+        return np.asarray(im).astype(np.uint16)
+
+
 def write_video(path: Path, frames: list[np.ndarray]) -> None:
     from ...utils.atomic import atomic_savez
 
