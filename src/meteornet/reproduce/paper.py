@@ -27,6 +27,7 @@ import csv
 import io
 import re
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -42,6 +43,10 @@ from .synthetic import _finished
 QUICK = ("train.epochs=1", "train.max_steps=2", "train.batch_size=2", "eval.batch_size=2", "data.params.num_points=256",
          "log.tensorboard=false", "log.progress=never")
 QUICK_NPOINTS = {"cls": "[64,32,16]", "seg": "[128,64,32,16]", "flow": "[128,64,32,16]"}
+#: --quick for the networks whose size is not a list of centres: their widths small
+QUICK_MODEL = {"p4transformer_cls": ("model.dim=32", "model.depth=1", "model.dim_head=8", "model.mlp_dim=32"),
+               "psttransformer_cls": ("model.dim=32", "model.depth=1", "model.dim_head=8", "model.mlp_dim=32"),
+               "pstnet_cls": ("model.width=0.0625",)}
 
 
 def split_sizes(table: Table, root: Path) -> dict[str, int]:
@@ -113,7 +118,8 @@ def _flow_root(root: Path, flow_root: str | None) -> Path:
 def row_config(table: Table, row: Row, preset: str, extra: list[str]) -> dict:
     """The row's run configuration: its preset, the model options the row's model has (a row
     that swaps the model keeps only those), the table's and the row's overrides, then
-    ``extra`` (data root, --quick, the user's overrides, name and folder)."""
+    ``extra`` (data root, --quick, the user's overrides, name and folder; a ``model.`` option the
+    row's network does not have is left out for that row, with a note)."""
     base = read_preset(preset)
     names = [o.split("=", 1)[1] for o in (*row.overrides, *extra) if o.startswith("model.name=")]
     if names:
@@ -121,9 +127,22 @@ def row_config(table: Table, row: Row, preset: str, extra: list[str]) -> dict:
 
         options = model_defaults(names[-1])
         base["model"] = {k: v for k, v in base["model"].items() if k == "name" or k in options}
+    from ..models.registry import model_defaults
+
+    model = names[-1] if names else base["model"]["name"]
+    options = model_defaults(model)
+    kept = []
+    for o in extra:  # an option of another table row's network (e.g. MeteorNet's npoints): not this one's
+        key = o.split("=", 1)[0]
+        if key.startswith("model.") and key != "model.name" and key[len("model."):] not in options:
+            print(f"note: {key} does not apply to {model} (row {row.label}): left out for it", file=sys.stderr)
+            continue
+        kept.append(o)
+    extra = kept
     quick_npoints = []
     if "train.max_steps=2" in extra and not any(o.startswith("model.npoints=") for o in extra):
-        quick_npoints = [f"model.npoints={QUICK_NPOINTS[base['task']]}"]
+        quick_npoints = ([f"model.npoints={QUICK_NPOINTS[base['task']]}"] if "npoints" in options
+                         else list(QUICK_MODEL.get(model, ())))
     return resolve_config(config=base, overrides=[*table.overrides, *row.overrides, *quick_npoints, *extra])
 
 

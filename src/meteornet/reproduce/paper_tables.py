@@ -5,7 +5,9 @@ data the paper's protocol has, so that ``meteornet reproduce paper`` can refuse 
 The figures are those of Liu, Yan, Bohg, *MeteorNet*, ICCV 2019: Table 2 (MSRAction3D),
 Table 3 (Synthia 4D), Table 4 (KITTI semantic segmentation), Table 5 (FlyingThings3D) and
 Table 6 with the supplementary outlier table (KITTI scene flow). The MinkNet, FlowNet-C/-S and
-descriptor / skeleton rows of those tables are other authors' methods and are not run here.
+descriptor / skeleton rows of those tables are other authors' methods and are not run here. The MSR
+table adds the 24-frame rows of PSTNet (ICLR 2021, Table 1) and P4Transformer (CVPR 2021, Table 1),
+whose networks this package implements, with the figures those papers print.
 """
 
 from __future__ import annotations
@@ -61,7 +63,13 @@ TABLES: dict[str, Table] = {t.name: t for t in (
            Row("meteornet_8f", "MeteorNet-cls", 8, "msr-action-8f", (), (81.14,)),
            Row("meteornet_12f", "MeteorNet-cls", 12, "msr-action-12f", (), (86.53,)),
            Row("meteornet_16f", "MeteorNet-cls", 16, "msr-action-16f", (), (88.21,)),
-           Row("meteornet_24f", "MeteorNet-cls", 24, "msr-action-24f", (), (88.50,))),
+           Row("meteornet_24f", "MeteorNet-cls", 24, "msr-action-24f", (), (88.50,)),
+           # the successors' papers report the best test epoch (train-msr.py: acc = max(acc, evaluate(test))):
+           # their rows run that protocol, and the table's note says so
+           Row("pstnet_24f", "PSTNet (Fan et al. 2021)", 24, "msr-action-24f-pstnet", ("eval.protocol=best-test-epoch",),
+               (91.20,)),
+           Row("p4transformer_24f", "P4Transformer (Fan et al. 2021)", 24, "msr-action-24f-p4transformer",
+               ("eval.protocol=best-test-epoch",), (90.94,))),
           {"all": 567}),
     Table("synthia", "Table 3: semantic segmentation on Synthia 4D, IoU per class, mIoU and mAcc over the 12 classes (%)",
           "synthia",
