@@ -163,3 +163,46 @@ def test_pst_transformer_counts_state_dict_and_attention():
         moved = (a.unsqueeze(-1) * delta.unsqueeze(1)).sum(3)
         want = att.to_out((a @ v + att.spatial_op(moved)).transpose(1, 2).reshape(2, 10, 16)) + x
         torch.testing.assert_close(att(xyz, x), want, rtol=1e-5, atol=1e-6)
+
+
+def test_the_synthia_network_counts_state_dict_and_shapes(gen):
+    """models/synthia.py with train-syn.py's settings: every P4DConv / P4DTransConv layer with
+    BatchNorm and ReLU, no bias (point_4d_convolution.py), outconv Conv2d(128, 12) with its bias,
+    the transformer (dim 1024, depth 2, 4 heads of 256, MLP 1024): 14,755,692 parameters."""
+    from meteornet.models.p4transformer import load_released_seg_state_dict
+
+    m = create_model("p4transformer_seg")
+
+    def p4d(c, widths):  # conv_d (4 -> w0) and conv_f (c -> w0), each with BN, then the mlp with BN
+        return 4 * widths[0] + 2 * widths[0] + c * widths[0] + 2 * widths[0] + sum(
+            a * b + 2 * b for a, b in zip(widths[:-1], widths[1:]))
+
+    def deconv(c, widths):
+        return sum(a * b + 2 * b for a, b in zip((c, *widths[:-1]), widths))
+
+    enc = p4d(3, (32, 64, 128)) + p4d(128, (128, 128, 256)) + p4d(256, (256, 256, 512)) + p4d(512, (512, 512, 1024))
+    dec = deconv(1024 + 512, (256, 256)) + deconv(256 + 256, (256, 256)) + deconv(256 + 128, (128, 128)) + deconv(128 + 3, (128, 128))
+    block = 2 * 2048 + 1024 * 3072 + 1024 * 1024 + 1024 + 2 * (1024 * 1024 + 1024)
+    assert count_parameters(m) == enc + dec + 2 * block + 128 * 12 + 12 == 14_755_692
+    released = {}
+    for k, v in m.state_dict().items():  # the released names: no "layers." in the conv stacks
+        k = k.replace(".layers.", ".", 1) if not k.startswith("transformer") else k
+        if k.startswith("transformer"):
+            _, _, i, rest = k.split(".", 3)
+            for new, old in (("attn_norm.", "0.fn.norm."), ("attn.", "0.fn.fn."), ("ff_norm.", "1.fn.norm."), ("ff.", "1.fn.fn.net.")):
+                if rest.startswith(new):
+                    rest = old + rest[len(new):]
+                    break
+            k = f"transformer.layers.{i}.{rest}"
+        released["module." + k] = torch.randn_like(v.float()).to(v.dtype) if v.is_floating_point() else v
+    released["module.outconv.weight"] = released["module.outconv.weight"][:, :, None, None]  # Conv2d(128, 12, 1)
+    load_released_seg_state_dict(m, released)
+    assert torch.equal(m.state_dict()["conv3.mlp.layers.3.weight"], released["module.conv3.mlp.3.weight"])
+    assert torch.equal(m.state_dict()["outconv.weight"], released["module.outconv.weight"][:, :, 0, 0])
+    small = create_model("p4transformer_seg", depth=1, dim_head=8, mlp_dim=16, nsample=8).eval()
+    pts, rgb = torch.rand(1, 3, 512, 3, generator=gen) * 10, torch.rand(1, 3, 512, 3, generator=gen)
+    with torch.no_grad():
+        out = small(pts, rgb)
+        perm = torch.randperm(512, generator=gen)
+        torch.testing.assert_close(small(pts[:, :, perm], rgb[:, :, perm]), out[:, :, perm], rtol=1e-4, atol=1e-4)
+    assert out.shape == (1, 3, 512, 12)

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor, nn
 
-from ..nn.p4d import P4DConv
+from ..nn.p4d import P4DConv, P4DTransConv
 from ..nn.transformer import Transformer, released_transformer_key
 from .common import check_sequence, load_mapped_state_dict, param_dtype, released_tensors
 from .registry import register_model
@@ -182,3 +182,86 @@ def psttransformer_cls(
     depth 5, 2 heads of 40, MLP 160, 24 frames)."""
     return PSTTransformerCls(num_classes, num_frames, radius, nsample, spatial_stride, temporal_kernel_size,
                              temporal_stride, dim, depth, heads, dim_head, mlp_dim, dropout, head_dropout, fidelity)
+
+
+#: P4Transformer's Synthia 4D network (models/synthia.py): per P4DConv (in, widths, radius multiple,
+#: spatial stride, temporal kernel, padding), every layer with BatchNorm and ReLU
+_SEG_ENCODER = ((None, (32, 64, 128), 1, 4, 1, (0, 0)), (128, (128, 128, 256), 2, 4, 1, (0, 0)),
+                (256, (256, 256, 512), 4, 4, 3, (1, 1)), (512, (512, 512, 1024), 8, 2, 1, (0, 0)))
+#: per P4DTransConv (in, widths, skip from the encoder level: its output channels, or the input's)
+_SEG_DECODER = ((1024, (256, 256)), (256, (256, 256)), (256, (128, 128)), (128, (128, 128)))
+
+
+class P4TransformerSeg(nn.Module):
+    """P4Transformer for 4D semantic segmentation (hehefan/P4Transformer ``models/synthia.py``):
+    four P4DConvs (temporal stride 1: every frame kept), a ReLU and a transformer (dim 1024, depth
+    2, 4 heads of 256, MLP 1024) over all frames' coarsest points, four P4DTransConvs back to the
+    input points with the encoder's skips and the input features, and a linear classifier.
+    Shapes: points ``(B, L, N, 3)``, features ``(B, L, N, C)`` -> logits ``(B, L, N, classes)``."""
+
+    def __init__(self, num_classes: int, num_frames: int | None, in_channels: int, radius: float, nsample: int,
+                 depth: int, heads: int, dim_head: int, mlp_dim: int, fidelity: str) -> None:
+        super().__init__()
+        self.num_frames, self.in_channels = num_frames, in_channels
+        enc, skips = [], [in_channels]
+        for c_in, widths, mult, ss, k, pad in _SEG_ENCODER:
+            enc.append(P4DConv(in_channels if c_in is None else c_in, list(widths), [True] * 3, [True] * 3,
+                               mult * radius, nsample, ss, k, 1, pad, fidelity=fidelity))
+            skips.append(widths[-1])
+        self.conv1, self.conv2, self.conv3, self.conv4 = enc
+        self.transformer = Transformer(1024, depth, heads, dim_head, mlp_dim)
+        dec = [P4DTransConv(c_in, list(widths), [True] * 3, [True] * 3, skips[3 - i])
+               for i, (c_in, widths) in enumerate(_SEG_DECODER)]
+        self.deconv4, self.deconv3, self.deconv2, self.deconv1 = dec
+        self.outconv = nn.Linear(128, num_classes)
+
+    def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
+        check_sequence("P4TransformerSeg", points, features, self.in_channels, self.num_frames, param_dtype(self))
+        if lengths is not None:
+            raise ValueError("P4TransformerSeg takes frames of equal size (lengths=None)")
+        levels = [(points, features)]
+        for conv in (self.conv1, self.conv2, self.conv3, self.conv4):
+            levels.append(conv(*levels[-1]))
+        xyz4, f4 = levels[-1]
+        B, L, n, C = f4.shape
+        h = self.transformer(torch.relu(f4).reshape(B, L * n, C)).reshape(B, L, n, C)
+        xyz = xyz4
+        for deconv, (skip_xyz, skip_f) in zip((self.deconv4, self.deconv3, self.deconv2, self.deconv1), levels[-2::-1]):
+            xyz, h = deconv(xyz, skip_xyz, h, skip_f)
+        return self.outconv(h)
+
+
+@register_model(task="seg")
+def p4transformer_seg(
+    num_classes: int = 12,
+    num_frames: int = 3,
+    in_channels: int = 3,
+    radius: float = 0.9,
+    nsample: int = 32,
+    depth: int = 2,
+    heads: int = 4,
+    dim_head: int = 256,
+    mlp_dim: int = 1024,
+    fidelity: str = "package",
+) -> P4TransformerSeg:
+    """P4Transformer for Synthia 4D with the released ``train-syn.py`` / ``models/synthia.py``
+    settings (radius 0.9 m, 32 neighbours, 3 frames of 16,384 points, rgb features, 12 classes)."""
+    return P4TransformerSeg(num_classes, num_frames, in_channels, radius, nsample, depth, heads, dim_head, mlp_dim,
+                            fidelity)
+
+
+def load_released_seg_state_dict(model: P4TransformerSeg, state: Mapping[str, Tensor]) -> None:
+    """Load a state dict of the released Synthia network (``module.`` or not): the P4DConvs' and
+    P4DTransConvs' Sequentials gain ``layers.``, the transformer's keys are renamed as P4Transformer's,
+    the 1x1 convolutions' weights become linear weights. Unused keys or unfilled entries raise."""
+    mine = {}
+    for key, value in released_tensors(state).items():
+        head, _, rest = key.partition(".")
+        if head.startswith(("conv", "deconv")) and head != "outconv":
+            part, _, tail = rest.partition(".")
+            key = f"{head}.{part}.layers.{tail}"
+        elif head == "transformer":
+            _, i, rest = rest.split(".", 2)
+            key = f"transformer.layers.{i}." + released_transformer_key(rest)
+        mine[key] = value
+    load_mapped_state_dict(model, mine, "P4Transformer (Synthia)")

@@ -236,3 +236,34 @@ def _pad(conv, x: Tensor) -> Tensor:
         z = x.new_zeros(x.shape[0], 1, *x.shape[2:])
         return torch.cat([z] * before + [x] + [z] * after, dim=1)
     return torch.cat([x[:, :1]] * before + [x] + [x[:, -1:]] * after, dim=1)
+
+
+class P4DTransConv(nn.Module):
+    """P4Transformer's point 4D transposed convolution (the released ``P4DTransConv``): in every frame
+    the features of the coarse points ``xyz (B, L, n, 3)`` are interpolated at the finer
+    ``original_xyz (B, L, N, 3)`` from their 3 nearest coarse points with weights ``1 / d``
+    normalised (the released ``1 / (d + 1e-8)``: the same but at a coincident point, where this one
+    takes the mean of the coincident points' features), joined to ``original_features`` (the skip;
+    None: none) and passed through the released 1x1 convolution stack. Returns ``(original_xyz,
+    features (B, L, N, widths[-1]))``."""
+
+    def __init__(self, in_channels: int, widths: Sequence[int], batch_norm: Sequence[bool], activation: Sequence[bool],
+                 original_channels: int = 0, bias: bool = False) -> None:
+        super().__init__()
+        k = len(widths)  # the released loop reads the first len(widths) flags (its Synthia network passes three)
+        self.in_channels, self.original_channels = int(in_channels), int(original_channels)
+        self.conv = PointwiseStack(in_channels + original_channels, widths, batch_norm[:k], activation[:k], bias)
+        self.out_channels = self.conv.out_channels
+
+    def forward(self, xyz: Tensor, original_xyz: Tensor, features: Tensor,
+                original_features: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        B, L, n, _ = xyz.shape
+        N = original_xyz.shape[2]
+        if (original_features is not None) != bool(self.original_channels):
+            raise ValueError(f"this P4DTransConv was built for {self.original_channels} skip channels, got "
+                             f"{'none' if original_features is None else original_features.shape[-1]}")
+        h = ops.idw_interpolate(original_xyz.reshape(B * L, N, 3), xyz.reshape(B * L, n, 3),
+                                features.reshape(B * L, n, -1), k=3, p=1.0).reshape(B, L, N, -1)
+        if original_features is not None:
+            h = torch.cat([h, original_features], dim=-1)
+        return original_xyz, self.conv(h)
