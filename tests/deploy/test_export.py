@@ -276,13 +276,14 @@ def test_training_with_train_compile(tmp_path, monkeypatch):
     assert run.model(torch.rand(1, 3, 300, 3)).shape == (1, 3, 300, 8)
 
 
-#: PSTNet, P4Transformer and PST-Transformer, whose anchors per frame (N // spatial_stride) follow the input's size
+#: PSTNet, P4Transformer (action and Synthia) and PST-Transformer, whose anchors per frame (N // spatial_stride) follow the input's size
 SUCCESSORS = {
     "p4transformer_cls": (dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=32, depth=2, heads=2,
                                dim_head=16, mlp_dim=48, num_classes=5), 256),
     "pstnet_cls": (dict(num_frames=4, width=0.0625, nsample=8, num_classes=5), 256),
     "psttransformer_cls": (dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=32, depth=2, heads=2,
                                 dim_head=16, mlp_dim=48, num_classes=5), 256),
+    "p4transformer_seg": (dict(depth=1, dim_head=8, mlp_dim=16, nsample=8), 640),  # its strides need >= 512 points
 }
 
 
@@ -304,7 +305,7 @@ def test_successor_networks_compile_export_and_run_in_onnx_runtime_as_eager(name
     want, want2 = _eager(m, x), _eager(m, x2)
     torch._dynamo.reset()
     with torch.no_grad():
-        got = torch.compile(m, fullgraph=True, backend="aot_eager")(x["points"])
+        got = torch.compile(m, fullgraph=True, backend="aot_eager")(x["points"], x.get("features"))
     torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
     prog = export_program(m, x)
     with torch.no_grad():
