@@ -49,6 +49,14 @@ def check_sequence(
     return B, T, N
 
 
+def refuse_lengths(name: str, lengths: Tensor | None) -> None:
+    """The networks whose tube convolutions sample ``N // spatial_stride`` anchors per frame take
+    frames of one size: ``lengths`` (ragged frames) is refused by name."""
+    if lengths is not None:
+        raise ValueError(f"{name} takes frames of equal size (lengths=None): resample each frame to N points, as "
+                         "its released loader does")
+
+
 def radius_list(radius: Sequence[float], num_frames: int, name: str = "radius") -> list[float]:
     """A radius per |dt| < num_frames, from a list that must cover them all."""
     radii = check_radii(name, list(radius), non_decreasing=True)

@@ -17,9 +17,36 @@ import torch
 from torch import Tensor, nn
 
 from ..nn.p4d import P4DConv, P4DTransConv
-from ..nn.transformer import Transformer, released_transformer_key
-from .common import check_sequence, load_mapped_state_dict, param_dtype, released_tensors
+from ..nn.transformer import PSTTransformer, Transformer, released_transformer_key
+from .common import check_sequence, load_mapped_state_dict, param_dtype, refuse_lengths, released_tensors
 from .registry import register_model
+
+
+def tube_embedding(in_channels: int, dim: int, radius: float, nsample: int, spatial_stride: int, kernel: int,
+                   stride: int, padding: tuple, fidelity: str, num_frames: int | None) -> P4DConv:
+    """The released networks' tube embedding: a P4DConv of one linear layer ``4 (+ C) -> dim`` without
+    bias, BatchNorm or ReLU, ``+``, max over the neighbours and over the kernel's frames; a clip length
+    ``num_frames`` it does not tile is refused now."""
+    conv = P4DConv(in_channels, [dim], [False], [False], radius, nsample, spatial_stride, kernel, stride, padding,
+                   "replicate", "+", "max", "max", bias=False, fidelity=fidelity)
+    if num_frames is not None:
+        conv.output_frames(num_frames)
+    return conv
+
+
+def _released_key(key: str, stacks: tuple[str, ...], transformer: bool) -> str:
+    """A key of a released P4Transformer-family state dict as this package names it: the 1x1
+    convolution Sequentials of the modules ``stacks`` (P4DConv's ``conv_d`` / ``conv_f`` / ``mlp``,
+    P4DTransConv's ``conv``) gain ``layers.``; with ``transformer``, P4Transformer's transformer keys
+    are renamed (:func:`meteornet.nn.transformer.released_transformer_key`)."""
+    head, _, rest = key.partition(".")
+    if head in stacks:
+        part, _, tail = rest.partition(".")
+        return f"{head}.{part}.layers.{tail}"
+    if transformer and head == "transformer":
+        _, i, rest = rest.split(".", 2)
+        return f"transformer.layers.{i}." + released_transformer_key(rest)
+    return key
 
 
 class P4TransformerCls(nn.Module):
@@ -34,11 +61,8 @@ class P4TransformerCls(nn.Module):
                  head_dropout: float | None, fidelity: str) -> None:
         super().__init__()
         self.num_frames, self.in_channels = num_frames, in_channels
-        self.tube_embedding = P4DConv(in_channels, [dim], [False], [False], radius, nsample, spatial_stride,
-                                      temporal_kernel_size, temporal_stride, temporal_padding, "replicate", "+",
-                                      "max", "max", bias=False, fidelity=fidelity)
-        if num_frames is not None:
-            self.tube_embedding.output_frames(num_frames)  # refuse a clip length that does not tile now
+        self.tube_embedding = tube_embedding(in_channels, dim, radius, nsample, spatial_stride, temporal_kernel_size,
+                                             temporal_stride, temporal_padding, fidelity, num_frames)
         self.pos_embedding = nn.Linear(4, dim)
         self.emb_relu = bool(emb_relu)
         self.transformer = Transformer(dim, depth, heads, dim_head, mlp_dim, dropout)
@@ -49,9 +73,7 @@ class P4TransformerCls(nn.Module):
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         check_sequence("P4TransformerCls", points, features, self.in_channels, self.num_frames, param_dtype(self))
-        if lengths is not None:
-            raise ValueError("P4TransformerCls takes frames of equal size (lengths=None): resample each frame to N "
-                             "points, as its released loader does")
+        refuse_lengths("P4TransformerCls", lengths)
         xyz, feats = self.tube_embedding(points, features)  # (B, L', n, 3), (B, L', n, dim)
         B, A, n, _ = xyz.shape
         t = torch.arange(1, A + 1, dtype=xyz.dtype, device=xyz.device).reshape(1, A, 1, 1).expand(B, A, n, 1)
@@ -68,14 +90,7 @@ def load_released_state_dict(model: P4TransformerCls, state: Mapping[str, Tensor
     ``(out, in, 1[, 1])`` become linear weights, the transformer's keys are renamed
     (:func:`meteornet.nn.transformer.released_transformer_key`). Every key must be used and
     every parameter filled, or it raises naming the keys."""
-    mine = {}
-    for key, value in released_tensors(state).items():
-        if key.startswith(("tube_embedding.conv_d.0.", "tube_embedding.conv_f.0.")):
-            key = key.replace(".0.", ".layers.0.", 1)
-        elif key.startswith("transformer.layers."):
-            _, _, i, rest = key.split(".", 3)
-            key = f"transformer.layers.{i}." + released_transformer_key(rest)
-        mine[key] = value  # pos_embedding.*, mlp_head.* as they are
+    mine = {_released_key(k, ("tube_embedding",), True): v for k, v in released_tensors(state).items()}
     load_mapped_state_dict(model, mine, "P4Transformer")
 
 
@@ -124,23 +139,16 @@ class PSTTransformerCls(nn.Module):
                  temporal_kernel_size: int, temporal_stride: int, dim: int, depth: int, heads: int, dim_head: int,
                  mlp_dim: int, dropout: float, head_dropout: float, fidelity: str) -> None:
         super().__init__()
-        from ..nn.transformer import PSTTransformer
-
         self.num_frames, self.in_channels = num_frames, 0
-        self.tube_embedding = P4DConv(0, [dim], [False], [False], radius, nsample, spatial_stride, temporal_kernel_size,
-                                      temporal_stride, (1, 0), "replicate", "+", "max", "max", bias=False,
-                                      fidelity=fidelity)
-        if num_frames is not None:
-            self.tube_embedding.output_frames(num_frames)
+        self.tube_embedding = tube_embedding(0, dim, radius, nsample, spatial_stride, temporal_kernel_size,
+                                             temporal_stride, (1, 0), fidelity, num_frames)
         self.transformer = PSTTransformer(dim, depth, heads, dim_head, mlp_dim, dropout)
         self.mlp_head = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, mlp_dim), nn.GELU(), nn.Dropout(head_dropout),
                                       nn.Linear(mlp_dim, num_classes))
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         check_sequence("PSTTransformerCls", points, features, 0, self.num_frames, param_dtype(self))
-        if lengths is not None:
-            raise ValueError("PSTTransformerCls takes frames of equal size (lengths=None): resample each frame to N "
-                             "points, as its released loader does")
+        refuse_lengths("PSTTransformerCls", lengths)
         xyz, feats = self.tube_embedding(points)  # (B, L', n, 3), (B, L', n, dim)
         B, A, n, _ = xyz.shape
         out = self.transformer(xyz.reshape(B, A * n, 3), feats.reshape(B, A * n, -1)).amax(dim=1)
@@ -151,11 +159,8 @@ def load_released_pst_transformer(model: PSTTransformerCls, state: Mapping[str, 
     """Load a state dict saved by hehefan/PST-Transformer's training (``module.`` or not): its
     names are this network's but for the feed-forward's ``layers.i.1.net.k`` (here ``layers.i.1.k``);
     the 1x1 convolution weight of the tube embedding becomes a linear weight. Every key must be used and every entry filled, or it raises naming them."""
-    mine = {}
-    for key, value in released_tensors(state).items():
-        if key.startswith("tube_embedding.conv_d.0."):
-            key = key.replace(".0.", ".layers.0.", 1)
-        mine[key.replace(".1.net.", ".1.")] = value  # the released FeedForward's Sequential is the block's entry 1 here
+    mine = {_released_key(k, ("tube_embedding",), False).replace(".1.net.", ".1."): v  # FeedForward.net: entry 1 here
+            for k, v in released_tensors(state).items()}
     load_mapped_state_dict(model, mine, "PST-Transformer")
 
 
@@ -217,8 +222,7 @@ class P4TransformerSeg(nn.Module):
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         check_sequence("P4TransformerSeg", points, features, self.in_channels, self.num_frames, param_dtype(self))
-        if lengths is not None:
-            raise ValueError("P4TransformerSeg takes frames of equal size (lengths=None)")
+        refuse_lengths("P4TransformerSeg", lengths)
         levels = [(points, features)]
         for conv in (self.conv1, self.conv2, self.conv3, self.conv4):
             levels.append(conv(*levels[-1]))
@@ -254,14 +258,6 @@ def load_released_seg_state_dict(model: P4TransformerSeg, state: Mapping[str, Te
     """Load a state dict of the released Synthia network (``module.`` or not): the P4DConvs' and
     P4DTransConvs' Sequentials gain ``layers.``, the transformer's keys are renamed as P4Transformer's,
     the 1x1 convolutions' weights become linear weights. Unused keys or unfilled entries raise."""
-    mine = {}
-    for key, value in released_tensors(state).items():
-        head, _, rest = key.partition(".")
-        if head.startswith(("conv", "deconv")) and head != "outconv":
-            part, _, tail = rest.partition(".")
-            key = f"{head}.{part}.layers.{tail}"
-        elif head == "transformer":
-            _, i, rest = rest.split(".", 2)
-            key = f"transformer.layers.{i}." + released_transformer_key(rest)
-        mine[key] = value
+    stacks = tuple(f"{kind}{i}" for kind in ("conv", "deconv") for i in range(1, 5))
+    mine = {_released_key(k, stacks, True): v for k, v in released_tensors(state).items()}
     load_mapped_state_dict(model, mine, "P4Transformer (Synthia)")

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from ..nn.pst import PSTConv
-from .common import check_sequence, load_mapped_state_dict, param_dtype, released_tensors
+from .common import check_sequence, load_mapped_state_dict, param_dtype, refuse_lengths, released_tensors
 from .registry import register_model
 
 #: (name, in, mid, out, radius multiple, temporal kernel, spatial stride, temporal stride, padding)
@@ -60,9 +60,7 @@ class PSTNetCls(nn.Module):
 
     def forward(self, points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> Tensor:
         check_sequence("PSTNetCls", points, features, 0, self.num_frames, param_dtype(self))
-        if lengths is not None:
-            raise ValueError("PSTNetCls takes frames of equal size (lengths=None): resample each frame to N points, "
-                             "as its released loader does")
+        refuse_lengths("PSTNetCls", lengths)
         xyz, h = points, None
         for i, name in enumerate(self.names):
             xyz, h = getattr(self, name)(xyz, h)

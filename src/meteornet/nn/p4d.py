@@ -32,6 +32,7 @@ from torch import Tensor, nn
 
 from .. import ops
 from ..ops._validate import check_float
+from .mlp import masked_max
 
 POOLINGS = ("max", "sum", "mean")
 PADDING_MODES = ("replicate", "zeros")
@@ -96,12 +97,11 @@ def anchor_frames(conv, num_frames: int, strict: bool) -> int:
 def _pool(x: Tensor, mask: Tensor | None, how: str, dim: int) -> Tensor:
     """``how`` over ``dim`` of ``x (..., K, C)``; ``mask (..., K)``: the entries that count
     (None: all); an all-False row gives zeros."""
-    if mask is None:
-        return x.amax(dim=dim) if how == "max" else x.sum(dim=dim) if how == "sum" else x.mean(dim=dim)
-    m = mask.unsqueeze(-1)
     if how == "max":
-        out = x.masked_fill(~m, float("-inf")).amax(dim=dim)
-        return torch.where(m.any(dim=dim), out, torch.zeros_like(out))
+        return masked_max(x, mask, dim)
+    if mask is None:
+        return x.sum(dim=dim) if how == "sum" else x.mean(dim=dim)
+    m = mask.unsqueeze(-1)
     s = (x * m).sum(dim=dim)
     return s if how == "sum" else s / m.sum(dim=dim).clamp_min(1)
 

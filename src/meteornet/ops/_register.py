@@ -21,22 +21,20 @@ _LIB = torch.library.Library("meteornet", "FRAGMENT")  # noqa: TOR901 - the ops'
 
 
 class Op:
-    """A registered operator: ``fn`` is its kernel; :meth:`register_fake` adds its fake kernel."""
+    """A registered operator (``fn`` its kernel; callers use ``torch.ops.meteornet.<name>``):
+    :meth:`register_fake` adds its fake kernel."""
 
     def __init__(self, qualname: str, fn: Callable):
         ns, name = qualname.split("::")
         if ns != "meteornet":
             raise ValueError(f"meteornet's operators live in the meteornet namespace, not {ns!r}")
-        self.qualname, self.name, self.fn = qualname, name, fn
+        self.qualname = qualname
         _LIB.define(name + torch.library.infer_schema(fn, mutates_args=()))
         _LIB.impl(name, fn, "CompositeExplicitAutograd")
 
     def register_fake(self, fake: Callable) -> Callable:
         torch.library.register_fake(self.qualname, fake, lib=_LIB)
         return fake
-
-    def __call__(self, *args, **kwargs):
-        return getattr(torch.ops.meteornet, self.name)(*args, **kwargs)
 
 
 def op(qualname: str) -> Callable[[Callable], Op]:

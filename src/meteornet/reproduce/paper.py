@@ -120,17 +120,14 @@ def row_config(table: Table, row: Row, preset: str, extra: list[str]) -> dict:
     that swaps the model keeps only those), the table's and the row's overrides, then
     ``extra`` (data root, --quick, the user's overrides, name and folder; a ``model.`` option the
     row's network does not have is left out for that row, with a note)."""
-    base = read_preset(preset)
-    names = [o.split("=", 1)[1] for o in (*row.overrides, *extra) if o.startswith("model.name=")]
-    if names:
-        from ..models.registry import model_defaults
-
-        options = model_defaults(names[-1])
-        base["model"] = {k: v for k, v in base["model"].items() if k == "name" or k in options}
     from ..models.registry import model_defaults
 
+    base = read_preset(preset)
+    names = [o.split("=", 1)[1] for o in (*row.overrides, *extra) if o.startswith("model.name=")]
     model = names[-1] if names else base["model"]["name"]
     options = model_defaults(model)
+    if names:
+        base["model"] = {k: v for k, v in base["model"].items() if k == "name" or k in options}
     kept = []
     for o in extra:  # an option of another table row's network (e.g. MeteorNet's npoints): not this one's
         key = o.split("=", 1)[0]

@@ -36,10 +36,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..formats.point_files import naming_file
 from ...utils.paths import need_dir
 from .jobs import Summary, run_jobs
-from .video_clips import VideoClips, read_depth_png, read_video, write_video  # noqa: F401 - read_video, write_video: this dataset's file format
+from .video_clips import VideoClips, frame_problems, read_depth_png, read_video, write_video  # noqa: F401 - read_video, write_video: this dataset's file format
 from ..pipeline.sampling import point_rng, resample_indices
 from ..params import known_params
 
@@ -234,16 +233,9 @@ def check_msr_action(root: str | os.PathLike, allow_pickle: bool = False) -> lis
             else:
                 problems.append(f"{f.name}: {e}")
             continue
+        problems += frame_problems(f.name, frames)
         if not frames:
-            problems.append(f"{f.name}: no frames")
             continue
-        empty = [t for t, fr in enumerate(frames) if len(fr) == 0]
-        if empty:
-            problems.append(f"{f.name}: empty frame(s) {empty[:5]}")
-        if not all(np.isfinite(fr).all() for fr in frames):
-            problems.append(f"{f.name}: NaN or inf coordinates")
-        elif any(len(fr) and (fr[:, 2] <= 0).any() for fr in frames):
-            problems.append(f"{f.name}: points with depth <= 0")
         seen["train" if subject in TRAIN_SUBJECTS else "test"].add(action)
     for split, actions in seen.items():
         missing = sorted(set(range(1, NUM_CLASSES + 1)) - actions)

@@ -33,11 +33,10 @@ import numpy as np
 import torch
 
 from ...utils.paths import need_dir
-from ..formats.point_files import naming_file
 from ..params import known_params
 from ..pipeline.sampling import point_rng, resample_indices
 from .jobs import Summary, run_jobs
-from .video_clips import VideoClips, read_depth_png, read_video, write_video
+from .video_clips import VideoClips, frame_problems, read_depth_png, read_video, write_video
 
 if TYPE_CHECKING:
     from ..section import DataConfig
@@ -97,25 +96,20 @@ def backproject(depth: np.ndarray) -> np.ndarray:
     return np.stack([(u - W / 2) / FOCAL * z, (v - H / 2) / FOCAL * z, z], 1).astype(np.float32)
 
 
+#: the released preprocessing's files: frames under ``data`` in the / 65535 unit, times the loader's 100
+RELEASED = ("data", 100.0)
+
+
 def read_ntu_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.ndarray]:
     """Frames of a prepared video: ours, or the released ``data`` object array (times 100)."""
-    p = Path(path)
-    with np.load(p, allow_pickle=allow_pickle) as z:
-        released = "data" in z.files and "points" not in z.files
-        if released:
-            try:
-                return [np.asarray(f, dtype=np.float32).reshape(-1, 3) * 100 for f in z["data"]]
-            except ValueError as e:
-                if "allow_pickle" in str(e):
-                    raise ValueError(f"{p} holds pickled frames (the released preprocessing's format): pass "
-                                     "allow_pickle=True if you trust it") from None
-                raise
-    return read_video(p)
+    return read_video(path, allow_pickle, RELEASED)
 
 
 class NTURGBD(VideoClips):
     """Clips of prepared NTU RGB+D videos in ``root`` (module doc). Items: ``points (num_frames,
     num_points, 3)``, ``label`` (action - 1), ``sequence_id``, ``clip_start``."""
+
+    released = RELEASED
 
     def __init__(self, root: str | os.PathLike, split: str, num_frames: int, version: int = 60,
                  protocol: str = "cross-subject", step: int = 2, clip_step: int | None = None, num_points: int = 2048,
@@ -150,10 +144,6 @@ class NTURGBD(VideoClips):
         self.index_map = [(v, t) for v, f in enumerate(self.files) for t in range(0, self._length(v) - span, self.clip_step)]
         if not self.index_map:
             raise ValueError(f"every video of {self.root} ({split}) is shorter than {num_frames} frames {step} apart")
-
-    def _read(self, path: Path) -> list[np.ndarray]:
-        with naming_file(path):
-            return read_ntu_video(path, self.allow_pickle)
 
     def _clip(self, v: int, t: int, epoch: int | None) -> dict[str, torch.Tensor]:
         frames = self._video(v)
@@ -219,11 +209,7 @@ def check_ntu(root: str | os.PathLike, allow_pickle: bool = False) -> list[str]:
         except ValueError as e:
             problems.append(f"{f.name}: {e}")
             continue
-        empty = [t for t, fr in enumerate(frames) if len(fr) == 0]
-        if not frames or empty:
-            problems.append(f"{f.name}: " + ("no frames" if not frames else f"empty frame(s) {empty[:5]}"))
-        elif not all(np.isfinite(fr).all() and (fr[:, 2] > 0).all() for fr in frames):
-            problems.append(f"{f.name}: NaN, inf or depth <= 0")
+        problems += frame_problems(f.name, frames)
     return problems
 
 

@@ -35,10 +35,14 @@ def write_video(path: Path, frames: list[np.ndarray]) -> None:
     atomic_savez(path, points=pts, frame_sizes=sizes)
 
 
-def read_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.ndarray]:
+def read_video(path: str | os.PathLike, allow_pickle: bool = False,
+               released: tuple[str, float] = ("point_clouds", 1.0)) -> list[np.ndarray]:
     """Frames ``[(N_t, 3)]`` of a prepared video: ours (``points`` + ``frame_sizes``) or the
-    original's (``point_clouds`` object array; needs ``allow_pickle=True``)."""
+    released code's (an object array of frames under ``released[0]``, times ``released[1]``:
+    MSRAction3D's ``point_clouds``, NTU RGB+D's ``data`` in its / 65535 unit; needs
+    ``allow_pickle=True``)."""
     p = Path(path)
+    key, scale = released
     with naming_file(p):
         try:
             with np.load(p, allow_pickle=allow_pickle) as z:
@@ -47,27 +51,43 @@ def read_video(path: str | os.PathLike, allow_pickle: bool = False) -> list[np.n
                     if pts.ndim != 2 or pts.shape[1] != 3 or sizes.ndim != 1 or int(sizes.sum()) != len(pts) or (sizes < 0).any():
                         raise ValueError(f"{p}: points {pts.shape} do not match frame_sizes (sum {int(sizes.sum())})")
                     return np.split(pts.astype(np.float32), np.cumsum(sizes)[:-1])
-                if "point_clouds" in z.files:
-                    frames = list(z["point_clouds"])
-                    return [np.asarray(f, dtype=np.float32).reshape(-1, 3) for f in frames]
-                raise ValueError(f"{p} has neither points/frame_sizes nor point_clouds (keys: {', '.join(z.files)})")
+                if key in z.files:
+                    return [np.asarray(f, dtype=np.float32).reshape(-1, 3) * scale for f in z[key]]
+                raise ValueError(f"{p} has neither points/frame_sizes nor {key} (keys: {', '.join(z.files)})")
         except ValueError as e:
             if "allow_pickle" in str(e):
                 raise ValueError(f"{p} holds pickled frames (the original code's format): pass allow_pickle=True if you trust it") from None
             raise
 
 
+def frame_problems(name: str, frames: list[np.ndarray]) -> list[str]:
+    """What ``data check`` reports of a prepared video's frames, each line naming ``name``: no
+    frames, empty frames, NaN / inf coordinates, points with depth <= 0 (empty: all good)."""
+    if not frames:
+        return [f"{name}: no frames"]
+    problems = []
+    empty = [t for t, fr in enumerate(frames) if len(fr) == 0]
+    if empty:
+        problems.append(f"{name}: empty frame(s) {empty[:5]}")
+    if not all(np.isfinite(fr).all() for fr in frames):
+        problems.append(f"{name}: NaN or inf coordinates")
+    elif any(len(fr) and (fr[:, 2] <= 0).any() for fr in frames):
+        problems.append(f"{name}: points with depth <= 0")
+    return problems
+
+
 class VideoClips(torch.utils.data.Dataset):
     """Clips of prepared videos (one ``.npz`` per video, :func:`write_video`): the videos read on
     first use and kept, ``index_map`` the ``(video, start)`` of every clip; a subclass sets
-    ``files``, ``index_map`` and ``allow_pickle`` and gives ``_clip(v, t, epoch)``."""
+    ``files``, ``index_map``, ``allow_pickle`` (and ``released``) and gives ``_clip(v, t, epoch)``."""
 
     files: list[Path]
     index_map: list[tuple[int, int]]
     allow_pickle: bool = False
+    released: tuple[str, float] = ("point_clouds", 1.0)  # the released files' key and scale (read_video)
 
     def _read(self, path: Path) -> list[np.ndarray]:
-        return read_video(path, self.allow_pickle)
+        return read_video(path, self.allow_pickle, self.released)
 
     def _length(self, v: int) -> int:
         with np.load(self.files[v], allow_pickle=self.allow_pickle) as z:
