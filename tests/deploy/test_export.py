@@ -122,6 +122,18 @@ def test_torch_export_round_trip_in_a_fresh_process_as_an_avx2_cpu(key, tmp_path
         torch.testing.assert_close(y, want, rtol=0, atol=1e-5)
 
 
+def _standard_operators_only(path):
+    """The ONNX file imports the default domain alone (opset 18), holds no local functions, and
+    every node is a standard operator: stock ONNX Runtime runs it with no custom-op library."""
+    import onnx
+
+    graph = onnx.load(str(path))
+    assert {(o.domain, o.version) for o in graph.opset_import} == {("", 18)} and not graph.functions
+    kinds = {(node.domain, node.op_type) for node in graph.graph.node}
+    assert {d for d, _ in kinds} == {""}, sorted(kinds)
+    return kinds
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("key", KEYS)
 def test_onnx_runtime_equals_pytorch(key, tmp_path):
@@ -130,12 +142,8 @@ def test_onnx_runtime_equals_pytorch(key, tmp_path):
     m, n = _model(key)
     out = export_onnx(m, example_inputs(m, n), tmp_path / "net.onnx", program=_program(key))
     assert out.path.stat().st_size == out.size_bytes and out.inputs == input_names(m)
-    import onnx
-
-    graph = onnx.load(str(out.path))
-    assert {(o.domain, o.version) for o in graph.opset_import} == {("", 18)} and not graph.functions
-    kinds = {(node.domain, node.op_type) for node in graph.graph.node}
-    assert {("", "Loop"), ("", "TopK")} <= kinds and {d for d, _ in kinds} == {""}  # standard operators only
+    kinds = _standard_operators_only(out.path)
+    assert {("", "Loop"), ("", "TopK")} <= kinds
     # no loop over points or bags: the only Loops are FPS's, and no sequence is built
     assert not {k for _, k in kinds} & {"SequenceInsert", "SequenceEmpty", "ConcatFromSequence"}
     session = ort.InferenceSession(str(out.path), providers=["CPUExecutionProvider"])
@@ -311,6 +319,93 @@ def test_successor_networks_compile_export_and_run_in_onnx_runtime_as_eager(name
     with torch.no_grad():
         torch.testing.assert_close(prog.module()(**x2), want2, rtol=1e-5, atol=1e-6)
     export_onnx(m, x, tmp_path / "net.onnx", program=prog)
+    _standard_operators_only(tmp_path / "net.onnx")
     sess = ort.InferenceSession(str(tmp_path / "net.onnx"))
     got2 = sess.run(None, {k: v.numpy() for k, v in x2.items()})[0]
     np.testing.assert_allclose(got2, want2.numpy(), rtol=1e-4, atol=1e-5)
+
+
+#: every registered network and every variant of its class that the tests above do not export
+#: (original fidelity, chained grouping, causal), at the fewest levels and widths that hold each
+#: module kind: (model, options, points per frame at export; the toys take one particle a frame)
+_SEG_TINY = dict(num_frames=2, num_classes=4, npoints=(64, 16), radius_scale=(1.0, 2.0), mlps=((8, 8), (8, 16)),
+                 fp_mlps=((16,), (16,)))
+_CLS_TINY = dict(num_frames=2, num_classes=4, npoints=(64, 16), radius_scale=(1.0, 2.0), mlps=((8, 8), (8, 16), (16, 32)))
+_P4_TINY = dict(num_frames=4, radius=0.7, nsample=8, spatial_stride=8, dim=16, depth=1, heads=2, dim_head=8, mlp_dim=16,
+                num_classes=5)
+VARIANTS = {
+    "faf_toy": ("faf_toy", dict(), 1),
+    "minknet_toy": ("minknet_toy", dict(), 1),
+    "meteornet_toy": ("meteornet_toy", dict(), 1),
+    "pointnet2_cls": ("pointnet2_cls", dict(num_classes=4, npoints=(64, 16), radius=(0.5, 1.0),
+                                            mlps=((8, 8), (8, 16), (16, 32))), 200),
+    "meteornet_cls_original": ("meteornet_cls", dict(fidelity="original", **_CLS_TINY), 200),
+    "meteornet_seg_m": ("meteornet_seg_m", _SEG_TINY, 200),
+    "meteornet_seg_l": ("meteornet_seg_l", _SEG_TINY, 200),
+    "meteornet_seg_s_original": ("meteornet_seg_s", dict(fidelity="original", **_SEG_TINY), 200),
+    "meteornet_seg_s_causal": ("meteornet_seg_s", dict(_SEG_TINY, num_frames=3, npoints=(48, 12), causal=True,
+                                                       history=(2, 0)), 200),
+    "meteornet_flow_chained": ("meteornet_flow", dict(num_frames=3, grouping="chained", npoints=(64, 32, 16, 8)), 200),
+    "p4transformer_cls_original": ("p4transformer_cls", dict(fidelity="original", **_P4_TINY), 256),
+    "pstnet_cls_original": ("pstnet_cls", dict(num_frames=4, width=0.0625, nsample=8, num_classes=5, fidelity="original"), 256),
+    "psttransformer_cls_original": ("psttransformer_cls", dict(fidelity="original", **_P4_TINY), 256),
+    "p4transformer_seg_original": ("p4transformer_seg", dict(depth=1, dim_head=8, mlp_dim=16, nsample=8, fidelity="original"),
+                                   640),
+}
+
+#: the options that make a variant of a network class
+VARIANT_OPTIONS = {"original": dict(fidelity="original"), "chained": dict(grouping="chained"), "causal": dict(causal=True)}
+
+
+def _exported_cases():
+    """(model name, options) of every network some test here exports to both formats."""
+    return ([(name, kw) for name, kw, _ in NETWORKS.values()] + [(name, kw) for name, (kw, _) in SUCCESSORS.items()]
+            + [(name, kw) for name, kw, _ in VARIANTS.values()])
+
+
+def test_every_registered_network_and_variant_is_exported_by_a_test():
+    """A network added to the registry, or a variant option added to a network class, fails
+    here until a case above exports it."""
+    from meteornet.models import list_models
+
+    cases = _exported_cases()
+    assert sorted({name for name, _ in cases}) == list_models()
+    covered: dict[str, set] = {}  # network class -> the variants some case exports
+    for name, kw in cases:
+        covered.setdefault(type(create_model(name, **kw)).__name__, set()).update(
+            v for v, opt in VARIANT_OPTIONS.items() if all(kw.get(k) == x for k, x in opt.items()))
+    for name in list_models():
+        base = next(kw for n, kw in cases if n == name)
+        cls = type(create_model(name, **base)).__name__
+        for v, opt in VARIANT_OPTIONS.items():
+            try:
+                create_model(name, **{**base, **opt})
+            except (TypeError, ValueError):
+                continue  # not a variant of this class
+            assert v in covered[cls], f"{name} ({cls}) builds with {opt} but no test exports that variant"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", list(VARIANTS))
+def test_every_variant_exports_to_both_formats_equal_to_eager_at_another_size(key, tmp_path):
+    """The .pt2 file (saved and loaded) and the ONNX file in ONNX Runtime give eager's output on
+    a cloud of a size they were not traced at (the toys: one particle a frame, another batch)."""
+    ort = pytest.importorskip("onnxruntime")
+    name, kw, n = VARIANTS[key]
+    torch.manual_seed(0)
+    m = create_model(name, **kw).eval()
+    for mod in m.modules():
+        if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
+            mod.running_mean.uniform_(-0.1, 0.1)
+            mod.running_var.uniform_(0.5, 1.5)
+    x, x2 = example_inputs(m, n), example_inputs(m, n + 57, batch=3, seed=1)
+    assert x2["points"].shape[2] == (1 if n == 1 else n + 57)
+    want = _eager(m, x2)
+    prog = export_program(m, x)
+    torch.export.save(prog, tmp_path / "net.pt2")
+    with torch.no_grad():
+        torch.testing.assert_close(load_program(tmp_path / "net.pt2").module()(**x2), want, rtol=1e-5, atol=1e-6)
+    export_onnx(m, x, tmp_path / "net.onnx", program=prog)
+    _standard_operators_only(tmp_path / "net.onnx")
+    got = ort.InferenceSession(str(tmp_path / "net.onnx")).run(None, {k: v.numpy() for k, v in x2.items()})[0]
+    np.testing.assert_allclose(got, want.numpy(), rtol=1e-4, atol=1e-5)

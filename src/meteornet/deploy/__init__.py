@@ -24,7 +24,7 @@ from torch import Tensor, nn
 if not hasattr(torch.export, "Dim") or not hasattr(torch.export.Dim, "AUTO"):  # pragma: no cover - old torch
     raise ImportError(f"meteornet.deploy needs torch >= 2.6 (torch.export.Dim.AUTO); this is torch {torch.__version__}")
 
-from .inputs import Deployable, _check_inputs, example_inputs, input_names  # noqa: E402
+from .inputs import Deployable, _check_inputs, example_inputs, fixed_points, input_names  # noqa: E402
 
 __all__ = ["Deployable", "OnnxModel", "example_inputs", "export_onnx", "export_program", "input_names", "load_program"]
 
@@ -37,11 +37,14 @@ def __getattr__(name: str):
     raise AttributeError(name)
 
 
-def _dynamic(names: list[str], dynamic: bool):
+def _dynamic(names: list[str], dynamic: bool, model: nn.Module):
+    """Batch size and points per frame symbolic (the batch alone where the network takes one
+    number of points per frame)."""
     if not dynamic:
         return None
     d = torch.export.Dim.AUTO
-    return {k: {0: d, 2: d} for k in names}
+    dims = {0: d} if fixed_points(model) else {0: d, 2: d}
+    return {k: dict(dims) for k in names}
 
 
 def export_program(model: nn.Module, inputs: dict[str, Tensor], *, dynamic: bool = True) -> torch.export.ExportedProgram:
@@ -55,7 +58,7 @@ def export_program(model: nn.Module, inputs: dict[str, Tensor], *, dynamic: bool
     wrapped = Deployable(fold_batchnorm(model))
     kwargs = _check_inputs(model, inputs)
     with torch.no_grad():
-        return torch.export.export(wrapped, (), kwargs, dynamic_shapes=_dynamic(wrapped.names, dynamic))
+        return torch.export.export(wrapped, (), kwargs, dynamic_shapes=_dynamic(wrapped.names, dynamic, model))
 
 
 def load_program(path: str | os.PathLike) -> torch.export.ExportedProgram:
@@ -174,7 +177,10 @@ def export_checkpoint(checkpoint: str | os.PathLike, fmt: str, output: str | os.
         raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     run = load_run(checkpoint, "cpu")
     model = run.model.float().eval()
-    n = num_points or _points_per_frame(run.rc)
+    fixed = fixed_points(model)
+    if fixed and num_points not in (None, fixed):
+        raise ValueError(f"{run.rc.model['name']} takes {fixed} point(s) per frame; --num-points {num_points} cannot be exported")
+    n = fixed or num_points or _points_per_frame(run.rc)
     inputs = example_inputs(model, n)
     output = Path(output)
     info: dict = {"checkpoint": str(checkpoint), "format": fmt, "output": str(output), "model": run.rc.model["name"],

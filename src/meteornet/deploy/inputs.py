@@ -19,10 +19,19 @@ def input_names(model: nn.Module) -> list[str]:
     return names
 
 
+def fixed_points(model: nn.Module) -> int | None:
+    """The one number of points per frame ``model`` takes (the toy networks: one particle a
+    frame, ``points_per_frame = 1``), or None where any number runs."""
+    n = getattr(model, "points_per_frame", None)
+    return None if n is None else int(n)
+
+
 def example_inputs(model: nn.Module, num_points: int, batch: int = 2, seed: int = 0, extent: float = 2.0) -> dict[str, Tensor]:
     """Random inputs of the shapes ``model`` takes (points uniform in a cube of side
-    ``extent`` metres, small flows)."""
+    ``extent`` metres, small flows). A network that takes one number of points per frame
+    (:func:`fixed_points`) gets that many whatever ``num_points`` says."""
     g = torch.Generator().manual_seed(seed)
+    num_points = fixed_points(model) or num_points
     T, C = int(model.num_frames), int(getattr(model, "in_channels", 0) or 0)
     out = {"points": torch.rand(batch, T, num_points, 3, generator=g) * extent}
     if "features" in input_names(model):

@@ -10,6 +10,7 @@ import torch
 from torch import Tensor
 
 from .. import ops
+from ..nn.sequence import valid_first
 from ..nn.set_abstraction import SampledSet
 
 
@@ -38,12 +39,13 @@ def _layer_on_slots(layer, own_xyz: Tensor, own_len: Tensor | None, slots_xyz: T
     Bp, S, n, _ = slots_xyz.shape
     dev = slots_xyz.device
     centres = ops.farthest_point_sample(own_xyz, layer.npoint, lengths=own_len, start=layer.fps_start, allow_repeat=True)
-    time = torch.arange(S, device=dev).repeat_interleave(n).expand(Bp, -1)
+    # (not repeat_interleave, whose ONNX translation fails for a symbolic n)
+    time = torch.arange(S, device=dev).view(S, 1).expand(S, n).reshape(1, S * n).expand(Bp, S * n)
     xyz, feats = slots_xyz.reshape(Bp, S * n, 3), None if slots_feat is None else slots_feat.reshape(Bp, S * n, -1)
     total = None
     if slot_len is not None:
         valid = (torch.arange(n, device=dev).view(1, 1, n) < slot_len.unsqueeze(-1)).reshape(Bp, S * n)
-        order = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices  # valid first, order kept
+        order = valid_first(valid)
         pick = lambda x: torch.gather(x, 1, order.view(Bp, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))  # noqa: E731
         xyz, time, feats = pick(xyz), pick(time), None if feats is None else pick(feats)
         centres = centres + slot_len[:, :-1].sum(-1, keepdim=True)

@@ -35,6 +35,8 @@ from ..nn import MeteorModule
 from .registry import register_model
 
 CUBE = 100.0
+#: the most grid sites near particles FaFToy takes in one call (27 a particle: 2^31 is 80 million particles)
+MAX_SITES = 1 << 31
 
 
 def voxelize(points: Tensor, grid: float) -> tuple[Tensor, int]:
@@ -51,6 +53,8 @@ def _offsets(n: int, device) -> Tensor:
 
 class FaFToy(nn.Module):
     """See the module docstring. Input points ``(B, 4, 1, 3)`` -> logits ``(B, 4)``."""
+
+    points_per_frame = 1  # one particle a frame (meteornet.deploy exports that size)
 
     def __init__(self, grid: float, channels: int = 16, num_classes: int = 4, num_frames: int = 4) -> None:
         super().__init__()
@@ -123,6 +127,8 @@ class FaFToy(nn.Module):
         b1 = torch.arange(B, device=dev).view(B, 1, 1).expand(B, T, 27)
         ok1 = ((s1 >= 0) & (s1 < size)).all(-1)
         keys1 = torch.unique(encode(b1, s1)[ok1])
+        # at most 27 sites a particle: the bound lets torch.export size what follows within int64 (ONNX)
+        torch._check(keys1.shape[0] <= MAX_SITES)
         bu1, site1 = decode(keys1)
         d = F.relu(self._conv1_at(site1, q[bu1], zq[bu1])) - F.relu(self.conv1.bias)  # (U1, C) change from background
         # 2. each of them changes conv2 at the 27 sites whose window holds it:
@@ -143,7 +149,10 @@ class FaFToy(nn.Module):
             0, bu2.unsqueeze(1).expand(-1, C), a2, reduce="amax", include_self=True
         )
         # 3. background sites: every type of which some site lies outside all reaches
-        affected = torch.bincount(bu2 * 64 + typ, minlength=B * 64).view(B, 64)
+        # (a bincount of B * 64 bins, written as a scatter-add: bincount's length depends on the values,
+        # which torch.export cannot bound)
+        slot = bu2 * 64 + typ
+        affected = torch.zeros(B * 64, dtype=torch.long, device=dev).scatter_add(0, slot, torch.ones_like(slot)).view(B, 64)
         exists = affected < sizes  # (B, 64)
         bg = F.relu(table).unsqueeze(0).masked_fill(~exists.unsqueeze(-1), float("-inf")).amax(1)  # (B, C)
         return self.fc(torch.maximum(pooled, bg))
@@ -163,6 +172,8 @@ class FaFToy(nn.Module):
 
 class MinkNetToy(nn.Module):
     """See the module docstring. Input points ``(B, 4, 1, 3)`` -> logits ``(B, 4)``."""
+
+    points_per_frame = 1  # one particle a frame (meteornet.deploy exports that size)
 
     def __init__(self, grid: float, channels: int = 16, num_classes: int = 4, num_frames: int = 4) -> None:
         super().__init__()
@@ -195,6 +206,8 @@ class MinkNetToy(nn.Module):
 
 class MeteorNetToy(nn.Module):
     """See the module docstring. Input points ``(B, 4, 1, 3)`` -> logits ``(B, 4)``."""
+
+    points_per_frame = 1  # one particle a frame (meteornet.deploy exports that size)
 
     def __init__(self, channels: int = 16, num_classes: int = 4, num_frames: int = 4, radius: float = 200.0) -> None:
         super().__init__()

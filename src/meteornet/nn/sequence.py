@@ -27,6 +27,18 @@ class FlatSequence(NamedTuple):
     order: Tensor | None
 
 
+def valid_first(valid: Tensor) -> Tensor:
+    """``valid (B, M)`` bool -> ``(B, M)`` int64 order: the indices of the valid entries in
+    order, then those of the others in order (what a stable sort of ``~valid`` gives). Written
+    with cumulative sums and one scatter, not a sort: ONNX has no stable sort, and this is one
+    pass where a sort is M log M."""
+    B, M = valid.shape
+    v = valid.to(torch.long)
+    dest = torch.where(valid, v.cumsum(1) - 1, v.sum(1, keepdim=True) + (1 - v).cumsum(1) - 1)
+    ar = torch.arange(M, device=valid.device).expand(B, M)
+    return torch.zeros_like(dest).scatter(1, dest, ar)
+
+
 def flatten_frames(points: Tensor, features: Tensor | None = None, lengths: Tensor | None = None) -> FlatSequence:
     """``points (B, T, N, 3)``, ``features (B, T, N, C)``, ``lengths (B, T)`` -> FlatSequence.
 
@@ -46,7 +58,7 @@ def flatten_frames(points: Tensor, features: Tensor | None = None, lengths: Tens
         return FlatSequence(xyz, time, feats, None, None)
     lengths = check_int_tensor("lengths", lengths, shape=(B, T), low=1, high=N).to(points.device)
     valid = (torch.arange(N, device=points.device).view(1, 1, N) < lengths.unsqueeze(-1)).reshape(B, T * N)
-    order = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices  # valid first, order kept
+    order = valid_first(valid)
     pick = lambda x: torch.gather(x, 1, order.view(B, -1, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))
     return FlatSequence(
         pick(xyz), torch.gather(time, 1, order), None if feats is None else pick(feats), lengths.sum(1), order
