@@ -272,3 +272,28 @@ def test_ci_size_picks_the_ci_preset_where_there_is_one():
     assert grid_preset("flow", "lidar", "full") == "lidar-flow" and grid_preset("seg", "synthetic") == "seg-synthetic-quick"
     with pytest.raises(ValueError, match="size must be quick, full or ci"):
         grid_preset("flow", "lidar", "tiny")
+
+
+def test_the_successors_rows_start_from_their_own_presets_with_the_same_budget(tmp_path, capsys):
+    from meteornet.config import list_presets
+    from meteornet.reproduce.synthetic import grid, grid_preset, row_preset
+
+    rows = dict(grid("action"))
+    base = resolve_config(preset=grid_preset("action"))
+    for label, model in (("pstnet_4f", "pstnet_cls"), ("p4transformer_4f", "p4transformer_cls"),
+                         ("psttransformer_4f", "psttransformer_cls")):
+        preset, rest = row_preset(grid_preset("action"), rows[label])
+        assert preset == f"action-synthetic-quick-{label.split('_')[0]}" and preset in list_presets() and rest == []
+        cfg = resolve_config(preset=preset)
+        assert cfg["model"]["name"] == model
+        # equal budget: the same data, frames, epochs and batch as MeteorNet's row
+        assert cfg["data"] == base["data"] and cfg["num_frames"] == 4
+        assert (cfg["train"]["epochs"], cfg["train"]["batch_size"]) == (base["train"]["epochs"], base["train"]["batch_size"])
+    assert row_preset("x", ["num_frames=4"]) == ("x", ["num_frames=4"])
+    # the longer grid has no successor presets: those rows are left out, and asking for one is refused
+    with pytest.raises(SystemExit) as e:
+        main(["reproduce", "synthetic", "--task", "action", "--full", "--runs", "pstnet_4f", "--out", str(tmp_path)])
+    assert e.value.code == 2
+    said = capsys.readouterr()
+    assert "leaves out pstnet_4f, p4transformer_4f, psttransformer_4f: no preset action-synthetic-pstnet" in said.out
+    assert "--runs pstnet_4f: not in the full grid" in said.err

@@ -144,52 +144,14 @@ def _row_mask(M, qlen):
 def ball_query(query, points, query_time=None, point_time=None, query_lengths=None, point_lengths=None,
                radii=(1.0,), scalar_radius: bool = False, nsample: int = 1, nearest: bool = True, max_frame: int = 0,
                backend: str = "auto"):
-    qs = op.Shape(query)  # (B, M, Q, 3)
-    Q = op.Slice(qs, _ints(2), _ints(3))
-    M = op.Slice(qs, _ints(1), _ints(2))
-    ps = op.Shape(points)
-    N = op.Slice(ps, _ints(1), _ints(2))
-    B = op.Slice(ps, _ints(0), _ints(1))
-    BMN = op.Concat(B, M, N, axis=0)
-    if point_time is None or max_frame == MAX_FRAME:  # one frame, or direct grouping: the query's own position
-        d2 = _pair_d2(op.Squeeze(query, _ints(2)), points)
-    else:
-        # chained grouping: the query's position in every candidate's frame, (B, M, N) per coordinate
-        qx, qy, qz = op.Split(query, num_outputs=3, axis=-1)  # (B, M, Q, 1)
-        t = op.Expand(op.Unsqueeze(point_time, _ints(1)), BMN)
-        px, py, pz = _coords(points)
-        at = [op.GatherElements(op.Expand(op.Squeeze(c, _ints(3)), op.Concat(B, M, Q, axis=0)), t, axis=2)
-              for c in (qx, qy, qz)]
-        d2 = _sq(op.Sub(op.Unsqueeze(px, _ints(1)), at[0]), op.Sub(op.Unsqueeze(py, _ints(1)), at[1]),
-                 op.Sub(op.Unsqueeze(pz, _ints(1)), at[2]))
+    from .onnx_search import block_ball_query
+
     r2 = (np.asarray(radii, dtype=np.float32) * np.asarray(radii, dtype=np.float32)).astype(np.float32)
+    chained = point_time is not None and max_frame != MAX_FRAME  # the query's position in every candidate's frame
     if point_time is None or scalar_radius:
-        inside = op.Less(d2, op.CastLike(op.Constant(value_float=float(r2[0])), d2))
-    else:
-        table = op.CastLike(op.Constant(value_floats=[*map(float, r2), float("-inf")]), d2)
-        dt = op.Abs(op.Sub(op.Unsqueeze(query_time, _ints(2)), op.Unsqueeze(point_time, _ints(1))))
-        inside = op.Less(d2, op.Gather(table, op.Min(dt, _ints(len(r2)))))
-    if point_lengths is not None:
-        inside = op.And(inside, _col_mask(N, point_lengths))
-    if query_lengths is not None:
-        inside = op.And(inside, _row_mask(M, query_lengths))
-    K = nsample
-    kk = op.Min(_ints(K), N)
-    if nearest:
-        key = op.Where(inside, d2, op.CastLike(op.Constant(value_float=float("inf")), d2))
-    else:
-        ar = op.Expand(op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0)), BMN)
-        key = op.Where(inside, ar, op.Expand(N, BMN))
-    _, take = op.TopK(key, kk, axis=2, largest=0, sorted=1)  # (B, M, min(K, N))
-    slot = op.Range(_scalar(0), _scalar(K), _scalar(1))  # (K,)
-    cols = op.Min(slot, op.Sub(kk, _ints(1)))
-    BMK = op.Concat(B, M, _ints(K), axis=0)
-    take = op.GatherElements(take, op.Expand(cols, BMK), axis=2)  # (B, M, K): columns past min(K, N) repeat
-    count = op.Min(op.ReduceSum(op.Cast(inside, to=7), _ints(2), keepdims=0), _ints(K))  # (B, M)
-    first = op.Slice(take, _ints(0), _ints(1), _ints(2))  # (B, M, 1)
-    pad = op.Where(op.Greater(op.Unsqueeze(count, _ints(2)), _ints(0)), first, op.Mul(first, _ints(0)))
-    idx = op.Where(op.Less(slot, op.Unsqueeze(count, _ints(2))), take, pad)
-    return idx, op.GatherElements(d2, idx, axis=2), count
+        r2 = r2[:1]
+    return block_ball_query(query, points, query_time, point_time, query_lengths, point_lengths, r2,
+                            point_time is None or scalar_radius, chained, nsample, nearest)
 
 
 def knn(query, points, query_lengths=None, point_lengths=None, k: int = 1, backend: str = "auto"):

@@ -5,8 +5,9 @@ with ``--quick``, the default, or ``<task>-synthetic`` with ``--full``) and chan
 the model and the number of frames; every run trains from scratch with the same data,
 seed and schedule and is evaluated on the test split with its best-validation checkpoint:
 
-* action: PointNet++ (1 frame) and MeteorNet-cls at 1 / 4 / 8 / 12 frames, clip and
-  sequence accuracy (sequence = summed softmax of all its clips);
+* action: PointNet++ (1 frame) and MeteorNet-cls at 1 / 4 / 8 / 12 frames, and its successors
+  PSTNet, P4Transformer and PST-Transformer at 4 frames (each from its own preset, the same data,
+  epochs and batch), clip and sequence accuracy (sequence = summed softmax of all its clips);
 * seg: PointNet++ (1 frame) and MeteorNet-seg at 1 / 2 / 3 frames with direct grouping
   and at 2 / 3 frames with chained-flow grouping (ground-truth backward flow), mIoU and
   per-class IoU on the newest frame;
@@ -64,6 +65,11 @@ GRIDS: dict[str, list[tuple[str, list[str]]]] = {
         ("meteornet_4f", ["num_frames=4"]),
         ("meteornet_8f", ["num_frames=8"]),
         ("meteornet_12f", ["num_frames=12"]),
+        # the successors at MeteorNet's 4 frames, data and training budget (epochs, batch), each from
+        # its own preset (``preset=-suffix``: the grid's preset name plus the suffix)
+        ("pstnet_4f", ["preset=-pstnet"]),
+        ("p4transformer_4f", ["preset=-p4transformer"]),
+        ("psttransformer_4f", ["preset=-psttransformer"]),
     ],
     "seg": [
         ("pointnet2_1f", ["model.name=pointnet2_seg", "num_frames=1"]),
@@ -95,6 +101,14 @@ def grid_preset(task: str, data: str = "synthetic", size: str = "quick") -> str:
     if size == "full":
         return base
     return f"{base}-ci" if size == "ci" and f"{base}-ci" in list_presets() else f"{base}-quick"
+
+
+def row_preset(preset: str, overrides: list[str]) -> tuple[str, list[str]]:
+    """The preset a grid row starts from and its other overrides: ``preset=-suffix`` in the row
+    names ``<preset>-suffix`` (a successor network's own preset of the same size), else the grid's."""
+    picked = [o.split("=", 1)[1] for o in overrides if o.startswith("preset=")]
+    rest = [o for o in overrides if not o.startswith("preset=")]
+    return (f"{preset}{picked[-1]}" if picked else preset), rest
 
 
 def grid(task: str, data: str = "synthetic") -> list[tuple[str, list[str]]]:
@@ -176,6 +190,7 @@ def _check_same(folder: Path, cfg: dict) -> None:
 
 def _run(task: str, label: str, overrides: list[str], preset: str, out: Path, extra: list[str]) -> dict:
     folder = out / task / label
+    preset, overrides = row_preset(preset, overrides)
     cfg = resolve_config(preset=preset, overrides=[*overrides, *extra, f"name={label}", f"out_dir={folder}"])
     done = _finished(folder)
     if done is not None:
@@ -230,7 +245,14 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown run(s) {', '.join(unknown)} for --task {args.task}; the runs are: {', '.join(sorted(known))}")
     for task in tasks:
         preset = grid_preset(task, args.data, size)
-        runs = grid(task, args.data)
+        runs, absent = [], []
+        for label, overrides in grid(task, args.data):  # a row whose own preset has no such size: left out
+            (runs if row_preset(preset, overrides)[0] in list_presets() else absent).append((label, overrides))
+        if absent:
+            print(f"(the {size} {task} grid leaves out {', '.join(label for label, _ in absent)}: no preset "
+                  f"{', '.join(row_preset(preset, o)[0] for _, o in absent)})", flush=True)
+            if args.runs and (asked := [label for label, _ in absent if label in args.runs]):
+                ap.error(f"--runs {' '.join(asked)}: not in the {size} grid (no such preset)")
         labels = [label for label, _ in runs]  # the CSVs read before any generating or training
         earlier = [row for p in args.earlier for row in read_results_csv(p, task, preset, labels)]
         join([], earlier, labels)  # a run given twice: refused at once
