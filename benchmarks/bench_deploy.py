@@ -10,8 +10,9 @@ variants are timed round-robin (one call of each in turn, ``--repeats`` rounds, 
 warm-up calls each), so the ratios compare like with like on a noisy machine; medians are
 reported. The outputs of every variant are compared with eager (max abs difference), and
 the ONNX file's size is printed. Compile and export times are one-off costs, shown apart. ``--onnx-before`` adds a second
-ONNX file made with the exporter's own translation of ``embedding_bag`` (a ``Loop`` over the
-bags, which the package's translation replaces by one scatter) to the same round robin.
+ONNX file made with the dense searches (``meteornet.deploy.onnx_ops.translations(search="dense")``:
+one centres x points block per ball query and kNN, as files were before the block search) to the
+same round robin.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument("--threads", type=int, help="torch threads (default: as is)")
     ap.add_argument("--skip-train", action="store_true")
-    ap.add_argument("--onnx-before", action="store_true", help="also time the graph with the exporter's embedding_bag")
+    ap.add_argument("--onnx-before", action="store_true", help="also time the graph with the dense searches (translations(search='dense'))")
     args = ap.parse_args(argv)
     tune_malloc()
     if args.threads:
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.onnx_before:
             from meteornet.deploy.onnx_ops import translations
 
-            table = {k: v for k, v in translations().items() if k is not torch.ops.aten.embedding_bag.padding_idx}
+            table = translations(search="dense")
             old = torch.onnx.export(ep, (), kwargs=inputs, dynamo=True, custom_translation_table=table, opset_version=18,
                                     verbose=False)
             old.save(str(Path(d) / "before.onnx"))
@@ -118,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
     fns = {"eager": eager, "torch.compile": comp, "torch.export": exported, "ONNX Runtime": onnx}
     if before is not None:
-        fns["ONNX Runtime, exporter's embedding_bag"] = lambda: torch.from_numpy(before.run(None, feed)[0])
+        fns["ONNX Runtime, dense searches (before)"] = lambda: torch.from_numpy(before.run(None, feed)[0])
     diffs = {k: float((f() - ref).abs().max()) for k, f in fns.items()}
     med = _round_robin(fns, args.repeats)
     print(f"{args.model}, {args.frames} frames x {args.points} points, batch 1, CPU, torch {torch.__version__}, "

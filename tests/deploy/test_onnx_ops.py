@@ -12,11 +12,12 @@ ort = pytest.importorskip("onnxruntime")
 pytest.importorskip("onnxscript")
 
 
-def _session(module, args, names, tmp_path):
+def _session(module, args, names, tmp_path, search="blocks"):
     from meteornet.deploy.onnx_ops import translations
 
     d = torch.export.Dim.AUTO
-    prog = torch.onnx.export(module.eval(), args, dynamo=True, custom_translation_table=translations(), opset_version=18,
+    prog = torch.onnx.export(module.eval(), args, dynamo=True, custom_translation_table=translations(search),
+                             opset_version=18,
                              input_names=names, dynamic_shapes=tuple({0: d, 1: d} for _ in args), verbose=False)
     path = tmp_path / "op.onnx"
     prog.save(str(path))
@@ -143,6 +144,16 @@ def test_knn(tmp_path):
         q = torch.rand(B, M, 3)
         r = ops.knn(q, x, 5)
         _same(s.run(None, {"q": q.numpy(), "x": x.numpy()}), [r.idx, r.dists2])
+    # the graph searches each block of queries among the points of its box and the queries whose 5th
+    # neighbour may lie outside it densely: queries far from every point (all dense), two far clusters
+    # with queries between them (both kinds), and a dense cloud of many queries (the boxes alone)
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand(2, 3000, 3, generator=g)
+    x[:, 1500:] += torch.tensor([20.0, 0.0, 0.0])
+    for q in (torch.rand(2, 40, 3, generator=g) + 50.0, torch.rand(2, 300, 3, generator=g) * torch.tensor([21.0, 1.0, 1.0]),
+              x[:, ::4] + 0.01 * torch.randn(2, 750, 3, generator=g)):
+        r = ops.knn(q, x, 5)
+        _same(s.run(None, {"q": q.numpy(), "x": x.numpy()}), [r.idx, r.dists2])
 
 
 class WithLengths(torch.nn.Module):
@@ -194,3 +205,23 @@ def test_weighted_embedding_bag_sum_is_one_scatter_not_a_loop(last, tmp_path):
         got = s.run(None, {"weight": weight.numpy(), "idx": idx.numpy(), "offsets": offsets.numpy(), "w": w.numpy()})[0]
         assert got.shape == tuple(want.shape)
         np.testing.assert_allclose(got, want.numpy(), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_the_dense_searches_give_the_block_searches_results(tmp_path):
+    """``translations(search="dense")``, the reference the block search is timed against."""
+    s = _session(WithLengths(), (torch.rand(2, 20, 3), torch.rand(2, 100, 3), torch.tensor([20, 7]), torch.tensor([100, 40])),
+                 ["q", "x", "ql", "pl"], tmp_path, search="dense")
+    q, x = torch.rand(2, 33, 3), torch.rand(2, 250, 3)
+    ql, pl = torch.tensor([5, 33]), torch.tensor([12, 250])
+    b = ops.ball_query(q, x, 0.3, 8, query_lengths=ql, point_lengths=pl)
+    k = ops.knn(q, x, 4, query_lengths=ql, point_lengths=pl)
+    _same(s.run(None, {"q": q.numpy(), "x": x.numpy(), "ql": ql.numpy(), "pl": pl.numpy()}),
+          [b.idx, b.dists2, b.count, k.idx, k.dists2])
+
+
+def test_an_unknown_search_is_refused():
+    from meteornet.deploy.onnx_ops import translations
+
+    with pytest.raises(ValueError, match="search must be 'blocks' or 'dense', got 'grid'"):
+        translations("grid")

@@ -64,18 +64,25 @@ def _arange(n):
 
 
 @onnxscript.script()
-def _fps_loop_first(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64, steps: INT64) -> INT64:
+def _fps_loop_first(p3: FLOAT, zero3: INT64, mind0: FLOAT, start: INT64, steps: INT64) -> INT64:
+    """``p3 (B, 3, N)``, ``zero3 (B, 3, 1)`` zeros, ``mind0 (B, 1, N)``, ``start (B, 1)``: eleven
+    nodes a step, each on all three coordinates at once where it can."""
     cur = start
     mind = mind0
     out = start
     for i in range(steps):
-        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
-        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
-        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
-        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
-        cur = op.ArgMax(mind, axis=1, keepdims=1)
+        c = op.GatherElements(p3, op.Add(zero3, op.Unsqueeze(cur, op.Constant(value_ints=[1]))), axis=2)  # (B, 3, 1)
+        d = op.Sub(p3, c)
+        x, y, z = op.Split(op.Mul(d, d), num_outputs=3, axis=1)  # (B, 1, N) each
+        mind = op.Min(mind, op.Add(op.Add(x, y), z))
+        cur = op.ArgMax(mind, axis=2, keepdims=0)  # (B, 1)
         out = op.Concat(out, cur, axis=1)
     return out
+
+
+def _stack3(x, y, z):
+    """Three (B, N) -> (B, 3, N)."""
+    return op.Concat(op.Unsqueeze(x, _ints(1)), op.Unsqueeze(y, _ints(1)), op.Unsqueeze(z, _ints(1)), axis=1)
 
 
 def _lex_order(px, py, pz, BN, N):
@@ -101,6 +108,7 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
     inf = op.CastLike(op.Constant(value_float=float("inf")), px)
     mind0 = op.Where(valid, op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
     steps = _scalar(npoint - 1) if isinstance(npoint, int) else op.Sub(npoint, _scalar(1))
+    zero3 = op.Expand(_ints(0), op.Concat(B, _ints(3), _ints(1), axis=0))
     if start == -1:
         # lexicographic start and ties: sample the cloud permuted into (x, y, z) order, where
         # ArgMax's first maximum is the lexicographically smallest, then map back
@@ -108,37 +116,18 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
         qx, qy, qz, qvalid = (op.GatherElements(c, order, axis=1) for c in (px, py, pz, op.Cast(valid, to=7)))
         qmind = op.Where(op.Cast(qvalid, to=9), op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
         first = op.ArgMax(qvalid, axis=1, keepdims=1)  # the first valid point in that order
-        out = op.GatherElements(order, _fps_loop_first(qx, qy, qz, qmind, first, steps), axis=1)
+        out = op.GatherElements(order, _fps_loop_first(_stack3(qx, qy, qz), zero3, op.Unsqueeze(qmind, _ints(1)), first,
+                                                       steps), axis=1)
     else:
         if start == -2:  # random: min(floor(u * len), len - 1)
             s = op.Cast(op.Mul(random_u, op.Cast(lens, to=11)), to=7)
             s = op.Min(s, op.Sub(lens, _ints(1)))
         else:
             s = op.Expand(_ints(start), B)
-        out = _fps_loop_first(px, py, pz, mind0, op.Unsqueeze(s, _ints(1)), steps)
+        out = _fps_loop_first(_stack3(px, py, pz), zero3, op.Unsqueeze(mind0, _ints(1)), op.Unsqueeze(s, _ints(1)), steps)
     counts = op.Min(lens, _count(npoint))  # clouds of fewer points cycle their sequence
     j = op.Unsqueeze(op.Range(_scalar(0), _count(npoint), _scalar(1)), _ints(0))
     return op.GatherElements(out, op.Mod(j, op.Unsqueeze(counts, _ints(1))), axis=1)
-
-
-def _pair_d2(query_xyz, points):
-    """query (B, M, 3), points (B, N, 3) -> (B, M, N) squared distances (points - query)."""
-    px, py, pz = op.Split(points, num_outputs=3, axis=-1)
-    qx, qy, qz = op.Split(query_xyz, num_outputs=3, axis=-1)
-    return _sq(op.Sub(op.Transpose(px, perm=_TR), qx), op.Sub(op.Transpose(py, perm=_TR), qy),
-               op.Sub(op.Transpose(pz, perm=_TR), qz))
-
-
-def _col_mask(N, plen):
-    """(B, 1, N) True on real points."""
-    cols = op.Unsqueeze(op.Unsqueeze(_arange(N), _ints(0)), _ints(0))
-    return op.Less(cols, op.Unsqueeze(op.Unsqueeze(plen, _ints(1)), _ints(2)))
-
-
-def _row_mask(M, qlen):
-    """(B, M, 1) True on real query rows."""
-    rows = op.Unsqueeze(_arange(M), _ints(0))
-    return op.Unsqueeze(op.Less(rows, op.Unsqueeze(qlen, _ints(1))), _ints(2))
 
 
 def ball_query(query, points, query_time=None, point_time=None, query_lengths=None, point_lengths=None,
@@ -155,18 +144,9 @@ def ball_query(query, points, query_time=None, point_time=None, query_lengths=No
 
 
 def knn(query, points, query_lengths=None, point_lengths=None, k: int = 1, backend: str = "auto"):
-    d2 = _pair_d2(query, points)  # (B, M, N)
-    ps = op.Shape(points)
-    N = op.Slice(ps, _ints(1), _ints(2))
-    if point_lengths is not None:
-        bad = op.Not(_col_mask(N, point_lengths))
-        d2 = op.Where(bad, op.CastLike(op.Constant(value_float=float("inf")), d2), d2)
-    vals, idx = op.TopK(d2, _ints(k), axis=-1, largest=0, sorted=1)
-    if query_lengths is not None:
-        M = op.Slice(op.Shape(query), _ints(1), _ints(2))
-        real = _row_mask(M, query_lengths)
-        idx = op.Where(real, idx, op.Mul(idx, _ints(0)))
-    return idx, vals
+    from .onnx_search import block_knn
+
+    return block_knn(query, points, query_lengths, point_lengths, k)
 
 
 def embedding_bag(weight, indices, offsets, scale_grad_by_freq: bool = False, mode: int = 0, sparse: bool = False,
@@ -198,12 +178,21 @@ def embedding_bag(weight, indices, offsets, scale_grad_by_freq: bool = False, mo
     return out, op.Expand(_ints(0), op.Constant(value_ints=[0])), zeros, zeros
 
 
-def translations() -> dict:
-    """``custom_translation_table`` for ``torch.onnx.export``."""
+def translations(search: str = "blocks") -> dict:
+    """``custom_translation_table`` for ``torch.onnx.export``. ``search``: ``"blocks"`` (the
+    default: each block of centres among the points of its box, :mod:`meteornet.deploy.onnx_search`)
+    or ``"dense"`` (one centres x points block per search, :mod:`meteornet.deploy.onnx_dense`):
+    the same indices, counts and distances."""
     import torch
 
     from .. import ops  # noqa: F401 - registers the ops
 
+    if search not in ("blocks", "dense"):
+        raise ValueError(f"search must be 'blocks' or 'dense', got {search!r}")
+    if search == "dense":
+        from .onnx_dense import dense_ball_query as ball, dense_knn as near
+    else:
+        ball, near = ball_query, knn
     m = torch.ops.meteornet
-    return {m.farthest_point_sample.default: farthest_point_sample, m.ball_query.default: ball_query, m.knn.default: knn,
+    return {m.farthest_point_sample.default: farthest_point_sample, m.ball_query.default: ball, m.knn.default: near,
             torch.ops.aten.embedding_bag.padding_idx: embedding_bag}

@@ -2,24 +2,29 @@
 
 A dense search computes every centre x point distance (``(B, M, N)``: 33.5 M pairs at 2,048 x
 16,384) where a centre's neighbours are a few per cent of the points. Here the centres are sorted
-by the grid cell (of side twice the largest radius) they lie in, cut into blocks of :data:`BLOCK`
-consecutive centres, and an ONNX ``Loop`` runs one block per step: the points inside the block's
-bounding box grown by the largest radius (one comparison per point, ``NonZero``, in index order),
-then the block x candidates distances, the radius test and ``TopK`` exactly as the dense search
-does them. Every point within a radius of a centre lies in its block's box, the candidates keep
-the points' order, and the distances are the same float operations on the same values: the
-indices (ties included), counts and distances equal the dense search's, whatever order the sort
-gives (it decides only how small the boxes are). The blocks' results are put back in the
+by the (x, y) cell they lie in (cells that hold about :data:`BLOCK` centres, columns in serpentine
+order) and cut into blocks of :data:`BLOCK` consecutive centres; every block takes the points inside
+its bounding box grown by the largest radius (a strip of the cloud's x order, then y and z),
+in the points' own order, padded to the fullest block's count; then the block x candidates
+distances, the radius test and ``TopK`` exactly as the dense search does them, for all blocks in
+one tensor (no loop). Every point within a radius of a centre lies in its block's box, the
+candidates keep the points' order, and the distances are the same float operations on the same
+values: the indices (ties included), counts and distances equal the dense search's, whatever
+order the sort gives (it decides only how small the boxes are, so how much work it is: a block
+whose centres lie far apart costs up to a dense block). The blocks' results are put back in the
 centres' order by the inverse of the sort.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from onnxscript import opset18 as op
 
-#: centres per Loop step: fewer steps against smaller boxes (measured: benchmarks/profile_onnx.py)
-BLOCK = 64
+#: centres per block: fewer, larger boxes against more padding (32 measured fastest of 16 / 32 / 64 at
+#: 2,048 x 16,384; docs/deploy.md)
+BLOCK = 32
 
 
 def _ints(*v: int):
@@ -28,6 +33,137 @@ def _ints(*v: int):
 
 def _scalar(v: int):
     return op.Constant(value_int=v)
+
+
+def _arange(n):
+    """0 .. n-1 for a 1-element int64 tensor ``n``."""
+    return op.Range(_scalar(0), op.Squeeze(n, _ints(0)), _scalar(1))
+
+
+def _lengths_mask(n, lengths, BN):
+    """(B, n) bool: True below ``lengths (B,)`` (all True for None)."""
+    if lengths is None:
+        return op.Cast(op.Expand(_ints(1), BN), to=9)
+    return op.Less(op.Unsqueeze(_arange(n), _ints(0)), op.Unsqueeze(lengths, _ints(1)))
+
+
+@dataclass
+class _Blocks:
+    order: object  # (B, M) the centres in sorted order
+    ordp: object  # (B, Mp) the same, the last repeated up to a whole number of blocks
+    nb: object  # (1,) blocks in all, nb_per of them per cloud
+    nb_per: object
+    Mp: object
+    bid: object  # (nb,) each block's cloud
+    shape: object  # (2,) = (nb, BLOCK)
+
+    def take(self, x, B, tail=()):
+        """``(B, M, *tail)`` -> ``(nb, BLOCK, *tail)`` in sorted order."""
+        if tail:
+            g = op.Reshape(self.ordp, op.Concat(B, self.Mp, op.Constant(value_ints=[1] * len(tail)), axis=0))
+            got = op.GatherElements(x, op.Expand(g, op.Concat(B, self.Mp, *tail, axis=0)), axis=1)
+        else:
+            got = op.GatherElements(x, self.ordp, axis=1)
+        return op.Reshape(got, op.Concat(self.shape, *tail, axis=0))
+
+    def back(self, x, B, M, tail=()):
+        """``(nb, BLOCK, *tail)`` -> ``(B, M, *tail)`` in the centres' order: the inverse of the
+        sort (the repeated last centres are dropped)."""
+        BM = op.Concat(B, M, axis=0)
+        inv = op.ScatterElements(op.Expand(_ints(0), BM), self.order, op.Expand(op.Unsqueeze(_arange(M), _ints(0)), BM),
+                                 axis=1)
+        x = op.Reshape(x, op.Concat(B, self.Mp, *tail, axis=0))
+        if not tail:
+            return op.GatherElements(x, inv, axis=1)
+        g = op.Reshape(inv, op.Concat(B, M, op.Constant(value_ints=[1] * len(tail)), axis=0))
+        return op.GatherElements(x, op.Expand(g, op.Concat(B, M, *tail, axis=0)), axis=1)
+
+
+def _sort_blocks(centre, B, M, min_side: float) -> _Blocks:
+    """Sort the centres ``(B, M, 3)`` by the (x, y) cell they lie in, of a side that holds about
+    BLOCK centres (at least ``min_side``), columns in serpentine order: a block is about one cell."""
+    xy = op.Slice(centre, _ints(0), _ints(2), _ints(2))  # (B, M, 2)
+    origin = op.ReduceMin(xy, _ints(1), keepdims=1)
+    span = op.Sub(op.ReduceMax(xy, _ints(1), keepdims=1), origin)  # (B, 1, 2)
+    area = op.ReduceProd(op.Add(span, op.Constant(value_float=min_side)), _ints(2), keepdims=1)  # (B, 1, 1)
+    per = op.Div(op.Cast(_ints(BLOCK), to=1), op.Cast(M, to=1))
+    side = op.Max(op.Sqrt(op.Mul(area, per)), op.Constant(value_float=min_side))
+    cell = op.Clip(op.Floor(op.Div(op.Sub(xy, origin), side)), op.Constant(value_float=0.0),
+                   op.Constant(value_float=4095.0))
+    cx, cy = op.Split(op.Cast(cell, to=7), num_outputs=2, axis=2)
+    cy = op.Where(op.Equal(op.Mod(cx, _ints(2)), _ints(0)), cy, op.Sub(_ints(4095), cy))  # serpentine
+    key = op.Squeeze(op.Add(op.Mul(cx, _ints(4096)), cy), _ints(2))  # (B, M)
+    _, order = op.TopK(key, M, axis=1, largest=0, sorted=1)
+    nb_per = op.Div(op.Add(M, _ints(BLOCK - 1)), _ints(BLOCK))  # blocks per cloud
+    Mp = op.Mul(nb_per, _ints(BLOCK))
+    j = op.Min(op.Unsqueeze(_arange(Mp), _ints(0)), op.Sub(M, _ints(1)))
+    ordp = op.GatherElements(order, op.Expand(j, op.Concat(B, Mp, axis=0)), axis=1)  # (B, Mp): the last repeats
+    nb = op.Mul(B, nb_per)
+    bid = op.Div(_arange(nb), op.Squeeze(nb_per, _ints(0)))
+    return _Blocks(order, ordp, nb, nb_per, Mp, bid, op.Concat(nb, _ints(BLOCK), axis=0))
+
+
+def _box(positions, real, margin):
+    """The blocks' bounding boxes ``lo, hi (nb, 3)`` of ``positions (nb, P, 3)`` where ``real (nb, P,
+    1)``, grown by ``margin`` (a float, or an ``(nb, 1)`` tensor)."""
+    big = op.CastLike(op.Constant(value_float=float("inf")), positions)
+    lo = op.ReduceMin(op.Where(real, positions, big), _ints(1), keepdims=0)
+    hi = op.ReduceMax(op.Where(real, positions, op.Neg(big)), _ints(1), keepdims=0)
+    if isinstance(margin, float):
+        margin = op.CastLike(op.Constant(value_float=margin), lo)
+    return op.Sub(lo, margin), op.Add(hi, margin)
+
+
+def _candidates(points, preal, lo, hi, blocks: _Blocks, B, N, extra: int):
+    """The points inside each block's box, in the points' order (the dense search's ties):
+    ``cand (nb, S + extra)`` rows of the flat ``(B * N, 3)`` points, padded with past-the-end rows
+    (clamped to a real row; ``real`` False there), S the fullest block's count. A strip of each
+    cloud's x order (lo_x <= x <= hi_x, found by counting), then y and z."""
+    BN = op.Concat(B, N, axis=0)
+    px = op.Squeeze(op.Slice(points, _ints(0), _ints(1), _ints(2)), _ints(2))  # (B, N)
+    px = op.Where(preal, px, op.Expand(op.CastLike(op.Constant(value_float=float("inf")), px), BN))  # past a length: in no box
+    xsorted, xo = op.TopK(px, N, axis=1, largest=0, sorted=1)
+    xorder = op.Reshape(op.Add(xo, op.Mul(op.Unsqueeze(_arange(B), _ints(1)), N)), _ints(-1))  # flat rows in x order
+    flat_pts = op.Reshape(points, _ints(-1, 3))
+    BNf = op.Shape(xorder)
+    lx, ly, lz = op.Split(lo, num_outputs=3, axis=1)  # (nb, 1)
+    hx, hy, hz = op.Split(hi, num_outputs=3, axis=1)
+    xs_b = op.Gather(xsorted, blocks.bid, axis=0)  # (nb, N)
+    # (counts summed in float32, exact below 2^24 points, faster than int64 in ONNX Runtime)
+    start = op.Cast(op.ReduceSum(op.Cast(op.Less(xs_b, lx), to=1), _ints(1), keepdims=1), to=7)  # (nb, 1)
+    length = op.Sub(op.Cast(op.ReduceSum(op.Cast(op.LessOrEqual(xs_b, hx), to=1), _ints(1), keepdims=1), to=7), start)
+    X = op.Max(op.ReduceMax(length, keepdims=0), _scalar(1))
+    ar = op.Unsqueeze(op.Range(_scalar(0), X, _scalar(1)), _ints(0))  # (1, X)
+    base = op.Unsqueeze(op.Mul(blocks.bid, op.Squeeze(N, _ints(0))), _ints(1))  # (nb, 1) the block's first flat row
+    strip = op.Gather(xorder, op.Min(op.Add(op.Add(base, start), ar), op.Sub(BNf, _ints(1))), axis=0)  # (nb, X)
+    _, sy, sz = op.Split(op.Gather(flat_pts, strip, axis=0), num_outputs=3, axis=2)
+    sy, sz = op.Squeeze(sy, _ints(2)), op.Squeeze(sz, _ints(2))
+    inbox = op.And(op.Less(ar, length), op.And(op.And(op.GreaterOrEqual(sy, ly), op.LessOrEqual(sy, hy)),
+                                               op.And(op.GreaterOrEqual(sz, lz), op.LessOrEqual(sz, hz))))
+    S = op.Cast(op.ReduceMax(op.ReduceSum(op.Cast(inbox, to=1), _ints(1), keepdims=0), keepdims=1), to=7)
+    width = op.Add(S, _ints(extra))
+    past = op.Expand(BNf, op.Concat(blocks.nb, _ints(extra), axis=0))
+    ckey = op.Concat(op.Where(inbox, strip, op.Expand(BNf, op.Shape(strip))), past, axis=1)  # (nb, X + extra)
+    cand, _ = op.TopK(ckey, width, axis=1, largest=0, sorted=1)  # (nb, S + extra)
+    real = op.Less(cand, BNf)
+    return op.Min(cand, op.Sub(BNf, _ints(1))), real, width, base, flat_pts
+
+
+def _coords_row(cp):
+    """(nb, S, 3) -> three (nb, 1, S)."""
+    return tuple(op.Unsqueeze(op.Squeeze(c, _ints(2)), _ints(1)) for c in op.Split(cp, num_outputs=3, axis=2))
+
+
+def _d2(cx, cy, cz, ax, ay, az):
+    """Squared distances ``(point - centre)``, summed x, y, z: the kernels' float operations."""
+    dx, dy, dz = op.Sub(cx, ax), op.Sub(cy, ay), op.Sub(cz, az)
+    return op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz))
+
+
+def _pick(cand, take, width, nb):
+    """The flat rows ``cand (nb, width)`` at the positions ``take (nb, C, K)``."""
+    row0 = op.Unsqueeze(op.Mul(op.Unsqueeze(_arange(nb), _ints(1)), width), _ints(2))  # (nb, 1, 1)
+    return op.Gather(op.Reshape(cand, _ints(-1)), op.Add(take, row0), axis=0)
 
 
 def block_ball_query(query, points, query_time, point_time, query_lengths, point_lengths, r2, scalar_radius: bool,
@@ -39,149 +175,118 @@ def block_ball_query(query, points, query_time, point_time, query_lengths, point
     B, M, Q = (op.Slice(qs, _ints(k), _ints(k + 1)) for k in range(3))
     N = op.Shape(points, start=1, end=2)
     BM, BN = op.Concat(B, M, axis=0), op.Concat(B, N, axis=0)
-    zero_bm, zero_bn = op.Expand(_ints(0), BM), op.Expand(_ints(0), BN)
     timed = point_time is not None and not scalar_radius
-    qtime = query_time if timed else zero_bm
-    ptime = point_time if timed else zero_bn
-    pframe = point_time if chained else zero_bn
-    qreal = (op.Expand(op.Constant(value_ints=[1]), BM) if query_lengths is None else
-             op.Cast(op.Less(op.Unsqueeze(op.Range(_scalar(0), op.Squeeze(M, _ints(0)), _scalar(1)), _ints(0)),
-                             op.Unsqueeze(query_lengths, _ints(1))), to=7))
-    preal = (op.Expand(op.Constant(value_ints=[1]), BN) if point_lengths is None else
-             op.Cast(op.Less(op.Unsqueeze(op.Range(_scalar(0), op.Squeeze(N, _ints(0)), _scalar(1)), _ints(0)),
-                             op.Unsqueeze(point_lengths, _ints(1))), to=7))
     rmax = float(np.sqrt(np.float64(max(r2))))
-    margin = rmax * (1 + 1e-5) + 1e-6  # the box's slack over the largest radius (float rounding)
-    # sort the centres by the (x, y) cell of their first position, of a side that holds about BLOCK
-    # centres (at least 2 * rmax), columns in serpentine order: a block is about one cell
-    centre = op.Squeeze(op.Slice(query, _ints(0), _ints(1), _ints(2)), _ints(2))  # (B, M, 3)
-    xy = op.Slice(centre, _ints(0), _ints(2), _ints(2))  # (B, M, 2)
-    origin = op.ReduceMin(xy, _ints(1), keepdims=1)
-    span = op.Sub(op.ReduceMax(xy, _ints(1), keepdims=1), origin)  # (B, 1, 2)
-    area = op.ReduceProd(op.Add(span, op.Constant(value_float=2 * rmax)), _ints(2), keepdims=1)  # (B, 1, 1)
-    per = op.Div(op.Cast(_ints(BLOCK), to=1), op.Cast(M, to=1))
-    side = op.Max(op.Sqrt(op.Mul(area, per)), op.Constant(value_float=2 * rmax))
-    cell = op.Clip(op.Floor(op.Div(op.Sub(xy, origin), side)), op.Constant(value_float=0.0),
-                   op.Constant(value_float=4095.0))
-    cx, cy = op.Split(op.Cast(cell, to=7), num_outputs=2, axis=2)
-    cy = op.Where(op.Equal(op.Mod(cx, _ints(2)), _ints(0)), cy, op.Sub(_ints(4095), cy))  # serpentine
-    key = op.Squeeze(op.Add(op.Mul(cx, _ints(4096)), cy), _ints(2))  # (B, M)
-    _, order = op.TopK(key, M, axis=1, largest=0, sorted=1)
-    nb_per = op.Div(op.Add(M, _ints(BLOCK - 1)), _ints(BLOCK))  # blocks per cloud
-    Mp = op.Mul(nb_per, _ints(BLOCK))
-    j = op.Min(op.Unsqueeze(op.Range(_scalar(0), op.Squeeze(Mp, _ints(0)), _scalar(1)), _ints(0)),
-               op.Sub(M, _ints(1)))
-    ordp = op.GatherElements(order, op.Expand(j, op.Concat(B, Mp, axis=0)), axis=1)  # (B, Mp): the last repeats
-    nb = op.Mul(B, nb_per)
-    blocks = op.Concat(nb, _ints(BLOCK), axis=0)
-
-    def per_block(x, tail):  # (B, M, *tail) -> (nb, BLOCK, *tail) in sorted order
-        g = op.Reshape(ordp, op.Concat(B, Mp, op.Constant(value_ints=[1] * len(tail)), axis=0))
-        got = op.GatherElements(x, op.Expand(g, op.Concat(B, Mp, *tail, axis=0)), axis=1) if tail else \
-            op.GatherElements(x, ordp, axis=1)
-        return op.Reshape(got, op.Concat(blocks, *tail, axis=0))
-
+    blocks = _sort_blocks(op.Squeeze(op.Slice(query, _ints(0), _ints(1), _ints(2)), _ints(2)), B, M, 2 * rmax)
     three = _ints(3)
-    qpos = op.Reshape(per_block(op.Reshape(query, op.Concat(B, M, op.Mul(Q, three), axis=0)), [op.Mul(Q, three)]),
-                      op.Concat(blocks, Q, three, axis=0))
-    flat = op.Reshape(qpos, op.Concat(nb, op.Mul(_ints(BLOCK), Q), three, axis=0))
-    real_b = op.Reshape(op.Expand(op.Reshape(per_block(qreal, []), op.Concat(blocks, _ints(1), axis=0)),
-                                  op.Concat(blocks, Q, axis=0)), op.Concat(nb, op.Mul(_ints(BLOCK), Q), _ints(1), axis=0))
-    big = op.CastLike(op.Constant(value_float=float("inf")), flat)
-    lo = op.ReduceMin(op.Where(op.Cast(real_b, to=9), flat, big), _ints(1), keepdims=0)
-    hi = op.ReduceMax(op.Where(op.Cast(real_b, to=9), flat, op.Neg(big)), _ints(1), keepdims=0)
-    lo = op.Sub(lo, op.CastLike(op.Constant(value_float=margin), lo))
-    hi = op.Add(hi, op.CastLike(op.Constant(value_float=margin), hi))
-    bid = op.Div(op.Range(_scalar(0), op.Squeeze(nb, _ints(0)), _scalar(1)), op.Squeeze(nb_per, _ints(0)))
-    table = op.Constant(value_floats=[*map(float, r2), float("-inf")])
-    # every cloud's x in ascending order, the points past its length last (+inf: in no box)
-    px = op.Squeeze(op.Slice(points, _ints(0), _ints(1), _ints(2)), _ints(2))  # (B, N)
-    px = op.Where(op.Cast(preal, to=9), px, op.Expand(big, BN))
-    xsorted, xo = op.TopK(px, N, axis=1, largest=0, sorted=1)
-    rows = op.Mul(op.Unsqueeze(op.Range(_scalar(0), op.Squeeze(B, _ints(0)), _scalar(1)), _ints(1)), N)  # (B, 1)
-    xorder = op.Reshape(op.Add(xo, rows), _ints(-1))  # rows of the flat points, in each cloud's x order
-    flat_pts = op.Reshape(points, _ints(-1, 3))
-    BNf = op.Shape(xorder)
-    # each block's strip of the x order: lo_x <= x <= hi_x, padded to the longest strip
-    lx, ly, lz = op.Split(lo, num_outputs=3, axis=1)  # (nb, 1)
-    hx, hy, hz = op.Split(hi, num_outputs=3, axis=1)
-    xs_b = op.Gather(xsorted, bid, axis=0)  # (nb, N)
-    # (counts summed in float32, exact below 2^24 points, faster than int64 in ONNX Runtime)
-    start = op.Cast(op.ReduceSum(op.Cast(op.Less(xs_b, lx), to=1), _ints(1), keepdims=1), to=7)  # (nb, 1)
-    length = op.Sub(op.Cast(op.ReduceSum(op.Cast(op.LessOrEqual(xs_b, hx), to=1), _ints(1), keepdims=1), to=7), start)
-    X = op.Max(op.ReduceMax(length, keepdims=0), _scalar(1))
-    ar = op.Unsqueeze(op.Range(_scalar(0), X, _scalar(1)), _ints(0))  # (1, X)
-    in_strip = op.Less(ar, length)  # (nb, X)
-    base = op.Unsqueeze(op.Mul(bid, op.Squeeze(N, _ints(0))), _ints(1))  # (nb, 1) the block's first flat row
-    spos = op.Min(op.Add(op.Add(base, start), ar), op.Sub(BNf, _ints(1)))
-    strip = op.Gather(xorder, spos, axis=0)  # (nb, X) flat rows
-    sp = op.Gather(flat_pts, strip, axis=0)  # (nb, X, 3)
-    _, sy, sz = op.Split(sp, num_outputs=3, axis=2)
-    sy, sz = op.Squeeze(sy, _ints(2)), op.Squeeze(sz, _ints(2))
-    inbox = op.And(in_strip, op.And(op.And(op.GreaterOrEqual(sy, ly), op.LessOrEqual(sy, hy)),
-                                    op.And(op.GreaterOrEqual(sz, lz), op.LessOrEqual(sz, hz))))
-    # the candidates in the points' order (the dense search's ties), padded with past-the-end rows
-    S1 = op.Add(op.Cast(op.ReduceMax(op.ReduceSum(op.Cast(inbox, to=1), _ints(1), keepdims=0), keepdims=1), to=7), _ints(1))
-    past = op.Expand(BNf, op.Concat(nb, _ints(1), axis=0))
-    ckey = op.Concat(op.Where(inbox, strip, op.Expand(BNf, op.Shape(strip))), past, axis=1)  # (nb, X + 1)
-    cand, _ = op.TopK(ckey, S1, axis=1, largest=0, sorted=1)  # (nb, S + 1)
-    real = op.Less(cand, BNf)
-    cand = op.Min(cand, op.Sub(BNf, _ints(1)))
-    cp = op.Gather(flat_pts, cand, axis=0)  # (nb, S + 1, 3)
-    cx, cy, cz = (op.Unsqueeze(op.Squeeze(c, _ints(2)), _ints(1)) for c in op.Split(cp, num_outputs=3, axis=2))  # (nb, 1, S + 1)
-    qb = qpos  # (nb, C, Q, 3)
+    Q3 = op.Mul(Q, three)
+    qpos = op.Reshape(blocks.take(op.Reshape(query, op.Concat(B, M, Q3, axis=0)), B, [Q3]),
+                      op.Concat(blocks.shape, Q, three, axis=0))  # (nb, C, Q, 3)
+    qreal = blocks.take(op.Cast(_lengths_mask(M, query_lengths, BM), to=7), B)  # (nb, C)
+    real_q = op.Reshape(op.Expand(op.Unsqueeze(qreal, _ints(2)), op.Concat(blocks.shape, Q, axis=0)),
+                        op.Concat(blocks.nb, op.Mul(_ints(BLOCK), Q), _ints(1), axis=0))
+    lo, hi = _box(op.Reshape(qpos, op.Concat(blocks.nb, op.Mul(_ints(BLOCK), Q), three, axis=0)),
+                  op.Cast(real_q, to=9), rmax * (1 + 1e-5) + 1e-6)  # the slack: float rounding
+    cand, real, width, base, flat_pts = _candidates(points, _lengths_mask(N, point_lengths, BN), lo, hi, blocks, B, N, 1)
+    cx, cy, cz = _coords_row(op.Gather(flat_pts, cand, axis=0))  # (nb, 1, S + 1)
     if chained:  # the centre's position in each candidate's frame
-        fr = op.Gather(op.Reshape(pframe, _ints(-1)), cand, axis=0)  # (nb, S + 1)
-        shape = op.Concat(blocks, op.Shape(cand, start=1, end=2), three, axis=0)
-        at = op.GatherElements(qb, op.Expand(op.Unsqueeze(op.Unsqueeze(fr, _ints(1)), _ints(3)), shape), axis=2)
+        fr = op.Gather(op.Reshape(point_time, _ints(-1)), cand, axis=0)  # (nb, S + 1)
+        at = op.GatherElements(qpos, op.Expand(op.Unsqueeze(op.Unsqueeze(fr, _ints(1)), _ints(3)),
+                                               op.Concat(blocks.shape, width, three, axis=0)), axis=2)
     else:
-        at = op.Slice(qb, _ints(0), _ints(1), _ints(2))  # (nb, C, 1, 3)
-    ax, ay, az = (op.Squeeze(c, _ints(3)) for c in op.Split(at, num_outputs=3, axis=3))
-    dx, dy, dz = op.Sub(cx, ax), op.Sub(cy, ay), op.Sub(cz, az)
-    d2 = op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz))  # (nb, C, S + 1)
+        at = op.Slice(qpos, _ints(0), _ints(1), _ints(2))  # (nb, C, 1, 3)
+    d2 = _d2(cx, cy, cz, *(op.Squeeze(c, _ints(3)) for c in op.Split(at, num_outputs=3, axis=3)))  # (nb, C, S + 1)
     if timed:
-        ct = op.Unsqueeze(op.Gather(op.Reshape(ptime, _ints(-1)), cand, axis=0), _ints(1))  # (nb, 1, S + 1)
-        dt = op.Min(op.Abs(op.Sub(op.Unsqueeze(per_block(qtime, []), _ints(2)), ct)), _ints(len(r2)))
-        inside = op.Less(d2, op.Gather(table, dt))
+        table = op.Constant(value_floats=[*map(float, r2), float("-inf")])
+        ct = op.Unsqueeze(op.Gather(op.Reshape(point_time, _ints(-1)), cand, axis=0), _ints(1))  # (nb, 1, S + 1)
+        qt = blocks.take(query_time, B)
+        inside = op.Less(d2, op.Gather(table, op.Min(op.Abs(op.Sub(op.Unsqueeze(qt, _ints(2)), ct)), _ints(len(r2)))))
     else:
         inside = op.Less(d2, op.CastLike(op.Constant(value_float=float(r2[0])), d2))
-    inside = op.And(op.And(inside, op.Unsqueeze(real, _ints(1))),
-                    op.Unsqueeze(op.Cast(per_block(qreal, []), to=9), _ints(2)))
+    inside = op.And(op.And(inside, op.Unsqueeze(real, _ints(1))), op.Unsqueeze(op.Cast(qreal, to=9), _ints(2)))
     inf = op.CastLike(op.Constant(value_float=float("inf")), d2)
     if nearest:
         key = op.Where(inside, d2, inf)
-    else:
-        pos = op.Unsqueeze(op.Range(_scalar(0), op.Squeeze(S1, _ints(0)), _scalar(1)), _ints(0))
-        key = op.Where(inside, op.CastLike(op.Unsqueeze(pos, _ints(0)), d2), inf)
+    else:  # the lowest indices: the candidates' positions
+        key = op.Where(inside, op.CastLike(op.Unsqueeze(op.Unsqueeze(_arange(width), _ints(0)), _ints(0)), d2), inf)
     K = _ints(nsample)
-    kk = op.Min(K, S1)
+    kk = op.Min(K, width)
     _, take = op.TopK(key, kk, axis=2, largest=0, sorted=1)  # (nb, C, kk) candidate positions
     slot = op.Range(_scalar(0), _scalar(nsample), _scalar(1))
-    take = op.GatherElements(take, op.Expand(op.Min(slot, op.Sub(kk, _ints(1))), op.Concat(blocks, K, axis=0)), axis=2)
+    take = op.GatherElements(take, op.Expand(op.Min(slot, op.Sub(kk, _ints(1))), op.Concat(blocks.shape, K, axis=0)),
+                             axis=2)  # (nb, C, K): columns past min(K, S + 1) repeat
     got_count = op.Min(op.Cast(op.ReduceSum(op.Cast(inside, to=1), _ints(2), keepdims=0), to=7), K)  # (nb, C)
-    row0 = op.Unsqueeze(op.Mul(op.Unsqueeze(op.Range(_scalar(0), op.Squeeze(nb, _ints(0)), _scalar(1)), _ints(1)), S1),
-                        _ints(2))  # (nb, 1, 1): the block's first place in the flat candidates
-    local = op.Sub(op.Gather(op.Reshape(cand, _ints(-1)), op.Add(take, row0), axis=0),
-                   op.Unsqueeze(base, _ints(2)))  # (nb, C, K) indices within the cloud
+    local = op.Sub(_pick(cand, take, width, blocks.nb), op.Unsqueeze(base, _ints(2)))  # (nb, C, K) within the cloud
     first = op.Slice(local, _ints(0), _ints(1), _ints(2))
     pad = op.Where(op.Greater(op.Unsqueeze(got_count, _ints(2)), _ints(0)), first, op.Mul(first, _ints(0)))
     got_idx = op.Where(op.Less(slot, op.Unsqueeze(got_count, _ints(2))), local, pad)
-    # back to the centres' order: the inverse of the sort (the repeated last centres are dropped)
-    inv = op.ScatterElements(op.Expand(_ints(0), BM), order,
-                             op.Expand(op.Unsqueeze(op.Range(_scalar(0), op.Squeeze(M, _ints(0)), _scalar(1)), _ints(0)), BM),
-                             axis=1)
-    idx_b = op.Reshape(got_idx, op.Concat(B, Mp, _ints(nsample), axis=0))
-    idx = op.GatherElements(idx_b, op.Expand(op.Unsqueeze(inv, _ints(2)), op.Concat(B, M, _ints(nsample), axis=0)), axis=1)
-    count = op.GatherElements(op.Reshape(got_count, op.Concat(B, Mp, axis=0)), inv, axis=1)
-    # the distances of the picks, the same float operations as the loop's
-    K = _ints(nsample)
-    flat_idx = op.Add(idx, op.Unsqueeze(op.Mul(op.Unsqueeze(op.Range(_scalar(0), op.Squeeze(B, _ints(0)), _scalar(1)),
-                                                            _ints(1)), N), _ints(2)))  # (B, M, K) rows of (B * N)
-    picked = op.Gather(op.Reshape(points, _ints(-1, 3)), flat_idx, axis=0)  # (B, M, K, 3)
-    frame = op.Gather(op.Reshape(pframe, _ints(-1)), flat_idx, axis=0)  # (B, M, K)
-    at = op.GatherElements(query, op.Expand(op.Unsqueeze(frame, _ints(3)), op.Concat(B, M, K, three, axis=0)), axis=2)
+    idx, count = blocks.back(got_idx, B, M, [K]), blocks.back(got_count, B, M)
+    # the distances of the picks (a count of 0 picks point 0, as the kernels), the same float operations
+    flat_idx = op.Add(idx, op.Unsqueeze(op.Mul(op.Unsqueeze(_arange(B), _ints(1)), N), _ints(2)))  # (B, M, K)
+    picked = op.Gather(flat_pts, flat_idx, axis=0)  # (B, M, K, 3)
+    if chained:
+        frame = op.Gather(op.Reshape(point_time, _ints(-1)), flat_idx, axis=0)  # (B, M, K)
+        at = op.GatherElements(query, op.Expand(op.Unsqueeze(frame, _ints(3)), op.Concat(B, M, K, three, axis=0)), axis=2)
+    else:
+        at = query  # (B, M, 1, 3)
     px, py, pz = op.Split(picked, num_outputs=3, axis=3)
     ax, ay, az = op.Split(at, num_outputs=3, axis=3)
-    dx, dy, dz = op.Sub(px, ax), op.Sub(py, ay), op.Sub(pz, az)
-    d2 = op.Squeeze(op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)), _ints(3))
-    return idx, d2, count
+    return idx, op.Squeeze(_d2(px, py, pz, ax, ay, az), _ints(3)), count
+
+
+def block_knn(query, points, query_lengths, point_lengths, k: int):
+    """kNN ``(idx, dists2)`` of ``query (B, M, 3)`` among ``points (B, N, 3)`` as the dense
+    translation computes them (ties by the lower index). Each block's box is grown by a margin of
+    about twice the k-th neighbour's distance at the cloud's mean density; a centre whose k-th
+    candidate is nearer than its box's nearest face has its k nearest points among the candidates
+    (no point outside is as near); the others are searched densely (``NonZero`` of them, few)."""
+    qs = op.Shape(query)
+    B, M = op.Slice(qs, _ints(0), _ints(1)), op.Slice(qs, _ints(1), _ints(2))
+    N = op.Shape(points, start=1, end=2)
+    BM, BN = op.Concat(B, M, axis=0), op.Concat(B, N, axis=0)
+    preal = _lengths_mask(N, point_lengths, BN)
+    # the margin: 2 sqrt(k) x the mean spacing of the cloud's points, in the plane or in space, the larger
+    lo_p = op.ReduceMin(points, _ints(1), keepdims=0)
+    span = op.Add(op.Sub(op.ReduceMax(points, _ints(1), keepdims=0), lo_p), op.Constant(value_float=1e-3))  # (B, 3)
+    n = op.Cast(op.Unsqueeze(op.Shape(points, start=1, end=2) if point_lengths is None else
+                             op.Max(point_lengths, _ints(1)), _ints(-1)), to=1)
+    sx, sy, _ = op.Split(span, num_outputs=3, axis=1)
+    plane = op.Sqrt(op.Div(op.Mul(sx, sy), n))
+    space = op.Pow(op.Div(op.ReduceProd(span, _ints(1), keepdims=1), n), op.Constant(value_float=1.0 / 3.0))
+    margin_b = op.Mul(op.Max(plane, space), op.Constant(value_float=2.0 * float(np.sqrt(k))))  # (B, 1)
+    blocks = _sort_blocks(query, B, M, 1e-6)
+    qpos = blocks.take(query, B, [_ints(3)])  # (nb, C, 3)
+    lo, hi = _box(qpos, op.Cast(op.Expand(_ints(1), op.Concat(blocks.shape, _ints(1), axis=0)), to=9),
+                  op.Gather(margin_b, blocks.bid, axis=0))
+    cand, real, width, base, flat_pts = _candidates(points, preal, lo, hi, blocks, B, N, k)
+    cx, cy, cz = _coords_row(op.Gather(flat_pts, cand, axis=0))
+    ax, ay, az = (op.Unsqueeze(c, _ints(2)) for c in (op.Squeeze(c, _ints(2)) for c in op.Split(qpos, num_outputs=3, axis=2)))
+    d2 = _d2(cx, cy, cz, ax, ay, az)  # (nb, C, S + k)
+    d2 = op.Where(op.Unsqueeze(real, _ints(1)), d2, op.CastLike(op.Constant(value_float=float("inf")), d2))
+    vals, take = op.TopK(d2, _ints(k), axis=2, largest=0, sorted=1)
+    local = op.Sub(_pick(cand, take, width, blocks.nb), op.Unsqueeze(base, _ints(2)))
+    # certified: the k-th nearer than the box's nearest face (a relative slack for float rounding)
+    gap = op.ReduceMin(op.Min(op.Sub(qpos, op.Unsqueeze(lo, _ints(1))), op.Sub(op.Unsqueeze(hi, _ints(1)), qpos)),
+                       _ints(2), keepdims=0)  # (nb, C)
+    kth = op.Squeeze(op.Slice(vals, _ints(k - 1), _ints(k), _ints(2)), _ints(2))
+    ok = op.And(op.Greater(gap, op.Constant(value_float=0.0)),
+                op.Less(op.Add(op.Mul(kth, op.Constant(value_float=1.0 + 1e-5)), op.Constant(value_float=1e-12)),
+                        op.Mul(gap, gap)))
+    idx = blocks.back(local, B, M, [_ints(k)])
+    dist = blocks.back(vals, B, M, [_ints(k)])
+    ok = op.Cast(blocks.back(op.Cast(ok, to=7), B, M), to=9)  # (B, M)
+    # the rest densely: their rows (b, m), the cloud's points as (F, N) per coordinate
+    rest = op.Transpose(op.NonZero(op.Not(ok)), perm=[1, 0])  # (F, 2)
+    fb = op.Squeeze(op.Slice(rest, _ints(0), _ints(1), _ints(1)), _ints(1))  # (F,)
+    fq = op.GatherND(query, rest)  # (F, 3)
+    qx, qy, qz = (op.Unsqueeze(op.Squeeze(c, _ints(1)), _ints(1)) for c in op.Split(fq, num_outputs=3, axis=1))  # (F, 1)
+    px, py, pz = (op.Gather(op.Squeeze(c, _ints(2)), fb, axis=0) for c in op.Split(points, num_outputs=3, axis=2))  # (F, N)
+    fd2 = _d2(px, py, pz, qx, qy, qz)
+    fd2 = op.Where(op.Gather(preal, fb, axis=0), fd2, op.CastLike(op.Constant(value_float=float("inf")), fd2))
+    fv, fi = op.TopK(fd2, _ints(k), axis=1, largest=0, sorted=1)
+    idx = op.ScatterND(idx, rest, fi)
+    dist = op.ScatterND(dist, rest, fv)
+    if query_lengths is not None:
+        real_q = op.Unsqueeze(_lengths_mask(M, query_lengths, BM), _ints(2))
+        idx = op.Where(real_q, idx, op.Mul(idx, _ints(0)))
+    return idx, dist
