@@ -64,25 +64,18 @@ def _arange(n):
 
 
 @onnxscript.script()
-def _fps_loop_first(p3: FLOAT, zero3: INT64, mind0: FLOAT, start: INT64, steps: INT64) -> INT64:
-    """``p3 (B, 3, N)``, ``zero3 (B, 3, 1)`` zeros, ``mind0 (B, 1, N)``, ``start (B, 1)``: eleven
-    nodes a step, each on all three coordinates at once where it can."""
+def _fps_loop_first(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64, steps: INT64) -> INT64:
     cur = start
     mind = mind0
     out = start
     for i in range(steps):
-        c = op.GatherElements(p3, op.Add(zero3, op.Unsqueeze(cur, op.Constant(value_ints=[1]))), axis=2)  # (B, 3, 1)
-        d = op.Sub(p3, c)
-        x, y, z = op.Split(op.Mul(d, d), num_outputs=3, axis=1)  # (B, 1, N) each
-        mind = op.Min(mind, op.Add(op.Add(x, y), z))
-        cur = op.ArgMax(mind, axis=2, keepdims=0)  # (B, 1)
+        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
+        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
+        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
+        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
+        cur = op.ArgMax(mind, axis=1, keepdims=1)
         out = op.Concat(out, cur, axis=1)
     return out
-
-
-def _stack3(x, y, z):
-    """Three (B, N) -> (B, 3, N)."""
-    return op.Concat(op.Unsqueeze(x, _ints(1)), op.Unsqueeze(y, _ints(1)), op.Unsqueeze(z, _ints(1)), axis=1)
 
 
 def _lex_order(px, py, pz, BN, N):
@@ -108,7 +101,6 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
     inf = op.CastLike(op.Constant(value_float=float("inf")), px)
     mind0 = op.Where(valid, op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
     steps = _scalar(npoint - 1) if isinstance(npoint, int) else op.Sub(npoint, _scalar(1))
-    zero3 = op.Expand(_ints(0), op.Concat(B, _ints(3), _ints(1), axis=0))
     if start == -1:
         # lexicographic start and ties: sample the cloud permuted into (x, y, z) order, where
         # ArgMax's first maximum is the lexicographically smallest, then map back
@@ -116,15 +108,14 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
         qx, qy, qz, qvalid = (op.GatherElements(c, order, axis=1) for c in (px, py, pz, op.Cast(valid, to=7)))
         qmind = op.Where(op.Cast(qvalid, to=9), op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
         first = op.ArgMax(qvalid, axis=1, keepdims=1)  # the first valid point in that order
-        out = op.GatherElements(order, _fps_loop_first(_stack3(qx, qy, qz), zero3, op.Unsqueeze(qmind, _ints(1)), first,
-                                                       steps), axis=1)
+        out = op.GatherElements(order, _fps_loop_first(qx, qy, qz, qmind, first, steps), axis=1)
     else:
         if start == -2:  # random: min(floor(u * len), len - 1)
             s = op.Cast(op.Mul(random_u, op.Cast(lens, to=11)), to=7)
             s = op.Min(s, op.Sub(lens, _ints(1)))
         else:
             s = op.Expand(_ints(start), B)
-        out = _fps_loop_first(_stack3(px, py, pz), zero3, op.Unsqueeze(mind0, _ints(1)), op.Unsqueeze(s, _ints(1)), steps)
+        out = _fps_loop_first(px, py, pz, mind0, op.Unsqueeze(s, _ints(1)), steps)
     counts = op.Min(lens, _count(npoint))  # clouds of fewer points cycle their sequence
     j = op.Unsqueeze(op.Range(_scalar(0), _count(npoint), _scalar(1)), _ints(0))
     return op.GatherElements(out, op.Mod(j, op.Unsqueeze(counts, _ints(1))), axis=1)
