@@ -98,3 +98,18 @@ def test_the_documented_figures_on_the_scans_with_poses_hold(name, tmp_path):
     for row, figs in pretrained.info(name)["real_poses"].items():
         if isinstance(figs, dict):
             assert got[row] == pytest.approx(figs["epe"], abs=0.002), (row, got[row], figs["epe"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n in pretrained.names() if pretrained.info(n).get("real_ground")])
+def test_the_documented_ground_figures_on_the_real_scans_hold(name, tmp_path):
+    """benchmarks/eval_seg_ground.py's measurement of the segmentation network ``pretrained:NAME`` on
+    the real OS-1-128 scans (the ground plane each scan labels itself): every figure, to 0.01."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("eval_seg_ground", ROOT / "benchmarks" / "eval_seg_ground.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    got = bench.run(f"pretrained:{name}", tmp_path)
+    for k, v in pretrained.info(name)["real_ground"]["network"].items():
+        assert got[k] == pytest.approx(v, abs=0.01), (k, got[k], v)

@@ -137,7 +137,8 @@ def pretrained(args: argparse.Namespace) -> int:
               + (f", classes {', '.join(m['classes'])}" if m.get("classes") else "") + f", {m['parameters']:,} parameters")
         print(f"  inputs: {m['inputs']}")
         print(f"  trained: {m['command']} (preset {m['preset']}, seed {m['seed']}; {m['train_time']}); {m['own_test']}")
-        for real in (m.get("real"), m.get("real_poses")):  # labelled scans (eval --labelled); scans with known poses
+        # labelled scans (eval --labelled); scans with known poses; a scan's own ground plane (segmentation)
+        for real in (m.get("real"), m.get("real_poses"), m.get("real_ground")):
             if not real:
                 continue
             for row, figs in real.items():
