@@ -39,16 +39,21 @@ NETWORKS = {
 KEYS = [pytest.param(key, marks=pytest.mark.xdist_group(f"export-{key}")) for key in NETWORKS]
 
 
-def _model(key):
-    name, kw, n = NETWORKS[key]
+def _built(name, kw):
+    """``create_model(name, **kw)`` in eval mode, seeded, its BatchNorm statistics away from the
+    identity, so that folding them is exercised."""
     torch.manual_seed(0)
     m = create_model(name, **kw)
-    # BatchNorm statistics away from the identity, so that folding them is exercised
     for mod in m.modules():
         if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
             mod.running_mean.uniform_(-0.1, 0.1)
             mod.running_var.uniform_(0.5, 1.5)
-    return m.eval(), n
+    return m.eval()
+
+
+def _model(key):
+    name, kw, n = NETWORKS[key]
+    return _built(name, kw), n
 
 
 def _eager(m, inputs):
@@ -303,12 +308,7 @@ def test_successor_networks_compile_export_and_run_in_onnx_runtime_as_eager(name
     Runtime equal to eager at another: the anchor count N // spatial_stride is a traced size."""
     ort = pytest.importorskip("onnxruntime")
     kw, n = SUCCESSORS[name]
-    torch.manual_seed(0)
-    m = create_model(name, **kw).eval()
-    for mod in m.modules():
-        if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
-            mod.running_mean.uniform_(-0.1, 0.1)
-            mod.running_var.uniform_(0.5, 1.5)
+    m = _built(name, kw)
     x, x2 = example_inputs(m, n), example_inputs(m, n + 301, seed=1)
     want, want2 = _eager(m, x), _eager(m, x2)
     torch._dynamo.reset()
@@ -392,12 +392,7 @@ def test_every_variant_exports_to_both_formats_equal_to_eager_at_another_size(ke
     a cloud of a size they were not traced at (the toys: one particle a frame, another batch)."""
     ort = pytest.importorskip("onnxruntime")
     name, kw, n = VARIANTS[key]
-    torch.manual_seed(0)
-    m = create_model(name, **kw).eval()
-    for mod in m.modules():
-        if isinstance(mod, torch.nn.modules.batchnorm._BatchNorm):
-            mod.running_mean.uniform_(-0.1, 0.1)
-            mod.running_var.uniform_(0.5, 1.5)
+    m = _built(name, kw)
     x, x2 = example_inputs(m, n), example_inputs(m, n + 57, batch=3, seed=1)
     assert x2["points"].shape[2] == (1 if n == 1 else n + 57)
     want = _eager(m, x2)
