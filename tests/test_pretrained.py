@@ -18,13 +18,15 @@ AV2 = ROOT / "tests" / "data" / "real" / "av2_7fab2350"
 
 
 def test_every_shipped_network_is_listed_small_and_packaged(capsys):
-    assert pretrained.names() == ["flownet3d-lidar-ego-2f", "flownet3d-synthetic-2f", "meteornet-flow-lidar-ego-3f"]
+    assert pretrained.names() == ["flownet3d-lidar-ego-2f", "flownet3d-synthetic-2f", "meteornet-flow-lidar-ego-3f",
+                                  "meteornet-seg-lidar-xyz-3f"]
     assert main(["pretrained"]) == 0
     out = capsys.readouterr().out
     for name in pretrained.names():
         m = pretrained.info(name)
         assert f"pretrained:{name}: {m['model']}, task {m['task']}, {m['frames']} frame(s)" in out
         assert m["command"] in out and f"preset {m['preset']}, seed {m['seed']}" in out and "real data, network:" in out
+        assert m["task"] != "seg" or f"classes {', '.join(m['classes'])}" in out
         assert main(["pretrained", "--path", name]) == 0
         assert Path(capsys.readouterr().out.strip()) == pretrained.path(name)
     sizes = [pretrained.path(n).stat().st_size for n in pretrained.names()]
@@ -38,7 +40,7 @@ def test_every_shipped_network_is_listed_small_and_packaged(capsys):
         assert any(fnmatch(rel, pat) for pat in data), rel
     assert main(["pretrained", "--path", "nope"]) == 1
     assert ("no shipped network 'nope'; shipped: flownet3d-lidar-ego-2f, flownet3d-synthetic-2f, "
-            "meteornet-flow-lidar-ego-3f") in capsys.readouterr().err
+            "meteornet-flow-lidar-ego-3f, meteornet-seg-lidar-xyz-3f") in capsys.readouterr().err
 
 
 def test_load_and_the_pretrained_prefix_give_the_same_network():
