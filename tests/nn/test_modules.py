@@ -1,5 +1,7 @@
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from meteornet import ops
 from meteornet.nn import (
@@ -247,3 +249,16 @@ def test_fold_batchnorm_gives_eager_output_and_leaves_the_network_alone(name, ge
 
     x = {k: v.double() for k, v in example_inputs(m, 100, seed=7).items()}
     torch.testing.assert_close(run(f, x), run(m, x), rtol=0, atol=1e-10)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.booleans(), min_size=1, max_size=40), min_size=1, max_size=4).filter(
+    lambda rows: len({len(r) for r in rows}) == 1))
+def test_valid_first_is_the_stable_partition_a_stable_sort_gives(rows):
+    """``valid_first`` (cumulative sums and a scatter, which ONNX can express) orders each row as a
+    stable sort of ``~valid`` does: the valid entries first, both parts in their own order."""
+    from meteornet.nn.sequence import valid_first
+
+    valid = torch.tensor(rows)
+    want = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices
+    assert torch.equal(valid_first(valid), want)
