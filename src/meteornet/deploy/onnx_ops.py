@@ -63,43 +63,18 @@ def _arange(n):
     return op.Range(_scalar(0), op.Squeeze(n, _ints(0)), _scalar(1))
 
 
-#: FPS picks per ONNX Loop step (4: 5-6 % faster than 1 at 16,384 and 32,768 points, side by side;
-#: the steps' own arithmetic is the rest)
-FPS_UNROLL = 4
-
-
 @onnxscript.script()
-def _fps_loop_first(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64, rounds: INT64) -> INT64:
-    """``rounds`` Loop steps of FPS_UNROLL (4) picks each, every pick as the kernels make it; picks
-    past ``npoint`` are computed and dropped by the caller's gather."""
+def _fps_loop_first(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64, steps: INT64) -> INT64:
     cur = start
     mind = mind0
     out = start
-    for i in range(rounds):
+    for i in range(steps):
         dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
         dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
         dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
         mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
         cur = op.ArgMax(mind, axis=1, keepdims=1)
-        a = cur
-        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
-        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
-        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
-        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
-        cur = op.ArgMax(mind, axis=1, keepdims=1)
-        b = cur
-        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
-        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
-        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
-        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
-        cur = op.ArgMax(mind, axis=1, keepdims=1)
-        c = cur
-        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
-        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
-        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
-        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
-        cur = op.ArgMax(mind, axis=1, keepdims=1)
-        out = op.Concat(out, a, b, c, cur, axis=1)
+        out = op.Concat(out, cur, axis=1)
     return out
 
 
@@ -126,7 +101,6 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
     inf = op.CastLike(op.Constant(value_float=float("inf")), px)
     mind0 = op.Where(valid, op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
     steps = _scalar(npoint - 1) if isinstance(npoint, int) else op.Sub(npoint, _scalar(1))
-    steps = op.Div(op.Add(steps, _scalar(FPS_UNROLL - 1)), _scalar(FPS_UNROLL))  # Loop rounds of FPS_UNROLL picks
     if start == -1:
         # lexicographic start and ties: sample the cloud permuted into (x, y, z) order, where
         # ArgMax's first maximum is the lexicographically smallest, then map back
