@@ -12,22 +12,9 @@ import numpy as np
 from onnxscript import opset18 as op
 
 from ..ops.neighbors import MAX_FRAME
-from .onnx_search import _ints, _scalar
+from .onnx_graph import _arange, _coords, _ints, _scalar, _sq
 
 _TR = [0, 2, 1]
-
-
-def _arange(n):
-    return op.Range(_scalar(0), op.Squeeze(n, _ints(0)), _scalar(1))
-
-
-def _sq(dx, dy, dz):
-    return op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz))
-
-
-def _coords(x):
-    a, b, c = op.Split(x, num_outputs=3, axis=-1)
-    return op.Squeeze(a, _ints(-1)), op.Squeeze(b, _ints(-1)), op.Squeeze(c, _ints(-1))
 
 
 def _pair_d2(query_xyz, points):

@@ -30,37 +30,13 @@ from onnxscript import opset18 as op
 
 # the max_frame the ball-query op is given for direct grouping (chained grouping: frames - 1)
 from ..ops.neighbors import MAX_FRAME
-
-_TR = [0, 2, 1]
-
-
-def _ints(*v: int):
-    return op.Constant(value_ints=list(v))
-
-
-def _scalar(v: int):
-    return op.Constant(value_int=v)
-
-
-def _coords(x):
-    """(B, N, 3) -> three (B, N)."""
-    a, b, c = op.Split(x, num_outputs=3, axis=-1)
-    return op.Squeeze(a, _ints(-1)), op.Squeeze(b, _ints(-1)), op.Squeeze(c, _ints(-1))
-
-
-def _sq(dx, dy, dz):
-    return op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz))
-
+from .onnx_graph import _arange, _coords, _ints, _scalar
+from .onnx_search import block_ball_query, block_knn
 
 def _count(v):
     """A count as a 0-d int64 tensor: a Python int, or the traced value of a size that depends on
     an input's (P4DConv's ``N // spatial_stride`` anchors)."""
     return _scalar(v) if isinstance(v, int) else v
-
-
-def _arange(n):
-    """0 .. n-1 for a 1-element int64 tensor ``n``."""
-    return op.Range(_scalar(0), op.Squeeze(n, _ints(0)), _scalar(1))
 
 
 @onnxscript.script()
@@ -124,8 +100,6 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
 def ball_query(query, points, query_time=None, point_time=None, query_lengths=None, point_lengths=None,
                radii=(1.0,), scalar_radius: bool = False, nsample: int = 1, nearest: bool = True, max_frame: int = 0,
                backend: str = "auto"):
-    from .onnx_search import block_ball_query
-
     r2 = (np.asarray(radii, dtype=np.float32) * np.asarray(radii, dtype=np.float32)).astype(np.float32)
     chained = point_time is not None and max_frame != MAX_FRAME  # the query's position in every candidate's frame
     if point_time is None or scalar_radius:
@@ -135,8 +109,6 @@ def ball_query(query, points, query_time=None, point_time=None, query_lengths=No
 
 
 def knn(query, points, query_lengths=None, point_lengths=None, k: int = 1, backend: str = "auto"):
-    from .onnx_search import block_knn
-
     return block_knn(query, points, query_lengths, point_lengths, k)
 
 

@@ -22,22 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 from onnxscript import opset18 as op
 
+from .onnx_graph import _arange, _ints, _scalar, _sq
+
 #: centres per block: fewer, larger boxes against more padding (32 measured fastest of 16 / 32 / 64 at
 #: 2,048 x 16,384; docs/deploy.md)
 BLOCK = 32
-
-
-def _ints(*v: int):
-    return op.Constant(value_ints=list(v))
-
-
-def _scalar(v: int):
-    return op.Constant(value_int=v)
-
-
-def _arange(n):
-    """0 .. n-1 for a 1-element int64 tensor ``n``."""
-    return op.Range(_scalar(0), op.Squeeze(n, _ints(0)), _scalar(1))
 
 
 def _lengths_mask(n, lengths, BN):
@@ -105,10 +94,13 @@ def _sort_blocks(centre, B, M, min_side: float) -> _Blocks:
 
 def _box(positions, real, margin):
     """The blocks' bounding boxes ``lo, hi (nb, 3)`` of ``positions (nb, P, 3)`` where ``real (nb, P,
-    1)``, grown by ``margin`` (a float, or an ``(nb, 1)`` tensor)."""
-    big = op.CastLike(op.Constant(value_float=float("inf")), positions)
-    lo = op.ReduceMin(op.Where(real, positions, big), _ints(1), keepdims=0)
-    hi = op.ReduceMax(op.Where(real, positions, op.Neg(big)), _ints(1), keepdims=0)
+    1)`` (None: all of them), grown by ``margin`` (a float, or an ``(nb, 1)`` tensor)."""
+    if real is None:
+        lo, hi = op.ReduceMin(positions, _ints(1), keepdims=0), op.ReduceMax(positions, _ints(1), keepdims=0)
+    else:
+        big = op.CastLike(op.Constant(value_float=float("inf")), positions)
+        lo = op.ReduceMin(op.Where(real, positions, big), _ints(1), keepdims=0)
+        hi = op.ReduceMax(op.Where(real, positions, op.Neg(big)), _ints(1), keepdims=0)
     if isinstance(margin, float):
         margin = op.CastLike(op.Constant(value_float=margin), lo)
     return op.Sub(lo, margin), op.Add(hi, margin)
@@ -156,8 +148,7 @@ def _coords_row(cp):
 
 def _d2(cx, cy, cz, ax, ay, az):
     """Squared distances ``(point - centre)``, summed x, y, z: the kernels' float operations."""
-    dx, dy, dz = op.Sub(cx, ax), op.Sub(cy, ay), op.Sub(cz, az)
-    return op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz))
+    return _sq(op.Sub(cx, ax), op.Sub(cy, ay), op.Sub(cz, az))
 
 
 def _pick(cand, take, width, nb):
@@ -256,8 +247,7 @@ def block_knn(query, points, query_lengths, point_lengths, k: int):
     margin_b = op.Mul(op.Max(plane, space), op.Constant(value_float=2.0 * float(np.sqrt(k))))  # (B, 1)
     blocks = _sort_blocks(query, B, M, 1e-6)
     qpos = blocks.take(query, B, [_ints(3)])  # (nb, C, 3)
-    lo, hi = _box(qpos, op.Cast(op.Expand(_ints(1), op.Concat(blocks.shape, _ints(1), axis=0)), to=9),
-                  op.Gather(margin_b, blocks.bid, axis=0))
+    lo, hi = _box(qpos, None, op.Gather(margin_b, blocks.bid, axis=0))
     cand, real, width, base, flat_pts = _candidates(points, preal, lo, hi, blocks, B, N, k)
     cx, cy, cz = _coords_row(op.Gather(flat_pts, cand, axis=0))
     ax, ay, az = (op.Unsqueeze(c, _ints(2)) for c in (op.Squeeze(c, _ints(2)) for c in op.Split(qpos, num_outputs=3, axis=2)))
