@@ -48,20 +48,27 @@ def score(flow: np.ndarray, truth: np.ndarray) -> dict[str, float]:
             "points": int(ok.sum()), "of": int(len(ok))}
 
 
-def run(checkpoint: str, scans: list[np.ndarray], tmp: Path) -> tuple[np.ndarray, np.ndarray]:
-    """``meteornet predict`` of ``checkpoint`` on the scans its frame count needs: the points of
-    scan 1 it scored and their flow towards scan 2."""
+def predict_last(checkpoint: str, scans: list[np.ndarray], tmp: Path) -> tuple[Path, int]:
+    """``meteornet predict`` of ``checkpoint`` on the last T of ``scans`` (T its frame count):
+    the output file and T."""
     from meteornet.cli import main
     from meteornet.engine.run import load_run
 
     frames = load_run(checkpoint).rc.num_frames
     inputs = []
-    for k in range(3 - frames, 3):
+    for k in range(len(scans) - frames, len(scans)):
         np.save(tmp / f"scan{k}.npy", scans[k])
         inputs.append(str(tmp / f"scan{k}.npy"))
     out = tmp / f"{frames}f.npz"
     if main(["predict", "--checkpoint", checkpoint, "--input", *inputs, "--output", str(out)]) != 0:
         raise SystemExit(f"predict failed for {checkpoint}")
+    return out, frames
+
+
+def run(checkpoint: str, scans: list[np.ndarray], tmp: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``meteornet predict`` of ``checkpoint`` on the scans its frame count needs: the points of
+    scan 1 it scored and their flow towards scan 2."""
+    out, _ = predict_last(checkpoint, scans, tmp)
     with np.load(out) as z:
         return z["points"].astype(np.float64), z["flow"].astype(np.float64)
 

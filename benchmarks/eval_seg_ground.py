@@ -15,13 +15,14 @@ sidewalk, lanemarking), and the share of every class among the points above the 
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "tests" / "data" / "real" / "ouster_os1_128_pcap"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_ouster_poses import load_scans, predict_last  # noqa: E402 - the same scans, run the same way
 GROUND_CLASSES = ("road", "sidewalk", "lanemarking")
 NEAR, REACH = 0.15, 30.0
 
@@ -53,19 +54,7 @@ def measure(points: np.ndarray, labels: np.ndarray, names: list[str]) -> dict:
 
 
 def run(checkpoint: str, tmp: Path) -> dict:
-    from meteornet.cli import main
-    from meteornet.engine.run import load_run
-
-    z = np.load(DATA / "three_scans.npz")
-    scans = [z[f"xyz_{k}"].astype(np.float32) for k in range(3)]
-    T = load_run(checkpoint).rc.num_frames
-    inputs = []
-    for k in range(3 - T, 3):
-        np.save(tmp / f"scan{k}.npy", scans[k])
-        inputs.append(str(tmp / f"scan{k}.npy"))
-    out = tmp / "seg.npz"
-    if main(["predict", "--checkpoint", checkpoint, "--input", *inputs, "--output", str(out)]) != 0:
-        raise SystemExit(f"predict failed for {checkpoint}")
+    out, T = predict_last(checkpoint, load_scans()[0], tmp)
     with np.load(out) as r:
         return measure(r[f"points_{T - 1}"][:, :3].astype(np.float64), r["labels"], [str(n) for n in r["class_names"]])
 
