@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 from .. import ops
-from ..nn.sequence import valid_first
+from ..nn.sequence import frame_index, valid_first
 from ..nn.set_abstraction import SampledSet
 
 
@@ -39,8 +39,7 @@ def _layer_on_slots(layer, own_xyz: Tensor, own_len: Tensor | None, slots_xyz: T
     Bp, S, n, _ = slots_xyz.shape
     dev = slots_xyz.device
     centres = ops.farthest_point_sample(own_xyz, layer.npoint, lengths=own_len, start=layer.fps_start, allow_repeat=True)
-    # (not repeat_interleave, whose ONNX translation fails for a symbolic n)
-    time = torch.arange(S, device=dev).view(S, 1).expand(S, n).reshape(1, S * n).expand(Bp, S * n)
+    time = frame_index(Bp, S, n, dev)
     xyz, feats = slots_xyz.reshape(Bp, S * n, 3), None if slots_feat is None else slots_feat.reshape(Bp, S * n, -1)
     total = None
     if slot_len is not None:

@@ -27,6 +27,12 @@ class FlatSequence(NamedTuple):
     order: Tensor | None
 
 
+def frame_index(B: int, T: int, N: int, device) -> Tensor:
+    """``(B, T * N)`` int64: the frame of every point of T frames of N points laid end to end
+    (not ``repeat_interleave``, whose ONNX translation fails for a symbolic N)."""
+    return torch.arange(T, device=device).view(T, 1).expand(T, N).reshape(1, T * N).expand(B, T * N)
+
+
 def valid_first(valid: Tensor) -> Tensor:
     """``valid (B, M)`` bool -> ``(B, M)`` int64 order: the indices of the valid entries in
     order, then those of the others in order (what a stable sort of ``~valid`` gives). Written
@@ -50,8 +56,7 @@ def flatten_frames(points: Tensor, features: Tensor | None = None, lengths: Tens
         raise ValueError(f"points must hold at least one frame of at least one point, got shape {tuple(points.shape)}")
     if features is not None:
         check_float("features", features, shape=(B, T, N, None))
-    # (not repeat_interleave, whose ONNX translation fails for a symbolic N)
-    time = torch.arange(T, device=points.device).view(T, 1).expand(T, N).reshape(1, T * N).expand(B, T * N)
+    time = frame_index(B, T, N, points.device)
     xyz = points.reshape(B, T * N, 3)
     feats = None if features is None else features.reshape(B, T * N, -1)
     if lengths is None:
