@@ -114,6 +114,27 @@ def test_spatiotemporal_ball_query_direct(radius, tmp_path):
 
 
 @pytest.mark.slow
+def test_spatiotemporal_ball_query_frame_offsets_up_to_the_table_and_past_it(tmp_path):
+    """Frame numbers far apart (an offset of 1,023 both ways: no neighbour, as the op) give the op's
+    results; times further apart than the graph's radius table reaches are refused by ONNX Runtime,
+    not answered (there the table would wrap), at every offset past it."""
+    from meteornet.deploy.onnx_search import MAX_OFFSET
+
+    x, t = _frames(1, 3, 60)
+    s = _session(SpaceTime([0.2, 0.3]), (x[:, ::5].contiguous(), x, t[:, ::5].contiguous(), t), ["q", "x", "qt", "pt"],
+                 tmp_path)
+    t = torch.where(t == 2, torch.full_like(t, MAX_OFFSET), t)  # frames 0, 1 and 1023
+    q, qt = x[:, ::3].contiguous(), t[:, ::3].contiguous()
+    r = ops.spatiotemporal_ball_query(q, x, [0.2, 0.3], 16, query_time=qt, point_time=t)
+    assert (r.count > 0).all()
+    _same(s.run(None, {"q": q.numpy(), "x": x.numpy(), "qt": qt.numpy(), "pt": t.numpy()}), [r.idx, r.dists2, r.count])
+    for far in (MAX_OFFSET + 1, 2 * MAX_OFFSET, 2 * MAX_OFFSET + 1, 10**6):
+        with pytest.raises(Exception, match="(?i)out of bounds|indices"):
+            s.run(None, {"q": q.numpy(), "x": x.numpy(), "qt": torch.where(qt == MAX_OFFSET, far, qt).numpy(),
+                         "pt": torch.where(t == MAX_OFFSET, far, t).numpy()})
+
+
+@pytest.mark.slow
 def test_spatiotemporal_ball_query_chained(tmp_path):
     T = 3
     x, t = _frames(2, T, 40)

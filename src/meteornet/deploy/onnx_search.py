@@ -5,9 +5,11 @@ A dense search computes every centre x point distance (``(B, M, N)``: 33.5 M pai
 by the (x, y) cell they lie in (cells that hold about :data:`BLOCK` centres, columns in serpentine
 order) and cut into blocks of :data:`BLOCK` consecutive centres; every block takes the points inside
 its bounding box grown by the largest radius (a strip of the cloud's x order, then y and z),
-in the points' own order, padded to the fullest block's count; then the block x candidates
-distances, the radius test and ``TopK`` exactly as the dense search does them, for all blocks in
-one tensor (no loop). Every point within a radius of a centre lies in its block's box, the
+in the points' own order; the blocks, sorted by their candidate count, go in a few runs
+(:data:`GROUP_ENDS`), each padded to its own fullest block's count; then the block x candidates
+distances, the radius test (the spatiotemporal query's radius of each pair by its frame offset,
+one ``Gather`` from a table) and ``TopK`` exactly as the dense search does them, for all blocks
+of a run in one tensor (no loop). Every point within a radius of a centre lies in its block's box, the
 candidates keep the points' order, and the distances are the same float operations on the same
 values: the indices (ties included), counts and distances equal the dense search's, whatever
 order the sort gives (it decides only how small the boxes are, so how much work it is: a block
@@ -27,6 +29,33 @@ from .onnx_graph import _arange, _ints, _scalar, _sq
 #: centres per block: fewer, larger boxes against more padding (32 measured fastest of 16 / 32 / 64 at
 #: 2,048 x 16,384; docs/deploy.md)
 BLOCK = 32
+#: runs of blocks sorted by their candidate count, each padded to its own fullest block: where each run
+#: ends, in twentieths of the blocks (the first ten twentieths, five, three, two). On the benchmark
+#: scene's first ball query (64 blocks) the padded work is 0.51 of one run's, 0.59 with three equal
+#: runs, 0.49 with the best four cuts of that scene, 0.41 with no padding at all
+GROUP_ENDS = (10, 15, 18, 20)
+
+
+#: the largest frame offset |t' - t| the spatiotemporal ball query's graph takes (times further
+#: apart are refused by ONNX Runtime: an index out of bounds)
+MAX_OFFSET = 1023
+
+
+def _offset_table(r2) -> list[float]:
+    """The squared radius of every signed frame offset ``-MAX_OFFSET .. MAX_OFFSET``, read by
+    ``Gather`` at the offset itself (a negative one counts from the end): ``r2[|dt|]``, ``-inf``
+    from ``len(r2)`` on (no point is inside)."""
+    side = [float(r2[k]) if k < len(r2) else float("-inf") for k in range(MAX_OFFSET + 1)]
+    return side + side[:0:-1]
+
+
+def _offsets_checked(qt, query_time, point_time):
+    """``qt`` unchanged where every time lies within :data:`MAX_OFFSET` of every other; else the graph
+    fails there (a ``Gather`` out of bounds), instead of reading the radius table where it wraps."""
+    lo = op.Min(op.ReduceMin(query_time, keepdims=0), op.ReduceMin(point_time, keepdims=0))
+    span = op.Sub(op.Max(op.ReduceMax(query_time, keepdims=0), op.ReduceMax(point_time, keepdims=0)), lo)
+    at = op.Where(op.Greater(span, _scalar(MAX_OFFSET)), _scalar(1 << 40), _scalar(0))
+    return op.Add(qt, op.Mul(op.Gather(op.Constant(value_ints=[0]), at, axis=0), _scalar(0)))
 
 
 def _lengths_mask(n, lengths, BN):
@@ -132,13 +161,47 @@ def _candidates(points, preal, lo, hi, blocks: _Blocks, B, N, extra: int):
     sy, sz = op.Squeeze(sy, _ints(2)), op.Squeeze(sz, _ints(2))
     inbox = op.And(op.Less(ar, length), op.And(op.And(op.GreaterOrEqual(sy, ly), op.LessOrEqual(sy, hy)),
                                                op.And(op.GreaterOrEqual(sz, lz), op.LessOrEqual(sz, hz))))
-    S = op.Cast(op.ReduceMax(op.ReduceSum(op.Cast(inbox, to=1), _ints(1), keepdims=0), keepdims=1), to=7)
-    width = op.Add(S, _ints(extra))
+    counts = op.Cast(op.ReduceSum(op.Cast(inbox, to=1), _ints(1), keepdims=0), to=7)  # (nb,)
     past = op.Expand(BNf, op.Concat(blocks.nb, _ints(extra), axis=0))
     ckey = op.Concat(op.Where(inbox, strip, op.Expand(BNf, op.Shape(strip))), past, axis=1)  # (nb, X + extra)
-    cand, _ = op.TopK(ckey, width, axis=1, largest=0, sorted=1)  # (nb, S + extra)
-    real = op.Less(cand, BNf)
-    return op.Min(cand, op.Sub(BNf, _ints(1))), real, width, base, flat_pts
+    return ckey, counts, BNf, base, flat_pts
+
+
+@dataclass
+class _Group:
+    gid: object  # (g,) its blocks
+    g: object  # (1,) how many
+    cand: object  # (g, width) rows of the flat points (clamped to a real row)
+    real: object  # (g, width) bool
+    width: object  # (1,)
+
+
+def _groups(ckey, counts, BNf, nb, extra: int) -> list[_Group]:
+    """The blocks sorted by their candidate count and cut into runs (:data:`GROUP_ENDS`), each padded
+    to its own fullest block's count (+ ``extra``) instead of all to the fullest of all; a run that
+    would be empty (fewer blocks than runs) takes the last block again (its results are the same)."""
+    vals, perm = op.TopK(counts, op.Reshape(nb, _ints(1)), axis=0, largest=0, sorted=1)
+    n = op.Squeeze(nb, _ints(0))
+    out, lo = [], _scalar(0)
+    for end in GROUP_ENDS:
+        lo = op.Min(lo, op.Sub(n, _scalar(1)))
+        hi = op.Max(op.Div(op.Mul(n, _scalar(end)), _scalar(GROUP_ENDS[-1])), op.Add(lo, _scalar(1)))
+        lo1, hi1 = op.Unsqueeze(lo, _ints(0)), op.Unsqueeze(hi, _ints(0))
+        gid = op.Slice(perm, lo1, hi1, _ints(0))
+        width = op.Add(op.Slice(vals, op.Sub(hi1, _ints(1)), hi1, _ints(0)), _ints(extra))  # its fullest + extra
+        cand, _ = op.TopK(op.Gather(ckey, gid, axis=0), width, axis=1, largest=0, sorted=1)  # (g, width)
+        out.append(_Group(gid, op.Sub(hi1, lo1), op.Min(cand, op.Sub(BNf, _ints(1))), op.Less(cand, BNf), width))
+        lo = hi
+    return out
+
+
+def _scatter_groups(groups: list[_Group], parts: list, nb_shape):
+    """The groups' results ``(g, ...)`` back in block order ``(nb, ...)`` (a block taken twice
+    writes the same values twice)."""
+    gid = op.Unsqueeze(op.Concat(*(gr.gid for gr in groups), axis=0), _ints(1))
+    got = op.Concat(*parts, axis=0)
+    zeros = op.Expand(op.CastLike(op.Constant(value_int=0), got), nb_shape)
+    return op.ScatterND(zeros, gid, got)
 
 
 def _coords_row(cp):
@@ -155,6 +218,51 @@ def _pick(cand, take, width, nb):
     """The flat rows ``cand (nb, width)`` at the positions ``take (nb, C, K)``."""
     row0 = op.Unsqueeze(op.Mul(op.Unsqueeze(_arange(nb), _ints(1)), width), _ints(2))  # (nb, 1, 1)
     return op.Gather(op.Reshape(cand, _ints(-1)), op.Add(take, row0), axis=0)
+
+
+def _ball_block_stage(gr: _Group, qpos, qreal, qt, base, flat_pts, point_time, r2, timed: bool, chained: bool,
+                      nsample: int, nearest: bool):
+    """One group's blocks: the block x candidates distances, the radius test and ``TopK`` as the dense
+    search does them. Returns the picks ``(g, C, K)`` within the cloud and the counts ``(g, C)``."""
+    three = _ints(3)
+    shape = op.Concat(gr.g, _ints(BLOCK), axis=0)
+    cand, real, width = gr.cand, gr.real, gr.width
+    qpos = op.Gather(qpos, gr.gid, axis=0)  # (g, C, Q, 3)
+    qreal = op.Gather(qreal, gr.gid, axis=0)
+    base = op.Gather(base, gr.gid, axis=0)
+    cx, cy, cz = _coords_row(op.Gather(flat_pts, cand, axis=0))  # (g, 1, width)
+    if chained:  # the centre's position in each candidate's frame
+        fr = op.Gather(op.Reshape(point_time, _ints(-1)), cand, axis=0)  # (g, width)
+        at = op.GatherElements(qpos, op.Expand(op.Unsqueeze(op.Unsqueeze(fr, _ints(1)), _ints(3)),
+                                               op.Concat(shape, width, three, axis=0)), axis=2)
+    else:
+        at = op.Slice(qpos, _ints(0), _ints(1), _ints(2))  # (g, C, 1, 3)
+    d2 = _d2(cx, cy, cz, *(op.Squeeze(c, _ints(3)) for c in op.Split(at, num_outputs=3, axis=3)))  # (g, C, width)
+    if timed:
+        # every pair's squared radius by its signed frame offset in one int32 Sub and one Gather: the
+        # table holds r2[|dt|] at dt (a negative dt from the end, as Gather reads it), -inf past the radii
+        ct = op.Unsqueeze(op.Cast(op.Gather(op.Reshape(point_time, _ints(-1)), cand, axis=0), to=6), _ints(1))
+        qt = op.Unsqueeze(op.Cast(op.Gather(qt, gr.gid, axis=0), to=6), _ints(2))  # (g, C, 1), (g, 1, width)
+        inside = op.Less(d2, op.Gather(op.Constant(value_floats=_offset_table(r2)), op.Sub(qt, ct), axis=0))
+    else:
+        inside = op.Less(d2, op.CastLike(op.Constant(value_float=float(r2[0])), d2))
+    inside = op.And(op.And(inside, op.Unsqueeze(real, _ints(1))), op.Unsqueeze(op.Cast(qreal, to=9), _ints(2)))
+    inf = op.CastLike(op.Constant(value_float=float("inf")), d2)
+    if nearest:
+        key = op.Where(inside, d2, inf)
+    else:  # the lowest indices: the candidates' positions
+        key = op.Where(inside, op.CastLike(op.Unsqueeze(op.Unsqueeze(_arange(width), _ints(0)), _ints(0)), d2), inf)
+    K = _ints(nsample)
+    kk = op.Min(K, width)
+    _, take = op.TopK(key, kk, axis=2, largest=0, sorted=1)  # (g, C, kk) candidate positions
+    slot = op.Range(_scalar(0), _scalar(nsample), _scalar(1))
+    take = op.GatherElements(take, op.Expand(op.Min(slot, op.Sub(kk, _ints(1))), op.Concat(shape, K, axis=0)),
+                             axis=2)  # (g, C, K): columns past min(K, width) repeat
+    got_count = op.Min(op.Cast(op.ReduceSum(op.Cast(inside, to=1), _ints(2), keepdims=0), to=7), K)  # (g, C)
+    local = op.Sub(_pick(cand, take, width, gr.g), op.Unsqueeze(base, _ints(2)))  # (g, C, K) within the cloud
+    first = op.Slice(local, _ints(0), _ints(1), _ints(2))
+    pad = op.Where(op.Greater(op.Unsqueeze(got_count, _ints(2)), _ints(0)), first, op.Mul(first, _ints(0)))
+    return op.Where(op.Less(slot, op.Unsqueeze(got_count, _ints(2))), local, pad), got_count
 
 
 def block_ball_query(query, points, query_time, point_time, query_lengths, point_lengths, r2, scalar_radius: bool,
@@ -178,39 +286,14 @@ def block_ball_query(query, points, query_time, point_time, query_lengths, point
                         op.Concat(blocks.nb, op.Mul(_ints(BLOCK), Q), _ints(1), axis=0))
     lo, hi = _box(op.Reshape(qpos, op.Concat(blocks.nb, op.Mul(_ints(BLOCK), Q), three, axis=0)),
                   op.Cast(real_q, to=9), rmax * (1 + 1e-5) + 1e-6)  # the slack: float rounding
-    cand, real, width, base, flat_pts = _candidates(points, _lengths_mask(N, point_lengths, BN), lo, hi, blocks, B, N, 1)
-    cx, cy, cz = _coords_row(op.Gather(flat_pts, cand, axis=0))  # (nb, 1, S + 1)
-    if chained:  # the centre's position in each candidate's frame
-        fr = op.Gather(op.Reshape(point_time, _ints(-1)), cand, axis=0)  # (nb, S + 1)
-        at = op.GatherElements(qpos, op.Expand(op.Unsqueeze(op.Unsqueeze(fr, _ints(1)), _ints(3)),
-                                               op.Concat(blocks.shape, width, three, axis=0)), axis=2)
-    else:
-        at = op.Slice(qpos, _ints(0), _ints(1), _ints(2))  # (nb, C, 1, 3)
-    d2 = _d2(cx, cy, cz, *(op.Squeeze(c, _ints(3)) for c in op.Split(at, num_outputs=3, axis=3)))  # (nb, C, S + 1)
-    if timed:
-        table = op.Constant(value_floats=[*map(float, r2), float("-inf")])
-        ct = op.Unsqueeze(op.Gather(op.Reshape(point_time, _ints(-1)), cand, axis=0), _ints(1))  # (nb, 1, S + 1)
-        qt = blocks.take(query_time, B)
-        inside = op.Less(d2, op.Gather(table, op.Min(op.Abs(op.Sub(op.Unsqueeze(qt, _ints(2)), ct)), _ints(len(r2)))))
-    else:
-        inside = op.Less(d2, op.CastLike(op.Constant(value_float=float(r2[0])), d2))
-    inside = op.And(op.And(inside, op.Unsqueeze(real, _ints(1))), op.Unsqueeze(op.Cast(qreal, to=9), _ints(2)))
-    inf = op.CastLike(op.Constant(value_float=float("inf")), d2)
-    if nearest:
-        key = op.Where(inside, d2, inf)
-    else:  # the lowest indices: the candidates' positions
-        key = op.Where(inside, op.CastLike(op.Unsqueeze(op.Unsqueeze(_arange(width), _ints(0)), _ints(0)), d2), inf)
+    ckey, counts, BNf, base, flat_pts = _candidates(points, _lengths_mask(N, point_lengths, BN), lo, hi, blocks, B, N, 1)
+    qt = _offsets_checked(blocks.take(query_time, B), query_time, point_time) if timed else None
     K = _ints(nsample)
-    kk = op.Min(K, width)
-    _, take = op.TopK(key, kk, axis=2, largest=0, sorted=1)  # (nb, C, kk) candidate positions
-    slot = op.Range(_scalar(0), _scalar(nsample), _scalar(1))
-    take = op.GatherElements(take, op.Expand(op.Min(slot, op.Sub(kk, _ints(1))), op.Concat(blocks.shape, K, axis=0)),
-                             axis=2)  # (nb, C, K): columns past min(K, S + 1) repeat
-    got_count = op.Min(op.Cast(op.ReduceSum(op.Cast(inside, to=1), _ints(2), keepdims=0), to=7), K)  # (nb, C)
-    local = op.Sub(_pick(cand, take, width, blocks.nb), op.Unsqueeze(base, _ints(2)))  # (nb, C, K) within the cloud
-    first = op.Slice(local, _ints(0), _ints(1), _ints(2))
-    pad = op.Where(op.Greater(op.Unsqueeze(got_count, _ints(2)), _ints(0)), first, op.Mul(first, _ints(0)))
-    got_idx = op.Where(op.Less(slot, op.Unsqueeze(got_count, _ints(2))), local, pad)
+    groups = _groups(ckey, counts, BNf, blocks.nb, 1)
+    parts = [_ball_block_stage(gr, qpos, qreal, qt, base, flat_pts, point_time, r2, timed, chained, nsample, nearest)
+             for gr in groups]
+    got_idx = _scatter_groups(groups, [p[0] for p in parts], op.Concat(blocks.shape, K, axis=0))
+    got_count = _scatter_groups(groups, [p[1] for p in parts], blocks.shape)
     idx, count = blocks.back(got_idx, B, M, [K]), blocks.back(got_count, B, M)
     # the distances of the picks (a count of 0 picks point 0, as the kernels), the same float operations
     flat_idx = op.Add(idx, op.Unsqueeze(op.Mul(op.Unsqueeze(_arange(B), _ints(1)), N), _ints(2)))  # (B, M, K)
@@ -223,6 +306,18 @@ def block_ball_query(query, points, query_time, point_time, query_lengths, point
     px, py, pz = op.Split(picked, num_outputs=3, axis=3)
     ax, ay, az = op.Split(at, num_outputs=3, axis=3)
     return idx, op.Squeeze(_d2(px, py, pz, ax, ay, az), _ints(3)), count
+
+
+def _knn_block_stage(gr: _Group, qpos, base, flat_pts, k: int):
+    """One group's blocks: the k nearest candidates ``(g, C, k)`` within the cloud and their squared
+    distances, as the dense search finds them."""
+    cx, cy, cz = _coords_row(op.Gather(flat_pts, gr.cand, axis=0))
+    qpos = op.Gather(qpos, gr.gid, axis=0)  # (g, C, 3)
+    ax, ay, az = (op.Unsqueeze(c, _ints(2)) for c in (op.Squeeze(c, _ints(2)) for c in op.Split(qpos, num_outputs=3, axis=2)))
+    d2 = _d2(cx, cy, cz, ax, ay, az)  # (g, C, width)
+    d2 = op.Where(op.Unsqueeze(gr.real, _ints(1)), d2, op.CastLike(op.Constant(value_float=float("inf")), d2))
+    vals, take = op.TopK(d2, _ints(k), axis=2, largest=0, sorted=1)
+    return op.Sub(_pick(gr.cand, take, gr.width, gr.g), op.Unsqueeze(op.Gather(base, gr.gid, axis=0), _ints(2))), vals
 
 
 def block_knn(query, points, query_lengths, point_lengths, k: int):
@@ -248,13 +343,11 @@ def block_knn(query, points, query_lengths, point_lengths, k: int):
     blocks = _sort_blocks(query, B, M, 1e-6)
     qpos = blocks.take(query, B, [_ints(3)])  # (nb, C, 3)
     lo, hi = _box(qpos, None, op.Gather(margin_b, blocks.bid, axis=0))
-    cand, real, width, base, flat_pts = _candidates(points, preal, lo, hi, blocks, B, N, k)
-    cx, cy, cz = _coords_row(op.Gather(flat_pts, cand, axis=0))
-    ax, ay, az = (op.Unsqueeze(c, _ints(2)) for c in (op.Squeeze(c, _ints(2)) for c in op.Split(qpos, num_outputs=3, axis=2)))
-    d2 = _d2(cx, cy, cz, ax, ay, az)  # (nb, C, S + k)
-    d2 = op.Where(op.Unsqueeze(real, _ints(1)), d2, op.CastLike(op.Constant(value_float=float("inf")), d2))
-    vals, take = op.TopK(d2, _ints(k), axis=2, largest=0, sorted=1)
-    local = op.Sub(_pick(cand, take, width, blocks.nb), op.Unsqueeze(base, _ints(2)))
+    ckey, counts, BNf, base, flat_pts = _candidates(points, preal, lo, hi, blocks, B, N, k)
+    groups = _groups(ckey, counts, BNf, blocks.nb, k)
+    parts = [_knn_block_stage(gr, qpos, base, flat_pts, k) for gr in groups]
+    shape = op.Concat(blocks.shape, _ints(k), axis=0)
+    local, vals = (_scatter_groups(groups, [p[j] for p in parts], shape) for j in (0, 1))
     # certified: the k-th nearer than the box's nearest face (a relative slack for float rounding)
     gap = op.ReduceMin(op.Min(op.Sub(qpos, op.Unsqueeze(lo, _ints(1))), op.Sub(op.Unsqueeze(hi, _ints(1)), qpos)),
                        _ints(2), keepdims=0)  # (nb, C)
