@@ -63,6 +63,67 @@ def test_farthest_point_sample_with_lengths_and_repeats(tmp_path):
               [ops.farthest_point_sample(x, 24, lengths=lens, allow_repeat=True)])
 
 
+class FPSMany(torch.nn.Module):
+    def __init__(self, **kw):
+        super().__init__()
+        self.kw = kw
+
+    def forward(self, x, lens):
+        return ops.farthest_point_sample(x, 300, lengths=lens, **self.kw)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kw", [{}, {"start": "first"}], ids=["lexmin", "first"])
+def test_farthest_point_sample_on_large_clouds_takes_the_block_loop_and_gives_the_same_picks(kw, tmp_path):
+    """Clouds of FPS_BLOCKS_FROM points or more run the block loop (the ``If`` on N), which must
+    pick what the kernels pick: random clouds, clouds on an integer grid (distances tie
+    everywhere), duplicated points, a cloud shorter than the tensor; two clouds at once."""
+    from meteornet.deploy.onnx_fps import FPS_BLOCKS_FROM
+
+    s = _session(FPSMany(**kw), (torch.rand(2, 400, 3), torch.tensor([400, 300])), ["x", "lens"], tmp_path)
+    g = torch.Generator().manual_seed(0)
+    N = FPS_BLOCKS_FROM + 37
+    grid = torch.randint(0, 40, (2, N, 3), generator=g).float() * 0.5
+    scan = torch.rand(2, N, 3, generator=g) * torch.tensor([60.0, 60.0, 3.0])
+    scan[:, 100:200] = scan[:, 300:400]
+    for x, lens in ((scan, [N, N - 5000]), (grid, [N, N])):
+        lens = torch.tensor(lens)
+        _same(s.run(None, {"x": x.numpy(), "lens": lens.numpy()}),
+              [ops.farthest_point_sample(x, 300, lengths=lens, **kw)])
+
+
+def test_the_fps_loops_keep_their_carried_values_in_order_whatever_the_hash_seed():
+    """onnxscript 0.7 names a ``Loop``'s outputs in a set's order, which for five or more carried
+    values can differ from the body's (by the hash seed): every loop of the FPS graph must list
+    its outputs in its body's order, checked in processes with six hash seeds."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from meteornet.deploy.onnx_fps import _fps_loops\n"
+        "def loops(g):\n"
+        "    for n in g.node:\n"
+        "        for a in n.attribute:\n"
+        "            if a.g.node:\n"
+        "                if n.op_type == 'Loop':\n"
+        "                    yield n, a.g\n"
+        "                yield from loops(a.g)\n"
+        "stem = lambda name: name.rsplit('_', 1)[0] if name.rsplit('_', 1)[-1].isdigit() else name\n"
+        "found = 0\n"
+        "for n, body in loops(_fps_loops.to_model_proto().graph):\n"
+        "    found += 1\n"
+        "    outs = [stem(o) for o in n.output]\n"
+        "    body_outs = [stem(o.name) for o in body.output][1:]\n"
+        "    assert outs == body_outs, (outs, body_outs)\n"
+        "assert found == 2, found\n"
+    )
+    for seed in range(6):
+        env = {**os.environ, "PYTHONHASHSEED": str(seed)}
+        r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, (seed, r.stderr[-2000:])
+
+
 class Ball(torch.nn.Module):
     def __init__(self, mode, nsample=12, radius=0.25):
         super().__init__()

@@ -94,7 +94,9 @@ def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.Path
     names = list(kwargs)
     with torch.no_grad(), _torch_internal_notices():
         prog = torch.onnx.export(program, (), kwargs=kwargs, dynamo=True, custom_translation_table=translations(),
-                                 opset_version=opset, input_names=names, output_names=["output"], verbose=False)
+                                 opset_version=opset, input_names=names, output_names=["output"], verbose=False,
+                                 optimize=False)
+        _optimize(prog.model)
     from .onnx_model import add_metadata, metadata
 
     # what OnnxModel checks before it runs the file (ONNX cannot refuse too few points itself)
@@ -104,6 +106,27 @@ def export_onnx(model: nn.Module, inputs: dict[str, Tensor], path: str | os.Path
     path = Path(path)
     atomic_write(path, lambda f: f.write(data))
     return OnnxExport(path, len(data), names)
+
+
+def _optimize(model) -> None:
+    """The exporter's optimisation of the graph (onnxscript's ``optimize_ir``: functions inlined,
+    constants folded twice, unused nodes, functions and opsets removed, constants lifted to
+    initializers, duplicates and common subexpressions merged, names fixed) without its pattern
+    rewriter, which took two thirds of MeteorNet-seg-m's ONNX export over the block searches'
+    graphs (its rules rewrite patterns of transformer and convolution networks that these graphs do
+    not hold; the files run at the same speed in ONNX Runtime, docs/deploy.md)."""
+    import onnx_ir.passes.common as cp
+    from onnxscript.optimizer import fold_constants_ir
+
+    cp.InlinePass()(model)
+    for _ in range(2):
+        fold_constants_ir(model, onnx_shape_inference=True)
+        for p in (cp.RemoveUnusedNodesPass(), cp.RemoveUnusedFunctionsPass(), cp.RemoveUnusedOpsetsPass()):
+            p(model)
+    for p in (cp.RemoveUnusedNodesPass(), cp.LiftConstantsToInitializersPass(lift_all_constants=True, size_limit=0),
+              cp.LiftSubgraphInitializersToMainGraphPass(), cp.DeduplicateInitializersPass(),
+              cp.CommonSubexpressionEliminationPass(), cp.OutputFixPass(), cp.NameFixPass()):
+        p(model)
 
 
 @contextlib.contextmanager

@@ -4,10 +4,10 @@
 Each translation computes what the op's kernels compute, in the same float order, so that
 stock ONNX Runtime gives the same sampled indices and the same distances bit for bit:
 
-* farthest point sampling: an ONNX ``Loop`` of ``npoint - 1`` steps (``GatherElements`` of
-  the last pick, squared distances summed x, y, z, ``Min``, then ``ArgMax``, whose first
-  maximum breaks ties by index; for the lexicographic start and tie-break, the same loop
-  on the cloud permuted into (x, y, z) order by three stable ``TopK`` sorts);
+* farthest point sampling: an ONNX ``Loop`` of ``npoint - 1`` steps (:mod:`~meteornet.deploy.onnx_fps`:
+  the whole cloud each step, or for large clouds only the blocks of points the last pick can
+  change; ties by the lower index, as the kernels); for the lexicographic start and tie-break,
+  the same loop on the cloud permuted into (x, y, z) order by three stable ``TopK`` sorts;
 * ball query and the spatiotemporal ball query: a dense ``(B, M, N)`` distance block, the
   radius of every pair's ``|t' - t|`` by ``Gather``, ``TopK`` of the masked distances
   (``"nearest"``) or indices (``"first"``), padded as the kernels pad;
@@ -24,12 +24,11 @@ memory grows with queries x points (one dense block per search).
 from __future__ import annotations
 
 import numpy as np
-import onnxscript
-from onnxscript import FLOAT, INT64
 from onnxscript import opset18 as op
 
 # the max_frame the ball-query op is given for direct grouping (chained grouping: frames - 1)
 from ..ops.neighbors import MAX_FRAME
+from .onnx_fps import fps_loop
 from .onnx_graph import _arange, _coords, _ints, _scalar
 from .onnx_search import block_ball_query, block_knn
 
@@ -39,19 +38,13 @@ def _count(v):
     return _scalar(v) if isinstance(v, int) else v
 
 
-@onnxscript.script()
-def _fps_loop_first(px: FLOAT, py: FLOAT, pz: FLOAT, mind0: FLOAT, start: INT64, steps: INT64) -> INT64:
-    cur = start
-    mind = mind0
-    out = start
-    for i in range(steps):
-        dx = op.Sub(px, op.GatherElements(px, cur, axis=1))
-        dy = op.Sub(py, op.GatherElements(py, cur, axis=1))
-        dz = op.Sub(pz, op.GatherElements(pz, cur, axis=1))
-        mind = op.Min(mind, op.Add(op.Add(op.Mul(dx, dx), op.Mul(dy, dy)), op.Mul(dz, dz)))
-        cur = op.ArgMax(mind, axis=1, keepdims=1)
-        out = op.Concat(out, cur, axis=1)
-    return out
+def _fixed_dim(x, axis: int) -> int | None:
+    """The size of ``x``'s ``axis`` where the graph fixes it, else None."""
+    try:
+        d = x.shape[axis]
+    except (AttributeError, IndexError, TypeError):
+        return None
+    return d if isinstance(d, int) else None
 
 
 def _lex_order(px, py, pz, BN, N):
@@ -68,6 +61,7 @@ def _lex_order(px, py, pz, BN, N):
 def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, random_u=None, allow_repeat: bool = False,
                           backend: str = "auto"):
     px, py, pz = _coords(xyz)
+    n_fixed = _fixed_dim(xyz, 1)
     shape = op.Shape(xyz)
     B, N = op.Slice(shape, _ints(0), _ints(1)), op.Slice(shape, _ints(1), _ints(2))
     BN = op.Concat(B, N, axis=0)
@@ -84,14 +78,14 @@ def farthest_point_sample(xyz, npoint: int, lengths=None, start: int = -1, rando
         qx, qy, qz, qvalid = (op.GatherElements(c, order, axis=1) for c in (px, py, pz, op.Cast(valid, to=7)))
         qmind = op.Where(op.Cast(qvalid, to=9), op.Expand(inf, BN), op.Expand(op.Neg(inf), BN))
         first = op.ArgMax(qvalid, axis=1, keepdims=1)  # the first valid point in that order
-        out = op.GatherElements(order, _fps_loop_first(qx, qy, qz, qmind, first, steps), axis=1)
+        out = op.GatherElements(order, fps_loop(qx, qy, qz, qmind, first, steps, B, N, n_fixed), axis=1)
     else:
         if start == -2:  # random: min(floor(u * len), len - 1)
             s = op.Cast(op.Mul(random_u, op.Cast(lens, to=11)), to=7)
             s = op.Min(s, op.Sub(lens, _ints(1)))
         else:
             s = op.Expand(_ints(start), B)
-        out = _fps_loop_first(px, py, pz, mind0, op.Unsqueeze(s, _ints(1)), steps)
+        out = fps_loop(px, py, pz, mind0, op.Unsqueeze(s, _ints(1)), steps, B, N, n_fixed)
     counts = op.Min(lens, _count(npoint))  # clouds of fewer points cycle their sequence
     j = op.Unsqueeze(op.Range(_scalar(0), _count(npoint), _scalar(1)), _ints(0))
     return op.GatherElements(out, op.Mod(j, op.Unsqueeze(counts, _ints(1))), axis=1)

@@ -97,14 +97,15 @@ class _Blocks:
         return op.GatherElements(x, op.Expand(g, op.Concat(B, M, *tail, axis=0)), axis=1)
 
 
-def _sort_blocks(centre, B, M, min_side: float) -> _Blocks:
+def _sort_blocks(centre, B, M, min_side: float, size: int = BLOCK) -> _Blocks:
     """Sort the centres ``(B, M, 3)`` by the (x, y) cell they lie in, of a side that holds about
-    BLOCK centres (at least ``min_side``), columns in serpentine order: a block is about one cell."""
+    ``size`` centres (at least ``min_side``), columns in serpentine order, and cut them into blocks of
+    ``size``: a block is about one cell."""
     xy = op.Slice(centre, _ints(0), _ints(2), _ints(2))  # (B, M, 2)
     origin = op.ReduceMin(xy, _ints(1), keepdims=1)
     span = op.Sub(op.ReduceMax(xy, _ints(1), keepdims=1), origin)  # (B, 1, 2)
     area = op.ReduceProd(op.Add(span, op.Constant(value_float=min_side)), _ints(2), keepdims=1)  # (B, 1, 1)
-    per = op.Div(op.Cast(_ints(BLOCK), to=1), op.Cast(M, to=1))
+    per = op.Div(op.Cast(_ints(size), to=1), op.Cast(M, to=1))
     side = op.Max(op.Sqrt(op.Mul(area, per)), op.Constant(value_float=min_side))
     cell = op.Clip(op.Floor(op.Div(op.Sub(xy, origin), side)), op.Constant(value_float=0.0),
                    op.Constant(value_float=4095.0))
@@ -112,13 +113,13 @@ def _sort_blocks(centre, B, M, min_side: float) -> _Blocks:
     cy = op.Where(op.Equal(op.Mod(cx, _ints(2)), _ints(0)), cy, op.Sub(_ints(4095), cy))  # serpentine
     key = op.Squeeze(op.Add(op.Mul(cx, _ints(4096)), cy), _ints(2))  # (B, M)
     _, order = op.TopK(key, M, axis=1, largest=0, sorted=1)
-    nb_per = op.Div(op.Add(M, _ints(BLOCK - 1)), _ints(BLOCK))  # blocks per cloud
-    Mp = op.Mul(nb_per, _ints(BLOCK))
+    nb_per = op.Div(op.Add(M, _ints(size - 1)), _ints(size))  # blocks per cloud
+    Mp = op.Mul(nb_per, _ints(size))
     j = op.Min(op.Unsqueeze(_arange(Mp), _ints(0)), op.Sub(M, _ints(1)))
     ordp = op.GatherElements(order, op.Expand(j, op.Concat(B, Mp, axis=0)), axis=1)  # (B, Mp): the last repeats
     nb = op.Mul(B, nb_per)
     bid = op.Div(_arange(nb), op.Squeeze(nb_per, _ints(0)))
-    return _Blocks(order, ordp, nb, nb_per, Mp, bid, op.Concat(nb, _ints(BLOCK), axis=0))
+    return _Blocks(order, ordp, nb, nb_per, Mp, bid, op.Concat(nb, _ints(size), axis=0))
 
 
 def _box(positions, real, margin):
