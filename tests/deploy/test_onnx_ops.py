@@ -92,6 +92,7 @@ def test_farthest_point_sample_on_large_clouds_takes_the_block_loop_and_gives_th
               [ops.farthest_point_sample(x, 300, lengths=lens, **kw)])
 
 
+@pytest.mark.slow
 def test_the_fps_loops_keep_their_carried_values_in_order_whatever_the_hash_seed():
     """onnxscript 0.7 names a ``Loop``'s outputs in a set's order, which for five or more carried
     values can differ from the body's (by the hash seed): every loop of the FPS graph must list
