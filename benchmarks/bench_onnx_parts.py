@@ -17,7 +17,6 @@ the other file's before timing.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
 import time
@@ -28,20 +27,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_models import scene  # noqa: E402
-from profile_onnx import _op_in_onnx, _Record  # noqa: E402
+from profile_onnx import _median as _times, _op_in_onnx, _Record  # noqa: E402
 
 from meteornet import ops  # noqa: E402
 from meteornet.models import create_model  # noqa: E402
-
-
-def _times(fns: dict, repeats: int) -> dict[str, float]:
-    t = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, f in fns.items():
-            t0 = time.perf_counter()
-            f()
-            t[k].append(time.perf_counter() - t0)
-    return {k: 1e3 * statistics.median(v) for k, v in t.items()}
 
 
 def _session(path):
