@@ -81,7 +81,7 @@ def fps_table(points: list[int], repeats: int) -> None:
 
 
 def runs_table(points: list[int], repeats: int) -> None:
-    import meteornet.deploy.onnx_search as S
+    import meteornet.deploy.onnx_blocks as S
 
     shipped = S.GROUP_ENDS
     variants = {"one run": (20,), "three equal runs": (7, 14, 20), f"shipped {shipped}": shipped}

@@ -96,7 +96,7 @@ def test_farthest_point_sample_on_large_clouds_takes_the_block_loop_and_gives_th
 def test_the_fps_loops_keep_their_carried_values_in_order_whatever_the_hash_seed():
     """onnxscript 0.7 names a ``Loop``'s outputs in a set's order, which for five or more carried
     values can differ from the body's (by the hash seed): every loop of the FPS graph must list
-    its outputs in its body's order, checked in processes with six hash seeds."""
+    its outputs in its body's order, checked in processes with three hash seeds."""
     import os
     import subprocess
     import sys
@@ -119,7 +119,7 @@ def test_the_fps_loops_keep_their_carried_values_in_order_whatever_the_hash_seed
         "    assert outs == body_outs, (outs, body_outs)\n"
         "assert found == 2, found\n"
     )
-    for seed in range(6):
+    for seed in (0, 1, 4):  # with five carried values, seeds 1 and 4 broke the order
         env = {**os.environ, "PYTHONHASHSEED": str(seed)}
         r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, (seed, r.stderr[-2000:])

@@ -102,7 +102,7 @@ def _blocks(px, py, pz, mind0, B, N):
     """The block loop's inputs after the cloud ``(B, N)``: the points sorted into blocks by their
     (x, y) cell (the last block of a cloud padded with its last point again: the same point twice,
     in one block, updated alike)."""
-    from .onnx_search import _sort_blocks
+    from .onnx_blocks import _sort_blocks
 
     xyz = op.Concat(*(op.Unsqueeze(c, _ints(2)) for c in (px, py, pz)), axis=2)
     blocks = _sort_blocks(xyz, B, N, 1e-6, size=FPS_BLOCK)
