@@ -27,18 +27,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_models import scene  # noqa: E402
-from profile_onnx import _median as _times, _op_in_onnx, _Record  # noqa: E402
+from profile_onnx import _median as _times, _op_in_onnx, _ort_session as _session, _Record  # noqa: E402
 
 from meteornet import ops  # noqa: E402
 from meteornet.models import create_model  # noqa: E402
-
-
-def _session(path):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.log_severity_level = 3
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
 def _row(label: str, ms: dict[str, float], base: str) -> str:

@@ -67,6 +67,7 @@ def _windows(run, limit: int | None):
         speed = street(np.random.default_rng(seed), StreetConfig(ego_speed=tuple(cfg.ego_speed))).ego_speed
         icp, _ = into_newest([f.numpy() for f in raw["points"]])
         out.append({"poses": item["points"], "raw": raw["points"], "icp": torch.from_numpy(np.stack(icp)),
+                    "copies": item["points"][-1:].expand(3, -1, -1).contiguous(),
                     "labels": item["labels"][-1], "bf": item["backward_flow"], "speed": float(speed)})
     return out, list(inner.classes)
 
@@ -100,7 +101,6 @@ def main() -> None:
 
     from meteornet.engine.run import load_run
 
-    torch.set_grad_enabled(False)
     threes = [load_run(r / "best.pt") for r in a.three]
     ones = [load_run(r / "best.pt") for r in a.one]
     for r in threes + ones:
@@ -131,12 +131,7 @@ def main() -> None:
             model = r.model.eval()
             out = []
             for w in wins:
-                pts = w["poses"] if key == "copies" else w[key]
-                if key == "copies":
-                    pts = pts[-1:].expand(3, -1, -1).contiguous()
-                if runs is ones:
-                    pts = pts[-1:]
-                out.append(_predict(model, pts))
+                out.append(_predict(model, w[key][-1:] if runs is ones else w[key]))
             preds[name].append(torch.cat(out))
         print(f"{name}: {len(runs)} run(s) in {time.perf_counter() - t0:.1f} s")
 
@@ -165,7 +160,7 @@ def main() -> None:
     print("\nIoU % per class, mean over the runs\n" + cls_table)
 
     # neighbours within the first level's radius, by range
-    radius = float(max(threes[0].rc.model.get("radius", (0.98, 0.99, 1.0))))  # the first level's, at |dt| = 2
+    radius = float(max(threes[0].model.layers[0].radius))  # the first level's, at its largest |dt|
     nb3 = torch.cat([_neighbours(w["poses"], radius) for w in wins]).float()
     nb1 = torch.cat([_neighbours(w["poses"][-1:], radius) for w in wins]).float()
     nbi = torch.cat([_neighbours(w["icp"], radius) for w in wins]).float()
@@ -191,9 +186,10 @@ def main() -> None:
     print("\nICP's alignment against the poses'\n" + res_table)
 
     if a.markdown:
+        from meteornet.utils.atomic import atomic_write_text
+
         a.markdown.parent.mkdir(parents=True, exist_ok=True)
-        tmp = a.markdown.with_suffix(a.markdown.suffix + ".tmp")
-        tmp.write_text(
+        atomic_write_text(a.markdown, 
             "# MeteorNet-seg on the ray-cast LiDAR streets: three frames against one\n\n"
             f"`python benchmarks/lidar_seg_frames.py --three {' '.join(map(str, a.three))} --one {' '.join(map(str, a.one))}`"
             f" ({len(wins)} test streets, {len(threes)} + {len(ones)} runs of `meteornet train --preset lidar-seg-xyz-3f`)\n\n"
@@ -201,7 +197,6 @@ def main() -> None:
             + "\n\n## IoU % per class, mean over the runs\n\n" + cls_table
             + f"\n\n## Median neighbours within {radius} m of a newest-frame point\n\n" + nb_table
             + "\n\n## ICP's alignment against the poses'\n\n" + res_table + "\n")
-        tmp.replace(a.markdown)
         print(f"wrote {a.markdown}")
 
 

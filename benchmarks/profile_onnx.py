@@ -83,7 +83,9 @@ def _median(fns: dict, repeats: int) -> dict[str, float]:
 def _ort_session(path):
     import onnxruntime as ort
 
-    return ort.InferenceSession(str(path), ort.SessionOptions(), providers=["CPUExecutionProvider"])
+    so = ort.SessionOptions()
+    so.log_severity_level = 3  # errors only: not the shape notices of the FPS loop's outputs
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
 def _op_in_onnx(func, args, kwargs, folder: Path, i: int):

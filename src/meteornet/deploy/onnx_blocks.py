@@ -103,10 +103,12 @@ def _box(positions, real, margin):
 
 
 def _candidates(points, preal, lo, hi, blocks: _Blocks, B, N, extra: int):
-    """The points inside each block's box, in the points' order (the dense search's ties):
-    ``cand (nb, S + extra)`` rows of the flat ``(B * N, 3)`` points, padded with past-the-end rows
-    (clamped to a real row; ``real`` False there), S the fullest block's count. A strip of each
-    cloud's x order (lo_x <= x <= hi_x, found by counting), then y and z."""
+    """The points inside each block's box, in the points' order (the dense search's ties), as keys
+    for :func:`_groups`: ``ckey (nb, X + extra)`` the rows of the flat ``(B * N, 3)`` points inside
+    the box and ``B * N`` (past the end) elsewhere, with ``extra`` past-the-end columns; ``counts
+    (nb,)`` the points inside each box; then ``B * N`` (1,), each block's first flat row ``(nb, 1)``
+    and the flat points. A strip of each cloud's x order (lo_x <= x <= hi_x, found by counting),
+    then y and z."""
     BN = op.Concat(B, N, axis=0)
     px = op.Squeeze(op.Slice(points, _ints(0), _ints(1), _ints(2)), _ints(2))  # (B, N)
     px = op.Where(preal, px, op.Expand(op.CastLike(op.Constant(value_float=float("inf")), px), BN))  # past a length: in no box

@@ -2,12 +2,12 @@
 
 Two loops give the same picks (ties by the lower index, as ``ArgMax`` and the kernels):
 
-* :func:`_fps_loop_first`, the whole cloud every step: ``GatherElements`` of the last pick, the
-  squared distances summed x, y, z (the kernels' float operations), ``Min`` into the running
-  distances, ``ArgMax``. Fourteen nodes a step, each over all N points: about 60 us a step at
+* the whole-cloud loop (:func:`_fps_loops`, ``large`` False), every point every step:
+  ``GatherElements`` of the last pick, the squared distances summed x, y, z (the kernels' float
+  operations), ``Min`` into the running distances, ``ArgMax``. Fourteen nodes a step, each over all N points: about 60 us a step at
   16,384 points and 110 us at 32,768 in ONNX Runtime on two cores.
-* :func:`_fps_loop_blocks`, for large clouds: the points sorted into blocks of :data:`FPS_BLOCK`
-  by their (x, y) cell; each step updates only the blocks whose bounding box lies nearer the last
+* the block loop (``large`` True), for large clouds: the points sorted into blocks of
+  :data:`FPS_BLOCK` by their (x, y) cell; each step updates only the blocks whose bounding box lies nearer the last
   pick than the block's largest running distance (``NonZero`` of them, ``GatherND``, ``ScatterND``).
   A skipped block loses nothing: its box's distance is computed with the same float operations on
   values no farther than any of its points' (rounding is monotonic), so no point's distance there
@@ -16,7 +16,9 @@ Two loops give the same picks (ties by the lower index, as ``ArgMax`` and the ke
   largest: the whole loop's pick, ties included. About forty nodes a step over small tensors: a
   fixed cost that pays from about :data:`FPS_BLOCKS_FROM` points.
 
-The loops carry at most four values: onnxscript 0.7 orders the outputs of a ``Loop`` of five or
+Both loops sit in one script function, the branches of an ``If`` (a branch cannot call another
+script function: the exporter leaves such a call as a function of its own, which ONNX Runtime cannot
+load). The loops carry at most four values: onnxscript 0.7 orders the outputs of a ``Loop`` of five or
 more carried values by a set's iteration order, which can differ from its body's (the hash seed
 decides), and the graph then reads one value for another; ``tests/deploy`` checks the order under
 several hash seeds.
@@ -28,6 +30,7 @@ import onnxscript
 from onnxscript import BOOL, FLOAT, INT64
 from onnxscript import opset18 as op
 
+from .onnx_blocks import _sort_blocks
 from .onnx_graph import _ints
 
 #: points per block of the block loop
@@ -102,8 +105,6 @@ def _blocks(px, py, pz, mind0, B, N):
     """The block loop's inputs after the cloud ``(B, N)``: the points sorted into blocks by their
     (x, y) cell (the last block of a cloud padded with its last point again: the same point twice,
     in one block, updated alike)."""
-    from .onnx_blocks import _sort_blocks
-
     xyz = op.Concat(*(op.Unsqueeze(c, _ints(2)) for c in (px, py, pz)), axis=2)
     blocks = _sort_blocks(xyz, B, N, 1e-6, size=FPS_BLOCK)
     shape = op.Concat(B, blocks.nb_per, _ints(FPS_BLOCK), axis=0)
